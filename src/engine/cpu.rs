@@ -1,0 +1,275 @@
+//! The CPU backend: lanes in blocks of `LANES_PER_BLOCK`, struct-of-arrays, the time loop outside
+//! and a loop over the block's lanes inside, so the kernel's scalar functions vectorize; rayon
+//! runs blocks in parallel. Lanes never interact, so results do not depend on the thread count.
+
+use super::{LaneOutcome, Schedule, initial_state, nominal};
+use crate::kernel::{
+    ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, control, in_box, rk4_step,
+};
+use crate::real::{Real, select};
+use crate::sampling::LaneSpec;
+use crate::trial::{Cohort, Trial};
+use rayon::prelude::*;
+
+/// Lanes advanced together by one inner loop: a multiple of every vector width (16 f32 lanes in
+/// an AVX-512 register), small enough that a block's arrays stay in L1 (17 KiB in f64).
+pub const LANES_PER_BLOCK: usize = 64;
+const B: usize = LANES_PER_BLOCK;
+/// p1, p2, p3, p4, p5, egp, p6 and the meal gain (mg/dL per g).
+const PLANT_FIELDS: usize = 8;
+
+/// One block of lanes, struct-of-arrays: `x[j][i]` is state j of lane i. Lanes past the real
+/// count are copies of the first one and are dropped on output.
+#[repr(C, align(64))]
+struct Block<T> {
+    plant: [[T; B]; PLANT_FIELDS],
+    x: [[T; B]; STATE_FIELDS],
+    /// Infusion (µU/min) and measurement (mg/dL) held since the last control instant.
+    u: [T; B],
+    y: [T; B],
+    /// Negative while the lane is alive; else the step count at which it left the box.
+    status: [T; B],
+    acc: [[T; B]; ACC_FIELDS],
+}
+
+impl<T: Real> Block<T> {
+    fn new(trial: &Trial, c: &Cohort, specs: &[LaneSpec]) -> Box<Self> {
+        let mut b = Box::new(Block {
+            plant: [[T::ZERO; B]; PLANT_FIELDS],
+            x: [[T::ZERO; B]; STATE_FIELDS],
+            u: [T::ZERO; B],
+            y: [T::ZERO; B],
+            status: [T::c(-1.0); B],
+            acc: [[T::ZERO; B]; ACC_FIELDS],
+        });
+        let empty = Acc::<T>::empty();
+        for i in 0..B {
+            let spec = &specs[if i < specs.len() { i } else { 0 }];
+            let p = &spec.params;
+            let plant = [p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6, p.meal_gain(trial.meal_model.bioavailability)];
+            for (j, v) in plant.iter().enumerate() {
+                b.plant[j][i] = T::c(*v);
+            }
+            let s = initial_state(c, spec);
+            b.set_state(i, &State {
+                x1: T::c(s.x1),
+                x2: T::c(s.x2),
+                x3: T::c(s.x3),
+                x4: T::c(s.x4),
+                d1: T::c(s.d1),
+                d2: T::c(s.d2),
+                h1: T::c(s.h1),
+                h2: T::c(s.h2),
+                h3: T::c(s.h3),
+                h4: T::c(s.h4),
+            });
+            b.set_acc(i, &empty);
+        }
+        b
+    }
+
+    #[inline(always)]
+    fn plant(&self, i: usize) -> Plant<T> {
+        let p = &self.plant;
+        Plant { p1: p[0][i], p2: p[1][i], p3: p[2][i], p4: p[3][i], p5: p[4][i], egp: p[5][i], p6: p[6][i] }
+    }
+
+    #[inline(always)]
+    fn state(&self, i: usize) -> State<T> {
+        let x = &self.x;
+        State {
+            x1: x[0][i],
+            x2: x[1][i],
+            x3: x[2][i],
+            x4: x[3][i],
+            d1: x[4][i],
+            d2: x[5][i],
+            h1: x[6][i],
+            h2: x[7][i],
+            h3: x[8][i],
+            h4: x[9][i],
+        }
+    }
+
+    #[inline(always)]
+    fn set_state(&mut self, i: usize, s: &State<T>) {
+        let v = [s.x1, s.x2, s.x3, s.x4, s.d1, s.d2, s.h1, s.h2, s.h3, s.h4];
+        for (j, v) in v.into_iter().enumerate() {
+            self.x[j][i] = v;
+        }
+    }
+
+    #[inline(always)]
+    fn acc(&self, i: usize) -> Acc<T> {
+        let a = &self.acc;
+        Acc {
+            n: a[0][i],
+            below70: a[1][i],
+            below54: a[2][i],
+            below50: a[3][i],
+            above180: a[4][i],
+            above250: a[5][i],
+            s1: a[6][i],
+            s2: a[7][i],
+            risk_lo: a[8][i],
+            risk_hi: a[9][i],
+            min: a[10][i],
+            max: a[11][i],
+        }
+    }
+
+    #[inline(always)]
+    fn set_acc(&mut self, i: usize, a: &Acc<T>) {
+        let v = [
+            a.n, a.below70, a.below54, a.below50, a.above180, a.above250, a.s1, a.s2, a.risk_lo,
+            a.risk_hi, a.min, a.max,
+        ];
+        for (j, v) in v.into_iter().enumerate() {
+            self.acc[j][i] = v;
+        }
+    }
+
+    /// The first `n` lanes' outcomes, widened to f64.
+    fn outcomes(&self, n: usize, dt_min: f64) -> impl Iterator<Item = LaneOutcome> + '_ {
+        (0..n).map(move |i| {
+            let a = self.acc(i);
+            let s = self.state(i);
+            let w = |v: T| v.to_f64();
+            let status = self.status[i].to_f64();
+            LaneOutcome {
+                acc: Acc {
+                    n: w(a.n),
+                    below70: w(a.below70),
+                    below54: w(a.below54),
+                    below50: w(a.below50),
+                    above180: w(a.above180),
+                    above250: w(a.above250),
+                    s1: w(a.s1),
+                    s2: w(a.s2),
+                    risk_lo: w(a.risk_lo),
+                    risk_hi: w(a.risk_hi),
+                    min: w(a.min),
+                    max: w(a.max),
+                },
+                final_state: State {
+                    x1: w(s.x1),
+                    x2: w(s.x2),
+                    x3: w(s.x3),
+                    x4: w(s.x4),
+                    d1: w(s.d1),
+                    d2: w(s.d2),
+                    h1: w(s.h1),
+                    h2: w(s.h2),
+                    h3: w(s.h3),
+                    h4: w(s.h4),
+                },
+                diverged_at_min: (status >= 0.0).then_some(status * dt_min),
+            }
+        })
+    }
+}
+
+/// Adds `grams` of carbohydrate to d1 of every living lane.
+#[inline(always)]
+fn add_meal<T: Real>(b: &mut Block<T>, grams: T) {
+    for i in 0..B {
+        let alive = b.status[i] < T::ZERO;
+        let d1 = b.x[4][i];
+        b.x[4][i] = select(alive, grams.fma(b.plant[7][i], d1), d1);
+    }
+}
+
+/// One time step of every lane of the block: sample, control, RK4, box check.
+#[inline(always)]
+fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &mut Block<T>, next: T) {
+    for i in 0..B {
+        let s = b.state(i);
+        let p = b.plant(i);
+        let alive = b.status[i] < T::ZERO;
+        if SAMPLE {
+            let mut a = b.acc(i);
+            accumulate(&mut a, s.x1, nom.g_shift, alive);
+            b.set_acc(i, &a);
+        }
+        let (u, y) = if CONTROL {
+            let u = control(nom, &s);
+            b.u[i] = u;
+            b.y[i] = s.x1;
+            (u, s.x1)
+        } else {
+            (b.u[i], b.y[i])
+        };
+        let n = rk4_step(nom, &p, &s, u, y);
+        let ok = alive & in_box(&n);
+        b.set_state(i, &n);
+        b.status[i] = select(alive & !ok, next, b.status[i]);
+    }
+}
+
+/// The whole time grid for one block (MODEL.md order: meals, sample, control, RK4).
+#[inline(always)]
+fn run_block_impl<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
+    let mut meals = sched.meals.iter().peekable();
+    for n in 0..sched.steps {
+        if let Some(&&(step_at, grams)) = meals.peek()
+            && step_at == n
+        {
+            add_meal(b, T::c(grams));
+            meals.next();
+        }
+        let next = T::c((n + 1) as f64);
+        match (n % sched.control_every == 0, n % sched.sample_every == 0) {
+            (true, true) => step::<T, true, true>(nom, b, next),
+            (true, false) => step::<T, true, false>(nom, b, next),
+            (false, true) => step::<T, false, true>(nom, b, next),
+            (false, false) => step::<T, false, false>(nom, b, next),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
+fn run_block_avx512<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
+    run_block_impl(sched, nom, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn run_block_avx2<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
+    run_block_impl(sched, nom, b)
+}
+
+/// Runs one block with the widest vector instructions this CPU has. Every version computes the
+/// same bits: the kernel uses only IEEE operations and fused multiply-adds.
+fn run_block<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512dq")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the features the function is compiled for were detected on this CPU.
+            return unsafe { run_block_avx512(sched, nom, b) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: as above.
+            return unsafe { run_block_avx2(sched, nom, b) };
+        }
+    }
+    run_block_impl(sched, nom, b)
+}
+
+/// Runs every lane of cohort `c` (specs in lane order) in precision T on the current rayon pool.
+pub fn run_cohort<T: Real>(trial: &Trial, c: &Cohort, specs: &[LaneSpec]) -> Vec<LaneOutcome> {
+    let sched = Schedule::new(trial);
+    let nom = nominal::<T>(trial, c);
+    specs
+        .par_chunks(B)
+        .flat_map_iter(|chunk| {
+            let mut b = Block::<T>::new(trial, c, chunk);
+            run_block(&sched, &nom, &mut b);
+            b.outcomes(chunk.len(), trial.dt_min).collect::<Vec<_>>()
+        })
+        .collect()
+}

@@ -1,0 +1,91 @@
+//! Runs a resolved trial's sampled lanes through the kernel and returns each lane's accumulators,
+//! final state and divergence. `cpu` is the reference backend (rayon over blocks of lanes).
+
+pub mod cpu;
+
+use crate::kernel::{Acc, GutRk4, Nominal, State};
+use crate::real::Real;
+use crate::sampling::LaneSpec;
+use crate::trial::{Cohort, Trial};
+use serde::Serialize;
+
+/// Floating-point precision of the integration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// Double precision: the oracle.
+    F64,
+    /// Single precision, the GPU kernel's operation order.
+    F32,
+}
+
+/// What one lane's run produced (widened to f64 whatever the precision).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LaneOutcome {
+    pub acc: Acc<f64>,
+    pub final_state: State<f64>,
+    /// The time (min) at the end of the step that left the physiological box, if any.
+    pub diverged_at_min: Option<f64>,
+}
+
+/// The step schedule shared by every lane: meals merged per step, control and sample strides.
+#[derive(Clone, Debug)]
+pub struct Schedule {
+    pub steps: usize,
+    pub control_every: usize,
+    pub sample_every: usize,
+    /// (step, grams) sorted by step, one entry per step that has meals.
+    pub meals: Vec<(usize, f64)>,
+}
+
+impl Schedule {
+    pub fn new(trial: &Trial) -> Self {
+        let mut meals: Vec<(usize, f64)> = Vec::new();
+        for m in &trial.meals {
+            match meals.last_mut() {
+                Some((s, g)) if *s == m.step => *g += m.carbs_g,
+                _ => meals.push((m.step, m.carbs_g)),
+            }
+        }
+        Schedule {
+            steps: trial.steps,
+            control_every: trial.control_every,
+            sample_every: trial.sample_every,
+            meals,
+        }
+    }
+}
+
+/// The cohort's per-lane-constant data in precision T.
+pub fn nominal<T: Real>(trial: &Trial, c: &Cohort) -> Nominal<T> {
+    let p = &c.nominal;
+    let dt = trial.dt_min;
+    let t = T::c;
+    Nominal {
+        p1: t(p.p1),
+        p2: t(p.p2),
+        p3: t(p.p3),
+        p4: t(p.p4),
+        p5: t(p.p5),
+        egp: t(p.egp),
+        p6: t(p.p6),
+        l: c.observer_gains.map(t),
+        k: c.controller_gains.map(t),
+        xs: c.operating_point.x.map(t),
+        u_b: t(c.operating_point.u_b),
+        u_max: t(c.u_max_uu_per_min),
+        inv_tmax: t(1.0 / trial.meal_model.tmax_min),
+        gut: GutRk4::new(dt, trial.meal_model.tmax_min).cast(),
+        dt: t(dt),
+        half_dt: t(0.5 * dt),
+        dt_6: t(dt / 6.0),
+        g_shift: t(c.target_mg_dl),
+    }
+}
+
+/// The initial kernel state of a lane: plant at x0, gut empty, observer at [y(0), nominal x2..x4].
+pub fn initial_state(c: &Cohort, spec: &LaneSpec) -> State<f64> {
+    let [x1, x2, x3, x4] = spec.x0;
+    let [h2, h3, h4] = c.observer_initial;
+    State { x1, x2, x3, x4, d1: 0.0, d2: 0.0, h1: x1, h2, h3, h4 }
+}

@@ -1,0 +1,44 @@
+//! The library's typed errors. Bad input (exit code 2) is kept apart from failures while running
+//! or writing results (exit code 1).
+
+use std::path::PathBuf;
+use thiserror::Error;
+
+/// A trial file that can't be used, with the file, the field and what was expected.
+#[derive(Debug, Error)]
+pub enum TrialError {
+    #[error("{path}: can't read the trial file: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    /// A TOML syntax error, an unknown or missing key or a wrong type, as toml reports it.
+    #[error("{path}:{line}:{column}: {message}")]
+    Parse { path: PathBuf, line: usize, column: usize, message: String },
+    /// A value that parses but is not allowed.
+    #[error("{path}: {field}: {message}")]
+    Invalid { path: PathBuf, field: String, message: String },
+}
+
+/// Anything that can go wrong in the library.
+#[derive(Debug, Error)]
+pub enum Error {
+    #[error(transparent)]
+    Trial(#[from] TrialError),
+    /// A command-line value that is not allowed (like a bad trial field, exit code 2).
+    #[error("{option}: {message}")]
+    Usage { option: String, message: String },
+    #[error("can't write {path}: {source}")]
+    Write { path: PathBuf, source: std::io::Error },
+    #[error("can't set up {threads} worker threads: {message}")]
+    Threads { threads: usize, message: String },
+}
+
+impl Error {
+    /// The process exit code for this error: 2 for bad input, 1 for a run-time failure.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Error::Trial(_) | Error::Usage { .. } => 2,
+            Error::Write { .. } | Error::Threads { .. } => 1,
+        }
+    }
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,181 @@
+//! Clinical metrics of one lane (MODEL.md, "Metrics"): from the kernel's fixed-size accumulators,
+//! and directly from a stored trace (the independent reference the tests compare against).
+
+use crate::kernel::{Acc, RISK_FLOOR_MG_DL};
+use serde::Serialize;
+
+/// The per-lane metrics, in output order (lanes.csv columns and summary.json keys).
+pub const METRIC_NAMES: [&str; 15] = [
+    "tir_pct", "tbr70_pct", "tbr54_pct", "tbr50_pct", "tar180_pct", "tar250_pct", "mean_mg_dl",
+    "sd_mg_dl", "cv_pct", "ea1c_pct", "gmi_pct", "lbgi", "hbgi", "min_mg_dl", "max_mg_dl",
+];
+
+/// Index of a metric in `METRIC_NAMES`.
+pub mod idx {
+    pub const TIR: usize = 0;
+    pub const TBR70: usize = 1;
+    pub const TBR54: usize = 2;
+    pub const TBR50: usize = 3;
+    pub const TAR180: usize = 4;
+    pub const TAR250: usize = 5;
+    pub const MEAN: usize = 6;
+    pub const SD: usize = 7;
+    pub const CV: usize = 8;
+    pub const EA1C: usize = 9;
+    pub const GMI: usize = 10;
+    pub const LBGI: usize = 11;
+    pub const HBGI: usize = 12;
+    pub const MIN: usize = 13;
+    pub const MAX: usize = 14;
+}
+
+/// eA1c (ADAG, Nathan 2008), %.
+pub fn ea1c_pct(mean_mg_dl: f64) -> f64 {
+    (mean_mg_dl + 46.7) / 28.7
+}
+
+/// Glucose management indicator (Bergenstal 2018), %.
+pub fn gmi_pct(mean_mg_dl: f64) -> f64 {
+    3.31 + 0.02392 * mean_mg_dl
+}
+
+/// Kovatchev's risk r(g) = 10 f(g)², signed by f: negative for the low side. Reference version
+/// with the standard library's ln and powf (the kernel's `risk_f` uses its own vectorizable ones).
+pub fn risk_signed(g: f64) -> f64 {
+    let f = 1.509 * (g.max(RISK_FLOOR_MG_DL).ln().powf(1.084) - 5.381);
+    10.0 * f * f * f.signum()
+}
+
+/// Magni's control-variability grid zones.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+pub enum CvgaZone {
+    A,
+    LowerB,
+    B,
+    UpperB,
+    LowerC,
+    UpperC,
+    LowerD,
+    UpperD,
+    E,
+}
+
+impl CvgaZone {
+    pub const ALL: [CvgaZone; 9] = [
+        CvgaZone::A,
+        CvgaZone::LowerB,
+        CvgaZone::B,
+        CvgaZone::UpperB,
+        CvgaZone::LowerC,
+        CvgaZone::UpperC,
+        CvgaZone::LowerD,
+        CvgaZone::UpperD,
+        CvgaZone::E,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            CvgaZone::A => "A",
+            CvgaZone::LowerB => "LowerB",
+            CvgaZone::B => "B",
+            CvgaZone::UpperB => "UpperB",
+            CvgaZone::LowerC => "LowerC",
+            CvgaZone::UpperC => "UpperC",
+            CvgaZone::LowerD => "LowerD",
+            CvgaZone::UpperD => "UpperD",
+            CvgaZone::E => "E",
+        }
+    }
+
+    /// Position in `ALL`.
+    pub fn index(self) -> usize {
+        CvgaZone::ALL.iter().position(|z| *z == self).unwrap_or(0)
+    }
+
+    /// The grid point of a lane: min glucose clamped to [50, 110] (the axis is drawn inverted),
+    /// max glucose clamped to [110, 400].
+    pub fn point(min_mg_dl: f64, max_mg_dl: f64) -> (f64, f64) {
+        (min_mg_dl.clamp(50.0, 110.0), max_mg_dl.clamp(110.0, 400.0))
+    }
+
+    /// The zone of a lane with these extremes (of the clamped point).
+    pub fn of(min_mg_dl: f64, max_mg_dl: f64) -> CvgaZone {
+        let (lo, hi) = CvgaZone::point(min_mg_dl, max_mg_dl);
+        // rows: max < 180, 180 <= max < 300, max >= 300; columns: min > 90, 70 < min <= 90, min <= 70
+        let row = if hi < 180.0 { 0 } else if hi < 300.0 { 1 } else { 2 };
+        let col = if lo > 90.0 { 0 } else if lo > 70.0 { 1 } else { 2 };
+        use CvgaZone::*;
+        [[A, LowerB, LowerC], [UpperB, B, LowerD], [UpperC, UpperD, E]][row][col]
+    }
+}
+
+/// One lane's metrics.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LaneMetrics {
+    /// In `METRIC_NAMES` order.
+    pub values: [f64; 15],
+    pub zone: CvgaZone,
+}
+
+impl LaneMetrics {
+    /// From the accumulators (`shift` is the offset the kernel subtracted before summing).
+    /// None with fewer than 2 samples (the SD is undefined).
+    pub fn from_acc(a: &Acc<f64>, shift: f64) -> Option<LaneMetrics> {
+        let n = a.n;
+        if n < 2.0 {
+            return None;
+        }
+        let pct = |c: f64| 100.0 * c / n;
+        let mean_dev = a.s1 / n;
+        let var = ((a.s2 - a.s1 * mean_dev) / (n - 1.0)).max(0.0);
+        let mean = shift + mean_dev;
+        let sd = var.sqrt();
+        let mut v = [0.0; 15];
+        v[idx::TIR] = pct(n - a.below70 - a.above180);
+        v[idx::TBR70] = pct(a.below70);
+        v[idx::TBR54] = pct(a.below54);
+        v[idx::TBR50] = pct(a.below50);
+        v[idx::TAR180] = pct(a.above180);
+        v[idx::TAR250] = pct(a.above250);
+        v[idx::MEAN] = mean;
+        v[idx::SD] = sd;
+        v[idx::CV] = 100.0 * sd / mean;
+        v[idx::EA1C] = ea1c_pct(mean);
+        v[idx::GMI] = gmi_pct(mean);
+        v[idx::LBGI] = a.risk_lo / n;
+        v[idx::HBGI] = a.risk_hi / n;
+        v[idx::MIN] = a.min;
+        v[idx::MAX] = a.max;
+        Some(LaneMetrics { values: v, zone: CvgaZone::of(a.min, a.max) })
+    }
+
+    /// Directly from a glucose trace, two-pass, with the standard library's functions.
+    pub fn from_trace(g: &[f64]) -> Option<LaneMetrics> {
+        let n = g.len() as f64;
+        if g.len() < 2 {
+            return None;
+        }
+        let frac = |p: &dyn Fn(f64) -> bool| 100.0 * g.iter().filter(|&&x| p(x)).count() as f64 / n;
+        let mean = g.iter().sum::<f64>() / n;
+        let sd = (g.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        let lo = g.iter().cloned().fold(f64::INFINITY, f64::min);
+        let hi = g.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let mut v = [0.0; 15];
+        v[idx::TIR] = frac(&|x| (70.0..=180.0).contains(&x));
+        v[idx::TBR70] = frac(&|x| x < 70.0);
+        v[idx::TBR54] = frac(&|x| x < 54.0);
+        v[idx::TBR50] = frac(&|x| x < 50.0);
+        v[idx::TAR180] = frac(&|x| x > 180.0);
+        v[idx::TAR250] = frac(&|x| x > 250.0);
+        v[idx::MEAN] = mean;
+        v[idx::SD] = sd;
+        v[idx::CV] = 100.0 * sd / mean;
+        v[idx::EA1C] = ea1c_pct(mean);
+        v[idx::GMI] = gmi_pct(mean);
+        v[idx::LBGI] = g.iter().map(|&x| (-risk_signed(x)).max(0.0)).sum::<f64>() / n;
+        v[idx::HBGI] = g.iter().map(|&x| risk_signed(x).max(0.0)).sum::<f64>() / n;
+        v[idx::MIN] = lo;
+        v[idx::MAX] = hi;
+        Some(LaneMetrics { values: v, zone: CvgaZone::of(lo, hi) })
+    }
+}

@@ -1,0 +1,85 @@
+//! The model's constants, parameter sets and operating point (MODEL.md): one place for each fact.
+
+use serde::Serialize;
+
+/// µU/min per U/h: 1 U/h = 10^6 µU / 60 min.
+pub const UU_PER_MIN_PER_U_PER_H: f64 = 1.0e6 / 60.0;
+
+/// Default carbohydrate bioavailability A_G (Hovorka). The paper's literal "Bio = 71" (mg/dL/min
+/// per gram, about 10x too much glucose) is available by setting `bioavailability` and `vg_dl`
+/// accordingly; see MODEL.md.
+pub const DEFAULT_BIOAVAILABILITY: f64 = 0.8;
+/// Default time-to-maximum of the gut absorption, min (the paper).
+pub const DEFAULT_TMAX_MIN: f64 = 43.0;
+/// mg per g.
+pub const MG_PER_G: f64 = 1000.0;
+
+/// Physiological box: a lane whose glucose leaves (0, GLUCOSE_MAX_MG_DL] is marked diverged.
+pub const GLUCOSE_MAX_MG_DL: f64 = 10_000.0;
+/// Insulin states (x2, x3, x4) below minus this (in each state's unit) are not rounding: diverged.
+pub const INSULIN_NEG_TOL: f64 = 1.0e-6;
+
+/// The names of the ten integrated states, in kernel order: plant x1..x4, gut d1, d2, observer
+/// h1..h4 (the estimates of x1..x4).
+pub const STATE_NAMES: [&str; 10] = ["x1", "x2", "x3", "x4", "d1", "d2", "h1", "h2", "h3", "h4"];
+
+/// Plant parameters of one patient (nominal or perturbed). Units: p1, p2, p4, p5 in 1/min; p3 in
+/// 1/min² per µU/mL (= p2·SI); p6 in (µU/mL)/µU (= 1/(tau1·CI)); egp in mg/dL/min; vg_dl in dL.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Params {
+    pub p1: f64,
+    pub p2: f64,
+    pub p3: f64,
+    pub p4: f64,
+    pub p5: f64,
+    pub egp: f64,
+    pub p6: f64,
+    pub vg_dl: f64,
+}
+
+/// The names of the parameters a `[variability]` table may perturb, in sampling order. The order
+/// is part of the random-stream contract: changing it changes every sampled lane.
+pub const PARAM_NAMES: [&str; 8] = ["p1", "p2", "p3", "p4", "p5", "egp", "p6", "vg"];
+
+impl Params {
+    /// The parameters as an array in `PARAM_NAMES` order.
+    pub fn to_array(&self) -> [f64; 8] {
+        [self.p1, self.p2, self.p3, self.p4, self.p5, self.egp, self.p6, self.vg_dl]
+    }
+
+    pub fn from_array(a: [f64; 8]) -> Self {
+        Params { p1: a[0], p2: a[1], p3: a[2], p4: a[3], p5: a[4], egp: a[5], p6: a[6], vg_dl: a[7] }
+    }
+
+    /// Glucose with no insulin at all, mg/dL: x1' = 0 with x2 = 0 gives EGP/p1.
+    pub fn zero_insulin_equilibrium(&self) -> f64 {
+        self.egp / self.p1
+    }
+
+    /// mg/dL added to d1 per gram of carbohydrate: A_G · 1000 / VG.
+    pub fn meal_gain(&self, bioavailability: f64) -> f64 {
+        bioavailability * MG_PER_G / self.vg_dl
+    }
+
+    /// The steady state at glucose `g` (mg/dL) with no meal: see [`OperatingPoint`].
+    pub fn operating_point(&self, g: f64) -> OperatingPoint {
+        let x2 = self.egp / g - self.p1;
+        let x3 = self.p2 * x2 / self.p3;
+        let u_b = self.p5 * x3 / self.p6;
+        OperatingPoint { x: [g, x2, x3, x3], u_b }
+    }
+}
+
+/// The operating point x* = [G*, x2*, x3*, x4*] at a target glucose G* and its basal infusion u_b
+/// (µU/min): x2* = EGP/G* − p1, x3* = x4* = p2 x2*/p3, u_b = p5 x4*/p6 (MODEL.md, "Controller").
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct OperatingPoint {
+    pub x: [f64; 4],
+    pub u_b: f64,
+}
+
+impl OperatingPoint {
+    pub fn basal_u_per_h(&self) -> f64 {
+        self.u_b / UU_PER_MIN_PER_U_PER_H
+    }
+}

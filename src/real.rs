@@ -1,0 +1,219 @@
+//! The floating-point abstraction the kernel is written against: f64 (the oracle) and f32 (the
+//! shader's precision), with branch-free `ln`/`exp` that the compiler can vectorize.
+//!
+//! The standard library's `ln`/`exp` are calls into libm, which stop the loop vectorizer; these
+//! are plain arithmetic and bit manipulation, accurate to about one unit in the last place over
+//! the ranges the kernel uses (tested against `std` in `tests/real.rs`). The WGSL twin
+//! (`shaders/`) uses the same polynomials.
+
+use std::fmt::{Debug, Display};
+use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
+
+/// A float the kernel can run in. Every operation the kernel performs goes through this trait so
+/// the f32 and f64 paths share one operation order.
+pub trait Real:
+    Copy
+    + Debug
+    + Display
+    + Default
+    + PartialOrd
+    + Send
+    + Sync
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+    + AddAssign
+    + 'static
+{
+    /// Name used in output ("f32", "f64").
+    const NAME: &'static str;
+    const ZERO: Self;
+    const ONE: Self;
+    /// Converts a constant (rounded to nearest for f32).
+    fn c(x: f64) -> Self;
+    /// Widens to f64 for host-side aggregation.
+    fn to_f64(self) -> f64;
+    /// `self * a + b` with one rounding (hardware FMA where the target feature is enabled).
+    fn fma(self, a: Self, b: Self) -> Self;
+    fn min(self, other: Self) -> Self;
+    fn max(self, other: Self) -> Self;
+    fn floor(self) -> Self;
+    /// Natural logarithm for positive, normal, finite inputs.
+    fn ln(self) -> Self;
+    /// Exponential; the argument is clamped to the range where the result is a normal number.
+    fn exp(self) -> Self;
+}
+
+/// `if cond { a } else { b }`, written so it compiles to a blend, not a branch.
+#[inline(always)]
+pub fn select<T: Real>(cond: bool, a: T, b: T) -> T {
+    if cond { a } else { b }
+}
+
+/// `x^p` for x > 0 as `exp(p ln x)`.
+#[inline(always)]
+pub fn powf<T: Real>(x: T, p: T) -> T {
+    (p * x.ln()).exp()
+}
+
+// ln(x) = e ln2 + ln(m), m in [sqrt(1/2), sqrt(2)); ln(m) = 2 atanh(s), s = (m - 1)/(m + 1),
+// 2 atanh(s) = 2 s (1 + z/3 + z^2/5 + ...), z = s^2 <= 0.0295.
+// exp(x) = 2^k exp(r), k = floor(x log2(e) + 1/2), |r| <= ln2/2, exp(r) by its Taylor series.
+
+const LN2_HI: f64 = 0.693_147_180_369_123_8; // ln 2 rounded to 32 bits of mantissa
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10; // ln 2 - LN2_HI
+// f32: the high part has few enough bits that k * LN2_HI_F32 is exact for |k| < 256.
+const LN2_HI_F32: f32 = 0.693_145_751_953_125;
+const LN2_LO_F32: f32 = 1.428_606_765_330_187e-6;
+/// 1.5·2^52 and 1.5·2^23: adding one to a small integer-valued float puts the integer in the low
+/// mantissa bits.
+const EXP_MAGIC_F64: f64 = 6_755_399_441_055_744.0;
+const EXP_MAGIC_F32: f32 = 12_582_912.0;
+const LOG2_E: f64 = std::f64::consts::LOG2_E;
+const SQRT_2: f64 = std::f64::consts::SQRT_2;
+
+impl Real for f64 {
+    const NAME: &'static str = "f64";
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline(always)]
+    fn c(x: f64) -> Self {
+        x
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn fma(self, a: Self, b: Self) -> Self {
+        self.mul_add(a, b)
+    }
+    #[inline(always)]
+    fn min(self, other: Self) -> Self {
+        f64::min(self, other)
+    }
+    #[inline(always)]
+    fn max(self, other: Self) -> Self {
+        f64::max(self, other)
+    }
+    #[inline(always)]
+    fn floor(self) -> Self {
+        f64::floor(self)
+    }
+    #[inline(always)]
+    fn ln(self) -> Self {
+        let bits = self.to_bits();
+        let e_raw = ((bits >> 52) & 0x7ff) as i64 - 1023;
+        let m_raw = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+        let big = m_raw > SQRT_2;
+        let m = select(big, m_raw * 0.5, m_raw);
+        let e = select(big, (e_raw + 1) as f64, e_raw as f64);
+        let s = (m - 1.0) / (m + 1.0);
+        let z = s * s;
+        let mut p = 1.0 / 21.0;
+        p = p.fma(z, 1.0 / 19.0);
+        p = p.fma(z, 1.0 / 17.0);
+        p = p.fma(z, 1.0 / 15.0);
+        p = p.fma(z, 1.0 / 13.0);
+        p = p.fma(z, 1.0 / 11.0);
+        p = p.fma(z, 1.0 / 9.0);
+        p = p.fma(z, 1.0 / 7.0);
+        p = p.fma(z, 1.0 / 5.0);
+        p = p.fma(z, 1.0 / 3.0);
+        let two_s = s + s;
+        let tail = (two_s * z).fma(p, e * LN2_LO);
+        e.fma(LN2_HI, two_s + tail)
+    }
+    #[inline(always)]
+    fn exp(self) -> Self {
+        let x = self.max(-708.0).min(709.0);
+        let k = x.fma(LOG2_E, 0.5).floor();
+        // k + 1.5·2^52 holds k in its low mantissa bits: 2^k without a float→int conversion
+        // (a saturating `as` cast does not vectorize).
+        let kbits = (k + EXP_MAGIC_F64).to_bits().wrapping_sub(EXP_MAGIC_F64.to_bits());
+        let r = (-k).fma(LN2_LO, (-k).fma(LN2_HI, x));
+        let mut p = 1.0 / 6_227_020_800.0; // 1/13!
+        p = p.fma(r, 1.0 / 479_001_600.0);
+        p = p.fma(r, 1.0 / 39_916_800.0);
+        p = p.fma(r, 1.0 / 3_628_800.0);
+        p = p.fma(r, 1.0 / 362_880.0);
+        p = p.fma(r, 1.0 / 40_320.0);
+        p = p.fma(r, 1.0 / 5_040.0);
+        p = p.fma(r, 1.0 / 720.0);
+        p = p.fma(r, 1.0 / 120.0);
+        p = p.fma(r, 1.0 / 24.0);
+        p = p.fma(r, 1.0 / 6.0);
+        p = p.fma(r, 0.5);
+        p = p.fma(r, 1.0);
+        p = p.fma(r, 1.0);
+        let scale = f64::from_bits(kbits.wrapping_add(1023) << 52);
+        p * scale
+    }
+}
+
+impl Real for f32 {
+    const NAME: &'static str = "f32";
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline(always)]
+    fn c(x: f64) -> Self {
+        x as f32
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+    #[inline(always)]
+    fn fma(self, a: Self, b: Self) -> Self {
+        self.mul_add(a, b)
+    }
+    #[inline(always)]
+    fn min(self, other: Self) -> Self {
+        f32::min(self, other)
+    }
+    #[inline(always)]
+    fn max(self, other: Self) -> Self {
+        f32::max(self, other)
+    }
+    #[inline(always)]
+    fn floor(self) -> Self {
+        f32::floor(self)
+    }
+    #[inline(always)]
+    fn ln(self) -> Self {
+        let bits = self.to_bits();
+        let e_raw = ((bits >> 23) & 0xff) as i32 - 127;
+        let m_raw = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+        let big = m_raw > SQRT_2 as f32;
+        let m = select(big, m_raw * 0.5, m_raw);
+        let e = select(big, (e_raw + 1) as f32, e_raw as f32);
+        let s = (m - 1.0) / (m + 1.0);
+        let z = s * s;
+        let mut p = 1.0f32 / 9.0;
+        p = p.fma(z, 1.0 / 7.0);
+        p = p.fma(z, 1.0 / 5.0);
+        p = p.fma(z, 1.0 / 3.0);
+        let two_s = s + s;
+        let tail = (two_s * z).fma(p, e * LN2_LO_F32);
+        e.fma(LN2_HI_F32, two_s + tail)
+    }
+    #[inline(always)]
+    fn exp(self) -> Self {
+        let x = self.max(-87.0).min(88.0);
+        let k = x.fma(LOG2_E as f32, 0.5).floor();
+        let kbits = (k + EXP_MAGIC_F32).to_bits().wrapping_sub(EXP_MAGIC_F32.to_bits());
+        let r = (-k).fma(LN2_LO_F32, (-k).fma(LN2_HI_F32, x));
+        let mut p = 1.0f32 / 5_040.0;
+        p = p.fma(r, 1.0 / 720.0);
+        p = p.fma(r, 1.0 / 120.0);
+        p = p.fma(r, 1.0 / 24.0);
+        p = p.fma(r, 1.0 / 6.0);
+        p = p.fma(r, 0.5);
+        p = p.fma(r, 1.0);
+        p = p.fma(r, 1.0);
+        let scale = f32::from_bits(kbits.wrapping_add(127) << 23);
+        p * scale
+    }
+}

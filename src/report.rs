@@ -1,0 +1,103 @@
+//! Text tables for the terminal: per cohort, the paper's rows (time in range / above 180 / below
+//! 70, mean glucose, CoV, eA1c) plus the other metrics, LBGI, HBGI and the CVGA zone shares.
+
+use crate::engine::Precision;
+use crate::metrics::idx;
+use crate::run::{Backend, RunResult};
+use crate::stats::Summary;
+use crate::trial::Trial;
+use std::fmt::Write;
+
+/// Table rows: (label, metric index), in the paper's order first.
+const ROWS: [(&str, usize); 14] = [
+    ("Time in range 70-180 (%)", idx::TIR),
+    ("Time above 180 (%)", idx::TAR180),
+    ("Time below 70 (%)", idx::TBR70),
+    ("Mean glucose (mg/dL)", idx::MEAN),
+    ("CoV (%)", idx::CV),
+    ("eA1c (%)", idx::EA1C),
+    ("LBGI", idx::LBGI),
+    ("HBGI", idx::HBGI),
+    ("Time above 250 (%)", idx::TAR250),
+    ("Time below 54 (%)", idx::TBR54),
+    ("Time below 50 (%)", idx::TBR50),
+    ("GMI (%)", idx::GMI),
+    ("Min glucose (mg/dL)", idx::MIN),
+    ("Max glucose (mg/dL)", idx::MAX),
+];
+
+fn num(v: f64) -> String {
+    if v.abs() >= 1000.0 { format!("{v:.0}") } else { format!("{v:.2}") }
+}
+
+/// The tables of a finished run.
+pub fn tables(trial: &Trial, res: &RunResult, backend: Backend, precision: Precision) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{}: {} lanes, {} steps of {} min, {:?} {} on {} threads, {:.2} s ({:.3e} lane-steps/s)",
+        trial.name,
+        trial.total_lanes(),
+        trial.steps,
+        trial.dt_min,
+        backend,
+        match precision {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        },
+        res.threads,
+        res.wall_time_s,
+        (trial.total_lanes() * trial.steps) as f64 / res.wall_time_s.max(1e-9),
+    );
+    for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
+        let st = &r.stats;
+        let _ = writeln!(
+            s,
+            "\n{} (cohort {}): {} lanes, {} diverged; target {} mg/dL, basal {:.3} U/h, pump max {} U/h",
+            c.label,
+            c.index,
+            st.lanes,
+            st.diverged,
+            c.target_mg_dl,
+            c.operating_point.basal_u_per_h(),
+            c.u_max_u_per_h
+        );
+        let _ = writeln!(
+            s,
+            "  {:<26}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}",
+            "", "mean", "sd", "min", "p5", "p50", "p95", "max"
+        );
+        for (label, j) in ROWS {
+            match &st.metrics[j].1 {
+                Some(Summary { mean, sd, min, p5, p50, p95, max }) => {
+                    let sd = sd.map_or_else(|| "-".to_string(), num);
+                    let _ = writeln!(
+                        s,
+                        "  {:<26}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}",
+                        label,
+                        num(*mean),
+                        sd,
+                        num(*min),
+                        num(*p5),
+                        num(*p50),
+                        num(*p95),
+                        num(*max)
+                    );
+                }
+                None => {
+                    let _ = writeln!(s, "  {label:<26}{:>9}", "-");
+                }
+            }
+        }
+        let shares: Vec<String> = st
+            .cvga
+            .iter()
+            .map(|(z, n)| {
+                let pct = if st.evaluated > 0 { 100.0 * *n as f64 / st.evaluated as f64 } else { 0.0 };
+                format!("{z} {pct:.1}%")
+            })
+            .collect();
+        let _ = writeln!(s, "  CVGA: {}", shares.join(", "));
+    }
+    s
+}

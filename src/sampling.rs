@@ -1,0 +1,58 @@
+//! Per-lane parameters and initial states from a counter-based random stream keyed by
+//! (seed, cohort index, lane index): lane k is the same whatever the lane or thread count.
+
+use crate::model::Params;
+use crate::trial::{Cohort, Trial};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+/// One lane's perturbed plant and initial plant state [x1, x2, x3, x4].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LaneSpec {
+    pub params: Params,
+    pub x0: [f64; 4],
+}
+
+/// Domain-separation tag in the key, so other streams keyed by the same seed never collide.
+const STREAM_TAG: &[u8; 8] = b"aptrial1";
+
+/// The stream of one lane: ChaCha8 keyed by (seed, cohort, tag), stream id = lane index.
+fn stream(seed: u64, cohort: usize, lane: usize) -> ChaCha8Rng {
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    key[8..16].copy_from_slice(&(cohort as u64).to_le_bytes());
+    key[16..24].copy_from_slice(STREAM_TAG);
+    let mut rng = ChaCha8Rng::from_seed(key);
+    rng.set_stream(lane as u64);
+    rng
+}
+
+/// A uniform number in [0, 1) with 53 random bits.
+fn uniform01(rng: &mut ChaCha8Rng) -> f64 {
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// Lane `lane` of cohort `c`. Always draws 8 parameter factors then 4 initial values, in
+/// `model::PARAM_NAMES` and x1..x4 order, whether or not they vary, so adding variability to one
+/// parameter does not reshuffle the others.
+pub fn lane(trial: &Trial, c: &Cohort, lane: usize) -> LaneSpec {
+    let mut rng = stream(trial.seed, c.index, lane);
+    let nominal = c.nominal.to_array();
+    let half = trial.variability.to_array();
+    let mut p = [0.0; 8];
+    for j in 0..8 {
+        let u = uniform01(&mut rng);
+        p[j] = nominal[j] * (1.0 + half[j] * (2.0 * u - 1.0));
+    }
+    let mut x0 = [0.0; 4];
+    for (j, x) in x0.iter_mut().enumerate() {
+        *x = c.initial[j].at(uniform01(&mut rng));
+    }
+    LaneSpec { params: Params::from_array(p), x0 }
+}
+
+/// Every lane of cohort `c`, in lane order (in parallel).
+pub fn cohort(trial: &Trial, c: &Cohort) -> Vec<LaneSpec> {
+    (0..c.lanes).into_par_iter().map(|k| lane(trial, c, k)).collect()
+}

@@ -1,0 +1,142 @@
+//! The trial file as written: serde structs that mirror the TOML one to one, unknown keys
+//! rejected. `resolve` turns them into a validated [`super::Trial`]; `trials/README.md` documents
+//! every field.
+
+use serde::de::{self, MapAccess, Visitor};
+use serde::{Deserialize, Deserializer};
+use std::fmt;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialFile {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub seed: u64,
+    pub duration_min: Option<f64>,
+    pub dt_min: Option<f64>,
+    pub control_period_min: Option<f64>,
+    pub sample_period_min: Option<f64>,
+    #[serde(default)]
+    pub meal_model: MealModelFile,
+    #[serde(default)]
+    pub meals: Vec<MealFile>,
+    #[serde(default)]
+    pub initial: InitialFile,
+    #[serde(default)]
+    pub variability: VariabilityFile,
+    pub cohorts: Vec<CohortFile>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MealModelFile {
+    pub bioavailability: Option<f64>,
+    pub tmax_min: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MealFile {
+    pub time_min: f64,
+    pub carbs_g: f64,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(non_snake_case)]
+pub struct InitialFile {
+    pub x1_mg_dl: Option<InitialValue>,
+    pub x2_per_min: Option<InitialValue>,
+    pub x3_uU_ml: Option<InitialValue>,
+    pub x4_uU_ml: Option<InitialValue>,
+}
+
+/// One initial value: a number, `{ uniform = [lo, hi] }`, or `"steady"` (the cohort's operating
+/// point for that state).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum InitialValue {
+    Fixed(f64),
+    Uniform(f64, f64),
+    Steady,
+}
+
+impl<'de> Deserialize<'de> for InitialValue {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = InitialValue;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a number, { uniform = [lo, hi] } or \"steady\"")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<Self::Value, E> {
+                Ok(InitialValue::Fixed(v))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Self::Value, E> {
+                Ok(InitialValue::Fixed(v as f64))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Self::Value, E> {
+                Ok(InitialValue::Fixed(v as f64))
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<Self::Value, E> {
+                match v {
+                    "steady" => Ok(InitialValue::Steady),
+                    _ => Err(E::invalid_value(de::Unexpected::Str(v), &self)),
+                }
+            }
+            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+                let mut range: Option<[f64; 2]> = None;
+                while let Some(key) = map.next_key::<String>()? {
+                    match key.as_str() {
+                        "uniform" if range.is_none() => range = Some(map.next_value()?),
+                        "uniform" => return Err(de::Error::duplicate_field("uniform")),
+                        other => return Err(de::Error::unknown_field(other, &["uniform"])),
+                    }
+                }
+                let [lo, hi] = range.ok_or_else(|| de::Error::missing_field("uniform"))?;
+                Ok(InitialValue::Uniform(lo, hi))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariabilityFile {
+    pub p1: Option<f64>,
+    pub p2: Option<f64>,
+    pub p3: Option<f64>,
+    pub p4: Option<f64>,
+    pub p5: Option<f64>,
+    pub egp: Option<f64>,
+    pub p6: Option<f64>,
+    pub vg: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CohortFile {
+    pub label: Option<String>,
+    pub subject: Option<i64>,
+    pub params: Option<ParamsFile>,
+    pub lanes: i64,
+    pub target_mg_dl: f64,
+    pub u_max_u_per_h: f64,
+    pub observer_gains: [f64; 4],
+    pub controller_gains: [f64; 4],
+}
+
+/// Inline subject parameters (units as in `model::Params`).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParamsFile {
+    pub p1: f64,
+    pub p2: f64,
+    pub p3: f64,
+    pub p4: f64,
+    pub p5: f64,
+    pub p6: f64,
+    pub egp_mg_dl_per_min: f64,
+    pub vg_dl: f64,
+}

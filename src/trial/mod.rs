@@ -1,0 +1,159 @@
+//! A resolved trial: every default filled in, every value checked, the operating point and RK4
+//! limit of each cohort computed. Built only by [`Trial::load`] / [`Trial::from_toml`], so code
+//! that holds a `Trial` never re-checks it.
+
+mod file;
+mod resolve;
+
+pub use file::{InitialValue, TrialFile};
+
+use crate::error::TrialError;
+use crate::model::{OperatingPoint, Params};
+use crate::stability::Rk4Limit;
+use serde::Serialize;
+use std::path::Path;
+
+/// Command-line overrides applied while resolving (`--lanes`, `--seed`).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Overrides {
+    pub lanes: Option<usize>,
+    pub seed: Option<u64>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Trial {
+    /// The file it came from, as given.
+    pub source: String,
+    pub name: String,
+    pub description: String,
+    pub seed: u64,
+    pub duration_min: f64,
+    pub dt_min: f64,
+    pub control_period_min: f64,
+    pub sample_period_min: f64,
+    /// duration / dt.
+    pub steps: usize,
+    /// control_period / dt and sample_period / dt.
+    pub control_every: usize,
+    pub sample_every: usize,
+    /// Glucose samples per lane: ceil(steps / sample_every).
+    pub samples_per_lane: usize,
+    pub meal_model: MealModel,
+    /// Meals in time order.
+    pub meals: Vec<Meal>,
+    pub variability: Variability,
+    pub cohorts: Vec<Cohort>,
+}
+
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct MealModel {
+    pub bioavailability: f64,
+    pub tmax_min: f64,
+}
+
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Meal {
+    pub time_min: f64,
+    pub carbs_g: f64,
+    /// The step at whose start the meal is added to d1.
+    pub step: usize,
+}
+
+/// Relative half-widths of the uniform parameter factors, in `model::PARAM_NAMES` order.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Variability {
+    pub p1: f64,
+    pub p2: f64,
+    pub p3: f64,
+    pub p4: f64,
+    pub p5: f64,
+    pub egp: f64,
+    pub p6: f64,
+    pub vg: f64,
+}
+
+impl Variability {
+    pub fn to_array(&self) -> [f64; 8] {
+        [self.p1, self.p2, self.p3, self.p4, self.p5, self.egp, self.p6, self.vg]
+    }
+}
+
+/// A resolved initial value of one plant state.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Dist {
+    Fixed(f64),
+    Uniform { lo: f64, hi: f64 },
+}
+
+impl Dist {
+    /// The value at u in [0, 1).
+    pub fn at(&self, u: f64) -> f64 {
+        match *self {
+            Dist::Fixed(v) => v,
+            Dist::Uniform { lo, hi } => lo + (hi - lo) * u,
+        }
+    }
+    /// The nominal value: the number, or the midpoint of the range.
+    pub fn nominal(&self) -> f64 {
+        self.at(0.5)
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Cohort {
+    pub index: usize,
+    pub label: String,
+    /// Built-in subject id, or None for inline parameters.
+    pub subject: Option<u32>,
+    /// The subject's nominal parameters (the observer's and controller's model).
+    pub nominal: Params,
+    pub lanes: usize,
+    pub target_mg_dl: f64,
+    pub u_max_u_per_h: f64,
+    pub u_max_uu_per_min: f64,
+    pub observer_gains: [f64; 4],
+    pub controller_gains: [f64; 4],
+    pub operating_point: OperatingPoint,
+    /// Initial x1..x4 of the plant (d1 = d2 = 0).
+    pub initial: [Dist; 4],
+    /// Observer initial h2..h4 (h1 = the lane's y(0)).
+    pub observer_initial: [f64; 3],
+    /// The RK4 stability check of the linearized closed loop at the operating point.
+    pub rk4: Rk4Limit,
+}
+
+impl Trial {
+    /// Reads, parses and resolves a trial file.
+    pub fn load(path: &Path, ov: &Overrides) -> Result<Trial, TrialError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| TrialError::Read { path: path.to_path_buf(), source })?;
+        Trial::from_toml(path, &text, ov)
+    }
+
+    /// Parses and resolves trial text; `path` names it in errors.
+    pub fn from_toml(path: &Path, text: &str, ov: &Overrides) -> Result<Trial, TrialError> {
+        let raw: TrialFile = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((0, 0));
+            TrialError::Parse {
+                path: path.to_path_buf(),
+                line,
+                column,
+                message: e.message().trim().to_string(),
+            }
+        })?;
+        resolve::resolve(path, raw, ov)
+    }
+
+    pub fn total_lanes(&self) -> usize {
+        self.cohorts.iter().map(|c| c.lanes).sum()
+    }
+}
+
+/// 1-based line and column of a byte offset.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, column)
+}

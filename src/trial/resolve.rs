@@ -1,0 +1,345 @@
+//! Raw trial file → resolved [`Trial`]: defaults, range and grid checks, built-in subjects, the
+//! operating point and the RK4 stability limit. Every rejection names the field.
+
+use super::file::{CohortFile, InitialValue, TrialFile};
+use super::{Cohort, Dist, Meal, MealModel, Overrides, Trial, Variability};
+use crate::error::TrialError;
+use crate::model::{
+    DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN, GLUCOSE_MAX_MG_DL, Params, UU_PER_MIN_PER_U_PER_H,
+};
+use crate::stability;
+use crate::subjects;
+use std::path::Path;
+
+/// The paper's initial state [x1, x2, x3, x4] (Scenario 1), used where `[initial]` is silent.
+pub const DEFAULT_INITIAL: [f64; 4] = [120.0, 0.01, 1.0, 1.0];
+pub const DEFAULT_DURATION_MIN: f64 = 1440.0;
+pub const DEFAULT_DT_MIN: f64 = 1.0;
+pub const DEFAULT_SAMPLE_PERIOD_MIN: f64 = 5.0;
+/// Counts are accumulated in the kernel's precision; f32 counts exactly up to 2^24.
+pub const MAX_STEPS: usize = 1 << 24;
+
+struct Ctx<'a> {
+    path: &'a Path,
+}
+
+impl Ctx<'_> {
+    fn err(&self, field: impl Into<String>, message: impl Into<String>) -> TrialError {
+        TrialError::Invalid {
+            path: self.path.to_path_buf(),
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    fn positive(&self, field: &str, v: f64) -> Result<f64, TrialError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("expected a finite number > 0, found {v}")))
+        }
+    }
+
+    fn finite(&self, field: &str, v: f64) -> Result<f64, TrialError> {
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("expected a finite number, found {v}")))
+        }
+    }
+
+    /// `v / dt` as a whole number of steps, or an error saying the value is off the dt grid.
+    fn on_grid(&self, field: &str, v: f64, dt: f64) -> Result<usize, TrialError> {
+        let k = (v / dt).round();
+        if (v / dt - k).abs() > 1e-9 * k.max(1.0) {
+            return Err(self.err(
+                field,
+                format!("expected a multiple of dt_min = {dt}, found {v} (= {} dt)", v / dt),
+            ));
+        }
+        Ok(k as usize)
+    }
+}
+
+pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, TrialError> {
+    let cx = Ctx { path };
+    if raw.name.trim().is_empty() {
+        return Err(cx.err("name", "expected a non-empty name"));
+    }
+    let dt = cx.positive("dt_min", raw.dt_min.unwrap_or(DEFAULT_DT_MIN))?;
+    let duration = cx.positive("duration_min", raw.duration_min.unwrap_or(DEFAULT_DURATION_MIN))?;
+    let control = cx.positive("control_period_min", raw.control_period_min.unwrap_or(dt))?;
+    let sample =
+        cx.positive("sample_period_min", raw.sample_period_min.unwrap_or(DEFAULT_SAMPLE_PERIOD_MIN))?;
+    let steps = cx.on_grid("duration_min", duration, dt)?;
+    let control_every = cx.on_grid("control_period_min", control, dt)?;
+    let sample_every = cx.on_grid("sample_period_min", sample, dt)?;
+    if steps > MAX_STEPS {
+        return Err(cx.err(
+            "duration_min",
+            format!("expected at most {MAX_STEPS} steps of dt_min, found {steps}"),
+        ));
+    }
+    if control_every == 0 || control_every > steps {
+        return Err(cx.err("control_period_min", "expected a period between dt_min and duration_min"));
+    }
+    let samples_per_lane = steps.div_ceil(sample_every.max(1));
+    if sample_every == 0 || samples_per_lane < 2 {
+        return Err(cx.err(
+            "sample_period_min",
+            format!(
+                "expected a period that gives at least 2 glucose samples in duration_min = {duration}, found {sample}"
+            ),
+        ));
+    }
+
+    let meal_model = MealModel {
+        bioavailability: cx.positive(
+            "meal_model.bioavailability",
+            raw.meal_model.bioavailability.unwrap_or(DEFAULT_BIOAVAILABILITY),
+        )?,
+        tmax_min: cx.positive("meal_model.tmax_min", raw.meal_model.tmax_min.unwrap_or(DEFAULT_TMAX_MIN))?,
+    };
+
+    let mut meals = Vec::with_capacity(raw.meals.len());
+    for (i, m) in raw.meals.iter().enumerate() {
+        let f = |k: &str| format!("meals[{i}].{k}");
+        let t = cx.finite(&f("time_min"), m.time_min)?;
+        if !(0.0..duration).contains(&t) {
+            return Err(cx.err(f("time_min"), format!("expected a time in [0, {duration}) min, found {t}")));
+        }
+        let step = cx.on_grid(&f("time_min"), t, dt)?;
+        let carbs = cx.finite(&f("carbs_g"), m.carbs_g)?;
+        if carbs < 0.0 {
+            return Err(cx.err(f("carbs_g"), format!("expected grams >= 0, found {carbs}")));
+        }
+        meals.push(Meal { time_min: t, carbs_g: carbs, step });
+    }
+    meals.sort_by_key(|m| m.step);
+
+    let v = &raw.variability;
+    let var = Variability {
+        p1: half_width(&cx, "p1", v.p1)?,
+        p2: half_width(&cx, "p2", v.p2)?,
+        p3: half_width(&cx, "p3", v.p3)?,
+        p4: half_width(&cx, "p4", v.p4)?,
+        p5: half_width(&cx, "p5", v.p5)?,
+        egp: half_width(&cx, "egp", v.egp)?,
+        p6: half_width(&cx, "p6", v.p6)?,
+        vg: half_width(&cx, "vg", v.vg)?,
+    };
+
+    let init = &raw.initial;
+    let initial_raw = [
+        ("initial.x1_mg_dl", init.x1_mg_dl, DEFAULT_INITIAL[0]),
+        ("initial.x2_per_min", init.x2_per_min, DEFAULT_INITIAL[1]),
+        ("initial.x3_uU_ml", init.x3_uU_ml, DEFAULT_INITIAL[2]),
+        ("initial.x4_uU_ml", init.x4_uU_ml, DEFAULT_INITIAL[3]),
+    ];
+    for (field, value, _) in &initial_raw {
+        if let Some(v) = value {
+            check_initial(&cx, field, *v)?;
+        }
+    }
+
+    if raw.cohorts.is_empty() {
+        return Err(cx.err("cohorts", "expected at least one [[cohorts]] table"));
+    }
+    let mut cohorts = Vec::with_capacity(raw.cohorts.len());
+    for (index, c) in raw.cohorts.iter().enumerate() {
+        cohorts.push(resolve_cohort(&cx, index, c, &initial_raw, dt, &meal_model, ov)?);
+    }
+
+    Ok(Trial {
+        source: path.display().to_string(),
+        name: raw.name,
+        description: raw.description,
+        seed: ov.seed.unwrap_or(raw.seed),
+        duration_min: duration,
+        dt_min: dt,
+        control_period_min: control,
+        sample_period_min: sample,
+        steps,
+        control_every,
+        sample_every,
+        samples_per_lane,
+        meal_model,
+        meals,
+        variability: var,
+        cohorts,
+    })
+}
+
+fn half_width(cx: &Ctx, name: &str, v: Option<f64>) -> Result<f64, TrialError> {
+    let v = v.unwrap_or(0.0);
+    if v.is_finite() && (0.0..1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(cx.err(
+            format!("variability.{name}"),
+            format!("expected a relative half-width in [0, 1), found {v}"),
+        ))
+    }
+}
+
+/// Range checks of one `[initial]` value: glucose in (0, 10 000] mg/dL, insulin states >= 0.
+fn check_initial(cx: &Ctx, field: &str, v: InitialValue) -> Result<(), TrialError> {
+    let glucose = field.ends_with("x1_mg_dl");
+    let ok = |x: f64| {
+        x.is_finite() && if glucose { x > 0.0 && x <= GLUCOSE_MAX_MG_DL } else { x >= 0.0 }
+    };
+    let expected = if glucose { "in (0, 10000] mg/dL" } else { ">= 0" };
+    match v {
+        InitialValue::Steady => Ok(()),
+        InitialValue::Fixed(x) if ok(x) => Ok(()),
+        InitialValue::Fixed(x) => Err(cx.err(field, format!("expected a value {expected}, found {x}"))),
+        InitialValue::Uniform(lo, hi) if !(ok(lo) && ok(hi)) => Err(cx.err(
+            field,
+            format!("expected uniform bounds {expected}, found [{lo}, {hi}]"),
+        )),
+        InitialValue::Uniform(lo, hi) if lo > hi => Err(cx.err(
+            field,
+            format!("expected uniform = [lo, hi] with lo <= hi, found [{lo}, {hi}]"),
+        )),
+        InitialValue::Uniform(..) => Ok(()),
+    }
+}
+
+fn resolve_cohort(
+    cx: &Ctx,
+    index: usize,
+    c: &CohortFile,
+    initial_raw: &[(&str, Option<InitialValue>, f64); 4],
+    dt: f64,
+    meal_model: &MealModel,
+    ov: &Overrides,
+) -> Result<Cohort, TrialError> {
+    let f = |k: &str| format!("cohorts[{index}].{k}");
+    let (subject, nominal) = match (c.subject, &c.params) {
+        (Some(_), Some(_)) => {
+            return Err(cx.err(f("subject"), "expected either `subject` or `params`, not both"));
+        }
+        (None, None) => {
+            return Err(cx.err(
+                f("subject"),
+                "expected `subject = <built-in id>` or `params = { p1 = …, … }`",
+            ));
+        }
+        (Some(id), None) => {
+            let known: Vec<String> = subjects::all().iter().map(|s| s.id.to_string()).collect();
+            let s = u32::try_from(id).ok().and_then(subjects::get).ok_or_else(|| {
+                cx.err(
+                    f("subject"),
+                    format!("expected a built-in subject id ({}), found {id}", known.join(", ")),
+                )
+            })?;
+            (Some(s.id), s.params)
+        }
+        (None, Some(p)) => {
+            let g = |k: &str, v: f64| cx.positive(&f(&format!("params.{k}")), v);
+            let params = Params {
+                p1: g("p1", p.p1)?,
+                p2: g("p2", p.p2)?,
+                p3: g("p3", p.p3)?,
+                p4: g("p4", p.p4)?,
+                p5: g("p5", p.p5)?,
+                egp: g("egp_mg_dl_per_min", p.egp_mg_dl_per_min)?,
+                p6: g("p6", p.p6)?,
+                vg_dl: g("vg_dl", p.vg_dl)?,
+            };
+            (None, params)
+        }
+    };
+    let label = match (&c.label, subject) {
+        (Some(l), _) => l.clone(),
+        (None, Some(id)) => format!("subject {id}"),
+        (None, None) => format!("cohort {index}"),
+    };
+
+    let lanes = match ov.lanes {
+        Some(n) => n,
+        None if c.lanes > 0 => c.lanes as usize,
+        None => {
+            return Err(cx.err(f("lanes"), format!("expected a lane count >= 1, found {}", c.lanes)));
+        }
+    };
+    if lanes == 0 {
+        return Err(cx.err("--lanes", "expected a lane count >= 1, found 0"));
+    }
+
+    let target = cx.positive(&f("target_mg_dl"), c.target_mg_dl)?;
+    let g_eq = nominal.zero_insulin_equilibrium();
+    if target >= g_eq {
+        return Err(cx.err(
+            f("target_mg_dl"),
+            format!(
+                "expected a target below the subject's zero-insulin equilibrium EGP/p1 = {g_eq:.1} mg/dL \
+                 (at or above it the basal infusion would be <= 0), found {target}"
+            ),
+        ));
+    }
+    let u_max_u_per_h = cx.positive(&f("u_max_u_per_h"), c.u_max_u_per_h)?;
+    let u_max = u_max_u_per_h * UU_PER_MIN_PER_U_PER_H;
+    let op = nominal.operating_point(target);
+    if op.u_b > u_max {
+        return Err(cx.err(
+            f("u_max_u_per_h"),
+            format!(
+                "expected a pump maximum at or above the basal rate {:.3} U/h needed to hold {target} mg/dL, found {u_max_u_per_h}",
+                op.basal_u_per_h()
+            ),
+        ));
+    }
+    for (k, v) in c.observer_gains.iter().enumerate() {
+        cx.finite(&format!("{}[{k}]", f("observer_gains")), *v)?;
+    }
+    for (k, v) in c.controller_gains.iter().enumerate() {
+        cx.finite(&format!("{}[{k}]", f("controller_gains")), *v)?;
+    }
+
+    let mut initial = [Dist::Fixed(0.0); 4];
+    for (j, (_, value, default)) in initial_raw.iter().enumerate() {
+        initial[j] = match value.unwrap_or(InitialValue::Fixed(*default)) {
+            InitialValue::Fixed(x) => Dist::Fixed(x),
+            InitialValue::Uniform(lo, hi) => Dist::Uniform { lo, hi },
+            InitialValue::Steady => Dist::Fixed(op.x[j]),
+        };
+    }
+    let observer_initial = [initial[1].nominal(), initial[2].nominal(), initial[3].nominal()];
+
+    let lin = stability::Linearization {
+        nominal,
+        op,
+        inv_tmax: 1.0 / meal_model.tmax_min,
+        l: c.observer_gains,
+        k: c.controller_gains,
+    };
+    let rk4 = lin.rk4_limit();
+    if dt > rk4.max_dt_min {
+        let blame = lin.blame();
+        return Err(cx.err(
+            "dt_min",
+            format!(
+                "dt_min = {dt} is outside RK4's stability region for cohort {index} ({label}): the linearized \
+                 closed loop at {target} mg/dL has a mode at {} /min, so dt must be at most {:.4} min. {blame}",
+                rk4.fastest, rk4.max_dt_min
+            ),
+        ));
+    }
+    Ok(Cohort {
+        index,
+        label,
+        subject,
+        nominal,
+        lanes,
+        target_mg_dl: target,
+        u_max_u_per_h,
+        u_max_uu_per_min: u_max,
+        observer_gains: c.observer_gains,
+        controller_gains: c.controller_gains,
+        operating_point: op,
+        initial,
+        observer_initial,
+        rk4,
+    })
+}
