@@ -2,9 +2,9 @@
 """Grid search for the provisional gains in trials/*.toml (the paper gives none).
 
 For each paper subject (1, 3, 5) it runs scenario 2C (p1..p5 each uniform in +-30 %, three 75 g
-meals) on a tuning cohort of 200 lanes with its own seed (TUNING_SEED, never a trial's seed) for
+meals) on a tuning cohort of 1000 lanes with its own seed (TUNING_SEED, never a trial's seed) for
 every gain set in the grid, and keeps the set with the highest mean time in range among those
-whose lanes never go below 60 mg/dL (a 6 mg/dL margin over the 54 mg/dL requirement) and never
+whose lanes never go below 65 mg/dL (an 11 mg/dL margin over the 54 mg/dL requirement) and never
 diverge. Usage: cargo build --release && python3 scripts/provisional_gains.py
 """
 import itertools, json, os, subprocess, sys, tempfile
@@ -40,7 +40,7 @@ p5 = 0.3
 COHORT = """
 [[cohorts]]
 subject = {subject}
-lanes = 200
+lanes = 1000
 target_mg_dl = 120.0
 u_max_u_per_h = 10.0
 observer_gains = [{l1}, {l2}, 0.0, 0.0]
@@ -65,7 +65,7 @@ def main():
             best = None
             for g, c in zip(combos, summary["cohorts"]):
                 m = c["metrics"]
-                if c["diverged"] or m["min_mg_dl"] is None or m["min_mg_dl"]["min"] < 60.0:
+                if c["diverged"] or m["min_mg_dl"] is None or m["min_mg_dl"]["min"] < 65.0:
                     continue
                 tir = m["tir_pct"]["mean"]
                 if best is None or tir > best[0]:

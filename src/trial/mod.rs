@@ -134,12 +134,13 @@ impl Trial {
     /// Parses and resolves trial text; `path` names it in errors.
     pub fn from_toml(path: &Path, text: &str, ov: &Overrides) -> Result<Trial, TrialError> {
         let raw: TrialFile = toml::from_str(text).map_err(|e| {
-            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((0, 0));
+            let start = e.span().map_or(0, |s| s.start);
+            let (line, column) = line_col(text, start);
             TrialError::Parse {
                 path: path.to_path_buf(),
                 line,
                 column,
-                message: e.message().trim().to_string(),
+                message: format!("{}{}", e.message().trim(), key_context(text, start)),
             }
         })?;
         resolve::resolve(path, raw, ov)
@@ -156,4 +157,23 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let line = before.matches('\n').count() + 1;
     let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
     (line, column)
+}
+
+/// " (key `k` in [table])" for the key on the line at `offset`, so a type error names its field.
+fn key_context(text: &str, offset: usize) -> String {
+    let offset = offset.min(text.len());
+    let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let key = line.split_once('=').map(|(k, _)| k.trim()).filter(|k| !k.is_empty() && !k.starts_with('['));
+    let table = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|t| t.split('#').next().unwrap_or(t).trim().to_string());
+    match (key, table) {
+        (Some(k), Some(t)) => format!(" (key `{k}` in {t})"),
+        (Some(k), None) => format!(" (key `{k}`)"),
+        _ => String::new(),
+    }
 }

@@ -1,0 +1,141 @@
+//! The command line: bad input exits 2 with a message naming the file and field and writes
+//! nothing; good runs write summary.json and lanes.csv; validate and subjects work.
+
+mod common;
+
+use common::BASE;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn aptrial(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aptrial")).args(args).output().unwrap()
+}
+
+fn write_trial(dir: &Path, text: &str) -> PathBuf {
+    let p = dir.join("trial.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Runs a bad trial and checks: exit code 2, the file and `field` in the message, nothing written.
+fn rejects(text: &str, field: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let trial = write_trial(dir.path(), text);
+    let out = dir.path().join("out");
+    let o = aptrial(&["run", trial.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "field {field}: {err}");
+    assert!(err.contains(field), "message should name {field}: {err}");
+    assert!(err.contains("trial.toml"), "message should name the file: {err}");
+    assert!(!out.exists(), "nothing may be written");
+    let v = aptrial(&["validate", trial.to_str().unwrap()]);
+    assert_eq!(v.status.code(), Some(2));
+}
+
+#[test]
+fn bad_input_is_rejected_with_the_field_named() {
+    let set = |from: &str, to: &str| {
+        assert!(BASE.contains(from), "{from}");
+        BASE.replacen(from, to, 1)
+    };
+    rejects(&format!("{BASE}\nfoo = 1\n").replace("\nfoo = 1\n", "").replace("seed = 7", "seed = 7\nfoo = 1"), "foo");
+    rejects(&set("seed = 7\n", ""), "seed");
+    rejects(&set("lanes = 20", "lanes = \"ten\""), "lanes");
+    rejects(&set("dt_min = 1.0", "dt_min = -1.0"), "dt_min");
+    rejects(&set("duration_min = 1440.0", "duration_min = nan"), "duration_min");
+    rejects(&set("duration_min = 1440.0", "duration_min = 1440.5"), "duration_min");
+    rejects(&set("sample_period_min = 5.0", "sample_period_min = 2.5"), "sample_period_min");
+    rejects(&set("sample_period_min = 5.0", "sample_period_min = 5.0\ncontrol_period_min = 0.5"), "control_period_min");
+    rejects(&set("time_min = 10.0", "time_min = 10.5"), "meals[0].time_min");
+    rejects(&set("time_min = 10.0", "time_min = 1440.0"), "meals[0].time_min");
+    rejects(&set("time_min = 10.0", "time_min = -5.0"), "meals[0].time_min");
+    rejects(&set("carbs_g = 75.0", "carbs_g = -1.0"), "meals[0].carbs_g");
+    rejects(&set("lanes = 20", "lanes = 0"), "cohorts[0].lanes");
+    rejects(&set("p1 = 0.3", "p1 = 1.0"), "variability.p1");
+    rejects(&set("p1 = 0.3", "p1 = -0.1"), "variability.p1");
+    rejects(&set("[variability]", "[initial]\nx1_mg_dl = { uniform = [140.0, 80.0] }\n[variability]"), "initial.x1_mg_dl");
+    rejects(&set("[variability]", "[initial]\nx3_uU_ml = { uniform = [-1.0, 3.0] }\n[variability]"), "initial.x3_uU_ml");
+    rejects(&set("[variability]", "[initial]\nx2_per_min = \"warm\"\n[variability]"), "x2_per_min");
+    rejects(&set("subject = 1", "subject = 42"), "cohorts[0].subject");
+    rejects(&set("subject = 1", "subject = 1\nparams = { p1 = 0.002, p2 = 0.01, p3 = 1e-5, p4 = 0.02, p5 = 0.02, p6 = 1e-5, egp_mg_dl_per_min = 1.0, vg_dl = 200.0 }"), "cohorts[0].subject");
+    rejects(&set("u_max_u_per_h = 10.0", "u_max_u_per_h = 0.0"), "cohorts[0].u_max_u_per_h");
+    rejects(&set("u_max_u_per_h = 10.0", "u_max_u_per_h = 1.0"), "cohorts[0].u_max_u_per_h");
+    rejects(&set("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.0]"), "observer_gains");
+    // subject 5 settles at EGP/p1 = 138.6 mg/dL without insulin: a 140 mg/dL target needs negative basal
+    let s5 = set("subject = 1", "subject = 5").replace("target_mg_dl = 120.0", "target_mg_dl = 140.0");
+    rejects(&s5, "cohorts[0].target_mg_dl");
+    rejects(&set("name = \"base\"\n", ""), "name");
+    rejects(&set("[[meals]]", "[[mealz]]"), "mealz");
+}
+
+#[test]
+fn a_dt_beyond_rk4_stability_names_the_gain_and_the_largest_dt() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = BASE.replace("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-5.0, 0.0001, 0.0, 0.0]");
+    let trial = write_trial(dir.path(), &text);
+    let o = aptrial(&["validate", trial.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("dt_min") && err.contains("observer_gains[0] (l1)"), "{err}");
+    // the fast mode is about l1 − p1 = −5.0022/min; RK4's real-axis limit is 2.7853/|λ| = 0.5568 min
+    let limit: f64 = err.split("at most ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
+    assert!((limit - 2.785_293_563 / 5.0022).abs() < 0.01, "limit {limit}: {err}");
+    // and that dt passes
+    let ok = text.replace("dt_min = 1.0", "dt_min = 0.5").replace("sample_period_min = 5.0", "sample_period_min = 5.0\ncontrol_period_min = 0.5");
+    let trial = write_trial(dir.path(), &ok);
+    let o = aptrial(&["validate", trial.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn run_writes_summary_and_lanes() {
+    let dir = tempfile::tempdir().unwrap();
+    let trial = write_trial(dir.path(), BASE);
+    let out = dir.path().join("res");
+    let o = aptrial(&["run", trial.to_str().unwrap(), "--out", out.to_str().unwrap(), "--lanes", "7", "--precision", "f32", "--threads", "1"]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    for row in ["Time in range 70-180 (%)", "Time above 180 (%)", "Time below 70 (%)", "Mean glucose (mg/dL)", "CoV (%)", "eA1c (%)", "LBGI", "HBGI", "CVGA: A"] {
+        assert!(stdout.contains(row), "table row {row} missing:\n{stdout}");
+    }
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["precision"], "f32");
+    assert_eq!(summary["backend"], "cpu");
+    assert_eq!(summary["threads"], 1);
+    assert_eq!(summary["trial"]["cohorts"][0]["lanes"], 7);
+    assert_eq!(summary["trial"]["meal_model"]["tmax_min"], 43.0);
+    assert_eq!(summary["trial"]["sample_period_min"], 5.0);
+    let tir = &summary["cohorts"][0]["metrics"]["tir_pct"];
+    for k in ["mean", "sd", "min", "p5", "p50", "p95", "max"] {
+        assert!(tir[k].as_f64().unwrap().is_finite(), "{k}");
+    }
+    let zones: u64 = summary["cohorts"][0]["cvga"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    assert_eq!(zones, 7);
+    let lanes = std::fs::read_to_string(out.join("lanes.csv")).unwrap();
+    let mut rows = lanes.lines();
+    let header = rows.next().unwrap();
+    assert!(header.starts_with("cohort,subject,lane,p1,p2,p3,p4,p5,egp,p6,vg_dl,x1_0,x2_0,x3_0,x4_0,tir_pct,"));
+    assert!(header.ends_with("min_mg_dl,max_mg_dl,cvga_zone,status"));
+    assert_eq!(rows.clone().count(), 7);
+    assert!(rows.all(|r| r.ends_with(",ok")));
+    assert!(std::fs::read_dir(&out).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().starts_with('.')));
+}
+
+#[test]
+fn validate_and_subjects() {
+    for name in ["observer", "scenario1", "scenario2a", "scenario2b", "scenario2c", "scenario2d"] {
+        let path = format!("{}/trials/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let o = aptrial(&["validate", &path]);
+        assert_eq!(o.status.code(), Some(0), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        let t: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(t["name"], name);
+    }
+    let o = aptrial(&["subjects"]);
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(s.lines().count(), 11);
+    // subject 5: EGP/p1 = 0.6/0.00433 = 138.6 mg/dL
+    assert!(s.lines().nth(5).unwrap().trim_end().ends_with("138.6"), "{s}");
+    // unknown flags are usage errors (exit 2)
+    assert_eq!(aptrial(&["run", "x.toml", "--backend", "tpu"]).status.code(), Some(2));
+    assert_eq!(aptrial(&["run", "/nonexistent.toml"]).status.code(), Some(2));
+}

@@ -1,0 +1,46 @@
+//! Shared test helpers: a small base trial and resolution from text.
+#![allow(dead_code)]
+
+use aptrial::trial::{Overrides, Trial};
+use std::path::Path;
+
+/// A small valid trial: subject 1, scenario-2C variability, one meal.
+pub const BASE: &str = r#"
+name = "base"
+seed = 7
+duration_min = 1440.0
+dt_min = 1.0
+sample_period_min = 5.0
+[[meals]]
+time_min = 10.0
+carbs_g = 75.0
+[variability]
+p1 = 0.3
+p2 = 0.3
+p3 = 0.3
+p4 = 0.3
+p5 = 0.3
+[[cohorts]]
+subject = 1
+lanes = 20
+target_mg_dl = 120.0
+u_max_u_per_h = 10.0
+observer_gains = [-0.02, 0.0001, 0.0, 0.0]
+controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]
+"#;
+
+pub fn trial(text: &str) -> Trial {
+    trial_with(text, Overrides::default())
+}
+
+pub fn trial_with(text: &str, ov: Overrides) -> Trial {
+    match Trial::from_toml(Path::new("test.toml"), text, &ov) {
+        Ok(t) => t,
+        Err(e) => panic!("{e}"),
+    }
+}
+
+/// The shipped trial file `trials/<name>`.
+pub fn shipped(name: &str) -> String {
+    std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("trials").join(name)).unwrap()
+}

@@ -1,0 +1,146 @@
+//! The CPU engine end to end: steady state, determinism, f32 against the f64 oracle, divergence.
+
+mod common;
+
+use aptrial::engine::Precision;
+use aptrial::metrics::idx;
+use aptrial::output::write_lanes_csv;
+use aptrial::run::{Backend, RunOptions, RunResult, run};
+use aptrial::trial::{Overrides, Trial};
+use common::{BASE, shipped, trial, trial_with};
+
+fn go(t: &Trial, precision: Precision, threads: usize) -> RunResult {
+    run(t, &RunOptions { backend: Backend::Cpu, precision, threads: Some(threads) }).unwrap()
+}
+
+fn csv(t: &Trial, r: &RunResult) -> String {
+    let mut buf = Vec::new();
+    write_lanes_csv(t, r, &mut buf).unwrap();
+    String::from_utf8(buf).unwrap()
+}
+
+#[test]
+fn nominal_lane_at_the_operating_point_stays_at_target() {
+    for subject in [1, 3, 5] {
+        let text = format!(
+            "name = \"steady\"\nseed = 1\n[initial]\nx1_mg_dl = \"steady\"\nx2_per_min = \"steady\"\n\
+             x3_uU_ml = \"steady\"\nx4_uU_ml = \"steady\"\n{}",
+            BASE.split("[[cohorts]]").nth(1).map(|c| format!("[[cohorts]]{c}")).unwrap()
+        )
+        .replace("subject = 1", &format!("subject = {subject}"));
+        let t = trial(&text);
+        assert!(t.meals.is_empty() && t.variability.p1 == 0.0);
+        let r = go(&t, Precision::F64, 1);
+        let target = t.cohorts[0].target_mg_dl;
+        for o in &r.cohorts[0].outcomes {
+            assert!(o.diverged_at_min.is_none());
+            assert!((o.acc.min - target).abs() < 1e-9 && (o.acc.max - target).abs() < 1e-9, "{:?}", o.acc);
+            assert!((o.final_state.x1 - target).abs() < 1e-9);
+            assert_eq!(o.acc.n as usize, t.samples_per_lane);
+        }
+    }
+}
+
+#[test]
+fn same_lanes_on_any_thread_count_and_lane_count() {
+    let t100 = trial_with(BASE, Overrides { lanes: Some(100), seed: None });
+    let one = go(&t100, Precision::F64, 1);
+    let two = go(&t100, Precision::F64, 2);
+    let csv100 = csv(&t100, &one);
+    assert_eq!(csv100, csv(&t100, &two));
+    // the first 10 lanes of the 100-lane run are the 10-lane run
+    let t10 = trial_with(BASE, Overrides { lanes: Some(10), seed: None });
+    let csv10 = csv(&t10, &go(&t10, Precision::F64, 2));
+    let head: Vec<&str> = csv100.lines().take(11).collect();
+    assert_eq!(head, csv10.lines().collect::<Vec<_>>());
+    // f32 is deterministic too
+    assert_eq!(csv(&t100, &go(&t100, Precision::F32, 1)), csv(&t100, &go(&t100, Precision::F32, 2)));
+    // another seed gives other lanes
+    let other = trial_with(BASE, Overrides { lanes: Some(10), seed: Some(8) });
+    let csv_other = csv(&other, &go(&other, Precision::F64, 2));
+    for (a, b) in csv10.lines().skip(1).zip(csv_other.lines().skip(1)) {
+        assert_ne!(a, b);
+    }
+}
+
+#[test]
+fn f32_path_tracks_the_f64_oracle_on_scenario_2c() {
+    let t = trial(&shipped("scenario2c.toml"));
+    let r64 = go(&t, Precision::F64, 2);
+    let r32 = go(&t, Precision::F32, 2);
+    for (c64, c32) in r64.cohorts.iter().zip(&r32.cohorts) {
+        for (a, b) in c64.outcomes.iter().zip(&c32.outcomes) {
+            assert!(a.diverged_at_min.is_none() && b.diverged_at_min.is_none());
+            let (ma, mb) = (a.acc.s1 / a.acc.n + 120.0, b.acc.s1 / b.acc.n + 120.0);
+            assert!((ma - mb).abs() <= 1e-4 * ma, "mean {ma} vs {mb}");
+            for (x, y) in [
+                (a.acc.n, b.acc.n),
+                (a.acc.below70, b.acc.below70),
+                (a.acc.below54, b.acc.below54),
+                (a.acc.below50, b.acc.below50),
+                (a.acc.above180, b.acc.above180),
+                (a.acc.above250, b.acc.above250),
+            ] {
+                assert!((x - y).abs() <= 1.0, "count {x} vs {y}");
+            }
+        }
+        let (a, b) = (&c64.metrics, &c32.metrics);
+        for (x, y) in a.iter().zip(b) {
+            let (x, y) = (x.unwrap(), y.unwrap());
+            assert!((x.values[idx::LBGI] - y.values[idx::LBGI]).abs() <= 1e-3 * x.values[idx::LBGI].max(0.01));
+        }
+    }
+}
+
+#[test]
+fn runaway_lanes_are_flagged_and_excluded() {
+    // a huge glucose gain with an unbounded pump: insulin drives glucose through zero
+    let text = BASE.replace("controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]", "controller_gains = [1e7, 0.0, 0.0, 0.0]")
+        .replace("u_max_u_per_h = 10.0", "u_max_u_per_h = 100000.0")
+        .replace("carbs_g = 75.0", "carbs_g = 150.0");
+    let t = trial(&text);
+    let r = go(&t, Precision::F64, 2);
+    let c = &r.cohorts[0];
+    let flagged: Vec<f64> = c.outcomes.iter().filter_map(|o| o.diverged_at_min).collect();
+    assert!(!flagged.is_empty(), "expected diverged lanes");
+    assert_eq!(c.stats.diverged, flagged.len());
+    assert_eq!(c.stats.evaluated + c.stats.diverged, c.stats.lanes);
+    for (o, m) in c.outcomes.iter().zip(&c.metrics) {
+        assert_eq!(o.diverged_at_min.is_some(), m.is_none());
+        if let Some(t) = o.diverged_at_min {
+            assert!(t > 0.0 && t <= 1440.0 && t.fract() == 0.0);
+        }
+    }
+    // the statistics cover only the lanes that did not diverge, and are finite
+    for (_, s) in &c.stats.metrics {
+        if let Some(s) = s {
+            assert!(s.mean.is_finite() && s.max.is_finite());
+        }
+    }
+    // f32 flags the same lanes at the same times
+    let r32 = go(&t, Precision::F32, 2);
+    let flagged32: Vec<f64> = r32.cohorts[0].outcomes.iter().filter_map(|o| o.diverged_at_min).collect();
+    assert_eq!(flagged, flagged32);
+}
+
+#[test]
+fn every_shipped_trial_runs() {
+    for entry in std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/trials")).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().and_then(|e| e.to_str()) != Some("toml") {
+            continue;
+        }
+        let t = Trial::load(&path, &Overrides::default()).unwrap_or_else(|e| panic!("{e}"));
+        let r = go(&t, Precision::F64, 2);
+        for c in &r.cohorts {
+            assert_eq!(c.stats.diverged, 0, "{}", path.display());
+            let tir = c.stats.metric("tir_pct").unwrap();
+            assert!(tir.mean > 0.0 && tir.mean <= 100.0);
+        }
+        if t.name == "scenario2c" {
+            for c in &r.cohorts {
+                assert!(c.stats.metric("min_mg_dl").unwrap().min >= 54.0, "2C must be free of glucose < 54");
+            }
+        }
+    }
+}

@@ -1,0 +1,30 @@
+//! The kernel's vectorizable ln and exp against the standard library.
+
+use aptrial::real::{Real, powf};
+
+#[test]
+fn ln_and_exp_match_std() {
+    let mut worst = [0.0f64; 4];
+    // log-spaced over the ranges the kernel uses: glucose 1e-3..1e4 and its logs, exp arguments
+    for i in 0..20_000 {
+        let x = 10f64.powf(-6.0 + 11.0 * i as f64 / 20_000.0);
+        let r = (x.ln() - Real::ln(x)).abs() / x.ln().abs().max(1e-300);
+        worst[0] = worst[0].max(if (x - 1.0).abs() < 1e-12 { 0.0 } else { r });
+        let xf = x as f32;
+        let rf = ((xf as f64).ln() - Real::ln(xf) as f64).abs() / (xf as f64).ln().abs().max(1e-3);
+        worst[1] = worst[1].max(rf);
+        let y = -80.0 + 160.0 * i as f64 / 20_000.0;
+        worst[2] = worst[2].max((y.exp() - Real::exp(y)).abs() / y.exp());
+        let yf = y as f32;
+        worst[3] = worst[3].max(((yf as f64).exp() - Real::exp(yf) as f64).abs() / (yf as f64).exp());
+    }
+    assert!(worst[0] < 4e-16, "f64 ln rel err {}", worst[0]);
+    assert!(worst[1] < 4e-7, "f32 ln err {}", worst[1]);
+    assert!(worst[2] < 4e-16, "f64 exp rel err {}", worst[2]);
+    assert!(worst[3] < 4e-7, "f32 exp rel err {}", worst[3]);
+    assert_eq!(Real::ln(1.0f64), 0.0);
+    assert_eq!(Real::exp(0.0f64), 1.0);
+    // the clamp keeps exp finite and positive
+    assert!(Real::exp(-1e6f64) > 0.0 && Real::exp(1e6f64).is_finite());
+    assert!((powf(5.0f64, 1.084) - 5.0f64.powf(1.084)).abs() < 1e-14);
+}
