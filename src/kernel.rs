@@ -225,7 +225,10 @@ pub fn control<T: Real>(nom: &Nominal<T>, s: &State<T>) -> T {
     let d3 = nom.k[2].fma(s.h3 - nom.xs[2], d4);
     let d2 = nom.k[1].fma(s.h2 - nom.xs[1], d3);
     let du = nom.k[0].fma(s.h1 - nom.xs[0], d2);
-    (nom.u_b + du).max(T::ZERO).min(nom.u_max)
+    // max then min, not clamp: the WGSL twin's order, and no panic path
+    #[allow(clippy::manual_clamp)]
+    let u = (nom.u_b + du).max(T::ZERO).min(nom.u_max);
+    u
 }
 
 /// True when the state is finite and inside the physiological box (glucose in (0, 10 000] mg/dL,
@@ -233,6 +236,8 @@ pub fn control<T: Real>(nom: &Nominal<T>, s: &State<T>) -> T {
 #[inline(always)]
 pub fn in_box<T: Real>(s: &State<T>) -> bool {
     let sum = s.x1 + s.x2 + s.x3 + s.x4 + s.d1 + s.d2 + s.h1 + s.h2 + s.h3 + s.h4;
+    // inf − inf and NaN − NaN are NaN: one subtraction tests all ten states
+    #[allow(clippy::eq_op)]
     let finite = (sum - sum) == T::ZERO;
     let neg = T::c(-INSULIN_NEG_TOL);
     finite

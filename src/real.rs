@@ -65,8 +65,8 @@ pub fn powf<T: Real>(x: T, p: T) -> T {
 const LN2_HI: f64 = 0.693_147_180_369_123_8; // ln 2 rounded to 32 bits of mantissa
 const LN2_LO: f64 = 1.908_214_929_270_587_7e-10; // ln 2 - LN2_HI
 // f32: the high part has few enough bits that k * LN2_HI_F32 is exact for |k| < 256.
-const LN2_HI_F32: f32 = 0.693_145_751_953_125;
-const LN2_LO_F32: f32 = 1.428_606_765_330_187e-6;
+const LN2_HI_F32: f32 = 0.693_145_75; // 0x3f31_7200
+const LN2_LO_F32: f32 = 1.428_606_8e-6;
 /// 1.5·2^52 and 1.5·2^23: adding one to a small integer-valued float puts the integer in the low
 /// mantissa bits.
 const EXP_MAGIC_F64: f64 = 6_755_399_441_055_744.0;
@@ -128,6 +128,7 @@ impl Real for f64 {
     }
     #[inline(always)]
     fn exp(self) -> Self {
+        #[allow(clippy::manual_clamp)] // clamp() panics on NaN bounds checks and differs on NaN
         let x = self.max(-708.0).min(709.0);
         let k = x.fma(LOG2_E, 0.5).floor();
         // k + 1.5·2^52 holds k in its low mantissa bits: 2^k without a float→int conversion
@@ -201,6 +202,7 @@ impl Real for f32 {
     }
     #[inline(always)]
     fn exp(self) -> Self {
+        #[allow(clippy::manual_clamp)]
         let x = self.max(-87.0).min(88.0);
         let k = x.fma(LOG2_E as f32, 0.5).floor();
         let kbits = (k + EXP_MAGIC_F32).to_bits().wrapping_sub(EXP_MAGIC_F32.to_bits());
