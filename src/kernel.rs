@@ -283,6 +283,44 @@ pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
     a.max = select(alive, a.max.max(g), a.max);
 }
 
+impl<T: Copy> State<T> {
+    /// Applies `f` to every state (precision conversions).
+    pub fn map<U>(&self, f: impl Fn(T) -> U) -> State<U> {
+        State {
+            x1: f(self.x1),
+            x2: f(self.x2),
+            x3: f(self.x3),
+            x4: f(self.x4),
+            d1: f(self.d1),
+            d2: f(self.d2),
+            h1: f(self.h1),
+            h2: f(self.h2),
+            h3: f(self.h3),
+            h4: f(self.h4),
+        }
+    }
+}
+
+impl<T: Copy> Acc<T> {
+    /// Applies `f` to every accumulator (precision conversions).
+    pub fn map<U>(&self, f: impl Fn(T) -> U) -> Acc<U> {
+        Acc {
+            n: f(self.n),
+            below70: f(self.below70),
+            below54: f(self.below54),
+            below50: f(self.below50),
+            above180: f(self.above180),
+            above250: f(self.above250),
+            s1: f(self.s1),
+            s2: f(self.s2),
+            risk_lo: f(self.risk_lo),
+            risk_hi: f(self.risk_hi),
+            min: f(self.min),
+            max: f(self.max),
+        }
+    }
+}
+
 impl<T: Real> Acc<T> {
     /// Empty accumulators (min at +huge, max at −huge so the first sample sets both).
     pub fn empty() -> Self {

@@ -12,21 +12,7 @@ fn via_acc<T: Real>(trace: &[f64], shift: f64) -> LaneMetrics {
     for &g in trace {
         accumulate(&mut a, T::c(g), T::c(shift), true);
     }
-    let w = |v: T| v.to_f64();
-    let a64 = Acc {
-        n: w(a.n),
-        below70: w(a.below70),
-        below54: w(a.below54),
-        below50: w(a.below50),
-        above180: w(a.above180),
-        above250: w(a.above250),
-        s1: w(a.s1),
-        s2: w(a.s2),
-        risk_lo: w(a.risk_lo),
-        risk_hi: w(a.risk_hi),
-        min: w(a.min),
-        max: w(a.max),
-    };
+    let a64 = a.map(T::to_f64);
     LaneMetrics::from_acc(&a64, shift).unwrap()
 }
 

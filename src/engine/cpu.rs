@@ -50,19 +50,7 @@ impl<T: Real> Block<T> {
             for (j, v) in plant.iter().enumerate() {
                 b.plant[j][i] = T::c(*v);
             }
-            let s = initial_state(c, spec);
-            b.set_state(i, &State {
-                x1: T::c(s.x1),
-                x2: T::c(s.x2),
-                x3: T::c(s.x3),
-                x4: T::c(s.x4),
-                d1: T::c(s.d1),
-                d2: T::c(s.d2),
-                h1: T::c(s.h1),
-                h2: T::c(s.h2),
-                h3: T::c(s.h3),
-                h4: T::c(s.h4),
-            });
+            b.set_state(i, &initial_state(c, spec).map(T::c));
             b.set_acc(i, &empty);
         }
         b
@@ -132,37 +120,10 @@ impl<T: Real> Block<T> {
     /// The first `n` lanes' outcomes, widened to f64.
     fn outcomes(&self, n: usize, dt_min: f64) -> impl Iterator<Item = LaneOutcome> + '_ {
         (0..n).map(move |i| {
-            let a = self.acc(i);
-            let s = self.state(i);
-            let w = |v: T| v.to_f64();
             let status = self.status[i].to_f64();
             LaneOutcome {
-                acc: Acc {
-                    n: w(a.n),
-                    below70: w(a.below70),
-                    below54: w(a.below54),
-                    below50: w(a.below50),
-                    above180: w(a.above180),
-                    above250: w(a.above250),
-                    s1: w(a.s1),
-                    s2: w(a.s2),
-                    risk_lo: w(a.risk_lo),
-                    risk_hi: w(a.risk_hi),
-                    min: w(a.min),
-                    max: w(a.max),
-                },
-                final_state: State {
-                    x1: w(s.x1),
-                    x2: w(s.x2),
-                    x3: w(s.x3),
-                    x4: w(s.x4),
-                    d1: w(s.d1),
-                    d2: w(s.d2),
-                    h1: w(s.h1),
-                    h2: w(s.h2),
-                    h3: w(s.h3),
-                    h4: w(s.h4),
-                },
+                acc: self.acc(i).map(T::to_f64),
+                final_state: self.state(i).map(T::to_f64),
                 diverged_at_min: (status >= 0.0).then_some(status * dt_min),
             }
         })
@@ -200,6 +161,8 @@ fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &
             (b.u[i], b.y[i])
         };
         let n = rk4_step(nom, &p, &s, u, y);
+        // A lane that left the box keeps being computed in its vector lane (no branch, no blend);
+        // its accumulators no longer change and its results are discarded.
         let ok = alive & in_box(&n);
         b.set_state(i, &n);
         b.status[i] = select(alive & !ok, next, b.status[i]);

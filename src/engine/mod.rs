@@ -23,6 +23,7 @@ pub enum Precision {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LaneOutcome {
     pub acc: Acc<f64>,
+    /// The state at the end of the trial; for a diverged lane, whatever its discarded steps left.
     pub final_state: State<f64>,
     /// The time (min) at the end of the step that left the physiological box, if any.
     pub diverged_at_min: Option<f64>,
