@@ -139,3 +139,17 @@ fn validate_and_subjects() {
     assert_eq!(aptrial(&["run", "x.toml", "--backend", "tpu"]).status.code(), Some(2));
     assert_eq!(aptrial(&["run", "/nonexistent.toml"]).status.code(), Some(2));
 }
+
+#[test]
+fn an_unwritable_output_folder_is_a_run_time_failure() {
+    let dir = tempfile::tempdir().unwrap();
+    let trial = write_trial(dir.path(), BASE);
+    let blocker = dir.path().join("file");
+    std::fs::write(&blocker, "not a folder").unwrap();
+    let out = blocker.join("res");
+    let o = aptrial(&["run", trial.to_str().unwrap(), "--out", out.to_str().unwrap(), "--lanes", "2"]);
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("can't write"));
+    assert_eq!(aptrial(&["run", trial.to_str().unwrap(), "--threads", "0"]).status.code(), Some(2));
+    assert_eq!(aptrial(&["run", trial.to_str().unwrap(), "--lanes", "0"]).status.code(), Some(2));
+}

@@ -68,3 +68,46 @@ fn lanes_sample_within_their_ranges() {
     // lane k does not depend on how many lanes are drawn
     assert_eq!(sampling::lane(&t, c, 13), lanes[13]);
 }
+
+#[test]
+fn linearization_matches_finite_differences_of_the_kernel() {
+    use aptrial::engine::nominal;
+    use aptrial::kernel::{Core, Plant, rhs};
+    use aptrial::stability::Linearization;
+    let text = BASE.replace("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.003, -0.002]");
+    let t = trial(&text);
+    let c = &t.cohorts[0];
+    let mut nom = nominal::<f64>(&t, c);
+    nom.u_max = 1e12; // the linearization is of the unclamped law
+    let p = &c.nominal;
+    let plant = Plant { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6 };
+    // the continuous closed loop: z = [x1..x4, d1, d2, h1..h4], y = x1, u = control(h)
+    let field = |z: &[f64; 10]| -> [f64; 10] {
+        let s = aptrial::kernel::State { x1: z[0], x2: z[1], x3: z[2], x4: z[3], d1: z[4], d2: z[5], h1: z[6], h2: z[7], h3: z[8], h4: z[9] };
+        let u = aptrial::kernel::control(&nom, &s);
+        let core = Core { x1: z[0], x2: z[1], x3: z[2], x4: z[3], h1: z[6], h2: z[7], h3: z[8], h4: z[9] };
+        let k = rhs(&nom, &plant, &core, z[5] * nom.inv_tmax, u, z[0]);
+        [k.x1, k.x2, k.x3, k.x4, -z[4] * nom.inv_tmax, (z[4] - z[5]) * nom.inv_tmax, k.h1, k.h2, k.h3, k.h4]
+    };
+    let x = c.operating_point.x;
+    let z0 = [x[0], x[1], x[2], x[3], 0.0, 0.0, x[0], x[1], x[2], x[3]];
+    let lin = Linearization { nominal: *p, op: c.operating_point, inv_tmax: nom.inv_tmax, l: c.observer_gains, k: c.controller_gains };
+    let j = lin.jacobian();
+    for col in 0..10 {
+        let h = if z0[col] == 0.0 { 1e-3 } else { 1e-6 * z0[col].abs() };
+        let (mut zp, mut zm) = (z0, z0);
+        zp[col] += h;
+        zm[col] -= h;
+        let (fp, fm) = (field(&zp), field(&zm));
+        for row in 0..10 {
+            let fd = (fp[row] - fm[row]) / (2.0 * h);
+            let tol = 1e-6 * j[(row, col)].abs().max(1e-9);
+            assert!((fd - j[(row, col)]).abs() <= tol.max(1e-7 * fd.abs()), "J[{row},{col}] = {} vs {fd}", j[(row, col)]);
+        }
+    }
+    // every mode decays for these gains, and the limit is RK4's for the binding mode
+    let limit = lin.rk4_limit();
+    assert_eq!(limit.non_decaying_modes, 0);
+    let z = nalgebra::Complex::new(limit.fastest.re, limit.fastest.im) * limit.max_dt_min;
+    assert!((aptrial::stability::rk4_amplification(z) - 1.0).abs() < 1e-6);
+}
