@@ -35,12 +35,14 @@ pub fn tables(trial: &Trial, res: &RunResult, backend: Backend, precision: Preci
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{}: {} lanes, {} steps of {} min, {:?} {} on {} threads, {:.2} s ({:.3e} lane-steps/s)",
+        "{}: {} lanes, {} steps of {} min, {} {} on {} threads, {:.2} s ({:.3e} lane-steps/s)",
         trial.name,
         trial.total_lanes(),
         trial.steps,
         trial.dt_min,
-        backend,
+        match backend {
+            Backend::Cpu => "cpu",
+        },
         match precision {
             Precision::F64 => "f64",
             Precision::F32 => "f32",
