@@ -60,9 +60,6 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Run { trial, backend, precision, out, lanes, seed, threads } => {
-            if lanes == Some(0) {
-                return Err(Error::Usage { option: "--lanes".into(), message: "expected at least 1 lane".into() }.into());
-            }
             let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
             let res = aptrial::run::run(&t, &RunOptions { backend, precision, threads })?;
             let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
