@@ -17,6 +17,30 @@ pub enum TrialError {
     Invalid { path: PathBuf, field: String, message: String },
 }
 
+/// A failure of the GPU backend (exit code 1): no adapter, a missing feature, or an error the
+/// device reported while running. `adapter` is the adapter's label, `what` the step it failed in.
+#[derive(Debug, Error)]
+pub enum GpuError {
+    #[error("no GPU adapter found: {hint}")]
+    NoAdapter { hint: String },
+    #[error(
+        "{adapter}: the adapter has no 64-bit float shaders (SHADER_F64); use --precision f32 on the GPU, or --backend cpu for f64"
+    )]
+    NoF64 { adapter: String },
+    #[error("{adapter}: can't open the device: {message}")]
+    RequestDevice { adapter: String, message: String },
+    #[error("{adapter}: out of GPU memory while {what}: {message}")]
+    OutOfMemory { adapter: String, what: String, message: String },
+    #[error("{adapter}: the device rejected {what}: {message}")]
+    Validation { adapter: String, what: String, message: String },
+    #[error("{adapter}: device lost while {what}: {message}")]
+    DeviceLost { adapter: String, what: String, message: String },
+    #[error("{adapter}: {what} failed: {message}")]
+    Internal { adapter: String, what: String, message: String },
+    #[error("{adapter}: {message}")]
+    TooSmall { adapter: String, message: String },
+}
+
 /// Anything that can go wrong in the library.
 #[derive(Debug, Error)]
 pub enum Error {
@@ -29,6 +53,8 @@ pub enum Error {
     Write { path: PathBuf, source: std::io::Error },
     #[error("can't set up {threads} worker threads: {message}")]
     Threads { threads: usize, message: String },
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
 }
 
 impl Error {
@@ -36,7 +62,7 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Trial(_) | Error::Usage { .. } => 2,
-            Error::Write { .. } | Error::Threads { .. } => 1,
+            Error::Write { .. } | Error::Threads { .. } | Error::Gpu(_) => 1,
         }
     }
 }

@@ -1,7 +1,7 @@
 //! One lane's closed loop, scalar and generic over precision: the right-hand side of plant and
 //! observer, the RK4 step, the control law, the physiological box and the per-sample metric
 //! accumulation. The CPU engine calls these inside loops over lanes (so they vectorize); the WGSL
-//! kernel (GPU issue) is their twin: the same function names and the same operation order.
+//! kernel (`shaders/lanes.wgsl`) is their twin: the same function names and the same operation order.
 
 use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
 use crate::real::{Real, powf, select};
@@ -90,7 +90,13 @@ pub struct Acc<T> {
 
 /// Number of fields of [`Acc`], in declaration order (the engine stores them in that order).
 pub const ACC_FIELDS: usize = 12;
-/// Number of fields of [`State`].
+/// The fields of [`Acc`] in declaration order: the order of `Acc::to_array` and of the GPU's
+/// accumulator buffer.
+pub const ACC_NAMES: [&str; ACC_FIELDS] = [
+    "n", "below70", "below54", "below50", "above180", "above250", "s1", "s2", "risk_lo", "risk_hi",
+    "min", "max",
+];
+/// Number of fields of [`State`] (named in `model::STATE_NAMES`, the order of `State::to_array`).
 pub const STATE_FIELDS: usize = 10;
 
 /// The eight states that RK4 integrates term by term: plant x1..x4 and observer h1..h4.
@@ -232,21 +238,33 @@ pub fn control<T: Real>(nom: &Nominal<T>, s: &State<T>) -> T {
 }
 
 /// True when the state is finite and inside the physiological box (glucose in (0, 10 000] mg/dL,
-/// insulin states not below −INSULIN_NEG_TOL).
+/// insulin states not below −INSULIN_NEG_TOL, every state within ±STATE_BOUND). NaN fails every
+/// comparison, so one chain of comparisons tests finiteness too (a GPU compiler may fold
+/// `x − x` to 0, so no arithmetic trick is used).
 #[inline(always)]
 pub fn in_box<T: Real>(s: &State<T>) -> bool {
-    let sum = s.x1 + s.x2 + s.x3 + s.x4 + s.d1 + s.d2 + s.h1 + s.h2 + s.h3 + s.h4;
-    // inf − inf and NaN − NaN are NaN: one subtraction tests all ten states
-    #[allow(clippy::eq_op)]
-    let finite = (sum - sum) == T::ZERO;
+    let b = T::c(STATE_BOUND);
     let neg = T::c(-INSULIN_NEG_TOL);
-    finite
-        & (s.x1 > T::ZERO)
+    let bounded = |v: T| (v >= -b) & (v <= b);
+    (s.x1 > T::ZERO)
         & (s.x1 <= T::c(GLUCOSE_MAX_MG_DL))
         & (s.x2 >= neg)
+        & (s.x2 <= b)
         & (s.x3 >= neg)
+        & (s.x3 <= b)
         & (s.x4 >= neg)
+        & (s.x4 <= b)
+        & bounded(s.d1)
+        & bounded(s.d2)
+        & bounded(s.h1)
+        & bounded(s.h2)
+        & bounded(s.h3)
+        & bounded(s.h4)
 }
+
+/// Any state beyond ±STATE_BOUND counts as diverged (a finite stand-in for "not infinite" that
+/// f32 can hold).
+pub const STATE_BOUND: f64 = 1.0e30;
 
 /// Kovatchev's symmetrized glucose f(g) = 1.509 ((ln g)^1.084 − 5.381); samples below
 /// `RISK_FLOOR_MG_DL` are scored at the floor (ln of a glucose under 1 mg/dL is not defined in
@@ -284,40 +302,55 @@ pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
 }
 
 impl<T: Copy> State<T> {
+    /// The states in `model::STATE_NAMES` order.
+    #[inline(always)]
+    pub fn to_array(&self) -> [T; STATE_FIELDS] {
+        [self.x1, self.x2, self.x3, self.x4, self.d1, self.d2, self.h1, self.h2, self.h3, self.h4]
+    }
+
+    /// The inverse of [`State::to_array`].
+    #[inline(always)]
+    pub fn from_array(v: [T; STATE_FIELDS]) -> Self {
+        let [x1, x2, x3, x4, d1, d2, h1, h2, h3, h4] = v;
+        State { x1, x2, x3, x4, d1, d2, h1, h2, h3, h4 }
+    }
+
     /// Applies `f` to every state (precision conversions).
-    pub fn map<U>(&self, f: impl Fn(T) -> U) -> State<U> {
-        State {
-            x1: f(self.x1),
-            x2: f(self.x2),
-            x3: f(self.x3),
-            x4: f(self.x4),
-            d1: f(self.d1),
-            d2: f(self.d2),
-            h1: f(self.h1),
-            h2: f(self.h2),
-            h3: f(self.h3),
-            h4: f(self.h4),
-        }
+    pub fn map<U: Copy>(&self, f: impl Fn(T) -> U) -> State<U> {
+        State::from_array(self.to_array().map(f))
     }
 }
 
 impl<T: Copy> Acc<T> {
+    /// The accumulators in [`ACC_NAMES`] order.
+    #[inline(always)]
+    pub fn to_array(&self) -> [T; ACC_FIELDS] {
+        [
+            self.n,
+            self.below70,
+            self.below54,
+            self.below50,
+            self.above180,
+            self.above250,
+            self.s1,
+            self.s2,
+            self.risk_lo,
+            self.risk_hi,
+            self.min,
+            self.max,
+        ]
+    }
+
+    /// The inverse of [`Acc::to_array`].
+    #[inline(always)]
+    pub fn from_array(v: [T; ACC_FIELDS]) -> Self {
+        let [n, below70, below54, below50, above180, above250, s1, s2, risk_lo, risk_hi, min, max] = v;
+        Acc { n, below70, below54, below50, above180, above250, s1, s2, risk_lo, risk_hi, min, max }
+    }
+
     /// Applies `f` to every accumulator (precision conversions).
-    pub fn map<U>(&self, f: impl Fn(T) -> U) -> Acc<U> {
-        Acc {
-            n: f(self.n),
-            below70: f(self.below70),
-            below54: f(self.below54),
-            below50: f(self.below50),
-            above180: f(self.above180),
-            above250: f(self.above250),
-            s1: f(self.s1),
-            s2: f(self.s2),
-            risk_lo: f(self.risk_lo),
-            risk_hi: f(self.risk_hi),
-            min: f(self.min),
-            max: f(self.max),
-        }
+    pub fn map<U: Copy>(&self, f: impl Fn(T) -> U) -> Acc<U> {
+        Acc::from_array(self.to_array().map(f))
     }
 }
 

@@ -6,8 +6,10 @@
 //! turn accumulators into clinical statistics; [`output`] and [`report`] write and print them.
 //! ARCHITECTURE.md has the whole picture.
 
+pub mod bench;
 pub mod engine;
 pub mod error;
+pub mod gpu;
 pub mod kernel;
 pub mod metrics;
 pub mod model;
@@ -21,4 +23,4 @@ pub mod stats;
 pub mod subjects;
 pub mod trial;
 
-pub use error::{Error, Result, TrialError};
+pub use error::{Error, GpuError, Result, TrialError};

@@ -1,7 +1,8 @@
-//! The `aptrial` command line: run, validate, subjects. `anyhow` lives only here; the exit code
+//! The `aptrial` command line: run, validate, subjects, adapters, bench. `anyhow` lives only here; the exit code
 //! comes from the library's typed error (2 bad input, 1 run-time failure).
 
 use aptrial::engine::Precision;
+use aptrial::gpu::Chunking;
 use aptrial::run::{Backend, RunOptions};
 use aptrial::trial::{Overrides, Trial};
 use aptrial::{Error, output, report, subjects};
@@ -38,11 +39,75 @@ enum Command {
         /// Worker threads [default: one per core].
         #[arg(long)]
         threads: Option<usize>,
+        #[command(flatten)]
+        gpu: GpuArgs,
     },
     /// Resolve and check a trial file and print the resolved trial (JSON).
     Validate { trial: PathBuf },
     /// List the built-in subjects with their parameters.
     Subjects,
+    /// List the GPU adapters wgpu finds, with the limits that matter to aptrial.
+    Adapters {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Measure lane-steps/s and patient-days/s of each available backend and precision.
+    Bench {
+        /// Only this backend [default: cpu, and gpu when an adapter exists].
+        #[arg(long, value_enum)]
+        backend: Option<Backend>,
+        /// Only this precision [default: both].
+        #[arg(long, value_enum)]
+        precision: Option<Precision>,
+        /// Lanes per cohort.
+        #[arg(long, default_value_t = 100_000)]
+        lanes: usize,
+        /// The trial to run [default: the built-in scenario 2C, three cohorts].
+        #[arg(long)]
+        trial: Option<PathBuf>,
+        /// Runs per configuration; the fastest is reported.
+        #[arg(long, default_value_t = 3)]
+        repeat: usize,
+        /// Worker threads for the CPU backend [default: one per core].
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+}
+
+/// How the GPU backend splits work (defaults come from the adapter's limits and timing).
+#[derive(clap::Args)]
+#[command(next_help_heading = "GPU")]
+struct GpuArgs {
+    /// Aim for kernel dispatches of about this many ms [default: 100 on hardware, 500 software].
+    #[arg(long)]
+    gpu_dispatch_ms: Option<f64>,
+    /// At most this many lanes per chunk of GPU buffers.
+    #[arg(long)]
+    gpu_max_lanes_per_chunk: Option<usize>,
+    /// At most this many steps per dispatch.
+    #[arg(long)]
+    gpu_max_steps_per_dispatch: Option<usize>,
+}
+
+impl GpuArgs {
+    fn chunking(&self) -> anyhow::Result<Chunking> {
+        if let Some(ms) = self.gpu_dispatch_ms
+            && !(ms.is_finite() && ms > 0.0)
+        {
+            return Err(Error::Usage { option: "--gpu-dispatch-ms".into(), message: format!("expected a positive number of ms, found {ms}") }.into());
+        }
+        for (name, v) in [("--gpu-max-lanes-per-chunk", self.gpu_max_lanes_per_chunk), ("--gpu-max-steps-per-dispatch", self.gpu_max_steps_per_dispatch)] {
+            if v == Some(0) {
+                return Err(Error::Usage { option: name.into(), message: "expected at least 1".into() }.into());
+            }
+        }
+        Ok(Chunking {
+            max_lanes_per_chunk: self.gpu_max_lanes_per_chunk,
+            max_steps_per_dispatch: self.gpu_max_steps_per_dispatch,
+            target_dispatch_ms: self.gpu_dispatch_ms,
+        })
+    }
 }
 
 fn main() -> ExitCode {
@@ -59,12 +124,16 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { trial, backend, precision, out, lanes, seed, threads } => {
+        Command::Run { trial, backend, precision, out, lanes, seed, threads, gpu } => {
             let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
-            let res = aptrial::run::run(&t, &RunOptions { backend, precision, threads })?;
+            let chunking = gpu.chunking()?;
+            let res = aptrial::run::run(&t, &RunOptions { backend, precision, threads, chunking })?;
+            if let Some(note) = &res.backend_note {
+                eprintln!("{note}");
+            }
             let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
-            output::write_results(&dir, &t, &res, backend, precision)?;
-            print!("{}", report::tables(&t, &res, backend, precision));
+            output::write_results(&dir, &t, &res)?;
+            print!("{}", report::tables(&t, &res));
             println!("\nwrote {} and {}", dir.join("summary.json").display(), dir.join("lanes.csv").display());
         }
         Command::Validate { trial } => {
@@ -108,6 +177,40 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
+        Command::Adapters { json } => adapters(json)?,
+        Command::Bench { backend, precision, lanes, trial, repeat, threads } => {
+            let b = aptrial::bench::run(backend, precision, lanes, trial.as_deref(), repeat, threads)?;
+            print!("{}", aptrial::bench::table(&b));
+        }
+    }
+    Ok(())
+}
+
+fn adapters(json: bool) -> anyhow::Result<()> {
+    let instance = aptrial::gpu::adapter::instance();
+    let found: Vec<_> = aptrial::gpu::adapter::enumerate(&instance).into_iter().map(|(_, s)| s).collect();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&found)?);
+        return Ok(());
+    }
+    if found.is_empty() {
+        println!("no GPU adapters: {}", aptrial::gpu::adapter::NO_ADAPTER_HINT);
+        return Ok(());
+    }
+    for (i, a) in found.iter().enumerate() {
+        println!("{i}: {}", a.name);
+        println!("   backend {}, device type {}, driver {} {}", a.backend, a.device_type, a.driver, a.driver_info);
+        println!(
+            "   f64 shaders: {}; max storage binding {} MiB, max buffer {} MiB, max workgroups per dimension {}",
+            if a.shader_f64 { "yes" } else { "no" },
+            a.max_storage_buffer_binding_size >> 20,
+            a.max_buffer_size >> 20,
+            a.max_compute_workgroups_per_dimension
+        );
+        println!(
+            "   used by: --backend gpu{}",
+            if a.is_hardware() { ", --backend auto" } else { " (software adapter: auto skips it)" }
+        );
     }
     Ok(())
 }

@@ -4,6 +4,7 @@
 
 use crate::engine::Precision;
 use crate::error::{Error, Result};
+use crate::gpu::{AdapterSummary, GpuStats};
 use crate::metrics::METRIC_NAMES;
 use crate::run::{Backend, RunResult};
 use crate::stats::CohortStats;
@@ -22,9 +23,15 @@ pub const LANE_COLUMNS: [&str; 15] = [
 #[derive(Serialize)]
 struct Summary<'a> {
     aptrial_version: &'static str,
+    /// The backend that ran (cpu or gpu), and why, when `auto` chose it.
     backend: Backend,
+    backend_note: Option<&'a str>,
     precision: Precision,
+    /// The GPU adapter, when the GPU ran.
+    adapter: Option<&'a AdapterSummary>,
+    gpu: Option<&'a GpuStats>,
     threads: usize,
+    setup_time_s: f64,
     wall_time_s: f64,
     trial: &'a Trial,
     cohorts: Vec<CohortSummary<'a>>,
@@ -42,12 +49,16 @@ struct CohortSummary<'a> {
 }
 
 /// The summary.json document.
-pub fn summary_json(trial: &Trial, res: &RunResult, backend: Backend, precision: Precision) -> Result<String> {
+pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
     let doc = Summary {
         aptrial_version: env!("CARGO_PKG_VERSION"),
-        backend,
-        precision,
+        backend: res.backend,
+        backend_note: res.backend_note.as_deref(),
+        precision: res.precision,
+        adapter: res.adapter.as_ref(),
+        gpu: res.gpu.as_ref(),
         threads: res.threads,
+        setup_time_s: res.setup_time_s,
         wall_time_s: res.wall_time_s,
         trial,
         cohorts: trial
@@ -108,12 +119,12 @@ pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::i
 }
 
 /// Writes summary.json and lanes.csv into `dir` (created if needed), all or nothing.
-pub fn write_results(dir: &Path, trial: &Trial, res: &RunResult, backend: Backend, precision: Precision) -> Result<()> {
+pub fn write_results(dir: &Path, trial: &Trial, res: &RunResult) -> Result<()> {
     let wrap = |path: &Path| {
         let path = path.to_path_buf();
         move |source| Error::Write { path, source }
     };
-    let json = summary_json(trial, res, backend, precision)?;
+    let json = summary_json(trial, res)?;
     std::fs::create_dir_all(dir).map_err(wrap(dir))?;
     let pid = std::process::id();
     let files = [("summary.json", 0), ("lanes.csv", 1)];

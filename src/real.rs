@@ -4,7 +4,8 @@
 //! The standard library's `ln`/`exp` are calls into libm, which stop the loop vectorizer; these
 //! are plain arithmetic and bit manipulation, accurate to about one unit in the last place over
 //! the ranges the kernel uses (tested against `std` in `tests/real.rs`). The WGSL twin
-//! (`shaders/`) uses the same polynomials.
+//! (`shaders/real.wgsl`) uses the same polynomials and constants: `gpu::layout` generates them from
+//! the consts here.
 
 use std::fmt::{Debug, Display};
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
@@ -62,17 +63,64 @@ pub fn powf<T: Real>(x: T, p: T) -> T {
 // 2 atanh(s) = 2 s (1 + z/3 + z^2/5 + ...), z = s^2 <= 0.0295.
 // exp(x) = 2^k exp(r), k = floor(x log2(e) + 1/2), |r| <= ln2/2, exp(r) by its Taylor series.
 
-const LN2_HI: f64 = 0.693_147_180_369_123_8; // ln 2 rounded to 32 bits of mantissa
-const LN2_LO: f64 = 1.908_214_929_270_587_7e-10; // ln 2 - LN2_HI
+pub(crate) const LN2_HI: f64 = 0.693_147_180_369_123_8; // ln 2 rounded to 32 bits of mantissa
+pub(crate) const LN2_LO: f64 = 1.908_214_929_270_587_7e-10; // ln 2 - LN2_HI
 // f32: the high part has few enough bits that k * LN2_HI_F32 is exact for |k| < 256.
-const LN2_HI_F32: f32 = 0.693_145_75; // 0x3f31_7200
-const LN2_LO_F32: f32 = 1.428_606_8e-6;
+pub(crate) const LN2_HI_F32: f32 = 0.693_145_75; // 0x3f31_7200
+pub(crate) const LN2_LO_F32: f32 = 1.428_606_8e-6;
 /// 1.5·2^52 and 1.5·2^23: adding one to a small integer-valued float puts the integer in the low
 /// mantissa bits.
 const EXP_MAGIC_F64: f64 = 6_755_399_441_055_744.0;
 const EXP_MAGIC_F32: f32 = 12_582_912.0;
-const LOG2_E: f64 = std::f64::consts::LOG2_E;
-const SQRT_2: f64 = std::f64::consts::SQRT_2;
+pub(crate) const LOG2_E: f64 = std::f64::consts::LOG2_E;
+pub(crate) const SQRT_2: f64 = std::f64::consts::SQRT_2;
+
+/// Coefficients of the series in z for ln (highest power first): 1/(2j+1), down to 1/3.
+pub(crate) const LN_POLY_F64: [f64; 10] = [
+    1.0 / 21.0,
+    1.0 / 19.0,
+    1.0 / 17.0,
+    1.0 / 15.0,
+    1.0 / 13.0,
+    1.0 / 11.0,
+    1.0 / 9.0,
+    1.0 / 7.0,
+    1.0 / 5.0,
+    1.0 / 3.0,
+];
+pub(crate) const LN_POLY_F32: [f32; 4] = [1.0 / 9.0, 1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0];
+/// Taylor coefficients of exp(r) (highest power first): 1/13!, ..., 1/2, 1, 1.
+pub(crate) const EXP_POLY_F64: [f64; 14] = [
+    1.0 / 6_227_020_800.0,
+    1.0 / 479_001_600.0,
+    1.0 / 39_916_800.0,
+    1.0 / 3_628_800.0,
+    1.0 / 362_880.0,
+    1.0 / 40_320.0,
+    1.0 / 5_040.0,
+    1.0 / 720.0,
+    1.0 / 120.0,
+    1.0 / 24.0,
+    1.0 / 6.0,
+    0.5,
+    1.0,
+    1.0,
+];
+pub(crate) const EXP_POLY_F32: [f32; 8] =
+    [1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0];
+/// The argument range of exp where the result stays a normal number.
+pub(crate) const EXP_RANGE_F64: (f64, f64) = (-708.0, 709.0);
+pub(crate) const EXP_RANGE_F32: (f32, f32) = (-87.0, 88.0);
+
+/// Horner's rule, highest coefficient first, one fused multiply-add per coefficient.
+#[inline(always)]
+fn horner<T: Real>(coef: &[T], x: T) -> T {
+    let mut p = coef[0];
+    for &c in &coef[1..] {
+        p = p.fma(x, c);
+    }
+    p
+}
 
 impl Real for f64 {
     const NAME: &'static str = "f64";
@@ -112,16 +160,7 @@ impl Real for f64 {
         let e = select(big, (e_raw + 1) as f64, e_raw as f64);
         let s = (m - 1.0) / (m + 1.0);
         let z = s * s;
-        let mut p = 1.0 / 21.0;
-        p = p.fma(z, 1.0 / 19.0);
-        p = p.fma(z, 1.0 / 17.0);
-        p = p.fma(z, 1.0 / 15.0);
-        p = p.fma(z, 1.0 / 13.0);
-        p = p.fma(z, 1.0 / 11.0);
-        p = p.fma(z, 1.0 / 9.0);
-        p = p.fma(z, 1.0 / 7.0);
-        p = p.fma(z, 1.0 / 5.0);
-        p = p.fma(z, 1.0 / 3.0);
+        let p = horner(&LN_POLY_F64, z);
         let two_s = s + s;
         let tail = (two_s * z).fma(p, e * LN2_LO);
         e.fma(LN2_HI, two_s + tail)
@@ -129,26 +168,13 @@ impl Real for f64 {
     #[inline(always)]
     fn exp(self) -> Self {
         #[allow(clippy::manual_clamp)] // clamp() panics on NaN bounds checks and differs on NaN
-        let x = self.max(-708.0).min(709.0);
+        let x = self.max(EXP_RANGE_F64.0).min(EXP_RANGE_F64.1);
         let k = x.fma(LOG2_E, 0.5).floor();
         // k + 1.5·2^52 holds k in its low mantissa bits: 2^k without a float→int conversion
         // (a saturating `as` cast does not vectorize).
         let kbits = (k + EXP_MAGIC_F64).to_bits().wrapping_sub(EXP_MAGIC_F64.to_bits());
         let r = (-k).fma(LN2_LO, (-k).fma(LN2_HI, x));
-        let mut p = 1.0 / 6_227_020_800.0; // 1/13!
-        p = p.fma(r, 1.0 / 479_001_600.0);
-        p = p.fma(r, 1.0 / 39_916_800.0);
-        p = p.fma(r, 1.0 / 3_628_800.0);
-        p = p.fma(r, 1.0 / 362_880.0);
-        p = p.fma(r, 1.0 / 40_320.0);
-        p = p.fma(r, 1.0 / 5_040.0);
-        p = p.fma(r, 1.0 / 720.0);
-        p = p.fma(r, 1.0 / 120.0);
-        p = p.fma(r, 1.0 / 24.0);
-        p = p.fma(r, 1.0 / 6.0);
-        p = p.fma(r, 0.5);
-        p = p.fma(r, 1.0);
-        p = p.fma(r, 1.0);
+        let p = horner(&EXP_POLY_F64, r);
         let scale = f64::from_bits(kbits.wrapping_add(1023) << 52);
         p * scale
     }
@@ -192,10 +218,7 @@ impl Real for f32 {
         let e = select(big, (e_raw + 1) as f32, e_raw as f32);
         let s = (m - 1.0) / (m + 1.0);
         let z = s * s;
-        let mut p = 1.0f32 / 9.0;
-        p = p.fma(z, 1.0 / 7.0);
-        p = p.fma(z, 1.0 / 5.0);
-        p = p.fma(z, 1.0 / 3.0);
+        let p = horner(&LN_POLY_F32, z);
         let two_s = s + s;
         let tail = (two_s * z).fma(p, e * LN2_LO_F32);
         e.fma(LN2_HI_F32, two_s + tail)
@@ -203,18 +226,11 @@ impl Real for f32 {
     #[inline(always)]
     fn exp(self) -> Self {
         #[allow(clippy::manual_clamp)]
-        let x = self.max(-87.0).min(88.0);
+        let x = self.max(EXP_RANGE_F32.0).min(EXP_RANGE_F32.1);
         let k = x.fma(LOG2_E as f32, 0.5).floor();
         let kbits = (k + EXP_MAGIC_F32).to_bits().wrapping_sub(EXP_MAGIC_F32.to_bits());
         let r = (-k).fma(LN2_LO_F32, (-k).fma(LN2_HI_F32, x));
-        let mut p = 1.0f32 / 5_040.0;
-        p = p.fma(r, 1.0 / 720.0);
-        p = p.fma(r, 1.0 / 120.0);
-        p = p.fma(r, 1.0 / 24.0);
-        p = p.fma(r, 1.0 / 6.0);
-        p = p.fma(r, 0.5);
-        p = p.fma(r, 1.0);
-        p = p.fma(r, 1.0);
+        let p = horner(&EXP_POLY_F32, r);
         let scale = f32::from_bits(kbits.wrapping_add(127) << 23);
         p * scale
     }

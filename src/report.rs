@@ -1,7 +1,6 @@
 //! Text tables for the terminal: per cohort, the paper's rows (time in range / above 180 / below
 //! 70, mean glucose, CoV, eA1c) plus the other metrics, LBGI, HBGI and the CVGA zone shares.
 
-use crate::engine::Precision;
 use crate::metrics::idx;
 use crate::run::{Backend, RunResult};
 use crate::stats::Summary;
@@ -30,24 +29,26 @@ fn num(v: f64) -> String {
     if v.abs() >= 1000.0 { format!("{v:.0}") } else { format!("{v:.2}") }
 }
 
+/// Where a run ran: "cpu f64 on 2 threads" or "gpu f32 on <adapter>".
+pub fn provenance(res: &RunResult) -> String {
+    let p = res.precision.name();
+    match (&res.backend, &res.adapter) {
+        (Backend::Gpu, Some(a)) => format!("gpu {p} on {}", a.label()),
+        _ => format!("{} {p} on {} threads", res.backend.name(), res.threads),
+    }
+}
+
 /// The tables of a finished run.
-pub fn tables(trial: &Trial, res: &RunResult, backend: Backend, precision: Precision) -> String {
+pub fn tables(trial: &Trial, res: &RunResult) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{}: {} lanes, {} steps of {} min, {} {} on {} threads, {:.2} s ({:.3e} lane-steps/s)",
+        "{}: {} lanes, {} steps of {} min, {}, {:.2} s ({:.3e} lane-steps/s)",
         trial.name,
         trial.total_lanes(),
         trial.steps,
         trial.dt_min,
-        match backend {
-            Backend::Cpu => "cpu",
-        },
-        match precision {
-            Precision::F64 => "f64",
-            Precision::F32 => "f32",
-        },
-        res.threads,
+        provenance(res),
         res.wall_time_s,
         (trial.total_lanes() * trial.steps) as f64 / res.wall_time_s.max(1e-9),
     );

@@ -1,20 +1,37 @@
-//! Runs a resolved trial end to end: sample every cohort's lanes, integrate them on the chosen
-//! backend and precision, turn accumulators into lane metrics and cohort statistics.
+//! Runs a resolved trial end to end: pick the backend, sample every cohort's lanes on the host,
+//! integrate them on the CPU or the GPU in the chosen precision, turn accumulators into lane
+//! metrics and cohort statistics.
 
 use crate::engine::{LaneOutcome, Precision, cpu};
 use crate::error::{Error, Result};
+use crate::gpu::{self, AdapterSummary, AutoChoice, Chunking, GpuStats};
 use crate::metrics::LaneMetrics;
 use crate::sampling::{self, LaneSpec};
 use crate::stats::CohortStats;
 use crate::trial::Trial;
+use serde::Serialize;
 use std::time::Instant;
 
-/// Where the lanes are integrated.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+/// Where the lanes are integrated (`--backend`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
     /// rayon over blocks of lanes on this machine's cores (the reference path).
     Cpu,
+    /// The WGSL kernel on a GPU adapter, software adapters (lavapipe) included.
+    Gpu,
+    /// A hardware GPU when there is one that runs the precision, else the CPU.
+    Auto,
+}
+
+impl Backend {
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Cpu => "cpu",
+            Backend::Gpu => "gpu",
+            Backend::Auto => "auto",
+        }
+    }
 }
 
 /// How to run.
@@ -22,8 +39,18 @@ pub enum Backend {
 pub struct RunOptions {
     pub backend: Backend,
     pub precision: Precision,
-    /// Worker threads; None = rayon's default (one per core, or RAYON_NUM_THREADS).
+    /// Worker threads for the CPU backend and the host-side sampling and aggregation; None =
+    /// rayon's default (one per core, or RAYON_NUM_THREADS). A software GPU adapter has its own
+    /// threads (lavapipe: LP_NUM_THREADS).
     pub threads: Option<usize>,
+    /// Lane and step splitting on the GPU (default: from the adapter's limits and timing).
+    pub chunking: Chunking,
+}
+
+impl RunOptions {
+    pub fn new(backend: Backend, precision: Precision) -> Self {
+        RunOptions { backend, precision, threads: None, chunking: Chunking::default() }
+    }
 }
 
 /// One cohort's lanes and results, all in lane order.
@@ -40,12 +67,62 @@ pub struct CohortResult {
 #[derive(Clone, Debug)]
 pub struct RunResult {
     pub cohorts: Vec<CohortResult>,
+    /// The backend that ran (never `Auto`).
+    pub backend: Backend,
+    pub precision: Precision,
+    /// Why `--backend auto` chose what it chose.
+    pub backend_note: Option<String>,
+    pub adapter: Option<AdapterSummary>,
+    pub gpu: Option<GpuStats>,
     pub threads: usize,
+    /// Opening the device and compiling the kernel (GPU), s.
+    pub setup_time_s: f64,
+    /// Sampling, integration and aggregation, s.
     pub wall_time_s: f64,
 }
 
-/// Runs the trial. The same trial and seed give the same lanes on any thread count.
+/// An engine ready to run trials: the CPU, or an open GPU context (reusable across runs).
+pub enum Engine {
+    Cpu,
+    Gpu(Box<gpu::Context>),
+}
+
+/// Opens the engine `backend` asks for. Returns it and, for `auto`, a sentence on the choice.
+pub fn open(backend: Backend, precision: Precision) -> Result<(Engine, Option<String>)> {
+    match backend {
+        Backend::Cpu => Ok((Engine::Cpu, None)),
+        Backend::Gpu => {
+            let instance = gpu::adapter::instance();
+            let (adapter, _) = gpu::adapter::choose_gpu(gpu::adapter::enumerate(&instance), precision)?;
+            Ok((Engine::Gpu(Box::new(gpu::Context::new(&adapter, precision)?)), None))
+        }
+        Backend::Auto => {
+            let instance = gpu::adapter::instance();
+            match gpu::adapter::choose_auto(gpu::adapter::enumerate(&instance), precision) {
+                AutoChoice::Gpu(adapter, s) => {
+                    let ctx = gpu::Context::new(&adapter, precision)?;
+                    Ok((Engine::Gpu(Box::new(ctx)), Some(format!("auto chose the GPU: {}", s.label()))))
+                }
+                AutoChoice::Cpu(why) => Ok((Engine::Cpu, Some(format!("auto chose the CPU: {why}")))),
+            }
+        }
+    }
+}
+
+/// Runs the trial on the backend the options name.
 pub fn run(trial: &Trial, opts: &RunOptions) -> Result<RunResult> {
+    let start = Instant::now();
+    let (engine, note) = open(opts.backend, opts.precision)?;
+    let setup = start.elapsed().as_secs_f64();
+    let mut res = run_on(trial, &engine, opts)?;
+    res.backend_note = note;
+    res.setup_time_s = setup;
+    Ok(res)
+}
+
+/// Runs the trial on an open engine (`opts.backend` is ignored). The same trial and seed give
+/// the same lanes on any thread count and either backend.
+pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunResult> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(n) = opts.threads {
         if n == 0 {
@@ -57,16 +134,37 @@ pub fn run(trial: &Trial, opts: &RunOptions) -> Result<RunResult> {
         .build()
         .map_err(|e| Error::Threads { threads: opts.threads.unwrap_or(0), message: e.to_string() })?;
     let start = Instant::now();
-    let cohorts = pool.install(|| {
-        trial
+    let precision = match engine {
+        Engine::Cpu => opts.precision,
+        Engine::Gpu(ctx) => ctx.precision,
+    };
+    let (cohorts, gpu_stats) = pool.install(|| -> Result<_> {
+        let specs: Vec<Vec<LaneSpec>> = trial.cohorts.iter().map(|c| sampling::cohort(trial, c)).collect();
+        let (outcomes, gpu_stats) = match engine {
+            Engine::Cpu => {
+                let o = trial
+                    .cohorts
+                    .iter()
+                    .zip(&specs)
+                    .map(|(c, s)| match precision {
+                        Precision::F64 => cpu::run_cohort::<f64>(trial, c, s),
+                        Precision::F32 => cpu::run_cohort::<f32>(trial, c, s),
+                    })
+                    .collect::<Vec<_>>();
+                (o, None)
+            }
+            Engine::Gpu(ctx) => {
+                let input: Vec<_> = trial.cohorts.iter().zip(&specs).map(|(c, s)| (c, s.as_slice())).collect();
+                let (o, st) = ctx.run(trial, &input, &opts.chunking)?;
+                (o, Some(st))
+            }
+        };
+        let cohorts = trial
             .cohorts
             .iter()
-            .map(|c| {
-                let specs = sampling::cohort(trial, c);
-                let outcomes = match (opts.backend, opts.precision) {
-                    (Backend::Cpu, Precision::F64) => cpu::run_cohort::<f64>(trial, c, &specs),
-                    (Backend::Cpu, Precision::F32) => cpu::run_cohort::<f32>(trial, c, &specs),
-                };
+            .zip(specs)
+            .zip(outcomes)
+            .map(|((c, specs), outcomes)| {
                 let metrics: Vec<Option<LaneMetrics>> = outcomes
                     .iter()
                     .map(|o| match o.diverged_at_min {
@@ -77,7 +175,24 @@ pub fn run(trial: &Trial, opts: &RunOptions) -> Result<RunResult> {
                 let stats = CohortStats::of(&metrics);
                 CohortResult { specs, outcomes, metrics, stats }
             })
-            .collect()
-    });
-    Ok(RunResult { cohorts, threads: pool.current_num_threads(), wall_time_s: start.elapsed().as_secs_f64() })
+            .collect();
+        Ok((cohorts, gpu_stats))
+    })?;
+    Ok(RunResult {
+        cohorts,
+        backend: match engine {
+            Engine::Cpu => Backend::Cpu,
+            Engine::Gpu(_) => Backend::Gpu,
+        },
+        precision,
+        backend_note: None,
+        adapter: match engine {
+            Engine::Cpu => None,
+            Engine::Gpu(ctx) => Some(ctx.adapter.clone()),
+        },
+        gpu: gpu_stats,
+        threads: pool.current_num_threads(),
+        setup_time_s: 0.0,
+        wall_time_s: start.elapsed().as_secs_f64(),
+    })
 }

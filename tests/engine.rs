@@ -10,7 +10,7 @@ use aptrial::trial::{Overrides, Trial};
 use common::{BASE, shipped, trial, trial_with};
 
 fn go(t: &Trial, precision: Precision, threads: usize) -> RunResult {
-    run(t, &RunOptions { backend: Backend::Cpu, precision, threads: Some(threads) }).unwrap()
+    run(t, &RunOptions { threads: Some(threads), ..RunOptions::new(Backend::Cpu, precision) }).unwrap()
 }
 
 fn csv(t: &Trial, r: &RunResult) -> String {

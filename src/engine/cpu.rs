@@ -2,7 +2,7 @@
 //! and a loop over the block's lanes inside, so the kernel's scalar functions vectorize; rayon
 //! runs blocks in parallel. Lanes never interact, so results do not depend on the thread count.
 
-use super::{LaneOutcome, Schedule, initial_state, nominal};
+use super::{LaneOutcome, PLANT_FIELDS, Schedule, initial_state, nominal, plant_values};
 use crate::kernel::{
     ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, control, in_box, rk4_step,
 };
@@ -15,8 +15,6 @@ use rayon::prelude::*;
 /// an AVX-512 register), small enough that a block's arrays stay in L1 (17 KiB in f64).
 pub const LANES_PER_BLOCK: usize = 64;
 const B: usize = LANES_PER_BLOCK;
-/// p1, p2, p3, p4, p5, egp, p6 and the meal gain (mg/dL per g).
-const PLANT_FIELDS: usize = 8;
 
 /// One block of lanes, struct-of-arrays: `x[j][i]` is state j of lane i. Lanes past the real
 /// count are copies of the first one and are dropped on output.
@@ -45,9 +43,7 @@ impl<T: Real> Block<T> {
         let empty = Acc::<T>::empty();
         for i in 0..B {
             let spec = &specs[if i < specs.len() { i } else { 0 }];
-            let p = &spec.params;
-            let plant = [p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6, p.meal_gain(trial.meal_model.bioavailability)];
-            for (j, v) in plant.iter().enumerate() {
+            for (j, v) in plant_values(trial, spec).iter().enumerate() {
                 b.plant[j][i] = T::c(*v);
             }
             b.set_state(i, &initial_state(c, spec).map(T::c));
@@ -64,55 +60,24 @@ impl<T: Real> Block<T> {
 
     #[inline(always)]
     fn state(&self, i: usize) -> State<T> {
-        let x = &self.x;
-        State {
-            x1: x[0][i],
-            x2: x[1][i],
-            x3: x[2][i],
-            x4: x[3][i],
-            d1: x[4][i],
-            d2: x[5][i],
-            h1: x[6][i],
-            h2: x[7][i],
-            h3: x[8][i],
-            h4: x[9][i],
-        }
+        State::from_array(std::array::from_fn(|j| self.x[j][i]))
     }
 
     #[inline(always)]
     fn set_state(&mut self, i: usize, s: &State<T>) {
-        let v = [s.x1, s.x2, s.x3, s.x4, s.d1, s.d2, s.h1, s.h2, s.h3, s.h4];
-        for (j, v) in v.into_iter().enumerate() {
+        for (j, v) in s.to_array().into_iter().enumerate() {
             self.x[j][i] = v;
         }
     }
 
     #[inline(always)]
     fn acc(&self, i: usize) -> Acc<T> {
-        let a = &self.acc;
-        Acc {
-            n: a[0][i],
-            below70: a[1][i],
-            below54: a[2][i],
-            below50: a[3][i],
-            above180: a[4][i],
-            above250: a[5][i],
-            s1: a[6][i],
-            s2: a[7][i],
-            risk_lo: a[8][i],
-            risk_hi: a[9][i],
-            min: a[10][i],
-            max: a[11][i],
-        }
+        Acc::from_array(std::array::from_fn(|j| self.acc[j][i]))
     }
 
     #[inline(always)]
     fn set_acc(&mut self, i: usize, a: &Acc<T>) {
-        let v = [
-            a.n, a.below70, a.below54, a.below50, a.above180, a.above250, a.s1, a.s2, a.risk_lo,
-            a.risk_hi, a.min, a.max,
-        ];
-        for (j, v) in v.into_iter().enumerate() {
+        for (j, v) in a.to_array().into_iter().enumerate() {
             self.acc[j][i] = v;
         }
     }

@@ -1,5 +1,7 @@
 //! Runs a resolved trial's sampled lanes through the kernel and returns each lane's accumulators,
-//! final state and divergence. `cpu` is the reference backend (rayon over blocks of lanes).
+//! final state and divergence. `cpu` is the reference backend (rayon over blocks of lanes); the
+//! GPU backend (`crate::gpu`) consumes the same `Schedule`, `nominal`, `plant_values` and
+//! `initial_state`.
 
 pub mod cpu;
 
@@ -17,6 +19,15 @@ pub enum Precision {
     F64,
     /// Single precision, the GPU kernel's operation order.
     F32,
+}
+
+impl Precision {
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        }
+    }
 }
 
 /// What one lane's run produced (widened to f64 whatever the precision).
@@ -82,6 +93,17 @@ pub fn nominal<T: Real>(trial: &Trial, c: &Cohort) -> Nominal<T> {
         dt_6: t(dt / 6.0),
         g_shift: t(c.target_mg_dl),
     }
+}
+
+/// The per-lane plant values both backends store: the lane's parameters p1..p6, EGP and its meal
+/// gain (mg/dL per g), in [`PLANT_NAMES`] order.
+pub const PLANT_NAMES: [&str; PLANT_FIELDS] = ["p1", "p2", "p3", "p4", "p5", "egp", "p6", "meal_gain"];
+pub const PLANT_FIELDS: usize = 8;
+
+/// Lane `spec`'s plant values in [`PLANT_NAMES`] order.
+pub fn plant_values(trial: &Trial, spec: &LaneSpec) -> [f64; PLANT_FIELDS] {
+    let p = &spec.params;
+    [p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6, p.meal_gain(trial.meal_model.bioavailability)]
 }
 
 /// The initial kernel state of a lane: plant at x0, gut empty, observer at [y(0), nominal x2..x4].

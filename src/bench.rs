@@ -1,0 +1,127 @@
+//! `aptrial bench`: whole-run throughput (sampling, integration, upload and readback, metrics)
+//! of each available backend and precision on this machine, on a built-in or given trial.
+
+use crate::engine::Precision;
+use crate::error::Result;
+use crate::run::{self, Backend, Engine, RunOptions};
+use crate::trial::{Overrides, Trial};
+use std::path::Path;
+use std::time::Instant;
+
+/// The built-in benchmark trial: scenario 2C (three cohorts, ±30 % on p1..p5, 24 h).
+pub const BUILTIN_TRIAL: &str = include_str!("../trials/scenario2c.toml");
+
+/// One measured configuration.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BenchRow {
+    pub backend: Backend,
+    pub precision: Precision,
+    /// "2 threads" or the adapter's label.
+    pub device: String,
+    pub lanes: usize,
+    pub steps: usize,
+    /// Opening the device and compiling the kernel, s (0 on the CPU).
+    pub setup_s: f64,
+    /// The fastest of the repeated runs, s.
+    pub best_s: f64,
+    pub lane_steps_per_s: f64,
+    pub patient_days_per_s: f64,
+}
+
+/// The rows measured and notes on what was skipped and why.
+pub struct Bench {
+    pub rows: Vec<BenchRow>,
+    pub notes: Vec<String>,
+}
+
+/// Runs the benchmark. `backend` None = the CPU and, when an adapter exists, the GPU;
+/// `precision` None = both.
+pub fn run(
+    backend: Option<Backend>,
+    precision: Option<Precision>,
+    lanes: usize,
+    trial: Option<&Path>,
+    repeat: usize,
+    threads: Option<usize>,
+) -> Result<Bench> {
+    let ov = Overrides { lanes: Some(lanes), seed: None };
+    let t = match trial {
+        Some(p) => Trial::load(p, &ov)?,
+        None => Trial::from_toml(Path::new("<built-in scenario2c.toml>"), BUILTIN_TRIAL, &ov)?,
+    };
+    let backends = match backend {
+        Some(b) => vec![(b, true)],
+        None => vec![(Backend::Cpu, true), (Backend::Gpu, false)],
+    };
+    let precisions = precision.map_or(vec![Precision::F64, Precision::F32], |p| vec![p]);
+    let mut out = Bench { rows: Vec::new(), notes: Vec::new() };
+    for (b, required) in backends {
+        for &p in &precisions {
+            let t0 = Instant::now();
+            let (engine, note) = match run::open(b, p) {
+                Ok(e) => e,
+                Err(e) if !required => {
+                    out.notes.push(format!("{} {}: skipped: {e}", b.name(), p.name()));
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            let setup_s = t0.elapsed().as_secs_f64();
+            if let Some(n) = note {
+                out.notes.push(format!("{} {}: {n}", b.name(), p.name()));
+            }
+            let opts = RunOptions { threads, ..RunOptions::new(b, p) };
+            let mut best = f64::INFINITY;
+            let mut last = None;
+            for _ in 0..repeat.max(1) {
+                let r = run::run_on(&t, &engine, &opts)?;
+                best = best.min(r.wall_time_s);
+                last = Some(r);
+            }
+            let Some(r) = last else { continue };
+            let lane_steps = (t.total_lanes() * t.steps) as f64;
+            let patient_days = t.total_lanes() as f64 * t.steps as f64 * t.dt_min / 1440.0;
+            out.rows.push(BenchRow {
+                backend: r.backend,
+                precision: p,
+                device: match (&engine, &r.adapter) {
+                    (Engine::Gpu(_), Some(a)) => a.label(),
+                    _ => format!("{} threads", r.threads),
+                },
+                lanes: t.total_lanes(),
+                steps: t.steps,
+                setup_s: if matches!(engine, Engine::Gpu(_)) { setup_s } else { 0.0 },
+                best_s: best,
+                lane_steps_per_s: lane_steps / best,
+                patient_days_per_s: patient_days / best,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// The rows as an aligned table.
+pub fn table(b: &Bench) -> String {
+    let mut s = format!(
+        "{:<8}{:<10}{:<44}{:>10}{:>7}{:>9}{:>9}{:>15}{:>16}\n",
+        "backend", "precision", "device", "lanes", "steps", "setup s", "best s", "lane-steps/s", "patient-days/s"
+    );
+    for r in &b.rows {
+        s.push_str(&format!(
+            "{:<8}{:<10}{:<44}{:>10}{:>7}{:>9.3}{:>9.3}{:>15.3e}{:>16.3e}\n",
+            r.backend.name(),
+            r.precision.name(),
+            r.device,
+            r.lanes,
+            r.steps,
+            r.setup_s,
+            r.best_s,
+            r.lane_steps_per_s,
+            r.patient_days_per_s
+        ));
+    }
+    for n in &b.notes {
+        s.push_str(&format!("note: {n}\n"));
+    }
+    s
+}

@@ -1,0 +1,302 @@
+//! Everything the host and the WGSL kernel must agree on, defined once here: the bindings, the
+//! `Dispatch` and `Nominal` structs, the per-lane buffer rows, the workgroup size and the
+//! precision-specific constants of `real.rs`. [`shader_source`] generates the WGSL declarations
+//! from these and prepends them to `shaders/real.wgsl` and `shaders/lanes.wgsl`; the tests check
+//! every size and offset against naga's reflection of the assembled shader.
+
+use crate::engine::Precision;
+use crate::kernel::{ACC_FIELDS, ACC_NAMES, Nominal, RISK_FLOOR_MG_DL, STATE_BOUND, STATE_FIELDS};
+use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL, STATE_NAMES};
+use crate::real::{self, Real};
+use std::fmt::Write;
+
+/// Invocations per workgroup (one lane each).
+pub const WORKGROUP_SIZE: u32 = 64;
+
+/// Rows of the `plant` buffer: `engine::PLANT_NAMES`, the last one the meal gain.
+pub use crate::engine::{PLANT_FIELDS, PLANT_NAMES};
+
+/// Rows of the `lane_state` buffer after the ten states: the held infusion and measurement and
+/// the status (negative while alive, else the step count at which the lane left the box).
+pub const U_ROW: usize = STATE_FIELDS;
+pub const Y_ROW: usize = STATE_FIELDS + 1;
+pub const STATUS_ROW: usize = STATE_FIELDS + 2;
+pub const LANE_STATE_ROWS: usize = STATE_FIELDS + 3;
+pub const ACC_ROWS: usize = ACC_FIELDS;
+
+/// Per-dispatch parameters (uniform buffer, binding 0). WGSL twin: `struct Dispatch`, generated
+/// from [`Dispatch::FIELDS`] by [`shader_source`].
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Dispatch {
+    /// Lanes in this chunk (invocations past it return at once).
+    pub lane_count: u32,
+    /// Distance in elements between two rows of a per-lane buffer (the chunk capacity).
+    pub stride: u32,
+    /// Global steps [step_begin, step_end) advanced by this dispatch.
+    pub step_begin: u32,
+    pub step_end: u32,
+    /// Meals [meal_begin, meal_end) fall in those steps.
+    pub meal_begin: u32,
+    pub meal_end: u32,
+    pub control_every: u32,
+    pub sample_every: u32,
+}
+
+impl Dispatch {
+    /// The fields in declaration order (all u32).
+    pub const FIELDS: [&str; 8] = [
+        "lane_count", "stride", "step_begin", "step_end", "meal_begin", "meal_end", "control_every",
+        "sample_every",
+    ];
+}
+
+/// One field of the WGSL `Nominal` struct: a name and its shape (scalar, array, array of arrays).
+#[derive(Clone, Copy, Debug)]
+pub struct Field {
+    pub name: &'static str,
+    pub dims: &'static [usize],
+}
+
+impl Field {
+    pub fn len(&self) -> usize {
+        self.dims.iter().product()
+    }
+
+    fn wgsl_type(&self) -> String {
+        self.dims.iter().rev().fold("R".to_string(), |t, n| format!("array<{t}, {n}>"))
+    }
+}
+
+const fn f(name: &'static str, dims: &'static [usize]) -> Field {
+    Field { name, dims }
+}
+
+/// The WGSL `Nominal` struct, field by field (every element an `R`, densely packed: storage
+/// buffers lay out arrays of scalars with the scalar's stride). The gut's coefficients are
+/// flattened into `gut_ra`, `gut_d1`, `gut_d2` (`nom.gut.ra` in Rust is `nom.gut_ra` in WGSL).
+pub const NOMINAL_LAYOUT: [Field; 20] = [
+    f("p1", &[]),
+    f("p2", &[]),
+    f("p3", &[]),
+    f("p4", &[]),
+    f("p5", &[]),
+    f("egp", &[]),
+    f("p6", &[]),
+    f("l", &[4]),
+    f("k", &[4]),
+    f("xs", &[4]),
+    f("u_b", &[]),
+    f("u_max", &[]),
+    f("inv_tmax", &[]),
+    f("gut_ra", &[4, 2]),
+    f("gut_d1", &[]),
+    f("gut_d2", &[2]),
+    f("dt", &[]),
+    f("half_dt", &[]),
+    f("dt_6", &[]),
+    f("g_shift", &[]),
+];
+
+/// Elements of one packed `Nominal`.
+pub const NOMINAL_LEN: usize = 37;
+
+/// `n`'s values in [`NOMINAL_LAYOUT`] order, each with its field name (checked against the
+/// layout in the tests).
+pub fn nominal_fields<T: Real>(n: &Nominal<T>) -> [(&'static str, Vec<T>); 20] {
+    let g = &n.gut;
+    [
+        ("p1", vec![n.p1]),
+        ("p2", vec![n.p2]),
+        ("p3", vec![n.p3]),
+        ("p4", vec![n.p4]),
+        ("p5", vec![n.p5]),
+        ("egp", vec![n.egp]),
+        ("p6", vec![n.p6]),
+        ("l", n.l.to_vec()),
+        ("k", n.k.to_vec()),
+        ("xs", n.xs.to_vec()),
+        ("u_b", vec![n.u_b]),
+        ("u_max", vec![n.u_max]),
+        ("inv_tmax", vec![n.inv_tmax]),
+        ("gut_ra", g.ra.iter().flatten().copied().collect()),
+        ("gut_d1", vec![g.d1]),
+        ("gut_d2", g.d2.to_vec()),
+        ("dt", vec![n.dt]),
+        ("half_dt", vec![n.half_dt]),
+        ("dt_6", vec![n.dt_6]),
+        ("g_shift", vec![n.g_shift]),
+    ]
+}
+
+/// `n` packed for the `nominals` buffer.
+pub fn pack_nominal<T: Real>(n: &Nominal<T>) -> Vec<T> {
+    nominal_fields(n).into_iter().flat_map(|(_, v)| v).collect()
+}
+
+/// How a binding is declared.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Access {
+    Uniform,
+    Read,
+    ReadWrite,
+}
+
+/// The kernel's bindings (group 0, binding = index): name, access, WGSL type.
+pub const BINDINGS: [(&str, Access, &str); 8] = [
+    ("dispatch", Access::Uniform, "Dispatch"),
+    ("nominals", Access::Read, "array<Nominal>"),
+    ("meal_step", Access::Read, "array<u32>"),
+    ("meal_grams", Access::Read, "array<R>"),
+    ("cohort_of", Access::Read, "array<u32>"),
+    ("plant", Access::Read, "array<R>"),
+    ("lane_state", Access::ReadWrite, "array<R>"),
+    ("acc", Access::ReadWrite, "array<R>"),
+];
+
+/// Index of a binding by name.
+pub fn binding(name: &str) -> u32 {
+    BINDINGS.iter().position(|b| b.0 == name).map_or(u32::MAX, |i| i as u32)
+}
+
+/// The kernel's entry point.
+pub const ENTRY_POINT: &str = "lanes_main";
+
+const REAL_WGSL: &str = include_str!("../../shaders/real.wgsl");
+const SPLIT_F32_WGSL: &str = include_str!("../../shaders/split_f32.wgsl");
+const SPLIT_F64_WGSL: &str = include_str!("../../shaders/split_f64.wgsl");
+const LANES_WGSL: &str = include_str!("../../shaders/lanes.wgsl");
+
+/// A float as a WGSL abstract literal that converts exactly to `R` (Rust prints the shortest
+/// decimal that reads back as the same f64; an f32 value widened to f64 reads back exactly).
+fn lit(x: f64) -> String {
+    let s = format!("{x:e}");
+    if s.contains('.') || s.contains('e') { s } else { format!("{s}.0") }
+}
+
+/// The precision-specific constants of `real.rs` as (ln coefficients, exp coefficients, ln2 hi,
+/// ln2 lo, exp range).
+fn real_consts(p: Precision) -> (Vec<f64>, Vec<f64>, f64, f64, (f64, f64)) {
+    let w = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+    match p {
+        Precision::F64 => (
+            real::LN_POLY_F64.to_vec(),
+            real::EXP_POLY_F64.to_vec(),
+            real::LN2_HI,
+            real::LN2_LO,
+            real::EXP_RANGE_F64,
+        ),
+        Precision::F32 => (
+            w(&real::LN_POLY_F32),
+            w(&real::EXP_POLY_F32),
+            real::LN2_HI_F32 as f64,
+            real::LN2_LO_F32 as f64,
+            (real::EXP_RANGE_F32.0 as f64, real::EXP_RANGE_F32.1 as f64),
+        ),
+    }
+}
+
+fn horner_fn(out: &mut String, name: &str, coef: &[f64]) {
+    let _ = writeln!(out, "fn {name}(x: R) -> R {{\n    var p: R = {};", lit(coef[0]));
+    for c in &coef[1..] {
+        let _ = writeln!(out, "    p = fma(p, x, {});", lit(*c));
+    }
+    let _ = writeln!(out, "    return p;\n}}");
+}
+
+/// The generated declarations for precision `p`.
+pub fn prelude(p: Precision) -> String {
+    let mut o = String::new();
+    let r = match p {
+        Precision::F64 => "f64",
+        Precision::F32 => "f32",
+    };
+    let _ = writeln!(o, "// Generated by src/gpu/layout.rs (the Rust twin of every declaration here).");
+    let _ = writeln!(o, "alias R = {r};");
+    let _ = writeln!(o, "const WORKGROUP_SIZE: u32 = {WORKGROUP_SIZE}u;");
+    let consts = [
+        ("GLUCOSE_MAX_MG_DL", GLUCOSE_MAX_MG_DL),
+        ("INSULIN_NEG_TOL", INSULIN_NEG_TOL),
+        ("STATE_BOUND", STATE_BOUND),
+        ("RISK_FLOOR_MG_DL", RISK_FLOOR_MG_DL),
+    ];
+    for (name, v) in consts {
+        let _ = writeln!(o, "const {name}: R = {};", lit(v));
+    }
+    let (ln_poly, exp_poly, ln2_hi, ln2_lo, (exp_lo, exp_hi)) = real_consts(p);
+    // the value `T::c(x)` has in Rust
+    let round = |x: f64| match p {
+        Precision::F64 => x,
+        Precision::F32 => x as f32 as f64,
+    };
+    for (name, v) in [
+        ("LN2_HI", ln2_hi),
+        ("LN2_LO", ln2_lo),
+        ("LOG2_E", round(real::LOG2_E)),
+        ("SQRT_2", round(real::SQRT_2)),
+        ("EXP_MIN", exp_lo),
+        ("EXP_MAX", exp_hi),
+    ] {
+        let _ = writeln!(o, "const {name}: R = {};", lit(v));
+    }
+    horner_fn(&mut o, "ln_poly", &ln_poly);
+    horner_fn(&mut o, "exp_poly", &exp_poly);
+
+    let _ = writeln!(o, "struct Dispatch {{");
+    for name in Dispatch::FIELDS {
+        let _ = writeln!(o, "    {name}: u32,");
+    }
+    let _ = writeln!(o, "}}\nstruct Nominal {{");
+    for fl in NOMINAL_LAYOUT {
+        let _ = writeln!(o, "    {}: {},", fl.name, fl.wgsl_type());
+    }
+    let _ = writeln!(o, "}}");
+    let names = |n: &[&str]| n.iter().map(|s| format!("    {s}: R,\n")).collect::<String>();
+    let _ = writeln!(o, "struct Plant {{\n{}}}", names(&PLANT_NAMES[..7]));
+    let _ = writeln!(o, "struct State {{\n{}}}", names(&STATE_NAMES));
+    let _ = writeln!(o, "struct Acc {{\n{}}}", names(&ACC_NAMES));
+    for (i, (name, access, ty)) in BINDINGS.iter().enumerate() {
+        let space = match access {
+            Access::Uniform => "uniform",
+            Access::Read => "storage, read",
+            Access::ReadWrite => "storage, read_write",
+        };
+        let _ = writeln!(o, "@group(0) @binding({i}) var<{space}> {name}: {ty};");
+    }
+    let _ = writeln!(o, "const U_ROW: u32 = {U_ROW}u;\nconst Y_ROW: u32 = {Y_ROW}u;\nconst STATUS_ROW: u32 = {STATUS_ROW}u;");
+    let _ = writeln!(o, "const MEAL_GAIN_ROW: u32 = {}u;", PLANT_FIELDS - 1);
+    // loaders and storers of the struct-of-arrays rows: element (row, lane) at row * stride + lane
+    let row = |buf: &str, j: usize| format!("{buf}[{j}u * dispatch.stride + i]");
+    let ctor = |buf: &str, n: usize| (0..n).map(|j| row(buf, j)).collect::<Vec<_>>().join(", ");
+    let _ = writeln!(o, "fn load_plant(i: u32) -> Plant {{ return Plant({}); }}", ctor("plant", 7));
+    let _ = writeln!(o, "fn load_state(i: u32) -> State {{ return State({}); }}", ctor("lane_state", STATE_FIELDS));
+    let _ = writeln!(o, "fn load_acc(i: u32) -> Acc {{ return Acc({}); }}", ctor("acc", ACC_FIELDS));
+    let store = |buf: &str, ty: &str, v: &str, names: &[&str]| {
+        let body: String =
+            names.iter().enumerate().map(|(j, n)| format!("    {} = {v}.{n};\n", row(buf, j))).collect();
+        format!("fn store_{v}(i: u32, {v}: {ty}) {{\n{body}}}")
+    };
+    let _ = writeln!(o, "{}", store("lane_state", "State", "s", &STATE_NAMES));
+    let _ = writeln!(o, "{}", store("acc", "Acc", "a", &ACC_NAMES));
+    let _ = writeln!(o, "fn load_row(r: u32, i: u32) -> R {{ return lane_state[r * dispatch.stride + i]; }}");
+    let _ = writeln!(o, "fn store_row(r: u32, i: u32, v: R) {{ lane_state[r * dispatch.stride + i] = v; }}");
+    o
+}
+
+/// The complete WGSL module for precision `p`: generated declarations, the exponent split for
+/// `p`, `real.wgsl`, `lanes.wgsl`.
+pub fn shader_source(p: Precision) -> String {
+    let split = match p {
+        Precision::F64 => SPLIT_F64_WGSL,
+        Precision::F32 => SPLIT_F32_WGSL,
+    };
+    format!("{}\n{split}\n{REAL_WGSL}\n{LANES_WGSL}", prelude(p))
+}
+
+/// Bytes of one `R`.
+pub fn real_size(p: Precision) -> usize {
+    match p {
+        Precision::F64 => 8,
+        Precision::F32 => 4,
+    }
+}

@@ -1,0 +1,10 @@
+//! The GPU backend: the WGSL kernel (`shaders/`) run through wgpu, one invocation per lane, the
+//! host keeping the sampling and the aggregation. `layout` holds what host and shader share,
+//! `adapter` finds and picks adapters, `context` owns the device and runs chunks of lanes.
+
+pub mod adapter;
+pub mod context;
+pub mod layout;
+
+pub use adapter::{AdapterSummary, AutoChoice};
+pub use context::{Chunking, Context, GpuStats};

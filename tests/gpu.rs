@@ -1,0 +1,216 @@
+//! The GPU backend against the CPU path: the same lanes, the same accumulators, within the
+//! tolerances of each precision; chunking invisible; divergence flagged alike. Needs an adapter
+//! (lavapipe in CI): without one these tests skip with a printed reason, unless
+//! APTRIAL_REQUIRE_GPU is set (as `.ci/run` does), when they fail.
+
+mod common;
+
+use aptrial::engine::{LaneOutcome, Precision};
+use aptrial::gpu::{self, Chunking};
+use aptrial::metrics::idx;
+use aptrial::model::STATE_NAMES;
+use aptrial::run::{Backend, Engine, RunOptions, RunResult, run_on};
+use aptrial::trial::{Overrides, Trial};
+use common::{BASE, shipped, trial, trial_with};
+
+/// An open GPU engine for `p`, or None (skip) when this machine has no suitable adapter.
+fn gpu_engine(p: Precision) -> Option<Engine> {
+    let instance = gpu::adapter::instance();
+    let found = gpu::adapter::enumerate(&instance);
+    match gpu::adapter::choose_gpu(found, p) {
+        Ok((adapter, _)) => Some(Engine::Gpu(Box::new(gpu::Context::new(&adapter, p).unwrap()))),
+        Err(e) => {
+            if std::env::var_os("APTRIAL_REQUIRE_GPU").is_some() {
+                panic!("APTRIAL_REQUIRE_GPU is set and no GPU adapter is usable: {e}");
+            }
+            eprintln!("skipping: no GPU adapter for {p:?}: {e}");
+            None
+        }
+    }
+}
+
+fn cpu(t: &Trial, p: Precision) -> RunResult {
+    run_on(t, &Engine::Cpu, &RunOptions::new(Backend::Cpu, p)).unwrap()
+}
+
+fn on(t: &Trial, e: &Engine, chunking: Chunking) -> RunResult {
+    let p = match e {
+        Engine::Gpu(c) => c.precision,
+        Engine::Cpu => Precision::F64,
+    };
+    run_on(t, e, &RunOptions { chunking, ..RunOptions::new(Backend::Gpu, p) }).unwrap()
+}
+
+/// Scenario 2D with about 10 000 lanes over subjects 1, 3 and 5.
+fn scenario_2d() -> Trial {
+    trial_with(&shipped("scenario2d.toml"), Overrides { lanes: Some(3334), seed: None })
+}
+
+/// Per state, the largest magnitude over the lanes: the scale below which a state's
+/// difference is measured absolutely (d1 and d2 decay to ~1e-8 of their peak by the day's end).
+fn state_scales(outcomes: &[LaneOutcome]) -> [f64; 10] {
+    let mut s = [0.0f64; 10];
+    for o in outcomes {
+        for (j, v) in o.final_state.to_array().iter().enumerate() {
+            s[j] = s[j].max(v.abs());
+        }
+    }
+    s
+}
+
+fn rel(a: f64, b: f64, floor: f64) -> f64 {
+    (a - b).abs() / b.abs().max(floor)
+}
+
+/// The worst differences between two runs of the same lanes.
+#[derive(Debug, Default)]
+struct Diff {
+    /// max |a − b| / (1e-5 |b| + 1e-4 scale) over lanes and states: a weighted error norm (≤ 1).
+    state: f64,
+    /// The state with the largest weighted difference: name, value, reference, scale.
+    worst_state: (&'static str, f64, f64, f64),
+    /// Per state, max |a − b| / scale.
+    state_abs: [f64; 10],
+    /// Glucose (x1) and its estimate (h1): max relative difference.
+    glucose: f64,
+    mean: f64,
+    risk: f64,
+    count_max: f64,
+    lanes_with_count_diff: usize,
+    lanes: usize,
+    tir_points: f64,
+}
+
+fn diff(a: &RunResult, b: &RunResult) -> Diff {
+    let mut d = Diff::default();
+    for (ca, cb) in a.cohorts.iter().zip(&b.cohorts) {
+        let scales = state_scales(&cb.outcomes);
+        for (oa, ob) in ca.outcomes.iter().zip(&cb.outcomes) {
+            assert_eq!(oa.diverged_at_min, ob.diverged_at_min);
+            d.lanes += 1;
+            for (j, ((x, y), s)) in oa.final_state.to_array().iter().zip(ob.final_state.to_array()).zip(scales).enumerate() {
+                let e = (x - y).abs() / (1e-5 * y.abs() + 1e-4 * s);
+                if e > d.state {
+                    d.state = e;
+                    d.worst_state = (STATE_NAMES[j], *x, y, s);
+                }
+                d.state_abs[j] = d.state_abs[j].max((x - y).abs() / s.max(f64::MIN_POSITIVE));
+                if j == 0 || j == 6 {
+                    d.glucose = d.glucose.max(rel(*x, y, 0.0));
+                }
+            }
+            let (xa, xb) = (oa.acc, ob.acc);
+            let counts = [
+                (xa.n, xb.n),
+                (xa.below70, xb.below70),
+                (xa.below54, xb.below54),
+                (xa.below50, xb.below50),
+                (xa.above180, xb.above180),
+                (xa.above250, xb.above250),
+            ];
+            let worst = counts.iter().map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+            d.count_max = d.count_max.max(worst);
+            d.lanes_with_count_diff += usize::from(worst > 0.0);
+        }
+        for (ma, mb) in ca.metrics.iter().zip(&cb.metrics) {
+            let (Some(ma), Some(mb)) = (ma, mb) else { continue };
+            d.mean = d.mean.max(rel(ma.values[idx::MEAN], mb.values[idx::MEAN], 0.0));
+            // risk indices below 0.01 are clinically zero: measured absolutely there
+            for k in [idx::LBGI, idx::HBGI] {
+                d.risk = d.risk.max(rel(ma.values[k], mb.values[k], 0.01));
+            }
+        }
+        let tir = |r: &aptrial::stats::CohortStats| r.metric("tir_pct").map_or(f64::NAN, |s| s.mean);
+        d.tir_points = d.tir_points.max((tir(&ca.stats) - tir(&cb.stats)).abs());
+    }
+    d
+}
+
+#[test]
+fn f32_shader_matches_the_f32_cpu_path_on_scenario_2d() {
+    let Some(e) = gpu_engine(Precision::F32) else { return };
+    let t = scenario_2d();
+    let g = on(&t, &e, Chunking::default());
+    let c = cpu(&t, Precision::F32);
+    let d = diff(&g, &c);
+    eprintln!("f32 gpu vs cpu: {d:?}");
+    assert!(d.lanes >= 10_000);
+    // glucose and its estimate within 1e-5 relative
+    assert!(d.glucose <= 1e-5, "glucose {}", d.glucose);
+    // every state within 1e-5 relative or 1e-4 of its scale: the insulin states and the observer's
+    // insulin estimates end near zero on many lanes, where f32 keeps only absolute accuracy
+    assert!(d.state <= 1.0, "final state {d:?}");
+    // and no state is further from the CPU's f32 than the CPU's f32 is from the f64 oracle
+    let oracle = diff(&c, &cpu(&t, Precision::F64));
+    for j in 0..10 {
+        assert!(d.state_abs[j] <= oracle.state_abs[j] + 1e-7, "{}: {d:?} vs oracle {oracle:?}", STATE_NAMES[j]);
+    }
+    assert!(d.mean <= 1e-5, "mean glucose {}", d.mean);
+    assert!(d.risk <= 1e-4, "LBGI/HBGI {}", d.risk);
+    assert!(d.count_max <= 1.0, "counts {}", d.count_max);
+    assert!(d.lanes_with_count_diff as f64 <= 0.005 * d.lanes as f64, "{} lanes", d.lanes_with_count_diff);
+    assert!(d.tir_points <= 0.01, "TIR {}", d.tir_points);
+    assert_eq!(g.backend, Backend::Gpu);
+    assert!(g.adapter.is_some());
+}
+
+#[test]
+fn f64_shader_matches_the_f64_cpu_path_on_scenario_2d() {
+    let Some(e) = gpu_engine(Precision::F64) else { return };
+    let t = scenario_2d();
+    let g = on(&t, &e, Chunking::default());
+    let c = cpu(&t, Precision::F64);
+    let d = diff(&g, &c);
+    eprintln!("f64 gpu vs cpu: {d:?}");
+    // relative 1e-10, or 1e-10 of the state's scale near zero
+    for j in 0..10 {
+        assert!(d.state_abs[j] <= 1e-10, "{}: {d:?}", STATE_NAMES[j]);
+    }
+    assert!(d.glucose <= 1e-10, "glucose {}", d.glucose);
+    assert!(d.mean <= 1e-10, "mean glucose {}", d.mean);
+    assert!(d.risk <= 1e-10, "LBGI/HBGI {}", d.risk);
+    assert_eq!(d.count_max, 0.0);
+    assert!(d.tir_points <= 1e-9);
+}
+
+#[test]
+fn chunking_is_invisible() {
+    let Some(e) = gpu_engine(Precision::F32) else { return };
+    let t = trial_with(&shipped("scenario2d.toml"), Overrides { lanes: Some(700), seed: None });
+    let whole = on(&t, &e, Chunking { target_dispatch_ms: Some(1e6), ..Default::default() });
+    let split = on(
+        &t,
+        &e,
+        Chunking { max_lanes_per_chunk: Some(300), max_steps_per_dispatch: Some(7), target_dispatch_ms: None },
+    );
+    let (ws, ss) = (whole.gpu.clone().unwrap(), split.gpu.clone().unwrap());
+    assert!(ws.chunks == 1 && ss.chunks == 9 && ss.lanes_per_chunk == 256, "{ws:?} {ss:?}");
+    assert!(ss.dispatches >= 9 * 1440 / 7, "{ss:?}");
+    for (a, b) in whole.cohorts.iter().zip(&split.cohorts) {
+        // bit-identical in f32
+        assert_eq!(a.outcomes, b.outcomes);
+    }
+}
+
+#[test]
+fn diverging_lanes_are_flagged_identically() {
+    // the runaway trial of tests/engine.rs: insulin drives glucose through zero
+    let text = BASE
+        .replace("controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]", "controller_gains = [1e7, 0.0, 0.0, 0.0]")
+        .replace("u_max_u_per_h = 10.0", "u_max_u_per_h = 100000.0")
+        .replace("carbs_g = 75.0", "carbs_g = 150.0")
+        .replace("lanes = 20", "lanes = 200");
+    let t = trial(&text);
+    for p in [Precision::F32, Precision::F64] {
+        let Some(e) = gpu_engine(p) else { return };
+        let g = on(&t, &e, Chunking::default());
+        let c = cpu(&t, p);
+        let flag = |r: &RunResult| r.cohorts[0].outcomes.iter().map(|o| o.diverged_at_min).collect::<Vec<_>>();
+        let (fg, fc) = (flag(&g), flag(&c));
+        assert!(fc.iter().filter(|f| f.is_some()).count() >= 10, "expected diverged lanes");
+        assert!(fc.iter().any(|f| f.is_none()), "expected surviving lanes");
+        assert_eq!(fg, fc, "{p:?}");
+        assert_eq!(g.cohorts[0].stats.diverged, c.cohorts[0].stats.diverged);
+    }
+}
+
