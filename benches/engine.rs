@@ -1,9 +1,19 @@
-//! Lane-steps per second of the CPU engine on scenario 2C (one RK4 step of one lane, metric
-//! accumulation included; sampling and aggregation excluded), f64 and f32, 1 and 2 threads,
-//! 10^4, 10^5 and 10^6 lanes. `cargo bench --bench engine`; `-- 'f32/2t'` filters.
-//! `APTRIAL_BENCH_QUICK=1` runs only 10^4 and 10^5 lanes.
+//! Lane-steps per second on scenario 2C, subject 1 (one RK4 step of one lane, metric
+//! accumulation included), 10^4, 10^5 and 10^6 lanes:
+//! - `scenario2c`: the CPU kernel alone (sampling and aggregation excluded), f64 and f32, 1 and 2
+//!   threads;
+//! - `whole_run`: a whole run (sampling, integration, upload and readback, metrics and
+//!   statistics) on the CPU (2 threads) and on the GPU adapter wgpu picks, in f32 and, where the
+//!   adapter has f64 shaders, f64; plus `gpu-kernel`, the GPU part alone (upload, dispatches,
+//!   readback). Without an adapter the GPU rows are skipped with a message.
+//!
+//! `cargo bench --bench engine`; `-- 'whole_run/gpu'` filters. `APTRIAL_BENCH_QUICK=1` runs only
+//! 10^4 and 10^5 lanes.
 
+use aptrial::engine::Precision;
 use aptrial::engine::cpu::run_cohort;
+use aptrial::gpu::{self, Chunking};
+use aptrial::run::{Backend, Engine, RunOptions, run_on};
 use aptrial::sampling;
 use aptrial::trial::{Overrides, Trial};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
@@ -43,5 +53,62 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+fn gpu_engine(p: Precision) -> Option<Engine> {
+    let instance = gpu::adapter::instance();
+    match gpu::adapter::choose_gpu(gpu::adapter::enumerate(&instance), p) {
+        Ok((adapter, s)) => match gpu::Context::new(&adapter, p) {
+            Ok(ctx) => {
+                eprintln!("GPU {p:?}: {}", s.label());
+                Some(Engine::Gpu(Box::new(ctx)))
+            }
+            Err(e) => {
+                eprintln!("GPU {p:?} skipped: {e}");
+                None
+            }
+        },
+        Err(e) => {
+            eprintln!("GPU {p:?} skipped: {e}");
+            None
+        }
+    }
+}
+
+fn whole_run(c: &mut Criterion) {
+    let quick = std::env::var_os("APTRIAL_BENCH_QUICK").is_some();
+    let sizes: &[usize] = if quick { &[10_000, 100_000] } else { &[10_000, 100_000, 1_000_000] };
+    let mut g = c.benchmark_group("whole_run");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(5));
+    let engines: Vec<(Precision, Option<Engine>)> =
+        [Precision::F32, Precision::F64].into_iter().map(|p| (p, gpu_engine(p))).collect();
+    for &lanes in sizes {
+        let ov = Overrides { lanes: Some(lanes), seed: None };
+        let mut trial = match Trial::from_toml(Path::new("trials/scenario2c.toml"), TRIAL, &ov) {
+            Ok(t) => t,
+            Err(e) => panic!("{e}"),
+        };
+        trial.cohorts.truncate(1);
+        g.throughput(Throughput::Elements((lanes * trial.steps) as u64));
+        for (p, engine) in &engines {
+            let name = p.name();
+            let opts = RunOptions { threads: Some(2), ..RunOptions::new(Backend::Cpu, *p) };
+            g.bench_with_input(BenchmarkId::new(format!("cpu/{name}"), lanes), &lanes, |b, _| {
+                b.iter(|| run_on(&trial, &Engine::Cpu, &opts).map(|r| r.cohorts.len()))
+            });
+            let Some(engine) = engine else { continue };
+            g.bench_with_input(BenchmarkId::new(format!("gpu/{name}"), lanes), &lanes, |b, _| {
+                b.iter(|| run_on(&trial, engine, &opts).map(|r| r.cohorts.len()))
+            });
+            if let Engine::Gpu(ctx) = engine {
+                let specs = sampling::cohort(&trial, &trial.cohorts[0]);
+                let input = [(&trial.cohorts[0], specs.as_slice())];
+                g.bench_with_input(BenchmarkId::new(format!("gpu-kernel/{name}"), lanes), &lanes, |b, _| {
+                    b.iter(|| ctx.run(&trial, &input, &Chunking::default()).map(|r| r.0.len()))
+                });
+            }
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench, whole_run);
 criterion_main!(benches);

@@ -46,20 +46,17 @@ fn axpy(a: R, k: Core, s: Core) -> Core {
     );
 }
 
-// Twin: the `ra` closure of kernel::rk4_step (GutRk4's stage rate of appearance).
-fn gut_ra(nom: Nominal, k: u32, s: State) -> R {
-    return fma(nom.gut_ra[k][0], s.d1, nom.gut_ra[k][1] * s.d2);
-}
-
-// Twin: kernel::rk4_step.
+// Twin: kernel::rk4_step. Its `ra` closure is written out per stage with literal indices: an
+// index that is a function parameter makes naga copy the coefficient array to local memory,
+// which cost a third of the kernel's instructions on lavapipe.
 fn rk4_step(nom: Nominal, p: Plant, s: State, u: R, y: R) -> State {
     let c = Core(s.x1, s.x2, s.x3, s.x4, s.h1, s.h2, s.h3, s.h4);
     let k1 = rhs(nom, p, c, s.d2 * nom.inv_tmax, u, y);
-    let k2 = rhs(nom, p, axpy(nom.half_dt, k1, c), gut_ra(nom, 1u, s), u, y);
+    let k2 = rhs(nom, p, axpy(nom.half_dt, k1, c), fma(nom.gut_ra[1][0], s.d1, nom.gut_ra[1][1] * s.d2), u, y);
     var sum = axpy(R(2.0), k2, k1);
-    let k3 = rhs(nom, p, axpy(nom.half_dt, k2, c), gut_ra(nom, 2u, s), u, y);
+    let k3 = rhs(nom, p, axpy(nom.half_dt, k2, c), fma(nom.gut_ra[2][0], s.d1, nom.gut_ra[2][1] * s.d2), u, y);
     sum = axpy(R(2.0), k3, sum);
-    let k4 = rhs(nom, p, axpy(nom.dt, k3, c), gut_ra(nom, 3u, s), u, y);
+    let k4 = rhs(nom, p, axpy(nom.dt, k3, c), fma(nom.gut_ra[3][0], s.d1, nom.gut_ra[3][1] * s.d2), u, y);
     sum = axpy(R(1.0), k4, sum);
     let n = axpy(nom.dt_6, sum, c);
     return State(
@@ -156,14 +153,19 @@ fn lanes_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let se = dispatch.sample_every;
     var n = dispatch.step_begin;
     var m = dispatch.meal_begin;
+    // steps until the next sample and control instants (0: this step is one); counters, because
+    // integer division is scalar code on a software adapter and slow on every GPU
+    var to_sample = (se - n % se) % se;
     var to_control = (dispatch.control_every - n % dispatch.control_every) % dispatch.control_every;
     loop {
         let seg_end = select(dispatch.step_end, meal_step[m], m < dispatch.meal_end);
         while n < seg_end {
-            let n1 = min((n / se + 1u) * se, seg_end);
-            if n % se == 0u {
+            if to_sample == 0u {
                 a = accumulate(a, s.x1, nom.g_shift, status < 0.0);
+                to_sample = se;
             }
+            let n1 = min(n + to_sample, seg_end);
+            to_sample -= n1 - n;
             for (; n < n1; n++) {
                 let alive = status < 0.0;
                 if to_control == 0u {

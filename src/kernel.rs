@@ -163,6 +163,7 @@ impl GutRk4<f64> {
 /// The derivative of the eight RK4 states with the gut's rate of appearance `ra` (mg/dL/min),
 /// infusion `u` (µU/min) and measurement `y` (mg/dL) given. The plant uses the lane's
 /// parameters, the observer the nominal ones and no meal.
+/// WGSL twin: `rhs` in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn rhs<T: Real>(nom: &Nominal<T>, p: &Plant<T>, s: &Core<T>, ra: T, u: T, y: T) -> Core<T> {
     let e = s.h1 - y;
@@ -179,6 +180,7 @@ pub fn rhs<T: Real>(nom: &Nominal<T>, p: &Plant<T>, s: &Core<T>, ra: T, u: T, y:
 }
 
 /// `s + a k`, state by state.
+/// WGSL twin: `axpy` in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn axpy<T: Real>(a: T, k: &Core<T>, s: &Core<T>) -> Core<T> {
     Core {
@@ -196,6 +198,7 @@ pub fn axpy<T: Real>(a: T, k: &Core<T>, s: &Core<T>) -> Core<T> {
 /// One classical RK4 step of plant, gut and observer together over [t, t + dt], u and y held:
 /// s + dt/6 (k1 + 2 k2 + 2 k3 + k4), the weighted sum built up stage by stage so only the state,
 /// the sum and one stage are live at a time; the gut's part in closed form ([`GutRk4`]).
+/// WGSL twin: `rk4_step` in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn rk4_step<T: Real>(nom: &Nominal<T>, p: &Plant<T>, s: &State<T>, u: T, y: T) -> State<T> {
     let g = &nom.gut;
@@ -225,6 +228,7 @@ pub fn rk4_step<T: Real>(nom: &Nominal<T>, p: &Plant<T>, s: &State<T>, u: T, y: 
 }
 
 /// The control law u = clamp(u_b + K (x̂ − x*), 0, u_max), µU/min.
+/// WGSL twin: `control` in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn control<T: Real>(nom: &Nominal<T>, s: &State<T>) -> T {
     let d4 = nom.k[3] * (s.h4 - nom.xs[3]);
@@ -241,6 +245,7 @@ pub fn control<T: Real>(nom: &Nominal<T>, s: &State<T>) -> T {
 /// insulin states not below −INSULIN_NEG_TOL, every state within ±STATE_BOUND). NaN fails every
 /// comparison, so one chain of comparisons tests finiteness too (a GPU compiler may fold
 /// `x − x` to 0, so no arithmetic trick is used).
+/// WGSL twin: `in_box` (and `bounded`) in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn in_box<T: Real>(s: &State<T>) -> bool {
     let b = T::c(STATE_BOUND);
@@ -269,6 +274,7 @@ pub const STATE_BOUND: f64 = 1.0e30;
 /// Kovatchev's symmetrized glucose f(g) = 1.509 ((ln g)^1.084 − 5.381); samples below
 /// `RISK_FLOOR_MG_DL` are scored at the floor (ln of a glucose under 1 mg/dL is not defined in
 /// the formula).
+/// WGSL twin: `risk_f` in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn risk_f<T: Real>(g: T) -> T {
     let lg = g.max(T::c(RISK_FLOOR_MG_DL)).ln();
@@ -279,6 +285,7 @@ pub fn risk_f<T: Real>(g: T) -> T {
 pub const RISK_FLOOR_MG_DL: f64 = 1.0;
 
 /// Adds the sample `g` (mg/dL) to the accumulators when `alive`.
+/// WGSL twin: `accumulate` (and `add_if`) in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
     let one = T::ONE;

@@ -41,9 +41,11 @@ pub trait Real:
     fn min(self, other: Self) -> Self;
     fn max(self, other: Self) -> Self;
     fn floor(self) -> Self;
-    /// Natural logarithm for positive, normal, finite inputs.
+    /// Natural logarithm for positive, normal, finite inputs. WGSL twin: `real_ln` in
+    /// shaders/real.wgsl (with split_f32.wgsl / split_f64.wgsl for the exponent split).
     fn ln(self) -> Self;
     /// Exponential; the argument is clamped to the range where the result is a normal number.
+    /// WGSL twin: `real_exp` in shaders/real.wgsl.
     fn exp(self) -> Self;
 }
 
@@ -53,7 +55,7 @@ pub fn select<T: Real>(cond: bool, a: T, b: T) -> T {
     if cond { a } else { b }
 }
 
-/// `x^p` for x > 0 as `exp(p ln x)`.
+/// `x^p` for x > 0 as `exp(p ln x)`. WGSL twin: `powf` in shaders/real.wgsl.
 #[inline(always)]
 pub fn powf<T: Real>(x: T, p: T) -> T {
     (p * x.ln()).exp()

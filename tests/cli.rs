@@ -153,3 +153,104 @@ fn an_unwritable_output_folder_is_a_run_time_failure() {
     assert_eq!(aptrial(&["run", trial.to_str().unwrap(), "--threads", "0"]).status.code(), Some(2));
     assert_eq!(aptrial(&["run", trial.to_str().unwrap(), "--lanes", "0"]).status.code(), Some(2));
 }
+
+fn aptrial_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_aptrial"));
+    c.args(args);
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().unwrap()
+}
+
+fn require_gpu() -> bool {
+    std::env::var_os("APTRIAL_REQUIRE_GPU").is_some()
+}
+
+#[test]
+fn no_adapter_is_a_run_time_failure_that_says_how_to_get_one() {
+    // DirectX 12 is not compiled in on Linux, so wgpu finds no adapter at all
+    if !cfg!(target_os = "linux") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let trial = write_trial(dir.path(), BASE);
+    let out = dir.path().join("out");
+    let o = aptrial_env(
+        &["run", trial.to_str().unwrap(), "--backend", "gpu", "--out", out.to_str().unwrap()],
+        &[("WGPU_BACKEND", "dx12")],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("no GPU adapter") && err.contains("mesa-vulkan-drivers") && err.contains("--backend cpu"), "{err}");
+    assert!(!out.exists(), "nothing may be written");
+    // auto falls back to the CPU and says so
+    let o = aptrial_env(
+        &["run", trial.to_str().unwrap(), "--backend", "auto", "--out", out.to_str().unwrap()],
+        &[("WGPU_BACKEND", "dx12")],
+    );
+    assert_eq!(o.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("auto chose the CPU"));
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["backend"], "cpu");
+    assert!(summary["adapter"].is_null());
+}
+
+#[test]
+fn gpu_run_records_the_adapter_and_matches_the_cpu_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let trial = write_trial(dir.path(), BASE);
+    let a = aptrial(&["adapters", "--json"]);
+    assert_eq!(a.status.code(), Some(0));
+    let adapters: serde_json::Value = serde_json::from_slice(&a.stdout).unwrap();
+    if adapters.as_array().is_none_or(|v| v.is_empty()) {
+        assert!(!require_gpu(), "APTRIAL_REQUIRE_GPU is set and `aptrial adapters` lists none");
+        eprintln!("skipping: no GPU adapter");
+        return;
+    }
+    let human = aptrial(&["adapters"]);
+    let text = String::from_utf8_lossy(&human.stdout);
+    assert!(text.contains("f64 shaders") && text.contains("max storage binding"), "{text}");
+
+    let gpu_out = dir.path().join("gpu");
+    let o = aptrial(&["run", trial.to_str().unwrap(), "--backend", "gpu", "--precision", "f32", "--out", gpu_out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(gpu_out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["backend"], "gpu");
+    assert_eq!(s["precision"], "f32");
+    assert!(s["adapter"]["name"].is_string() && s["adapter"]["backend"].is_string(), "{}", s["adapter"]);
+    assert!(s["gpu"]["dispatches"].as_u64().unwrap() >= 1);
+    let cpu_out = dir.path().join("cpu");
+    let o = aptrial(&["run", trial.to_str().unwrap(), "--backend", "cpu", "--precision", "f32", "--out", cpu_out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0));
+    let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(cpu_out.join("summary.json")).unwrap()).unwrap();
+    // cohort time in range agrees to 0.01 points
+    let tir = |v: &serde_json::Value| v["cohorts"][0]["metrics"]["tir_pct"]["mean"].as_f64().unwrap();
+    assert!((tir(&s) - tir(&c)).abs() <= 0.01, "{} vs {}", tir(&s), tir(&c));
+    // GL has no f64 shaders: a clear error, exit 1, nothing written
+    let gl_out = dir.path().join("gl");
+    let o = aptrial_env(
+        &["run", trial.to_str().unwrap(), "--backend", "gpu", "--precision", "f64", "--out", gl_out.to_str().unwrap()],
+        &[("WGPU_BACKEND", "gl")],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    if o.status.code() == Some(1) && err.contains("no GPU adapter") {
+        eprintln!("no GL adapter here: the f64 check is skipped");
+    } else {
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(err.contains("SHADER_F64") && err.contains("--precision f32"), "{err}");
+    }
+    assert!(!gl_out.exists());
+}
+
+#[test]
+fn gpu_options_are_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let trial = write_trial(dir.path(), BASE);
+    for (opt, v) in [("--gpu-dispatch-ms", "0"), ("--gpu-dispatch-ms", "nan"), ("--gpu-max-lanes-per-chunk", "0"), ("--gpu-max-steps-per-dispatch", "0")] {
+        let o = aptrial(&["run", trial.to_str().unwrap(), "--backend", "gpu", opt, v]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{opt} {v}: {err}");
+        assert!(err.contains(opt), "{err}");
+    }
+}

@@ -142,8 +142,8 @@ fn f32_shader_matches_the_f32_cpu_path_on_scenario_2d() {
     assert!(d.state <= 1.0, "final state {d:?}");
     // and no state is further from the CPU's f32 than the CPU's f32 is from the f64 oracle
     let oracle = diff(&c, &cpu(&t, Precision::F64));
-    for j in 0..10 {
-        assert!(d.state_abs[j] <= oracle.state_abs[j] + 1e-7, "{}: {d:?} vs oracle {oracle:?}", STATE_NAMES[j]);
+    for (j, name) in STATE_NAMES.iter().enumerate() {
+        assert!(d.state_abs[j] <= oracle.state_abs[j] + 1e-7, "{name}: {d:?} vs oracle {oracle:?}");
     }
     assert!(d.mean <= 1e-5, "mean glucose {}", d.mean);
     assert!(d.risk <= 1e-4, "LBGI/HBGI {}", d.risk);
@@ -163,8 +163,8 @@ fn f64_shader_matches_the_f64_cpu_path_on_scenario_2d() {
     let d = diff(&g, &c);
     eprintln!("f64 gpu vs cpu: {d:?}");
     // relative 1e-10, or 1e-10 of the state's scale near zero
-    for j in 0..10 {
-        assert!(d.state_abs[j] <= 1e-10, "{}: {d:?}", STATE_NAMES[j]);
+    for (j, name) in STATE_NAMES.iter().enumerate() {
+        assert!(d.state_abs[j] <= 1e-10, "{name}: {d:?}");
     }
     assert!(d.glucose <= 1e-10, "glucose {}", d.glucose);
     assert!(d.mean <= 1e-10, "mean glucose {}", d.mean);
@@ -214,3 +214,34 @@ fn diverging_lanes_are_flagged_identically() {
     }
 }
 
+
+#[test]
+fn a_million_lanes_of_a_full_day_run_and_agree_with_the_cpu() {
+    let Some(e) = gpu_engine(Precision::F32) else { return };
+    let mut big = trial_with(&shipped("scenario2c.toml"), Overrides { lanes: Some(1_000_000), seed: None });
+    big.cohorts.truncate(1);
+    let g = on(&big, &e, Chunking::default());
+    let st = g.gpu.clone().unwrap();
+    assert_eq!(big.steps, 1440);
+    assert_eq!(g.cohorts[0].outcomes.len(), 1_000_000);
+    assert!(st.chunks >= 1 && st.lanes_per_chunk * st.chunks >= 1_000_000, "{st:?}");
+    // no binding over the adapter's limit
+    let Engine::Gpu(ctx) = &e else { unreachable!() };
+    let rows = aptrial::gpu::layout::LANE_STATE_ROWS as u64;
+    assert!(st.lanes_per_chunk as u64 * rows * 4 <= ctx.adapter.max_storage_buffer_binding_size);
+    assert_eq!(g.cohorts[0].stats.diverged, 0);
+    // lane k does not depend on the lane count: the first 5000 lanes equal a 5000-lane CPU run
+    let mut small = trial_with(&shipped("scenario2c.toml"), Overrides { lanes: Some(5000), seed: None });
+    small.cohorts.truncate(1);
+    let c = cpu(&small, Precision::F32);
+    for (a, b) in g.cohorts[0].outcomes.iter().zip(&c.cohorts[0].outcomes) {
+        assert_eq!(a.acc.n, b.acc.n);
+        assert!(rel(a.final_state.x1, b.final_state.x1, 0.0) <= 1e-5);
+    }
+    for (a, b) in g.cohorts[0].metrics.iter().zip(&c.cohorts[0].metrics) {
+        let (Some(a), Some(b)) = (a, b) else { panic!("no lane diverges here") };
+        assert!(rel(a.values[idx::MEAN], b.values[idx::MEAN], 0.0) <= 1e-5);
+    }
+    let tir = g.cohorts[0].stats.metric("tir_pct").unwrap();
+    assert!(tir.mean.is_finite() && tir.mean > 50.0 && tir.mean < 100.0, "{tir:?}");
+}

@@ -24,10 +24,10 @@ fn module(p: Precision) -> (naga::Module, naga::valid::ModuleInfo) {
 
 fn struct_members(m: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
     for (_, ty) in m.types.iter() {
-        if ty.name.as_deref() == Some(name) {
-            if let naga::TypeInner::Struct { members, span } = &ty.inner {
-                return (members.iter().map(|mb| (mb.name.clone().unwrap_or_default(), mb.offset)).collect(), *span);
-            }
+        if ty.name.as_deref() == Some(name)
+            && let naga::TypeInner::Struct { members, span } = &ty.inner
+        {
+            return (members.iter().map(|mb| (mb.name.clone().unwrap_or_default(), mb.offset)).collect(), *span);
         }
     }
     panic!("no struct {name}");
@@ -60,7 +60,7 @@ fn shared_structs_have_the_hosts_layout() {
         for ((name, off), f) in members.iter().zip(NOMINAL_LAYOUT) {
             assert_eq!(name, f.name);
             assert_eq!(*off as usize, at * size, "{p:?} Nominal.{name}");
-            at += f.len();
+            at += f.elements();
         }
         assert_eq!(at, NOMINAL_LEN);
         assert_eq!(span as usize, NOMINAL_LEN * size);
@@ -72,7 +72,7 @@ fn shared_structs_have_the_hosts_layout() {
         // the bindings are declared in BINDINGS order, group 0
         for (name, _, _) in layout::BINDINGS {
             let gv = m.global_variables.iter().find(|(_, v)| v.name.as_deref() == Some(name)).map(|(_, v)| v);
-            let b = gv.and_then(|v| v.binding.clone()).unwrap_or_else(|| panic!("no binding {name}"));
+            let b = gv.and_then(|v| v.binding).unwrap_or_else(|| panic!("no binding {name}"));
             assert_eq!((b.group, b.binding), (0, layout::binding(name)));
         }
     }
@@ -90,7 +90,7 @@ fn packed_nominal_follows_the_layout() {
     let fields = layout::nominal_fields(&nom);
     for ((name, v), f) in fields.iter().zip(NOMINAL_LAYOUT) {
         assert_eq!(*name, f.name);
-        assert_eq!(v.len(), f.len(), "{name}");
+        assert_eq!(v.len(), f.elements(), "{name}");
     }
     let packed = layout::pack_nominal(&nom);
     assert_eq!(packed.len(), NOMINAL_LEN);

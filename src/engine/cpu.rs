@@ -95,7 +95,8 @@ impl<T: Real> Block<T> {
     }
 }
 
-/// Adds `grams` of carbohydrate to d1 of every living lane.
+/// Adds `grams` of carbohydrate to d1 of every living lane. WGSL twin: the meal at the end of a
+/// segment in `lanes_main` (shaders/lanes.wgsl).
 #[inline(always)]
 fn add_meal<T: Real>(b: &mut Block<T>, grams: T) {
     for i in 0..B {
@@ -134,7 +135,8 @@ fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &
     }
 }
 
-/// The whole time grid for one block (MODEL.md order: meals, sample, control, RK4).
+/// The whole time grid for one block (MODEL.md order: meals, sample, control, RK4). WGSL twin:
+/// `lanes_main` in shaders/lanes.wgsl, which runs the same steps in segments and sample periods.
 #[inline(always)]
 fn run_block_impl<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
     let mut meals = sched.meals.iter().peekable();

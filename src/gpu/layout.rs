@@ -59,7 +59,8 @@ pub struct Field {
 }
 
 impl Field {
-    pub fn len(&self) -> usize {
+    /// Elements of `R` in the field.
+    pub fn elements(&self) -> usize {
         self.dims.iter().product()
     }
 
