@@ -26,7 +26,7 @@ pub struct Chunking {
     /// At most this many steps per dispatch.
     pub max_steps_per_dispatch: Option<usize>,
     /// Aim for dispatches of about this long (ms) [default: 100 on hardware GPUs, whose drivers
-    /// stop long dispatches; 500 on software adapters].
+    /// stop long dispatches; 2000 on software adapters, where each extra dispatch costs ~1 %].
     pub target_dispatch_ms: Option<f64>,
 }
 
@@ -291,7 +291,7 @@ impl Context {
             cohorts.iter().enumerate().flat_map(|(ci, (_, s))| (0..s.len()).map(move |k| (ci, k))).collect();
         let target_ms = chunking
             .target_dispatch_ms
-            .unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 500.0 });
+            .unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 2000.0 });
         let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).max(1);
         let mut steps_per_dispatch = FIRST_DISPATCH_STEPS.min(max_steps);
         let mut stats = GpuStats { chunks: 0, dispatches: 0, lanes_per_chunk: cap };
