@@ -120,8 +120,9 @@ pub fn run(trial: &Trial, opts: &RunOptions) -> Result<RunResult> {
     Ok(res)
 }
 
-/// Runs the trial on an open engine (`opts.backend` is ignored). The same trial and seed give
-/// the same lanes on any thread count and either backend.
+/// Runs the trial on an open engine: `opts.backend` is ignored, and on the GPU the precision is
+/// the one the context was compiled for. The same trial and seed give the same lanes on any
+/// thread count and either backend.
 pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunResult> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(n) = opts.threads {
