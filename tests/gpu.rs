@@ -126,14 +126,20 @@ fn diff(a: &RunResult, b: &RunResult) -> Diff {
     d
 }
 
-#[test]
-fn f32_shader_matches_the_f32_cpu_path_on_scenario_2d() {
-    let Some(e) = gpu_engine(Precision::F32) else { return };
+/// Scenario 2D on the GPU and on the CPU in precision `p`: (trial, gpu, cpu, their differences).
+fn scenario_2d_on_both(p: Precision) -> Option<(Trial, RunResult, RunResult, Diff)> {
+    let e = gpu_engine(p)?;
     let t = scenario_2d();
     let g = on(&t, &e, Chunking::default());
-    let c = cpu(&t, Precision::F32);
+    let c = cpu(&t, p);
     let d = diff(&g, &c);
-    eprintln!("f32 gpu vs cpu: {d:?}");
+    eprintln!("{p:?} gpu vs cpu: {d:?}");
+    Some((t, g, c, d))
+}
+
+#[test]
+fn f32_shader_matches_the_f32_cpu_path_on_scenario_2d() {
+    let Some((t, g, c, d)) = scenario_2d_on_both(Precision::F32) else { return };
     assert!(d.lanes >= 10_000);
     // glucose and its estimate within 1e-5 relative
     assert!(d.glucose <= 1e-5, "glucose {}", d.glucose);
@@ -156,12 +162,7 @@ fn f32_shader_matches_the_f32_cpu_path_on_scenario_2d() {
 
 #[test]
 fn f64_shader_matches_the_f64_cpu_path_on_scenario_2d() {
-    let Some(e) = gpu_engine(Precision::F64) else { return };
-    let t = scenario_2d();
-    let g = on(&t, &e, Chunking::default());
-    let c = cpu(&t, Precision::F64);
-    let d = diff(&g, &c);
-    eprintln!("f64 gpu vs cpu: {d:?}");
+    let Some((_, _, _, d)) = scenario_2d_on_both(Precision::F64) else { return };
     // relative 1e-10, or 1e-10 of the state's scale near zero
     for (j, name) in STATE_NAMES.iter().enumerate() {
         assert!(d.state_abs[j] <= 1e-10, "{name}: {d:?}");

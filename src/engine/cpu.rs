@@ -2,7 +2,7 @@
 //! and a loop over the block's lanes inside, so the kernel's scalar functions vectorize; rayon
 //! runs blocks in parallel. Lanes never interact, so results do not depend on the thread count.
 
-use super::{LaneOutcome, PLANT_FIELDS, Schedule, initial_state, nominal, plant_values};
+use super::{ALIVE, LaneOutcome, PLANT_FIELDS, Schedule, initial_state, nominal, plant_values};
 use crate::kernel::{
     ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, control, in_box, rk4_step,
 };
@@ -37,7 +37,7 @@ impl<T: Real> Block<T> {
             x: [[T::ZERO; B]; STATE_FIELDS],
             u: [T::ZERO; B],
             y: [T::ZERO; B],
-            status: [T::c(-1.0); B],
+            status: [T::c(ALIVE); B],
             acc: [[T::ZERO; B]; ACC_FIELDS],
         });
         let empty = Acc::<T>::empty();
@@ -84,14 +84,7 @@ impl<T: Real> Block<T> {
 
     /// The first `n` lanes' outcomes, widened to f64.
     fn outcomes(&self, n: usize, dt_min: f64) -> impl Iterator<Item = LaneOutcome> + '_ {
-        (0..n).map(move |i| {
-            let status = self.status[i].to_f64();
-            LaneOutcome {
-                acc: self.acc(i).map(T::to_f64),
-                final_state: self.state(i).map(T::to_f64),
-                diverged_at_min: (status >= 0.0).then_some(status * dt_min),
-            }
-        })
+        (0..n).map(move |i| LaneOutcome::from_lane(&self.acc(i), &self.state(i), self.status[i], dt_min))
     }
 }
 

@@ -40,6 +40,22 @@ pub struct LaneOutcome {
     pub diverged_at_min: Option<f64>,
 }
 
+/// A lane's status while it is alive; once it leaves the box the status is the step count at
+/// which it did (both backends store it in precision T: exact up to the 2^24 step limit).
+pub const ALIVE: f64 = -1.0;
+
+impl LaneOutcome {
+    /// The outcome of a lane from its accumulators, final state and status, widened to f64.
+    pub fn from_lane<T: Real>(acc: &Acc<T>, state: &State<T>, status: T, dt_min: f64) -> Self {
+        let status = status.to_f64();
+        LaneOutcome {
+            acc: acc.map(T::to_f64),
+            final_state: state.map(T::to_f64),
+            diverged_at_min: (status >= 0.0).then_some(status * dt_min),
+        }
+    }
+}
+
 /// The step schedule shared by every lane: meals merged per step, control and sample strides.
 #[derive(Clone, Debug)]
 pub struct Schedule {

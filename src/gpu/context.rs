@@ -8,7 +8,7 @@ use super::layout::{
     self, ACC_ROWS, Access, BINDINGS, Dispatch, LANE_STATE_ROWS, PLANT_FIELDS, STATUS_ROW,
     WORKGROUP_SIZE,
 };
-use crate::engine::{LaneOutcome, Precision, Schedule, initial_state, nominal, plant_values};
+use crate::engine::{ALIVE, LaneOutcome, Precision, Schedule, initial_state, nominal, plant_values};
 use crate::error::GpuError;
 use crate::kernel::{ACC_FIELDS, Acc, STATE_FIELDS, State};
 use crate::real::Real;
@@ -254,7 +254,6 @@ impl Context {
         meal_step.push(u32::MAX);
         meal_grams.push(T::ZERO);
 
-        let what = "allocating buffers";
         let b_dispatch = self.buffer("dispatch", std::mem::size_of::<Dispatch>(), U::UNIFORM | U::COPY_DST);
         let b_nominals = self.buffer("nominals", nominals.len() * size, U::STORAGE | U::COPY_DST);
         let b_meal_step = self.buffer("meal_step", meal_step.len() * 4, U::STORAGE | U::COPY_DST);
@@ -267,17 +266,23 @@ impl Context {
         let b_acc = self.buffer("acc", acc_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         let b_read_state = self.buffer("lane_state readback", state_bytes, U::MAP_READ | U::COPY_DST);
         let b_read_acc = self.buffer("acc readback", acc_bytes, U::MAP_READ | U::COPY_DST);
-        self.check(what)?;
+        self.check("allocating buffers")?;
         self.queue.write_buffer(&b_nominals, 0, bytemuck::cast_slice(&nominals));
         self.queue.write_buffer(&b_meal_step, 0, bytemuck::cast_slice(&meal_step));
         self.queue.write_buffer(&b_meal_grams, 0, bytemuck::cast_slice(&meal_grams));
-        let buffers = [&b_dispatch, &b_nominals, &b_meal_step, &b_meal_grams, &b_cohort, &b_plant, &b_state, &b_acc];
-        let names = BINDINGS.map(|b| b.0);
-        debug_assert_eq!(names, ["dispatch", "nominals", "meal_step", "meal_grams", "cohort_of", "plant", "lane_state", "acc"]);
+        let buffers = [
+            ("dispatch", &b_dispatch),
+            ("nominals", &b_nominals),
+            ("meal_step", &b_meal_step),
+            ("meal_grams", &b_meal_grams),
+            ("cohort_of", &b_cohort),
+            ("plant", &b_plant),
+            ("lane_state", &b_state),
+            ("acc", &b_acc),
+        ];
         let entries: Vec<wgpu::BindGroupEntry> = buffers
             .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .map(|(name, b)| wgpu::BindGroupEntry { binding: layout::binding(name), resource: b.as_entire_binding() })
             .collect();
         let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("lanes bind group"),
@@ -313,7 +318,7 @@ impl Context {
                 for (j, v) in initial_state(c, &specs[k]).to_array().iter().enumerate() {
                     state[j * cap + i] = T::c(*v);
                 }
-                state[STATUS_ROW * cap + i] = T::c(-1.0);
+                state[STATUS_ROW * cap + i] = T::c(ALIVE);
                 for (j, v) in empty_acc.iter().enumerate() {
                     acc[j * cap + i] = *v;
                 }
@@ -393,12 +398,7 @@ impl Context {
                 for (i, &(ci, _)) in chunk.iter().enumerate() {
                     let st = State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[j * cap + i]));
                     let a = Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[j * cap + i]));
-                    let status = state[STATUS_ROW * cap + i].to_f64();
-                    out[ci].push(LaneOutcome {
-                        acc: a.map(T::to_f64),
-                        final_state: st.map(T::to_f64),
-                        diverged_at_min: (status >= 0.0).then_some(status * trial.dt_min),
-                    });
+                    out[ci].push(LaneOutcome::from_lane(&a, &st, state[STATUS_ROW * cap + i], trial.dt_min));
                 }
             }
             b_read_state.unmap();

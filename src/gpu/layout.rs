@@ -168,11 +168,11 @@ const SPLIT_F32_WGSL: &str = include_str!("../../shaders/split_f32.wgsl");
 const SPLIT_F64_WGSL: &str = include_str!("../../shaders/split_f64.wgsl");
 const LANES_WGSL: &str = include_str!("../../shaders/lanes.wgsl");
 
-/// A float as a WGSL abstract literal that converts exactly to `R` (Rust prints the shortest
-/// decimal that reads back as the same f64; an f32 value widened to f64 reads back exactly).
+/// A float as a WGSL abstract literal that converts exactly to `R`: Rust prints the shortest
+/// decimal that reads back as the same f64 (an f32 value widened to f64 reads back exactly), and
+/// the exponent form is a float literal in WGSL.
 fn lit(x: f64) -> String {
-    let s = format!("{x:e}");
-    if s.contains('.') || s.contains('e') { s } else { format!("{s}.0") }
+    format!("{x:e}")
 }
 
 /// The precision-specific constants of `real.rs` as (ln coefficients, exp coefficients, ln2 hi,
