@@ -130,6 +130,33 @@ fn accumulate(a: Acc, g: R, shift: R, alive: bool) -> Acc {
     return o;
 }
 
+// Twin: kernel::band_buckets (the glucose and the insulin bucket).
+fn band_buckets(nom: Nominal, g: R, u: R) -> vec2<u32> {
+    let gb = min(max(g, R(0.0)), R(GLUCOSE_BUCKETS - 1u));
+    let ub = min(max(u * nom.u_bucket_scale, R(0.0)), R(INSULIN_BUCKETS - 1u));
+    return vec2<u32>(u32(gb), u32(ub));
+}
+
+// Twin: engine::cpu's BlockRecorder (before and after): sample k of a lane into its cohort's
+// histograms (when alive and bands are on) and into its trace slot (when it has one).
+fn record(cohort: u32, slot: u32, k: u32, nom: Nominal, s: State, u: R, alive: bool) {
+    if alive && dispatch.band_every != 0u {
+        let b = band_buckets(nom, s.x1, u);
+        let base = (cohort * dispatch.band_times + k / dispatch.band_every) * BAND_BUCKETS;
+        atomicAdd(&bands[base + b.x], 1u);
+        atomicAdd(&bands[base + GLUCOSE_BUCKETS + b.y], 1u);
+    }
+    if slot != NO_TRACE {
+        let at = (slot * dispatch.samples + k) * TRACE_FIELDS;
+        traces[at] = s.x1;
+        traces[at + 1u] = u;
+        traces[at + 2u] = s.h1;
+        traces[at + 3u] = s.h2;
+        traces[at + 4u] = s.h3;
+        traces[at + 5u] = s.h4;
+    }
+}
+
 // Twin: engine::cpu's run_block_impl, step and add_meal over steps
 // [dispatch.step_begin, dispatch.step_end) for lane i of the chunk.
 @compute @workgroup_size(WORKGROUP_SIZE)
@@ -138,7 +165,9 @@ fn lanes_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if i >= dispatch.lane_count {
         return;
     }
-    let nom = nominals[cohort_of[i]];
+    let cohort = lane_info[COHORT_ROW * dispatch.stride + i];
+    let slot = lane_info[TRACE_ROW * dispatch.stride + i];
+    let nom = nominals[cohort];
     let p = load_plant(i);
     let meal_gain = plant[MEAL_GAIN_ROW * dispatch.stride + i];
     var s = load_state(i);
@@ -157,11 +186,23 @@ fn lanes_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     // integer division is scalar code on a software adapter and slow on every GPU
     var to_sample = (se - n % se) % se;
     var to_control = (dispatch.control_every - n % dispatch.control_every) % dispatch.control_every;
+    // the index of the next sample (sample k falls on step k * se)
+    var k = (n + se - 1u) / se;
     loop {
-        let seg_end = select(dispatch.step_end, meal_step[m], m < dispatch.meal_end);
+        let seg_end = select(dispatch.step_end, u32(meals[m * MEAL_FIELDS]), m < dispatch.meal_end);
         while n < seg_end {
             if to_sample == 0u {
-                a = accumulate(a, s.x1, nom.g_shift, status < 0.0);
+                let alive = status < 0.0;
+                a = accumulate(a, s.x1, nom.g_shift, alive);
+                // this step's control now instead of in the step loop below (the same state, so
+                // the same u), so the sample records the infusion its step holds
+                if to_control == 0u {
+                    u = control(nom, s);
+                    y = s.x1;
+                    to_control = dispatch.control_every;
+                }
+                record(cohort, slot, k, nom, s, u, alive);
+                k++;
                 to_sample = se;
             }
             let n1 = min(n + to_sample, seg_end);
@@ -185,7 +226,7 @@ fn lanes_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             break;
         }
         // meal m falls on step n: before that step's sample, as on the CPU
-        s.d1 = select(s.d1, fma(meal_grams[m], meal_gain, s.d1), status < 0.0);
+        s.d1 = select(s.d1, fma(meals[m * MEAL_FIELDS + 1u], meal_gain, s.d1), status < 0.0);
         m++;
     }
     store_s(i, s);

@@ -3,6 +3,7 @@
 //! accumulation. The CPU engine calls these inside loops over lanes (so they vectorize); the WGSL
 //! kernel (`shaders/lanes.wgsl`) is their twin: the same function names and the same operation order.
 
+use crate::bands::{GLUCOSE_BUCKETS, INSULIN_BUCKETS};
 use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
 use crate::real::{Real, powf, select};
 
@@ -37,6 +38,8 @@ pub struct Nominal<T> {
     /// Glucose offset subtracted before summing (the cohort's target): keeps the sum of squares
     /// well conditioned in f32.
     pub g_shift: T,
+    /// Insulin histogram buckets per µU/min (`bands::INSULIN_BUCKETS` / u_max).
+    pub u_bucket_scale: T,
 }
 
 /// The perturbed plant parameters of one lane (the meal gain is applied by the engine).
@@ -306,6 +309,16 @@ pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
     a.risk_hi = add(a.risk_hi, select(f > zero, r, zero));
     a.min = select(alive, a.min.min(g), a.min);
     a.max = select(alive, a.max.max(g), a.max);
+}
+
+/// The glucose and insulin histogram buckets (`crate::bands`) of a sample of glucose `g` (mg/dL)
+/// with infusion `u` (µU/min): truncation of the clamped scaled values.
+/// WGSL twin: `band_buckets` in shaders/lanes.wgsl.
+#[inline(always)]
+pub fn band_buckets<T: Real>(nom: &Nominal<T>, g: T, u: T) -> (usize, usize) {
+    let gb = g.max(T::ZERO).min(T::c((GLUCOSE_BUCKETS - 1) as f64));
+    let ub = (u * nom.u_bucket_scale).max(T::ZERO).min(T::c((INSULIN_BUCKETS - 1) as f64));
+    (gb.to_f64() as usize, ub.to_f64() as usize)
 }
 
 impl<T: Copy> State<T> {

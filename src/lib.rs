@@ -6,6 +6,7 @@
 //! turn accumulators into clinical statistics; [`output`] and [`report`] write and print them.
 //! ARCHITECTURE.md has the whole picture.
 
+pub mod bands;
 pub mod bench;
 pub mod engine;
 pub mod error;

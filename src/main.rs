@@ -127,7 +127,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run { trial, backend, precision, out, lanes, seed, threads, gpu } => {
             let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
             let chunking = gpu.chunking()?;
-            let res = aptrial::run::run(&t, &RunOptions { backend, precision, threads, chunking })?;
+            let res = aptrial::run::run(&t, &RunOptions { threads, chunking, ..RunOptions::new(backend, precision) })?;
             if let Some(note) = &res.backend_note {
                 eprintln!("{note}");
             }

@@ -2,7 +2,8 @@
 //! integrate them on the CPU or the GPU in the chosen precision, turn accumulators into lane
 //! metrics and cohort statistics.
 
-use crate::engine::{LaneOutcome, Precision, cpu};
+use crate::bands::CohortBands;
+use crate::engine::{LaneOutcome, LaneTrace, Precision, Progress, Recording, cpu};
 use crate::error::{Error, Result};
 use crate::gpu::{self, AdapterSummary, AutoChoice, Chunking, GpuStats};
 use crate::metrics::LaneMetrics;
@@ -45,11 +46,19 @@ pub struct RunOptions {
     pub threads: Option<usize>,
     /// Lane and step splitting on the GPU (default: from the adapter's limits and timing).
     pub chunking: Chunking,
+    /// Histograms and traces [default: histograms on, no traces].
+    pub recording: Recording,
 }
 
 impl RunOptions {
     pub fn new(backend: Backend, precision: Precision) -> Self {
-        RunOptions { backend, precision, threads: None, chunking: Chunking::default() }
+        RunOptions {
+            backend,
+            precision,
+            threads: None,
+            chunking: Chunking::default(),
+            recording: Recording { bands: true, traces: 0 },
+        }
     }
 }
 
@@ -61,6 +70,10 @@ pub struct CohortResult {
     /// None for a diverged lane.
     pub metrics: Vec<Option<LaneMetrics>>,
     pub stats: CohortStats,
+    /// Glucose and insulin histograms over time, when recorded.
+    pub bands: Option<CohortBands>,
+    /// Traces of the first lanes, when asked for.
+    pub traces: Vec<LaneTrace>,
 }
 
 /// A finished run.
@@ -111,10 +124,15 @@ pub fn open(backend: Backend, precision: Precision) -> Result<(Engine, Option<St
 
 /// Runs the trial on the backend the options name.
 pub fn run(trial: &Trial, opts: &RunOptions) -> Result<RunResult> {
+    run_with_progress(trial, opts, &|_| {})
+}
+
+/// [`run`], telling `progress` of the lane-steps done as they finish.
+pub fn run_with_progress(trial: &Trial, opts: &RunOptions, progress: &Progress) -> Result<RunResult> {
     let start = Instant::now();
     let (engine, note) = open(opts.backend, opts.precision)?;
     let setup = start.elapsed().as_secs_f64();
-    let mut res = run_on(trial, &engine, opts)?;
+    let mut res = run_on_with_progress(trial, &engine, opts, progress)?;
     res.backend_note = note;
     res.setup_time_s = setup;
     Ok(res)
@@ -124,6 +142,11 @@ pub fn run(trial: &Trial, opts: &RunOptions) -> Result<RunResult> {
 /// the one the context was compiled for. The same trial and seed give the same lanes on any
 /// thread count and either backend.
 pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunResult> {
+    run_on_with_progress(trial, engine, opts, &|_| {})
+}
+
+/// [`run_on`] with progress reports.
+pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, progress: &Progress) -> Result<RunResult> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(n) = opts.threads {
         if n == 0 {
@@ -148,15 +171,15 @@ pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunRe
                     .iter()
                     .zip(&specs)
                     .map(|(c, s)| match precision {
-                        Precision::F64 => cpu::run_cohort::<f64>(trial, c, s),
-                        Precision::F32 => cpu::run_cohort::<f32>(trial, c, s),
+                        Precision::F64 => cpu::run_cohort::<f64>(trial, c, s, &opts.recording, progress),
+                        Precision::F32 => cpu::run_cohort::<f32>(trial, c, s, &opts.recording, progress),
                     })
                     .collect::<Vec<_>>();
                 (o, None)
             }
             Engine::Gpu(ctx) => {
                 let input: Vec<_> = trial.cohorts.iter().zip(&specs).map(|(c, s)| (c, s.as_slice())).collect();
-                let (o, st) = ctx.run(trial, &input, &opts.chunking)?;
+                let (o, st) = ctx.run(trial, &input, &opts.chunking, &opts.recording, progress)?;
                 (o, Some(st))
             }
         };
@@ -165,8 +188,9 @@ pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunRe
             .iter()
             .zip(specs)
             .zip(outcomes)
-            .map(|((c, specs), outcomes)| {
-                let metrics: Vec<Option<LaneMetrics>> = outcomes
+            .map(|((c, specs), run)| {
+                let metrics: Vec<Option<LaneMetrics>> = run
+                    .outcomes
                     .iter()
                     .map(|o| match o.diverged_at_min {
                         Some(_) => None,
@@ -174,7 +198,7 @@ pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunRe
                     })
                     .collect();
                 let stats = CohortStats::of(&metrics);
-                CohortResult { specs, outcomes, metrics, stats }
+                CohortResult { specs, outcomes: run.outcomes, metrics, stats, bands: run.bands, traces: run.traces }
             })
             .collect();
         Ok((cohorts, gpu_stats))

@@ -5,7 +5,8 @@
 
 mod common;
 
-use aptrial::engine::{LaneOutcome, Precision};
+use aptrial::bands::{BAND_PERCENTILES, GLUCOSE_BUCKET_MG_DL, hist_percentile, insulin_bucket_u_per_h};
+use aptrial::engine::{LaneOutcome, Precision, Recording, TRACE_FIELDS};
 use aptrial::gpu::{self, Chunking};
 use aptrial::metrics::idx;
 use aptrial::model::STATE_NAMES;
@@ -190,6 +191,61 @@ fn chunking_is_invisible() {
     for (a, b) in whole.cohorts.iter().zip(&split.cohorts) {
         // bit-identical in f32
         assert_eq!(a.outcomes, b.outcomes);
+    }
+}
+
+#[test]
+fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
+    let t = trial_with(&shipped("scenario2d.toml"), Overrides { lanes: Some(700), seed: None });
+    let rec = Recording { bands: true, traces: 40 };
+    let split = Chunking { max_lanes_per_chunk: Some(256), max_steps_per_dispatch: Some(101), target_dispatch_ms: None };
+    for (p, tol) in [(Precision::F32, 1e-5), (Precision::F64, 1e-10)] {
+        let Some(e) = gpu_engine(p) else { return };
+        let g = run_on(&t, &e, &RunOptions { recording: rec, chunking: split, ..RunOptions::new(Backend::Gpu, p) }).unwrap();
+        let c = run_on(&t, &Engine::Cpu, &RunOptions { recording: rec, ..RunOptions::new(Backend::Cpu, p) }).unwrap();
+        assert!(g.gpu.as_ref().unwrap().chunks >= 9);
+        for ((a, b), co) in g.cohorts.iter().zip(&c.cohorts).zip(&t.cohorts) {
+            // traces: the same lanes, every value within the precision's tolerance of its scale
+            assert_eq!(a.traces.len(), 40);
+            let mut scale = [0.0f64; TRACE_FIELDS];
+            for tr in &b.traces {
+                for s in &tr.samples {
+                    for j in 0..TRACE_FIELDS {
+                        scale[j] = scale[j].max(s[j].abs());
+                    }
+                }
+            }
+            for (x, y) in a.traces.iter().zip(&b.traces) {
+                assert_eq!((x.lane, x.samples.len()), (y.lane, y.samples.len()));
+                for (k, (sx, sy)) in x.samples.iter().zip(&y.samples).enumerate() {
+                    for j in 0..TRACE_FIELDS {
+                        let err = (sx[j] - sy[j]).abs() / (sy[j].abs() + scale[j]);
+                        assert!(err <= tol, "{p:?} lane {} sample {k} field {j}: {} vs {}", x.lane, sx[j], sy[j]);
+                    }
+                }
+            }
+            // histograms: the same samples in every bin, percentiles within one bucket
+            let (ba, bb) = (a.bands.as_ref().unwrap(), b.bands.as_ref().unwrap());
+            assert_eq!(ba.grid, bb.grid);
+            let wu = insulin_bucket_u_per_h(co.u_max_u_per_h);
+            let mut moved = 0u64;
+            for tb in 0..ba.grid.times {
+                let n = |h: &[u32]| h.iter().map(|&v| v as u64).sum::<u64>();
+                assert_eq!(n(ba.glucose(tb)), n(bb.glucose(tb)), "{p:?} bin {tb}");
+                assert_eq!(n(ba.insulin(tb)), n(bb.insulin(tb)), "{p:?} bin {tb}");
+                moved += ba.glucose(tb).iter().zip(bb.glucose(tb)).map(|(x, y)| x.abs_diff(*y) as u64).sum::<u64>();
+                for q in BAND_PERCENTILES {
+                    let pg = |h| hist_percentile(h, GLUCOSE_BUCKET_MG_DL, q, true).unwrap();
+                    let pu = |h| hist_percentile(h, wu, q, false).unwrap();
+                    assert!((pg(ba.glucose(tb)) - pg(bb.glucose(tb))).abs() <= GLUCOSE_BUCKET_MG_DL, "{p:?} bin {tb} p{q}");
+                    assert!((pu(ba.insulin(tb)) - pu(bb.insulin(tb))).abs() <= wu, "{p:?} bin {tb} p{q}");
+                }
+            }
+            // a sample changes bucket only when rounding carries it over a bucket edge
+            let total = (ba.grid.times * co.lanes) as u64;
+            eprintln!("{p:?} cohort {}: {moved} bucket moves in {total} glucose samples", co.index);
+            assert!(moved as f64 <= 1e-3 * total as f64, "{p:?}: {moved} of {total}");
+        }
     }
 }
 

@@ -38,6 +38,7 @@ fn nominal(dt: f64) -> Nominal<f64> {
         half_dt: 0.5 * dt,
         dt_6: dt / 6.0,
         g_shift: 0.0,
+        u_bucket_scale: 0.0,
     }
 }
 

@@ -97,5 +97,6 @@ fn packed_nominal_follows_the_layout() {
     // spot checks of position: gains, dt, and the last field
     assert_eq!(packed[7..11], nom.l);
     assert_eq!(packed[11..15], nom.k);
-    assert_eq!(packed[NOMINAL_LEN - 1], nom.g_shift);
+    assert_eq!(packed[NOMINAL_LEN - 2], nom.g_shift);
+    assert_eq!(packed[NOMINAL_LEN - 1], nom.u_bucket_scale);
 }

@@ -2,9 +2,14 @@
 //! and a loop over the block's lanes inside, so the kernel's scalar functions vectorize; rayon
 //! runs blocks in parallel. Lanes never interact, so results do not depend on the thread count.
 
-use super::{ALIVE, LaneOutcome, PLANT_FIELDS, Schedule, initial_state, nominal, plant_values};
+use super::{
+    ALIVE, CohortRun, LaneOutcome, LaneTrace, PLANT_FIELDS, Progress, Recording, Schedule, TRACE_FIELDS,
+    band_grid, initial_state, nominal, plant_values,
+};
+use crate::bands::CohortBands;
 use crate::kernel::{
-    ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, control, in_box, rk4_step,
+    ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, band_buckets, control, in_box,
+    rk4_step,
 };
 use crate::real::{Real, select};
 use crate::sampling::LaneSpec;
@@ -128,10 +133,68 @@ fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &
     }
 }
 
+/// What one block records at its sample instants: the cohort's histograms (shared by the blocks
+/// of one rayon fold) and the traces of its first `traces.len()` lanes. WGSL twin: the band and
+/// trace writes at a sample in `lanes_main`.
+struct BlockRecorder<'a, T> {
+    bands: Option<&'a mut CohortBands>,
+    /// Real lanes in the block (the rest are padding).
+    lanes: usize,
+    traces: Vec<Vec<[T; TRACE_FIELDS]>>,
+    /// Glucose, observer estimates and liveness at the current sample instant (before its step).
+    g: [T; B],
+    h: [[T; B]; 4],
+    alive: [bool; B],
+}
+
+impl<'a, T: Real> BlockRecorder<'a, T> {
+    fn new(bands: Option<&'a mut CohortBands>, lanes: usize, traced: usize, samples: usize) -> Self {
+        BlockRecorder {
+            bands,
+            lanes,
+            traces: (0..traced).map(|_| Vec::with_capacity(samples)).collect(),
+            g: [T::ZERO; B],
+            h: [[T::ZERO; B]; 4],
+            alive: [false; B],
+        }
+    }
+
+    fn active(&self) -> bool {
+        self.bands.is_some() || !self.traces.is_empty()
+    }
+
+    /// Before the sample's step: the state at the instant.
+    fn before(&mut self, b: &Block<T>) {
+        for i in 0..B {
+            self.g[i] = b.x[0][i];
+            self.alive[i] = b.status[i] < T::ZERO;
+            for j in 0..4 {
+                self.h[j][i] = b.x[6 + j][i];
+            }
+        }
+    }
+
+    /// After the sample's step: the infusion that step held; records sample `k`.
+    fn after(&mut self, nom: &Nominal<T>, b: &Block<T>, k: usize) {
+        if let Some(bands) = self.bands.as_deref_mut() {
+            for i in 0..self.lanes {
+                if self.alive[i] {
+                    let (gb, ub) = band_buckets(nom, self.g[i], b.u[i]);
+                    bands.record(k, gb, ub);
+                }
+            }
+        }
+        for (i, t) in self.traces.iter_mut().enumerate() {
+            t.push([self.g[i], b.u[i], self.h[0][i], self.h[1][i], self.h[2][i], self.h[3][i]]);
+        }
+    }
+}
+
 /// The whole time grid for one block (MODEL.md order: meals, sample, control, RK4). WGSL twin:
 /// `lanes_main` in shaders/lanes.wgsl, which runs the same steps in segments and sample periods.
 #[inline(always)]
-fn run_block_impl<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
+fn run_block_impl<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+    let recording = rec.active();
     let mut meals = sched.meals.iter().peekable();
     for n in 0..sched.steps {
         if let Some(&&(step_at, grams)) = meals.peek()
@@ -141,30 +204,37 @@ fn run_block_impl<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>)
             meals.next();
         }
         let next = T::c((n + 1) as f64);
-        match (n % sched.control_every == 0, n % sched.sample_every == 0) {
+        let sample = n % sched.sample_every == 0;
+        if sample && recording {
+            rec.before(b);
+        }
+        match (n % sched.control_every == 0, sample) {
             (true, true) => step::<T, true, true>(nom, b, next),
             (true, false) => step::<T, true, false>(nom, b, next),
             (false, true) => step::<T, false, true>(nom, b, next),
             (false, false) => step::<T, false, false>(nom, b, next),
+        }
+        if sample && recording {
+            rec.after(nom, b, n / sched.sample_every);
         }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
-fn run_block_avx512<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
-    run_block_impl(sched, nom, b)
+fn run_block_avx512<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+    run_block_impl(sched, nom, b, rec)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn run_block_avx2<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
-    run_block_impl(sched, nom, b)
+fn run_block_avx2<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+    run_block_impl(sched, nom, b, rec)
 }
 
 /// Runs one block with the widest vector instructions this CPU has. Every version computes the
 /// same bits: the kernel uses only IEEE operations and fused multiply-adds.
-fn run_block<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
+fn run_block<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f")
@@ -173,26 +243,77 @@ fn run_block<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>) {
             && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the features the function is compiled for were detected on this CPU.
-            return unsafe { run_block_avx512(sched, nom, b) };
+            return unsafe { run_block_avx512(sched, nom, b, rec) };
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: as above.
-            return unsafe { run_block_avx2(sched, nom, b) };
+            return unsafe { run_block_avx2(sched, nom, b, rec) };
         }
     }
-    run_block_impl(sched, nom, b)
+    run_block_impl(sched, nom, b, rec)
 }
 
-/// Runs every lane of cohort `c` (specs in lane order) in precision T on the current rayon pool.
-pub fn run_cohort<T: Real>(trial: &Trial, c: &Cohort, specs: &[LaneSpec]) -> Vec<LaneOutcome> {
+/// What one rayon fold of blocks produced, in lane order.
+#[derive(Default)]
+struct Part {
+    outcomes: Vec<LaneOutcome>,
+    bands: Option<CohortBands>,
+    traces: Vec<LaneTrace>,
+}
+
+impl Part {
+    /// `self` then `next` (rayon reduces adjacent parts in order).
+    fn then(mut self, next: Part) -> Part {
+        self.outcomes.extend(next.outcomes);
+        self.traces.extend(next.traces);
+        self.bands = match (self.bands, next.bands) {
+            (Some(mut a), Some(b)) => {
+                a.add(&b);
+                Some(a)
+            }
+            (a, b) => a.or(b),
+        };
+        self
+    }
+}
+
+/// Runs every lane of cohort `c` (specs in lane order) in precision T on the current rayon pool,
+/// recording what `rec` asks for; `progress` hears of each finished block.
+pub fn run_cohort<T: Real>(
+    trial: &Trial,
+    c: &Cohort,
+    specs: &[LaneSpec],
+    rec: &Recording,
+    progress: &Progress,
+) -> CohortRun {
     let sched = Schedule::new(trial);
     let nom = nominal::<T>(trial, c);
-    specs
+    let grid = band_grid(trial);
+    let traced = rec.traces.min(specs.len());
+    let part = specs
         .par_chunks(B)
-        .flat_map_iter(|chunk| {
+        .enumerate()
+        .fold(Part::default, |mut part, (bi, chunk)| {
+            let first = bi * B;
+            if rec.bands && part.bands.is_none() {
+                part.bands = Some(CohortBands::new(grid));
+            }
             let mut b = Block::<T>::new(trial, c, chunk);
-            run_block(&sched, &nom, &mut b);
-            b.outcomes(chunk.len(), trial.dt_min).collect::<Vec<_>>()
+            let mut r = BlockRecorder::new(part.bands.as_mut(), chunk.len(), traced.saturating_sub(first).min(chunk.len()), grid.samples);
+            run_block(&sched, &nom, &mut b, &mut r);
+            part.traces.extend(r.traces.into_iter().enumerate().map(|(i, t)| LaneTrace {
+                lane: first + i,
+                samples: t.into_iter().map(|v| v.map(T::to_f64)).collect(),
+            }));
+            part.outcomes.extend(b.outcomes(chunk.len(), trial.dt_min));
+            progress((chunk.len() * sched.steps) as u64);
+            part
         })
-        .collect()
+        .reduce(Part::default, Part::then);
+    let bands = match (rec.bands, part.bands) {
+        // a cohort with no lanes still has (empty) histograms
+        (true, None) => Some(CohortBands::new(grid)),
+        (_, b) => b,
+    };
+    CohortRun { outcomes: part.outcomes, bands, traces: part.traces }
 }

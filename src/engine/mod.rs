@@ -5,6 +5,7 @@
 
 pub mod cpu;
 
+use crate::bands::{BandGrid, CohortBands, INSULIN_BUCKETS};
 use crate::kernel::{Acc, GutRk4, Nominal, State};
 use crate::real::Real;
 use crate::sampling::LaneSpec;
@@ -38,6 +39,45 @@ pub struct LaneOutcome {
     pub final_state: State<f64>,
     /// The time (min) at the end of the step that left the physiological box, if any.
     pub diverged_at_min: Option<f64>,
+}
+
+/// What a run records besides the per-lane accumulators.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Recording {
+    /// Glucose and insulin histograms per cohort and time bin (`crate::bands`).
+    pub bands: bool,
+    /// Full traces of the first this many lanes of each cohort.
+    pub traces: usize,
+}
+
+/// Called by a backend with the lane-steps it just finished (from any thread).
+pub type Progress = dyn Fn(u64) + Sync;
+
+/// Values a trace holds per sample, in [`TRACE_NAMES`] order: glucose (mg/dL) at the sample
+/// instant, the infusion held over the step that starts there (µU/min), and the observer's
+/// estimates h1..h4 at the instant.
+pub const TRACE_NAMES: [&str; TRACE_FIELDS] = ["x1", "u", "h1", "h2", "h3", "h4"];
+pub const TRACE_FIELDS: usize = 6;
+
+/// One traced lane: every sample's values (after a divergence, whatever the discarded steps
+/// left: cut at `LaneOutcome::diverged_at_min`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LaneTrace {
+    pub lane: usize,
+    pub samples: Vec<[f64; TRACE_FIELDS]>,
+}
+
+/// One cohort's run: outcomes in lane order, the histograms, the traces in lane order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CohortRun {
+    pub outcomes: Vec<LaneOutcome>,
+    pub bands: Option<CohortBands>,
+    pub traces: Vec<LaneTrace>,
+}
+
+/// The band time grid of a trial.
+pub fn band_grid(trial: &Trial) -> BandGrid {
+    BandGrid::new(trial.samples_per_lane)
 }
 
 /// A lane's status while it is alive; once it leaves the box the status is the step count at
@@ -108,6 +148,7 @@ pub fn nominal<T: Real>(trial: &Trial, c: &Cohort) -> Nominal<T> {
         half_dt: t(0.5 * dt),
         dt_6: t(dt / 6.0),
         g_shift: t(c.target_mg_dl),
+        u_bucket_scale: t(INSULIN_BUCKETS as f64 / c.u_max_uu_per_min),
     }
 }
 

@@ -5,10 +5,14 @@
 
 use super::adapter::AdapterSummary;
 use super::layout::{
-    self, ACC_ROWS, Access, BINDINGS, Dispatch, LANE_STATE_ROWS, PLANT_FIELDS, STATUS_ROW,
-    WORKGROUP_SIZE,
+    self, ACC_ROWS, Access, BINDINGS, COHORT_ROW, Dispatch, LANE_INFO_ROWS, LANE_STATE_ROWS,
+    MEAL_FIELDS, NO_TRACE, PLANT_FIELDS, STATUS_ROW, TRACE_ROW, WORKGROUP_SIZE,
 };
-use crate::engine::{ALIVE, LaneOutcome, Precision, Schedule, initial_state, nominal, plant_values};
+use crate::bands::{BAND_BUCKETS, CohortBands};
+use crate::engine::{
+    ALIVE, CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, TRACE_FIELDS,
+    band_grid, initial_state, nominal, plant_values,
+};
 use crate::error::GpuError;
 use crate::kernel::{ACC_FIELDS, Acc, STATE_FIELDS, State};
 use crate::real::Real;
@@ -193,17 +197,20 @@ impl Context {
         by_memory.min(by_groups) / wg * wg
     }
 
-    /// Runs every lane of the given cohorts (each with its specs in lane order) and returns each
-    /// cohort's outcomes in lane order.
+    /// Runs every lane of the given cohorts (each with its specs in lane order), recording what
+    /// `rec` asks for, and returns each cohort's run. `progress` is called with the lane-steps
+    /// of each finished dispatch.
     pub fn run(
         &self,
         trial: &Trial,
         cohorts: &[(&Cohort, &[LaneSpec])],
         chunking: &Chunking,
-    ) -> Result<(Vec<Vec<LaneOutcome>>, GpuStats), GpuError> {
+        rec: &Recording,
+        progress: &Progress,
+    ) -> Result<(Vec<CohortRun>, GpuStats), GpuError> {
         match self.precision {
-            Precision::F64 => self.run_typed::<f64>(trial, cohorts, chunking),
-            Precision::F32 => self.run_typed::<f32>(trial, cohorts, chunking),
+            Precision::F64 => self.run_typed::<f64>(trial, cohorts, chunking, rec, progress),
+            Precision::F32 => self.run_typed::<f32>(trial, cohorts, chunking, rec, progress),
         }
     }
 
@@ -217,16 +224,78 @@ impl Context {
         })
     }
 
+    /// A buffer of `bytes` for a whole-run binding, or a `TooSmall` error naming `what` when the
+    /// adapter's limits can't bind it.
+    fn run_buffer(&self, label: &str, bytes: usize, what: &str) -> Result<wgpu::Buffer, GpuError> {
+        let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        if bytes as u64 > limit {
+            return Err(GpuError::TooSmall {
+                adapter: self.adapter.label(),
+                message: format!("{what} need {bytes} bytes in one binding; the adapter binds at most {limit}"),
+            });
+        }
+        use wgpu::BufferUsages as U;
+        Ok(self.buffer(label, bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC))
+    }
+
+    /// Copies the first `bytes` of each buffer to the host: copy → map → poll → read.
+    fn read_back<T: bytemuck::Pod>(&self, what: &str, bufs: &[(&wgpu::Buffer, usize)]) -> Result<Vec<Vec<T>>, GpuError> {
+        use wgpu::BufferUsages as U;
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(what) });
+        let staging: Vec<wgpu::Buffer> = bufs
+            .iter()
+            .map(|&(b, bytes)| {
+                let s = self.buffer(&format!("{what} staging"), bytes, U::MAP_READ | U::COPY_DST);
+                enc.copy_buffer_to_buffer(b, 0, &s, 0, bytes as u64);
+                s
+            })
+            .collect();
+        self.queue.submit([enc.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        for (s, &(_, bytes)) in staging.iter().zip(bufs) {
+            let tx = tx.clone();
+            s.slice(..bytes as u64).map_async(wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
+        }
+        self.wait(what)?;
+        for _ in bufs {
+            match rx.try_recv() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => return Err(self.internal(what, e.to_string())),
+                Err(e) => return Err(self.internal(what, e.to_string())),
+            }
+        }
+        let mut out = Vec::with_capacity(bufs.len());
+        for (s, &(_, bytes)) in staging.iter().zip(bufs) {
+            let view = s.slice(..bytes as u64).get_mapped_range().map_err(|e| self.internal(what, e.to_string()))?;
+            out.push(bytemuck::pod_collect_to_vec::<u8, T>(&view));
+            drop(view);
+            s.unmap();
+        }
+        Ok(out)
+    }
+
     fn run_typed<T: Real + bytemuck::Pod>(
         &self,
         trial: &Trial,
         cohorts: &[(&Cohort, &[LaneSpec])],
         chunking: &Chunking,
-    ) -> Result<(Vec<Vec<LaneOutcome>>, GpuStats), GpuError> {
+        rec: &Recording,
+        progress: &Progress,
+    ) -> Result<(Vec<CohortRun>, GpuStats), GpuError> {
         use wgpu::BufferUsages as U;
         let size = std::mem::size_of::<T>();
         let total: usize = cohorts.iter().map(|(_, s)| s.len()).sum();
-        let mut out: Vec<Vec<LaneOutcome>> = cohorts.iter().map(|(_, s)| Vec::with_capacity(s.len())).collect();
+        let grid = band_grid(trial);
+        let mut out: Vec<CohortRun> = cohorts
+            .iter()
+            .map(|(_, s)| CohortRun {
+                outcomes: Vec::with_capacity(s.len()),
+                bands: rec.bands.then(|| CohortBands::new(grid)),
+                traces: Vec::new(),
+            })
+            .collect();
         if total == 0 {
             return Ok((out, GpuStats::default()));
         }
@@ -246,39 +315,44 @@ impl Context {
             });
         }
 
-        // trial-wide inputs
+        // trial-wide inputs and outputs
         let sched = Schedule::new(trial);
         let nominals: Vec<T> = cohorts.iter().flat_map(|(c, _)| layout::pack_nominal(&nominal::<T>(trial, c))).collect();
-        let mut meal_step: Vec<u32> = sched.meals.iter().map(|&(s, _)| s as u32).collect();
-        let mut meal_grams: Vec<T> = sched.meals.iter().map(|&(_, g)| T::c(g)).collect();
-        meal_step.push(u32::MAX);
-        meal_grams.push(T::ZERO);
+        let mut meals: Vec<T> = sched.meals.iter().flat_map(|&(s, g)| [T::c(s as f64), T::c(g)]).collect();
+        // a binding may not be empty; the kernel never reads past meal_end
+        meals.extend([T::ZERO; MEAL_FIELDS]);
+        // trace slots: the first rec.traces lanes of each cohort, in trial order
+        let traced: Vec<usize> = cohorts.iter().map(|(_, s)| rec.traces.min(s.len())).collect();
+        let slot_base: Vec<usize> = traced.iter().scan(0, |acc, &n| Some(std::mem::replace(acc, *acc + n))).collect();
+        let slots: usize = traced.iter().sum();
+        let band_bytes = if rec.bands { cohorts.len() * grid.times * BAND_BUCKETS * 4 } else { 0 };
+        let trace_len = slots * grid.samples * TRACE_FIELDS;
 
         let b_dispatch = self.buffer("dispatch", std::mem::size_of::<Dispatch>(), U::UNIFORM | U::COPY_DST);
         let b_nominals = self.buffer("nominals", nominals.len() * size, U::STORAGE | U::COPY_DST);
-        let b_meal_step = self.buffer("meal_step", meal_step.len() * 4, U::STORAGE | U::COPY_DST);
-        let b_meal_grams = self.buffer("meal_grams", meal_grams.len() * size, U::STORAGE | U::COPY_DST);
-        let b_cohort = self.buffer("cohort_of", cap * 4, U::STORAGE | U::COPY_DST);
+        let b_meals = self.buffer("meals", meals.len() * size, U::STORAGE | U::COPY_DST);
+        let b_lane_info = self.buffer("lane_info", LANE_INFO_ROWS * cap * 4, U::STORAGE | U::COPY_DST);
         let b_plant = self.buffer("plant", PLANT_FIELDS * cap * size, U::STORAGE | U::COPY_DST);
         let state_bytes = LANE_STATE_ROWS * cap * size;
         let acc_bytes = ACC_ROWS * cap * size;
         let b_state = self.buffer("lane_state", state_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         let b_acc = self.buffer("acc", acc_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
-        let b_read_state = self.buffer("lane_state readback", state_bytes, U::MAP_READ | U::COPY_DST);
-        let b_read_acc = self.buffer("acc readback", acc_bytes, U::MAP_READ | U::COPY_DST);
+        // new buffers are zeroed: the histograms start empty
+        let b_bands = self.run_buffer("bands", band_bytes, "the glucose and insulin histograms (turn them off with --no-plots)")?;
+        let b_traces = self.run_buffer("traces", trace_len * size, "the traces (--traces)")?;
         self.check("allocating buffers")?;
         self.queue.write_buffer(&b_nominals, 0, bytemuck::cast_slice(&nominals));
-        self.queue.write_buffer(&b_meal_step, 0, bytemuck::cast_slice(&meal_step));
-        self.queue.write_buffer(&b_meal_grams, 0, bytemuck::cast_slice(&meal_grams));
+        self.queue.write_buffer(&b_meals, 0, bytemuck::cast_slice(&meals));
         let buffers = [
             ("dispatch", &b_dispatch),
             ("nominals", &b_nominals),
-            ("meal_step", &b_meal_step),
-            ("meal_grams", &b_meal_grams),
-            ("cohort_of", &b_cohort),
+            ("meals", &b_meals),
+            ("lane_info", &b_lane_info),
             ("plant", &b_plant),
             ("lane_state", &b_state),
             ("acc", &b_acc),
+            ("bands", &b_bands),
+            ("traces", &b_traces),
         ];
         let entries: Vec<wgpu::BindGroupEntry> = buffers
             .iter()
@@ -305,13 +379,16 @@ impl Context {
         for chunk in lanes.chunks(cap) {
             let n = chunk.len();
             // upload: struct of arrays, element (row, lane) at row * cap + lane
-            let mut cohort_of = vec![0u32; cap];
+            let mut lane_info = vec![NO_TRACE; LANE_INFO_ROWS * cap];
             let mut plant = vec![T::ZERO; PLANT_FIELDS * cap];
             let mut state = vec![T::ZERO; LANE_STATE_ROWS * cap];
             let mut acc = vec![T::ZERO; ACC_ROWS * cap];
             for (i, &(ci, k)) in chunk.iter().enumerate() {
                 let (c, specs) = cohorts[ci];
-                cohort_of[i] = ci as u32;
+                lane_info[COHORT_ROW * cap + i] = ci as u32;
+                if k < traced[ci] {
+                    lane_info[TRACE_ROW * cap + i] = (slot_base[ci] + k) as u32;
+                }
                 for (j, v) in plant_values(trial, &specs[k]).iter().enumerate() {
                     plant[j * cap + i] = T::c(*v);
                 }
@@ -323,11 +400,11 @@ impl Context {
                     acc[j * cap + i] = *v;
                 }
             }
-            self.queue.write_buffer(&b_cohort, 0, bytemuck::cast_slice(&cohort_of));
+            self.queue.write_buffer(&b_lane_info, 0, bytemuck::cast_slice(&lane_info));
             self.queue.write_buffer(&b_plant, 0, bytemuck::cast_slice(&plant));
             self.queue.write_buffer(&b_state, 0, bytemuck::cast_slice(&state));
             self.queue.write_buffer(&b_acc, 0, bytemuck::cast_slice(&acc));
-            drop((cohort_of, plant, state, acc));
+            drop((lane_info, plant, state, acc));
 
             // the time grid, in dispatches of about target_ms
             let mut step = 0usize;
@@ -343,6 +420,9 @@ impl Context {
                     meal_end: meal_at(end),
                     control_every: sched.control_every as u32,
                     sample_every: sched.sample_every as u32,
+                    samples: grid.samples as u32,
+                    band_every: if rec.bands { grid.band_every as u32 } else { 0 },
+                    band_times: grid.times as u32,
                 };
                 let t0 = Instant::now();
                 self.queue.write_buffer(&b_dispatch, 0, bytemuck::bytes_of(&d));
@@ -362,48 +442,48 @@ impl Context {
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
                 let done = end - step;
                 step = end;
+                progress((done * n) as u64);
                 // next dispatch: scaled to the target, growing at most MAX_GROWTH-fold
                 let scaled = (done as f64 * target_ms / ms.max(1e-3)).floor() as usize;
                 steps_per_dispatch = scaled.clamp(1, done * MAX_GROWTH).min(max_steps);
             }
 
             // download
-            let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("lanes readback") });
-            enc.copy_buffer_to_buffer(&b_state, 0, &b_read_state, 0, state_bytes as u64);
-            enc.copy_buffer_to_buffer(&b_acc, 0, &b_read_acc, 0, acc_bytes as u64);
-            self.queue.submit([enc.finish()]);
-            let state_slice = b_read_state.slice(..state_bytes as u64);
-            let acc_slice = b_read_acc.slice(..acc_bytes as u64);
-            let (tx, rx) = std::sync::mpsc::channel();
-            for slice in [&state_slice, &acc_slice] {
-                let tx = tx.clone();
-                slice.map_async(wgpu::MapMode::Read, move |r| {
-                    let _ = tx.send(r);
-                });
+            let [state, acc]: [Vec<T>; 2] = self
+                .read_back::<T>("reading results back", &[(&b_state, state_bytes), (&b_acc, acc_bytes)])?
+                .try_into()
+                .map_err(|_| self.internal("reading results back", "wrong buffer count".into()))?;
+            for (i, &(ci, _)) in chunk.iter().enumerate() {
+                let st = State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[j * cap + i]));
+                let a = Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[j * cap + i]));
+                out[ci].outcomes.push(LaneOutcome::from_lane(&a, &st, state[STATUS_ROW * cap + i], trial.dt_min));
             }
-            self.wait("reading results back")?;
-            for _ in 0..2 {
-                match rx.try_recv() {
-                    Ok(Ok(())) => {}
-                    Ok(Err(e)) => return Err(self.internal("mapping the results", e.to_string())),
-                    Err(e) => return Err(self.internal("mapping the results", e.to_string())),
-                }
-            }
-            {
-                let map_err = |e: wgpu::MapRangeError| self.internal("mapping the results", e.to_string());
-                let state_view = state_slice.get_mapped_range().map_err(map_err)?;
-                let acc_view = acc_slice.get_mapped_range().map_err(map_err)?;
-                let state: &[T] = bytemuck::cast_slice(&state_view);
-                let acc: &[T] = bytemuck::cast_slice(&acc_view);
-                for (i, &(ci, _)) in chunk.iter().enumerate() {
-                    let st = State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[j * cap + i]));
-                    let a = Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[j * cap + i]));
-                    out[ci].push(LaneOutcome::from_lane(&a, &st, state[STATUS_ROW * cap + i], trial.dt_min));
-                }
-            }
-            b_read_state.unmap();
-            b_read_acc.unmap();
             stats.chunks += 1;
+        }
+
+        // the whole run's histograms and traces
+        if rec.bands {
+            let counts = self.read_back::<u32>("reading the histograms", &[(&b_bands, band_bytes)])?;
+            let per = grid.times * BAND_BUCKETS;
+            for (r, part) in out.iter_mut().zip(counts[0].chunks_exact(per)) {
+                r.bands = Some(CohortBands { grid, counts: part.to_vec() });
+            }
+        }
+        if slots > 0 {
+            let values = self.read_back::<T>("reading the traces", &[(&b_traces, trace_len * size)])?;
+            let per = grid.samples * TRACE_FIELDS;
+            for (ci, r) in out.iter_mut().enumerate() {
+                r.traces = (0..traced[ci])
+                    .map(|k| {
+                        let at = (slot_base[ci] + k) * per;
+                        let v = &values[0][at..at + per];
+                        LaneTrace {
+                            lane: k,
+                            samples: v.chunks_exact(TRACE_FIELDS).map(|s| std::array::from_fn(|j| s[j].to_f64())).collect(),
+                        }
+                    })
+                    .collect();
+            }
         }
         Ok((out, stats))
     }

@@ -4,7 +4,8 @@
 //! from these and prepends them to `shaders/real.wgsl` and `shaders/lanes.wgsl`; the tests check
 //! every size and offset against naga's reflection of the assembled shader.
 
-use crate::engine::Precision;
+use crate::bands::{BAND_BUCKETS, GLUCOSE_BUCKETS, INSULIN_BUCKETS};
+use crate::engine::{Precision, TRACE_FIELDS};
 use crate::kernel::{ACC_FIELDS, ACC_NAMES, Nominal, RISK_FLOOR_MG_DL, STATE_BOUND, STATE_FIELDS};
 use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL, STATE_NAMES};
 use crate::real::{self, Real};
@@ -24,6 +25,16 @@ pub const STATUS_ROW: usize = STATE_FIELDS + 2;
 pub const LANE_STATE_ROWS: usize = STATE_FIELDS + 3;
 pub const ACC_ROWS: usize = ACC_FIELDS;
 
+/// Rows of the `lane_info` buffer: the lane's cohort (index into `nominals`) and its trace slot
+/// (`NO_TRACE` for an untraced lane).
+pub const COHORT_ROW: usize = 0;
+pub const TRACE_ROW: usize = 1;
+pub const LANE_INFO_ROWS: usize = 2;
+pub const NO_TRACE: u32 = u32::MAX;
+/// Values per meal in the `meals` buffer: the step (exact in R up to `trial::MAX_STEPS`) and the
+/// grams.
+pub const MEAL_FIELDS: usize = 2;
+
 /// Per-dispatch parameters (uniform buffer, binding 0). WGSL twin: `struct Dispatch`, generated
 /// from [`Dispatch::FIELDS`] by [`shader_source`].
 #[repr(C)]
@@ -41,13 +52,19 @@ pub struct Dispatch {
     pub meal_end: u32,
     pub control_every: u32,
     pub sample_every: u32,
+    /// Samples per lane (the stride of a trace slot in `traces`).
+    pub samples: u32,
+    /// Samples per band time bin, 0 when no histograms are recorded.
+    pub band_every: u32,
+    /// Band time bins per cohort.
+    pub band_times: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 8] = [
+    pub const FIELDS: [&str; 11] = [
         "lane_count", "stride", "step_begin", "step_end", "meal_begin", "meal_end", "control_every",
-        "sample_every",
+        "sample_every", "samples", "band_every", "band_times",
     ];
 }
 
@@ -76,7 +93,7 @@ const fn f(name: &'static str, dims: &'static [usize]) -> Field {
 /// The WGSL `Nominal` struct, field by field (every element an `R`, densely packed: storage
 /// buffers lay out arrays of scalars with the scalar's stride). The gut's coefficients are
 /// flattened into `gut_ra`, `gut_d1`, `gut_d2` (`nom.gut.ra` in Rust is `nom.gut_ra` in WGSL).
-pub const NOMINAL_LAYOUT: [Field; 20] = [
+pub const NOMINAL_LAYOUT: [Field; 21] = [
     f("p1", &[]),
     f("p2", &[]),
     f("p3", &[]),
@@ -97,14 +114,15 @@ pub const NOMINAL_LAYOUT: [Field; 20] = [
     f("half_dt", &[]),
     f("dt_6", &[]),
     f("g_shift", &[]),
+    f("u_bucket_scale", &[]),
 ];
 
 /// Elements of one packed `Nominal`.
-pub const NOMINAL_LEN: usize = 37;
+pub const NOMINAL_LEN: usize = 38;
 
 /// `n`'s values in [`NOMINAL_LAYOUT`] order, each with its field name (checked against the
 /// layout in the tests).
-pub fn nominal_fields<T: Real>(n: &Nominal<T>) -> [(&'static str, Vec<T>); 20] {
+pub fn nominal_fields<T: Real>(n: &Nominal<T>) -> [(&'static str, Vec<T>); 21] {
     let g = &n.gut;
     [
         ("p1", vec![n.p1]),
@@ -127,6 +145,7 @@ pub fn nominal_fields<T: Real>(n: &Nominal<T>) -> [(&'static str, Vec<T>); 20] {
         ("half_dt", vec![n.half_dt]),
         ("dt_6", vec![n.dt_6]),
         ("g_shift", vec![n.g_shift]),
+        ("u_bucket_scale", vec![n.u_bucket_scale]),
     ]
 }
 
@@ -144,15 +163,19 @@ pub enum Access {
 }
 
 /// The kernel's bindings (group 0, binding = index): name, access, WGSL type.
-pub const BINDINGS: [(&str, Access, &str); 8] = [
+/// Eight storage buffers at most: wgpu's default limit per shader stage (GL adapters have no more).
+pub const BINDINGS: [(&str, Access, &str); 9] = [
     ("dispatch", Access::Uniform, "Dispatch"),
     ("nominals", Access::Read, "array<Nominal>"),
-    ("meal_step", Access::Read, "array<u32>"),
-    ("meal_grams", Access::Read, "array<R>"),
-    ("cohort_of", Access::Read, "array<u32>"),
+    ("meals", Access::Read, "array<R>"),
+    ("lane_info", Access::Read, "array<u32>"),
     ("plant", Access::Read, "array<R>"),
     ("lane_state", Access::ReadWrite, "array<R>"),
     ("acc", Access::ReadWrite, "array<R>"),
+    // (cohort, time bin, bucket) counts: crate::bands
+    ("bands", Access::ReadWrite, "array<atomic<u32>>"),
+    // (slot, sample, field) values: engine::TRACE_NAMES
+    ("traces", Access::ReadWrite, "array<R>"),
 ];
 
 /// Index of a binding by name.
@@ -266,6 +289,18 @@ pub fn prelude(p: Precision) -> String {
     }
     let _ = writeln!(o, "const U_ROW: u32 = {U_ROW}u;\nconst Y_ROW: u32 = {Y_ROW}u;\nconst STATUS_ROW: u32 = {STATUS_ROW}u;");
     let _ = writeln!(o, "const MEAL_GAIN_ROW: u32 = {}u;", PLANT_FIELDS - 1);
+    for (name, v) in [
+        ("COHORT_ROW", COHORT_ROW as u32),
+        ("TRACE_ROW", TRACE_ROW as u32),
+        ("NO_TRACE", NO_TRACE),
+        ("MEAL_FIELDS", MEAL_FIELDS as u32),
+        ("GLUCOSE_BUCKETS", GLUCOSE_BUCKETS as u32),
+        ("INSULIN_BUCKETS", INSULIN_BUCKETS as u32),
+        ("BAND_BUCKETS", BAND_BUCKETS as u32),
+        ("TRACE_FIELDS", TRACE_FIELDS as u32),
+    ] {
+        let _ = writeln!(o, "const {name}: u32 = {v}u;");
+    }
     // loaders and storers of the struct-of-arrays rows: element (row, lane) at row * stride + lane
     let row = |buf: &str, j: usize| format!("{buf}[{j}u * dispatch.stride + i]");
     let ctor = |buf: &str, n: usize| (0..n).map(|j| row(buf, j)).collect::<Vec<_>>().join(", ");
