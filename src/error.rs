@@ -55,14 +55,21 @@ pub enum Error {
     Threads { threads: usize, message: String },
     #[error(transparent)]
     Gpu(#[from] GpuError),
+    /// A plot that could not be drawn or rasterized.
+    #[error("can't draw {plot}: {message}")]
+    Plot { plot: String, message: String },
+    /// A results folder (`aptrial report DIR`) that is missing a file or holds one that can't be
+    /// read: bad input, exit code 2.
+    #[error("{path}: {message}")]
+    Results { path: PathBuf, message: String },
 }
 
 impl Error {
     /// The process exit code for this error: 2 for bad input, 1 for a run-time failure.
     pub fn exit_code(&self) -> i32 {
         match self {
-            Error::Trial(_) | Error::Usage { .. } => 2,
-            Error::Write { .. } | Error::Threads { .. } | Error::Gpu(_) => 1,
+            Error::Trial(_) | Error::Usage { .. } | Error::Results { .. } => 2,
+            Error::Write { .. } | Error::Threads { .. } | Error::Gpu(_) | Error::Plot { .. } => 1,
         }
     }
 }

@@ -1,11 +1,12 @@
-//! The `aptrial` command line: run, validate, subjects, adapters, bench. `anyhow` lives only here; the exit code
+//! The `aptrial` command line: run, report, validate, subjects, adapters, bench. `anyhow` lives only here; the exit code
 //! comes from the library's typed error (2 bad input, 1 run-time failure).
 
-use aptrial::engine::Precision;
+use aptrial::engine::{Precision, Recording};
+use aptrial::plots::{self, PlotData};
 use aptrial::gpu::Chunking;
 use aptrial::run::{Backend, RunOptions};
 use aptrial::trial::{Overrides, Trial};
-use aptrial::{Error, output, report, subjects};
+use aptrial::{Error, html, output, report, subjects};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -19,7 +20,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run a trial: print the per-cohort tables, write summary.json and lanes.csv.
+    /// Run a trial: print the per-cohort tables; write summary.json, lanes.csv, bands.csv and the
+    /// plots (and traces.csv, report.html when asked).
     Run {
         /// The trial file (TOML; see trials/README.md).
         trial: PathBuf,
@@ -39,9 +41,27 @@ enum Command {
         /// Worker threads [default: one per core].
         #[arg(long)]
         threads: Option<usize>,
+        /// Don't record the glucose and insulin histograms or draw the plots.
+        #[arg(long)]
+        no_plots: bool,
+        /// Write traces.csv with every sample of the first N lanes of each cohort.
+        #[arg(long, value_name = "N", default_value_t = 0)]
+        traces: usize,
+        /// Also write report.html (as `aptrial report` does).
+        #[arg(long, conflicts_with = "no_plots")]
+        report: bool,
+        /// Print summary.json to stdout instead of the tables.
+        #[arg(long)]
+        json: bool,
+        /// No progress bar and no notes on stderr.
+        #[arg(long, short)]
+        quiet: bool,
         #[command(flatten)]
         gpu: GpuArgs,
     },
+    /// Write DIR/report.html from the results `aptrial run` wrote into DIR: one self-contained
+    /// page with the settings, the tables beside the paper's numbers, the plots and the provenance.
+    Report { dir: PathBuf },
     /// Resolve and check a trial file and print the resolved trial (JSON).
     Validate { trial: PathBuf },
     /// List the built-in subjects with their parameters.
@@ -110,6 +130,49 @@ impl GpuArgs {
     }
 }
 
+mod progress {
+    //! The progress bar of `aptrial run`: on stderr when it is a terminal, shown once a run has
+    //! taken a second, lane-steps done and per second, and the ETA.
+    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+    use std::io::IsTerminal;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    pub struct Bar {
+        bar: Option<ProgressBar>,
+        shown: AtomicBool,
+    }
+
+    impl Bar {
+        pub fn new(total: u64, quiet: bool) -> Bar {
+            let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
+                let b = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::hidden());
+                if let Ok(style) = ProgressStyle::with_template(
+                    "{bar:40} {percent:>3}%  {human_pos}/{human_len} lane-steps  {per_sec}  ETA {eta}",
+                ) {
+                    b.set_style(style);
+                }
+                b
+            });
+            Bar { bar, shown: AtomicBool::new(false) }
+        }
+
+        /// `n` more lane-steps done (from any thread).
+        pub fn inc(&self, n: u64) {
+            let Some(b) = &self.bar else { return };
+            b.inc(n);
+            if b.elapsed().as_secs_f64() > 1.0 && !self.shown.swap(true, Ordering::Relaxed) {
+                b.set_draw_target(ProgressDrawTarget::stderr());
+            }
+        }
+
+        pub fn finish(&self) {
+            if let Some(b) = &self.bar {
+                b.finish_and_clear();
+            }
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
@@ -124,17 +187,44 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { trial, backend, precision, out, lanes, seed, threads, gpu } => {
+        Command::Run { trial, backend, precision, out, lanes, seed, threads, no_plots, traces, report, json, quiet, gpu } => {
             let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
             let chunking = gpu.chunking()?;
-            let res = aptrial::run::run(&t, &RunOptions { threads, chunking, ..RunOptions::new(backend, precision) })?;
-            if let Some(note) = &res.backend_note {
+            let recording = Recording { bands: !no_plots, traces };
+            let opts = RunOptions { threads, chunking, recording, ..RunOptions::new(backend, precision) };
+            let bar = progress::Bar::new((t.total_lanes() * t.steps) as u64, quiet);
+            let res = aptrial::run::run_with_progress(&t, &opts, &|n| bar.inc(n));
+            bar.finish();
+            let res = res?;
+            if let Some(note) = &res.backend_note
+                && !quiet
+            {
                 eprintln!("{note}");
             }
             let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
-            output::write_results(&dir, &t, &res)?;
-            print!("{}", report::tables(&t, &res));
-            println!("\nwrote {} and {}", dir.join("summary.json").display(), dir.join("lanes.csv").display());
+            let mut files = output::result_files(&t, &res)?;
+            if !no_plots {
+                let figures = plots::draw_all(&PlotData::from_run(&t, &res))?;
+                if report {
+                    let doc: serde_json::Value = serde_json::from_str(&output::summary_json(&t, &res)?)?;
+                    files.push(output::bytes_file("report.html", html::page(&doc, &figures).into_bytes()));
+                }
+                files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
+            }
+            let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+            output::write_files(&dir, files)?;
+            if json {
+                println!("{}", output::summary_json(&t, &res)?);
+            } else {
+                print!("{}", report::tables(&t, &res));
+                println!("\nwrote {} into {}", names.join(", "), dir.display());
+            }
+        }
+        Command::Report { dir } => {
+            let doc: serde_json::Value = plots::read_json(&dir.join("summary.json"))?;
+            let figures = plots::draw_all(&PlotData::load(&dir)?)?;
+            output::write_files(&dir, vec![output::bytes_file("report.html", html::page(&doc, &figures).into_bytes())])?;
+            println!("wrote {}", dir.join("report.html").display());
         }
         Command::Validate { trial } => {
             let t = Trial::load(&trial, &Overrides::default()).map_err(Error::from)?;

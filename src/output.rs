@@ -1,11 +1,15 @@
-//! The result files: `summary.json` (resolved trial, provenance, cohort statistics) and
-//! `lanes.csv` (one row per lane). Both are written to temporary names and renamed into place
-//! only when both are complete, so a failed run never leaves a partial result.
+//! The result files: `summary.json` (resolved trial, provenance, cohort statistics, published
+//! numbers), `lanes.csv` (one row per lane), `bands.csv` (percentile bands over time), `traces.csv`
+//! (traced lanes) and whatever else a command adds (plots, the report). All are written to
+//! temporary names and renamed into place only when all are complete, so a failed run never leaves
+//! a partial result.
 
 use crate::engine::Precision;
 use crate::error::{Error, Result};
 use crate::gpu::{AdapterSummary, GpuStats};
+use crate::bands::{BAND_PERCENTILES, insulin_bucket_u_per_h};
 use crate::metrics::METRIC_NAMES;
+use crate::model::UU_PER_MIN_PER_U_PER_H;
 use crate::run::{Backend, RunResult};
 use crate::stats::CohortStats;
 use crate::trial::Trial;
@@ -46,6 +50,31 @@ struct CohortSummary<'a> {
     stats: &'a CohortStats,
     /// (lane, minute) of every diverged lane.
     diverged_lanes: Vec<(usize, f64)>,
+    /// The trial's published numbers next to the cohort means, when it has a `[reference]`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    reference: Vec<Comparison>,
+}
+
+/// A published cohort mean beside aptrial's.
+#[derive(Serialize)]
+struct Comparison {
+    metric: &'static str,
+    paper: f64,
+    aptrial: Option<f64>,
+    difference: Option<f64>,
+}
+
+fn comparisons(trial: &Trial, index: usize, stats: &CohortStats) -> Vec<Comparison> {
+    let Some(r) = &trial.reference else { return Vec::new() };
+    METRIC_NAMES
+        .iter()
+        .zip(&stats.metrics)
+        .filter_map(|(&metric, (_, summary))| {
+            let paper = r.value(index, metric)?;
+            let aptrial = summary.map(|s| s.mean);
+            Some(Comparison { metric, paper, aptrial, difference: aptrial.map(|a| a - paper) })
+        })
+        .collect()
 }
 
 /// The summary.json document.
@@ -76,6 +105,7 @@ pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
                     .enumerate()
                     .filter_map(|(k, o)| o.diverged_at_min.map(|t| (k, t)))
                     .collect(),
+                reference: comparisons(trial, c.index, &r.stats),
             })
             .collect(),
     };
@@ -93,7 +123,7 @@ pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::i
     out.write_record(&header)?;
     let mut row: Vec<String> = Vec::with_capacity(header.len());
     for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
-        let subject = c.subject.map_or_else(|| "inline".to_string(), |s| s.to_string());
+        let subject = subject_name(c);
         for (k, spec) in r.specs.iter().enumerate() {
             row.clear();
             row.push(c.index.to_string());
@@ -118,24 +148,99 @@ pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::i
     out.flush()
 }
 
-/// Writes summary.json and lanes.csv into `dir` (created if needed), all or nothing.
-pub fn write_results(dir: &Path, trial: &Trial, res: &RunResult) -> Result<()> {
+/// The header of bands.csv: per cohort and time bin, the living-lane sample count and the band
+/// percentiles of glucose (mg/dL) and insulin (U/h).
+pub fn bands_header() -> Vec<String> {
+    let mut h: Vec<String> = ["cohort", "subject", "t_min", "n"].map(String::from).to_vec();
+    for (q, unit) in [("glucose", "mg_dl"), ("insulin", "u_per_h")] {
+        h.extend(BAND_PERCENTILES.iter().map(|p| format!("{q}_p{p}_{unit}")));
+    }
+    h
+}
+
+/// Writes bands.csv (cohorts without histograms are left out).
+pub fn write_bands_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::io::Result<()> {
+    let mut out = csv::Writer::from_writer(w);
+    out.write_record(bands_header())?;
+    for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
+        let Some(b) = &r.bands else { continue };
+        let subject = subject_name(c);
+        for row in b.rows(trial.sample_period_min, insulin_bucket_u_per_h(c.u_max_u_per_h)) {
+            let mut rec = vec![c.index.to_string(), subject.clone(), row.t_min.to_string(), row.n.to_string()];
+            rec.extend(row.glucose_mg_dl.iter().chain(&row.insulin_u_per_h).map(|v| v.to_string()));
+            out.write_record(&rec)?;
+        }
+    }
+    out.flush()
+}
+
+/// The columns of traces.csv.
+pub const TRACE_COLUMNS: [&str; 9] = [
+    "cohort", "lane", "t_min", "glucose_mg_dl", "insulin_u_per_h", "est_glucose_mg_dl", "est_x2_per_min",
+    "est_x3_uU_ml", "est_x4_uU_ml",
+];
+
+/// Writes traces.csv: long form, one row per traced lane and sample, up to the lane's divergence.
+pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::io::Result<()> {
+    let mut out = csv::Writer::from_writer(w);
+    out.write_record(TRACE_COLUMNS)?;
+    for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
+        for tr in &r.traces {
+            let died = r.outcomes[tr.lane].diverged_at_min.unwrap_or(f64::INFINITY);
+            for (k, v) in tr.samples.iter().enumerate() {
+                let t = (k * trial.sample_every) as f64 * trial.dt_min;
+                if t >= died {
+                    break;
+                }
+                let [x1, u, h1, h2, h3, h4] = *v;
+                out.write_record([
+                    c.index.to_string(),
+                    tr.lane.to_string(),
+                    t.to_string(),
+                    x1.to_string(),
+                    (u / UU_PER_MIN_PER_U_PER_H).to_string(),
+                    h1.to_string(),
+                    h2.to_string(),
+                    h3.to_string(),
+                    h4.to_string(),
+                ])?;
+            }
+        }
+    }
+    out.flush()
+}
+
+fn subject_name(c: &crate::trial::Cohort) -> String {
+    c.subject.map_or_else(|| "inline".to_string(), |s| s.to_string())
+}
+
+/// How to write one file of a result set.
+pub type FileWriter<'a> = Box<dyn FnOnce(&mut dyn Write) -> std::io::Result<()> + 'a>;
+
+/// A file of a result set whose bytes are ready.
+pub fn bytes_file<'a>(name: &str, bytes: Vec<u8>) -> (String, FileWriter<'a>) {
+    (name.to_string(), Box::new(move |w: &mut dyn Write| w.write_all(&bytes)))
+}
+
+/// Writes every file into `dir` (created if needed) under a temporary name and renames them into
+/// place only when all are complete: a failure leaves none of them behind.
+pub fn write_files(dir: &Path, files: Vec<(String, FileWriter)>) -> Result<()> {
     let wrap = |path: &Path| {
         let path = path.to_path_buf();
         move |source| Error::Write { path, source }
     };
-    let json = summary_json(trial, res)?;
     std::fs::create_dir_all(dir).map_err(wrap(dir))?;
     let pid = std::process::id();
-    let files = [("summary.json", 0), ("lanes.csv", 1)];
-    let tmp: Vec<PathBuf> = files.iter().map(|(n, _)| dir.join(format!(".{n}.tmp-{pid}"))).collect();
+    let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+    let tmp: Vec<PathBuf> = names.iter().map(|n| dir.join(format!(".{n}.tmp-{pid}"))).collect();
     let written = (|| -> Result<()> {
-        std::fs::write(&tmp[0], json.as_bytes()).map_err(wrap(&tmp[0]))?;
-        let f = File::create(&tmp[1]).map_err(wrap(&tmp[1]))?;
-        let mut w = BufWriter::with_capacity(1 << 20, f);
-        write_lanes_csv(trial, res, &mut w).map_err(wrap(&tmp[1]))?;
-        w.into_inner().map_err(|e| Error::Write { path: tmp[1].clone(), source: e.into_error() })?.sync_all().map_err(wrap(&tmp[1]))?;
-        for ((name, _), t) in files.iter().zip(&tmp) {
+        for ((_, write), t) in files.into_iter().zip(&tmp) {
+            let f = File::create(t).map_err(wrap(t))?;
+            let mut w = BufWriter::with_capacity(1 << 20, f);
+            write(&mut w).map_err(wrap(t))?;
+            w.into_inner().map_err(|e| Error::Write { path: t.clone(), source: e.into_error() })?.sync_all().map_err(wrap(t))?;
+        }
+        for (name, t) in names.iter().zip(&tmp) {
             let dest = dir.join(name);
             std::fs::rename(t, &dest).map_err(wrap(&dest))?;
         }
@@ -147,4 +252,26 @@ pub fn write_results(dir: &Path, trial: &Trial, res: &RunResult) -> Result<()> {
         }
     }
     written
+}
+
+/// The result files of a run: summary.json, lanes.csv, bands.csv (when histograms were
+/// recorded), traces.csv (when lanes were traced).
+pub fn result_files<'a>(trial: &'a Trial, res: &'a RunResult) -> Result<Vec<(String, FileWriter<'a>)>> {
+    let json = summary_json(trial, res)?;
+    let mut files = vec![
+        bytes_file("summary.json", json.into_bytes()),
+        ("lanes.csv".to_string(), Box::new(move |w: &mut dyn Write| write_lanes_csv(trial, res, w)) as FileWriter),
+    ];
+    if res.cohorts.iter().any(|c| c.bands.is_some()) {
+        files.push(("bands.csv".to_string(), Box::new(move |w: &mut dyn Write| write_bands_csv(trial, res, w))));
+    }
+    if res.cohorts.iter().any(|c| !c.traces.is_empty()) {
+        files.push(("traces.csv".to_string(), Box::new(move |w: &mut dyn Write| write_traces_csv(trial, res, w))));
+    }
+    Ok(files)
+}
+
+/// Writes the result files into `dir`, all or nothing.
+pub fn write_results(dir: &Path, trial: &Trial, res: &RunResult) -> Result<()> {
+    write_files(dir, result_files(trial, res)?)
 }

@@ -1,7 +1,8 @@
 //! Text tables for the terminal: per cohort, the paper's rows (time in range / above 180 / below
-//! 70, mean glucose, CoV, eA1c) plus the other metrics, LBGI, HBGI and the CVGA zone shares.
+//! 70, mean glucose, CoV, eA1c) plus the other metrics, LBGI, HBGI and the CVGA zone shares; the
+//! trial's published numbers beside them when it has a `[reference]`.
 
-use crate::metrics::idx;
+use crate::metrics::{METRIC_NAMES, idx};
 use crate::run::{Backend, RunResult};
 use crate::stats::Summary;
 use crate::trial::Trial;
@@ -65,18 +66,30 @@ pub fn tables(trial: &Trial, res: &RunResult) -> String {
             c.operating_point.basal_u_per_h(),
             c.u_max_u_per_h
         );
+        let reference = trial.reference.as_ref();
         let _ = writeln!(
             s,
-            "  {:<26}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}",
-            "", "mean", "sd", "min", "p5", "p50", "p95", "max"
+            "  {:<26}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{}",
+            "",
+            "mean",
+            "sd",
+            "min",
+            "p5",
+            "p50",
+            "p95",
+            "max",
+            if reference.is_some() { format!("{:>9}{:>9}", "paper", "diff") } else { String::new() }
         );
         for (label, j) in ROWS {
             match &st.metrics[j].1 {
                 Some(Summary { mean, sd, min, p5, p50, p95, max }) => {
                     let sd = sd.map_or_else(|| "-".to_string(), num);
+                    let paper = reference
+                        .and_then(|r| r.value(c.index, METRIC_NAMES[j]))
+                        .map_or_else(String::new, |v| format!("{:>9}{:>9}", num(v), format!("{:+.2}", mean - v)));
                     let _ = writeln!(
                         s,
-                        "  {:<26}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}",
+                        "  {:<26}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{}",
                         label,
                         num(*mean),
                         sd,
@@ -84,7 +97,8 @@ pub fn tables(trial: &Trial, res: &RunResult) -> String {
                         num(*p5),
                         num(*p50),
                         num(*p95),
-                        num(*max)
+                        num(*max),
+                        paper
                     );
                 }
                 None => {
@@ -101,6 +115,9 @@ pub fn tables(trial: &Trial, res: &RunResult) -> String {
             })
             .collect();
         let _ = writeln!(s, "  CVGA: {}", shares.join(", "));
+    }
+    if let Some(r) = &trial.reference {
+        let _ = writeln!(s, "\npaper: {}. {}", r.source, r.note);
     }
     s
 }

@@ -128,7 +128,7 @@ pub fn run(trial: &Trial, opts: &RunOptions) -> Result<RunResult> {
 }
 
 /// [`run`], telling `progress` of the lane-steps done as they finish.
-pub fn run_with_progress(trial: &Trial, opts: &RunOptions, progress: &Progress) -> Result<RunResult> {
+pub fn run_with_progress(trial: &Trial, opts: &RunOptions, progress: &Progress<'_>) -> Result<RunResult> {
     let start = Instant::now();
     let (engine, note) = open(opts.backend, opts.precision)?;
     let setup = start.elapsed().as_secs_f64();
@@ -146,7 +146,7 @@ pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunRe
 }
 
 /// [`run_on`] with progress reports.
-pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, progress: &Progress) -> Result<RunResult> {
+pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, progress: &Progress<'_>) -> Result<RunResult> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(n) = opts.threads {
         if n == 0 {

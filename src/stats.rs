@@ -6,7 +6,7 @@ use serde::{Serialize, Serializer};
 
 /// The distribution of one metric over lanes. Percentiles interpolate linearly between order
 /// statistics (Hyndman–Fan type 7, numpy's default). `sd` (n − 1) is None for one lane.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Summary {
     pub mean: f64,
     pub sd: Option<f64>,

@@ -57,6 +57,11 @@ fn bad_input_is_rejected_with_the_field_named() {
     rejects(&set("[variability]", "[initial]\nx3_uU_ml = { uniform = [-1.0, 3.0] }\n[variability]"), "initial.x3_uU_ml");
     rejects(&set("[variability]", "[initial]\nx2_per_min = \"warm\"\n[variability]"), "x2_per_min");
     rejects(&set("subject = 1", "subject = 42"), "cohorts[0].subject");
+    let reference = |body: &str| format!("{BASE}\n[reference]\nsource = \"paper\"\n{body}\n");
+    rejects(&reference("cohorts = []"), "reference.cohorts");
+    rejects(&reference("cohorts = [{ tir = 80.0 }]"), "reference.cohorts[0].tir");
+    rejects(&reference("cohorts = [{ tir_pct = nan }]"), "reference.cohorts[0].tir_pct");
+    rejects(&reference("cohorts = [{ tir_pct = 80.0 }]\nsauce = 1"), "sauce");
     rejects(&set("subject = 1", "subject = 1\nparams = { p1 = 0.002, p2 = 0.01, p3 = 1e-5, p4 = 0.02, p5 = 0.02, p6 = 1e-5, egp_mg_dl_per_min = 1.0, vg_dl = 200.0 }"), "cohorts[0].subject");
     rejects(&set("u_max_u_per_h = 10.0", "u_max_u_per_h = 0.0"), "cohorts[0].u_max_u_per_h");
     rejects(&set("u_max_u_per_h = 10.0", "u_max_u_per_h = 1.0"), "cohorts[0].u_max_u_per_h");

@@ -284,7 +284,7 @@ pub fn run_cohort<T: Real>(
     c: &Cohort,
     specs: &[LaneSpec],
     rec: &Recording,
-    progress: &Progress,
+    progress: &Progress<'_>,
 ) -> CohortRun {
     let sched = Schedule::new(trial);
     let nom = nominal::<T>(trial, c);

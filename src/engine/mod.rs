@@ -51,7 +51,7 @@ pub struct Recording {
 }
 
 /// Called by a backend with the lane-steps it just finished (from any thread).
-pub type Progress = dyn Fn(u64) + Sync;
+pub type Progress<'a> = dyn Fn(u64) + Sync + 'a;
 
 /// Values a trace holds per sample, in [`TRACE_NAMES`] order: glucose (mg/dL) at the sample
 /// instant, the infusion held over the step that starts there (µU/min), and the observer's

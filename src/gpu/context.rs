@@ -206,7 +206,7 @@ impl Context {
         cohorts: &[(&Cohort, &[LaneSpec])],
         chunking: &Chunking,
         rec: &Recording,
-        progress: &Progress,
+        progress: &Progress<'_>,
     ) -> Result<(Vec<CohortRun>, GpuStats), GpuError> {
         match self.precision {
             Precision::F64 => self.run_typed::<f64>(trial, cohorts, chunking, rec, progress),
@@ -282,7 +282,7 @@ impl Context {
         cohorts: &[(&Cohort, &[LaneSpec])],
         chunking: &Chunking,
         rec: &Recording,
-        progress: &Progress,
+        progress: &Progress<'_>,
     ) -> Result<(Vec<CohortRun>, GpuStats), GpuError> {
         use wgpu::BufferUsages as U;
         let size = std::mem::size_of::<T>();

@@ -26,6 +26,16 @@ pub struct TrialFile {
     #[serde(default)]
     pub variability: VariabilityFile,
     pub cohorts: Vec<CohortFile>,
+    pub reference: Option<ReferenceFile>,
+}
+
+/// Published numbers to show next to aptrial's: one table of metric name → value per cohort.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceFile {
+    pub source: String,
+    pub note: Option<String>,
+    pub cohorts: Vec<std::collections::BTreeMap<String, f64>>,
 }
 
 #[derive(Debug, Default, Deserialize)]

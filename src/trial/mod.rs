@@ -43,7 +43,32 @@ pub struct Trial {
     pub meals: Vec<Meal>,
     pub variability: Variability,
     pub cohorts: Vec<Cohort>,
+    /// Published numbers to compare with, when the file gives them.
+    pub reference: Option<Reference>,
 }
+
+/// Published results for the trial (`[reference]`): per cohort, the cohort means of some metrics.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Reference {
+    /// Where the numbers come from.
+    pub source: String,
+    /// Why aptrial's numbers can't equal them.
+    pub note: String,
+    /// Per cohort, in cohort order: (metric name from `metrics::METRIC_NAMES`, value).
+    pub cohorts: Vec<Vec<(String, f64)>>,
+}
+
+impl Reference {
+    /// The published value of `metric` for cohort `index`.
+    pub fn value(&self, index: usize, metric: &str) -> Option<f64> {
+        self.cohorts.get(index)?.iter().find(|(m, _)| m == metric).map(|&(_, v)| v)
+    }
+}
+
+/// The sentence a reference without its own `note` carries.
+pub const DEFAULT_REFERENCE_NOTE: &str = "The paper does not give its observer and controller gains \
+(aptrial's are provisional), and its meal scaling is ambiguous (\"Bio = 71\"; MODEL.md), so these \
+numbers show the size of the gap, not an error of either side.";
 
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct MealModel {

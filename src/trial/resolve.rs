@@ -2,7 +2,9 @@
 //! operating point and the RK4 stability limit. Every rejection names the field.
 
 use super::file::{CohortFile, InitialValue, TrialFile};
-use super::{Cohort, Dist, Meal, MealModel, Overrides, Trial, Variability};
+use super::file::ReferenceFile;
+use super::{Cohort, DEFAULT_REFERENCE_NOTE, Dist, Meal, MealModel, Overrides, Reference, Trial, Variability};
+use crate::metrics::METRIC_NAMES;
 use crate::error::TrialError;
 use crate::model::{
     DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN, GLUCOSE_MAX_MG_DL, Params, UU_PER_MIN_PER_U_PER_H,
@@ -150,6 +152,8 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         cohorts.push(resolve_cohort(&cx, index, c, &initial_raw, dt, &meal_model, ov)?);
     }
 
+    let reference = raw.reference.map(|r| resolve_reference(&cx, r, cohorts.len())).transpose()?;
+
     Ok(Trial {
         source: path.display().to_string(),
         name: raw.name,
@@ -167,7 +171,33 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         meals,
         variability: var,
         cohorts,
+        reference,
     })
+}
+
+/// `[reference]`: one table per cohort, known metric names, finite values.
+fn resolve_reference(cx: &Ctx, r: ReferenceFile, cohorts: usize) -> Result<Reference, TrialError> {
+    if r.cohorts.len() != cohorts {
+        return Err(cx.err(
+            "reference.cohorts",
+            format!("expected one table per cohort ({cohorts}), found {}", r.cohorts.len()),
+        ));
+    }
+    let mut out = Vec::with_capacity(cohorts);
+    for (i, table) in r.cohorts.into_iter().enumerate() {
+        let mut row = Vec::with_capacity(table.len());
+        for (name, v) in table {
+            let field = format!("reference.cohorts[{i}].{name}");
+            if !METRIC_NAMES.contains(&name.as_str()) {
+                return Err(cx.err(field, format!("expected a metric name, one of {}", METRIC_NAMES.join(", "))));
+            }
+            // in the metrics' order, so tables list them alike
+            row.push((name, cx.finite(&field, v)?));
+        }
+        row.sort_by_key(|(n, _)| METRIC_NAMES.iter().position(|m| m == n));
+        out.push(row);
+    }
+    Ok(Reference { source: r.source, note: r.note.unwrap_or_else(|| DEFAULT_REFERENCE_NOTE.to_string()), cohorts: out })
 }
 
 fn half_width(cx: &Ctx, name: &str, v: Option<f64>) -> Result<f64, TrialError> {

@@ -1,0 +1,246 @@
+//! `report.html`: one self-contained page (no network, the figures inlined as SVG) with the
+//! trial's description and resolved settings, the per-cohort tables beside the published numbers,
+//! the figures, the diverged lanes and the provenance. Built from summary.json's document and the
+//! drawn figures, so `aptrial report DIR` and `aptrial run --report` write the same page.
+
+use crate::metrics::{CvgaZone, METRIC_NAMES};
+use crate::plots::Figure;
+use serde_json::Value;
+use std::fmt::Write;
+
+/// Table rows: (label, metric), the paper's first.
+const ROWS: [(&str, &str); 15] = [
+    ("Time in range 70–180 (%)", "tir_pct"),
+    ("Time above 180 (%)", "tar180_pct"),
+    ("Time below 70 (%)", "tbr70_pct"),
+    ("Mean glucose (mg/dL)", "mean_mg_dl"),
+    ("CV (%)", "cv_pct"),
+    ("eA1c (%)", "ea1c_pct"),
+    ("GMI (%)", "gmi_pct"),
+    ("LBGI", "lbgi"),
+    ("HBGI", "hbgi"),
+    ("Time above 250 (%)", "tar250_pct"),
+    ("Time below 54 (%)", "tbr54_pct"),
+    ("Time below 50 (%)", "tbr50_pct"),
+    ("SD glucose (mg/dL)", "sd_mg_dl"),
+    ("Min glucose (mg/dL)", "min_mg_dl"),
+    ("Max glucose (mg/dL)", "max_mg_dl"),
+];
+
+/// Escapes text for HTML.
+pub fn esc(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+fn num(v: &Value) -> String {
+    if let Some(i) = v.as_i64() {
+        return i.to_string();
+    }
+    match v.as_f64() {
+        Some(x) if x.abs() >= 1000.0 => format!("{x:.0}"),
+        Some(x) if x != 0.0 && x.abs() < 0.01 => format!("{x:.3e}"),
+        Some(x) => format!("{x:.2}"),
+        None => match v {
+            Value::Null => "–".to_string(),
+            Value::String(s) => esc(s),
+            other => esc(&other.to_string()),
+        },
+    }
+}
+
+fn seconds(v: &Value) -> String {
+    v.as_f64().map_or_else(|| "–".to_string(), |s| format!("{s:.3}"))
+}
+
+fn text<'a>(v: &'a Value, ptr: &str) -> &'a str {
+    v.pointer(ptr).and_then(Value::as_str).unwrap_or("")
+}
+
+fn list(v: &Value) -> String {
+    v.as_array().map_or_else(|| num(v), |a| a.iter().map(num).collect::<Vec<_>>().join(", "))
+}
+
+const STYLE: &str = "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}\
+table{border-collapse:collapse;margin:0.5em 0 1.5em}th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}\
+th:first-child,td:first-child{text-align:left}thead th{background:#f0f0f0}td.paper{background:#fff8e1}\
+figure{margin:1.5em 0}figure svg{max-width:100%;height:auto;border:1px solid #ddd}\
+.note{background:#fff8e1;border-left:4px solid #f0b400;padding:0.5em 1em}.warn{color:#b00020}";
+
+/// The checks the page runs on itself once loaded, for a reader's console and for the headless
+/// browser test: every figure present with a size, no script errors.
+const SCRIPT: &str = "window.__errors=[];window.addEventListener('error',e=>window.__errors.push(String(e.message)));\
+window.addEventListener('load',()=>{const figs=[...document.querySelectorAll('figure.plot')];\
+const drawn=figs.filter(f=>{const s=f.querySelector('svg');if(!s)return false;const r=s.getBoundingClientRect();return r.width>0&&r.height>0;});\
+const b=document.body;b.dataset.figures=String(figs.length);b.dataset.drawn=String(drawn.length);\
+b.dataset.errors=String(window.__errors.length);\
+b.dataset.status=(figs.length>0&&drawn.length===figs.length&&window.__errors.length===0)?'ok':'broken';});";
+
+/// The page for summary.json's document `doc` and the drawn `figures`.
+pub fn page(doc: &Value, figures: &[Figure]) -> String {
+    let mut h = String::new();
+    let trial = &doc["trial"];
+    let name = esc(text(trial, "/name"));
+    let _ = write!(
+        h,
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>aptrial report: {name}</title>\
+         <style>{STYLE}</style><script>{SCRIPT}</script></head><body>\n<h1>Trial {name}</h1>\n<p>{}</p>\n",
+        esc(text(trial, "/description"))
+    );
+    provenance(&mut h, doc);
+    settings(&mut h, trial);
+    results(&mut h, doc);
+    h.push_str("<h2>Figures</h2>\n");
+    for f in figures {
+        let _ = write!(h, "<figure class=\"plot\" id=\"fig-{}\"><figcaption><b>{}</b></figcaption>\n{}\n</figure>\n", f.name, esc(f.title), strip_xml_decl(&f.svg));
+    }
+    h.push_str("</body></html>\n");
+    h
+}
+
+fn strip_xml_decl(svg: &str) -> &str {
+    match svg.find("<svg") {
+        Some(i) => &svg[i..],
+        None => svg,
+    }
+}
+
+fn provenance(h: &mut String, doc: &Value) {
+    let adapter = doc["adapter"].get("name").and_then(Value::as_str).map(esc);
+    let _ = write!(
+        h,
+        "<h2>Provenance</h2><table><tbody>\
+         <tr><td>aptrial version</td><td>{}</td></tr><tr><td>backend</td><td>{} ({})</td></tr>\
+         <tr><td>adapter</td><td>{}</td></tr><tr><td>threads</td><td>{}</td></tr><tr><td>seed</td><td>{}</td></tr>\
+         <tr><td>wall time (s)</td><td>{}</td></tr><tr><td>device setup (s)</td><td>{}</td></tr>\
+         <tr><td>trial file</td><td>{}</td></tr></tbody></table>\n",
+        esc(text(doc, "/aptrial_version")),
+        esc(text(doc, "/backend")),
+        esc(text(doc, "/precision")),
+        adapter.unwrap_or_else(|| "–".to_string()),
+        num(&doc["threads"]),
+        num(&doc["trial"]["seed"]),
+        seconds(&doc["wall_time_s"]),
+        seconds(&doc["setup_time_s"]),
+        esc(text(doc, "/trial/source")),
+    );
+    if let Some(note) = doc["backend_note"].as_str() {
+        let _ = write!(h, "<p>{}</p>\n", esc(note));
+    }
+}
+
+fn settings(h: &mut String, t: &Value) {
+    let _ = write!(
+        h,
+        "<h2>Settings</h2><table><tbody>\
+         <tr><td>duration (min)</td><td>{}</td></tr><tr><td>step dt (min)</td><td>{}</td></tr>\
+         <tr><td>control period (min)</td><td>{}</td></tr><tr><td>sample period (min)</td><td>{}</td></tr>\
+         <tr><td>meal model</td><td>bioavailability {}, t<sub>max</sub> {} min</td></tr>\
+         <tr><td>meals (min: g)</td><td>{}</td></tr><tr><td>variability (± fraction)</td><td>{}</td></tr>\
+         </tbody></table>\n",
+        num(&t["duration_min"]),
+        num(&t["dt_min"]),
+        num(&t["control_period_min"]),
+        num(&t["sample_period_min"]),
+        num(&t["meal_model"]["bioavailability"]),
+        num(&t["meal_model"]["tmax_min"]),
+        t["meals"].as_array().map_or_else(String::new, |m| m
+            .iter()
+            .map(|m| format!("{}: {}", num(&m["time_min"]), num(&m["carbs_g"])))
+            .collect::<Vec<_>>()
+            .join("; ")),
+        t["variability"].as_object().map_or_else(String::new, |v| v
+            .iter()
+            .filter(|(_, x)| x.as_f64().is_some_and(|x| x != 0.0))
+            .map(|(k, x)| format!("{} {}", esc(k), num(x)))
+            .collect::<Vec<_>>()
+            .join(", ")),
+    );
+    h.push_str(
+        "<table><thead><tr><th>cohort</th><th>lanes</th><th>target (mg/dL)</th><th>basal (U/h)</th>\
+         <th>pump max (U/h)</th><th>observer gains L</th><th>controller gains K</th><th>RK4 max dt (min)</th></tr></thead><tbody>\n",
+    );
+    for c in t["cohorts"].as_array().into_iter().flatten() {
+        let basal = c["operating_point"]["u_b"].as_f64().map(|u| u / crate::model::UU_PER_MIN_PER_U_PER_H);
+        let _ = write!(
+            h,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
+            esc(c["label"].as_str().unwrap_or("")),
+            num(&c["lanes"]),
+            num(&c["target_mg_dl"]),
+            basal.map_or_else(|| "–".to_string(), |b| format!("{b:.3}")),
+            num(&c["u_max_u_per_h"]),
+            list(&c["observer_gains"]),
+            list(&c["controller_gains"]),
+            num(&c["rk4"]["max_dt_min"]),
+        );
+    }
+    h.push_str("</tbody></table>\n");
+}
+
+fn results(h: &mut String, doc: &Value) {
+    let reference = doc["trial"]["reference"].as_object();
+    h.push_str("<h2>Results per cohort</h2>\n");
+    let mut diverged_total = 0;
+    for c in doc["cohorts"].as_array().into_iter().flatten() {
+        let diverged = c["diverged"].as_u64().unwrap_or(0);
+        diverged_total += diverged;
+        let _ = write!(
+            h,
+            "<h3>{}</h3><p>{} lanes, {} with metrics, <span class=\"{}\">{} diverged</span>.</p>\n",
+            esc(c["label"].as_str().unwrap_or("")),
+            num(&c["lanes"]),
+            num(&c["evaluated"]),
+            if diverged > 0 { "warn" } else { "" },
+            diverged
+        );
+        let paper = |metric: &str| {
+            c["reference"].as_array().and_then(|r| r.iter().find(|x| x["metric"] == metric)).map(|x| &x["paper"])
+        };
+        let has_ref = reference.is_some();
+        let _ = write!(
+            h,
+            "<table><thead><tr><th></th><th>mean</th><th>sd</th><th>p5</th><th>p50</th><th>p95</th>{}</tr></thead><tbody>\n",
+            if has_ref { "<th>paper</th><th>difference</th>" } else { "" }
+        );
+        for (label, metric) in ROWS {
+            debug_assert!(METRIC_NAMES.contains(&metric));
+            let s = &c["metrics"][metric];
+            let _ = write!(
+                h,
+                "<tr><td>{label}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td>",
+                num(&s["mean"]),
+                num(&s["sd"]),
+                num(&s["p5"]),
+                num(&s["p50"]),
+                num(&s["p95"])
+            );
+            if has_ref {
+                match paper(metric) {
+                    Some(p) => {
+                        let d = s["mean"].as_f64().zip(p.as_f64()).map(|(a, b)| format!("{:+.2}", a - b));
+                        let _ = write!(h, "<td class=\"paper\">{}</td><td class=\"paper\">{}</td>", num(p), d.unwrap_or_else(|| "–".into()));
+                    }
+                    None => h.push_str("<td></td><td></td>"),
+                }
+            }
+            h.push_str("</tr>\n");
+        }
+        let z = &c["cvga"];
+        let n: f64 = CvgaZone::ALL.iter().filter_map(|k| z[k.name()].as_f64()).sum();
+        let zones = CvgaZone::ALL
+            .iter()
+            .map(|k| format!("{} {:.1} %", k.name(), 100.0 * z[k.name()].as_f64().unwrap_or(0.0) / n.max(1.0)))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let _ = write!(h, "</tbody></table><p>CVGA zones: {zones}</p>\n");
+    }
+    if let Some(r) = reference {
+        let _ = write!(
+            h,
+            "<p class=\"note\"><b>Paper:</b> {}. {}</p>\n",
+            esc(r.get("source").and_then(Value::as_str).unwrap_or("")),
+            esc(r.get("note").and_then(Value::as_str).unwrap_or(""))
+        );
+    }
+    let _ = write!(h, "<p>Diverged lanes in all cohorts: <b>{diverged_total}</b>.</p>\n");
+}

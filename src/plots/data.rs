@@ -1,0 +1,222 @@
+//! What the plots draw, gathered once: from a finished run in memory, or read back from a
+//! results folder (summary.json, lanes.csv, bands.csv), so `aptrial report DIR` draws the same
+//! figures `aptrial run` did.
+
+use crate::bands::{BAND_PERCENTILES, BandRow, insulin_bucket_u_per_h};
+use crate::error::{Error, Result};
+use crate::metrics::{CvgaZone, idx};
+use crate::output::bands_header;
+use crate::run::RunResult;
+use crate::stats::Summary;
+use crate::trial::Trial;
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Everything the figures show.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlotData {
+    pub title: String,
+    pub duration_min: f64,
+    /// (time, carbohydrate grams) of each meal.
+    pub meals: Vec<(f64, f64)>,
+    pub cohorts: Vec<PlotCohort>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlotCohort {
+    pub label: String,
+    /// (min, max) glucose of every lane with metrics, mg/dL, in lane order.
+    pub extremes: Vec<(f64, f64)>,
+    /// Lanes per CVGA zone, `CvgaZone::ALL` order.
+    pub zones: [usize; 9],
+    pub lbgi: Option<Summary>,
+    pub hbgi: Option<Summary>,
+    /// Percentile bands over time (empty when no histograms were recorded).
+    pub bands: Vec<BandRow>,
+    pub diverged: usize,
+}
+
+impl PlotCohort {
+    /// Shares (%) of the five CVGA letters A–E (the B, C and D zones pooled).
+    pub fn letter_shares(&self) -> [f64; 5] {
+        let n: usize = self.zones.iter().sum();
+        let mut letters = [0usize; 5];
+        for (z, c) in CvgaZone::ALL.iter().zip(self.zones) {
+            letters[letter(*z)] += c;
+        }
+        letters.map(|c| if n > 0 { 100.0 * c as f64 / n as f64 } else { 0.0 })
+    }
+}
+
+/// A = 0 … E = 4.
+pub fn letter(z: CvgaZone) -> usize {
+    use CvgaZone::*;
+    match z {
+        A => 0,
+        LowerB | B | UpperB => 1,
+        LowerC | UpperC => 2,
+        LowerD | UpperD => 3,
+        E => 4,
+    }
+}
+
+impl PlotData {
+    /// From a finished run.
+    pub fn from_run(trial: &Trial, res: &RunResult) -> PlotData {
+        let cohorts = trial
+            .cohorts
+            .iter()
+            .zip(&res.cohorts)
+            .map(|(c, r)| {
+                let mut zones = [0usize; 9];
+                for (i, (_, n)) in r.stats.cvga.iter().enumerate() {
+                    zones[i] = *n;
+                }
+                PlotCohort {
+                    label: c.label.clone(),
+                    extremes: r.metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])).collect(),
+                    zones,
+                    lbgi: r.stats.metrics[idx::LBGI].1,
+                    hbgi: r.stats.metrics[idx::HBGI].1,
+                    bands: r.bands.as_ref().map_or_else(Vec::new, |b| {
+                        b.rows(trial.sample_period_min, insulin_bucket_u_per_h(c.u_max_u_per_h))
+                    }),
+                    diverged: r.stats.diverged,
+                }
+            })
+            .collect();
+        PlotData {
+            title: trial.name.clone(),
+            duration_min: trial.duration_min,
+            meals: trial.meals.iter().map(|m| (m.time_min, m.carbs_g)).collect(),
+            cohorts,
+        }
+    }
+
+    /// From the files `aptrial run` wrote into `dir`; bands.csv is optional (a run with
+    /// `--no-plots` records no histograms).
+    pub fn load(dir: &Path) -> Result<PlotData> {
+        let summary: SummaryDoc = read_json(&dir.join("summary.json"))?;
+        let n = summary.cohorts.len();
+        let mut extremes: Vec<Vec<(f64, f64)>> = vec![Vec::new(); n];
+        read_csv(&dir.join("lanes.csv"), &["cohort", "min_mg_dl", "max_mg_dl", "status"], |v| {
+            let c: usize = v[0].parse().map_err(|_| format!("cohort `{}` is not an index", v[0]))?;
+            if v[3] == "ok" {
+                let e = extremes.get_mut(c).ok_or_else(|| format!("cohort {c} is not in summary.json"))?;
+                e.push((num(v[1])?, num(v[2])?));
+            }
+            Ok(())
+        })?;
+        let mut bands: Vec<Vec<BandRow>> = vec![Vec::new(); n];
+        let bands_path = dir.join("bands.csv");
+        if bands_path.exists() {
+            let header = bands_header();
+            let cols: Vec<&str> = header.iter().map(String::as_str).collect();
+            let k = BAND_PERCENTILES.len();
+            read_csv(&bands_path, &cols, |v| {
+                let c: usize = v[0].parse().map_err(|_| format!("cohort `{}` is not an index", v[0]))?;
+                let mut q = [0.0; 10];
+                for (j, x) in q.iter_mut().enumerate() {
+                    *x = num(v[4 + j])?;
+                }
+                let row = BandRow {
+                    t_min: num(v[2])?,
+                    n: v[3].parse().map_err(|_| format!("n `{}` is not a count", v[3]))?,
+                    glucose_mg_dl: std::array::from_fn(|j| q[j]),
+                    insulin_u_per_h: std::array::from_fn(|j| q[k + j]),
+                };
+                bands.get_mut(c).ok_or_else(|| format!("cohort {c} is not in summary.json"))?.push(row);
+                Ok(())
+            })?;
+        }
+        let cohorts = summary
+            .cohorts
+            .into_iter()
+            .zip(extremes.into_iter().zip(bands))
+            .map(|(c, (extremes, bands))| {
+                let zones = std::array::from_fn(|i| c.cvga.get(CvgaZone::ALL[i].name()).copied().unwrap_or(0));
+                PlotCohort {
+                    label: c.label,
+                    extremes,
+                    zones,
+                    lbgi: c.metrics.get("lbgi").copied().flatten(),
+                    hbgi: c.metrics.get("hbgi").copied().flatten(),
+                    bands,
+                    diverged: c.diverged,
+                }
+            })
+            .collect();
+        Ok(PlotData {
+            title: summary.trial.name,
+            duration_min: summary.trial.duration_min,
+            meals: summary.trial.meals.iter().map(|m| (m.time_min, m.carbs_g)).collect(),
+            cohorts,
+        })
+    }
+}
+
+#[derive(Deserialize)]
+struct SummaryDoc {
+    trial: TrialDoc,
+    cohorts: Vec<CohortDoc>,
+}
+
+#[derive(Deserialize)]
+struct TrialDoc {
+    name: String,
+    duration_min: f64,
+    meals: Vec<MealDoc>,
+}
+
+#[derive(Deserialize)]
+struct MealDoc {
+    time_min: f64,
+    carbs_g: f64,
+}
+
+#[derive(Deserialize)]
+struct CohortDoc {
+    label: String,
+    diverged: usize,
+    metrics: BTreeMap<String, Option<Summary>>,
+    cvga: BTreeMap<String, usize>,
+}
+
+fn results_err(path: &Path, message: impl Into<String>) -> Error {
+    Error::Results { path: path.to_path_buf(), message: message.into() }
+}
+
+/// Reads and parses a JSON file of a results folder.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        results_err(path, format!("can't read it ({e}); expected the output folder of `aptrial run`"))
+    })?;
+    serde_json::from_str(&text).map_err(|e| results_err(path, format!("not a summary written by aptrial: {e}")))
+}
+
+fn num(s: &str) -> std::result::Result<f64, String> {
+    s.parse().map_err(|_| format!("`{s}` is not a number"))
+}
+
+/// Calls `row` with the named columns of every record of a CSV file.
+fn read_csv(
+    path: &Path,
+    columns: &[&str],
+    mut row: impl FnMut(&[&str]) -> std::result::Result<(), String>,
+) -> Result<()> {
+    let mut r = csv::Reader::from_path(path).map_err(|e| results_err(path, format!("can't read it: {e}")))?;
+    let header = r.headers().map_err(|e| results_err(path, e.to_string()))?.clone();
+    let at: Vec<usize> = columns
+        .iter()
+        .map(|c| header.iter().position(|h| h == *c).ok_or_else(|| results_err(path, format!("no column `{c}`"))))
+        .collect::<Result<_>>()?;
+    let mut rec = csv::StringRecord::new();
+    let mut line = 0;
+    while r.read_record(&mut rec).map_err(|e| results_err(path, e.to_string()))? {
+        line += 1;
+        let vals: Vec<&str> = at.iter().map(|&i| rec.get(i).unwrap_or("")).collect();
+        row(&vals).map_err(|m| results_err(path, format!("record {line}: {m}")))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,209 @@
+//! The figures and the HTML report: the plot data read back from a results folder equals the
+//! run's; the CVGA stays small at any lane count and labels the zone shares; `--traces`, `--json`
+//! and `aptrial report` work; the page loads in a real headless browser (Debian's chromium) with
+//! every figure drawn and a screenshot that is not blank. Without a browser the browser test
+//! skips with a printed reason, unless APTRIAL_REQUIRE_BROWSER is set (as `.ci/run` does).
+
+mod common;
+
+use aptrial::engine::{Precision, Recording};
+use aptrial::plots::{self, CVGA_DOT_LIMIT, FIGURES, PlotCohort, PlotData};
+use aptrial::run::{Backend, RunOptions, run};
+use common::{shipped, trial_with};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn aptrial(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aptrial")).args(args).output().unwrap()
+}
+
+/// `aptrial run` of a shipped trial with `lanes` per cohort and the extra arguments, into `out`.
+fn run_shipped(name: &str, lanes: usize, out: &Path, extra: &[&str]) -> Output {
+    let trial = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials").join(name);
+    let lanes = lanes.to_string();
+    let mut args = vec!["run", trial.to_str().unwrap(), "--lanes", &lanes, "--out", out.to_str().unwrap()];
+    args.extend(extra);
+    let o = aptrial(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+#[test]
+fn plot_data_read_back_from_the_files_equals_the_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = trial_with(&shipped("scenario2d.toml"), aptrial::trial::Overrides { lanes: Some(80), seed: None });
+    let res = run(&t, &RunOptions::new(Backend::Cpu, Precision::F64)).unwrap();
+    aptrial::output::write_results(dir.path(), &t, &res).unwrap();
+    let a = PlotData::from_run(&t, &res);
+    let b = PlotData::load(dir.path()).unwrap();
+    assert_eq!((&a.title, a.duration_min, &a.meals), (&b.title, b.duration_min, &b.meals));
+    for (x, y) in a.cohorts.iter().zip(&b.cohorts) {
+        assert_eq!((&x.label, x.zones, x.diverged), (&y.label, y.zones, y.diverged));
+        assert_eq!((x.lbgi, x.hbgi), (y.lbgi, y.hbgi));
+        assert!(x.extremes == y.extremes, "extremes differ");
+        assert!(x.bands == y.bands, "bands differ");
+    }
+    assert!(a == b, "plot data differs");
+    assert_eq!(a.cohorts.len(), 3);
+    assert_eq!(a.cohorts[0].bands.len(), 288);
+    assert_eq!(a.cohorts[0].extremes.len(), 80);
+    assert_eq!(a.meals, vec![(10.0, 75.0), (360.0, 75.0), (720.0, 75.0)]);
+}
+
+fn synthetic(lanes: usize) -> PlotData {
+    // lanes spread over zones A (min 100, max 150) and Upper B (min 100, max 250), half each
+    let extremes: Vec<(f64, f64)> =
+        (0..lanes).map(|k| (100.0 + (k % 7) as f64, if k % 2 == 0 { 150.0 } else { 250.0 })).collect();
+    let mut zones = [0usize; 9];
+    zones[0] = lanes.div_ceil(2);
+    zones[3] = lanes / 2;
+    PlotData {
+        title: "synthetic".into(),
+        duration_min: 1440.0,
+        meals: vec![(60.0, 50.0)],
+        cohorts: vec![PlotCohort {
+            label: "cohort one".into(),
+            extremes,
+            zones,
+            lbgi: None,
+            hbgi: None,
+            bands: Vec::new(),
+            diverged: 0,
+        }],
+    }
+}
+
+#[test]
+fn the_cvga_labels_zone_shares_and_stays_small_at_a_million_lanes() {
+    let small = plots::draw_all(&synthetic(1000)).unwrap();
+    let big = plots::draw_all(&synthetic(1_000_000)).unwrap();
+    let cvga = |f: &[plots::Figure]| f.iter().find(|f| f.name == "cvga").unwrap().svg.clone();
+    let (s, b) = (cvga(&small), cvga(&big));
+    assert!(s.contains("cohort one: A 50% B 50% C 0% D 0% E 0% (1000 lanes)"), "legend");
+    // a dot per lane below the limit, a density above it
+    assert!(1000 < CVGA_DOT_LIMIT && s.matches("<circle").count() >= 1000);
+    assert!(b.contains("density") && b.matches("<circle").count() < 10);
+    assert!(b.len() < 300_000, "{} bytes", b.len());
+    for name in ["Upper B", "Lower C", "Upper D", "Lower B"] {
+        assert!(s.contains(name), "zone label {name}");
+    }
+    // every figure rasterizes
+    for f in &big {
+        let png = plots::rasterize(f.name, &f.svg).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+    }
+    assert_eq!(big.len(), FIGURES.len());
+}
+
+#[test]
+fn run_writes_plots_traces_and_json_and_report_rebuilds_the_page() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    let o = run_shipped("scenario2c.toml", 30, &out, &["--traces", "2", "--report", "--json"]);
+    // --json: stdout is summary.json
+    let printed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let file: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(printed, file);
+    assert_eq!(file["cohorts"][0]["reference"][0]["metric"], "tir_pct");
+    assert_eq!(file["cohorts"][0]["reference"][0]["paper"], 77.85);
+    for (name, _) in FIGURES {
+        for ext in ["svg", "png"] {
+            assert!(out.join(format!("{name}.{ext}")).metadata().unwrap().len() > 1000, "{name}.{ext}");
+        }
+    }
+    // traces.csv: 2 lanes x 3 cohorts x 288 samples, in U/h
+    let traces = std::fs::read_to_string(out.join("traces.csv")).unwrap();
+    assert_eq!(traces.lines().count(), 1 + 2 * 3 * 288);
+    assert!(traces.starts_with("cohort,lane,t_min,glucose_mg_dl,insulin_u_per_h,"));
+    // the page: self-contained, every figure inline; `aptrial report` rebuilds it byte for byte
+    let page = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert_eq!(page.matches("<figure class=\"plot\"").count(), FIGURES.len());
+    for bad in ["<link", "<img", "src=", "url(http", "@import"] {
+        assert!(!page.contains(bad), "the page references {bad}");
+    }
+    assert!(page.contains("77.85") && page.contains("The paper does not give its observer and controller gains"));
+    std::fs::rename(out.join("report.html"), out.join("first.html")).unwrap();
+    let r = aptrial(&["report", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(std::fs::read_to_string(out.join("report.html")).unwrap(), page);
+}
+
+#[test]
+fn no_plots_records_no_bands_and_report_of_a_missing_folder_is_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    run_shipped("scenario2a.toml", 5, &out, &["--no-plots"]);
+    assert!(out.join("summary.json").exists() && !out.join("bands.csv").exists() && !out.join("cvga.svg").exists());
+    // a report still draws what the files hold
+    assert!(aptrial(&["report", out.to_str().unwrap()]).status.success());
+    let missing = dir.path().join("nothing-here");
+    let r = aptrial(&["report", missing.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(err.contains("summary.json") && err.contains("aptrial run"), "{err}");
+    let both = aptrial(&["run", "trials/scenario2a.toml", "--no-plots", "--report"]);
+    assert_eq!(both.status.code(), Some(2));
+    // run() records bands by default; --no-plots turns the recorder off
+    assert_eq!(RunOptions::new(Backend::Cpu, Precision::F64).recording, Recording { bands: true, traces: 0 });
+}
+
+/// Debian's chromium, or None (skip) when there is none.
+fn browser() -> Option<PathBuf> {
+    let found = ["chromium", "chromium-browser", "google-chrome"].iter().find_map(|b| {
+        std::env::var_os("PATH")?.to_str()?.split(':').map(|d| Path::new(d).join(b)).find(|p| p.is_file())
+    });
+    if found.is_none() {
+        assert!(
+            std::env::var_os("APTRIAL_REQUIRE_BROWSER").is_none(),
+            "APTRIAL_REQUIRE_BROWSER is set and no chromium is on PATH (apt-get install chromium)"
+        );
+        eprintln!("skipping: no chromium on PATH (apt-get install chromium)");
+    }
+    found
+}
+
+fn headless(chromium: &Path, profile: &Path, args: &[&str]) -> Output {
+    Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--hide-scrollbars",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn the_report_loads_in_a_headless_browser_with_every_figure_drawn() {
+    let Some(chromium) = browser() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    run_shipped("scenario2d.toml", 40, &out, &["--report"]);
+    let url = format!("file://{}", out.join("report.html").display());
+    // the page's own load check sets data-status on <body>
+    let dom = headless(&chromium, &dir.path().join("p1"), &["--dump-dom", &url]);
+    let dom = String::from_utf8_lossy(&dom.stdout);
+    let body = dom.find("<body").map(|i| &dom[i..dom[i..].find('>').map_or(dom.len(), |j| i + j)]).unwrap_or("");
+    assert!(body.contains("data-status=\"ok\""), "body: {body}");
+    assert!(body.contains(&format!("data-figures=\"{}\"", FIGURES.len())), "body: {body}");
+    assert!(body.contains("data-errors=\"0\""), "body: {body}");
+    // a screenshot with something on it
+    let shot = dir.path().join("shot.png");
+    let o = headless(&chromium, &dir.path().join("p2"), &["--window-size=1200,3000", &format!("--screenshot={}", shot.display()), &url]);
+    assert!(shot.exists(), "no screenshot: {}", String::from_utf8_lossy(&o.stderr));
+    let px = resvg::tiny_skia::Pixmap::load_png(&shot).unwrap();
+    let data = px.data();
+    let pixels = data.len() / 4;
+    let inked = data.chunks_exact(4).filter(|p| p[0] < 200 || p[1] < 200 || p[2] < 200).count();
+    let colored = data.chunks_exact(4).filter(|p| p[0].abs_diff(p[2]) > 60).count();
+    assert!(inked as f64 > 0.02 * pixels as f64, "{inked} of {pixels} pixels inked");
+    assert!(colored > 1000, "{colored} coloured pixels: the tables and figures should show");
+}
