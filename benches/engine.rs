@@ -1,16 +1,17 @@
 //! Lane-steps per second on scenario 2C, subject 1 (one RK4 step of one lane, metric
 //! accumulation included), 10^4, 10^5 and 10^6 lanes:
 //! - `scenario2c`: the CPU kernel alone (sampling and aggregation excluded), f64 and f32, 1 and 2
-//!   threads;
+//!   threads, without the histograms; `f32-bands/2t` with them;
 //! - `whole_run`: a whole run (sampling, integration, upload and readback, metrics and
 //!   statistics) on the CPU (2 threads) and on the GPU adapter wgpu picks, in f32 and, where the
-//!   adapter has f64 shaders, f64; plus `gpu-kernel`, the GPU part alone (upload, dispatches,
-//!   readback). Without an adapter the GPU rows are skipped with a message.
+//!   adapter has f64 shaders, f64, histograms on as in `aptrial run`; plus `gpu-kernel`, the GPU
+//!   part alone (upload, dispatches, readback), with and without (`gpu-kernel-nobands`) the
+//!   histograms. Without an adapter the GPU rows are skipped with a message.
 //!
 //! `cargo bench --bench engine`; `-- 'whole_run/gpu'` filters. `APTRIAL_BENCH_QUICK=1` runs only
 //! 10^4 and 10^5 lanes.
 
-use aptrial::engine::Precision;
+use aptrial::engine::{Precision, Recording};
 use aptrial::engine::cpu::run_cohort;
 use aptrial::gpu::{self, Chunking};
 use aptrial::run::{Backend, Engine, RunOptions, run_on};
@@ -21,6 +22,9 @@ use std::path::Path;
 use std::time::Duration;
 
 const TRIAL: &str = include_str!("../trials/scenario2c.toml");
+/// The kernel with its accumulators only, and with the histograms `aptrial run` records.
+const BARE: Recording = Recording { bands: false, traces: 0 };
+const BANDS: Recording = Recording { bands: true, traces: 0 };
 
 fn bench(c: &mut Criterion) {
     let quick = std::env::var_os("APTRIAL_BENCH_QUICK").is_some();
@@ -43,12 +47,20 @@ fn bench(c: &mut Criterion) {
                 Err(e) => panic!("{e}"),
             };
             g.bench_with_input(BenchmarkId::new(format!("f64/{threads}t"), lanes), &lanes, |b, _| {
-                b.iter(|| pool.install(|| run_cohort::<f64>(&trial, cohort, &specs)))
+                b.iter(|| pool.install(|| run_cohort::<f64>(&trial, cohort, &specs, &BARE, &|_| {})))
             });
             g.bench_with_input(BenchmarkId::new(format!("f32/{threads}t"), lanes), &lanes, |b, _| {
-                b.iter(|| pool.install(|| run_cohort::<f32>(&trial, cohort, &specs)))
+                b.iter(|| pool.install(|| run_cohort::<f32>(&trial, cohort, &specs, &BARE, &|_| {})))
             });
         }
+        // the cost of the glucose and insulin histograms
+        let pool = match rayon::ThreadPoolBuilder::new().num_threads(2).build() {
+            Ok(p) => p,
+            Err(e) => panic!("{e}"),
+        };
+        g.bench_with_input(BenchmarkId::new("f32-bands/2t", lanes), &lanes, |b, _| {
+            b.iter(|| pool.install(|| run_cohort::<f32>(&trial, cohort, &specs, &BANDS, &|_| {})))
+        });
     }
     g.finish();
 }
@@ -101,9 +113,11 @@ fn whole_run(c: &mut Criterion) {
             if let Engine::Gpu(ctx) = engine {
                 let specs = sampling::cohort(&trial, &trial.cohorts[0]);
                 let input = [(&trial.cohorts[0], specs.as_slice())];
-                g.bench_with_input(BenchmarkId::new(format!("gpu-kernel/{name}"), lanes), &lanes, |b, _| {
-                    b.iter(|| ctx.run(&trial, &input, &Chunking::default()).map(|r| r.0.len()))
-                });
+                for (label, rec) in [("gpu-kernel", &BANDS), ("gpu-kernel-nobands", &BARE)] {
+                    g.bench_with_input(BenchmarkId::new(format!("{label}/{name}"), lanes), &lanes, |b, _| {
+                        b.iter(|| ctx.run(&trial, &input, &Chunking::default(), rec, &|_| {}).map(|r| r.0.len()))
+                    });
+                }
             }
         }
     }

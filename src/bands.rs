@@ -47,12 +47,11 @@ impl CohortBands {
         CohortBands { grid, counts: vec![0; grid.times * BAND_BUCKETS] }
     }
 
-    /// Counts one sample of sample index `k` in glucose bucket `gb` and insulin bucket `ub`.
+    /// The buckets of the time bin that sample index `k` falls in: glucose then insulin.
     #[inline]
-    pub fn record(&mut self, k: usize, gb: usize, ub: usize) {
+    pub fn time_bin_mut(&mut self, k: usize) -> &mut [u32] {
         let base = (k / self.grid.band_every) * BAND_BUCKETS;
-        self.counts[base + gb] += 1;
-        self.counts[base + GLUCOSE_BUCKETS + ub] += 1;
+        &mut self.counts[base..base + BAND_BUCKETS]
     }
 
     /// Adds another part of the same cohort's histograms.

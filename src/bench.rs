@@ -34,16 +34,26 @@ pub struct Bench {
     pub notes: Vec<String>,
 }
 
-/// Runs the benchmark. `backend` None = the CPU and, when an adapter exists, the GPU;
-/// `precision` None = both.
-pub fn run(
-    backend: Option<Backend>,
-    precision: Option<Precision>,
-    lanes: usize,
-    trial: Option<&Path>,
-    repeat: usize,
-    threads: Option<usize>,
-) -> Result<Bench> {
+/// What to measure.
+#[derive(Clone, Debug)]
+pub struct BenchOptions<'a> {
+    /// None = the CPU and, when an adapter exists, the GPU.
+    pub backend: Option<Backend>,
+    /// None = both.
+    pub precision: Option<Precision>,
+    pub lanes: usize,
+    /// None = [`BUILTIN_TRIAL`].
+    pub trial: Option<&'a Path>,
+    /// Runs per configuration; the fastest counts.
+    pub repeat: usize,
+    pub threads: Option<usize>,
+    /// Record the glucose and insulin histograms, as `aptrial run` does unless `--no-plots`.
+    pub bands: bool,
+}
+
+/// Runs the benchmark.
+pub fn run(o: &BenchOptions) -> Result<Bench> {
+    let BenchOptions { backend, precision, lanes, trial, repeat, threads, bands } = *o;
     let ov = Overrides { lanes: Some(lanes), seed: None };
     let t = match trial {
         Some(p) => Trial::load(p, &ov)?,
@@ -70,7 +80,8 @@ pub fn run(
             if let Some(n) = note {
                 out.notes.push(format!("{} {}: {n}", b.name(), p.name()));
             }
-            let opts = RunOptions { threads, ..RunOptions::new(b, p) };
+            let mut opts = RunOptions { threads, ..RunOptions::new(b, p) };
+            opts.recording.bands = bands;
             let mut best = f64::INFINITY;
             let mut last = None;
             for _ in 0..repeat.max(1) {

@@ -315,10 +315,11 @@ pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
 /// with infusion `u` (µU/min): truncation of the clamped scaled values.
 /// WGSL twin: `band_buckets` in shaders/lanes.wgsl.
 #[inline(always)]
-pub fn band_buckets<T: Real>(nom: &Nominal<T>, g: T, u: T) -> (usize, usize) {
+pub fn band_buckets<T: Real>(nom: &Nominal<T>, g: T, u: T) -> (u32, u32) {
     let gb = g.max(T::ZERO).min(T::c((GLUCOSE_BUCKETS - 1) as f64));
     let ub = (u * nom.u_bucket_scale).max(T::ZERO).min(T::c((INSULIN_BUCKETS - 1) as f64));
-    (gb.to_f64() as usize, ub.to_f64() as usize)
+    // max returns the non-NaN operand, so both are in [0, 600]
+    (gb.floor_u32(), ub.floor_u32())
 }
 
 impl<T: Copy> State<T> {

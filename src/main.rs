@@ -92,6 +92,9 @@ enum Command {
         /// Worker threads for the CPU backend [default: one per core].
         #[arg(long)]
         threads: Option<usize>,
+        /// Measure without the glucose and insulin histograms (as `run --no-plots`).
+        #[arg(long)]
+        no_plots: bool,
     },
 }
 
@@ -268,8 +271,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Adapters { json } => adapters(json)?,
-        Command::Bench { backend, precision, lanes, trial, repeat, threads } => {
-            let b = aptrial::bench::run(backend, precision, lanes, trial.as_deref(), repeat, threads)?;
+        Command::Bench { backend, precision, lanes, trial, repeat, threads, no_plots } => {
+            let b = aptrial::bench::run(&aptrial::bench::BenchOptions {
+                backend,
+                precision,
+                lanes,
+                trial: trial.as_deref(),
+                repeat,
+                threads,
+                bands: !no_plots,
+            })?;
             print!("{}", aptrial::bench::table(&b));
         }
     }

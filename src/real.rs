@@ -36,6 +36,10 @@ pub trait Real:
     fn c(x: f64) -> Self;
     /// Widens to f64 for host-side aggregation.
     fn to_f64(self) -> f64;
+    /// ⌊self⌋ as a u32 for 0 ≤ self < 2^23 (WGSL's `u32(x)` there), by the exponent trick, so a
+    /// loop of them vectorizes (Rust's saturating float-to-int casts do not); other values give
+    /// an unspecified u32.
+    fn floor_u32(self) -> u32;
     /// `self * a + b` with one rounding (hardware FMA where the target feature is enabled).
     fn fma(self, a: Self, b: Self) -> Self;
     fn min(self, other: Self) -> Self;
@@ -137,6 +141,11 @@ impl Real for f64 {
         self
     }
     #[inline(always)]
+    fn floor_u32(self) -> u32 {
+        // 2^52 + n has the integer n in its mantissa bits
+        (self.floor() + 4_503_599_627_370_496.0).to_bits().wrapping_sub(0x4330_0000_0000_0000) as u32
+    }
+    #[inline(always)]
     fn fma(self, a: Self, b: Self) -> Self {
         self.mul_add(a, b)
     }
@@ -193,6 +202,11 @@ impl Real for f32 {
     #[inline(always)]
     fn to_f64(self) -> f64 {
         self as f64
+    }
+    #[inline(always)]
+    fn floor_u32(self) -> u32 {
+        // 2^23 + n has the integer n in its mantissa bits
+        (self.floor() + 8_388_608.0).to_bits().wrapping_sub(0x4b00_0000)
     }
     #[inline(always)]
     fn fma(self, a: Self, b: Self) -> Self {

@@ -28,3 +28,20 @@ fn ln_and_exp_match_std() {
     assert!(Real::exp(-1e6f64) > 0.0 && Real::exp(1e6f64).is_finite());
     assert!((powf(5.0f64, 1.084) - 5.0f64.powf(1.084)).abs() < 1e-14);
 }
+
+#[test]
+fn floor_u32_is_the_floor_below_2_pow_23() {
+    let mut x = 0.0f64;
+    while x < 8_388_607.0 {
+        for v in [x, x + 0.25, x + 0.5, x + 0.999, (x + 1.0).next_down()] {
+            assert_eq!(Real::floor_u32(v), v.floor() as u32, "f64 {v}");
+            let f = v as f32;
+            assert_eq!(Real::floor_u32(f), f.floor() as u32, "f32 {f}");
+        }
+        x = if x < 1000.0 { x + 1.0 } else { (x * 1.01).floor() };
+    }
+    // the bucket edges the histograms use
+    assert_eq!(Real::floor_u32(600.0f32), 600);
+    assert_eq!(Real::floor_u32(599.99994f32), 599);
+    assert_eq!(Real::floor_u32(0.0f64), 0);
+}

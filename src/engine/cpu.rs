@@ -6,7 +6,7 @@ use super::{
     ALIVE, CohortRun, LaneOutcome, LaneTrace, PLANT_FIELDS, Progress, Recording, Schedule, TRACE_FIELDS,
     band_grid, initial_state, nominal, plant_values,
 };
-use crate::bands::CohortBands;
+use crate::bands::{CohortBands, GLUCOSE_BUCKETS};
 use crate::kernel::{
     ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, band_buckets, control, in_box,
     rk4_step,
@@ -164,6 +164,7 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
     }
 
     /// Before the sample's step: the state at the instant.
+    #[inline(always)]
     fn before(&mut self, b: &Block<T>) {
         for i in 0..B {
             self.g[i] = b.x[0][i];
@@ -174,13 +175,21 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
         }
     }
 
-    /// After the sample's step: the infusion that step held; records sample `k`.
+    /// After the sample's step: the infusion that step held; records sample `k`. The buckets are
+    /// computed for the whole block first (a loop that vectorizes), then counted lane by lane.
+    #[inline(always)]
     fn after(&mut self, nom: &Nominal<T>, b: &Block<T>, k: usize) {
         if let Some(bands) = self.bands.as_deref_mut() {
+            let mut gb = [0u32; B];
+            let mut ub = [0u32; B];
+            for i in 0..B {
+                (gb[i], ub[i]) = band_buckets(nom, self.g[i], b.u[i]);
+            }
+            let hist = bands.time_bin_mut(k);
             for i in 0..self.lanes {
                 if self.alive[i] {
-                    let (gb, ub) = band_buckets(nom, self.g[i], b.u[i]);
-                    bands.record(k, gb, ub);
+                    hist[gb[i] as usize] += 1;
+                    hist[GLUCOSE_BUCKETS + ub[i] as usize] += 1;
                 }
             }
         }
