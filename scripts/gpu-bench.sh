@@ -21,13 +21,14 @@ fi
 "$bin" adapters
 
 # whole runs: sampling, upload, kernel, readback, metrics (scenario 2C, three cohorts)
-"$bin" bench --backend gpu --lanes 333334 --repeat 3       # 10^6 lanes
+"$bin" bench --backend gpu --lanes 333334 --repeat 3       # 10^6 lanes, histograms on (as run)
+"$bin" bench --backend gpu --lanes 333334 --repeat 3 --no-plots --precision f32   # and off
 "$bin" bench --backend gpu --lanes 3333334 --repeat 2 --precision f32   # 10^7 lanes
 "$bin" bench --backend cpu --lanes 333334 --repeat 1       # the host's CPUs, same run
 # the GPU result equals the CPU's on the shipped trials (time in range to 0.01 points)
 for t in trials/scenario2c.toml trials/scenario2d.toml; do
-    "$bin" run "$t" --backend gpu --precision f32 --out /tmp/gpu-bench-g >/dev/null
-    "$bin" run "$t" --backend cpu --precision f32 --out /tmp/gpu-bench-c >/dev/null
+    "$bin" run "$t" --backend gpu --precision f32 --quiet --out /tmp/gpu-bench-g >/dev/null
+    "$bin" run "$t" --backend cpu --precision f32 --quiet --out /tmp/gpu-bench-c >/dev/null
     python3 - "$t" <<'PY' || true
 import json, sys
 g = json.load(open('/tmp/gpu-bench-g/summary.json')); c = json.load(open('/tmp/gpu-bench-c/summary.json'))

@@ -150,9 +150,11 @@ mod progress {
             let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
                 let b = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::hidden());
                 if let Ok(style) = ProgressStyle::with_template(
-                    "{bar:40} {percent:>3}%  {human_pos}/{human_len} lane-steps  {per_sec}  ETA {eta}",
+                    "{bar:40} {percent:>3}%  {human_pos}/{human_len} lane-steps  {rate}  ETA {eta}",
                 ) {
-                    b.set_style(style);
+                    b.set_style(style.with_key("rate", |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                        let _ = write!(w, "{:.3e} lane-steps/s", s.per_sec());
+                    }));
                 }
                 b
             });
