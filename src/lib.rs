@@ -8,6 +8,7 @@
 
 pub mod bands;
 pub mod bench;
+pub mod contraction;
 pub mod engine;
 pub mod error;
 pub mod gpu;

@@ -62,6 +62,31 @@ enum Command {
     /// Write DIR/report.html from the results `aptrial run` wrote into DIR: one self-contained
     /// page with the settings, the tables beside the paper's numbers, the plots and the provenance.
     Report { dir: PathBuf },
+    /// Certify each cohort's gains over a glucose range: the paper's inequalities, the matrix
+    /// measures, the best diagonal weights and constant metric, the cascade's rate; writes
+    /// certificate.json.
+    Certify {
+        trial: PathBuf,
+        /// Glucose range LO,HI in mg/dL.
+        #[arg(long, value_parser = parse_range, default_value = "40,400")]
+        glucose_range: (f64, f64),
+        /// Output folder [default: results/<trial name>/].
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Design certified observer and controller gains, pick among them by simulating a tuning
+    /// cohort, and write the trial with the winners and their certificates.
+    Design {
+        trial: PathBuf,
+        /// The designed trial file to write.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_parser = parse_range, default_value = "40,400")]
+        glucose_range: (f64, f64),
+        /// Lanes of the tuning cohort per candidate.
+        #[arg(long, default_value_t = 200)]
+        tuning_lanes: usize,
+    },
     /// Resolve and check a trial file and print the resolved trial (JSON).
     Validate { trial: PathBuf },
     /// List the built-in subjects with their parameters.
@@ -131,6 +156,17 @@ impl GpuArgs {
             target_dispatch_ms: self.gpu_dispatch_ms,
         })
     }
+}
+
+/// "LO,HI" in mg/dL with 0 < LO < HI.
+fn parse_range(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = s.split_once(',').ok_or_else(|| format!("expected LO,HI in mg/dL, found `{s}`"))?;
+    let lo: f64 = a.trim().parse().map_err(|_| format!("`{a}` is not a number"))?;
+    let hi: f64 = b.trim().parse().map_err(|_| format!("`{b}` is not a number"))?;
+    if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi) {
+        return Err(format!("expected 0 < LO < HI, found {lo},{hi}"));
+    }
+    Ok((lo, hi))
 }
 
 mod progress {
@@ -230,6 +266,48 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let figures = plots::draw_all(&PlotData::load(&dir)?)?;
             output::write_files(&dir, vec![output::bytes_file("report.html", html::page(&doc, &figures).into_bytes())])?;
             println!("wrote {}", dir.join("report.html").display());
+        }
+        Command::Certify { trial, glucose_range, out } => {
+            let t = Trial::load(&trial, &Overrides::default()).map_err(Error::from)?;
+            let cert = aptrial::contraction::certify::trial(&t, Some(glucose_range));
+            let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
+            let json = serde_json::to_string_pretty(&cert)?;
+            output::write_files(&dir, vec![output::bytes_file("certificate.json", json.into_bytes())])?;
+            print!("{}", aptrial::contraction::certify::text(&cert));
+            println!("wrote {}", dir.join("certificate.json").display());
+        }
+        Command::Design { trial, out, glucose_range, tuning_lanes } => {
+            if tuning_lanes == 0 {
+                return Err(Error::Usage { option: "--tuning-lanes".into(), message: "expected at least 1".into() }.into());
+            }
+            let text = std::fs::read_to_string(&trial).map_err(|source| Error::Trial(aptrial::error::TrialError::Read { path: trial.clone(), source }))?;
+            let t = Trial::from_toml(&trial, &text, &Overrides::default()).map_err(Error::from)?;
+            let designs = aptrial::contraction::design::trial(&t, Some(glucose_range), tuning_lanes)?;
+            for d in &designs {
+                println!("{} (cohort {}): largest certifiable controller rate {:.4e}/min; {} candidates", d.label, d.index, d.controller_max_rate_per_min, d.candidates.len());
+                println!("  {:>8} {:>10} {:>10} {:>10} {:>8} {:>9} {:>7} {:>5}", "rho_L", "rate_K", "obs rate", "ctl rate", "TIR %", "min mg/dL", "TBR70", "safe");
+                for (i, c) in d.candidates.iter().enumerate() {
+                    println!(
+                        "  {:>8} {:>10.3e} {:>10.3e} {:>10.3e} {:>8.2} {:>9.1} {:>7.2} {:>5}{}",
+                        c.observer_gain_bound, c.requested_controller_rate_per_min, c.observer_rate_per_min, c.controller_rate_per_min,
+                        c.tir_pct, c.min_glucose_mg_dl, c.tbr70_pct, if c.safe { "yes" } else { "no" },
+                        if d.winner == Some(i) { "  <- winner" } else { "" }
+                    );
+                }
+                if d.winner.is_none() {
+                    eprintln!("{}: no certified candidate met the safety constraints; its gains are left as they were", d.label);
+                }
+            }
+            let written = aptrial::contraction::design::rewrite(&text, &designs);
+            // the written file must resolve, with the winners' gains
+            let check = Trial::from_toml(&out, &written, &Overrides::default()).map_err(Error::from)?;
+            for (c, d) in check.cohorts.iter().zip(&designs) {
+                if let Some(w) = d.winner {
+                    anyhow::ensure!(c.observer_gains == d.candidates[w].observer_gains && c.controller_gains == d.candidates[w].controller_gains, "the rewritten file lost cohort {}'s gains", c.index);
+                }
+            }
+            output::write_files(out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new(".")), vec![output::bytes_file(&out.file_name().map_or_else(|| "designed.toml".into(), |n| n.to_string_lossy().into_owned()), written.into_bytes())])?;
+            println!("wrote {}", out.display());
         }
         Command::Validate { trial } => {
             let t = Trial::load(&trial, &Overrides::default()).map_err(Error::from)?;

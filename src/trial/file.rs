@@ -135,6 +135,18 @@ pub struct CohortFile {
     pub u_max_u_per_h: f64,
     pub observer_gains: [f64; 4],
     pub controller_gains: [f64; 4],
+    /// What `aptrial design` certified for these gains (recorded, not used by the run).
+    pub certificate: Option<CertificateFile>,
+}
+
+/// The certified rates `aptrial design` records with the gains it writes.
+#[derive(Clone, Debug, Deserialize, serde::Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CertificateFile {
+    pub glucose_range_mg_dl: [f64; 2],
+    pub observer_rate_per_min: f64,
+    pub controller_rate_per_min: f64,
+    pub designed_by: String,
 }
 
 /// Inline subject parameters (units as in `model::Params`).

@@ -5,7 +5,7 @@
 mod file;
 mod resolve;
 
-pub use file::{InitialValue, TrialFile};
+pub use file::{CertificateFile, InitialValue, TrialFile};
 
 use crate::error::TrialError;
 use crate::model::{OperatingPoint, Params};
@@ -146,6 +146,8 @@ pub struct Cohort {
     pub observer_initial: [f64; 3],
     /// The RK4 stability check of the linearized closed loop at the operating point.
     pub rk4: Rk4Limit,
+    /// The certified rates recorded with the gains (`aptrial design`), if any.
+    pub certificate: Option<CertificateFile>,
 }
 
 impl Trial {

@@ -371,5 +371,6 @@ fn resolve_cohort(
         initial,
         observer_initial,
         rk4,
+        certificate: c.certificate.clone(),
     })
 }

@@ -1,0 +1,300 @@
+//! Certified gain design. The observer: L maximizing the rate of J_o = A(x1) + L e1ᵀ under a
+//! constant metric M (the LMI in M and Y = M L), with |Y| ≤ ρ so |L| ≤ ρ (M ≽ I). The controller:
+//! K for J_c = A(x1, x2) + B K at a requested rate (the LMI in Q = M⁻¹ and W = K Q), the smallest
+//! |W| that achieves it. Candidates for several ρ and rates are simulated on a tuning cohort of
+//! their own seed; the winner has the highest time in range with no glucose below 54 mg/dL and
+//! under 1 % of samples below 70.
+
+use super::certify::{METRIC_CONDITION_MAX, RATE_TOL, metric_bounds, metric_rate, sym, two_identity};
+use super::lmi::{self, affine};
+use super::{DEFAULT_GLUCOSE_RANGE, M4, STATE_SCALE, a_controller, a_observer, scaled, spectral_abscissa, vertices, x2_range};
+use crate::engine::Precision;
+use crate::error::Result;
+use crate::model::Params;
+use crate::run::{self, Backend, Engine, RunOptions};
+use crate::stability;
+use crate::trial::Trial;
+use nalgebra::{DMatrix, Vector4};
+
+/// Observer gain bounds ρ tried (scaled coordinates).
+pub const OBSERVER_GAIN_BOUNDS: [f64; 3] = [0.02, 0.1, 0.5];
+/// Controller rates tried, as fractions of the largest rate any gain certifies.
+pub const CONTROLLER_RATE_FRACTIONS: [f64; 5] = [0.5, 0.7, 0.85, 0.95, 0.99];
+/// The tuning cohort's seed (never a trial's: the next one is taken if a trial uses it).
+pub const TUNING_SEED: u64 = 777_001;
+/// Safety constraints on the tuning cohort: no glucose below this (mg/dL) …
+pub const MIN_GLUCOSE_MG_DL: f64 = 54.0;
+/// … and under this share of samples below 70 mg/dL (%, cohort mean).
+pub const MAX_TBR70_PCT: f64 = 1.0;
+
+fn dm(m: &M4) -> DMatrix<f64> {
+    DMatrix::from_fn(4, 4, |i, j| m[(i, j)])
+}
+
+/// [[ρ I4, v], [vᵀ, ρ]] ≻ 0 ⇔ |v| < ρ.
+fn norm_bound(v: &[f64], rho: f64) -> DMatrix<f64> {
+    let mut m = DMatrix::identity(5, 5) * rho;
+    for i in 0..4 {
+        m[(i, 4)] = v[i];
+        m[(4, i)] = v[i];
+    }
+    m
+}
+
+/// A designed observer: L (model units) and the rate its metric certifies.
+#[derive(Clone, Debug)]
+pub struct Designed {
+    pub gains: [f64; 4],
+    pub rate_per_min: f64,
+}
+
+/// The observer gain with the best certified rate over `glucose` for the bound `rho`.
+pub fn observer(p: &Params, glucose: (f64, f64), rho: f64) -> Option<Designed> {
+    let az: Vec<M4> = [glucose.0, glucose.1].iter().map(|&x1| scaled(&a_observer(p, x1))).collect();
+    let e1 = Vector4::new(1.0, 0.0, 0.0, 0.0);
+    // variables: M (10), Y (4)
+    let n = 14;
+    let hi = 1.0;
+    let lo = -az.iter().map(|a| super::mu2(a)).fold(f64::MIN, f64::max) - RATE_TOL;
+    let point = |lambda: f64| {
+        let mut lmis = metric_bounds(n);
+        for a in &az {
+            lmis.push(affine(n, 4, |x| {
+                let m = sym(&x[..10]);
+                let y = Vector4::new(x[10], x[11], x[12], x[13]);
+                let c = y * e1.transpose();
+                dm(&(-(a.transpose() * m + m * a + c + c.transpose() + m * (2.0 * lambda))))
+            }));
+        }
+        lmis.push(affine(n, 5, |x| norm_bound(&x[10..14], rho)));
+        let mut x0 = two_identity();
+        x0.extend([0.0; 4]);
+        lmi::feasible(&lmis, &x0)
+    };
+    let (_, x) = lmi::bisect(lo, hi, RATE_TOL, point)?;
+    let m = sym(&x[..10]);
+    let lz = m.cholesky()?.solve(&Vector4::new(x[10], x[11], x[12], x[13]));
+    // J_z = S J S⁻¹ and e1ᵀ S⁻¹ = scale_1 e1ᵀ: L_z = scale_1 S L
+    let gains: [f64; 4] = std::array::from_fn(|i| lz[i] * STATE_SCALE[i] / STATE_SCALE[0]);
+    let js: Vec<M4> = [glucose.0, glucose.1].iter().map(|&x1| super::j_observer(p, &gains, x1)).collect();
+    let rate = metric_rate(&m_model(&m), &js)?;
+    Some(Designed { gains, rate_per_min: rate })
+}
+
+/// M (scaled) in the model's units.
+fn m_model(mz: &M4) -> M4 {
+    M4::from_fn(|i, j| mz[(i, j)] / (STATE_SCALE[i] * STATE_SCALE[j]))
+}
+
+/// The controller gain with the smallest bound that certifies `rate` over the glucose × x2 box.
+pub fn controller(p: &Params, u_max_u_per_h: f64, glucose: (f64, f64), rate: f64) -> Option<Designed> {
+    let verts = vertices(glucose, x2_range(p, u_max_u_per_h));
+    let az: Vec<M4> = verts.iter().map(|v| scaled(&a_controller(p, v))).collect();
+    if az.iter().any(|a| !spectral_abscissa(a).is_finite()) {
+        return None;
+    }
+    let bz = Vector4::new(0.0, 0.0, 0.0, p.p6 / STATE_SCALE[3]);
+    // variables: Q (10), W (4), ρ (1)
+    let n = 15;
+    let mut lmis = metric_bounds(n);
+    for a in &az {
+        lmis.push(affine(n, 4, |x| {
+            let q = sym(&x[..10]);
+            let w = Vector4::new(x[10], x[11], x[12], x[13]);
+            let bw = bz * w.transpose();
+            dm(&(-(a * q + q * a.transpose() + bw + bw.transpose() + q * (2.0 * rate))))
+        }));
+    }
+    lmis.push(affine(n, 5, |x| norm_bound(&x[10..14], x[14])));
+    let mut x0 = two_identity();
+    x0.extend([0.0; 4]);
+    x0.push(1.0);
+    let x = lmi::feasible(&lmis, &x0)?;
+    // the smallest gain bound at this rate
+    let mut c = vec![0.0; n];
+    c[14] = 1.0;
+    let x = lmi::minimize(&lmis, &c, x, 1e-6, &|_| false);
+    let q = sym(&x[..10]);
+    let kz = q.cholesky()?.solve(&Vector4::new(x[10], x[11], x[12], x[13]));
+    // K_z = K S⁻¹: K = K_z S
+    let gains: [f64; 4] = std::array::from_fn(|i| kz[i] / STATE_SCALE[i]);
+    let js: Vec<M4> = verts.iter().map(|v| super::j_controller(p, &gains, v, 1.0)).collect();
+    let qi = q.try_inverse()?;
+    let certified = metric_rate(&m_model(&qi), &js)?;
+    Some(Designed { gains, rate_per_min: certified })
+}
+
+/// The largest rate (1/min) a controller gain certifies over the box, to `RATE_TOL`.
+pub fn controller_max_rate(p: &Params, u_max_u_per_h: f64, glucose: (f64, f64)) -> Option<f64> {
+    lmi::bisect(1e-5, 0.2, 1e-5, |r| controller(p, u_max_u_per_h, glucose, r)).map(|(r, _)| r)
+}
+
+/// One candidate gain set and how the tuning cohort fared with it.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Candidate {
+    pub observer_gain_bound: f64,
+    pub requested_controller_rate_per_min: f64,
+    pub observer_gains: [f64; 4],
+    pub controller_gains: [f64; 4],
+    pub observer_rate_per_min: f64,
+    pub controller_rate_per_min: f64,
+    /// RK4's largest stable dt for the loop with these gains (min), and whether the trial's dt is
+    /// within it.
+    pub rk4_max_dt_min: f64,
+    pub rk4_ok: bool,
+    pub tir_pct: f64,
+    pub min_glucose_mg_dl: f64,
+    pub tbr70_pct: f64,
+    pub diverged: usize,
+    /// Meets the safety constraints.
+    pub safe: bool,
+}
+
+/// The search for one cohort: every candidate, and the winner's index.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CohortDesign {
+    pub index: usize,
+    pub label: String,
+    pub glucose_range_mg_dl: (f64, f64),
+    pub controller_max_rate_per_min: f64,
+    pub tuning_lanes: usize,
+    pub tuning_seed: u64,
+    pub candidates: Vec<Candidate>,
+    pub winner: Option<usize>,
+}
+
+/// Runs the tuning cohort of cohort `ci` with gains (l, k): (TIR mean, min glucose, TBR70 mean,
+/// diverged), or None when RK4 is unstable at the trial's dt (with the limit).
+fn simulate(trial: &Trial, ci: usize, l: [f64; 4], k: [f64; 4], lanes: usize, seed: u64) -> Result<(f64, [f64; 3], usize, f64)> {
+    let mut t = trial.clone();
+    let mut c = t.cohorts[ci].clone();
+    c.observer_gains = l;
+    c.controller_gains = k;
+    c.lanes = lanes;
+    c.index = 0;
+    let lin = stability::Linearization { nominal: c.nominal, op: c.operating_point, inv_tmax: 1.0 / t.meal_model.tmax_min, l, k };
+    c.rk4 = lin.rk4_limit();
+    let max_dt = c.rk4.max_dt_min;
+    t.cohorts = vec![c];
+    t.seed = seed;
+    t.reference = None;
+    if t.dt_min > max_dt {
+        return Ok((max_dt, [f64::NAN; 3], 0, 0.0));
+    }
+    let mut opts = RunOptions::new(Backend::Cpu, Precision::F64);
+    opts.recording.bands = false;
+    let r = run::run_on(&t, &Engine::Cpu, &opts)?;
+    let st = &r.cohorts[0].stats;
+    let get = |m: &str, f: fn(&crate::stats::Summary) -> f64| st.metric(m).map_or(f64::NAN, f);
+    Ok((max_dt, [get("tir_pct", |s| s.mean), get("min_mg_dl", |s| s.min), get("tbr70_pct", |s| s.mean)], st.diverged, 1.0))
+}
+
+/// Designs every cohort of `trial`: candidates from the LMIs, each simulated on a tuning cohort
+/// of `tuning_lanes` lanes and seed `TUNING_SEED` (or the next one, if the trial uses it).
+pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>, tuning_lanes: usize) -> Result<Vec<CohortDesign>> {
+    let g = range(glucose);
+    let seed = if trial.seed == TUNING_SEED { TUNING_SEED + 1 } else { TUNING_SEED };
+    let mut out = Vec::new();
+    for (ci, c) in trial.cohorts.iter().enumerate() {
+        let p = &c.nominal;
+        let observers: Vec<(f64, Designed)> =
+            OBSERVER_GAIN_BOUNDS.iter().filter_map(|&rho| observer(p, g, rho).map(|d| (rho, d))).collect();
+        let max_rate = controller_max_rate(p, c.u_max_u_per_h, g).unwrap_or(0.0);
+        let controllers: Vec<(f64, Designed)> = CONTROLLER_RATE_FRACTIONS
+            .iter()
+            .filter_map(|&f| controller(p, c.u_max_u_per_h, g, f * max_rate).map(|d| (f * max_rate, d)))
+            .collect();
+        let mut candidates = Vec::new();
+        for (rho, o) in &observers {
+            for (rate, k) in &controllers {
+                let (max_dt, [tir, min_g, tbr70], diverged, ran) = simulate(trial, ci, o.gains, k.gains, tuning_lanes, seed)?;
+                let rk4_ok = ran > 0.0;
+                let safe = rk4_ok && diverged == 0 && min_g >= MIN_GLUCOSE_MG_DL && tbr70 < MAX_TBR70_PCT;
+                candidates.push(Candidate {
+                    observer_gain_bound: *rho,
+                    requested_controller_rate_per_min: *rate,
+                    observer_gains: o.gains,
+                    controller_gains: k.gains,
+                    observer_rate_per_min: o.rate_per_min,
+                    controller_rate_per_min: k.rate_per_min,
+                    rk4_max_dt_min: max_dt,
+                    rk4_ok,
+                    tir_pct: tir,
+                    min_glucose_mg_dl: min_g,
+                    tbr70_pct: tbr70,
+                    diverged,
+                    safe,
+                });
+            }
+        }
+        let winner = candidates
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.safe)
+            .max_by(|a, b| a.1.tir_pct.total_cmp(&b.1.tir_pct))
+            .map(|(i, _)| i);
+        out.push(CohortDesign {
+            index: c.index,
+            label: c.label.clone(),
+            glucose_range_mg_dl: g,
+            controller_max_rate_per_min: max_rate,
+            tuning_lanes,
+            tuning_seed: seed,
+            candidates,
+            winner,
+        });
+    }
+    Ok(out)
+}
+
+/// `text` (a trial file) with each designed cohort's gains replaced and its certificate recorded
+/// (`certificate = { … }` in its `[[cohorts]]` table); cohorts without a winner are left as they
+/// are. Comments and layout are kept.
+pub fn rewrite(text: &str, designs: &[CohortDesign]) -> String {
+    let fmt = |v: &[f64; 4]| format!("[{}]", v.iter().map(|x| format!("{x:e}")).collect::<Vec<_>>().join(", "));
+    let mut out = String::with_capacity(text.len() + 512);
+    let mut cohort: Option<usize> = None;
+    let mut pending: Option<String> = None;
+    let flush = |out: &mut String, pending: &mut Option<String>| {
+        if let Some(line) = pending.take() {
+            out.push_str(&line);
+        }
+    };
+    for line in text.lines() {
+        let t = line.trim_start();
+        if t.starts_with('[') {
+            flush(&mut out, &mut pending);
+            cohort = if t.starts_with("[[cohorts]]") { Some(cohort.map_or(0, |c| c + 1)) } else { None };
+        }
+        let chosen = cohort.and_then(|ci| designs.get(ci)).and_then(|d| d.winner.map(|w| (d, &d.candidates[w])));
+        if let Some((d, c)) = chosen {
+            if t.starts_with("observer_gains") {
+                out.push_str(&format!("observer_gains = {}\n", fmt(&c.observer_gains)));
+                continue;
+            }
+            if t.starts_with("controller_gains") {
+                out.push_str(&format!("controller_gains = {}\n", fmt(&c.controller_gains)));
+                pending = Some(format!(
+                    "certificate = {{ glucose_range_mg_dl = [{:?}, {:?}], observer_rate_per_min = {:e}, controller_rate_per_min = {:e}, designed_by = \"aptrial design (tuning seed {}, {} lanes)\" }}\n",
+                    d.glucose_range_mg_dl.0, d.glucose_range_mg_dl.1, c.observer_rate_per_min, c.controller_rate_per_min, d.tuning_seed, d.tuning_lanes
+                ));
+                continue;
+            }
+            if t.starts_with("certificate") {
+                continue;
+            }
+        }
+        out.push_str(line);
+        out.push('\n');
+    }
+    flush(&mut out, &mut pending);
+    out
+}
+
+/// `DEFAULT_GLUCOSE_RANGE`, or the range given.
+pub fn range(glucose: Option<(f64, f64)>) -> (f64, f64) {
+    glucose.unwrap_or(DEFAULT_GLUCOSE_RANGE)
+}
+
+/// Bound used by the LMIs, re-exported for the tests.
+pub const CONDITION_MAX: f64 = METRIC_CONDITION_MAX;
