@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Grid search for the provisional gains in trials/*.toml (the paper gives none).
+"""Grid search for the provisional gains in trials/provisional/*.toml (the paper gives none;
+the shipped trials now carry gains from `aptrial design`, certified contracting).
 
 For each paper subject (1, 3, 5) it runs scenario 2C (p1..p5 each uniform in +-30 %, three 75 g
 meals) on a tuning cohort of 1000 lanes with its own seed (TUNING_SEED, never a trial's seed) for

@@ -106,13 +106,13 @@ fn strip_xml_decl(svg: &str) -> &str {
 
 fn provenance(h: &mut String, doc: &Value) {
     let adapter = doc["adapter"].get("name").and_then(Value::as_str).map(esc);
-    let _ = write!(
+    let _ = writeln!(
         h,
         "<h2>Provenance</h2><table><tbody>\
          <tr><td>aptrial version</td><td>{}</td></tr><tr><td>backend</td><td>{} ({})</td></tr>\
          <tr><td>adapter</td><td>{}</td></tr><tr><td>threads</td><td>{}</td></tr><tr><td>seed</td><td>{}</td></tr>\
          <tr><td>wall time (s)</td><td>{}</td></tr><tr><td>device setup (s)</td><td>{}</td></tr>\
-         <tr><td>trial file</td><td>{}</td></tr></tbody></table>\n",
+         <tr><td>trial file</td><td>{}</td></tr></tbody></table>",
         esc(text(doc, "/aptrial_version")),
         esc(text(doc, "/backend")),
         esc(text(doc, "/precision")),
@@ -124,19 +124,19 @@ fn provenance(h: &mut String, doc: &Value) {
         esc(text(doc, "/trial/source")),
     );
     if let Some(note) = doc["backend_note"].as_str() {
-        let _ = write!(h, "<p>{}</p>\n", esc(note));
+        let _ = writeln!(h, "<p>{}</p>", esc(note));
     }
 }
 
 fn settings(h: &mut String, t: &Value) {
-    let _ = write!(
+    let _ = writeln!(
         h,
         "<h2>Settings</h2><table><tbody>\
          <tr><td>duration (min)</td><td>{}</td></tr><tr><td>step dt (min)</td><td>{}</td></tr>\
          <tr><td>control period (min)</td><td>{}</td></tr><tr><td>sample period (min)</td><td>{}</td></tr>\
          <tr><td>meal model</td><td>bioavailability {}, t<sub>max</sub> {} min</td></tr>\
          <tr><td>meals (min: g)</td><td>{}</td></tr><tr><td>variability (± fraction)</td><td>{}</td></tr>\
-         </tbody></table>\n",
+         </tbody></table>",
         num(&t["duration_min"]),
         num(&t["dt_min"]),
         num(&t["control_period_min"]),
@@ -161,9 +161,9 @@ fn settings(h: &mut String, t: &Value) {
     );
     for c in t["cohorts"].as_array().into_iter().flatten() {
         let basal = c["operating_point"]["u_b"].as_f64().map(|u| u / crate::model::UU_PER_MIN_PER_U_PER_H);
-        let _ = write!(
+        let _ = writeln!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             esc(c["label"].as_str().unwrap_or("")),
             num(&c["lanes"]),
             num(&c["target_mg_dl"]),
@@ -184,9 +184,9 @@ fn results(h: &mut String, doc: &Value) {
     for c in doc["cohorts"].as_array().into_iter().flatten() {
         let diverged = c["diverged"].as_u64().unwrap_or(0);
         diverged_total += diverged;
-        let _ = write!(
+        let _ = writeln!(
             h,
-            "<h3>{}</h3><p>{} lanes, {} with metrics, <span class=\"{}\">{} diverged</span>.</p>\n",
+            "<h3>{}</h3><p>{} lanes, {} with metrics, <span class=\"{}\">{} diverged</span>.</p>",
             esc(c["label"].as_str().unwrap_or("")),
             num(&c["lanes"]),
             num(&c["evaluated"]),
@@ -197,9 +197,9 @@ fn results(h: &mut String, doc: &Value) {
             c["reference"].as_array().and_then(|r| r.iter().find(|x| x["metric"] == metric)).map(|x| &x["paper"])
         };
         let has_ref = reference.is_some();
-        let _ = write!(
+        let _ = writeln!(
             h,
-            "<table><thead><tr><th></th><th>mean</th><th>sd</th><th>p5</th><th>p50</th><th>p95</th>{}</tr></thead><tbody>\n",
+            "<table><thead><tr><th></th><th>mean</th><th>sd</th><th>p5</th><th>p50</th><th>p95</th>{}</tr></thead><tbody>",
             if has_ref { "<th>paper</th><th>difference</th>" } else { "" }
         );
         for (label, metric) in ROWS {
@@ -232,15 +232,15 @@ fn results(h: &mut String, doc: &Value) {
             .map(|k| format!("{} {:.1} %", k.name(), 100.0 * z[k.name()].as_f64().unwrap_or(0.0) / n.max(1.0)))
             .collect::<Vec<_>>()
             .join(", ");
-        let _ = write!(h, "</tbody></table><p>CVGA zones: {zones}</p>\n");
+        let _ = writeln!(h, "</tbody></table><p>CVGA zones: {zones}</p>");
     }
     if let Some(r) = reference {
-        let _ = write!(
+        let _ = writeln!(
             h,
-            "<p class=\"note\"><b>Paper:</b> {}. {}</p>\n",
+            "<p class=\"note\"><b>Paper:</b> {}. {}</p>",
             esc(r.get("source").and_then(Value::as_str).unwrap_or("")),
             esc(r.get("note").and_then(Value::as_str).unwrap_or(""))
         );
     }
-    let _ = write!(h, "<p>Diverged lanes in all cohorts: <b>{diverged_total}</b>.</p>\n");
+    let _ = writeln!(h, "<p>Diverged lanes in all cohorts: <b>{diverged_total}</b>.</p>");
 }

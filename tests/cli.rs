@@ -57,6 +57,10 @@ fn bad_input_is_rejected_with_the_field_named() {
     rejects(&set("[variability]", "[initial]\nx3_uU_ml = { uniform = [-1.0, 3.0] }\n[variability]"), "initial.x3_uU_ml");
     rejects(&set("[variability]", "[initial]\nx2_per_min = \"warm\"\n[variability]"), "x2_per_min");
     rejects(&set("subject = 1", "subject = 42"), "cohorts[0].subject");
+    rejects(
+        &set("controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]", "controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]\ncertificate = { glucose_range_mg_dl = [400.0, 40.0], observer_rate_per_min = 0.01, controller_rate_per_min = 0.003, designed_by = \"me\" }"),
+        "cohorts[0].certificate.glucose_range_mg_dl",
+    );
     let reference = |body: &str| format!("{BASE}\n[reference]\nsource = \"paper\"\n{body}\n");
     rejects(&reference("cohorts = []"), "reference.cohorts");
     rejects(&reference("cohorts = [{ tir = 80.0 }]"), "reference.cohorts[0].tir");
@@ -258,4 +262,34 @@ fn gpu_options_are_checked() {
         assert_eq!(o.status.code(), Some(2), "{opt} {v}: {err}");
         assert!(err.contains(opt), "{err}");
     }
+}
+
+#[test]
+fn certify_writes_certificates_and_design_checks_its_options() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("c");
+    let o = aptrial(&["certify", "trials/scenario2c.toml", "--out", out.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(text.contains("Theorem 1: -p2 + x1 < 0") && text.contains("FAILS") && text.contains("contracts at least e-fold"), "{text}");
+    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("certificate.json")).unwrap()).unwrap();
+    let cohorts = cert["cohorts"].as_array().unwrap();
+    assert_eq!(cohorts.len(), 3);
+    for c in cohorts {
+        // the shipped gains are designed: both certified, the cascade too
+        assert!(c["cascade_rate_per_min"].as_f64().unwrap() > 0.0, "{}", c["summary"]);
+        assert_eq!(c["glucose_range_mg_dl"], serde_json::json!([40.0, 400.0]));
+    }
+    for bad in [["certify", "trials/scenario2c.toml", "--glucose-range", "400,40"], ["certify", "trials/scenario2c.toml", "--glucose-range", "forty,400"]] {
+        let o = aptrial(&bad);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--glucose-range"));
+    }
+    let d = dir.path().join("d.toml");
+    let o = aptrial(&["design", "trials/scenario2c.toml", "--out", d.to_str().unwrap(), "--tuning-lanes", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(!d.exists());
+    let missing = aptrial(&["design", "no-such.toml", "--out", d.to_str().unwrap()]);
+    assert_eq!(missing.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("no-such.toml"));
 }

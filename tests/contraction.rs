@@ -1,18 +1,168 @@
+//! Contraction certificates: the measures on matrices with known values, the weighted measures
+//! against a hand-computed case, the semidefinite solutions checked independently (every
+//! inequality's eigenvalues at every vertex), a certificate honoured in simulation, and designed
+//! gains that `certify` confirms on subjects 1, 3 and 5.
+
 mod common;
-use aptrial::contraction::design;
+
+use aptrial::contraction::certify::{self, metric_rate};
+use aptrial::contraction::{M4, design, j_controller, j_observer, mu_inf, mu1, mu2, spectral_abscissa, vertices, weighted, x2_range};
 use common::shipped;
 
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * (1.0 + b.abs())
+}
+
 #[test]
-fn scratch_design() {
+fn measures_of_matrices_with_known_values() {
+    // diagonal: every measure is the largest entry
+    let d = M4::from_diagonal(&nalgebra::Vector4::new(-1.0, -2.0, -3.0, 0.5));
+    for f in [mu1, mu2, mu_inf] {
+        assert_eq!(f(&d), 0.5);
+    }
+    // triangular [[-1, 4], [0, -2]] (padded with -5): columns -1, -2 + 4; rows -1 + 4, -2;
+    // mu2 = largest eigenvalue of [[-1, 2], [2, -2]] = (-3 + sqrt(17)) / 2
+    let mut t = M4::from_diagonal(&nalgebra::Vector4::new(-1.0, -2.0, -5.0, -5.0));
+    t[(0, 1)] = 4.0;
+    assert_eq!(mu1(&t), 2.0);
+    assert_eq!(mu_inf(&t), 3.0);
+    assert!(close(mu2(&t), (-3.0 + 17f64.sqrt()) / 2.0, 1e-14));
+    assert!(close(spectral_abscissa(&t), -1.0, 1e-12));
+    // a rotation generator plus -a I: mu2 = -a exactly, mu1 = mu_inf = -a + w
+    let (a, w) = (0.3, 2.0);
+    let mut r = M4::identity() * -a;
+    r[(0, 1)] = w;
+    r[(1, 0)] = -w;
+    r[(2, 3)] = w;
+    r[(3, 2)] = -w;
+    assert!(close(mu2(&r), -a, 1e-14));
+    assert_eq!(mu1(&r), -a + w);
+    assert_eq!(mu_inf(&r), -a + w);
+}
+
+#[test]
+fn weighted_measures_against_a_hand_computed_case() {
+    // J = [[-1, 4], [0.25, -2]] (padded): D = diag(1, 4) gives D J D^-1 = [[-1, 1], [1, -2]],
+    // whose mu_inf is max(-1 + 1, -2 + 1) = 0, against 3 unweighted
+    let mut j = M4::from_diagonal(&nalgebra::Vector4::new(-1.0, -2.0, -5.0, -5.0));
+    j[(0, 1)] = 4.0;
+    j[(1, 0)] = 0.25;
+    let dj = weighted(&j, &[1.0, 4.0, 1.0, 1.0]);
+    assert_eq!((dj[(0, 1)], dj[(1, 0)]), (1.0, 1.0));
+    assert_eq!(mu_inf(&j), 3.0);
+    assert_eq!(mu_inf(&dj), 0.0);
+    // the best diagonal weighting of [[-1, 4], [0.25, -2]]: the Metzler matrix's Perron root,
+    // (-3 + sqrt(1 + 4)) / 2 = -0.381966; the certificate finds it to its tolerance. The solvers
+    // work in the model's scaled coordinates, so the case is posed in model units (a diagonal
+    // similarity changes no rate): J_x = S⁻¹ J S
+    let sc = aptrial::contraction::STATE_SCALE;
+    let jx = M4::from_fn(|i, k| j[(i, k)] * sc[i] / sc[k]);
+    let a = certify::analyse(&[jx]);
+    let best = -(-3.0 + 5f64.sqrt()) / 2.0;
+    for d in [a.diagonal_1.as_ref().unwrap(), a.diagonal_inf.as_ref().unwrap()] {
+        assert!((d.rate_per_min - best).abs() < 1e-5, "{d:?} vs {best}");
+        assert!(d.rate_per_min <= best + 1e-12, "no weighting beats the Perron root");
+    }
+    // a constant metric can do at least as well, and no better than the spectral abscissa
+    let m = a.metric.as_ref().unwrap();
+    assert!(m.rate_per_min >= best - 1e-5 && m.rate_per_min <= -spectral_abscissa(&jx) + 1e-9, "{m:?}");
+    assert_metric_holds(&m.metric, &[jx], m.rate_per_min - 1e-9);
+}
+
+/// Every vertex's inequality J_vᵀ M + M J_v + 2 rate M ≼ 0, checked by eigenvalues.
+fn assert_metric_holds(m: &[[f64; 4]; 4], js: &[M4], rate: f64) {
+    let m = M4::from_fn(|i, j| m[i][j]);
+    assert!(m.symmetric_eigen().eigenvalues.min() > 0.0, "M must be positive definite");
+    for j in js {
+        let lmi = j.transpose() * m + m * j + m * (2.0 * rate);
+        let top = lmi.symmetric_eigen().eigenvalues.max();
+        assert!(top <= 1e-9 * m.norm(), "vertex LMI eigenvalue {top:e} at rate {rate}");
+    }
+}
+
+#[test]
+fn certificates_hold_at_every_vertex_and_the_paper_inequalities_are_evaluated() {
     let t = common::trial(&shipped("scenario2c.toml"));
-    for c in &t.cohorts {
-        for rho in design::OBSERVER_GAIN_BOUNDS {
-            let o = design::observer(&c.nominal, (40.0, 400.0), rho);
-            println!("{} rho {rho}: {:?}", c.label, o);
+    let cert = certify::trial(&t, None);
+    for (c, cc) in t.cohorts.iter().zip(&cert.cohorts) {
+        let x2 = x2_range(&c.nominal, c.u_max_u_per_h);
+        assert_eq!(cc.vertices, vertices((40.0, 400.0), x2));
+        let jo: Vec<M4> = [40.0, 400.0].iter().map(|&x1| j_observer(&c.nominal, &c.observer_gains, x1)).collect();
+        let jc: Vec<M4> = cc.vertices.iter().map(|v| j_controller(&c.nominal, &c.controller_gains, v, 1.0)).collect();
+        for (a, js) in [(&cc.observer, &jo), (&cc.controller, &jc)] {
+            let m = a.metric.as_ref().unwrap();
+            assert_metric_holds(&m.metric, js, m.rate_per_min - 1e-9);
+            assert!(close(metric_rate(&M4::from_fn(|i, j| m.metric[i][j]), js).unwrap(), m.rate_per_min, 1e-9));
+            for d in [a.diagonal_1.as_ref().unwrap(), a.diagonal_inf.as_ref().unwrap()] {
+                assert!(d.weights.iter().all(|w| *w > 0.0));
+            }
+            assert!(a.measures.mu1 >= -a.diagonal_1.as_ref().unwrap().rate_per_min - 1e-12 || a.measures.mu1 > 0.0);
         }
-        for r in design::CONTROLLER_RATES {
-            let k = design::controller(&c.nominal, c.u_max_u_per_h, (40.0, 400.0), r);
-            println!("{} rate {r}: {:?}", c.label, k);
+        // as MODEL.md says: column 2 of J_o gives -p2 + x1 > 0 at any glucose; subject 1 and 3
+        // fail -p5 + p4 < 0 outright
+        let col2: Vec<_> = cc.paper.iter().filter(|q| q.printed == "-p2 + x1 < 0").collect();
+        assert_eq!(col2.len(), 2);
+        assert!(col2.iter().all(|q| !q.holds && close(q.value, q.x1_mg_dl.unwrap() - c.nominal.p2, 1e-15)));
+        let p45 = cc.paper.iter().find(|q| q.printed == "-p5 + p4 < 0").unwrap();
+        assert_eq!(p45.holds, c.subject == Some(5) && c.nominal.p4 < c.nominal.p5, "subject {:?}", c.subject);
+    }
+}
+
+/// RK4 of the observer's error e' = J_o(y(t)) e (exact: the observer is linear in ĥ given y).
+fn observer_gap(t_end: f64, dt: f64, y: impl Fn(f64) -> f64, p: &aptrial::model::Params, l: &[f64; 4], e0: nalgebra::Vector4<f64>, m: &M4) -> Vec<(f64, f64)> {
+    let f = |t: f64, e: &nalgebra::Vector4<f64>| j_observer(p, l, y(t)) * e;
+    let mut e = e0;
+    let mut out = vec![(0.0, (e.transpose() * m * e)[0].sqrt())];
+    let mut t = 0.0;
+    while t < t_end - 1e-9 {
+        let k1 = f(t, &e);
+        let k2 = f(t + dt / 2.0, &(e + k1 * (dt / 2.0)));
+        let k3 = f(t + dt / 2.0, &(e + k2 * (dt / 2.0)));
+        let k4 = f(t + dt, &(e + k3 * dt));
+        e += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+        t += dt;
+        out.push((t, (e.transpose() * m * e)[0].sqrt()));
+    }
+    out
+}
+
+#[test]
+fn a_certified_observer_rate_is_honoured_in_simulation() {
+    let t = common::trial(&shipped("scenario2c.toml"));
+    let c = &t.cohorts[0];
+    let o = design::observer(&c.nominal, (40.0, 400.0), 0.1).unwrap();
+    let cert = certify::analyse(&[40.0, 400.0].map(|x1| j_observer(&c.nominal, &o.gains, x1)));
+    let m = cert.metric.unwrap();
+    let mm = M4::from_fn(|i, j| m.metric[i][j]);
+    assert!(m.rate_per_min >= o.rate_per_min - 1e-6 && m.rate_per_min > 0.005, "{m:?}");
+    // glucose kept in the box: meals and a fall, 60–390 mg/dL over a day
+    let y = |t: f64| 225.0 + 165.0 * (t / 180.0).sin() * (t / 600.0).cos();
+    for e0 in [nalgebra::Vector4::new(40.0, 0.005, 5.0, -3.0), nalgebra::Vector4::new(-80.0, -0.01, 0.0, 8.0)] {
+        let gap = observer_gap(1440.0, 0.25, y, &c.nominal, &o.gains, e0, &mm);
+        let g0 = gap[0].1;
+        for &(t, g) in &gap {
+            assert!(g <= g0 * (-m.rate_per_min * t).exp() * (1.0 + 1e-6), "t {t}: {g} > {}", g0 * (-m.rate_per_min * t).exp());
         }
+        // and it did shrink: the certificate is not vacuous
+        assert!(gap.last().unwrap().1 < 1e-4 * g0);
+    }
+}
+
+#[test]
+fn designed_gains_are_confirmed_by_certify_on_subjects_1_3_5() {
+    let t = common::trial(&shipped("scenario2c.toml"));
+    assert_eq!(t.cohorts.iter().map(|c| c.subject).collect::<Vec<_>>(), [Some(1), Some(3), Some(5)]);
+    let designs = design::trial(&t, None, 60).unwrap();
+    let text = design::rewrite(&shipped("scenario2c.toml"), &designs);
+    let designed = common::trial(&text);
+    let cert = certify::trial(&designed, None);
+    for ((d, c), cc) in designs.iter().zip(&designed.cohorts).zip(&cert.cohorts) {
+        let w = &d.candidates[d.winner.expect("a safe candidate")];
+        assert!(w.safe && w.min_glucose_mg_dl >= 54.0 && w.tbr70_pct < 1.0 && w.diverged == 0);
+        assert_eq!((c.observer_gains, c.controller_gains), (w.observer_gains, w.controller_gains));
+        let rec = c.certificate.as_ref().unwrap();
+        assert!(cc.observer.rate_per_min >= rec.observer_rate_per_min - 1e-6, "{} observer", c.label);
+        assert!(cc.controller.rate_per_min >= rec.controller_rate_per_min - 1e-6, "{} controller", c.label);
+        assert!(cc.cascade_rate_per_min > 0.0 && cc.summary.contains("contracts at least e-fold"), "{}", cc.summary);
     }
 }

@@ -5,7 +5,7 @@
 //! their own seed; the winner has the highest time in range with no glucose below 54 mg/dL and
 //! under 1 % of samples below 70.
 
-use super::certify::{METRIC_CONDITION_MAX, RATE_TOL, metric_bounds, metric_rate, sym, two_identity};
+use super::certify::{RATE_TOL, metric_bounds, metric_rate, sym, two_identity};
 use super::lmi::{self, affine};
 use super::{DEFAULT_GLUCOSE_RANGE, M4, STATE_SCALE, a_controller, a_observer, scaled, spectral_abscissa, vertices, x2_range};
 use crate::engine::Precision;
@@ -55,7 +55,7 @@ pub fn observer(p: &Params, glucose: (f64, f64), rho: f64) -> Option<Designed> {
     // variables: M (10), Y (4)
     let n = 14;
     let hi = 1.0;
-    let lo = -az.iter().map(|a| super::mu2(a)).fold(f64::MIN, f64::max) - RATE_TOL;
+    let lo = -az.iter().map(super::mu2).fold(f64::MIN, f64::max) - RATE_TOL;
     let point = |lambda: f64| {
         let mut lmis = metric_bounds(n);
         for a in &az {
@@ -153,6 +153,8 @@ pub struct Candidate {
 /// The search for one cohort: every candidate, and the winner's index.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct CohortDesign {
+    /// The trial the tuning cohort came from.
+    pub trial: String,
     pub index: usize,
     pub label: String,
     pub glucose_range_mg_dl: (f64, f64),
@@ -163,9 +165,17 @@ pub struct CohortDesign {
     pub winner: Option<usize>,
 }
 
-/// Runs the tuning cohort of cohort `ci` with gains (l, k): (TIR mean, min glucose, TBR70 mean,
-/// diverged), or None when RK4 is unstable at the trial's dt (with the limit).
-fn simulate(trial: &Trial, ci: usize, l: [f64; 4], k: [f64; 4], lanes: usize, seed: u64) -> Result<(f64, [f64; 3], usize, f64)> {
+/// How a tuning cohort fared.
+struct Tuning {
+    tir_pct: f64,
+    min_glucose_mg_dl: f64,
+    tbr70_pct: f64,
+    diverged: usize,
+}
+
+/// RK4's largest stable dt for cohort `ci` with gains (l, k), and the tuning cohort's run with
+/// them (None when the trial's dt is beyond that limit).
+fn simulate(trial: &Trial, ci: usize, l: [f64; 4], k: [f64; 4], lanes: usize, seed: u64) -> Result<(f64, Option<Tuning>)> {
     let mut t = trial.clone();
     let mut c = t.cohorts[ci].clone();
     c.observer_gains = l;
@@ -179,14 +189,22 @@ fn simulate(trial: &Trial, ci: usize, l: [f64; 4], k: [f64; 4], lanes: usize, se
     t.seed = seed;
     t.reference = None;
     if t.dt_min > max_dt {
-        return Ok((max_dt, [f64::NAN; 3], 0, 0.0));
+        return Ok((max_dt, None));
     }
     let mut opts = RunOptions::new(Backend::Cpu, Precision::F64);
     opts.recording.bands = false;
     let r = run::run_on(&t, &Engine::Cpu, &opts)?;
     let st = &r.cohorts[0].stats;
     let get = |m: &str, f: fn(&crate::stats::Summary) -> f64| st.metric(m).map_or(f64::NAN, f);
-    Ok((max_dt, [get("tir_pct", |s| s.mean), get("min_mg_dl", |s| s.min), get("tbr70_pct", |s| s.mean)], st.diverged, 1.0))
+    Ok((
+        max_dt,
+        Some(Tuning {
+            tir_pct: get("tir_pct", |s| s.mean),
+            min_glucose_mg_dl: get("min_mg_dl", |s| s.min),
+            tbr70_pct: get("tbr70_pct", |s| s.mean),
+            diverged: st.diverged,
+        }),
+    ))
 }
 
 /// Designs every cohort of `trial`: candidates from the LMIs, each simulated on a tuning cohort
@@ -207,9 +225,13 @@ pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>, tuning_lanes: usize) ->
         let mut candidates = Vec::new();
         for (rho, o) in &observers {
             for (rate, k) in &controllers {
-                let (max_dt, [tir, min_g, tbr70], diverged, ran) = simulate(trial, ci, o.gains, k.gains, tuning_lanes, seed)?;
-                let rk4_ok = ran > 0.0;
-                let safe = rk4_ok && diverged == 0 && min_g >= MIN_GLUCOSE_MG_DL && tbr70 < MAX_TBR70_PCT;
+                let (max_dt, run) = simulate(trial, ci, o.gains, k.gains, tuning_lanes, seed)?;
+                let rk4_ok = run.is_some();
+                let r = run.unwrap_or(Tuning { tir_pct: f64::NAN, min_glucose_mg_dl: f64::NAN, tbr70_pct: f64::NAN, diverged: 0 });
+                let safe = rk4_ok
+                    && r.diverged == 0
+                    && r.min_glucose_mg_dl >= MIN_GLUCOSE_MG_DL
+                    && r.tbr70_pct < MAX_TBR70_PCT;
                 candidates.push(Candidate {
                     observer_gain_bound: *rho,
                     requested_controller_rate_per_min: *rate,
@@ -219,10 +241,10 @@ pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>, tuning_lanes: usize) ->
                     controller_rate_per_min: k.rate_per_min,
                     rk4_max_dt_min: max_dt,
                     rk4_ok,
-                    tir_pct: tir,
-                    min_glucose_mg_dl: min_g,
-                    tbr70_pct: tbr70,
-                    diverged,
+                    tir_pct: r.tir_pct,
+                    min_glucose_mg_dl: r.min_glucose_mg_dl,
+                    tbr70_pct: r.tbr70_pct,
+                    diverged: r.diverged,
                     safe,
                 });
             }
@@ -234,6 +256,7 @@ pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>, tuning_lanes: usize) ->
             .max_by(|a, b| a.1.tir_pct.total_cmp(&b.1.tir_pct))
             .map(|(i, _)| i);
         out.push(CohortDesign {
+            trial: trial.name.clone(),
             index: c.index,
             label: c.label.clone(),
             glucose_range_mg_dl: g,
@@ -275,8 +298,8 @@ pub fn rewrite(text: &str, designs: &[CohortDesign]) -> String {
             if t.starts_with("controller_gains") {
                 out.push_str(&format!("controller_gains = {}\n", fmt(&c.controller_gains)));
                 pending = Some(format!(
-                    "certificate = {{ glucose_range_mg_dl = [{:?}, {:?}], observer_rate_per_min = {:e}, controller_rate_per_min = {:e}, designed_by = \"aptrial design (tuning seed {}, {} lanes)\" }}\n",
-                    d.glucose_range_mg_dl.0, d.glucose_range_mg_dl.1, c.observer_rate_per_min, c.controller_rate_per_min, d.tuning_seed, d.tuning_lanes
+                    "certificate = {{ glucose_range_mg_dl = [{:?}, {:?}], observer_rate_per_min = {:e}, controller_rate_per_min = {:e}, designed_by = \"aptrial design on {} (tuning seed {}, {} lanes)\" }}\n",
+                    d.glucose_range_mg_dl.0, d.glucose_range_mg_dl.1, c.observer_rate_per_min, c.controller_rate_per_min, d.trial, d.tuning_seed, d.tuning_lanes
                 ));
                 continue;
             }
@@ -295,6 +318,3 @@ pub fn rewrite(text: &str, designs: &[CohortDesign]) -> String {
 pub fn range(glucose: Option<(f64, f64)>) -> (f64, f64) {
     glucose.unwrap_or(DEFAULT_GLUCOSE_RANGE)
 }
-
-/// Bound used by the LMIs, re-exported for the tests.
-pub const CONDITION_MAX: f64 = METRIC_CONDITION_MAX;

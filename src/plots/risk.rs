@@ -11,7 +11,8 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
     let root = root.titled(&format!("Risk indices — {}: mean and 5–95 % of lanes", data.title), ("sans-serif", 20))?;
     let n = data.cohorts.len();
     let panels = root.split_evenly((1, 2));
-    let pick: [(&str, fn(&super::PlotCohort) -> Option<Summary>); 2] =
+    type Pick = fn(&super::PlotCohort) -> Option<Summary>;
+    let pick: [(&str, Pick); 2] =
         [("LBGI (low blood glucose index)", |c| c.lbgi), ("HBGI (high blood glucose index)", |c| c.hbgi)];
     for (panel, (title, get)) in panels.iter().zip(pick) {
         let top = data.cohorts.iter().filter_map(get).map(|s| s.p95.max(s.mean)).fold(0.0f64, f64::max);

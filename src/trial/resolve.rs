@@ -175,6 +175,19 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     })
 }
 
+/// A recorded certificate: a glucose range 0 < lo < hi and finite rates.
+fn check_certificate(cx: &Ctx, index: usize, c: &CohortFile) -> Result<Option<super::CertificateFile>, TrialError> {
+    let Some(cert) = &c.certificate else { return Ok(None) };
+    let f = |k: &str| format!("cohorts[{index}].certificate.{k}");
+    let [lo, hi] = cert.glucose_range_mg_dl;
+    if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi) {
+        return Err(cx.err(f("glucose_range_mg_dl"), format!("expected [lo, hi] with 0 < lo < hi, found [{lo}, {hi}]")));
+    }
+    cx.finite(&f("observer_rate_per_min"), cert.observer_rate_per_min)?;
+    cx.finite(&f("controller_rate_per_min"), cert.controller_rate_per_min)?;
+    Ok(Some(cert.clone()))
+}
+
 /// `[reference]`: one table per cohort, known metric names, finite values.
 fn resolve_reference(cx: &Ctx, r: ReferenceFile, cohorts: usize) -> Result<Reference, TrialError> {
     if r.cohorts.len() != cohorts {
@@ -371,6 +384,6 @@ fn resolve_cohort(
         initial,
         observer_initial,
         rk4,
-        certificate: c.certificate.clone(),
+        certificate: check_certificate(cx, index, c)?,
     })
 }
