@@ -76,7 +76,8 @@ b.dataset.errors=String(window.__errors.length);\
 b.dataset.status=(figs.length>0&&drawn.length===figs.length&&window.__errors.length===0)?'ok':'broken';});";
 
 /// The page for summary.json's document `doc` and the drawn `figures`.
-pub fn page(doc: &Value, figures: &[Figure]) -> String {
+/// `certificate` is certificate.json's document (`aptrial certify`) when the folder has one.
+pub fn page(doc: &Value, figures: &[Figure], certificate: Option<&Value>) -> String {
     let mut h = String::new();
     let trial = &doc["trial"];
     let name = esc(text(trial, "/name"));
@@ -89,12 +90,46 @@ pub fn page(doc: &Value, figures: &[Figure]) -> String {
     provenance(&mut h, doc);
     settings(&mut h, trial);
     results(&mut h, doc);
+    if let Some(c) = certificate {
+        certificates(&mut h, doc, c);
+    }
     h.push_str("<h2>Figures</h2>\n");
     for f in figures {
         let _ = write!(h, "<figure class=\"plot\" id=\"fig-{}\"><figcaption><b>{}</b></figcaption>\n{}\n</figure>\n", f.name, esc(f.title), strip_xml_decl(&f.svg));
     }
     h.push_str("</body></html>\n");
     h
+}
+
+/// The contraction certificates of cohorts whose certified gains are the ones that ran.
+fn certificates(h: &mut String, doc: &Value, cert: &Value) {
+    h.push_str("<h2>Contraction certificates</h2>\n<table><thead><tr><th>cohort</th><th>observer rate (1/min)</th>\
+        <th>controller rate (1/min)</th><th>cascade (1/min)</th><th>in words</th></tr></thead><tbody>\n");
+    let ran = doc["trial"]["cohorts"].as_array();
+    for (i, c) in cert["cohorts"].as_array().into_iter().flatten().enumerate() {
+        let same = ran.and_then(|r| r.get(i)).is_some_and(|r| {
+            r["observer_gains"] == c["observer_gains"] && r["controller_gains"] == c["controller_gains"]
+        });
+        let r = |v: &Value| v.as_f64().map_or_else(|| "–".to_string(), |x| format!("{x:.3e}"));
+        if same {
+            let _ = writeln!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                esc(c["label"].as_str().unwrap_or("")),
+                r(&c["observer"]["rate_per_min"]),
+                r(&c["controller"]["rate_per_min"]),
+                r(&c["cascade_rate_per_min"]),
+                esc(c["summary"].as_str().unwrap_or(""))
+            );
+        } else {
+            let _ = writeln!(
+                h,
+                "<tr><td>{}</td><td colspan=\"4\">certificate.json is for other gains than the run's: run aptrial certify again</td></tr>",
+                esc(c["label"].as_str().unwrap_or(""))
+            );
+        }
+    }
+    h.push_str("</tbody></table>\n");
 }
 
 fn strip_xml_decl(svg: &str) -> &str {
@@ -157,13 +192,14 @@ fn settings(h: &mut String, t: &Value) {
     );
     h.push_str(
         "<table><thead><tr><th>cohort</th><th>lanes</th><th>target (mg/dL)</th><th>basal (U/h)</th>\
-         <th>pump max (U/h)</th><th>observer gains L</th><th>controller gains K</th><th>RK4 max dt (min)</th></tr></thead><tbody>\n",
+         <th>pump max (U/h)</th><th>observer gains L</th><th>controller gains K</th><th>RK4 max dt (min)</th>\
+         <th>certified rates: observer, controller (1/min)</th></tr></thead><tbody>\n",
     );
     for c in t["cohorts"].as_array().into_iter().flatten() {
         let basal = c["operating_point"]["u_b"].as_f64().map(|u| u / crate::model::UU_PER_MIN_PER_U_PER_H);
         let _ = writeln!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             esc(c["label"].as_str().unwrap_or("")),
             num(&c["lanes"]),
             num(&c["target_mg_dl"]),
@@ -172,6 +208,20 @@ fn settings(h: &mut String, t: &Value) {
             list(&c["observer_gains"]),
             list(&c["controller_gains"]),
             num(&c["rk4"]["max_dt_min"]),
+            match c["certificate"].as_object() {
+                Some(cert) => {
+                    let r = |v: &Value| v.as_f64().map_or_else(|| "–".to_string(), |x| format!("{x:.3e}"));
+                    let g = &cert["glucose_range_mg_dl"];
+                    format!(
+                        "{}, {} over {}–{} mg/dL",
+                        r(&cert["observer_rate_per_min"]),
+                        r(&cert["controller_rate_per_min"]),
+                        num(&g[0]),
+                        num(&g[1])
+                    )
+                }
+                None => "not certified".to_string(),
+            },
         );
     }
     h.push_str("</tbody></table>\n");

@@ -158,6 +158,12 @@ impl GpuArgs {
     }
 }
 
+/// DIR/certificate.json (`aptrial certify`), when there is one.
+fn certificate_in(dir: &std::path::Path) -> anyhow::Result<Option<serde_json::Value>> {
+    let path = dir.join("certificate.json");
+    Ok(if path.exists() { Some(plots::read_json(&path)?) } else { None })
+}
+
 /// "LO,HI" in mg/dL with 0 < LO < HI.
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
     let (a, b) = s.split_once(',').ok_or_else(|| format!("expected LO,HI in mg/dL, found `{s}`"))?;
@@ -248,7 +254,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 let figures = plots::draw_all(&PlotData::from_run(&t, &res))?;
                 if report {
                     let doc: serde_json::Value = serde_json::from_str(&output::summary_json(&t, &res)?)?;
-                    files.push(output::bytes_file("report.html", html::page(&doc, &figures).into_bytes()));
+                    let cert = certificate_in(&dir)?;
+                    files.push(output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes()));
                 }
                 files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
             }
@@ -264,7 +271,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Report { dir } => {
             let doc: serde_json::Value = plots::read_json(&dir.join("summary.json"))?;
             let figures = plots::draw_all(&PlotData::load(&dir)?)?;
-            output::write_files(&dir, vec![output::bytes_file("report.html", html::page(&doc, &figures).into_bytes())])?;
+            let cert = certificate_in(&dir)?;
+            output::write_files(&dir, vec![output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes())])?;
             println!("wrote {}", dir.join("report.html").display());
         }
         Command::Certify { trial, glucose_range, out } => {

@@ -8,6 +8,7 @@ mod common;
 use aptrial::contraction::certify::{self, metric_rate};
 use aptrial::contraction::{M4, design, j_controller, j_observer, mu_inf, mu1, mu2, spectral_abscissa, vertices, weighted, x2_range};
 use common::shipped;
+use nalgebra::Vector4;
 
 fn close(a: f64, b: f64, tol: f64) -> bool {
     (a - b).abs() <= tol * (1.0 + b.abs())
@@ -108,44 +109,93 @@ fn certificates_hold_at_every_vertex_and_the_paper_inequalities_are_evaluated() 
     }
 }
 
-/// RK4 of the observer's error e' = J_o(y(t)) e (exact: the observer is linear in ĥ given y).
-fn observer_gap(t_end: f64, dt: f64, y: impl Fn(f64) -> f64, p: &aptrial::model::Params, l: &[f64; 4], e0: nalgebra::Vector4<f64>, m: &M4) -> Vec<(f64, f64)> {
-    let f = |t: f64, e: &nalgebra::Vector4<f64>| j_observer(p, l, y(t)) * e;
-    let mut e = e0;
-    let mut out = vec![(0.0, (e.transpose() * m * e)[0].sqrt())];
-    let mut t = 0.0;
-    while t < t_end - 1e-9 {
-        let k1 = f(t, &e);
-        let k2 = f(t + dt / 2.0, &(e + k1 * (dt / 2.0)));
-        let k3 = f(t + dt / 2.0, &(e + k2 * (dt / 2.0)));
-        let k4 = f(t + dt, &(e + k3 * dt));
-        e += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
-        t += dt;
-        out.push((t, (e.transpose() * m * e)[0].sqrt()));
-    }
-    out
+/// RK4 of an ODE in R^4.
+fn rk4(f: &dyn Fn(f64, &Vector4<f64>) -> Vector4<f64>, t: f64, x: &Vector4<f64>, dt: f64) -> Vector4<f64> {
+    let k1 = f(t, x);
+    let k2 = f(t + dt / 2.0, &(x + k1 * (dt / 2.0)));
+    let k3 = f(t + dt / 2.0, &(x + k2 * (dt / 2.0)));
+    let k4 = f(t + dt, &(x + k3 * dt));
+    x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0)
+}
+
+fn m_norm(m: &M4, d: &Vector4<f64>) -> f64 {
+    (d.transpose() * m * d)[0].sqrt()
 }
 
 #[test]
-fn a_certified_observer_rate_is_honoured_in_simulation() {
+fn two_observer_trajectories_approach_each_other_at_the_certified_rate() {
+    // the observer itself (MODEL.md, nominal parameters, no meal knowledge), two initial
+    // estimates, the same measured glucose y(t) in 60–390 mg/dL and the same infusion u(t)
+    let t = common::trial(&shipped("scenario2c.toml"));
+    let c = &t.cohorts[1];
+    let (p, l) = (c.nominal, c.observer_gains);
+    let cert = certify::cohort(c, (40.0, 400.0));
+    let m = cert.observer.metric.as_ref().unwrap();
+    let mm = M4::from_fn(|i, j| m.metric[i][j]);
+    let rate = m.rate_per_min;
+    assert!(rate > 0.0, "the shipped gains are certified: {rate}");
+    let y = |t: f64| 225.0 + 165.0 * (t / 170.0).sin() * (t / 530.0).cos();
+    let u = |t: f64| 20_000.0 * (1.0 + (t / 90.0).sin());
+    let f = |t: f64, h: &Vector4<f64>| {
+        let e = h[0] - y(t);
+        Vector4::new(
+            -p.p1 * h[0] - h[1] * y(t) + p.egp + l[0] * e,
+            -p.p2 * h[1] + p.p3 * h[2] + l[1] * e,
+            -p.p4 * h[2] + p.p4 * h[3] + l[2] * e,
+            -p.p5 * h[3] + p.p6 * u(t) + l[3] * e,
+        )
+    };
+    let (mut a, mut b) = (Vector4::new(150.0, 0.01, 5.0, 5.0), Vector4::new(90.0, 0.03, 15.0, 1.0));
+    let d0 = m_norm(&mm, &(a - b));
+    let dt = 0.25;
+    for n in 0..(1440.0 / dt) as usize {
+        let t = n as f64 * dt;
+        a = rk4(&f, t, &a, dt);
+        b = rk4(&f, t, &b, dt);
+        let d = m_norm(&mm, &(a - b));
+        assert!(d <= d0 * (-rate * (t + dt)).exp() * (1.0 + 1e-6), "t {t}: {d} vs bound {}", d0 * (-rate * (t + dt)).exp());
+    }
+    assert!(m_norm(&mm, &(a - b)) < 1e-4 * d0);
+}
+
+#[test]
+fn two_closed_loop_trajectories_approach_each_other_at_the_certified_rate() {
+    // the plant under u = u_b + K (x − x*) (the control law inside its clamp, as certified), two
+    // initial states near the operating point; both stay in the certified box
     let t = common::trial(&shipped("scenario2c.toml"));
     let c = &t.cohorts[0];
-    let o = design::observer(&c.nominal, (40.0, 400.0), 0.1).unwrap();
-    let cert = certify::analyse(&[40.0, 400.0].map(|x1| j_observer(&c.nominal, &o.gains, x1)));
-    let m = cert.metric.unwrap();
+    let (p, k, op) = (c.nominal, c.controller_gains, c.operating_point);
+    let cert = certify::cohort(c, (40.0, 400.0));
+    let m = cert.controller.metric.as_ref().unwrap();
     let mm = M4::from_fn(|i, j| m.metric[i][j]);
-    assert!(m.rate_per_min >= o.rate_per_min - 1e-6 && m.rate_per_min > 0.005, "{m:?}");
-    // glucose kept in the box: meals and a fall, 60–390 mg/dL over a day
-    let y = |t: f64| 225.0 + 165.0 * (t / 180.0).sin() * (t / 600.0).cos();
-    for e0 in [nalgebra::Vector4::new(40.0, 0.005, 5.0, -3.0), nalgebra::Vector4::new(-80.0, -0.01, 0.0, 8.0)] {
-        let gap = observer_gap(1440.0, 0.25, y, &c.nominal, &o.gains, e0, &mm);
-        let g0 = gap[0].1;
-        for &(t, g) in &gap {
-            assert!(g <= g0 * (-m.rate_per_min * t).exp() * (1.0 + 1e-6), "t {t}: {g} > {}", g0 * (-m.rate_per_min * t).exp());
+    let rate = m.rate_per_min;
+    assert!(rate > 0.0);
+    let (x2lo, x2hi) = cert.x2_range_per_min;
+    let f = |_t: f64, x: &Vector4<f64>| {
+        let du: f64 = (0..4).map(|i| k[i] * (x[i] - op.x[i])).sum();
+        let u = op.u_b + du;
+        Vector4::new(
+            -p.p1 * x[0] - x[0] * x[1] + p.egp,
+            -p.p2 * x[1] + p.p3 * x[2],
+            -p.p4 * x[2] + p.p4 * x[3],
+            -p.p5 * x[3] + p.p6 * u,
+        )
+    };
+    let x0 = Vector4::from(op.x);
+    let (mut a, mut b) = (x0 + Vector4::new(30.0, 0.0, 0.0, 0.0), x0 + Vector4::new(-15.0, 0.0, 1.0, -1.0));
+    let d0 = m_norm(&mm, &(a - b));
+    let dt = 0.25;
+    for n in 0..(1440.0 / dt) as usize {
+        let t = n as f64 * dt;
+        a = rk4(&f, t, &a, dt);
+        b = rk4(&f, t, &b, dt);
+        for x in [&a, &b] {
+            assert!((40.0..=400.0).contains(&x[0]) && (x2lo..=x2hi).contains(&x[1]), "left the box at t {t}: {x}");
         }
-        // and it did shrink: the certificate is not vacuous
-        assert!(gap.last().unwrap().1 < 1e-4 * g0);
+        let d = m_norm(&mm, &(a - b));
+        assert!(d <= d0 * (-rate * (t + dt)).exp() * (1.0 + 1e-6), "t {t}: {d} vs {}", d0 * (-rate * (t + dt)).exp());
     }
+    assert!(m_norm(&mm, &(a - b)) < 0.05 * d0);
 }
 
 #[test]

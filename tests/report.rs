@@ -126,6 +126,14 @@ fn run_writes_plots_traces_and_json_and_report_rebuilds_the_page() {
     let r = aptrial(&["report", out.to_str().unwrap()]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert_eq!(std::fs::read_to_string(out.join("report.html")).unwrap(), page);
+    assert!(!page.contains("Contraction certificates"));
+    // with certificate.json in the folder (aptrial certify), the page shows the certified rates
+    let trial = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials/scenario2c.toml");
+    assert!(aptrial(&["certify", trial.to_str().unwrap(), "--out", out.to_str().unwrap()]).status.success());
+    assert!(aptrial(&["report", out.to_str().unwrap()]).status.success());
+    let page = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(page.contains("<h2>Contraction certificates</h2>"));
+    assert_eq!(page.matches("the cascade contracts at least e-fold").count(), 3);
 }
 
 #[test]
