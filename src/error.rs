@@ -58,6 +58,9 @@ pub enum Error {
     /// A plot that could not be drawn or rasterized.
     #[error("can't draw {plot}: {message}")]
     Plot { plot: String, message: String },
+    /// `aptrial design` found no certified gains that pass the tuning cohort's safety constraints.
+    #[error("{cohort}: {message}")]
+    Design { cohort: String, message: String },
     /// A results folder (`aptrial report DIR`) that is missing a file or holds one that can't be
     /// read: bad input, exit code 2.
     #[error("{path}: {message}")]
@@ -69,7 +72,7 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Trial(_) | Error::Usage { .. } | Error::Results { .. } => 2,
-            Error::Write { .. } | Error::Threads { .. } | Error::Gpu(_) | Error::Plot { .. } => 1,
+            Error::Write { .. } | Error::Threads { .. } | Error::Gpu(_) | Error::Plot { .. } | Error::Design { .. } => 1,
         }
     }
 }

@@ -86,6 +86,10 @@ enum Command {
         /// Lanes of the tuning cohort per candidate.
         #[arg(long, default_value_t = 200)]
         tuning_lanes: usize,
+        /// The lowest certified controller rate (1/min) a candidate may have [default: 50 % of
+        /// the largest certifiable].
+        #[arg(long)]
+        min_controller_rate: Option<f64>,
     },
     /// Resolve and check a trial file and print the resolved trial (JSON).
     Validate { trial: PathBuf },
@@ -284,13 +288,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print!("{}", aptrial::contraction::certify::text(&cert));
             println!("wrote {}", dir.join("certificate.json").display());
         }
-        Command::Design { trial, out, glucose_range, tuning_lanes } => {
+        Command::Design { trial, out, glucose_range, tuning_lanes, min_controller_rate } => {
             if tuning_lanes == 0 {
                 return Err(Error::Usage { option: "--tuning-lanes".into(), message: "expected at least 1".into() }.into());
             }
+            if let Some(r) = min_controller_rate
+                && !(r.is_finite() && r > 0.0)
+            {
+                return Err(Error::Usage { option: "--min-controller-rate".into(), message: format!("expected a rate > 0 in 1/min, found {r}") }.into());
+            }
             let text = std::fs::read_to_string(&trial).map_err(|source| Error::Trial(aptrial::error::TrialError::Read { path: trial.clone(), source }))?;
             let t = Trial::from_toml(&trial, &text, &Overrides::default()).map_err(Error::from)?;
-            let designs = aptrial::contraction::design::trial(&t, Some(glucose_range), tuning_lanes)?;
+            let designs = aptrial::contraction::design::trial(&t, Some(glucose_range), tuning_lanes, min_controller_rate)?;
             for d in &designs {
                 println!("{} (cohort {}): largest certifiable controller rate {:.4e}/min; {} candidates", d.label, d.index, d.controller_max_rate_per_min, d.candidates.len());
                 println!("  {:>8} {:>10} {:>10} {:>10} {:>8} {:>9} {:>7} {:>5}", "rho_L", "rate_K", "obs rate", "ctl rate", "TIR %", "min mg/dL", "TBR70", "safe");
@@ -302,9 +311,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                         if d.winner == Some(i) { "  <- winner" } else { "" }
                     );
                 }
-                if d.winner.is_none() {
-                    eprintln!("{}: no certified candidate met the safety constraints; its gains are left as they were", d.label);
+            }
+            if let Some(d) = designs.iter().find(|d| d.winner.is_none()) {
+                return Err(Error::Design {
+                    cohort: format!("{}: {} (cohort {})", trial.display(), d.label, d.index),
+                    message: if d.candidates.is_empty() {
+                        format!(
+                            "no gains certify the requested rates over the range (the largest certifiable controller rate is {:.3e}/min); nothing written",
+                            d.controller_max_rate_per_min
+                        )
+                    } else {
+                        format!(
+                            "none of the {} certified candidates kept the tuning cohort at or above {} mg/dL with under {} % below 70 and no divergence; nothing written (try a narrower --glucose-range or a lower --min-controller-rate)",
+                            d.candidates.len(),
+                            aptrial::contraction::design::MIN_GLUCOSE_MG_DL,
+                            aptrial::contraction::design::MAX_TBR70_PCT
+                        )
+                    },
                 }
+                .into());
             }
             let written = aptrial::contraction::design::rewrite(&text, &designs);
             // the written file must resolve, with the winners' gains

@@ -289,6 +289,11 @@ fn certify_writes_certificates_and_design_checks_its_options() {
     let o = aptrial(&["design", "trials/scenario2c.toml", "--out", d.to_str().unwrap(), "--tuning-lanes", "0"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(!d.exists());
+    // a rate no gain can certify: a run-time failure that says the largest, nothing written
+    let o = aptrial(&["design", "trials/scenario2c.toml", "--out", d.to_str().unwrap(), "--min-controller-rate", "0.5", "--tuning-lanes", "5"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("largest certifiable controller rate") && !d.exists(), "{err}");
     let missing = aptrial(&["design", "no-such.toml", "--out", d.to_str().unwrap()]);
     assert_eq!(missing.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&missing.stderr).contains("no-such.toml"));

@@ -202,7 +202,7 @@ fn two_closed_loop_trajectories_approach_each_other_at_the_certified_rate() {
 fn designed_gains_are_confirmed_by_certify_on_subjects_1_3_5() {
     let t = common::trial(&shipped("scenario2c.toml"));
     assert_eq!(t.cohorts.iter().map(|c| c.subject).collect::<Vec<_>>(), [Some(1), Some(3), Some(5)]);
-    let designs = design::trial(&t, None, 60).unwrap();
+    let designs = design::trial(&t, None, 60, None).unwrap();
     let text = design::rewrite(&shipped("scenario2c.toml"), &designs);
     let designed = common::trial(&text);
     let cert = certify::trial(&designed, None);

@@ -209,7 +209,9 @@ fn simulate(trial: &Trial, ci: usize, l: [f64; 4], k: [f64; 4], lanes: usize, se
 
 /// Designs every cohort of `trial`: candidates from the LMIs, each simulated on a tuning cohort
 /// of `tuning_lanes` lanes and seed `TUNING_SEED` (or the next one, if the trial uses it).
-pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>, tuning_lanes: usize) -> Result<Vec<CohortDesign>> {
+/// `min_controller_rate` (1/min), when given, is the lowest controller rate a candidate may have:
+/// the candidates are that rate and the fractions of the largest rate above it.
+pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>, tuning_lanes: usize, min_controller_rate: Option<f64>) -> Result<Vec<CohortDesign>> {
     let g = range(glucose);
     let seed = if trial.seed == TUNING_SEED { TUNING_SEED + 1 } else { TUNING_SEED };
     let mut out = Vec::new();
@@ -218,10 +220,15 @@ pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>, tuning_lanes: usize) ->
         let observers: Vec<(f64, Designed)> =
             OBSERVER_GAIN_BOUNDS.iter().filter_map(|&rho| observer(p, g, rho).map(|d| (rho, d))).collect();
         let max_rate = controller_max_rate(p, c.u_max_u_per_h, g).unwrap_or(0.0);
-        let controllers: Vec<(f64, Designed)> = CONTROLLER_RATE_FRACTIONS
-            .iter()
-            .filter_map(|&f| controller(p, c.u_max_u_per_h, g, f * max_rate).map(|d| (f * max_rate, d)))
-            .collect();
+        let mut rates: Vec<f64> = CONTROLLER_RATE_FRACTIONS.iter().map(|f| f * max_rate).collect();
+        if let Some(min) = min_controller_rate {
+            rates.retain(|r| *r >= min);
+            if min <= max_rate {
+                rates.insert(0, min);
+            }
+        }
+        let controllers: Vec<(f64, Designed)> =
+            rates.iter().filter_map(|&r| controller(p, c.u_max_u_per_h, g, r).map(|d| (r, d))).collect();
         let mut candidates = Vec::new();
         for (rho, o) in &observers {
             for (rate, k) in &controllers {
