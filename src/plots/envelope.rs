@@ -40,8 +40,12 @@ pub fn draw(data: &PlotData, q: Quantity, svg: &mut String) -> DrawResult {
             Quantity::Glucose => top.max(250.0) * 1.05,
             Quantity::Insulin => (top * 1.1).max(0.5),
         };
+        let caption = match c.diverged {
+            0 => c.label.clone(),
+            n => format!("{} ({n} of {} lanes left the physiological box; each counts until it did)", c.label, n + c.extremes.len()),
+        };
         let mut chart = ChartBuilder::on(panel)
-            .caption(&c.label, ("sans-serif", 16))
+            .caption(&caption, ("sans-serif", 16))
             .margin(8)
             .x_label_area_size(36)
             .y_label_area_size(60)
