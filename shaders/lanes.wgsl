@@ -165,9 +165,11 @@ fn lanes_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if i >= dispatch.lane_count {
         return;
     }
-    let cohort = lane_info[COHORT_ROW * dispatch.stride + i];
-    let slot = lane_info[TRACE_ROW * dispatch.stride + i];
+    // one cohort per chunk: the nominal values are the same for every lane, so a software
+    // adapter keeps them as scalars
+    let cohort = dispatch.cohort;
     let nom = nominals[cohort];
+    let slot = lane_info[TRACE_ROW * dispatch.stride + i];
     let p = load_plant(i);
     let meal_gain = plant[MEAL_GAIN_ROW * dispatch.stride + i];
     var s = load_state(i);

@@ -186,7 +186,8 @@ fn chunking_is_invisible() {
         Chunking { max_lanes_per_chunk: Some(300), max_steps_per_dispatch: Some(7), target_dispatch_ms: None },
     );
     let (ws, ss) = (whole.gpu.clone().unwrap(), split.gpu.clone().unwrap());
-    assert!(ws.chunks == 1 && ss.chunks == 9 && ss.lanes_per_chunk == 256, "{ws:?} {ss:?}");
+    // a chunk holds one cohort: 3 unsplit, 3 x 3 of at most 256 lanes split
+    assert!(ws.chunks == 3 && ss.chunks == 9 && ss.lanes_per_chunk == 256, "{ws:?} {ss:?}");
     assert!(ss.dispatches >= 9 * 1440 / 7, "{ss:?}");
     for (a, b) in whole.cohorts.iter().zip(&split.cohorts) {
         // bit-identical in f32

@@ -5,7 +5,7 @@
 
 use super::adapter::AdapterSummary;
 use super::layout::{
-    self, ACC_ROWS, Access, BINDINGS, COHORT_ROW, Dispatch, LANE_INFO_ROWS, LANE_STATE_ROWS,
+    self, ACC_ROWS, Access, BINDINGS, Dispatch, LANE_INFO_ROWS, LANE_STATE_ROWS,
     MEAL_FIELDS, NO_TRACE, PLANT_FIELDS, STATUS_ROW, TRACE_ROW, WORKGROUP_SIZE,
 };
 use crate::bands::{BAND_BUCKETS, CohortBands};
@@ -365,27 +365,36 @@ impl Context {
         });
         self.check("binding buffers")?;
 
-        // lanes in trial order: (cohort position, lane index)
-        let lanes: Vec<(usize, usize)> =
-            cohorts.iter().enumerate().flat_map(|(ci, (_, s))| (0..s.len()).map(move |k| (ci, k))).collect();
+        // chunks of one cohort each (the kernel reads the nominal values at a uniform index), in
+        // trial order: (cohort position, first lane, end)
+        let chunks: Vec<(usize, usize, usize)> = cohorts
+            .iter()
+            .enumerate()
+            .flat_map(|(ci, (_, s))| (0..s.len()).step_by(cap).map(move |a| (ci, a, (a + cap).min(s.len()))))
+            .collect();
         let target_ms = chunking
             .target_dispatch_ms
             .unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 2000.0 });
         let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).max(1);
         let mut steps_per_dispatch = FIRST_DISPATCH_STEPS.min(max_steps);
+        let mut last_n = 0usize;
         let mut stats = GpuStats { chunks: 0, dispatches: 0, lanes_per_chunk: cap };
         let empty_acc = Acc::<T>::empty().to_array();
 
-        for chunk in lanes.chunks(cap) {
-            let n = chunk.len();
+        for &(ci, first, end) in &chunks {
+            let n = end - first;
+            // a dispatch's time scales with its lanes: rescale the step count learned on the last chunk
+            if last_n > 0 && last_n != n {
+                steps_per_dispatch = (steps_per_dispatch * last_n / n).clamp(1, max_steps);
+            }
+            last_n = n;
             // upload: struct of arrays, element (row, lane) at row * cap + lane
             let mut lane_info = vec![NO_TRACE; LANE_INFO_ROWS * cap];
             let mut plant = vec![T::ZERO; PLANT_FIELDS * cap];
             let mut state = vec![T::ZERO; LANE_STATE_ROWS * cap];
             let mut acc = vec![T::ZERO; ACC_ROWS * cap];
-            for (i, &(ci, k)) in chunk.iter().enumerate() {
-                let (c, specs) = cohorts[ci];
-                lane_info[COHORT_ROW * cap + i] = ci as u32;
+            let (c, specs) = cohorts[ci];
+            for (i, k) in (first..end).enumerate() {
                 if k < traced[ci] {
                     lane_info[TRACE_ROW * cap + i] = (slot_base[ci] + k) as u32;
                 }
@@ -423,6 +432,7 @@ impl Context {
                     samples: grid.samples as u32,
                     band_every: if rec.bands { grid.band_every as u32 } else { 0 },
                     band_times: grid.times as u32,
+                    cohort: ci as u32,
                 };
                 let t0 = Instant::now();
                 self.queue.write_buffer(&b_dispatch, 0, bytemuck::bytes_of(&d));
@@ -453,7 +463,7 @@ impl Context {
                 .read_back::<T>("reading results back", &[(&b_state, state_bytes), (&b_acc, acc_bytes)])?
                 .try_into()
                 .map_err(|_| self.internal("reading results back", "wrong buffer count".into()))?;
-            for (i, &(ci, _)) in chunk.iter().enumerate() {
+            for i in 0..n {
                 let st = State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[j * cap + i]));
                 let a = Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[j * cap + i]));
                 out[ci].outcomes.push(LaneOutcome::from_lane(&a, &st, state[STATUS_ROW * cap + i], trial.dt_min));

@@ -25,11 +25,10 @@ pub const STATUS_ROW: usize = STATE_FIELDS + 2;
 pub const LANE_STATE_ROWS: usize = STATE_FIELDS + 3;
 pub const ACC_ROWS: usize = ACC_FIELDS;
 
-/// Rows of the `lane_info` buffer: the lane's cohort (index into `nominals`) and its trace slot
-/// (`NO_TRACE` for an untraced lane).
-pub const COHORT_ROW: usize = 0;
-pub const TRACE_ROW: usize = 1;
-pub const LANE_INFO_ROWS: usize = 2;
+/// Rows of the `lane_info` buffer: the lane's trace slot (`NO_TRACE` for an untraced lane). A
+/// chunk holds lanes of one cohort, named by `Dispatch::cohort`.
+pub const TRACE_ROW: usize = 0;
+pub const LANE_INFO_ROWS: usize = 1;
 pub const NO_TRACE: u32 = u32::MAX;
 /// Values per meal in the `meals` buffer: the step (exact in R up to `trial::MAX_STEPS`) and the
 /// grams.
@@ -58,13 +57,16 @@ pub struct Dispatch {
     pub band_every: u32,
     /// Band time bins per cohort.
     pub band_times: u32,
+    /// The chunk's cohort (index into `nominals`): uniform, so a software adapter keeps the
+    /// nominal values as scalars (a per-lane index made them per-lane vectors: 2.5x slower).
+    pub cohort: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 11] = [
+    pub const FIELDS: [&str; 12] = [
         "lane_count", "stride", "step_begin", "step_end", "meal_begin", "meal_end", "control_every",
-        "sample_every", "samples", "band_every", "band_times",
+        "sample_every", "samples", "band_every", "band_times", "cohort",
     ];
 }
 
@@ -290,7 +292,6 @@ pub fn prelude(p: Precision) -> String {
     let _ = writeln!(o, "const U_ROW: u32 = {U_ROW}u;\nconst Y_ROW: u32 = {Y_ROW}u;\nconst STATUS_ROW: u32 = {STATUS_ROW}u;");
     let _ = writeln!(o, "const MEAL_GAIN_ROW: u32 = {}u;", PLANT_FIELDS - 1);
     for (name, v) in [
-        ("COHORT_ROW", COHORT_ROW as u32),
         ("TRACE_ROW", TRACE_ROW as u32),
         ("NO_TRACE", NO_TRACE),
         ("MEAL_FIELDS", MEAL_FIELDS as u32),

@@ -1,0 +1,182 @@
+//! The GPU kernel against a bare RK4 shader of the same closed loop (`benches/bare_rk4.wgsl`: no
+//! metrics, no box check, no meals or samples), on the adapter wgpu picks, f32, in one process
+//! so the ratio is of the same run. Prints lane-steps/s of: the bare shader (upload, one
+//! dispatch per chunk of steps, readback), aptrial's kernel alone (`gpu::Context::run`, with and
+//! without histograms), and whole runs (`run_on`: sampling, kernel, metrics), each the best of
+//! `APTRIAL_BARE_REPEAT` (3) runs, at `APTRIAL_BARE_LANES` (10^6) lanes of scenario 2C, subject 1.
+//!
+//! `cargo bench --bench bare`
+
+use aptrial::engine::{Precision, Recording, initial_state, nominal, plant_values};
+use aptrial::gpu::{self, Chunking};
+use aptrial::run::{Backend, Engine, RunOptions, run_on};
+use aptrial::sampling;
+use aptrial::trial::{Overrides, Trial};
+use std::path::Path;
+use std::time::Instant;
+use wgpu::util::DeviceExt;
+
+const TRIAL: &str = include_str!("../trials/scenario2c.toml");
+const SHADER: &str = include_str!("bare_rk4.wgsl");
+
+fn env(name: &str, default: usize) -> usize {
+    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+fn main() {
+    // `cargo bench` passes --bench; nothing else is read
+    let lanes = env("APTRIAL_BARE_LANES", 1_000_000);
+    let repeat = env("APTRIAL_BARE_REPEAT", 3).max(1);
+    let ov = Overrides { lanes: Some(lanes), seed: None };
+    let mut trial = match Trial::from_toml(Path::new("trials/scenario2c.toml"), TRIAL, &ov) {
+        Ok(t) => t,
+        Err(e) => panic!("{e}"),
+    };
+    trial.cohorts.truncate(1);
+    let instance = gpu::adapter::instance();
+    let (adapter, summary) = match gpu::adapter::choose_gpu(gpu::adapter::enumerate(&instance), Precision::F32) {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("skipping: {e}");
+            return;
+        }
+    };
+    println!("adapter: {}; {lanes} lanes x {} steps", summary.label(), trial.steps);
+    let lane_steps = (lanes * trial.steps) as f64;
+    let bare = bare_run(&adapter, &trial, repeat);
+    let ctx = match gpu::Context::new(&adapter, Precision::F32) {
+        Ok(c) => c,
+        Err(e) => panic!("{e}"),
+    };
+    let specs = sampling::cohort(&trial, &trial.cohorts[0]);
+    let input = [(&trial.cohorts[0], specs.as_slice())];
+    let best = |f: &mut dyn FnMut()| {
+        (0..repeat)
+            .map(|_| {
+                let t0 = Instant::now();
+                f();
+                t0.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let mut rows: Vec<(&str, f64)> = vec![("bare RK4 shader", bare)];
+    for (name, bands) in [("kernel, no histograms", false), ("kernel, histograms", true)] {
+        let rec = Recording { bands, traces: 0 };
+        rows.push((name, best(&mut || {
+            let _ = ctx.run(&trial, &input, &Chunking::default(), &rec, &|_| {});
+        })));
+    }
+    let engine = Engine::Gpu(Box::new(ctx));
+    for (name, bands) in [("whole run, --no-plots", false), ("whole run (default)", true)] {
+        let mut opts = RunOptions::new(Backend::Gpu, Precision::F32);
+        opts.recording.bands = bands;
+        rows.push((name, best(&mut || {
+            let _ = run_on(&trial, &engine, &opts);
+        })));
+    }
+    println!("{:<26}{:>10}{:>16}{:>16}", "", "best s", "lane-steps/s", "of bare");
+    for (name, s) in &rows {
+        println!("{name:<26}{s:>10.3}{:>16.3e}{:>16.2}", lane_steps / s, bare / s);
+    }
+}
+
+/// Best wall time (s) of the bare shader: upload, dispatches, readback.
+fn bare_run(adapter: &wgpu::Adapter, trial: &Trial, repeat: usize) -> f64 {
+    let (device, queue) = match pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("bare"),
+        required_limits: adapter.limits(),
+        ..Default::default()
+    })) {
+        Ok(d) => d,
+        Err(e) => panic!("{e}"),
+    };
+    let c = &trial.cohorts[0];
+    let nm = nominal::<f32>(trial, c);
+    let g = &nm.gut;
+    let nom: [f32; 36] = [
+        nm.p1, nm.p2, nm.p3, nm.p4, nm.p5, nm.egp, nm.p6, nm.inv_tmax, nm.l[0], nm.l[1], nm.l[2], nm.l[3], nm.k[0],
+        nm.k[1], nm.k[2], nm.k[3], nm.xs[0], nm.xs[1], nm.xs[2], nm.xs[3], nm.u_b, nm.u_max, nm.half_dt, nm.dt,
+        g.ra[1][0], g.ra[1][1], g.ra[2][0], g.ra[2][1], g.ra[3][0], g.ra[3][1], nm.dt_6, 0.0, g.d1, g.d2[0], g.d2[1], 0.0,
+    ];
+    let specs = sampling::cohort(trial, c);
+    let n = specs.len();
+    let wg = 64;
+    let cap = n.div_ceil(wg) * wg;
+    let mut plant = vec![0f32; 7 * cap];
+    let mut state = vec![0f32; 10 * cap];
+    for (i, s) in specs.iter().enumerate() {
+        for (j, v) in plant_values(trial, s).iter().take(7).enumerate() {
+            plant[j * cap + i] = *v as f32;
+        }
+        for (j, v) in initial_state(c, s).to_array().iter().enumerate() {
+            state[j * cap + i] = *v as f32;
+        }
+    }
+    use wgpu::BufferUsages as U;
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("bare_rk4.wgsl"),
+        source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+    });
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some("bare"),
+        layout: None,
+        module: &module,
+        entry_point: Some("bare_main"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let b_nom = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("nom"),
+        contents: bytemuck::cast_slice(&nom),
+        usage: U::UNIFORM,
+    });
+    let run = [n as u32, trial.steps as u32, cap as u32, 0];
+    let b_run = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("run"),
+        contents: bytemuck::cast_slice(&run),
+        usage: U::UNIFORM,
+    });
+    let b_plant = device.create_buffer(&wgpu::BufferDescriptor { label: Some("plant"), size: (plant.len() * 4) as u64, usage: U::STORAGE | U::COPY_DST, mapped_at_creation: false });
+    let state_bytes = (state.len() * 4) as u64;
+    let b_state = device.create_buffer(&wgpu::BufferDescriptor { label: Some("state"), size: state_bytes, usage: U::STORAGE | U::COPY_DST | U::COPY_SRC, mapped_at_creation: false });
+    let b_read = device.create_buffer(&wgpu::BufferDescriptor { label: Some("read"), size: state_bytes, usage: U::MAP_READ | U::COPY_DST, mapped_at_creation: false });
+    let layout = pipeline.get_bind_group_layout(0);
+    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("bare"),
+        layout: &layout,
+        entries: &[
+            wgpu::BindGroupEntry { binding: 0, resource: b_nom.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 1, resource: b_run.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 2, resource: b_plant.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 3, resource: b_state.as_entire_binding() },
+        ],
+    });
+    let mut best = f64::INFINITY;
+    let mut check = 0.0f32;
+    for _ in 0..repeat {
+        let t0 = Instant::now();
+        queue.write_buffer(&b_plant, 0, bytemuck::cast_slice(&plant));
+        queue.write_buffer(&b_state, 0, bytemuck::cast_slice(&state));
+        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("bare") });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("bare"), timestamp_writes: None });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups((cap / wg) as u32, 1, 1);
+        }
+        enc.copy_buffer_to_buffer(&b_state, 0, &b_read, 0, state_bytes);
+        queue.submit([enc.finish()]);
+        let slice = b_read.slice(..);
+        slice.map_async(wgpu::MapMode::Read, |_| {});
+        let _ = device.poll(wgpu::PollType::wait_indefinitely());
+        if let Ok(view) = slice.get_mapped_range() {
+            let out: &[f32] = bytemuck::cast_slice(&view);
+            check = out[0];
+        }
+        b_read.unmap();
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    // lane 0's glucose after the day: finite, physiological (the shader ran)
+    assert!(check.is_finite() && check > 20.0 && check < 600.0, "bare shader glucose {check}");
+    best
+}
