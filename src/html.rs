@@ -3,29 +3,16 @@
 //! the figures, the diverged lanes and the provenance. Built from summary.json's document and the
 //! drawn figures, so `aptrial report DIR` and `aptrial run --report` write the same page.
 
-use crate::metrics::{CvgaZone, METRIC_NAMES};
+use crate::metrics::{CvgaZone, METRIC_NAMES, idx};
+use crate::report::ROWS;
 use crate::plots::Figure;
 use serde_json::Value;
 use std::fmt::Write;
 
-/// Table rows: (label, metric), the paper's first.
-const ROWS: [(&str, &str); 15] = [
-    ("Time in range 70–180 (%)", "tir_pct"),
-    ("Time above 180 (%)", "tar180_pct"),
-    ("Time below 70 (%)", "tbr70_pct"),
-    ("Mean glucose (mg/dL)", "mean_mg_dl"),
-    ("CV (%)", "cv_pct"),
-    ("eA1c (%)", "ea1c_pct"),
-    ("GMI (%)", "gmi_pct"),
-    ("LBGI", "lbgi"),
-    ("HBGI", "hbgi"),
-    ("Time above 250 (%)", "tar250_pct"),
-    ("Time below 54 (%)", "tbr54_pct"),
-    ("Time below 50 (%)", "tbr50_pct"),
-    ("SD glucose (mg/dL)", "sd_mg_dl"),
-    ("Min glucose (mg/dL)", "min_mg_dl"),
-    ("Max glucose (mg/dL)", "max_mg_dl"),
-];
+/// The terminal tables' rows, then the glucose SD (the tables show it as their sd column).
+fn rows() -> impl Iterator<Item = (&'static str, &'static str)> {
+    ROWS.iter().copied().chain([("SD glucose (mg/dL)", idx::SD)]).map(|(label, j)| (label, METRIC_NAMES[j]))
+}
 
 /// Escapes text for HTML.
 pub fn esc(s: &str) -> String {
@@ -252,8 +239,7 @@ fn results(h: &mut String, doc: &Value) {
             "<table><thead><tr><th></th><th>mean</th><th>sd</th><th>p5</th><th>p50</th><th>p95</th>{}</tr></thead><tbody>",
             if has_ref { "<th>paper</th><th>difference</th>" } else { "" }
         );
-        for (label, metric) in ROWS {
-            debug_assert!(METRIC_NAMES.contains(&metric));
+        for (label, metric) in rows() {
             let s = &c["metrics"][metric];
             let _ = write!(
                 h,

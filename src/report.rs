@@ -9,7 +9,7 @@ use crate::trial::Trial;
 use std::fmt::Write;
 
 /// Table rows: (label, metric index), in the paper's order first.
-const ROWS: [(&str, usize); 14] = [
+pub const ROWS: [(&str, usize); 14] = [
     ("Time in range 70-180 (%)", idx::TIR),
     ("Time above 180 (%)", idx::TAR180),
     ("Time below 70 (%)", idx::TBR70),

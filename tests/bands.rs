@@ -12,7 +12,7 @@ use aptrial::model::UU_PER_MIN_PER_U_PER_H;
 use aptrial::run::{Backend, CohortResult, RunOptions, RunResult, run};
 use aptrial::stats::percentile;
 use aptrial::trial::{Overrides, Trial};
-use common::{BASE, shipped, trial, trial_with};
+use common::{BASE, runaway, shipped, trial, trial_with};
 
 const GLUCOSE_OPEN_MG_DL: f64 = (GLUCOSE_BUCKETS - 1) as f64 * GLUCOSE_BUCKET_MG_DL;
 
@@ -103,13 +103,7 @@ fn long_trials_pool_samples_into_fewer_time_bins() {
 
 #[test]
 fn diverged_lanes_leave_the_bands_when_they_leave_the_box() {
-    // the runaway trial of tests/engine.rs
-    let text = BASE
-        .replace("controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]", "controller_gains = [1e7, 0.0, 0.0, 0.0]")
-        .replace("u_max_u_per_h = 10.0", "u_max_u_per_h = 100000.0")
-        .replace("carbs_g = 75.0", "carbs_g = 150.0")
-        .replace("lanes = 20", "lanes = 60");
-    let t = trial(&text);
+    let t = trial(&runaway(60));
     let res = traced_run(&t, 2);
     let r = &res.cohorts[0];
     assert!(r.stats.diverged > 0 && r.stats.diverged < 60, "{} diverged", r.stats.diverged);

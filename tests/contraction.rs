@@ -122,6 +122,33 @@ fn m_norm(m: &M4, d: &Vector4<f64>) -> f64 {
     (d.transpose() * m * d)[0].sqrt()
 }
 
+/// Integrates two trajectories of `f` from `a` and `b` for a day (RK4, dt 0.25 min), checking
+/// at every step that `inside` holds for both and that their distance in the metric `m` is
+/// within e^(−rate t) of the initial one. Returns the final distance over the initial.
+fn approach(
+    f: &dyn Fn(f64, &Vector4<f64>) -> Vector4<f64>,
+    mut a: Vector4<f64>,
+    mut b: Vector4<f64>,
+    m: &M4,
+    rate: f64,
+    inside: &dyn Fn(&Vector4<f64>) -> bool,
+) -> f64 {
+    let d0 = m_norm(m, &(a - b));
+    let dt = 0.25;
+    for n in 0..(1440.0 / dt) as usize {
+        let t = n as f64 * dt;
+        a = rk4(f, t, &a, dt);
+        b = rk4(f, t, &b, dt);
+        for x in [&a, &b] {
+            assert!(inside(x), "left the box at t {t}: {x}");
+        }
+        let d = m_norm(m, &(a - b));
+        let bound = d0 * (-rate * (t + dt)).exp();
+        assert!(d <= bound * (1.0 + 1e-6), "t {t}: {d} vs bound {bound}");
+    }
+    m_norm(m, &(a - b)) / d0
+}
+
 #[test]
 fn two_observer_trajectories_approach_each_other_at_the_certified_rate() {
     // the observer itself (MODEL.md, nominal parameters, no meal knowledge), two initial
@@ -145,17 +172,9 @@ fn two_observer_trajectories_approach_each_other_at_the_certified_rate() {
             -p.p5 * h[3] + p.p6 * u(t) + l[3] * e,
         )
     };
-    let (mut a, mut b) = (Vector4::new(150.0, 0.01, 5.0, 5.0), Vector4::new(90.0, 0.03, 15.0, 1.0));
-    let d0 = m_norm(&mm, &(a - b));
-    let dt = 0.25;
-    for n in 0..(1440.0 / dt) as usize {
-        let t = n as f64 * dt;
-        a = rk4(&f, t, &a, dt);
-        b = rk4(&f, t, &b, dt);
-        let d = m_norm(&mm, &(a - b));
-        assert!(d <= d0 * (-rate * (t + dt)).exp() * (1.0 + 1e-6), "t {t}: {d} vs bound {}", d0 * (-rate * (t + dt)).exp());
-    }
-    assert!(m_norm(&mm, &(a - b)) < 1e-4 * d0);
+    // the observer's state has no box of its own: its input y(t) is kept in 60–390 mg/dL
+    let left = approach(&f, Vector4::new(150.0, 0.01, 5.0, 5.0), Vector4::new(90.0, 0.03, 15.0, 1.0), &mm, rate, &|_| true);
+    assert!(left < 1e-4);
 }
 
 #[test]
@@ -182,20 +201,9 @@ fn two_closed_loop_trajectories_approach_each_other_at_the_certified_rate() {
         )
     };
     let x0 = Vector4::from(op.x);
-    let (mut a, mut b) = (x0 + Vector4::new(30.0, 0.0, 0.0, 0.0), x0 + Vector4::new(-15.0, 0.0, 1.0, -1.0));
-    let d0 = m_norm(&mm, &(a - b));
-    let dt = 0.25;
-    for n in 0..(1440.0 / dt) as usize {
-        let t = n as f64 * dt;
-        a = rk4(&f, t, &a, dt);
-        b = rk4(&f, t, &b, dt);
-        for x in [&a, &b] {
-            assert!((40.0..=400.0).contains(&x[0]) && (x2lo..=x2hi).contains(&x[1]), "left the box at t {t}: {x}");
-        }
-        let d = m_norm(&mm, &(a - b));
-        assert!(d <= d0 * (-rate * (t + dt)).exp() * (1.0 + 1e-6), "t {t}: {d} vs {}", d0 * (-rate * (t + dt)).exp());
-    }
-    assert!(m_norm(&mm, &(a - b)) < 0.05 * d0);
+    let inside = |x: &Vector4<f64>| (40.0..=400.0).contains(&x[0]) && (x2lo..=x2hi).contains(&x[1]);
+    let left = approach(&f, x0 + Vector4::new(30.0, 0.0, 0.0, 0.0), x0 + Vector4::new(-15.0, 0.0, 1.0, -1.0), &mm, rate, &inside);
+    assert!(left < 0.05);
 }
 
 #[test]

@@ -94,11 +94,7 @@ fn f32_path_tracks_the_f64_oracle_on_scenario_2c() {
 
 #[test]
 fn runaway_lanes_are_flagged_and_excluded() {
-    // a huge glucose gain with an unbounded pump: insulin drives glucose through zero
-    let text = BASE.replace("controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]", "controller_gains = [1e7, 0.0, 0.0, 0.0]")
-        .replace("u_max_u_per_h = 10.0", "u_max_u_per_h = 100000.0")
-        .replace("carbs_g = 75.0", "carbs_g = 150.0");
-    let t = trial(&text);
+    let t = trial(&common::runaway(20));
     let r = go(&t, Precision::F64, 2);
     let c = &r.cohorts[0];
     let flagged: Vec<f64> = c.outcomes.iter().filter_map(|o| o.diverged_at_min).collect();

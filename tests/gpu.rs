@@ -12,7 +12,7 @@ use aptrial::metrics::idx;
 use aptrial::model::STATE_NAMES;
 use aptrial::run::{Backend, Engine, RunOptions, RunResult, run_on};
 use aptrial::trial::{Overrides, Trial};
-use common::{BASE, shipped, trial, trial_with};
+use common::{runaway, shipped, trial, trial_with};
 
 /// An open GPU engine for `p`, or None (skip) when this machine has no suitable adapter.
 fn gpu_engine(p: Precision) -> Option<Engine> {
@@ -252,13 +252,7 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
 
 #[test]
 fn diverging_lanes_are_flagged_identically() {
-    // the runaway trial of tests/engine.rs: insulin drives glucose through zero
-    let text = BASE
-        .replace("controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]", "controller_gains = [1e7, 0.0, 0.0, 0.0]")
-        .replace("u_max_u_per_h = 10.0", "u_max_u_per_h = 100000.0")
-        .replace("carbs_g = 75.0", "carbs_g = 150.0")
-        .replace("lanes = 20", "lanes = 200");
-    let t = trial(&text);
+    let t = trial(&runaway(200));
     for p in [Precision::F32, Precision::F64] {
         let Some(e) = gpu_engine(p) else { return };
         let g = on(&t, &e, Chunking::default());

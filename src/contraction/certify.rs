@@ -5,7 +5,7 @@
 
 use super::lmi::{self, Lmi, affine};
 use super::{
-    DEFAULT_GLUCOSE_RANGE, Inequality, M4, STATE_SCALE, Vertex, a_controller, j_controller, j_observer, mu1, mu2,
+    DEFAULT_GLUCOSE_RANGE, Inequality, M4, STATE_SCALE, Vertex, dynamic as dm, unscale_metric, a_controller, j_controller, j_observer, mu1, mu2,
     mu_inf, paper_inequalities, scaled, spectral_abscissa, vertices, weighted, x2_range,
 };
 use crate::trial::{Cohort, Trial};
@@ -166,10 +166,6 @@ pub fn two_identity() -> Vec<f64> {
     x
 }
 
-fn dm(m: &M4) -> DMatrix<f64> {
-    DMatrix::from_fn(4, 4, |i, j| m[(i, j)])
-}
-
 /// The constraints I ≺ M ≺ κ I on the first 10 variables of `n`.
 pub fn metric_bounds(n: usize) -> Vec<Lmi> {
     vec![
@@ -198,7 +194,7 @@ fn metric(js_scaled: &[M4]) -> Option<Metric> {
 
 /// A metric found in the scaled coordinates, in the model's units (M_x = S M_z S), normalized.
 fn to_model_units(mz: &M4) -> Metric {
-    let mx = M4::from_fn(|i, j| mz[(i, j)] / (STATE_SCALE[i] * STATE_SCALE[j]));
+    let mx = unscale_metric(mz);
     let top = SymmetricEigen::new(mx).eigenvalues.max().max(f64::MIN_POSITIVE);
     let m = mx / top;
     Metric { rate_per_min: 0.0, metric: std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)])) }

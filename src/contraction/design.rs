@@ -7,7 +7,7 @@
 
 use super::certify::{RATE_TOL, metric_bounds, metric_rate, sym, two_identity};
 use super::lmi::{self, affine};
-use super::{DEFAULT_GLUCOSE_RANGE, M4, STATE_SCALE, a_controller, a_observer, scaled, spectral_abscissa, vertices, x2_range};
+use super::{DEFAULT_GLUCOSE_RANGE, M4, STATE_SCALE, dynamic as dm, unscale_metric, a_controller, a_observer, scaled, spectral_abscissa, vertices, x2_range};
 use crate::engine::Precision;
 use crate::error::Result;
 use crate::model::Params;
@@ -26,10 +26,6 @@ pub const TUNING_SEED: u64 = 777_001;
 pub const MIN_GLUCOSE_MG_DL: f64 = 54.0;
 /// … and under this share of samples below 70 mg/dL (%, cohort mean).
 pub const MAX_TBR70_PCT: f64 = 1.0;
-
-fn dm(m: &M4) -> DMatrix<f64> {
-    DMatrix::from_fn(4, 4, |i, j| m[(i, j)])
-}
 
 /// [[ρ I4, v], [vᵀ, ρ]] ≻ 0 ⇔ |v| < ρ.
 fn norm_bound(v: &[f64], rho: f64) -> DMatrix<f64> {
@@ -77,13 +73,8 @@ pub fn observer(p: &Params, glucose: (f64, f64), rho: f64) -> Option<Designed> {
     // J_z = S J S⁻¹ and e1ᵀ S⁻¹ = scale_1 e1ᵀ: L_z = scale_1 S L
     let gains: [f64; 4] = std::array::from_fn(|i| lz[i] * STATE_SCALE[i] / STATE_SCALE[0]);
     let js: Vec<M4> = [glucose.0, glucose.1].iter().map(|&x1| super::j_observer(p, &gains, x1)).collect();
-    let rate = metric_rate(&m_model(&m), &js)?;
+    let rate = metric_rate(&unscale_metric(&m), &js)?;
     Some(Designed { gains, rate_per_min: rate })
-}
-
-/// M (scaled) in the model's units.
-fn m_model(mz: &M4) -> M4 {
-    M4::from_fn(|i, j| mz[(i, j)] / (STATE_SCALE[i] * STATE_SCALE[j]))
 }
 
 /// The controller gain with the smallest bound that certifies `rate` over the glucose × x2 box.
@@ -120,7 +111,7 @@ pub fn controller(p: &Params, u_max_u_per_h: f64, glucose: (f64, f64), rate: f64
     let gains: [f64; 4] = std::array::from_fn(|i| kz[i] / STATE_SCALE[i]);
     let js: Vec<M4> = verts.iter().map(|v| super::j_controller(p, &gains, v, 1.0)).collect();
     let qi = q.try_inverse()?;
-    let certified = metric_rate(&m_model(&qi), &js)?;
+    let certified = metric_rate(&unscale_metric(&qi), &js)?;
     Some(Designed { gains, rate_per_min: certified })
 }
 

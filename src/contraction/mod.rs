@@ -152,6 +152,16 @@ pub fn scale_matrix() -> M4 {
     M4::from_diagonal(&nalgebra::Vector4::from(STATE_SCALE.map(|s| 1.0 / s)))
 }
 
+/// A metric found in the scaled coordinates, in the model's units: M_x = Sᵀ M_z S.
+pub fn unscale_metric(mz: &M4) -> M4 {
+    M4::from_fn(|i, j| mz[(i, j)] / (STATE_SCALE[i] * STATE_SCALE[j]))
+}
+
+/// A 4×4 as the solver's dynamic matrix.
+pub fn dynamic(m: &M4) -> nalgebra::DMatrix<f64> {
+    nalgebra::DMatrix::from_fn(4, 4, |i, j| m[(i, j)])
+}
+
 /// A in the scaled coordinates z = S x: S A S⁻¹.
 pub fn scaled(a: &M4) -> M4 {
     M4::from_fn(|i, j| a[(i, j)] * STATE_SCALE[j] / STATE_SCALE[i])

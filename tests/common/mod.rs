@@ -29,6 +29,15 @@ observer_gains = [-0.02, 0.0001, 0.0, 0.0]
 controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]
 "#;
 
+/// BASE with `lanes` lanes made to run away: a huge glucose gain with an unbounded pump and a
+/// 150 g meal, so insulin drives glucose through zero on some lanes.
+pub fn runaway(lanes: usize) -> String {
+    BASE.replace("controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]", "controller_gains = [1e7, 0.0, 0.0, 0.0]")
+        .replace("u_max_u_per_h = 10.0", "u_max_u_per_h = 100000.0")
+        .replace("carbs_g = 75.0", "carbs_g = 150.0")
+        .replace("lanes = 20", &format!("lanes = {lanes}"))
+}
+
 pub fn trial(text: &str) -> Trial {
     trial_with(text, Overrides::default())
 }
