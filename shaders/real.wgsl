@@ -2,7 +2,7 @@
 // reduction, same polynomial, same constants: ln_poly, exp_poly, LN2_HI, LN2_LO, LOG2_E, SQRT_2,
 // EXP_MIN and EXP_MAX are generated from real.rs by src/gpu/layout.rs). WGSL's own log/exp are
 // not available in f64 and are not correctly rounded in f32, so the kernel uses these on both.
-// 2^k comes from ldexp where Rust builds it from bits: the same value.
+// 2^k is `pow2` (split_f32.wgsl or split_f64.wgsl).
 
 // x = m 2^e, m in [1, 2) (split_f32.wgsl or split_f64.wgsl).
 struct Split {
@@ -32,7 +32,7 @@ fn real_exp(x_in: R) -> R {
     let k = floor(fma(x, LOG2_E, 0.5));
     let r = fma(-k, LN2_LO, fma(-k, LN2_HI, x));
     let p = exp_poly(r);
-    let scale = ldexp(R(1.0), i32(k));
+    let scale = pow2(i32(k));
     return p * scale;
 }
 

@@ -5,3 +5,9 @@ fn split_exponent(x: R) -> Split {
     let m = bitcast<f32>((bits & 0x007fffffu) | 0x3f800000u);
     return Split(m, e);
 }
+
+// Twin of the scale in <f32 as Real>::exp: 2^k from the bits, for k in the normal range (the
+// clamped argument keeps k in [-125, 127]); ldexp would be a scalar call per lane on lavapipe.
+fn pow2(k: i32) -> R {
+    return bitcast<f32>(u32(k + 127) << 23u);
+}

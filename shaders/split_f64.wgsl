@@ -16,3 +16,8 @@ fn split_exponent(x: R) -> Split {
     }
     return Split(m, R(e));
 }
+
+// The scale in <f64 as Real>::exp, 2^k: ldexp (an f64's bits need 64-bit integers in WGSL).
+fn pow2(k: i32) -> R {
+    return ldexp(R(1.0), k);
+}

@@ -5,7 +5,7 @@
 
 use crate::bands::{GLUCOSE_BUCKETS, INSULIN_BUCKETS};
 use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
-use crate::real::{Real, powf, select};
+use crate::real::{Real, select};
 
 /// Everything that is the same for every lane of a cohort: the observer's and controller's
 /// nominal parameters, gains, operating point, and the step constants.
@@ -276,24 +276,48 @@ pub const STATE_BOUND: f64 = 1.0e30;
 
 /// Kovatchev's symmetrized glucose f(g) = 1.509 ((ln g)^1.084 − 5.381); samples below
 /// `RISK_FLOOR_MG_DL` are scored at the floor (ln of a glucose under 1 mg/dL is not defined in
-/// the formula).
+/// the formula). Three stages, so the GPU kernel can spread this long chain of dependent
+/// operations over the steps after the sample: [`risk_ln`], [`risk_ln_ln`], [`risk_of`].
 /// WGSL twin: `risk_f` in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn risk_f<T: Real>(g: T) -> T {
-    let lg = g.max(T::c(RISK_FLOOR_MG_DL)).ln();
-    T::c(1.509) * (powf(lg.max(T::c(1.0e-30)), T::c(1.084)) - T::c(5.381))
+    risk_of(risk_ln_ln(risk_ln(g)))
+}
+
+/// ln of the glucose (at least the floor). WGSL twin: `risk_ln`.
+#[inline(always)]
+pub fn risk_ln<T: Real>(g: T) -> T {
+    g.max(T::c(RISK_FLOOR_MG_DL)).ln()
+}
+
+/// ln ln g (the argument kept positive). WGSL twin: `risk_ln_ln`.
+#[inline(always)]
+pub fn risk_ln_ln<T: Real>(lg: T) -> T {
+    lg.max(T::c(1.0e-30)).ln()
+}
+
+/// f from ln ln g: (ln g)^1.084 as exp(1.084 ln ln g), which is `real::powf`. WGSL twin: `risk_of`.
+#[inline(always)]
+pub fn risk_of<T: Real>(llg: T) -> T {
+    T::c(1.509) * ((T::c(1.084) * llg).exp() - T::c(5.381))
 }
 
 /// The glucose below which the risk function is evaluated at the floor, mg/dL.
 pub const RISK_FLOOR_MG_DL: f64 = 1.0;
 
 /// Adds the sample `g` (mg/dL) to the accumulators when `alive`.
-/// WGSL twin: `accumulate` (and `add_if`) in shaders/lanes.wgsl.
+/// WGSL twin: `accumulate` in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
+    accumulate_risk(a, g, risk_f(g), shift, alive)
+}
+
+/// [`accumulate`] with the sample's risk `f = risk_f(g)` already computed.
+/// WGSL twin: `accumulate_risk` (and `add_if`) in shaders/lanes.wgsl.
+#[inline(always)]
+pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, alive: bool) {
     let one = T::ONE;
     let zero = T::ZERO;
-    let f = risk_f(g);
     let r = T::c(10.0) * f * f;
     let dg = g - shift;
     let add = |acc: T, inc: T| select(alive, acc + inc, acc);

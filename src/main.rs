@@ -140,6 +140,10 @@ struct GpuArgs {
     /// At most this many steps per dispatch.
     #[arg(long)]
     gpu_max_steps_per_dispatch: Option<usize>,
+    /// At most this many steps per unrolled body of the kernel (5, 4, 3, 2 or 1; the longest
+    /// that divides the sample period is used).
+    #[arg(long)]
+    gpu_max_body_steps: Option<u32>,
 }
 
 impl GpuArgs {
@@ -149,7 +153,11 @@ impl GpuArgs {
         {
             return Err(Error::Usage { option: "--gpu-dispatch-ms".into(), message: format!("expected a positive number of ms, found {ms}") }.into());
         }
-        for (name, v) in [("--gpu-max-lanes-per-chunk", self.gpu_max_lanes_per_chunk), ("--gpu-max-steps-per-dispatch", self.gpu_max_steps_per_dispatch)] {
+        for (name, v) in [
+            ("--gpu-max-lanes-per-chunk", self.gpu_max_lanes_per_chunk),
+            ("--gpu-max-steps-per-dispatch", self.gpu_max_steps_per_dispatch),
+            ("--gpu-max-body-steps", self.gpu_max_body_steps.map(|v| v as usize)),
+        ] {
             if v == Some(0) {
                 return Err(Error::Usage { option: name.into(), message: "expected at least 1".into() }.into());
             }
@@ -158,6 +166,7 @@ impl GpuArgs {
             max_lanes_per_chunk: self.gpu_max_lanes_per_chunk,
             max_steps_per_dispatch: self.gpu_max_steps_per_dispatch,
             target_dispatch_ms: self.gpu_dispatch_ms,
+            max_body_steps: self.gpu_max_body_steps,
         })
     }
 }

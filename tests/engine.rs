@@ -103,8 +103,12 @@ fn runaway_lanes_are_flagged_and_excluded() {
     assert_eq!(c.stats.evaluated + c.stats.diverged, c.stats.lanes);
     for (o, m) in c.outcomes.iter().zip(&c.metrics) {
         assert_eq!(o.diverged_at_min.is_some(), m.is_none());
-        if let Some(t) = o.diverged_at_min {
-            assert!(t > 0.0 && t <= 1440.0 && t.fract() == 0.0);
+        if let Some(tm) = o.diverged_at_min {
+            // the box is checked at the sample instants and after the last step
+            let period = t.sample_every as f64 * t.dt_min;
+            assert!(tm > 0.0 && (tm % period == 0.0 || tm == t.steps as f64 * t.dt_min), "{tm}");
+            // and the accumulators stopped before that sample: one sample per period until it
+            assert_eq!(o.acc.n, (tm / period).ceil(), "{o:?}");
         }
     }
     // the statistics cover only the lanes that did not diverge, and are finite

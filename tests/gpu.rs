@@ -183,7 +183,7 @@ fn chunking_is_invisible() {
     let split = on(
         &t,
         &e,
-        Chunking { max_lanes_per_chunk: Some(300), max_steps_per_dispatch: Some(7), target_dispatch_ms: None },
+        Chunking { max_lanes_per_chunk: Some(300), max_steps_per_dispatch: Some(7), target_dispatch_ms: None, max_body_steps: None },
     );
     let (ws, ss) = (whole.gpu.clone().unwrap(), split.gpu.clone().unwrap());
     // a chunk holds one cohort: 3 unsplit, 3 x 3 of at most 256 lanes split
@@ -199,7 +199,7 @@ fn chunking_is_invisible() {
 fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
     let t = trial_with(&shipped("scenario2d.toml"), Overrides { lanes: Some(700), seed: None });
     let rec = Recording { bands: true, traces: 40 };
-    let split = Chunking { max_lanes_per_chunk: Some(256), max_steps_per_dispatch: Some(101), target_dispatch_ms: None };
+    let split = Chunking { max_lanes_per_chunk: Some(256), max_steps_per_dispatch: Some(101), target_dispatch_ms: None, max_body_steps: None };
     for (p, tol) in [(Precision::F32, 1e-5), (Precision::F64, 1e-10)] {
         let Some(e) = gpu_engine(p) else { return };
         let g = run_on(&t, &e, &RunOptions { recording: rec, chunking: split, ..RunOptions::new(Backend::Gpu, p) }).unwrap();
@@ -296,4 +296,51 @@ fn a_million_lanes_of_a_full_day_run_and_agree_with_the_cpu() {
     }
     let tir = g.cohorts[0].stats.metric("tir_pct").unwrap();
     assert!(tir.mean.is_finite() && tir.mean > 50.0 && tir.mean < 100.0, "{tir:?}");
+}
+
+/// Every entry point gives the same lanes: bodies of 5, 4, 3, 2 or 1 steps bit-identical in f32
+/// (with dispatches split mid-body, so the single-step head and tail run too), with and without
+/// recording, with the control law every step and held over 3 steps; and the held-control
+/// variant agrees with the f64 CPU path.
+#[test]
+fn body_lengths_and_variants_give_the_same_lanes() {
+    let Some(e) = gpu_engine(Precision::F32) else { return };
+    let rec = Recording { bands: true, traces: 5 };
+    for (control, sample, bodies) in [(1.0, 5.0, &[5u32, 1][..]), (3.0, 12.0, &[4, 3, 2, 1][..])] {
+        let text = shipped("scenario2d.toml")
+            .replace("control_period_min = 1.0", &format!("control_period_min = {control}"))
+            .replace("sample_period_min = 5.0", &format!("sample_period_min = {sample}"));
+        let t = trial_with(&text, Overrides { lanes: Some(200), seed: None });
+        let run = |max_body: u32, rec: Recording| {
+            let chunking = Chunking { max_steps_per_dispatch: Some(97), max_body_steps: Some(max_body), ..Default::default() };
+            run_on(&t, &e, &RunOptions { recording: rec, chunking, ..RunOptions::new(Backend::Gpu, Precision::F32) }).unwrap()
+        };
+        let first = run(bodies[0], Recording { bands: false, traces: 0 });
+        for &u in bodies {
+            for r in [Recording { bands: false, traces: 0 }, rec] {
+                let other = run(u, r);
+                for (a, b) in first.cohorts.iter().zip(&other.cohorts) {
+                    assert_eq!(a.outcomes, b.outcomes, "control {control}, sample {sample}, body {u}, {r:?}");
+                }
+            }
+            let recorded = run(u, rec);
+            let reference = run(bodies[0], rec);
+            for (a, b) in recorded.cohorts.iter().zip(&reference.cohorts) {
+                assert_eq!(a.traces, b.traces);
+                assert_eq!(a.bands, b.bands);
+            }
+        }
+    }
+    // held control on the f64 shader against the f64 CPU path
+    let Some(e64) = gpu_engine(Precision::F64) else { return };
+    let text = shipped("scenario2d.toml")
+        .replace("control_period_min = 1.0", "control_period_min = 3.0")
+        .replace("sample_period_min = 5.0", "sample_period_min = 12.0");
+    let t = trial_with(&text, Overrides { lanes: Some(200), seed: None });
+    assert_eq!(t.control_every, 3);
+    let d = diff(&on(&t, &e64, Chunking::default()), &cpu(&t, Precision::F64));
+    for (j, name) in STATE_NAMES.iter().enumerate() {
+        assert!(d.state_abs[j] <= 1e-10, "{name}: {d:?}");
+    }
+    assert!(d.mean <= 1e-10 && d.risk <= 1e-10 && d.count_max == 0.0, "{d:?}");
 }

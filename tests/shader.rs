@@ -37,7 +37,12 @@ fn struct_members(m: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
 fn both_precisions_validate() {
     for p in [Precision::F32, Precision::F64] {
         let (m, _) = module(p);
-        assert!(m.entry_points.iter().any(|e| e.name == layout::ENTRY_POINT));
+        for u in aptrial::gpu::bodies::BODY_STEPS {
+            for v in aptrial::gpu::bodies::Variant::ALL {
+                let name = aptrial::gpu::bodies::entry_point(u, v);
+                assert!(m.entry_points.iter().any(|e| e.name == name), "{name}");
+            }
+        }
     }
 }
 

@@ -30,7 +30,7 @@ struct Block<T> {
     /// Infusion (µU/min) and measurement (mg/dL) held since the last control instant.
     u: [T; B],
     y: [T; B],
-    /// Negative while the lane is alive; else the step count at which it left the box.
+    /// Negative while the lane is alive; else the step at which it was found outside the box.
     status: [T; B],
     acc: [[T; B]; ACC_FIELDS],
 }
@@ -104,9 +104,19 @@ fn add_meal<T: Real>(b: &mut Block<T>, grams: T) {
     }
 }
 
-/// One time step of every lane of the block: sample, control, RK4, box check.
+/// At a sample instant (and at the end of the trial): marks every living lane whose state is
+/// outside the box as diverged at step `now`. WGSL twin: `check_box` in shaders/lanes.wgsl.
 #[inline(always)]
-fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &mut Block<T>, next: T) {
+fn check_box<T: Real>(b: &mut Block<T>, now: T) {
+    for i in 0..B {
+        let alive = b.status[i] < T::ZERO;
+        b.status[i] = select(alive & !in_box(&b.state(i)), now, b.status[i]);
+    }
+}
+
+/// One time step of every lane of the block: sample, control, RK4.
+#[inline(always)]
+fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &mut Block<T>) {
     for i in 0..B {
         let s = b.state(i);
         let p = b.plant(i);
@@ -124,12 +134,9 @@ fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &
         } else {
             (b.u[i], b.y[i])
         };
-        let n = rk4_step(nom, &p, &s, u, y);
         // A lane that left the box keeps being computed in its vector lane (no branch, no blend);
         // its accumulators no longer change and its results are discarded.
-        let ok = alive & in_box(&n);
-        b.set_state(i, &n);
-        b.status[i] = select(alive & !ok, next, b.status[i]);
+        b.set_state(i, &rk4_step(nom, &p, &s, u, y));
     }
 }
 
@@ -199,8 +206,10 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
     }
 }
 
-/// The whole time grid for one block (MODEL.md order: meals, sample, control, RK4). WGSL twin:
-/// `lanes_main` in shaders/lanes.wgsl, which runs the same steps in segments and sample periods.
+/// The whole time grid for one block (MODEL.md order: meals, sample, control, RK4; the box is
+/// checked at each sample instant and after the last step). WGSL twin: the `lanes_main_*` entry
+/// points of shaders/lanes.wgsl, which run the same steps in segments between meals and in
+/// bodies of several steps.
 #[inline(always)]
 fn run_block_impl<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
     let recording = rec.active();
@@ -212,21 +221,24 @@ fn run_block_impl<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>,
             add_meal(b, T::c(grams));
             meals.next();
         }
-        let next = T::c((n + 1) as f64);
         let sample = n % sched.sample_every == 0;
+        if sample {
+            check_box(b, T::c(n as f64));
+        }
         if sample && recording {
             rec.before(b);
         }
         match (n % sched.control_every == 0, sample) {
-            (true, true) => step::<T, true, true>(nom, b, next),
-            (true, false) => step::<T, true, false>(nom, b, next),
-            (false, true) => step::<T, false, true>(nom, b, next),
-            (false, false) => step::<T, false, false>(nom, b, next),
+            (true, true) => step::<T, true, true>(nom, b),
+            (true, false) => step::<T, true, false>(nom, b),
+            (false, true) => step::<T, false, true>(nom, b),
+            (false, false) => step::<T, false, false>(nom, b),
         }
         if sample && recording {
             rec.after(nom, b, n / sched.sample_every);
         }
     }
+    check_box(b, T::c(sched.steps as f64));
 }
 
 #[cfg(target_arch = "x86_64")]

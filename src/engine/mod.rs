@@ -37,7 +37,8 @@ pub struct LaneOutcome {
     pub acc: Acc<f64>,
     /// The state at the end of the trial; for a diverged lane, whatever its discarded steps left.
     pub final_state: State<f64>,
-    /// The time (min) at the end of the step that left the physiological box, if any.
+    /// The time (min) at which the state was found outside the physiological box (checked at
+    /// every sample instant and at the end), if it was.
     pub diverged_at_min: Option<f64>,
 }
 
@@ -80,8 +81,9 @@ pub fn band_grid(trial: &Trial) -> BandGrid {
     BandGrid::new(trial.samples_per_lane)
 }
 
-/// A lane's status while it is alive; once it leaves the box the status is the step count at
-/// which it did (both backends store it in precision T: exact up to the 2^24 step limit).
+/// A lane's status while it is alive. The box is checked at every sample instant and after the
+/// last step; a lane found outside it gets the step at which it was found as its status (both
+/// backends store it in precision T: exact up to the 2^24 step limit).
 pub const ALIVE: f64 = -1.0;
 
 impl LaneOutcome {

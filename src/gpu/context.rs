@@ -4,6 +4,7 @@
 //! measured duration; each chunk goes upload → dispatches → copy → map → read.
 
 use super::adapter::AdapterSummary;
+use super::bodies::{self, Variant};
 use super::layout::{
     self, ACC_ROWS, Access, BINDINGS, Dispatch, LANE_INFO_ROWS, LANE_STATE_ROWS,
     MEAL_FIELDS, NO_TRACE, PLANT_FIELDS, STATUS_ROW, TRACE_ROW, WORKGROUP_SIZE,
@@ -32,6 +33,9 @@ pub struct Chunking {
     /// Aim for dispatches of about this long (ms) [default: 100 on hardware GPUs, whose drivers
     /// stop long dispatches; 2000 on software adapters, where each extra dispatch costs ~1 %].
     pub target_dispatch_ms: Option<f64>,
+    /// Bodies of at most this many steps (`bodies::BODY_STEPS`) [default: the longest that
+    /// divides the sample period].
+    pub max_body_steps: Option<u32>,
 }
 
 /// What a run on the GPU did, for the user and the benchmark.
@@ -49,13 +53,16 @@ struct Sink {
     lost: Option<String>,
 }
 
-/// An open device with the kernel compiled for one precision.
+/// An open device with the kernel's module for one precision; its entry points (one per body
+/// length) are compiled when a run first needs them.
 pub struct Context {
     pub adapter: AdapterSummary,
     pub precision: Precision,
     device: wgpu::Device,
     queue: wgpu::Queue,
-    pipeline: wgpu::ComputePipeline,
+    module: wgpu::ShaderModule,
+    pipeline_layout: wgpu::PipelineLayout,
+    pipelines: Mutex<Vec<((u32, Variant), wgpu::ComputePipeline)>>,
     bind_layout: wgpu::BindGroupLayout,
     limits: wgpu::Limits,
     sink: Arc<Mutex<Sink>>,
@@ -131,17 +138,42 @@ impl Context {
             bind_group_layouts: &[Some(&bind_layout)],
             immediate_size: 0,
         });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("lanes pipeline"),
-            layout: Some(&pipeline_layout),
-            module: &module,
-            entry_point: Some(layout::ENTRY_POINT),
+        let ctx = Context {
+            adapter: summary,
+            precision,
+            device,
+            queue,
+            module,
+            pipeline_layout,
+            pipelines: Mutex::new(Vec::new()),
+            bind_layout,
+            limits,
+            sink,
+        };
+        ctx.check("compiling the kernel")?;
+        Ok(ctx)
+    }
+
+    /// The pipeline of the entry point with bodies of `u` steps in variant `v`, compiled on
+    /// first use.
+    fn pipeline(&self, u: u32, v: Variant) -> Result<wgpu::ComputePipeline, GpuError> {
+        let what = "compiling the kernel";
+        let mut cache = self.pipelines.lock().map_err(|_| self.internal(what, "the pipeline cache was poisoned".into()))?;
+        if let Some((_, p)) = cache.iter().find(|(k, _)| *k == (u, v)) {
+            return Ok(p.clone());
+        }
+        let entry = bodies::entry_point(u, v);
+        let p = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(&entry),
+            layout: Some(&self.pipeline_layout),
+            module: &self.module,
+            entry_point: Some(&entry),
             compilation_options: Default::default(),
             cache: None,
         });
-        let ctx = Context { adapter: summary, precision, device, queue, pipeline, bind_layout, limits, sink };
-        ctx.check("compiling the kernel")?;
-        Ok(ctx)
+        self.check(what)?;
+        cache.push(((u, v), p.clone()));
+        Ok(p)
     }
 
     /// Turns anything the device reported since the last check into an error.
@@ -376,6 +408,9 @@ impl Context {
             .target_dispatch_ms
             .unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 2000.0 });
         let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).max(1);
+        let body = bodies::body_steps(sched.sample_every, chunking.max_body_steps.unwrap_or(u32::MAX));
+        let variant = Variant { record: rec.bands || slots > 0, held: sched.control_every > 1 };
+        let pipeline = self.pipeline(body, variant)?;
         let mut steps_per_dispatch = FIRST_DISPATCH_STEPS.min(max_steps);
         let mut last_n = 0usize;
         let mut stats = GpuStats { chunks: 0, dispatches: 0, lanes_per_chunk: cap };
@@ -433,6 +468,7 @@ impl Context {
                     band_every: if rec.bands { grid.band_every as u32 } else { 0 },
                     band_times: grid.times as u32,
                     cohort: ci as u32,
+                    final_check: u32::from(end == sched.steps),
                 };
                 let t0 = Instant::now();
                 self.queue.write_buffer(&b_dispatch, 0, bytemuck::bytes_of(&d));
@@ -442,7 +478,7 @@ impl Context {
                         label: Some("lanes pass"),
                         timestamp_writes: None,
                     });
-                    pass.set_pipeline(&self.pipeline);
+                    pass.set_pipeline(&pipeline);
                     pass.set_bind_group(0, &bind_group, &[]);
                     pass.dispatch_workgroups(n.div_ceil(wg) as u32, 1, 1);
                 }

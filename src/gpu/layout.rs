@@ -18,7 +18,7 @@ pub const WORKGROUP_SIZE: u32 = 64;
 pub use crate::engine::{PLANT_FIELDS, PLANT_NAMES};
 
 /// Rows of the `lane_state` buffer after the ten states: the held infusion and measurement and
-/// the status (negative while alive, else the step count at which the lane left the box).
+/// the status (negative while alive, else the step at which the lane was found outside the box).
 pub const U_ROW: usize = STATE_FIELDS;
 pub const Y_ROW: usize = STATE_FIELDS + 1;
 pub const STATUS_ROW: usize = STATE_FIELDS + 2;
@@ -60,13 +60,15 @@ pub struct Dispatch {
     /// The chunk's cohort (index into `nominals`): uniform, so a software adapter keeps the
     /// nominal values as scalars (a per-lane index made them per-lane vectors: 2.5x slower).
     pub cohort: u32,
+    /// 1 when step_end is the trial's last step: the box is checked once more after it.
+    pub final_check: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 12] = [
+    pub const FIELDS: [&str; 13] = [
         "lane_count", "stride", "step_begin", "step_end", "meal_begin", "meal_end", "control_every",
-        "sample_every", "samples", "band_every", "band_times", "cohort",
+        "sample_every", "samples", "band_every", "band_times", "cohort", "final_check",
     ];
 }
 
@@ -184,9 +186,6 @@ pub const BINDINGS: [(&str, Access, &str); 9] = [
 pub fn binding(name: &str) -> u32 {
     BINDINGS.iter().position(|b| b.0 == name).map_or(u32::MAX, |i| i as u32)
 }
-
-/// The kernel's entry point.
-pub const ENTRY_POINT: &str = "lanes_main";
 
 const REAL_WGSL: &str = include_str!("../../shaders/real.wgsl");
 const SPLIT_F32_WGSL: &str = include_str!("../../shaders/split_f32.wgsl");
@@ -321,13 +320,13 @@ pub fn prelude(p: Precision) -> String {
 }
 
 /// The complete WGSL module for precision `p`: generated declarations, the exponent split for
-/// `p`, `real.wgsl`, `lanes.wgsl`.
+/// `p`, `real.wgsl`, `lanes.wgsl`, the generated bodies and entry points (`bodies`).
 pub fn shader_source(p: Precision) -> String {
     let split = match p {
         Precision::F64 => SPLIT_F64_WGSL,
         Precision::F32 => SPLIT_F32_WGSL,
     };
-    format!("{}\n{split}\n{REAL_WGSL}\n{LANES_WGSL}", prelude(p))
+    format!("{}\n{split}\n{REAL_WGSL}\n{LANES_WGSL}\n{}", prelude(p), super::bodies::generated())
 }
 
 /// Bytes of one `R`.

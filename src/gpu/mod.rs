@@ -1,8 +1,10 @@
 //! The GPU backend: the WGSL kernel (`shaders/`) run through wgpu, one invocation per lane, the
 //! host keeping the sampling and the aggregation. `layout` holds what host and shader share,
-//! `adapter` finds and picks adapters, `context` owns the device and runs chunks of lanes.
+//! `bodies` generates the kernel's unrolled bodies and entry points, `adapter` finds and picks
+//! adapters, `context` owns the device and runs chunks of lanes.
 
 pub mod adapter;
+pub mod bodies;
 pub mod context;
 pub mod layout;
 

@@ -1,0 +1,188 @@
+//! The kernel's unrolled parts, generated and appended to shaders/lanes.wgsl: for each body
+//! length U in [`BODY_STEPS`], `body_U` (U steps written out, the sample's risk computed in
+//! stages between them) and the entry point `lanes_main_U`; and which U a trial runs.
+//!
+//! Why: on a software adapter (lavapipe) every loop entry and exit costs about one step, and the
+//! risk function is a long chain of dependent operations that stalls the steps after it. A body
+//! of U steps that starts at a sample instant runs the sample's work once, spread over its steps,
+//! inside one loop: 0.9 of a bare RK4 loop, where a loop per sample period reached 0.35
+//! (README, "GPU speed"). Every U gives the same bits: only the grouping of the steps differs.
+
+use std::fmt::Write;
+
+/// The body lengths with an entry point, longest first. A trial runs the first that divides its
+/// sample period in steps (so every sample instant is the first step of a body); 1 always does.
+pub const BODY_STEPS: [u32; 5] = [5, 4, 3, 2, 1];
+
+/// The body length for a sample period of `sample_every` steps: the longest of at most `max`
+/// steps that divides it.
+pub fn body_steps(sample_every: usize, max: u32) -> u32 {
+    BODY_STEPS.into_iter().find(|&u| u <= max && sample_every % u as usize == 0).unwrap_or(1)
+}
+
+/// What an entry point does besides the steps, each choice a separate entry point because a
+/// software adapter runs code it could skip: with `record`, samples go into the histograms and
+/// traces (`record` in lanes.wgsl: its per-lane stores and atomics cost a third of a body even
+/// when no lane is recorded); with `held`, the control law runs only at the control instants
+/// (`control_held`, a fifth slower than `control_every_step`, for control_every > 1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Variant {
+    pub record: bool,
+    pub held: bool,
+}
+
+impl Variant {
+    /// Every variant.
+    pub const ALL: [Variant; 4] = [
+        Variant { record: false, held: false },
+        Variant { record: true, held: false },
+        Variant { record: false, held: true },
+        Variant { record: true, held: true },
+    ];
+
+    fn suffix(self) -> String {
+        format!("{}{}", if self.record { "_rec" } else { "" }, if self.held { "_held" } else { "" })
+    }
+
+    fn control(self) -> &'static str {
+        if self.held { "control_held(l, c, x.nom);" } else { "control_every_step(l, x.nom);" }
+    }
+}
+
+/// The entry point that runs bodies of `u` steps in variant `v`.
+pub fn entry_point(u: u32, v: Variant) -> String {
+    format!("lanes_main_{u}{}", v.suffix())
+}
+
+/// The sample's work after the control law and the box check, in four stages (risk_ln,
+/// risk_ln_ln, risk_of, accumulate_risk): kernel::accumulate in the CPU's operation order.
+/// Each stage's input is tied to the state after its step (`after` in lanes.wgsl): otherwise
+/// the compiler hoists the whole chain back to the sample instant.
+const STAGES: [&str; 4] = [
+    "let lg = risk_ln(after(g, (*l).s.x1));",
+    "let llg = risk_ln_ln(after(lg, (*l).s.x1));",
+    "let f = risk_of(after(llg, (*l).s.x1));",
+    "(*l).a = accumulate_risk((*l).a, g, after(f, (*l).s.x1), x.nom.g_shift, alive);",
+];
+
+/// `body_u` with variant `v`'s suffix: steps c.n .. c.n + u, where c.n is a multiple of u.
+/// Twin: u iterations of engine::cpu's run_block_impl (control, sample, RK4 per step) between
+/// two meals.
+pub fn body_fn(u: u32, v: Variant) -> String {
+    let mut o = String::new();
+    let sfx = v.suffix();
+    let control = v.control();
+    let _ = writeln!(o, "fn body_{u}{sfx}(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {{");
+    // a sample instant can only be the first step (u divides the sample period)
+    let _ = writeln!(o, "    let due = (*c).to_sample == 0u;");
+    let _ = writeln!(o, "    {control}");
+    let _ = writeln!(o, "    let alive = check_box(l, (*c).n, due);");
+    let _ = writeln!(o, "    let g = (*l).s.x1;");
+    if v.record {
+        let _ = writeln!(o, "    if due {{");
+        let _ = writeln!(o, "        record(x.cohort, x.slot, (*c).k, (*c).bin, x.nom, (*l).s, (*l).u, alive);");
+        let _ = writeln!(o, "    }}");
+    }
+    for step in 1..=u {
+        if step > 1 {
+            let _ = writeln!(o, "    {control}");
+        }
+        let _ = writeln!(o, "    advance(l, x);");
+        // stage j after step j + 1, the rest after the last step
+        for (j, stage) in STAGES.iter().enumerate() {
+            let at = (j as u32 + 1).min(u);
+            if at == step {
+                let _ = writeln!(o, "    {stage}");
+            }
+        }
+    }
+    let _ = writeln!(o, "    next_sample(c, due);");
+    let _ = writeln!(o, "    (*c).to_sample = select((*c).to_sample, dispatch.sample_every, due) - {u}u;");
+    let _ = writeln!(o, "    (*c).n += {u}u;");
+    let _ = writeln!(o, "}}");
+    o
+}
+
+/// `lanes_main_u`: lane `gid.x` of the chunk over the dispatch's steps, in segments that end at
+/// a meal or at the dispatch's end; in each, single steps up to a multiple of u, bodies of u
+/// steps, single steps to the end. Twin: engine::cpu's run_block_impl over
+/// [dispatch.step_begin, dispatch.step_end).
+pub fn entry_fn(u: u32, v: Variant) -> String {
+    let mut o = String::new();
+    let sfx = v.suffix();
+    let _ = writeln!(o, "@compute @workgroup_size(WORKGROUP_SIZE)");
+    let _ = writeln!(o, "fn {}(@builtin(global_invocation_id) gid: vec3<u32>) {{", entry_point(u, v));
+    let _ = writeln!(o, "    let i = gid.x;");
+    let _ = writeln!(o, "    if i >= dispatch.lane_count {{\n        return;\n    }}");
+    let _ = writeln!(o, "    let x = lane_ctx(i);");
+    let _ = writeln!(o, "    var l = load_lane(i);");
+    let _ = writeln!(o, "    var c = start_clock();");
+    let _ = writeln!(o, "    loop {{");
+    let _ = writeln!(o, "        let end = segment_end(c);");
+    if u > 1 {
+        let _ = writeln!(o, "        while c.n < end && c.n % {u}u != 0u {{\n            body_1{sfx}(&l, &c, x);\n        }}");
+        let _ = writeln!(o, "        while c.n + {u}u <= end {{\n            body_{u}{sfx}(&l, &c, x);\n        }}");
+    }
+    let _ = writeln!(o, "        while c.n < end {{\n            body_1{sfx}(&l, &c, x);\n        }}");
+    let _ = writeln!(o, "        if c.m >= dispatch.meal_end {{\n            break;\n        }}");
+    let _ = writeln!(o, "        add_meal(&l, &c, x);");
+    let _ = writeln!(o, "    }}");
+    let _ = writeln!(o, "    finish(i, &l, c);");
+    let _ = writeln!(o, "}}");
+    o
+}
+
+/// Every body and entry point: each variant, in the order of [`BODY_STEPS`].
+pub fn generated() -> String {
+    let mut o = String::from("// Generated by src/gpu/bodies.rs.\n");
+    for v in Variant::ALL {
+        for u in BODY_STEPS {
+            o += &body_fn(u, v);
+        }
+        for u in BODY_STEPS {
+            o += &entry_fn(u, v);
+        }
+    }
+    o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn body_lengths_divide_the_sample_period() {
+        assert_eq!(body_steps(5, 5), 5);
+        assert_eq!(body_steps(10, 5), 5);
+        assert_eq!(body_steps(12, 5), 4);
+        assert_eq!(body_steps(9, 5), 3);
+        assert_eq!(body_steps(14, 5), 2);
+        assert_eq!(body_steps(7, 5), 1);
+        assert_eq!(body_steps(1, 5), 1);
+        assert_eq!(body_steps(10, 4), 2);
+        assert_eq!(body_steps(5, 4), 1);
+        for se in 1..100 {
+            for max in 0..7 {
+                let u = body_steps(se, max);
+                assert_eq!(se % u as usize, 0);
+                assert!(u <= max.max(1));
+            }
+        }
+    }
+
+    #[test]
+    fn every_stage_is_in_every_body_once() {
+        for u in BODY_STEPS {
+            for v in Variant::ALL {
+                let b = body_fn(u, v);
+                for s in STAGES {
+                    assert_eq!(b.matches(s).count(), 1, "body_{u}: {s}");
+                }
+                assert_eq!(b.matches("advance(l, x);").count(), u as usize);
+                assert_eq!(b.matches(v.control()).count(), u as usize);
+                assert_eq!(b.matches("control_").count(), u as usize);
+                assert_eq!(b.matches("record(").count(), usize::from(v.record));
+            }
+        }
+    }
+}
