@@ -306,7 +306,7 @@ pub fn risk_of<T: Real>(llg: T) -> T {
 pub const RISK_FLOOR_MG_DL: f64 = 1.0;
 
 /// Adds the sample `g` (mg/dL) to the accumulators when `alive`.
-/// WGSL twin: `accumulate` in shaders/lanes.wgsl.
+/// WGSL twin: the sample stages of `body_U` (src/gpu/bodies.rs), which end in `accumulate_risk`.
 #[inline(always)]
 pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
     accumulate_risk(a, g, risk_f(g), shift, alive)

@@ -93,8 +93,8 @@ impl<T: Real> Block<T> {
     }
 }
 
-/// Adds `grams` of carbohydrate to d1 of every living lane. WGSL twin: the meal at the end of a
-/// segment in `lanes_main` (shaders/lanes.wgsl).
+/// Adds `grams` of carbohydrate to d1 of every living lane. WGSL twin: `add_meal` in
+/// shaders/lanes.wgsl (at the end of a segment of the `lanes_main_*` entry points).
 #[inline(always)]
 fn add_meal<T: Real>(b: &mut Block<T>, grams: T) {
     for i in 0..B {
@@ -114,7 +114,9 @@ fn check_box<T: Real>(b: &mut Block<T>, now: T) {
     }
 }
 
-/// One time step of every lane of the block: sample, control, RK4.
+/// One time step of every lane of the block: sample, control, RK4. WGSL twin: the steps of
+/// `body_U` (src/gpu/bodies.rs: `control_every_step` or `control_held`, the sample stages,
+/// `advance`).
 #[inline(always)]
 fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &mut Block<T>) {
     for i in 0..B {
@@ -141,8 +143,8 @@ fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &
 }
 
 /// What one block records at its sample instants: the cohort's histograms (shared by the blocks
-/// of one rayon fold) and the traces of its first `traces.len()` lanes. WGSL twin: the band and
-/// trace writes at a sample in `lanes_main`.
+/// of one rayon fold) and the traces of its first `traces.len()` lanes. WGSL twin: `record` in
+/// shaders/lanes.wgsl, called at a body's sample instant.
 struct BlockRecorder<'a, T> {
     bands: Option<&'a mut CohortBands>,
     /// Real lanes in the block (the rest are padding).
