@@ -151,16 +151,20 @@ fn band_buckets(nom: Nominal, g: R, u: R) -> vec2<u32> {
     return vec2<u32>(u32(gb), u32(ub));
 }
 
-// Twin: engine::cpu's BlockRecorder (before and after): sample k (in band time bin `bin`) of a
-// lane into its cohort's histograms (when alive and bands are on) and into its trace slot (when
-// it has one).
-fn record(cohort: u32, slot: u32, k: u32, bin: u32, nom: Nominal, s: State, u: R, alive: bool) {
+// Twin: the histogram half of engine::cpu's BlockRecorder (before and after): a living lane's
+// sample (in band time bin `bin`) into its cohort's histograms, when bands are on.
+fn record_bands(cohort: u32, bin: u32, nom: Nominal, s: State, u: R, alive: bool) {
     if alive && dispatch.band_every != 0u {
         let b = band_buckets(nom, s.x1, u);
         let base = (cohort * dispatch.band_times + bin) * BAND_BUCKETS;
         atomicAdd(&bands[base + b.x], 1u);
         atomicAdd(&bands[base + GLUCOSE_BUCKETS + b.y], 1u);
     }
+}
+
+// Twin: the trace half of engine::cpu's BlockRecorder: sample k of a lane into its trace slot,
+// when it has one.
+fn record_trace(slot: u32, k: u32, s: State, u: R) {
     if slot != NO_TRACE {
         let at = (slot * dispatch.samples + k) * TRACE_FIELDS;
         traces[at] = s.x1;

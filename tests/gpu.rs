@@ -317,7 +317,7 @@ fn body_lengths_and_variants_give_the_same_lanes() {
         };
         let first = run(bodies[0], Recording { bands: false, traces: 0 });
         for &u in bodies {
-            for r in [Recording { bands: false, traces: 0 }, rec] {
+            for r in [Recording { bands: false, traces: 0 }, Recording { bands: true, traces: 0 }, rec] {
                 let other = run(u, r);
                 for (a, b) in first.cohorts.iter().zip(&other.cohorts) {
                     assert_eq!(a.outcomes, b.outcomes, "control {control}, sample {sample}, body {u}, {r:?}");

@@ -143,8 +143,8 @@ fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &
 }
 
 /// What one block records at its sample instants: the cohort's histograms (shared by the blocks
-/// of one rayon fold) and the traces of its first `traces.len()` lanes. WGSL twin: `record` in
-/// shaders/lanes.wgsl, called at a body's sample instant.
+/// of one rayon fold) and the traces of its first `traces.len()` lanes. WGSL twin:
+/// `record_bands` and `record_trace` in shaders/lanes.wgsl, called at a body's sample instant.
 struct BlockRecorder<'a, T> {
     bands: Option<&'a mut CohortBands>,
     /// Real lanes in the block (the rest are padding).

@@ -1,12 +1,13 @@
 //! The kernel's unrolled parts, generated and appended to shaders/lanes.wgsl: for each body
-//! length U in [`BODY_STEPS`], `body_U` (U steps written out, the sample's risk computed in
-//! stages between them) and the entry point `lanes_main_U`; and which U a trial runs.
+//! length U in [`BODY_STEPS`] and each [`Variant`], `body_U` (U steps written out, the sample's
+//! risk computed in stages between them) and the entry point `lanes_main_U`, with the variant's
+//! suffix; and which U a trial runs.
 //!
 //! Why: on a software adapter (lavapipe) every loop entry and exit costs about one step, and the
 //! risk function is a long chain of dependent operations that stalls the steps after it. A body
 //! of U steps that starts at a sample instant runs the sample's work once, spread over its steps,
-//! inside one loop: 0.9 of a bare RK4 loop, where a loop per sample period reached 0.35
-//! (README, "GPU speed"). Every U gives the same bits: only the grouping of the steps differs.
+//! inside one loop: the kernel went from 0.35 to 0.61 of a bare RK4 loop (README, "GPU
+//! backend"). Every U gives the same bits: only the grouping of the steps differs.
 
 use std::fmt::Write;
 
@@ -20,28 +21,56 @@ pub fn body_steps(sample_every: usize, max: u32) -> u32 {
     BODY_STEPS.into_iter().find(|&u| u <= max && sample_every % u as usize == 0).unwrap_or(1)
 }
 
+/// What a run records at the sample instants besides the accumulators.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Record {
+    Nothing,
+    /// The histograms (`record_bands` in lanes.wgsl).
+    Bands,
+    /// The histograms, when on, and the traces (`record_bands`, `record_trace`).
+    Traces,
+}
+
 /// What an entry point does besides the steps, each choice a separate entry point because a
-/// software adapter runs code it could skip: with `record`, samples go into the histograms and
-/// traces (`record` in lanes.wgsl: its per-lane stores and atomics cost a third of a body even
-/// when no lane is recorded); with `held`, the control law runs only at the control instants
-/// (`control_held`, a fifth slower than `control_every_step`, for control_every > 1).
+/// software adapter runs code it could skip: recording (its per-lane atomics and stores cost a
+/// third of a body on lavapipe even when no lane is recorded, the trace stores most of it); with
+/// `held`, the control law runs only at the control instants (`control_held`, a fifth slower
+/// than `control_every_step`, for control_every > 1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Variant {
-    pub record: bool,
+    pub record: Record,
     pub held: bool,
 }
 
 impl Variant {
     /// Every variant.
-    pub const ALL: [Variant; 4] = [
-        Variant { record: false, held: false },
-        Variant { record: true, held: false },
-        Variant { record: false, held: true },
-        Variant { record: true, held: true },
+    pub const ALL: [Variant; 6] = [
+        Variant { record: Record::Nothing, held: false },
+        Variant { record: Record::Bands, held: false },
+        Variant { record: Record::Traces, held: false },
+        Variant { record: Record::Nothing, held: true },
+        Variant { record: Record::Bands, held: true },
+        Variant { record: Record::Traces, held: true },
     ];
 
     fn suffix(self) -> String {
-        format!("{}{}", if self.record { "_rec" } else { "" }, if self.held { "_held" } else { "" })
+        let r = match self.record {
+            Record::Nothing => "",
+            Record::Bands => "_bands",
+            Record::Traces => "_traces",
+        };
+        format!("{r}{}", if self.held { "_held" } else { "" })
+    }
+
+    /// The calls at a sample instant that record it.
+    fn records(self) -> &'static [&'static str] {
+        const BANDS: &str = "record_bands(x.cohort, (*c).bin, x.nom, (*l).s, (*l).u, alive);";
+        const TRACE: &str = "record_trace(x.slot, (*c).k, (*l).s, (*l).u);";
+        match self.record {
+            Record::Nothing => &[],
+            Record::Bands => &[BANDS],
+            Record::Traces => &[BANDS, TRACE],
+        }
     }
 
     fn control(self) -> &'static str {
@@ -78,9 +107,11 @@ pub fn body_fn(u: u32, v: Variant) -> String {
     let _ = writeln!(o, "    {control}");
     let _ = writeln!(o, "    let alive = check_box(l, (*c).n, due);");
     let _ = writeln!(o, "    let g = (*l).s.x1;");
-    if v.record {
+    if !v.records().is_empty() {
         let _ = writeln!(o, "    if due {{");
-        let _ = writeln!(o, "        record(x.cohort, x.slot, (*c).k, (*c).bin, x.nom, (*l).s, (*l).u, alive);");
+        for r in v.records() {
+            let _ = writeln!(o, "        {r}");
+        }
         let _ = writeln!(o, "    }}");
     }
     for step in 1..=u {
@@ -181,7 +212,8 @@ mod tests {
                 assert_eq!(b.matches("advance(l, x);").count(), u as usize);
                 assert_eq!(b.matches(v.control()).count(), u as usize);
                 assert_eq!(b.matches("control_").count(), u as usize);
-                assert_eq!(b.matches("record(").count(), usize::from(v.record));
+                assert_eq!(b.matches("record_bands(").count(), usize::from(v.record != Record::Nothing));
+                assert_eq!(b.matches("record_trace(").count(), usize::from(v.record == Record::Traces));
             }
         }
     }

@@ -4,7 +4,7 @@
 //! measured duration; each chunk goes upload → dispatches → copy → map → read.
 
 use super::adapter::AdapterSummary;
-use super::bodies::{self, Variant};
+use super::bodies::{self, Record, Variant};
 use super::layout::{
     self, ACC_ROWS, Access, BINDINGS, Dispatch, LANE_INFO_ROWS, LANE_STATE_ROWS,
     MEAL_FIELDS, NO_TRACE, PLANT_FIELDS, STATUS_ROW, TRACE_ROW, WORKGROUP_SIZE,
@@ -409,7 +409,12 @@ impl Context {
             .unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 2000.0 });
         let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).max(1);
         let body = bodies::body_steps(sched.sample_every, chunking.max_body_steps.unwrap_or(u32::MAX));
-        let variant = Variant { record: rec.bands || slots > 0, held: sched.control_every > 1 };
+        let record = match (slots > 0, rec.bands) {
+            (true, _) => Record::Traces,
+            (false, true) => Record::Bands,
+            (false, false) => Record::Nothing,
+        };
+        let variant = Variant { record, held: sched.control_every > 1 };
         let pipeline = self.pipeline(body, variant)?;
         let mut steps_per_dispatch = FIRST_DISPATCH_STEPS.min(max_steps);
         let mut last_n = 0usize;
