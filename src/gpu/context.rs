@@ -5,6 +5,7 @@
 
 use super::adapter::AdapterSummary;
 use super::bodies::{self, Record, Variant};
+use super::pacing::Pacer;
 use super::layout::{
     self, ACC_ROWS, Access, BINDINGS, Dispatch, LANE_INFO_ROWS, LANE_STATE_ROWS,
     MEAL_FIELDS, NO_TRACE, PLANT_FIELDS, STATUS_ROW, TRACE_ROW, WORKGROUP_SIZE,
@@ -68,10 +69,6 @@ pub struct Context {
     sink: Arc<Mutex<Sink>>,
 }
 
-/// Steps in the first dispatch, before any timing is known.
-const FIRST_DISPATCH_STEPS: usize = 16;
-/// A dispatch may grow at most this factor over the previous one.
-const MAX_GROWTH: usize = 8;
 
 impl Context {
     /// Opens `adapter` and compiles the kernel for `precision`.
@@ -408,6 +405,7 @@ impl Context {
             .target_dispatch_ms
             .unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 2000.0 });
         let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).max(1);
+        let mut pacer = Pacer::new(target_ms, max_steps, self.adapter.is_hardware());
         let body = bodies::body_steps(sched.sample_every, chunking.max_body_steps.unwrap_or(u32::MAX));
         let record = match (slots > 0, rec.bands) {
             (true, _) => Record::Traces,
@@ -416,18 +414,11 @@ impl Context {
         };
         let variant = Variant { record, held: sched.control_every > 1 };
         let pipeline = self.pipeline(body, variant)?;
-        let mut steps_per_dispatch = FIRST_DISPATCH_STEPS.min(max_steps);
-        let mut last_n = 0usize;
         let mut stats = GpuStats { chunks: 0, dispatches: 0, lanes_per_chunk: cap };
         let empty_acc = Acc::<T>::empty().to_array();
 
         for &(ci, first, end) in &chunks {
             let n = end - first;
-            // a dispatch's time scales with its lanes: rescale the step count learned on the last chunk
-            if last_n > 0 && last_n != n {
-                steps_per_dispatch = (steps_per_dispatch * last_n / n).clamp(1, max_steps);
-            }
-            last_n = n;
             // upload: struct of arrays, element (row, lane) at row * cap + lane
             let mut lane_info = vec![NO_TRACE; LANE_INFO_ROWS * cap];
             let mut plant = vec![T::ZERO; PLANT_FIELDS * cap];
@@ -458,7 +449,8 @@ impl Context {
             // the time grid, in dispatches of about target_ms
             let mut step = 0usize;
             while step < sched.steps {
-                let end = (step + steps_per_dispatch).min(sched.steps);
+                // a dispatch's time scales with its lanes: the pacer's model is per lane
+                let end = (step + pacer.next(n)).min(sched.steps);
                 let meal_at = |s: usize| sched.meals.partition_point(|&(m, _)| m < s) as u32;
                 let d = Dispatch {
                     lane_count: n as u32,
@@ -494,9 +486,7 @@ impl Context {
                 let done = end - step;
                 step = end;
                 progress((done * n) as u64);
-                // next dispatch: scaled to the target, growing at most MAX_GROWTH-fold
-                let scaled = (done as f64 * target_ms / ms.max(1e-3)).floor() as usize;
-                steps_per_dispatch = scaled.clamp(1, done * MAX_GROWTH).min(max_steps);
+                pacer.record(done, n, ms);
             }
 
             // download

@@ -1,12 +1,13 @@
 //! The GPU backend: the WGSL kernel (`shaders/`) run through wgpu, one invocation per lane, the
 //! host keeping the sampling and the aggregation. `layout` holds what host and shader share,
 //! `bodies` generates the kernel's unrolled bodies and entry points, `adapter` finds and picks
-//! adapters, `context` owns the device and runs chunks of lanes.
+//! adapters, `context` owns the device and runs chunks of lanes, `pacing` sizes its dispatches.
 
 pub mod adapter;
 pub mod bodies;
 pub mod context;
 pub mod layout;
+pub mod pacing;
 
 pub use adapter::{AdapterSummary, AutoChoice};
 pub use context::{Chunking, Context, GpuStats};
