@@ -222,12 +222,10 @@ fn store_lane(i: u32, l: Lane) {
     store_a(i, l.a);
 }
 
-// One cohort per chunk: the nominal values are the same for every lane, read at the uniform
-// index `dispatch.cohort`, so a software adapter keeps them as scalars.
+// One cohort per chunk: its nominal values are the same for every lane, from a uniform buffer.
 fn lane_ctx(i: u32) -> Ctx {
-    let cohort = dispatch.cohort;
-    return Ctx(nominals[cohort], load_plant(i), plant[MEAL_GAIN_ROW * dispatch.stride + i],
-        lane_info[TRACE_ROW * dispatch.stride + i], cohort);
+    return Ctx(load_nominal(), load_plant(i), plant[MEAL_GAIN_ROW * dispatch.stride + i],
+        lane_info[TRACE_ROW * dispatch.stride + i], dispatch.cohort);
 }
 
 fn start_clock() -> Clock {

@@ -69,6 +69,10 @@ fn shared_structs_have_the_hosts_layout() {
         }
         assert_eq!(at, NOMINAL_LEN);
         assert_eq!(span as usize, NOMINAL_LEN * size);
+        // the uniform that carries it: whole vec4s
+        let (members, span) = struct_members(&m, "NominalU");
+        assert_eq!(members.len(), 1);
+        assert_eq!(span as usize, layout::NOMINAL_VEC4 * 4 * size);
         for (name, n) in [("State", 10), ("Acc", 12), ("Plant", 7)] {
             let (members, span) = struct_members(&m, name);
             assert_eq!(members.len(), n);

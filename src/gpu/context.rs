@@ -346,7 +346,7 @@ impl Context {
 
         // trial-wide inputs and outputs
         let sched = Schedule::new(trial);
-        let nominals: Vec<T> = cohorts.iter().flat_map(|(c, _)| layout::pack_nominal(&nominal::<T>(trial, c))).collect();
+        let nominals: Vec<Vec<T>> = cohorts.iter().map(|(c, _)| layout::pack_nominal_uniform(&nominal::<T>(trial, c))).collect();
         let mut meals: Vec<T> = sched.meals.iter().flat_map(|&(s, g)| [T::c(s as f64), T::c(g)]).collect();
         // a binding may not be empty; the kernel never reads past meal_end
         meals.extend([T::ZERO; MEAL_FIELDS]);
@@ -358,7 +358,7 @@ impl Context {
         let trace_len = slots * grid.samples * TRACE_FIELDS;
 
         let b_dispatch = self.buffer("dispatch", std::mem::size_of::<Dispatch>(), U::UNIFORM | U::COPY_DST);
-        let b_nominals = self.buffer("nominals", nominals.len() * size, U::STORAGE | U::COPY_DST);
+        let b_nominal = self.buffer("nominal", layout::NOMINAL_VEC4 * 4 * size, U::UNIFORM | U::COPY_DST);
         let b_meals = self.buffer("meals", meals.len() * size, U::STORAGE | U::COPY_DST);
         let b_lane_info = self.buffer("lane_info", LANE_INFO_ROWS * cap * 4, U::STORAGE | U::COPY_DST);
         let b_plant = self.buffer("plant", PLANT_FIELDS * cap * size, U::STORAGE | U::COPY_DST);
@@ -370,11 +370,10 @@ impl Context {
         let b_bands = self.run_buffer("bands", band_bytes, "the glucose and insulin histograms (turn them off with --no-plots)")?;
         let b_traces = self.run_buffer("traces", trace_len * size, "the traces (--traces)")?;
         self.check("allocating buffers")?;
-        self.queue.write_buffer(&b_nominals, 0, bytemuck::cast_slice(&nominals));
         self.queue.write_buffer(&b_meals, 0, bytemuck::cast_slice(&meals));
         let buffers = [
             ("dispatch", &b_dispatch),
-            ("nominals", &b_nominals),
+            ("nominal", &b_nominal),
             ("meals", &b_meals),
             ("lane_info", &b_lane_info),
             ("plant", &b_plant),
@@ -394,8 +393,8 @@ impl Context {
         });
         self.check("binding buffers")?;
 
-        // chunks of one cohort each (the kernel reads the nominal values at a uniform index), in
-        // trial order: (cohort position, first lane, end)
+        // chunks of one cohort each (its nominal values go in the `nominal` uniform), in trial
+        // order: (cohort position, first lane, end)
         let chunks: Vec<(usize, usize, usize)> = cohorts
             .iter()
             .enumerate()
@@ -444,6 +443,7 @@ impl Context {
             self.queue.write_buffer(&b_plant, 0, bytemuck::cast_slice(&plant));
             self.queue.write_buffer(&b_state, 0, bytemuck::cast_slice(&state));
             self.queue.write_buffer(&b_acc, 0, bytemuck::cast_slice(&acc));
+            self.queue.write_buffer(&b_nominal, 0, bytemuck::cast_slice(&nominals[ci]));
             drop((lane_info, plant, state, acc));
 
             // the time grid, in dispatches of about target_ms

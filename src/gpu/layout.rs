@@ -57,8 +57,7 @@ pub struct Dispatch {
     pub band_every: u32,
     /// Band time bins per cohort.
     pub band_times: u32,
-    /// The chunk's cohort (index into `nominals`): uniform, so a software adapter keeps the
-    /// nominal values as scalars (a per-lane index made them per-lane vectors: 2.5x slower).
+    /// The chunk's cohort (its histograms in `bands`; its nominal values are in `nominal`).
     pub cohort: u32,
     /// 1 when step_end is the trial's last step: the box is checked once more after it.
     pub final_check: u32,
@@ -123,6 +122,9 @@ pub const NOMINAL_LAYOUT: [Field; 21] = [
 
 /// Elements of one packed `Nominal`.
 pub const NOMINAL_LEN: usize = 38;
+/// The `vec4<R>`s of the uniform buffer that carries a chunk's `Nominal` (WGSL `NominalU`;
+/// uniform arrays need a 16-byte stride, so the elements are packed four to a vec4).
+pub const NOMINAL_VEC4: usize = NOMINAL_LEN.div_ceil(4);
 
 /// `n`'s values in [`NOMINAL_LAYOUT`] order, each with its field name (checked against the
 /// layout in the tests).
@@ -153,9 +155,16 @@ pub fn nominal_fields<T: Real>(n: &Nominal<T>) -> [(&'static str, Vec<T>); 21] {
     ]
 }
 
-/// `n` packed for the `nominals` buffer.
+/// `n` packed in [`NOMINAL_LAYOUT`] order.
 pub fn pack_nominal<T: Real>(n: &Nominal<T>) -> Vec<T> {
     nominal_fields(n).into_iter().flat_map(|(_, v)| v).collect()
+}
+
+/// `n` packed for the `nominal` uniform buffer: [`pack_nominal`] padded to whole vec4s.
+pub fn pack_nominal_uniform<T: Real>(n: &Nominal<T>) -> Vec<T> {
+    let mut v = pack_nominal(n);
+    v.resize(NOMINAL_VEC4 * 4, T::ZERO);
+    v
 }
 
 /// How a binding is declared.
@@ -170,7 +179,10 @@ pub enum Access {
 /// Eight storage buffers at most: wgpu's default limit per shader stage (GL adapters have no more).
 pub const BINDINGS: [(&str, Access, &str); 9] = [
     ("dispatch", Access::Uniform, "Dispatch"),
-    ("nominals", Access::Read, "array<Nominal>"),
+    // the chunk's cohort's nominal values, uniform: a software adapter loads them once per
+    // invocation group, not once per lane (38 per-lane loads per dispatch were a third of its
+    // fixed cost)
+    ("nominal", Access::Uniform, "NominalU"),
     ("meals", Access::Read, "array<R>"),
     ("lane_info", Access::Read, "array<u32>"),
     ("plant", Access::Read, "array<R>"),
@@ -276,6 +288,7 @@ pub fn prelude(p: Precision) -> String {
         let _ = writeln!(o, "    {}: {},", fl.name, fl.wgsl_type());
     }
     let _ = writeln!(o, "}}");
+    let _ = writeln!(o, "struct NominalU {{\n    v: array<vec4<R>, {NOMINAL_VEC4}>,\n}}");
     let names = |n: &[&str]| n.iter().map(|s| format!("    {s}: R,\n")).collect::<String>();
     let _ = writeln!(o, "struct Plant {{\n{}}}", names(&PLANT_NAMES[..7]));
     let _ = writeln!(o, "struct State {{\n{}}}", names(&STATE_NAMES));
@@ -315,8 +328,35 @@ pub fn prelude(p: Precision) -> String {
     let _ = writeln!(o, "{}", store("lane_state", "State", "s", &STATE_NAMES));
     let _ = writeln!(o, "{}", store("acc", "Acc", "a", &ACC_NAMES));
     let _ = writeln!(o, "fn load_row(r: u32, i: u32) -> R {{ return lane_state[r * dispatch.stride + i]; }}");
+    let _ = writeln!(o, "{}", load_nominal_fn());
     let _ = writeln!(o, "fn store_row(r: u32, i: u32, v: R) {{ lane_state[r * dispatch.stride + i] = v; }}");
     o
+}
+
+/// `load_nominal()`: the `Nominal` from the `nominal` uniform, element e of the packed layout
+/// at `nominal.v[e / 4]`, component e % 4 (constant indices only).
+fn load_nominal_fn() -> String {
+    let el = |e: usize| format!("nominal.v[{}].{}", e / 4, ["x", "y", "z", "w"][e % 4]);
+    let mut e = 0;
+    let mut args = Vec::new();
+    for f in NOMINAL_LAYOUT {
+        let mut one = || {
+            e += 1;
+            el(e - 1)
+        };
+        args.push(match f.dims {
+            [] => one(),
+            [n] => format!("array<R, {n}>({})", (0..*n).map(|_| one()).collect::<Vec<_>>().join(", ")),
+            [n, m] => {
+                let rows: Vec<String> = (0..*n)
+                    .map(|_| format!("array<R, {m}>({})", (0..*m).map(|_| one()).collect::<Vec<_>>().join(", ")))
+                    .collect();
+                format!("array<array<R, {m}>, {n}>({})", rows.join(", "))
+            }
+            _ => String::from("unsupported"),
+        });
+    }
+    format!("fn load_nominal() -> Nominal {{\n    return Nominal({});\n}}", args.join(", "))
 }
 
 /// The complete WGSL module for precision `p`: generated declarations, the exponent split for
