@@ -6,7 +6,7 @@
 //! Why: on a software adapter (lavapipe) every loop entry and exit costs about one step, and the
 //! risk function is a long chain of dependent operations that stalls the steps after it. A body
 //! of U steps that starts at a sample instant runs the sample's work once, spread over its steps,
-//! inside one loop: the kernel went from 0.35 to 0.61 of a bare RK4 loop (README, "GPU
+//! inside one loop: the kernel went from 0.35 to 0.64 of a bare RK4 loop (README, "GPU
 //! backend"). Every U gives the same bits: only the grouping of the steps differs.
 
 use std::fmt::Write;
@@ -33,7 +33,8 @@ pub enum Record {
 
 /// What an entry point does besides the steps, each choice a separate entry point because a
 /// software adapter runs code it could skip: recording (its per-lane atomics and stores cost a
-/// third of a body on lavapipe even when no lane is recorded, the trace stores most of it); with
+/// third of a body on lavapipe, even when no lane is recorded; traces are rare, so the histograms
+/// alone are a variant of their own); with
 /// `held`, the control law runs only at the control instants (`control_held`, a fifth slower
 /// than `control_every_step`, for control_every > 1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
