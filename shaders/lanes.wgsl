@@ -285,14 +285,6 @@ fn check_box(l: ptr<function, Lane>, n: u32, due: bool) -> bool {
     return due & alive;
 }
 
-// `v`, made to depend on `later` (a value of a later step): the select never picks `later`
-// (an invocation runs only when lane_count > 0), but a compiler can't know it, so it can't hoist
-// the sample's risk stages back to the sample instant (lavapipe's did, and the long chain of
-// dependent operations then stalled the steps).
-fn after(v: R, later: R) -> R {
-    return select(v, later, dispatch.lane_count == 0u);
-}
-
 // The RK4 step of engine::cpu's step.
 fn advance(l: ptr<function, Lane>, x: Ctx) {
     (*l).s = rk4_step(x.nom, x.p, (*l).s, (*l).u, (*l).y);

@@ -86,13 +86,13 @@ pub fn entry_point(u: u32, v: Variant) -> String {
 
 /// The sample's work after the control law and the box check, in four stages (risk_ln,
 /// risk_ln_ln, risk_of, accumulate_risk): kernel::accumulate in the CPU's operation order.
-/// Each stage's input is tied to the state after its step (`after` in lanes.wgsl): otherwise
-/// the compiler hoists the whole chain back to the sample instant.
+/// (lavapipe's compiler may move them back to the sample instant; tying each stage to the state
+/// after its step kept them apart but measured no faster, so they are left free.)
 const STAGES: [&str; 4] = [
-    "let lg = risk_ln(after(g, (*l).s.x1));",
-    "let llg = risk_ln_ln(after(lg, (*l).s.x1));",
-    "let f = risk_of(after(llg, (*l).s.x1));",
-    "(*l).a = accumulate_risk((*l).a, g, after(f, (*l).s.x1), x.nom.g_shift, alive);",
+    "let lg = risk_ln(g);",
+    "let llg = risk_ln_ln(lg);",
+    "let f = risk_of(llg);",
+    "(*l).a = accumulate_risk((*l).a, g, f, x.nom.g_shift, alive);",
 ];
 
 /// `body_u` with variant `v`'s suffix: steps c.n .. c.n + u, where c.n is a multiple of u.
