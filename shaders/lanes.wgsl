@@ -210,32 +210,32 @@ struct Ctx {
     cohort: u32,
 }
 
-fn load_lane(i: u32) -> Lane {
-    return Lane(load_state(i), load_row(U_ROW, i), load_row(Y_ROW, i), load_row(STATUS_ROW, i), load_acc(i));
-}
-
-fn store_lane(i: u32, l: Lane) {
-    store_s(i, l.s);
-    store_row(U_ROW, i, l.u);
-    store_row(Y_ROW, i, l.y);
-    store_row(STATUS_ROW, i, l.status);
-    store_a(i, l.a);
+// The lane at the start of a dispatch: before the trial's first step only its ten states come
+// from the host, and the infusion, measurement, status and accumulators start as engine::cpu's
+// Block::new starts them; later, all of it as the last dispatch left it. (load_lane, load_state,
+// store_lane and load_plant are generated from layout::LaneBuffer.)
+fn start_lane(i: u32) -> Lane {
+    if dispatch.step_begin == 0u {
+        return Lane(load_state(i), R(0.0), R(0.0), ALIVE, empty_acc());
+    }
+    return load_lane(i);
 }
 
 // One cohort per chunk: its nominal values are the same for every lane, from a uniform buffer.
+// The chunk's first trace_lanes lanes are traced, in consecutive slots.
 fn lane_ctx(i: u32) -> Ctx {
-    return Ctx(load_nominal(), load_plant(i), plant[MEAL_GAIN_ROW * dispatch.stride + i],
-        lane_info[TRACE_ROW * dispatch.stride + i], dispatch.cohort);
+    var x: Ctx;
+    x.nom = load_nominal();
+    load_plant(i, &x);
+    x.slot = select(NO_TRACE, dispatch.trace_slot + i, i < dispatch.trace_lanes);
+    x.cohort = dispatch.cohort;
+    return x;
 }
 
+// The clock at step_begin, which the host works out (layout::Dispatch::set_clock).
 fn start_clock() -> Clock {
-    let n = dispatch.step_begin;
-    let se = dispatch.sample_every;
-    let ce = dispatch.control_every;
-    // the index of the next sample (sample k falls on step k * se)
-    let k = (n + se - 1u) / se;
-    let be = max(dispatch.band_every, 1u);
-    return Clock(n, dispatch.meal_begin, k, (se - n % se) % se, (ce - n % ce) % ce, k / be, be - k % be);
+    let d = dispatch;
+    return Clock(d.step_begin, d.meal_begin, d.next_sample, d.to_sample, d.to_control, d.bin, d.to_bin);
 }
 
 // After sample instant k (when `due`): the next sample's index and band time bin.

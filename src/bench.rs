@@ -3,6 +3,7 @@
 
 use crate::engine::Precision;
 use crate::error::Result;
+use crate::gpu::GpuStats;
 use crate::run::{self, Backend, Engine, RunOptions};
 use crate::trial::{Overrides, Trial};
 use std::path::Path;
@@ -26,6 +27,12 @@ pub struct BenchRow {
     pub best_s: f64,
     pub lane_steps_per_s: f64,
     pub patient_days_per_s: f64,
+    /// Where the fastest run's time went, s: sampling, integration (on the GPU: upload, kernel
+    /// and readback), metrics and statistics.
+    pub sampling_s: f64,
+    pub integration_s: f64,
+    pub aggregation_s: f64,
+    pub gpu: Option<GpuStats>,
 }
 
 /// The rows measured and notes on what was skipped and why.
@@ -82,14 +89,15 @@ pub fn run(o: &BenchOptions) -> Result<Bench> {
             }
             let mut opts = RunOptions { threads, ..RunOptions::new(b, p) };
             opts.recording.bands = bands;
-            let mut best = f64::INFINITY;
-            let mut last = None;
+            let mut fastest: Option<run::RunResult> = None;
             for _ in 0..repeat.max(1) {
                 let r = run::run_on(&t, &engine, &opts)?;
-                best = best.min(r.wall_time_s);
-                last = Some(r);
+                if fastest.as_ref().is_none_or(|f| r.wall_time_s < f.wall_time_s) {
+                    fastest = Some(r);
+                }
             }
-            let Some(r) = last else { continue };
+            let Some(r) = fastest else { continue };
+            let best = r.wall_time_s;
             let lane_steps = (t.total_lanes() * t.steps) as f64;
             let patient_days = t.total_lanes() as f64 * t.steps as f64 * t.dt_min / 1440.0;
             out.rows.push(BenchRow {
@@ -105,6 +113,10 @@ pub fn run(o: &BenchOptions) -> Result<Bench> {
                 best_s: best,
                 lane_steps_per_s: lane_steps / best,
                 patient_days_per_s: patient_days / best,
+                sampling_s: r.sampling_time_s,
+                integration_s: best - r.sampling_time_s - r.aggregation_time_s,
+                aggregation_s: r.aggregation_time_s,
+                gpu: r.gpu.clone(),
             });
         }
     }
@@ -129,6 +141,29 @@ pub fn table(b: &Bench) -> String {
             r.best_s,
             r.lane_steps_per_s,
             r.patient_days_per_s
+        ));
+    }
+    s.push_str(&format!(
+        "\nthe fastest run's time (s):\n{:<8}{:<10}{:>10}{:>10}{:>10}{:>10}{:>10}{:>12}{:>12}\n",
+        "backend", "precision", "sampling", "upload", "kernel", "readback", "metrics", "dispatches", "chunks"
+    ));
+    for r in &b.rows {
+        let (upload, kernel, readback, dispatches, chunks) = match &r.gpu {
+            Some(g) => (
+                format!("{:.3}", g.upload_s),
+                format!("{:.3}", g.kernel_s),
+                format!("{:.3}", g.readback_s),
+                g.dispatches.to_string(),
+                g.chunks.to_string(),
+            ),
+            None => ("-".into(), format!("{:.3}", r.integration_s), "-".into(), "-".into(), "-".into()),
+        };
+        s.push_str(&format!(
+            "{:<8}{:<10}{:>10.3}{upload:>10}{kernel:>10}{readback:>10}{:>10.3}{dispatches:>12}{chunks:>12}\n",
+            r.backend.name(),
+            r.precision.name(),
+            r.sampling_s,
+            r.aggregation_s
         ));
     }
     for n in &b.notes {

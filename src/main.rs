@@ -131,7 +131,7 @@ enum Command {
 #[derive(clap::Args)]
 #[command(next_help_heading = "GPU")]
 struct GpuArgs {
-    /// Aim for kernel dispatches of about this many ms [default: 100 on hardware, 2000 software].
+    /// Aim for kernel dispatches of about this many ms [default: 100 on hardware, 4000 software].
     #[arg(long)]
     gpu_dispatch_ms: Option<f64>,
     /// At most this many lanes per chunk of GPU buffers.

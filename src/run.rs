@@ -10,6 +10,7 @@ use crate::metrics::LaneMetrics;
 use crate::sampling::{self, LaneSpec};
 use crate::stats::CohortStats;
 use crate::trial::Trial;
+use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
 
@@ -92,6 +93,10 @@ pub struct RunResult {
     pub setup_time_s: f64,
     /// Sampling, integration and aggregation, s.
     pub wall_time_s: f64,
+    /// Drawing the lanes' parameters, s.
+    pub sampling_time_s: f64,
+    /// The lanes' metrics and the cohort statistics, s.
+    pub aggregation_time_s: f64,
 }
 
 /// An engine ready to run trials: the CPU, or an open GPU context (reusable across runs).
@@ -162,8 +167,10 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
         Engine::Cpu => opts.precision,
         Engine::Gpu(ctx) => ctx.precision,
     };
-    let (cohorts, gpu_stats) = pool.install(|| -> Result<_> {
+    let (cohorts, gpu_stats, sampling_time_s, aggregation_time_s) = pool.install(|| -> Result<_> {
+        let t_sample = Instant::now();
         let specs: Vec<Vec<LaneSpec>> = trial.cohorts.iter().map(|c| sampling::cohort(trial, c)).collect();
+        let sampling_s = t_sample.elapsed().as_secs_f64();
         let (outcomes, gpu_stats) = match engine {
             Engine::Cpu => {
                 let o = trial
@@ -183,7 +190,8 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
                 (o, Some(st))
             }
         };
-        let cohorts = trial
+        let t_aggregate = Instant::now();
+        let cohorts: Vec<CohortResult> = trial
             .cohorts
             .iter()
             .zip(specs)
@@ -191,7 +199,7 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
             .map(|((c, specs), run)| {
                 let metrics: Vec<Option<LaneMetrics>> = run
                     .outcomes
-                    .iter()
+                    .par_iter()
                     .map(|o| match o.diverged_at_min {
                         Some(_) => None,
                         None => LaneMetrics::from_acc(&o.acc, c.target_mg_dl),
@@ -201,7 +209,7 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
                 CohortResult { specs, outcomes: run.outcomes, metrics, stats, bands: run.bands, traces: run.traces }
             })
             .collect();
-        Ok((cohorts, gpu_stats))
+        Ok((cohorts, gpu_stats, sampling_s, t_aggregate.elapsed().as_secs_f64()))
     })?;
     Ok(RunResult {
         cohorts,
@@ -219,5 +227,7 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
         threads: pool.current_num_threads(),
         setup_time_s: 0.0,
         wall_time_s: start.elapsed().as_secs_f64(),
+        sampling_time_s,
+        aggregation_time_s,
     })
 }

@@ -2,6 +2,7 @@
 //! zone counts and the diverged count.
 
 use crate::metrics::{CvgaZone, LaneMetrics, METRIC_NAMES};
+use rayon::prelude::*;
 use serde::{Serialize, Serializer};
 
 /// The distribution of one metric over lanes. Percentiles interpolate linearly between order
@@ -19,32 +20,53 @@ pub struct Summary {
 
 /// Percentile `q` in [0, 100] of sorted values (type 7).
 pub fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let h = (sorted.len() - 1) as f64 * q / 100.0;
-    let lo = h.floor() as usize;
+    let (lo, frac) = rank(sorted.len(), q);
     let hi = (lo + 1).min(sorted.len() - 1);
-    sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
+    sorted[lo] + frac * (sorted[hi] - sorted[lo])
+}
+
+/// Type 7's rank of percentile `q` among `n` values: the lower order statistic and the fraction
+/// of the way to the next.
+fn rank(n: usize, q: f64) -> (usize, f64) {
+    let h = (n - 1) as f64 * q / 100.0;
+    let lo = h.floor() as usize;
+    (lo, h - lo as f64)
+}
+
+/// The percentiles `qs` (ascending) of `values` by selection, not sorting: each is
+/// [`percentile`] of the sorted values, bit for bit (order statistics are unique), in linear
+/// time. Reorders `values`.
+fn percentiles<const N: usize>(values: &mut [f64], qs: [f64; N]) -> [f64; N] {
+    let n = values.len();
+    let mut out = [0.0; N];
+    // values[..from] hold order statistics below every rank still to find
+    let mut from = 0;
+    for (o, q) in out.iter_mut().zip(qs) {
+        let (lo, frac) = rank(n, q);
+        let (_, v_lo, above) = values[from..].select_nth_unstable_by(lo - from, f64::total_cmp);
+        let v_lo = *v_lo;
+        // the next order statistic is the least of those above
+        let v_hi = above.iter().copied().min_by(f64::total_cmp).unwrap_or(v_lo);
+        *o = v_lo + frac * (v_hi - v_lo);
+        from = lo;
+    }
+    out
 }
 
 impl Summary {
-    /// None for no values.
+    /// None for no values. The mean and sd sum in the values' order; `values` is reordered.
     pub fn of(values: &mut [f64]) -> Option<Summary> {
         if values.is_empty() {
             return None;
         }
-        values.sort_by(f64::total_cmp);
         let n = values.len() as f64;
         let mean = values.iter().sum::<f64>() / n;
         let sd = (values.len() > 1)
             .then(|| (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
-        Some(Summary {
-            mean,
-            sd,
-            min: values[0],
-            p5: percentile(values, 5.0),
-            p50: percentile(values, 50.0),
-            p95: percentile(values, 95.0),
-            max: values[values.len() - 1],
-        })
+        let min = values.iter().copied().min_by(f64::total_cmp).unwrap_or(f64::NAN);
+        let max = values.iter().copied().max_by(f64::total_cmp).unwrap_or(f64::NAN);
+        let [p5, p50, p95] = percentiles(values, [5.0, 50.0, 95.0]);
+        Some(Summary { mean, sd, min, p5, p50, p95, max })
     }
 }
 
@@ -67,8 +89,9 @@ impl CohortStats {
     /// From each lane's metrics (None for a diverged lane).
     pub fn of(lanes: &[Option<LaneMetrics>]) -> CohortStats {
         let ok: Vec<&LaneMetrics> = lanes.iter().flatten().collect();
+        // one metric per task: each is a few linear passes over the lanes
         let metrics = METRIC_NAMES
-            .iter()
+            .par_iter()
             .enumerate()
             .map(|(j, name)| {
                 let mut col: Vec<f64> = ok.iter().map(|m| m.values[j]).collect();
@@ -96,4 +119,37 @@ impl CohortStats {
 /// Serializes (name, value) pairs as a JSON object in their order.
 fn as_map<S: Serializer, V: Serialize>(pairs: &[(String, V)], s: S) -> Result<S::Ok, S::Error> {
     s.collect_map(pairs.iter().map(|(k, v)| (k, v)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Selection gives the sorted values' percentiles bit for bit, ties and signed zeros included.
+    #[test]
+    fn selection_matches_sorting() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        for n in [1usize, 2, 3, 5, 20, 21, 100, 1001] {
+            let mut v: Vec<f64> = (0..n)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    // few distinct values: many ties
+                    match x % 7 {
+                        0 => 0.0,
+                        1 => -0.0,
+                        k => (k as f64 - 3.5) * 1.25 + (x >> 60) as f64,
+                    }
+                })
+                .collect();
+            let mut sorted = v.clone();
+            sorted.sort_by(f64::total_cmp);
+            let qs = [0.0, 5.0, 5.0, 50.0, 95.0, 100.0];
+            let got = percentiles(&mut v, qs);
+            for (g, q) in got.iter().zip(qs) {
+                assert_eq!(g.to_bits(), percentile(&sorted, q).to_bits(), "n {n} q {q}");
+            }
+        }
+    }
 }

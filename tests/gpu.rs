@@ -279,8 +279,9 @@ fn a_million_lanes_of_a_full_day_run_and_agree_with_the_cpu() {
     assert!(st.chunks >= 1 && st.lanes_per_chunk * st.chunks >= 1_000_000, "{st:?}");
     // no binding over the adapter's limit
     let Engine::Gpu(ctx) = &e else { unreachable!() };
-    let rows = aptrial::gpu::layout::LANE_STATE_ROWS as u64;
-    assert!(st.lanes_per_chunk as u64 * rows * 4 <= ctx.adapter.max_storage_buffer_binding_size);
+    use aptrial::gpu::layout::LaneBuffer;
+    let values = LaneBuffer::ALL.iter().map(|b| b.blocks() as u64 * 4).max().unwrap();
+    assert!(st.lanes_per_chunk as u64 * values * 4 <= ctx.adapter.max_storage_buffer_binding_size);
     assert_eq!(g.cohorts[0].stats.diverged, 0);
     // lane k does not depend on the lane count: the first 5000 lanes equal a 5000-lane CPU run
     let mut small = trial_with(&shipped("scenario2c.toml"), Overrides { lanes: Some(5000), seed: None });

@@ -109,3 +109,71 @@ fn packed_nominal_follows_the_layout() {
     assert_eq!(packed[NOMINAL_LEN - 2], nom.g_shift);
     assert_eq!(packed[NOMINAL_LEN - 1], nom.u_bucket_scale);
 }
+
+/// The per-lane buffers hold each value once, in the order the host reads them back: the ten
+/// states then u and y; the status then the accumulators; the plant values. block_at maps
+/// (value, lane) one to one onto the buffer.
+#[test]
+fn lane_buffers_place_every_value_once() {
+    use aptrial::engine::PLANT_NAMES;
+    use aptrial::gpu::layout::{ACC_AT, LaneBuffer, STATUS_AT, U_AT, Y_AT, block_at};
+    use aptrial::kernel::ACC_NAMES;
+    use aptrial::model::STATE_NAMES;
+    let state = LaneBuffer::State.places();
+    assert_eq!(state.len(), LaneBuffer::State.len());
+    for (j, n) in STATE_NAMES.iter().enumerate() {
+        assert_eq!(state[j], format!("s.{n}"));
+    }
+    assert_eq!((state[U_AT].as_str(), state[Y_AT].as_str()), ("u", "y"));
+    let acc = LaneBuffer::Acc.places();
+    assert_eq!(acc.len(), LaneBuffer::Acc.len());
+    assert_eq!(acc[STATUS_AT], "status");
+    for (j, n) in ACC_NAMES.iter().enumerate() {
+        assert_eq!(acc[ACC_AT + j], format!("a.{n}"));
+    }
+    let plant = LaneBuffer::Plant.places();
+    assert_eq!(plant.len(), PLANT_NAMES.len());
+    assert_eq!(plant.last().map(String::as_str), Some("meal_gain"));
+    let src = layout::shader_source(Precision::F32);
+    for b in LaneBuffer::ALL {
+        assert_eq!(b.blocks(), b.len().div_ceil(4));
+        // every value is loaded (the plant's into the context) and, but for the plant, stored
+        for p in b.places() {
+            let prefix = if b == LaneBuffer::Plant { "(*x)." } else { "l." };
+            assert!(src.contains(&format!("{prefix}{p} = ")), "{p} is never loaded");
+            if b != LaneBuffer::Plant {
+                assert!(src.contains(&format!("l.{p},")) || src.contains(&format!("l.{p})")), "{p} is never stored");
+            }
+        }
+        let cap = 128;
+        let mut seen = vec![false; b.blocks() * 4 * cap];
+        for v in 0..b.len() {
+            for i in 0..cap {
+                let at = block_at(v, i, cap);
+                assert!(!seen[at], "{b:?} value {v} lane {i}");
+                seen[at] = true;
+            }
+        }
+    }
+}
+
+/// The clock the host works out for a dispatch is where the time grid is at its first step.
+#[test]
+fn the_dispatch_clock_is_the_grid_at_step_begin() {
+    for (se, ce, be) in [(5u32, 1u32, 1u32), (5, 5, 1), (3, 2, 4), (1, 1, 0), (7, 3, 2)] {
+        for n in 0..60u32 {
+            let mut d = Dispatch { step_begin: n, sample_every: se, control_every: ce, band_every: be, ..Dispatch::default() };
+            d.set_clock();
+            // the first sample instant at or after n, counted by brute force
+            let k = (0..).find(|k| k * se >= n).unwrap_or(0);
+            assert_eq!(d.next_sample, k);
+            assert_eq!(d.to_sample, k * se - n);
+            let c = (0..).find(|c| c * ce >= n).unwrap_or(0);
+            assert_eq!(d.to_control, c * ce - n);
+            let be = be.max(1);
+            assert_eq!(d.bin, k / be);
+            // samples left in bin k / be, k's own included
+            assert_eq!(d.to_bin, (0..).find(|j| (k + j) % be == be - 1).unwrap_or(0) + 1);
+        }
+    }
+}

@@ -147,7 +147,7 @@ pub fn entry_fn(u: u32, v: Variant) -> String {
     let _ = writeln!(o, "    let i = gid.x;");
     let _ = writeln!(o, "    if i >= dispatch.lane_count {{\n        return;\n    }}");
     let _ = writeln!(o, "    let x = lane_ctx(i);");
-    let _ = writeln!(o, "    var l = load_lane(i);");
+    let _ = writeln!(o, "    var l = start_lane(i);");
     let _ = writeln!(o, "    var c = start_clock();");
     let _ = writeln!(o, "    loop {{");
     let _ = writeln!(o, "        let end = segment_end(c);");

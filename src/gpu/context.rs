@@ -5,14 +5,14 @@
 
 use super::adapter::AdapterSummary;
 use super::bodies::{self, Record, Variant};
-use super::pacing::Pacer;
+use super::pacing::{self, Pacer};
 use super::layout::{
-    self, ACC_ROWS, Access, BINDINGS, Dispatch, LANE_INFO_ROWS, LANE_STATE_ROWS,
-    MEAL_FIELDS, NO_TRACE, PLANT_FIELDS, STATUS_ROW, TRACE_ROW, WORKGROUP_SIZE,
+    self, ACC_AT, Access, BINDINGS, Dispatch, LaneBuffer, MEAL_FIELDS, PLANT_FIELDS, STATUS_AT, WORKGROUP_SIZE,
+    block_at,
 };
 use crate::bands::{BAND_BUCKETS, CohortBands};
 use crate::engine::{
-    ALIVE, CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, TRACE_FIELDS,
+    CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, TRACE_FIELDS,
     band_grid, initial_state, nominal, plant_values,
 };
 use crate::error::GpuError;
@@ -20,6 +20,7 @@ use crate::kernel::{ACC_FIELDS, Acc, STATE_FIELDS, State};
 use crate::real::Real;
 use crate::sampling::LaneSpec;
 use crate::trial::{Cohort, Trial};
+use rayon::prelude::*;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -32,7 +33,8 @@ pub struct Chunking {
     /// At most this many steps per dispatch.
     pub max_steps_per_dispatch: Option<usize>,
     /// Aim for dispatches of about this long (ms) [default: 100 on hardware GPUs, whose drivers
-    /// stop long dispatches; 2000 on software adapters, where each extra dispatch costs ~1 %].
+    /// stop long dispatches; 4000 on software adapters, where each extra dispatch costs its
+    /// lanes about 35 steps of work (loading and storing them) and only progress waits on it].
     pub target_dispatch_ms: Option<f64>,
     /// Bodies of at most this many steps (`bodies::BODY_STEPS`) [default: the longest that
     /// divides the sample period].
@@ -45,6 +47,11 @@ pub struct GpuStats {
     pub chunks: usize,
     pub dispatches: usize,
     pub lanes_per_chunk: usize,
+    /// Wall time (s) packing and uploading the lanes, in the kernel's dispatches, and reading
+    /// the lanes back into outcomes (the histograms and traces are not included).
+    pub upload_s: f64,
+    pub kernel_s: f64,
+    pub readback_s: f64,
 }
 
 /// Errors the device reported through its callbacks, collected until checked.
@@ -64,11 +71,31 @@ pub struct Context {
     module: wgpu::ShaderModule,
     pipeline_layout: wgpu::PipelineLayout,
     pipelines: Mutex<Vec<((u32, Variant), wgpu::ComputePipeline)>>,
+    /// Each entry point's dispatch timing model, as the last run that used it left it.
+    paces: Mutex<Vec<((u32, Variant), pacing::Model)>>,
     bind_layout: wgpu::BindGroupLayout,
     limits: wgpu::Limits,
     sink: Arc<Mutex<Sink>>,
 }
 
+
+/// A per-lane buffer's contents for `cap` lanes (layout::block_at), the first values of each
+/// from `values(lane)`, the rest zero.
+fn pack_blocks<T: Real + Send + Sync, L: Sync>(b: LaneBuffer, cap: usize, lanes: &[L], values: impl Fn(&L) -> &[T] + Sync) -> Vec<T> {
+    let mut out = vec![T::ZERO; b.blocks() * 4 * cap];
+    // one task per block (its cap lanes' vec4s are contiguous)
+    out.par_chunks_mut(4 * cap).enumerate().for_each(|(k, block)| {
+        for (lane, v4) in lanes.iter().zip(block.chunks_exact_mut(4)) {
+            let v = values(lane);
+            for (c, slot) in v4.iter_mut().enumerate() {
+                if let Some(x) = v.get(4 * k + c) {
+                    *slot = *x;
+                }
+            }
+        }
+    });
+    out
+}
 
 impl Context {
     /// Opens `adapter` and compiles the kernel for `precision`.
@@ -143,6 +170,7 @@ impl Context {
             module,
             pipeline_layout,
             pipelines: Mutex::new(Vec::new()),
+            paces: Mutex::new(Vec::new()),
             bind_layout,
             limits,
             sink,
@@ -219,7 +247,8 @@ impl Context {
     /// size.
     pub fn max_chunk_lanes(&self) -> usize {
         let bytes = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
-        let per_lane = (LANE_STATE_ROWS.max(ACC_ROWS).max(PLANT_FIELDS) * layout::real_size(self.precision)) as u64;
+        let blocks = LaneBuffer::ALL.iter().map(|b| b.blocks()).max().unwrap_or(1);
+        let per_lane = (blocks * 4 * layout::real_size(self.precision)) as u64;
         let by_memory = (bytes / per_lane) as usize;
         let by_groups = self.limits.max_compute_workgroups_per_dimension as usize * WORKGROUP_SIZE as usize;
         let wg = WORKGROUP_SIZE as usize;
@@ -268,7 +297,18 @@ impl Context {
     }
 
     /// Copies the first `bytes` of each buffer to the host: copy → map → poll → read.
-    fn read_back<T: bytemuck::Pod>(&self, what: &str, bufs: &[(&wgpu::Buffer, usize)]) -> Result<Vec<Vec<T>>, GpuError> {
+    fn read_back<T: bytemuck::Pod + Send + Sync>(&self, what: &str, bufs: &[(&wgpu::Buffer, usize)]) -> Result<Vec<Vec<T>>, GpuError> {
+        self.read_back_with(what, bufs, |views| views.iter().map(|v| v.to_vec()).collect())
+    }
+
+    /// Copies the first `bytes` of each buffer to the host (copy → map → poll) and hands `f`
+    /// the mapped values, one slice per buffer, without copying them out first.
+    fn read_back_with<T: bytemuck::Pod, R>(
+        &self,
+        what: &str,
+        bufs: &[(&wgpu::Buffer, usize)],
+        f: impl FnOnce(&[&[T]]) -> R,
+    ) -> Result<R, GpuError> {
         use wgpu::BufferUsages as U;
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(what) });
         let staging: Vec<wgpu::Buffer> = bufs
@@ -295,14 +335,22 @@ impl Context {
                 Err(e) => return Err(self.internal(what, e.to_string())),
             }
         }
-        let mut out = Vec::with_capacity(bufs.len());
+        let mut views = Vec::with_capacity(bufs.len());
         for (s, &(_, bytes)) in staging.iter().zip(bufs) {
-            let view = s.slice(..bytes as u64).get_mapped_range().map_err(|e| self.internal(what, e.to_string()))?;
-            out.push(bytemuck::pod_collect_to_vec::<u8, T>(&view));
-            drop(view);
+            views.push(s.slice(..bytes as u64).get_mapped_range().map_err(|e| self.internal(what, e.to_string()))?);
+        }
+        // mapped ranges are aligned to wgpu::MAP_ALIGNMENT (8 bytes): the casts hold
+        let typed: Vec<&[T]> = views
+            .iter()
+            .map(|v| bytemuck::try_cast_slice::<u8, T>(v).map_err(|e| self.internal(what, e.to_string())))
+            .collect::<Result<_, _>>()?;
+        let r = f(&typed);
+        drop(typed);
+        drop(views);
+        for s in &staging {
             s.unmap();
         }
-        Ok(out)
+        Ok(r)
     }
 
     fn run_typed<T: Real + bytemuck::Pod>(
@@ -360,10 +408,10 @@ impl Context {
         let b_dispatch = self.buffer("dispatch", std::mem::size_of::<Dispatch>(), U::UNIFORM | U::COPY_DST);
         let b_nominal = self.buffer("nominal", layout::NOMINAL_VEC4 * 4 * size, U::UNIFORM | U::COPY_DST);
         let b_meals = self.buffer("meals", meals.len() * size, U::STORAGE | U::COPY_DST);
-        let b_lane_info = self.buffer("lane_info", LANE_INFO_ROWS * cap * 4, U::STORAGE | U::COPY_DST);
-        let b_plant = self.buffer("plant", PLANT_FIELDS * cap * size, U::STORAGE | U::COPY_DST);
-        let state_bytes = LANE_STATE_ROWS * cap * size;
-        let acc_bytes = ACC_ROWS * cap * size;
+        let lane_bytes = |b: LaneBuffer| b.blocks() * 4 * cap * size;
+        let b_plant = self.buffer("plant", lane_bytes(LaneBuffer::Plant), U::STORAGE | U::COPY_DST);
+        let state_bytes = lane_bytes(LaneBuffer::State);
+        let acc_bytes = lane_bytes(LaneBuffer::Acc);
         let b_state = self.buffer("lane_state", state_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         let b_acc = self.buffer("acc", acc_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         // new buffers are zeroed: the histograms start empty
@@ -375,7 +423,6 @@ impl Context {
             ("dispatch", &b_dispatch),
             ("nominal", &b_nominal),
             ("meals", &b_meals),
-            ("lane_info", &b_lane_info),
             ("plant", &b_plant),
             ("lane_state", &b_state),
             ("acc", &b_acc),
@@ -402,9 +449,8 @@ impl Context {
             .collect();
         let target_ms = chunking
             .target_dispatch_ms
-            .unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 2000.0 });
+            .unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 4000.0 });
         let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).max(1);
-        let mut pacer = Pacer::new(target_ms, max_steps, self.adapter.is_hardware());
         let body = bodies::body_steps(sched.sample_every, chunking.max_body_steps.unwrap_or(u32::MAX));
         let record = match (slots > 0, rec.bands) {
             (true, _) => Record::Traces,
@@ -413,46 +459,41 @@ impl Context {
         };
         let variant = Variant { record, held: sched.control_every > 1 };
         let pipeline = self.pipeline(body, variant)?;
-        let mut stats = GpuStats { chunks: 0, dispatches: 0, lanes_per_chunk: cap };
-        let empty_acc = Acc::<T>::empty().to_array();
+        let key = (body, variant);
+        let prior = self.paces.lock().ok().and_then(|p| p.iter().find(|(k, _)| *k == key).map(|(_, m)| *m));
+        let mut pacer = Pacer::new(target_ms, max_steps, self.adapter.is_hardware(), prior);
+        let mut stats = GpuStats { lanes_per_chunk: cap, ..GpuStats::default() };
 
         for &(ci, first, end) in &chunks {
+            let t_upload = Instant::now();
             let n = end - first;
-            // upload: struct of arrays, element (row, lane) at row * cap + lane
-            let mut lane_info = vec![NO_TRACE; LANE_INFO_ROWS * cap];
-            let mut plant = vec![T::ZERO; PLANT_FIELDS * cap];
-            let mut state = vec![T::ZERO; LANE_STATE_ROWS * cap];
-            let mut acc = vec![T::ZERO; ACC_ROWS * cap];
             let (c, specs) = cohorts[ci];
-            for (i, k) in (first..end).enumerate() {
-                if k < traced[ci] {
-                    lane_info[TRACE_ROW * cap + i] = (slot_base[ci] + k) as u32;
-                }
-                for (j, v) in plant_values(trial, &specs[k]).iter().enumerate() {
-                    plant[j * cap + i] = T::c(*v);
-                }
-                for (j, v) in initial_state(c, &specs[k]).to_array().iter().enumerate() {
-                    state[j * cap + i] = T::c(*v);
-                }
-                state[STATUS_ROW * cap + i] = T::c(ALIVE);
-                for (j, v) in empty_acc.iter().enumerate() {
-                    acc[j * cap + i] = *v;
-                }
-            }
-            self.queue.write_buffer(&b_lane_info, 0, bytemuck::cast_slice(&lane_info));
+            // upload (layout::block_at): the plant and the ten states; the kernel starts the rest
+            // (`start_lane`)
+            let lanes: Vec<([T; PLANT_FIELDS], [T; STATE_FIELDS])> = specs[first..end]
+                .par_iter()
+                .map(|spec| {
+                    (plant_values(trial, spec).map(T::c), initial_state(c, spec).to_array().map(T::c))
+                })
+                .collect();
+            let plant = pack_blocks(LaneBuffer::Plant, cap, &lanes, |l| &l.0[..]);
+            let state = pack_blocks(LaneBuffer::State, cap, &lanes, |l| &l.1[..]);
             self.queue.write_buffer(&b_plant, 0, bytemuck::cast_slice(&plant));
             self.queue.write_buffer(&b_state, 0, bytemuck::cast_slice(&state));
-            self.queue.write_buffer(&b_acc, 0, bytemuck::cast_slice(&acc));
             self.queue.write_buffer(&b_nominal, 0, bytemuck::cast_slice(&nominals[ci]));
-            drop((lane_info, plant, state, acc));
+            drop((lanes, plant, state));
+            // the copies go now, not with the first dispatch, whose time the pacer models
+            self.queue.submit([]);
+            self.wait("uploading lanes")?;
+            stats.upload_s += t_upload.elapsed().as_secs_f64();
 
             // the time grid, in dispatches of about target_ms
             let mut step = 0usize;
             while step < sched.steps {
                 // a dispatch's time scales with its lanes: the pacer's model is per lane
-                let end = (step + pacer.next(n)).min(sched.steps);
+                let end = (step + pacer.next(n, sched.steps - step)).min(sched.steps);
                 let meal_at = |s: usize| sched.meals.partition_point(|&(m, _)| m < s) as u32;
-                let d = Dispatch {
+                let mut d = Dispatch {
                     lane_count: n as u32,
                     stride: cap as u32,
                     step_begin: step as u32,
@@ -466,7 +507,11 @@ impl Context {
                     band_times: grid.times as u32,
                     cohort: ci as u32,
                     final_check: u32::from(end == sched.steps),
+                    trace_lanes: traced[ci].saturating_sub(first).min(n) as u32,
+                    trace_slot: (slot_base[ci] + first) as u32,
+                    ..Dispatch::default()
                 };
+                d.set_clock();
                 let t0 = Instant::now();
                 self.queue.write_buffer(&b_dispatch, 0, bytemuck::bytes_of(&d));
                 let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("lanes steps") });
@@ -483,6 +528,7 @@ impl Context {
                 self.wait("running the kernel")?;
                 stats.dispatches += 1;
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
+                stats.kernel_s += ms / 1e3;
                 let done = end - step;
                 step = end;
                 progress((done * n) as u64);
@@ -490,16 +536,23 @@ impl Context {
             }
 
             // download
-            let [state, acc]: [Vec<T>; 2] = self
-                .read_back::<T>("reading results back", &[(&b_state, state_bytes), (&b_acc, acc_bytes)])?
-                .try_into()
-                .map_err(|_| self.internal("reading results back", "wrong buffer count".into()))?;
-            for i in 0..n {
-                let st = State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[j * cap + i]));
-                let a = Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[j * cap + i]));
-                out[ci].outcomes.push(LaneOutcome::from_lane(&a, &st, state[STATUS_ROW * cap + i], trial.dt_min));
-            }
+            let t_read = Instant::now();
+            let outcomes = &mut out[ci].outcomes;
+            self.read_back_with::<T, _>("reading results back", &[(&b_state, state_bytes), (&b_acc, acc_bytes)], |v| {
+                let (state, acc) = (v[0], v[1]);
+                outcomes.par_extend((0..n).into_par_iter().map(|i| {
+                    let st = State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[block_at(j, i, cap)]));
+                    let a = Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[block_at(ACC_AT + j, i, cap)]));
+                    LaneOutcome::from_lane(&a, &st, acc[block_at(STATUS_AT, i, cap)], trial.dt_min)
+                }));
+            })?;
             stats.chunks += 1;
+            stats.readback_s += t_read.elapsed().as_secs_f64();
+        }
+
+        if let (Some(m), Ok(mut paces)) = (pacer.model(), self.paces.lock()) {
+            paces.retain(|(k, _)| *k != key);
+            paces.push((key, m));
         }
 
         // the whole run's histograms and traces

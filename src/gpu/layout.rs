@@ -5,8 +5,8 @@
 //! every size and offset against naga's reflection of the assembled shader.
 
 use crate::bands::{BAND_BUCKETS, GLUCOSE_BUCKETS, INSULIN_BUCKETS};
-use crate::engine::{Precision, TRACE_FIELDS};
-use crate::kernel::{ACC_FIELDS, ACC_NAMES, Nominal, RISK_FLOOR_MG_DL, STATE_BOUND, STATE_FIELDS};
+use crate::engine::{ALIVE, Precision, TRACE_FIELDS};
+use crate::kernel::{ACC_FIELDS, ACC_NAMES, Acc, Nominal, RISK_FLOOR_MG_DL, STATE_BOUND, STATE_FIELDS};
 use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL, STATE_NAMES};
 use crate::real::{self, Real};
 use std::fmt::Write;
@@ -14,22 +14,86 @@ use std::fmt::Write;
 /// Invocations per workgroup (one lane each).
 pub const WORKGROUP_SIZE: u32 = 64;
 
-/// Rows of the `plant` buffer: `engine::PLANT_NAMES`, the last one the meal gain.
+/// Values of the `plant` buffer: `engine::PLANT_NAMES`, the last one the meal gain.
 pub use crate::engine::{PLANT_FIELDS, PLANT_NAMES};
 
-/// Rows of the `lane_state` buffer after the ten states: the held infusion and measurement and
-/// the status (negative while alive, else the step at which the lane was found outside the box).
-pub const U_ROW: usize = STATE_FIELDS;
-pub const Y_ROW: usize = STATE_FIELDS + 1;
-pub const STATUS_ROW: usize = STATE_FIELDS + 2;
-pub const LANE_STATE_ROWS: usize = STATE_FIELDS + 3;
-pub const ACC_ROWS: usize = ACC_FIELDS;
+/// A per-lane buffer. A lane's values are packed four to a `vec4<R>` block: value v of lane i is
+/// component v % 4 of element (v / 4) * stride + i ([`block_at`]). A software adapter (lavapipe)
+/// loops over the invocations for every load and store and a vec4 costs it about what a scalar
+/// does: scalar rows made the loads and stores half of a dispatch's fixed cost.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LaneBuffer {
+    /// `plant`: `PLANT_NAMES` (read only).
+    Plant,
+    /// `lane_state`: the ten states, then the held infusion and measurement ([`U_AT`], [`Y_AT`]).
+    State,
+    /// `acc`: the status ([`STATUS_AT`]: negative while alive, else the step at which the lane
+    /// was found outside the box), then the accumulators from [`ACC_AT`] in `ACC_NAMES` order.
+    Acc,
+}
 
-/// Rows of the `lane_info` buffer: the lane's trace slot (`NO_TRACE` for an untraced lane). A
-/// chunk holds lanes of one cohort, named by `Dispatch::cohort`.
-pub const TRACE_ROW: usize = 0;
-pub const LANE_INFO_ROWS: usize = 1;
+/// The trace slot of an untraced lane.
 pub const NO_TRACE: u32 = u32::MAX;
+
+pub const U_AT: usize = STATE_FIELDS;
+pub const Y_AT: usize = STATE_FIELDS + 1;
+pub const STATUS_AT: usize = 0;
+pub const ACC_AT: usize = 1;
+
+impl LaneBuffer {
+    pub const ALL: [LaneBuffer; 3] = [LaneBuffer::Plant, LaneBuffer::State, LaneBuffer::Acc];
+
+    /// The binding's name in [`BINDINGS`].
+    pub const fn binding(self) -> &'static str {
+        match self {
+            LaneBuffer::Plant => "plant",
+            LaneBuffer::State => "lane_state",
+            LaneBuffer::Acc => "acc",
+        }
+    }
+
+    /// Values per lane.
+    pub const fn len(self) -> usize {
+        match self {
+            LaneBuffer::Plant => PLANT_FIELDS,
+            LaneBuffer::State => STATE_FIELDS + 2,
+            LaneBuffer::Acc => 1 + ACC_FIELDS,
+        }
+    }
+
+    /// `vec4<R>` blocks per lane.
+    pub const fn blocks(self) -> usize {
+        self.len().div_ceil(4)
+    }
+
+    /// Each value's place in WGSL: a field of the kernel's `Ctx` (plant) or `Lane` (the others).
+    pub fn places(self) -> Vec<String> {
+        let under = |prefix: &str, names: &[&str]| names.iter().map(|n| format!("{prefix}.{n}")).collect::<Vec<_>>();
+        match self {
+            LaneBuffer::Plant => {
+                let mut v = under("p", &PLANT_NAMES[..PLANT_FIELDS - 1]);
+                v.push("meal_gain".into());
+                v
+            }
+            LaneBuffer::State => {
+                let mut v = under("s", &STATE_NAMES);
+                v.extend(["u".into(), "y".into()]);
+                v
+            }
+            LaneBuffer::Acc => {
+                let mut v = vec!["status".to_string()];
+                v.extend(under("a", &ACC_NAMES));
+                v
+            }
+        }
+    }
+}
+
+/// Where value `v` of lane `i` lies in a per-lane buffer of `cap` lanes, in elements of R.
+pub const fn block_at(v: usize, i: usize, cap: usize) -> usize {
+    ((v / 4) * cap + i) * 4 + v % 4
+}
+
 /// Values per meal in the `meals` buffer: the step (exact in R up to `trial::MAX_STEPS`) and the
 /// grams.
 pub const MEAL_FIELDS: usize = 2;
@@ -61,14 +125,43 @@ pub struct Dispatch {
     pub cohort: u32,
     /// 1 when step_end is the trial's last step: the box is checked once more after it.
     pub final_check: u32,
+    /// The chunk's first `trace_lanes` lanes are traced, lane i in slot `trace_slot + i` of
+    /// `traces` (the traced lanes are the first of each cohort).
+    pub trace_lanes: u32,
+    pub trace_slot: u32,
+    /// Where step_begin is on the sample, control and band grids ([`Dispatch::set_clock`]): the
+    /// next sample's index, the steps to it and to the next control instant, its band time bin
+    /// and the samples left in that bin. The same for every lane, so the host works them out:
+    /// integer division is scalar code on a software adapter.
+    pub next_sample: u32,
+    pub to_sample: u32,
+    pub to_control: u32,
+    pub bin: u32,
+    pub to_bin: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 13] = [
+    pub const FIELDS: [&str; 20] = [
         "lane_count", "stride", "step_begin", "step_end", "meal_begin", "meal_end", "control_every",
-        "sample_every", "samples", "band_every", "band_times", "cohort", "final_check",
+        "sample_every", "samples", "band_every", "band_times", "cohort", "final_check", "trace_lanes",
+        "trace_slot", "next_sample", "to_sample", "to_control", "bin", "to_bin",
     ];
+
+    /// Sets the clock fields from step_begin, sample_every, control_every and band_every (both
+    /// periods at least 1). Twin: `start_clock` in shaders/lanes.wgsl, which copies them.
+    pub fn set_clock(&mut self) {
+        let n = self.step_begin;
+        let (se, ce) = (self.sample_every.max(1), self.control_every.max(1));
+        // sample k falls on step k * se
+        let k = n.div_ceil(se);
+        let be = self.band_every.max(1);
+        self.next_sample = k;
+        self.to_sample = (se - n % se) % se;
+        self.to_control = (ce - n % ce) % ce;
+        self.bin = k / be;
+        self.to_bin = be - k % be;
+    }
 }
 
 /// One field of the WGSL `Nominal` struct: a name and its shape (scalar, array, array of arrays).
@@ -177,17 +270,17 @@ pub enum Access {
 
 /// The kernel's bindings (group 0, binding = index): name, access, WGSL type.
 /// Eight storage buffers at most: wgpu's default limit per shader stage (GL adapters have no more).
-pub const BINDINGS: [(&str, Access, &str); 9] = [
+pub const BINDINGS: [(&str, Access, &str); 8] = [
     ("dispatch", Access::Uniform, "Dispatch"),
     // the chunk's cohort's nominal values, uniform: a software adapter loads them once per
     // invocation group, not once per lane (38 per-lane loads per dispatch were a third of its
     // fixed cost)
     ("nominal", Access::Uniform, "NominalU"),
     ("meals", Access::Read, "array<R>"),
-    ("lane_info", Access::Read, "array<u32>"),
-    ("plant", Access::Read, "array<R>"),
-    ("lane_state", Access::ReadWrite, "array<R>"),
-    ("acc", Access::ReadWrite, "array<R>"),
+    // the per-lane buffers (LaneBuffer)
+    ("plant", Access::Read, "array<vec4<R>>"),
+    ("lane_state", Access::ReadWrite, "array<vec4<R>>"),
+    ("acc", Access::ReadWrite, "array<vec4<R>>"),
     // (cohort, time bin, bucket) counts: crate::bands
     ("bands", Access::ReadWrite, "array<atomic<u32>>"),
     // (slot, sample, field) values: engine::TRACE_NAMES
@@ -301,10 +394,7 @@ pub fn prelude(p: Precision) -> String {
         };
         let _ = writeln!(o, "@group(0) @binding({i}) var<{space}> {name}: {ty};");
     }
-    let _ = writeln!(o, "const U_ROW: u32 = {U_ROW}u;\nconst Y_ROW: u32 = {Y_ROW}u;\nconst STATUS_ROW: u32 = {STATUS_ROW}u;");
-    let _ = writeln!(o, "const MEAL_GAIN_ROW: u32 = {}u;", PLANT_FIELDS - 1);
     for (name, v) in [
-        ("TRACE_ROW", TRACE_ROW as u32),
         ("NO_TRACE", NO_TRACE),
         ("MEAL_FIELDS", MEAL_FIELDS as u32),
         ("GLUCOSE_BUCKETS", GLUCOSE_BUCKETS as u32),
@@ -314,22 +404,63 @@ pub fn prelude(p: Precision) -> String {
     ] {
         let _ = writeln!(o, "const {name}: u32 = {v}u;");
     }
-    // loaders and storers of the struct-of-arrays rows: element (row, lane) at row * stride + lane
-    let row = |buf: &str, j: usize| format!("{buf}[{j}u * dispatch.stride + i]");
-    let ctor = |buf: &str, n: usize| (0..n).map(|j| row(buf, j)).collect::<Vec<_>>().join(", ");
-    let _ = writeln!(o, "fn load_plant(i: u32) -> Plant {{ return Plant({}); }}", ctor("plant", 7));
-    let _ = writeln!(o, "fn load_state(i: u32) -> State {{ return State({}); }}", ctor("lane_state", STATE_FIELDS));
-    let _ = writeln!(o, "fn load_acc(i: u32) -> Acc {{ return Acc({}); }}", ctor("acc", ACC_FIELDS));
-    let store = |buf: &str, ty: &str, v: &str, names: &[&str]| {
-        let body: String =
-            names.iter().enumerate().map(|(j, n)| format!("    {} = {v}.{n};\n", row(buf, j))).collect();
-        format!("fn store_{v}(i: u32, {v}: {ty}) {{\n{body}}}")
-    };
-    let _ = writeln!(o, "{}", store("lane_state", "State", "s", &STATE_NAMES));
-    let _ = writeln!(o, "{}", store("acc", "Acc", "a", &ACC_NAMES));
-    let _ = writeln!(o, "fn load_row(r: u32, i: u32) -> R {{ return lane_state[r * dispatch.stride + i]; }}");
+    o += &lane_buffer_fns();
+    // a lane's values before its first step (twin: engine::cpu's Block::new)
+    let _ = writeln!(o, "const ALIVE: R = {};", lit(ALIVE));
+    let empty = Acc::<f64>::empty().to_array().map(round);
+    let _ = writeln!(o, "fn empty_acc() -> Acc {{ return Acc({}); }}", empty.map(lit).join(", "));
     let _ = writeln!(o, "{}", load_nominal_fn());
-    let _ = writeln!(o, "fn store_row(r: u32, i: u32, v: R) {{ lane_state[r * dispatch.stride + i] = v; }}");
+    o
+}
+
+/// The loaders and storers of the per-lane buffers ([`LaneBuffer`], one vec4 per block):
+/// `load_plant(i, x)` fills the `Ctx` x's plant and meal gain; `load_lane(i)` is the lane as the
+/// last dispatch left it, `load_state(i)` only its ten states (the trial's first dispatch);
+/// `store_lane(i, l)` writes all of it back.
+fn lane_buffer_fns() -> String {
+    let block = |b: LaneBuffer, k: usize| format!("{}[{k}u * dispatch.stride + i]", b.binding());
+    // the statements that set `var.place` from the blocks that hold the values `keep` selects
+    let load = |b: LaneBuffer, var: &str, keep: &dyn Fn(&str) -> bool| {
+        let places = b.places();
+        let mut o = String::new();
+        for (k, chunk) in places.chunks(4).enumerate() {
+            if !chunk.iter().any(|p| keep(p)) {
+                continue;
+            }
+            let v = format!("{}{k}", &b.binding()[..1]);
+            let _ = writeln!(o, "    let {v} = {};", block(b, k));
+            for (c, p) in chunk.iter().enumerate() {
+                if keep(p) {
+                    let _ = writeln!(o, "    {var}{p} = {v}.{};", ["x", "y", "z", "w"][c]);
+                }
+            }
+        }
+        o
+    };
+    let all = |_: &str| true;
+    let mut o = String::new();
+    let _ = writeln!(o, "fn load_plant(i: u32, x: ptr<function, Ctx>) {{\n{}}}", load(LaneBuffer::Plant, "(*x).", &all));
+    let _ = writeln!(
+        o,
+        "fn load_lane(i: u32) -> Lane {{\n    var l: Lane;\n{}{}    return l;\n}}",
+        load(LaneBuffer::State, "l.", &all),
+        load(LaneBuffer::Acc, "l.", &all)
+    );
+    let _ = writeln!(
+        o,
+        "fn load_state(i: u32) -> State {{\n    var l: Lane;\n{}    return l.s;\n}}",
+        load(LaneBuffer::State, "l.", &|p| p.starts_with("s."))
+    );
+    let mut store = String::new();
+    for b in [LaneBuffer::State, LaneBuffer::Acc] {
+        let places = b.places();
+        for (k, chunk) in places.chunks(4).enumerate() {
+            let mut c: Vec<String> = chunk.iter().map(|p| format!("l.{p}")).collect();
+            c.resize(4, "R(0.0)".into());
+            let _ = writeln!(store, "    {} = vec4<R>({});", block(b, k), c.join(", "));
+        }
+    }
+    let _ = writeln!(o, "fn store_lane(i: u32, l: Lane) {{\n{store}}}");
     o
 }
 
