@@ -247,6 +247,19 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
             eprintln!("{p:?} cohort {}: {moved} bucket moves in {total} glucose samples", co.index);
             assert!(moved as f64 <= 1e-3 * total as f64, "{p:?}: {moved} of {total}");
         }
+        // the context keeps its buffers and pacing for the next run: a second run of the same
+        // shape (reusing every buffer, the histograms cleared) and one of another shape after
+        // it give the same bits
+        let again = run_on(&t, &e, &RunOptions { recording: rec, chunking: split, ..RunOptions::new(Backend::Gpu, p) }).unwrap();
+        let other = Chunking { max_lanes_per_chunk: Some(128), ..split };
+        let third = run_on(&t, &e, &RunOptions { recording: rec, chunking: other, ..RunOptions::new(Backend::Gpu, p) }).unwrap();
+        for r in [&again, &third] {
+            for (a, b) in r.cohorts.iter().zip(&g.cohorts) {
+                assert_eq!(a.bands, b.bands, "{p:?}");
+                assert_eq!(a.traces, b.traces, "{p:?}");
+                assert_eq!(a.outcomes, b.outcomes, "{p:?}");
+            }
+        }
     }
 }
 

@@ -73,6 +73,10 @@ pub struct Context {
     pipelines: Mutex<Vec<((u32, Variant), wgpu::ComputePipeline)>>,
     /// Each entry point's dispatch timing model, as the last run that used it left it.
     paces: Mutex<Vec<((u32, Variant), pacing::Model)>>,
+    /// The buffers of the last run, one per label, handed to the next run that needs the same
+    /// size and usage (`take`, `recycle`): allocating them afresh, some 300 MB at 10^6 lanes,
+    /// cost lavapipe page faults on every run.
+    pool: Mutex<Vec<(String, wgpu::Buffer)>>,
     bind_layout: wgpu::BindGroupLayout,
     limits: wgpu::Limits,
     sink: Arc<Mutex<Sink>>,
@@ -171,6 +175,7 @@ impl Context {
             pipeline_layout,
             pipelines: Mutex::new(Vec::new()),
             paces: Mutex::new(Vec::new()),
+            pool: Mutex::new(Vec::new()),
             bind_layout,
             limits,
             sink,
@@ -272,18 +277,36 @@ impl Context {
         }
     }
 
-    fn buffer(&self, label: &str, bytes: usize, usage: wgpu::BufferUsages) -> wgpu::Buffer {
-        self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some(label),
-            // a binding may not be empty
-            size: bytes.max(16) as u64,
-            usage,
-            mapped_at_creation: false,
-        })
+    /// A buffer of `bytes` (at least 16: a binding may not be empty): the pooled one of this
+    /// label when its size and usage match, else a new one. Returns whether it was pooled (its
+    /// contents are then the last run's; a new one is zeroed).
+    fn take(&self, label: &str, bytes: usize, usage: wgpu::BufferUsages) -> (wgpu::Buffer, bool) {
+        let size = bytes.max(16) as u64;
+        if let Ok(mut pool) = self.pool.lock()
+            && let Some(i) = pool.iter().position(|(l, b)| l == label && b.size() == size && b.usage() == usage)
+        {
+            return (pool.swap_remove(i).1, true);
+        }
+        let b = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false });
+        (b, false)
     }
 
-    /// A buffer of `bytes` for a whole-run binding, or a `TooSmall` error naming `what` when the
-    /// adapter's limits can't bind it.
+    fn buffer(&self, label: &str, bytes: usize, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+        self.take(label, bytes, usage).0
+    }
+
+    /// Gives buffers back to the pool for the next run (replacing any of the same label).
+    fn recycle(&self, buffers: impl IntoIterator<Item = (String, wgpu::Buffer)>) {
+        if let Ok(mut pool) = self.pool.lock() {
+            for (label, b) in buffers {
+                pool.retain(|(l, _)| *l != label);
+                pool.push((label, b));
+            }
+        }
+    }
+
+    /// A zeroed buffer of `bytes` for a whole-run binding, or a `TooSmall` error naming `what`
+    /// when the adapter's limits can't bind it.
     fn run_buffer(&self, label: &str, bytes: usize, what: &str) -> Result<wgpu::Buffer, GpuError> {
         let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
         if bytes as u64 > limit {
@@ -293,7 +316,13 @@ impl Context {
             });
         }
         use wgpu::BufferUsages as U;
-        Ok(self.buffer(label, bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC))
+        let (b, pooled) = self.take(label, bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
+        if pooled {
+            let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+            enc.clear_buffer(&b, 0, None);
+            self.queue.submit([enc.finish()]);
+        }
+        Ok(b)
     }
 
     /// Copies the first `bytes` of each buffer to the host: copy → map → poll → read.
@@ -311,10 +340,12 @@ impl Context {
     ) -> Result<R, GpuError> {
         use wgpu::BufferUsages as U;
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(what) });
+        let labels: Vec<String> = (0..bufs.len()).map(|i| format!("{what} staging {i}")).collect();
         let staging: Vec<wgpu::Buffer> = bufs
             .iter()
-            .map(|&(b, bytes)| {
-                let s = self.buffer(&format!("{what} staging"), bytes, U::MAP_READ | U::COPY_DST);
+            .zip(&labels)
+            .map(|(&(b, bytes), label)| {
+                let s = self.buffer(label, bytes, U::MAP_READ | U::COPY_DST);
                 enc.copy_buffer_to_buffer(b, 0, &s, 0, bytes as u64);
                 s
             })
@@ -350,6 +381,7 @@ impl Context {
         for s in &staging {
             s.unmap();
         }
+        self.recycle(labels.into_iter().zip(staging));
         Ok(r)
     }
 
@@ -579,6 +611,7 @@ impl Context {
                     .collect();
             }
         }
+        self.recycle(buffers.iter().map(|(label, b)| (label.to_string(), (*b).clone())));
         Ok((out, stats))
     }
 }
