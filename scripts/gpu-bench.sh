@@ -37,4 +37,8 @@ for a, b in zip(g['cohorts'], c['cohorts']):
     print(f"{sys.argv[1]} cohort {a['index']}: TIR gpu {a['metrics']['tir_pct']['mean']:.3f} cpu {b['metrics']['tir_pct']['mean']:.3f} diff {d:.2e}")
 PY
 done
+# the kernel against a bare RK4 shader on this adapter (the ratio), when built here
+if [ -z "${APTRIAL_BIN:-}" ]; then
+    cargo bench --bench bare
+fi
 echo "wrote $log"
