@@ -152,11 +152,12 @@ fn band_buckets(nom: Nominal, g: R, u: R) -> vec2<u32> {
 }
 
 // Twin: the histogram half of engine::cpu's BlockRecorder (before and after): a living lane's
-// sample (in band time bin `bin`) into its cohort's histograms, when bands are on.
-fn record_bands(cohort: u32, bin: u32, nom: Nominal, s: State, u: R, alive: bool) {
+// sample (in band time bin `bin`) into its copy `hist` of its cohort's histograms, when bands
+// are on.
+fn record_bands(hist: u32, bin: u32, nom: Nominal, s: State, u: R, alive: bool) {
     if alive && dispatch.band_every != 0u {
         let b = band_buckets(nom, s.x1, u);
-        let base = (cohort * dispatch.band_times + bin) * BAND_BUCKETS;
+        let base = (hist * dispatch.band_times + bin) * BAND_BUCKETS;
         atomicAdd(&bands[base + b.x], 1u);
         atomicAdd(&bands[base + GLUCOSE_BUCKETS + b.y], 1u);
     }
@@ -207,7 +208,8 @@ struct Ctx {
     p: Plant,
     meal_gain: R,
     slot: u32,
-    cohort: u32,
+    // the copy of the cohort's histograms the lane counts into (layout::Dispatch::band_copies)
+    hist: u32,
 }
 
 // The lane at the start of a dispatch: before the trial's first step only its ten states come
@@ -228,7 +230,8 @@ fn lane_ctx(i: u32) -> Ctx {
     x.nom = load_nominal();
     load_plant(i, &x);
     x.slot = select(NO_TRACE, dispatch.trace_slot + i, i < dispatch.trace_lanes);
-    x.cohort = dispatch.cohort;
+    let copies = max(dispatch.band_copies, 1u);
+    x.hist = dispatch.cohort * copies + (i / WORKGROUP_SIZE) % copies;
     return x;
 }
 

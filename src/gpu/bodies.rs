@@ -65,7 +65,7 @@ impl Variant {
 
     /// The calls at a sample instant that record it.
     fn records(self) -> &'static [&'static str] {
-        const BANDS: &str = "record_bands(x.cohort, (*c).bin, x.nom, (*l).s, (*l).u, alive);";
+        const BANDS: &str = "record_bands(x.hist, (*c).bin, x.nom, (*l).s, (*l).u, alive);";
         const TRACE: &str = "record_trace(x.slot, (*c).k, (*l).s, (*l).u);";
         match self.record {
             Record::Nothing => &[],

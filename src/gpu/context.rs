@@ -434,7 +434,12 @@ impl Context {
         let traced: Vec<usize> = cohorts.iter().map(|(_, s)| rec.traces.min(s.len())).collect();
         let slot_base: Vec<usize> = traced.iter().scan(0, |acc, &n| Some(std::mem::replace(acc, *acc + n))).collect();
         let slots: usize = traced.iter().sum();
-        let band_bytes = if rec.bands { cohorts.len() * grid.times * BAND_BUCKETS * 4 } else { 0 };
+        // the histograms: as many copies per cohort as fit (layout::MAX_BAND_COPIES)
+        let per_copy = grid.times * BAND_BUCKETS * 4;
+        let band_limit = (self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size) as usize)
+            .min(layout::BAND_COPIES_BYTES);
+        let copies = (band_limit / (cohorts.len() * per_copy).max(1)).clamp(1, layout::MAX_BAND_COPIES);
+        let band_bytes = if rec.bands { cohorts.len() * copies * per_copy } else { 0 };
         let trace_len = slots * grid.samples * TRACE_FIELDS;
 
         let b_dispatch = self.buffer("dispatch", std::mem::size_of::<Dispatch>(), U::UNIFORM | U::COPY_DST);
@@ -538,6 +543,7 @@ impl Context {
                     band_every: if rec.bands { grid.band_every as u32 } else { 0 },
                     band_times: grid.times as u32,
                     cohort: ci as u32,
+                    band_copies: copies as u32,
                     final_check: u32::from(end == sched.steps),
                     trace_lanes: traced[ci].saturating_sub(first).min(n) as u32,
                     trace_slot: (slot_base[ci] + first) as u32,
@@ -591,8 +597,14 @@ impl Context {
         if rec.bands {
             let counts = self.read_back::<u32>("reading the histograms", &[(&b_bands, band_bytes)])?;
             let per = grid.times * BAND_BUCKETS;
-            for (r, part) in out.iter_mut().zip(counts[0].chunks_exact(per)) {
-                r.bands = Some(CohortBands { grid, counts: part.to_vec() });
+            for (r, part) in out.iter_mut().zip(counts[0].chunks_exact(copies * per)) {
+                let mut sum = CohortBands::new(grid);
+                for copy in part.chunks_exact(per) {
+                    for (a, b) in sum.counts.iter_mut().zip(copy) {
+                        *a += b;
+                    }
+                }
+                r.bands = Some(sum);
             }
         }
         if slots > 0 {

@@ -94,6 +94,14 @@ pub const fn block_at(v: usize, i: usize, cap: usize) -> usize {
     ((v / 4) * cap + i) * 4 + v % 4
 }
 
+/// At most this many copies of a cohort's histograms (`Dispatch::band_copies`): with one, the
+/// two atomic adds per lane and sample were half of a default run on lavapipe, whose two threads
+/// hit the same counters; eight took a fifth of that off. On a GPU, where thousands of lanes
+/// add to the same insulin bucket at once, copies cut the serialization of those adds.
+pub const MAX_BAND_COPIES: usize = 8;
+/// The histograms' share of a binding: copies are added only while they fit in this.
+pub const BAND_COPIES_BYTES: usize = 64 << 20;
+
 /// Values per meal in the `meals` buffer: the step (exact in R up to `trial::MAX_STEPS`) and the
 /// grams.
 pub const MEAL_FIELDS: usize = 2;
@@ -123,6 +131,9 @@ pub struct Dispatch {
     pub band_times: u32,
     /// The chunk's cohort (its histograms in `bands`; its nominal values are in `nominal`).
     pub cohort: u32,
+    /// Copies of each cohort's histograms in `bands` ([`MAX_BAND_COPIES`] at most): workgroup w
+    /// counts into copy w % band_copies, so fewer lanes share a counter, and the host adds them.
+    pub band_copies: u32,
     /// 1 when step_end is the trial's last step: the box is checked once more after it.
     pub final_check: u32,
     /// The chunk's first `trace_lanes` lanes are traced, lane i in slot `trace_slot + i` of
@@ -142,10 +153,10 @@ pub struct Dispatch {
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 20] = [
+    pub const FIELDS: [&str; 21] = [
         "lane_count", "stride", "step_begin", "step_end", "meal_begin", "meal_end", "control_every",
-        "sample_every", "samples", "band_every", "band_times", "cohort", "final_check", "trace_lanes",
-        "trace_slot", "next_sample", "to_sample", "to_control", "bin", "to_bin",
+        "sample_every", "samples", "band_every", "band_times", "cohort", "band_copies", "final_check",
+        "trace_lanes", "trace_slot", "next_sample", "to_sample", "to_control", "bin", "to_bin",
     ];
 
     /// Sets the clock fields from step_begin, sample_every, control_every and band_every (both
