@@ -153,13 +153,17 @@ fn band_buckets(nom: Nominal, g: R, u: R) -> vec2<u32> {
 
 // Twin: the histogram half of engine::cpu's BlockRecorder (before and after): a living lane's
 // sample (in band time bin `bin`) into its copy `hist` of its cohort's histograms, when bands
-// are on.
+// are on; but for insulin bucket 0.
 fn record_bands(hist: u32, bin: u32, nom: Nominal, s: State, u: R, alive: bool) {
     if alive && dispatch.band_every != 0u {
         let b = band_buckets(nom, s.x1, u);
         let base = (hist * dispatch.band_times + bin) * BAND_BUCKETS;
         atomicAdd(&bands[base + b.x], 1u);
-        atomicAdd(&bands[base + GLUCOSE_BUCKETS + b.y], 1u);
+        // insulin bucket 0 (a third of the samples: the control law clamped at 0) is left to the
+        // host, which derives it from the glucose total (gpu::context's insulin_bucket_zero)
+        if b.y != 0u {
+            atomicAdd(&bands[base + GLUCOSE_BUCKETS + b.y], 1u);
+        }
     }
 }
 

@@ -229,12 +229,15 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
             let (ba, bb) = (a.bands.as_ref().unwrap(), b.bands.as_ref().unwrap());
             assert_eq!(ba.grid, bb.grid);
             let wu = insulin_bucket_u_per_h(co.u_max_u_per_h);
-            let mut moved = 0u64;
+            let (mut moved, mut moved_u, mut zero_u) = (0u64, 0u64, 0u64);
             for tb in 0..ba.grid.times {
                 let n = |h: &[u32]| h.iter().map(|&v| v as u64).sum::<u64>();
                 assert_eq!(n(ba.glucose(tb)), n(bb.glucose(tb)), "{p:?} bin {tb}");
                 assert_eq!(n(ba.insulin(tb)), n(bb.insulin(tb)), "{p:?} bin {tb}");
                 moved += ba.glucose(tb).iter().zip(bb.glucose(tb)).map(|(x, y)| x.abs_diff(*y) as u64).sum::<u64>();
+                // insulin bucket 0, which the GPU host derives instead of counting, included
+                moved_u += ba.insulin(tb).iter().zip(bb.insulin(tb)).map(|(x, y)| x.abs_diff(*y) as u64).sum::<u64>();
+                zero_u += bb.insulin(tb)[0] as u64;
                 for q in BAND_PERCENTILES {
                     let pg = |h| hist_percentile(h, GLUCOSE_BUCKET_MG_DL, q, true).unwrap();
                     let pu = |h| hist_percentile(h, wu, q, false).unwrap();
@@ -246,6 +249,8 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
             let total = (ba.grid.times * co.lanes) as u64;
             eprintln!("{p:?} cohort {}: {moved} bucket moves in {total} glucose samples", co.index);
             assert!(moved as f64 <= 1e-3 * total as f64, "{p:?}: {moved} of {total}");
+            assert!(moved_u as f64 <= 1e-3 * total as f64, "{p:?}: insulin {moved_u} of {total}");
+            assert!(zero_u > 0, "{p:?}: no sample in insulin bucket 0 to derive");
         }
         // the context keeps its buffers and pacing for the next run: a second run of the same
         // shape (reusing every buffer, the histograms cleared) and one of another shape after

@@ -10,7 +10,7 @@ use super::layout::{
     self, ACC_AT, Access, BINDINGS, Dispatch, LaneBuffer, MEAL_FIELDS, PLANT_FIELDS, STATUS_AT, WORKGROUP_SIZE,
     block_at,
 };
-use crate::bands::{BAND_BUCKETS, CohortBands};
+use crate::bands::{BAND_BUCKETS, CohortBands, GLUCOSE_BUCKETS};
 use crate::engine::{
     CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, TRACE_FIELDS,
     band_grid, initial_state, nominal, plant_values,
@@ -99,6 +99,19 @@ fn pack_blocks<T: Real + Send + Sync, L: Sync>(b: LaneBuffer, cap: usize, lanes:
         }
     });
     out
+}
+
+/// Fills in insulin bucket 0 of every time bin, which the kernel does not count (`record_bands`
+/// in lanes.wgsl: a third of all samples, the control law clamped at 0, all adding to one
+/// counter): every counted sample has one glucose and one insulin bucket, so it is the bin's
+/// glucose total less its other insulin buckets.
+fn insulin_bucket_zero(h: &mut CohortBands) {
+    for bin in h.counts.chunks_exact_mut(BAND_BUCKETS) {
+        let (glucose, insulin) = bin.split_at_mut(GLUCOSE_BUCKETS);
+        let total: u32 = glucose.iter().sum();
+        let others: u32 = insulin[1..].iter().sum();
+        insulin[0] = total.saturating_sub(others);
+    }
 }
 
 impl Context {
@@ -604,6 +617,7 @@ impl Context {
                         *a += b;
                     }
                 }
+                insulin_bucket_zero(&mut sum);
                 r.bands = Some(sum);
             }
         }
