@@ -464,7 +464,7 @@ impl Context {
         let acc_bytes = lane_bytes(LaneBuffer::Acc);
         let b_state = self.buffer("lane_state", state_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         let b_acc = self.buffer("acc", acc_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
-        // new buffers are zeroed: the histograms start empty
+        // run_buffer's buffers are zeroed: the histograms start empty
         let b_bands = self.run_buffer("bands", band_bytes, "the glucose and insulin histograms (turn them off with --no-plots)")?;
         let b_traces = self.run_buffer("traces", trace_len * size, "the traces (--traces)")?;
         self.check("allocating buffers")?;
@@ -589,14 +589,19 @@ impl Context {
             // download
             let t_read = Instant::now();
             let outcomes = &mut out[ci].outcomes;
-            self.read_back_with::<T, _>("reading results back", &[(&b_state, state_bytes), (&b_acc, acc_bytes)], |v| {
-                let (state, acc) = (v[0], v[1]);
+            let what = "reading results back";
+            let read = self.read_back_with::<T, _>(what, &[(&b_state, state_bytes), (&b_acc, acc_bytes)], |v| {
+                let &[state, acc] = v else { return false };
                 outcomes.par_extend((0..n).into_par_iter().map(|i| {
                     let st = State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[block_at(j, i, cap)]));
                     let a = Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[block_at(ACC_AT + j, i, cap)]));
                     LaneOutcome::from_lane(&a, &st, acc[block_at(STATUS_AT, i, cap)], trial.dt_min)
                 }));
+                true
             })?;
+            if !read {
+                return Err(self.internal(what, "wrong buffer count".into()));
+            }
             stats.chunks += 1;
             stats.readback_s += t_read.elapsed().as_secs_f64();
         }
