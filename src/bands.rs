@@ -56,7 +56,12 @@ impl CohortBands {
 
     /// Adds another part of the same cohort's histograms.
     pub fn add(&mut self, other: &CohortBands) {
-        for (a, b) in self.counts.iter_mut().zip(&other.counts) {
+        self.add_counts(&other.counts);
+    }
+
+    /// Adds another part's counts, laid out as `counts`.
+    pub fn add_counts(&mut self, counts: &[u32]) {
+        for (a, b) in self.counts.iter_mut().zip(counts) {
             *a += b;
         }
     }

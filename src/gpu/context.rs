@@ -260,11 +260,16 @@ impl Context {
         self.check(what)
     }
 
+    /// The most bytes one buffer may hold and bind.
+    fn binding_limit(&self) -> u64 {
+        self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
+    }
+
     /// The most lanes one chunk may hold: every per-lane buffer within the binding and buffer
     /// size limits, one dispatch within the workgroup-count limit; a multiple of the workgroup
     /// size.
     pub fn max_chunk_lanes(&self) -> usize {
-        let bytes = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        let bytes = self.binding_limit();
         let blocks = LaneBuffer::ALL.iter().map(|b| b.blocks()).max().unwrap_or(1);
         let per_lane = (blocks * 4 * layout::real_size(self.precision)) as u64;
         let by_memory = (bytes / per_lane) as usize;
@@ -321,7 +326,7 @@ impl Context {
     /// A zeroed buffer of `bytes` for a whole-run binding, or a `TooSmall` error naming `what`
     /// when the adapter's limits can't bind it.
     fn run_buffer(&self, label: &str, bytes: usize, what: &str) -> Result<wgpu::Buffer, GpuError> {
-        let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        let limit = self.binding_limit();
         if bytes as u64 > limit {
             return Err(GpuError::TooSmall {
                 adapter: self.adapter.label(),
@@ -449,8 +454,7 @@ impl Context {
         let slots: usize = traced.iter().sum();
         // the histograms: as many copies per cohort as fit (layout::MAX_BAND_COPIES)
         let per_copy = grid.times * BAND_BUCKETS * 4;
-        let band_limit = (self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size) as usize)
-            .min(layout::BAND_COPIES_BYTES);
+        let band_limit = (self.binding_limit() as usize).min(layout::BAND_COPIES_BYTES);
         let copies = (band_limit / (cohorts.len() * per_copy).max(1)).clamp(1, layout::MAX_BAND_COPIES);
         let band_bytes = if rec.bands { cohorts.len() * copies * per_copy } else { 0 };
         let trace_len = slots * grid.samples * TRACE_FIELDS;
@@ -618,9 +622,7 @@ impl Context {
             for (r, part) in out.iter_mut().zip(counts[0].chunks_exact(copies * per)) {
                 let mut sum = CohortBands::new(grid);
                 for copy in part.chunks_exact(per) {
-                    for (a, b) in sum.counts.iter_mut().zip(copy) {
-                        *a += b;
-                    }
+                    sum.add_counts(copy);
                 }
                 insulin_bucket_zero(&mut sum);
                 r.bands = Some(sum);

@@ -77,7 +77,7 @@ impl Pacer {
         let Some((fixed, per_step)) = self.model() else { return FIRST_DISPATCH_STEPS.min(self.max_steps).min(left) };
         let lanes = lanes.max(1) as f64;
         let budget = (self.target_ms - fixed * lanes).max(per_step * lanes);
-        let fit = (budget / (per_step * lanes)).floor().min(usize::MAX as f64 / 2.0) as usize;
+        let fit = (budget / (per_step * lanes)).floor() as usize;
         let cap = match (self.hardware, self.last) {
             (true, Some(l)) => l.steps * MAX_GROWTH,
             _ => usize::MAX,
