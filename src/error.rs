@@ -51,6 +51,9 @@ pub enum Error {
     Usage { option: String, message: String },
     #[error("can't write {path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },
+    /// An output folder (`--out`) that exists and is not a folder.
+    #[error("{path}: not a folder; expected an output folder (it is created if missing)")]
+    NotAFolder { path: PathBuf },
     #[error("can't set up {threads} worker threads: {message}")]
     Threads { threads: usize, message: String },
     #[error(transparent)]
@@ -72,9 +75,15 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Trial(_) | Error::Usage { .. } | Error::Results { .. } => 2,
-            Error::Write { .. } | Error::Threads { .. } | Error::Gpu(_) | Error::Plot { .. } | Error::Design { .. } => 1,
+            Error::Write { .. } | Error::NotAFolder { .. } | Error::Threads { .. } | Error::Gpu(_) | Error::Plot { .. } | Error::Design { .. } => 1,
         }
     }
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// A number for a message: as written for ordinary magnitudes, in exponent form when it is huge
+/// or tiny, so 1e300 prints as `1e300`, not as 301 digits.
+pub fn num(v: f64) -> String {
+    if v != 0.0 && v.is_finite() && !(1e-6..1e9).contains(&v.abs()) { format!("{v:e}") } else { format!("{v}") }
+}

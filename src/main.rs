@@ -5,7 +5,7 @@ use aptrial::engine::{Precision, Recording};
 use aptrial::plots::{self, PlotData};
 use aptrial::gpu::Chunking;
 use aptrial::run::{Backend, RunOptions};
-use aptrial::trial::{Overrides, Trial};
+use aptrial::trial::{Overrides, Trial, limits};
 use aptrial::{Error, html, output, report, subjects};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -83,9 +83,9 @@ enum Command {
         out: PathBuf,
         #[arg(long, value_parser = parse_range, default_value = "40,400")]
         glucose_range: (f64, f64),
-        /// Lanes of the tuning cohort per candidate.
-        #[arg(long, default_value_t = 200)]
-        tuning_lanes: usize,
+        /// Lanes of the tuning cohort per candidate (1 to 100000).
+        #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..=limits::MAX_TUNING_LANES as u64))]
+        tuning_lanes: u64,
         /// The lowest certified controller rate (1/min) a candidate may have [default: 50 % of
         /// the largest certifiable].
         #[arg(long)]
@@ -115,9 +115,9 @@ enum Command {
         /// The trial to run [default: the built-in scenario 2C, three cohorts].
         #[arg(long)]
         trial: Option<PathBuf>,
-        /// Runs per configuration; the fastest is reported.
-        #[arg(long, default_value_t = 3)]
-        repeat: usize,
+        /// Runs per configuration (1 to 100); the fastest is reported.
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=limits::MAX_BENCH_REPEAT as u64))]
+        repeat: u64,
         /// Worker threads for the CPU backend [default: one per core].
         #[arg(long)]
         threads: Option<usize>,
@@ -142,16 +142,20 @@ struct GpuArgs {
     gpu_max_steps_per_dispatch: Option<usize>,
     /// At most this many steps per unrolled body of the kernel (5, 4, 3, 2 or 1; the longest
     /// that divides the sample period is used).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=i64::from(limits::MAX_BODY_STEPS)))]
     gpu_max_body_steps: Option<u32>,
 }
 
 impl GpuArgs {
     fn chunking(&self) -> anyhow::Result<Chunking> {
         if let Some(ms) = self.gpu_dispatch_ms
-            && !(ms.is_finite() && ms > 0.0)
+            && !(ms.is_finite() && ms > 0.0 && ms <= limits::MAX_DISPATCH_MS)
         {
-            return Err(Error::Usage { option: "--gpu-dispatch-ms".into(), message: format!("expected a positive number of ms, found {ms}") }.into());
+            return Err(Error::Usage {
+                option: "--gpu-dispatch-ms".into(),
+                message: format!("expected a number of ms in (0, {}], found {}", limits::MAX_DISPATCH_MS, aptrial::error::num(ms)),
+            }
+            .into());
         }
         for (name, v) in [
             ("--gpu-max-lanes-per-chunk", self.gpu_max_lanes_per_chunk),
@@ -182,8 +186,9 @@ fn parse_range(s: &str) -> Result<(f64, f64), String> {
     let (a, b) = s.split_once(',').ok_or_else(|| format!("expected LO,HI in mg/dL, found `{s}`"))?;
     let lo: f64 = a.trim().parse().map_err(|_| format!("`{a}` is not a number"))?;
     let hi: f64 = b.trim().parse().map_err(|_| format!("`{b}` is not a number"))?;
-    if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi) {
-        return Err(format!("expected 0 < LO < HI, found {lo},{hi}"));
+    let max = aptrial::model::GLUCOSE_MAX_MG_DL;
+    if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi && hi <= max) {
+        return Err(format!("expected 0 < LO < HI <= {max}, found {},{}", aptrial::error::num(lo), aptrial::error::num(hi)));
     }
     Ok((lo, hi))
 }
@@ -235,14 +240,52 @@ mod progress {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    private_runtime_dir();
+    aptrial::interrupt::install();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", message(&e));
             let code = e.downcast_ref::<Error>().map_or(1, Error::exit_code);
             ExitCode::from(code as u8)
         }
     }
+}
+
+/// Mesa's Vulkan and GL drivers warn on every start, twice, when XDG_RUNTIME_DIR is unset: give
+/// them a private one (`$TMPDIR/aptrial-runtime-UID`, mode 0700) when it is.
+fn private_runtime_dir() {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::{DirBuilderExt, MetadataExt};
+        if std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|v| !v.is_empty()) {
+            return;
+        }
+        let Ok(uid) = std::fs::metadata("/proc/self").map(|m| m.uid()) else { return };
+        let dir = std::env::temp_dir().join(format!("aptrial-runtime-{uid}"));
+        let _ = std::fs::DirBuilder::new().mode(0o700).create(&dir);
+        let ours = std::fs::metadata(&dir).is_ok_and(|m| m.is_dir() && m.uid() == uid && m.mode() & 0o077 == 0);
+        if ours {
+            // SAFETY: called first thing in main, before any other thread exists.
+            unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+        }
+    }
+}
+
+/// The error and its causes, each cause once: a library error that already prints its source
+/// (`can't write X: <os error>`) is not followed by the same text again.
+fn message(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !out.contains(&text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&text);
+        }
+    }
+    out
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -273,7 +316,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
             }
             let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-            output::write_files(&dir, files)?;
+            output::write_run_files(&dir, files)?;
             if json {
                 println!("{}", output::summary_json(&t, &res)?);
             } else {
@@ -298,11 +341,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("wrote {}", dir.join("certificate.json").display());
         }
         Command::Design { trial, out, glucose_range, tuning_lanes, min_controller_rate } => {
-            if tuning_lanes == 0 {
-                return Err(Error::Usage { option: "--tuning-lanes".into(), message: "expected at least 1".into() }.into());
-            }
+            let tuning_lanes = tuning_lanes as usize;
             if let Some(r) = min_controller_rate
-                && !(r.is_finite() && r > 0.0)
+                && !(r.is_finite() && r > 0.0 && r <= limits::MAX_RATE_ABS_PER_MIN)
             {
                 return Err(Error::Usage { option: "--min-controller-rate".into(), message: format!("expected a rate > 0 in 1/min, found {r}") }.into());
             }
@@ -399,7 +440,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 precision,
                 lanes,
                 trial: trial.as_deref(),
-                repeat,
+                repeat: repeat as usize,
                 threads,
                 bands: !no_plots,
             })?;

@@ -14,8 +14,7 @@ use crate::run::{Backend, RunResult};
 use crate::stats::CohortStats;
 use crate::trial::Trial;
 use serde::Serialize;
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The fixed leading columns of lanes.csv; the metrics and `status` follow.
@@ -214,44 +213,33 @@ fn subject_name(c: &crate::trial::Cohort) -> String {
     c.subject.map_or_else(|| "inline".to_string(), |s| s.to_string())
 }
 
-/// How to write one file of a result set.
-pub type FileWriter<'a> = Box<dyn FnOnce(&mut dyn Write) -> std::io::Result<()> + 'a>;
+pub use crate::files::FileWriter;
 
 /// A file of a result set whose bytes are ready.
 pub fn bytes_file<'a>(name: &str, bytes: Vec<u8>) -> (String, FileWriter<'a>) {
     (name.to_string(), Box::new(move |w: &mut dyn Write| w.write_all(&bytes)))
 }
 
+/// Every file `aptrial run` may write. A run owns these in its folder: the ones a run does not
+/// write this time (traces.csv without `--traces`, the plots with `--no-plots`, report.html
+/// without `--report`) are removed with the swap, so no earlier run's file stays beside the new
+/// summary. Other files (certificate.json from `aptrial certify`, a user's notes) are left alone.
+pub const RUN_FILES: [&str; 13] = [
+    "summary.json", "lanes.csv", "bands.csv", "traces.csv", "report.html", "cvga.svg", "cvga.png",
+    "glucose.svg", "glucose.png", "insulin.svg", "insulin.png", "risk.svg", "risk.png",
+];
+
 /// Writes every file into `dir` (created if needed) under a temporary name and renames them into
-/// place only when all are complete: a failure leaves none of them behind.
+/// place only when all are complete: a failure leaves the folder as it was. Files not in `files`
+/// are left alone.
 pub fn write_files(dir: &Path, files: Vec<(String, FileWriter)>) -> Result<()> {
-    let wrap = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| Error::Write { path, source }
-    };
-    std::fs::create_dir_all(dir).map_err(wrap(dir))?;
-    let pid = std::process::id();
-    let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-    let tmp: Vec<PathBuf> = names.iter().map(|n| dir.join(format!(".{n}.tmp-{pid}"))).collect();
-    let written = (|| -> Result<()> {
-        for ((_, write), t) in files.into_iter().zip(&tmp) {
-            let f = File::create(t).map_err(wrap(t))?;
-            let mut w = BufWriter::with_capacity(1 << 20, f);
-            write(&mut w).map_err(wrap(t))?;
-            w.into_inner().map_err(|e| Error::Write { path: t.clone(), source: e.into_error() })?.sync_all().map_err(wrap(t))?;
-        }
-        for (name, t) in names.iter().zip(&tmp) {
-            let dest = dir.join(name);
-            std::fs::rename(t, &dest).map_err(wrap(&dest))?;
-        }
-        Ok(())
-    })();
-    if written.is_err() {
-        for t in &tmp {
-            let _ = std::fs::remove_file(t);
-        }
-    }
-    written
+    crate::files::write_set(dir, files, &[])
+}
+
+/// [`write_files`] for a run's result set: also removes, in the same swap, the [`RUN_FILES`] the
+/// set lacks.
+pub fn write_run_files(dir: &Path, files: Vec<(String, FileWriter)>) -> Result<()> {
+    crate::files::write_set(dir, files, &RUN_FILES)
 }
 
 /// The result files of a run: summary.json, lanes.csv, bands.csv (when histograms were
@@ -271,7 +259,7 @@ pub fn result_files<'a>(trial: &'a Trial, res: &'a RunResult) -> Result<Vec<(Str
     Ok(files)
 }
 
-/// Writes the result files into `dir`, all or nothing.
+/// Writes the result files into `dir`, all or nothing, replacing an earlier run's.
 pub fn write_results(dir: &Path, trial: &Trial, res: &RunResult) -> Result<()> {
-    write_files(dir, result_files(trial, res)?)
+    write_run_files(dir, result_files(trial, res)?)
 }

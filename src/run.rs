@@ -2,6 +2,7 @@
 //! integrate them on the CPU or the GPU in the chosen precision, turn accumulators into lane
 //! metrics and cohort statistics.
 
+use crate::trial::limits::{MAX_THREADS, MAX_TRACED_SAMPLES};
 use crate::bands::CohortBands;
 use crate::engine::{LaneOutcome, LaneTrace, Precision, Progress, Recording, cpu};
 use crate::error::{Error, Result};
@@ -154,10 +155,22 @@ pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunRe
 pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, progress: &Progress<'_>) -> Result<RunResult> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(n) = opts.threads {
-        if n == 0 {
-            return Err(Error::Usage { option: "--threads".into(), message: "expected at least 1 thread".into() });
+        if !(1..=MAX_THREADS).contains(&n) {
+            return Err(Error::Usage { option: "--threads".into(), message: format!("expected 1 to {MAX_THREADS} threads, found {n}") });
         }
         builder = builder.num_threads(n);
+    }
+    let traced = opts.recording.traces.min(trial.cohorts.iter().map(|c| c.lanes).max().unwrap_or(0));
+    if traced.saturating_mul(trial.cohorts.len()).saturating_mul(trial.samples_per_lane) > MAX_TRACED_SAMPLES {
+        return Err(Error::Usage {
+            option: "--traces".into(),
+            message: format!(
+                "expected at most {MAX_TRACED_SAMPLES} traced samples in all ({} per lane, {} cohorts), found --traces {}",
+                trial.samples_per_lane,
+                trial.cohorts.len(),
+                opts.recording.traces
+            ),
+        });
     }
     let pool = builder
         .build()

@@ -8,7 +8,9 @@ use crate::metrics::{CvgaZone, idx};
 use crate::output::bands_header;
 use crate::run::RunResult;
 use crate::stats::Summary;
+use crate::model::GLUCOSE_MAX_MG_DL;
 use crate::trial::Trial;
+use crate::trial::limits::{MAX_CARBS_G, MAX_COHORTS, MAX_DT_MIN, MAX_MEALS, MAX_PUMP_U_PER_H, MAX_STEPS};
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -97,14 +99,17 @@ impl PlotData {
     /// From the files `aptrial run` wrote into `dir`; bands.csv is optional (a run with
     /// `--no-plots` records no histograms).
     pub fn load(dir: &Path) -> Result<PlotData> {
-        let summary: SummaryDoc = read_json(&dir.join("summary.json"))?;
+        let summary_path = dir.join("summary.json");
+        let summary: SummaryDoc = read_json(&summary_path)?;
+        summary.check().map_err(|m| results_err(&summary_path, m))?;
+        let duration = summary.trial.duration_min;
         let n = summary.cohorts.len();
         let mut extremes: Vec<Vec<(f64, f64)>> = vec![Vec::new(); n];
         read_csv(&dir.join("lanes.csv"), &["cohort", "min_mg_dl", "max_mg_dl", "status"], |v| {
             let c: usize = v[0].parse().map_err(|_| format!("cohort `{}` is not an index", v[0]))?;
             if v[3] == "ok" {
                 let e = extremes.get_mut(c).ok_or_else(|| format!("cohort {c} is not in summary.json"))?;
-                e.push((num(v[1])?, num(v[2])?));
+                e.push((glucose(v[1])?, glucose(v[2])?));
             }
             Ok(())
         })?;
@@ -118,10 +123,10 @@ impl PlotData {
                 let c: usize = v[0].parse().map_err(|_| format!("cohort `{}` is not an index", v[0]))?;
                 let mut q = [0.0; 10];
                 for (j, x) in q.iter_mut().enumerate() {
-                    *x = num(v[4 + j])?;
+                    *x = if j < k { glucose(v[4 + j])? } else { in_range(v[4 + j], 0.0, MAX_PUMP_U_PER_H)? };
                 }
                 let row = BandRow {
-                    t_min: num(v[2])?,
+                    t_min: in_range(v[2], 0.0, duration)?,
                     n: v[3].parse().map_err(|_| format!("n `{}` is not a count", v[3]))?,
                     glucose_mg_dl: std::array::from_fn(|j| q[j]),
                     insulin_u_per_h: std::array::from_fn(|j| q[k + j]),
@@ -162,6 +167,47 @@ struct SummaryDoc {
     cohorts: Vec<CohortDoc>,
 }
 
+impl SummaryDoc {
+    /// The values the plots draw are finite and in range: an edited or damaged file is rejected,
+    /// never drawn with an infinite axis.
+    fn check(&self) -> std::result::Result<(), String> {
+        let t = &self.trial;
+        let max_duration = (MAX_STEPS as f64) * MAX_DT_MIN;
+        if !(t.duration_min.is_finite() && t.duration_min > 0.0 && t.duration_min <= max_duration) {
+            return Err(format!("trial.duration_min: expected a number in (0, {max_duration}], found {}", num_text(t.duration_min)));
+        }
+        if t.meals.len() > MAX_MEALS {
+            return Err(format!("trial.meals: expected at most {MAX_MEALS} meals, found {}", t.meals.len()));
+        }
+        for (i, m) in t.meals.iter().enumerate() {
+            if !(m.time_min.is_finite() && (0.0..=t.duration_min).contains(&m.time_min)) {
+                return Err(format!("trial.meals[{i}].time_min: expected a time in [0, {}], found {}", t.duration_min, num_text(m.time_min)));
+            }
+            if !(m.carbs_g.is_finite() && (0.0..=MAX_CARBS_G).contains(&m.carbs_g)) {
+                return Err(format!("trial.meals[{i}].carbs_g: expected grams in [0, {MAX_CARBS_G}], found {}", num_text(m.carbs_g)));
+            }
+        }
+        if self.cohorts.len() > MAX_COHORTS {
+            return Err(format!("cohorts: expected at most {MAX_COHORTS}, found {}", self.cohorts.len()));
+        }
+        for (i, c) in self.cohorts.iter().enumerate() {
+            for name in ["lbgi", "hbgi"] {
+                if let Some(Some(s)) = c.metrics.get(name) {
+                    for (what, v) in [("mean", s.mean), ("min", s.min), ("p5", s.p5), ("p50", s.p50), ("p95", s.p95), ("max", s.max)] {
+                        if !(v.is_finite() && (0.0..=MAX_RISK).contains(&v)) {
+                            return Err(format!("cohorts[{i}].metrics.{name}.{what}: expected a risk index in [0, {MAX_RISK}], found {}", num_text(v)));
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The largest LBGI or HBGI a glucose in (0, 10 000] mg/dL can give (about 740).
+const MAX_RISK: f64 = 1000.0;
+
 #[derive(Deserialize)]
 struct TrialDoc {
     name: String,
@@ -192,11 +238,31 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| {
         results_err(path, format!("can't read it ({e}); expected the output folder of `aptrial run`"))
     })?;
-    serde_json::from_str(&text).map_err(|e| results_err(path, format!("not a summary written by aptrial: {e}")))
+    let what = if path.file_name().is_some_and(|n| n == "certificate.json") {
+        "not a certificate written by `aptrial certify`"
+    } else {
+        "not a summary written by `aptrial run`"
+    };
+    serde_json::from_str(&text).map_err(|e| results_err(path, format!("{what}: {e}")))
 }
 
-fn num(s: &str) -> std::result::Result<f64, String> {
-    s.parse().map_err(|_| format!("`{s}` is not a number"))
+fn num_text(v: f64) -> String {
+    crate::error::num(v)
+}
+
+/// A finite number in [lo, hi].
+fn in_range(s: &str, lo: f64, hi: f64) -> std::result::Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("expected a finite number in [{}, {}], found `{s}`", num_text(lo), num_text(hi)))
+    }
+}
+
+/// A glucose in mg/dL: [0, GLUCOSE_MAX_MG_DL].
+fn glucose(s: &str) -> std::result::Result<f64, String> {
+    in_range(s, 0.0, GLUCOSE_MAX_MG_DL)
 }
 
 /// Calls `row` with the named columns of every record of a CSV file.

@@ -98,7 +98,11 @@ impl<'de> Deserialize<'de> for InitialValue {
                 let mut range: Option<[f64; 2]> = None;
                 while let Some(key) = map.next_key::<String>()? {
                     match key.as_str() {
-                        "uniform" if range.is_none() => range = Some(map.next_value()?),
+                        "uniform" if range.is_none() => {
+                            let v: Vec<f64> = map.next_value()?;
+                            let n = v.len();
+                            range = Some(v.try_into().map_err(|_| de::Error::invalid_length(n, &"[lo, hi]: exactly 2 numbers"))?);
+                        }
                         "uniform" => return Err(de::Error::duplicate_field("uniform")),
                         other => return Err(de::Error::unknown_field(other, &["uniform"])),
                     }
@@ -133,7 +137,9 @@ pub struct CohortFile {
     pub lanes: i64,
     pub target_mg_dl: f64,
     pub u_max_u_per_h: f64,
+    #[serde(deserialize_with = "exact")]
     pub observer_gains: [f64; 4],
+    #[serde(deserialize_with = "exact")]
     pub controller_gains: [f64; 4],
     /// What `aptrial design` certified for these gains (recorded, not used by the run).
     pub certificate: Option<CertificateFile>,
@@ -143,6 +149,7 @@ pub struct CohortFile {
 #[derive(Clone, Debug, Deserialize, serde::Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct CertificateFile {
+    #[serde(deserialize_with = "exact")]
     pub glucose_range_mg_dl: [f64; 2],
     pub observer_rate_per_min: f64,
     pub controller_rate_per_min: f64,
@@ -161,4 +168,11 @@ pub struct ParamsFile {
     pub p6: f64,
     pub egp_mg_dl_per_min: f64,
     pub vg_dl: f64,
+}
+
+/// An array of exactly `N` numbers: serde's fixed-size arrays would ignore extra elements.
+fn exact<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<[f64; N], D::Error> {
+    let v: Vec<f64> = Vec::deserialize(d)?;
+    let n = v.len();
+    v.try_into().map_err(|_| de::Error::invalid_length(n, &format!("an array of exactly {N} numbers").as_str()))
 }

@@ -3,9 +3,11 @@
 //! that holds a `Trial` never re-checks it.
 
 mod file;
+pub mod limits;
 mod resolve;
 
 pub use file::{CertificateFile, InitialValue, TrialFile};
+pub use limits::MAX_STEPS;
 
 use crate::error::TrialError;
 use crate::model::{OperatingPoint, Params};
@@ -167,7 +169,11 @@ impl Trial {
                 path: path.to_path_buf(),
                 line,
                 column,
-                message: format!("{}{}", e.message().trim(), key_context(text, start)),
+                message: format!(
+                    "{}{}",
+                    e.message().trim(),
+                    key_context(text, start, e.message().starts_with("missing field"))
+                ),
             }
         })?;
         resolve::resolve(path, raw, ov)
@@ -186,21 +192,29 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, column)
 }
 
-/// " (key `k` in [table])" for the key on the line at `offset`, so a type error names its field.
-fn key_context(text: &str, offset: usize) -> String {
+/// " (key `k` in [table])" for the key on the line at `offset`, so a type error names its field;
+/// for a missing field, the table that lacks it (" in cohorts[1]", " at the top level").
+fn key_context(text: &str, offset: usize, missing: bool) -> String {
     let offset = offset.min(text.len());
     let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
     let line = text[line_start..].lines().next().unwrap_or("");
     let key = line.split_once('=').map(|(k, _)| k.trim()).filter(|k| !k.is_empty() && !k.starts_with('['));
-    let table = text[..line_start]
-        .lines()
-        .rev()
-        .map(str::trim)
-        .find(|l| l.starts_with('['))
-        .map(|t| t.split('#').next().unwrap_or(t).trim().to_string());
-    match (key, table) {
-        (Some(k), Some(t)) => format!(" (key `{k}` in {t})"),
-        (Some(k), None) => format!(" (key `{k}`)"),
-        _ => String::new(),
+    // the table the offset is in: the last header at or before its line
+    let upto = &text[..line_start + line.len()];
+    let headers: Vec<&str> = upto.lines().map(|l| l.split('#').next().unwrap_or(l).trim()).filter(|l| l.starts_with('[')).collect();
+    let table = headers.last().map(|&h| match h.strip_prefix("[[").and_then(|r| r.strip_suffix("]]")) {
+        Some(name) => {
+            let name = name.trim();
+            let nth = headers.iter().filter(|o| o.strip_prefix("[[").and_then(|r| r.strip_suffix("]]")).map(str::trim) == Some(name)).count();
+            format!("{name}[{}]", nth.saturating_sub(1))
+        }
+        None => h.to_string(),
+    });
+    match (missing, key, table) {
+        (true, _, Some(t)) => format!(" in {t}"),
+        (true, _, None) => " at the top level of the file".to_string(),
+        (false, Some(k), Some(t)) => format!(" (key `{k}` in {t})"),
+        (false, Some(k), None) => format!(" (key `{k}`)"),
+        (false, None, _) => String::new(),
     }
 }

@@ -29,11 +29,13 @@ observer_gains = [-0.02, 0.0001, 0.0, 0.0]
 controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]
 "#;
 
-/// BASE with `lanes` lanes made to run away: a huge glucose gain with an unbounded pump and a
-/// 150 g meal, so insulin drives glucose through zero on some lanes.
+/// BASE with `lanes` lanes made to run away: an insulin effect x2(0) drawn up to 6 /min (RK4's
+/// step at dt = 1 min is unstable past about 2.8 /min), a huge glucose gain with a 1000 U/h pump
+/// and a 150 g meal, so glucose is driven through zero on some lanes.
 pub fn runaway(lanes: usize) -> String {
     BASE.replace("controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]", "controller_gains = [1e7, 0.0, 0.0, 0.0]")
-        .replace("u_max_u_per_h = 10.0", "u_max_u_per_h = 100000.0")
+        .replace("[variability]", "[initial]\nx2_per_min = { uniform = [0.0, 6.0] }\n[variability]")
+        .replace("u_max_u_per_h = 10.0", "u_max_u_per_h = 1000.0")
         .replace("carbs_g = 75.0", "carbs_g = 150.0")
         .replace("lanes = 20", &format!("lanes = {lanes}"))
 }

@@ -1,0 +1,185 @@
+//! Writing a set of files into a folder all or nothing: each file under a temporary name, then a
+//! swap in which the files they replace become backups, `summary.json` goes last and any failure
+//! rolls back; temporaries that dead processes left are removed, and the interrupt handler
+//! removes this process's own (see [`crate::interrupt`]).
+
+use crate::error::{Error, Result};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, MutexGuard};
+
+/// How to write one file of a set.
+pub type FileWriter<'a> = Box<dyn FnOnce(&mut dyn Write) -> std::io::Result<()> + 'a>;
+
+/// The file a reader takes as the mark of a complete result set: renamed into place last.
+pub const LAST: &str = "summary.json";
+
+/// This process's temporaries and backups that exist now: the interrupt handler removes the
+/// temporaries and puts the backups back. A file is created, and a swap runs, only while this is
+/// held, so a handler that holds it sees every file as it is.
+static PENDING: Mutex<Pending> = Mutex::new(Pending { temporaries: Vec::new(), backups: Vec::new() });
+
+#[derive(Default)]
+pub(crate) struct Pending {
+    temporaries: Vec<PathBuf>,
+    /// (backup, the name it came from).
+    backups: Vec<(PathBuf, PathBuf)>,
+}
+
+fn pending() -> MutexGuard<'static, Pending> {
+    PENDING.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Removes this process's temporaries and restores its backups; returns the lock so that nothing
+/// more is written before the process exits. For the interrupt handler.
+pub(crate) fn abandon() -> MutexGuard<'static, Pending> {
+    let mut p = pending();
+    for t in p.temporaries.drain(..) {
+        let _ = std::fs::remove_file(t);
+    }
+    for (backup, original) in p.backups.drain(..).rev() {
+        let _ = std::fs::rename(backup, original);
+    }
+    p
+}
+
+/// `.NAME.tmp-PID`, `.NAME.old-PID`.
+fn temporary(dir: &Path, name: &str, kind: &str) -> PathBuf {
+    dir.join(format!(".{name}.{kind}-{}", std::process::id()))
+}
+
+/// The process id of a temporary or backup this module names, if `file` is one.
+fn owner(file: &str) -> Option<u32> {
+    let rest = file.strip_prefix('.')?;
+    let (_, pid) = rest.rsplit_once(".tmp-").or_else(|| rest.rsplit_once(".old-"))?;
+    pid.parse().ok()
+}
+
+/// Whether process `pid` is running (on Linux, by /proc; elsewhere every process counts as alive,
+/// so nothing is removed that might be in use).
+fn alive(pid: u32) -> bool {
+    let proc = Path::new("/proc");
+    !proc.join("self").exists() || proc.join(pid.to_string()).exists()
+}
+
+/// Removes the temporaries and backups in `dir` of processes that are no longer running: a run
+/// that was killed outright leaves them. Returns how many were removed.
+pub fn remove_stale(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else { return 0 };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if let Some(pid) = owner(&name)
+            && pid != std::process::id()
+            && !alive(pid)
+            && std::fs::remove_file(e.path()).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+/// Creates `dir` if needed; an existing path that is not a folder is an error that says so.
+pub fn ensure_folder(dir: &Path) -> Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::NotAFolder { path: dir.to_path_buf() });
+    }
+    std::fs::create_dir_all(dir).map_err(|source| Error::Write { path: dir.to_path_buf(), source })
+}
+
+/// Writes `files` into `dir` and, in the same swap, removes the files named in `replaces` that the
+/// set does not hold (a run owns its result files: an earlier run's traces or report must not
+/// stay beside the new summary). All or nothing: on any failure the folder is as it was.
+pub fn write_set(dir: &Path, files: Vec<(String, FileWriter)>, replaces: &[&str]) -> Result<()> {
+    ensure_folder(dir)?;
+    remove_stale(dir);
+    let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+    let written = write_temporaries(dir, files);
+    let result = written.and_then(|tmp| swap(dir, &names, &tmp, replaces));
+    let mut p = pending();
+    for t in p.temporaries.drain(..) {
+        let _ = std::fs::remove_file(t);
+    }
+    result
+}
+
+/// Writes every file under its temporary name; the paths, in `files` order.
+fn write_temporaries(dir: &Path, files: Vec<(String, FileWriter)>) -> Result<Vec<PathBuf>> {
+    let mut tmp = Vec::with_capacity(files.len());
+    for (name, write) in files {
+        let t = temporary(dir, &name, "tmp");
+        let wrap = |source| Error::Write { path: t.clone(), source };
+        let f = {
+            let mut p = pending();
+            p.temporaries.push(t.clone());
+            File::create(&t).map_err(wrap)?
+        };
+        let mut w = BufWriter::with_capacity(1 << 20, f);
+        write(&mut w).map_err(wrap)?;
+        w.into_inner().map_err(|e| wrap(e.into_error()))?.sync_all().map_err(wrap)?;
+        tmp.push(t);
+    }
+    Ok(tmp)
+}
+
+/// Moves the files being replaced to backups (summary.json first, so no reader takes the folder
+/// for a complete set meanwhile), renames the temporaries into place (summary.json last) and
+/// removes the backups; on a failure, puts everything back.
+fn swap(dir: &Path, names: &[String], tmp: &[PathBuf], replaces: &[&str]) -> Result<()> {
+    let mut p = pending();
+    let mut old: Vec<&str> = names.iter().map(String::as_str).chain(replaces.iter().copied()).collect();
+    old.sort_by_key(|n| (*n != LAST, *n));
+    old.dedup();
+    let mut order: Vec<usize> = (0..names.len()).collect();
+    order.sort_by_key(|&i| names[i] == LAST);
+    let mut placed: Vec<PathBuf> = Vec::new();
+    let done = (|| -> Result<()> {
+        for name in old {
+            let dest = dir.join(name);
+            if dest.exists() {
+                let backup = temporary(dir, name, "old");
+                std::fs::rename(&dest, &backup).map_err(|source| Error::Write { path: dest.clone(), source })?;
+                p.backups.push((backup, dest));
+            }
+        }
+        for i in order {
+            let dest = dir.join(&names[i]);
+            std::fs::rename(&tmp[i], &dest).map_err(|source| Error::Write { path: dest.clone(), source })?;
+            placed.push(dest);
+        }
+        Ok(())
+    })();
+    match done {
+        Ok(()) => {
+            for (backup, _) in p.backups.drain(..) {
+                let _ = std::fs::remove_file(backup);
+            }
+            Ok(())
+        }
+        Err(e) => {
+            for dest in placed {
+                let _ = std::fs::remove_file(dest);
+            }
+            for (backup, original) in p.backups.drain(..).rev() {
+                let _ = std::fs::rename(backup, original);
+            }
+            Err(e)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn owners_of_temporaries_and_backups() {
+        assert_eq!(owner(".lanes.csv.tmp-123"), Some(123));
+        assert_eq!(owner(".summary.json.old-7"), Some(7));
+        assert_eq!(owner("lanes.csv"), None);
+        assert_eq!(owner(".lanes.csv.tmp-x"), None);
+        assert_eq!(owner("lanes.csv.tmp-12"), None);
+    }
+}
