@@ -8,6 +8,11 @@
 //!   part alone (upload, dispatches, readback), with and without (`gpu-kernel-nobands`) the
 //!   histograms. Without an adapter the GPU rows are skipped with a message.
 //!
+//! - `long_trial`: lane-steps/s of one day and of 40 days after the same meal (1000 lanes, f64 and
+//!   f32, 2 threads): the gut empties after the meal, and without `kernel::flush_tiny` its
+//!   states decayed into subnormal numbers and the 40-day run went 4x slower per step; the two
+//!   rates should now be within noise of each other.
+//!
 //! `cargo bench --bench engine`; `-- 'whole_run/gpu'` filters. `APTRIAL_BENCH_QUICK=1` runs only
 //! 10^4 and 10^5 lanes.
 
@@ -124,5 +129,34 @@ fn whole_run(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench, whole_run);
+fn long_trial(c: &mut Criterion) {
+    let mut g = c.benchmark_group("long_trial");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(3));
+    let one_meal = TRIAL.replace("time_min = 360.0\ncarbs_g = 75.0", "time_min = 10.0\ncarbs_g = 0.0")
+        .replace("time_min = 720.0\ncarbs_g = 75.0", "time_min = 10.0\ncarbs_g = 0.0");
+    let pool = match rayon::ThreadPoolBuilder::new().num_threads(2).build() {
+        Ok(p) => p,
+        Err(e) => panic!("{e}"),
+    };
+    for days in [1usize, 40] {
+        let text = one_meal.replace("duration_min = 1440.0", &format!("duration_min = {}.0", days * 1440));
+        let ov = Overrides { lanes: Some(1000), seed: None };
+        let trial = match Trial::from_toml(Path::new("long.toml"), &text, &ov) {
+            Ok(t) => t,
+            Err(e) => panic!("{e}"),
+        };
+        let cohort = &trial.cohorts[0];
+        let specs = sampling::cohort(&trial, cohort);
+        g.throughput(Throughput::Elements((1000 * trial.steps) as u64));
+        g.bench_with_input(BenchmarkId::new("f64/2t", format!("{days}d")), &days, |b, _| {
+            b.iter(|| pool.install(|| run_cohort::<f64>(&trial, cohort, &specs, &BARE, &|_| {})))
+        });
+        g.bench_with_input(BenchmarkId::new("f32/2t", format!("{days}d")), &days, |b, _| {
+            b.iter(|| pool.install(|| run_cohort::<f32>(&trial, cohort, &specs, &BARE, &|_| {})))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench, whole_run, long_trial);
 criterion_main!(benches);

@@ -88,6 +88,22 @@ fn bounded(v: R) -> bool {
     return (v >= -STATE_BOUND) & (v <= STATE_BOUND);
 }
 
+// Twin: kernel::flush_tiny.
+fn flush_tiny(s: State, due: bool) -> State {
+    var o = s;
+    o.x1 = select(s.x1, 0.0, due & (s.x1 > -FLUSH_BELOW) & (s.x1 < FLUSH_BELOW));
+    o.x2 = select(s.x2, 0.0, due & (s.x2 > -FLUSH_BELOW) & (s.x2 < FLUSH_BELOW));
+    o.x3 = select(s.x3, 0.0, due & (s.x3 > -FLUSH_BELOW) & (s.x3 < FLUSH_BELOW));
+    o.x4 = select(s.x4, 0.0, due & (s.x4 > -FLUSH_BELOW) & (s.x4 < FLUSH_BELOW));
+    o.d1 = select(s.d1, 0.0, due & (s.d1 > -FLUSH_BELOW) & (s.d1 < FLUSH_BELOW));
+    o.d2 = select(s.d2, 0.0, due & (s.d2 > -FLUSH_BELOW) & (s.d2 < FLUSH_BELOW));
+    o.h1 = select(s.h1, 0.0, due & (s.h1 > -FLUSH_BELOW) & (s.h1 < FLUSH_BELOW));
+    o.h2 = select(s.h2, 0.0, due & (s.h2 > -FLUSH_BELOW) & (s.h2 < FLUSH_BELOW));
+    o.h3 = select(s.h3, 0.0, due & (s.h3 > -FLUSH_BELOW) & (s.h3 < FLUSH_BELOW));
+    o.h4 = select(s.h4, 0.0, due & (s.h4 > -FLUSH_BELOW) & (s.h4 < FLUSH_BELOW));
+    return o;
+}
+
 // Twin: kernel::in_box.
 fn in_box(s: State) -> bool {
     let b = STATE_BOUND;
@@ -289,6 +305,7 @@ fn check_box(l: ptr<function, Lane>, n: u32, due: bool) -> bool {
     let was = (*l).status < 0.0;
     let alive = was & in_box((*l).s);
     (*l).status = select((*l).status, R(n), due & was & !alive);
+    (*l).s = flush_tiny((*l).s, due);
     return due & alive;
 }
 

@@ -87,7 +87,7 @@ pub fn run(o: &BenchOptions) -> Result<Bench> {
             if let Some(n) = note {
                 out.notes.push(format!("{} {}: {n}", b.name(), p.name()));
             }
-            let mut opts = RunOptions { threads, ..RunOptions::new(b, p) };
+            let mut opts = RunOptions { threads, check_certificates: false, ..RunOptions::new(b, p) };
             opts.recording.bands = bands;
             let mut fastest: Option<run::RunResult> = None;
             for _ in 0..repeat.max(1) {

@@ -75,7 +75,7 @@ pub fn page(doc: &Value, figures: &[Figure], certificate: Option<&Value>) -> Str
         esc(text(trial, "/description"))
     );
     provenance(&mut h, doc);
-    settings(&mut h, trial);
+    settings(&mut h, trial, &doc["cohorts"]);
     results(&mut h, doc);
     if let Some(c) = certificate {
         certificates(&mut h, doc, c);
@@ -150,7 +150,8 @@ fn provenance(h: &mut String, doc: &Value) {
     }
 }
 
-fn settings(h: &mut String, t: &Value) {
+/// The resolved settings; `results` is summary.json's `cohorts` (for each certificate's check).
+fn settings(h: &mut String, t: &Value, results: &Value) {
     let _ = writeln!(
         h,
         "<h2>Settings</h2><table><tbody>\
@@ -182,7 +183,8 @@ fn settings(h: &mut String, t: &Value) {
          <th>pump max (U/h)</th><th>observer gains L</th><th>controller gains K</th><th>RK4 max dt (min)</th>\
          <th>certified rates: observer, controller (1/min)</th></tr></thead><tbody>\n",
     );
-    for c in t["cohorts"].as_array().into_iter().flatten() {
+    for (i, c) in t["cohorts"].as_array().into_iter().flatten().enumerate() {
+        let check = results[i]["certificate_check"]["status"].as_str().unwrap_or("recorded, not checked");
         let basal = c["operating_point"]["u_b"].as_f64().map(|u| u / crate::model::UU_PER_MIN_PER_U_PER_H);
         let _ = writeln!(
             h,
@@ -200,11 +202,13 @@ fn settings(h: &mut String, t: &Value) {
                     let r = |v: &Value| v.as_f64().map_or_else(|| "–".to_string(), |x| format!("{x:.3e}"));
                     let g = &cert["glucose_range_mg_dl"];
                     format!(
-                        "{}, {} over {}–{} mg/dL",
+                        "{}, {} over {}–{} mg/dL: <span class=\"{}\">{}</span>",
                         r(&cert["observer_rate_per_min"]),
                         r(&cert["controller_rate_per_min"]),
                         num(&g[0]),
-                        num(&g[1])
+                        num(&g[1]),
+                        if check.starts_with("holds") { "ok" } else { "warn" },
+                        esc(check)
                     )
                 }
                 None => "not certified".to_string(),

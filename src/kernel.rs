@@ -270,6 +270,32 @@ pub fn in_box<T: Real>(s: &State<T>) -> bool {
         & bounded(s.h4)
 }
 
+/// States smaller than this in magnitude are set to 0 at each sample instant, on both backends:
+/// a gut emptying after the last meal would otherwise decay into subnormal numbers, which the CPU
+/// computes some hundred times slower (and a GPU flushes to zero on its own). Far below anything
+/// physical in any state's unit, and above f32's smallest normal number (1.2e-38).
+pub const FLUSH_BELOW: f64 = 1.0e-30;
+
+/// The state with every value smaller than FLUSH_BELOW in magnitude set to 0, where `due`.
+/// WGSL twin: `flush_tiny` in shaders/lanes.wgsl.
+#[inline(always)]
+pub fn flush_tiny<T: Real>(s: &State<T>, due: bool) -> State<T> {
+    let t = T::c(FLUSH_BELOW);
+    let f = |v: T| select(due & (v > -t) & (v < t), T::ZERO, v);
+    State {
+        x1: f(s.x1),
+        x2: f(s.x2),
+        x3: f(s.x3),
+        x4: f(s.x4),
+        d1: f(s.d1),
+        d2: f(s.d2),
+        h1: f(s.h1),
+        h2: f(s.h2),
+        h3: f(s.h3),
+        h4: f(s.h4),
+    }
+}
+
 /// Any state beyond ±STATE_BOUND counts as diverged (a finite stand-in for "not infinite" that
 /// f32 can hold).
 pub const STATE_BOUND: f64 = 1.0e30;

@@ -49,6 +49,9 @@ struct CohortSummary<'a> {
     stats: &'a CohortStats,
     /// (lane, minute) of every diverged lane.
     diverged_lanes: Vec<(usize, f64)>,
+    /// Whether the recorded certificate holds for the cohort's gains (absent without one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    certificate_check: Option<&'a crate::contraction::certify::CertificateCheck>,
     /// The trial's published numbers next to the cohort means, when it has a `[reference]`.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     reference: Vec<Comparison>,
@@ -104,6 +107,7 @@ pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
                     .enumerate()
                     .filter_map(|(k, o)| o.diverged_at_min.map(|t| (k, t)))
                     .collect(),
+                certificate_check: r.certificate.as_ref(),
                 reference: comparisons(trial, c.index, &r.stats),
             })
             .collect(),

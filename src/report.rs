@@ -26,6 +26,12 @@ pub const ROWS: [(&str, usize); 14] = [
     ("Max glucose (mg/dL)", idx::MAX),
 ];
 
+/// Seconds with at least three significant digits: "0.00412 s", "0.52 s", "12.31 s".
+pub fn seconds(v: f64) -> String {
+    let decimals = if v > 0.0 && v < 0.1 { (2.0 - v.log10().floor()).min(9.0) as usize } else { 2 };
+    format!("{v:.decimals$} s")
+}
+
 fn num(v: f64) -> String {
     if v.abs() >= 1000.0 { format!("{v:.0}") } else { format!("{v:.2}") }
 }
@@ -39,18 +45,32 @@ pub fn provenance(res: &RunResult) -> String {
     }
 }
 
+/// What the cohort's recorded certificate says and whether it holds for the gains that ran:
+/// "certificate: observer 1.7e-2/min, controller 3.7e-3/min over 40–400 mg/dL: holds for these
+/// gains"; "recorded, not checked" when the run did not check it; None without a certificate.
+pub fn certificate_line(c: &crate::trial::Cohort, check: Option<&crate::contraction::certify::CertificateCheck>) -> Option<String> {
+    let cert = c.certificate.as_ref()?;
+    let [lo, hi] = cert.glucose_range_mg_dl;
+    Some(format!(
+        "certificate: observer {:.3e}/min, controller {:.3e}/min over {lo}–{hi} mg/dL: {}",
+        cert.observer_rate_per_min,
+        cert.controller_rate_per_min,
+        check.map_or("recorded, not checked", |k| k.status.as_str())
+    ))
+}
+
 /// The tables of a finished run.
 pub fn tables(trial: &Trial, res: &RunResult) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{}: {} lanes, {} steps of {} min, {}, {:.2} s ({:.3e} lane-steps/s)",
+        "{}: {} lanes, {} steps of {} min, {}, {} ({:.3e} lane-steps/s)",
         trial.name,
         trial.total_lanes(),
         trial.steps,
         trial.dt_min,
         provenance(res),
-        res.wall_time_s,
+        seconds(res.wall_time_s),
         (trial.total_lanes() * trial.steps) as f64 / res.wall_time_s.max(1e-9),
     );
     for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
@@ -66,6 +86,9 @@ pub fn tables(trial: &Trial, res: &RunResult) -> String {
             c.operating_point.basal_u_per_h(),
             c.u_max_u_per_h
         );
+        if let Some(line) = certificate_line(c, r.certificate.as_ref()) {
+            let _ = writeln!(s, "  {line}");
+        }
         let reference = trial.reference.as_ref();
         let _ = writeln!(
             s,

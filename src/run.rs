@@ -4,6 +4,7 @@
 
 use crate::trial::limits::{MAX_THREADS, MAX_TRACED_SAMPLES};
 use crate::bands::CohortBands;
+use crate::contraction::certify::{self, CertificateCheck};
 use crate::engine::{LaneOutcome, LaneTrace, Precision, Progress, Recording, cpu};
 use crate::error::{Error, Result};
 use crate::gpu::{self, AdapterSummary, AutoChoice, Chunking, GpuStats};
@@ -50,6 +51,9 @@ pub struct RunOptions {
     pub chunking: Chunking,
     /// Histograms and traces [default: histograms on, no traces].
     pub recording: Recording,
+    /// Check each cohort's recorded certificate against its gains before running [default: on;
+    /// `bench` turns it off].
+    pub check_certificates: bool,
 }
 
 impl RunOptions {
@@ -60,6 +64,7 @@ impl RunOptions {
             threads: None,
             chunking: Chunking::default(),
             recording: Recording { bands: true, traces: 0 },
+            check_certificates: true,
         }
     }
 }
@@ -76,6 +81,9 @@ pub struct CohortResult {
     pub bands: Option<CohortBands>,
     /// Traces of the first lanes, when asked for.
     pub traces: Vec<LaneTrace>,
+    /// Whether the cohort's recorded certificate holds for its gains (None: no certificate, or
+    /// not checked).
+    pub certificate: Option<CertificateCheck>,
 }
 
 /// A finished run.
@@ -175,6 +183,10 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
     let pool = builder
         .build()
         .map_err(|e| Error::Threads { threads: opts.threads.unwrap_or(0), message: e.to_string() })?;
+    let mut checks: Vec<Option<CertificateCheck>> = vec![None; trial.cohorts.len()];
+    if opts.check_certificates {
+        checks = pool.install(|| trial.cohorts.par_iter().map(certify::check).collect());
+    }
     let start = Instant::now();
     let precision = match engine {
         Engine::Cpu => opts.precision,
@@ -209,7 +221,8 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
             .iter()
             .zip(specs)
             .zip(outcomes)
-            .map(|((c, specs), run)| {
+            .zip(checks)
+            .map(|(((c, specs), run), certificate)| {
                 let metrics: Vec<Option<LaneMetrics>> = run
                     .outcomes
                     .par_iter()
@@ -219,7 +232,7 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
                     })
                     .collect();
                 let stats = CohortStats::of(&metrics);
-                CohortResult { specs, outcomes: run.outcomes, metrics, stats, bands: run.bands, traces: run.traces }
+                CohortResult { specs, outcomes: run.outcomes, metrics, stats, bands: run.bands, traces: run.traces, certificate }
             })
             .collect();
         Ok((cohorts, gpu_stats, sampling_s, t_aggregate.elapsed().as_secs_f64()))

@@ -224,3 +224,23 @@ fn designed_gains_are_confirmed_by_certify_on_subjects_1_3_5() {
         assert!(cc.cascade_rate_per_min > 0.0 && cc.summary.contains("contracts at least e-fold"), "{}", cc.summary);
     }
 }
+
+/// Gains far past anything a trial file accepts (1e15, 1e20) used to keep the rate bisection
+/// going for ever: its absolute tolerance could not shrink a bracket that wide. Now it ends (a
+/// relative tolerance and a step cap), and the gains are reported as not certified.
+#[test]
+fn certify_of_huge_gains_ends_and_certifies_nothing() {
+    let t = common::trial(&shipped("scenario2c.toml"));
+    for gain in [1e15, 1e20] {
+        let mut c = t.cohorts[0].clone();
+        c.controller_gains = [gain, -gain, -gain, -gain];
+        c.observer_gains = [gain, gain, gain, gain];
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = tx.send(certify::cohort(&c, (40.0, 400.0)));
+        });
+        let cert = rx.recv_timeout(std::time::Duration::from_secs(120)).expect("certify did not return within 120 s");
+        assert!(cert.cascade_time_constant_min.is_none(), "{gain:e}: {}", cert.summary);
+        assert!(cert.summary.contains("not certified"), "{}", cert.summary);
+    }
+}

@@ -144,3 +144,34 @@ fn every_shipped_trial_runs() {
         }
     }
 }
+
+/// 40 days after one meal: the gut empties, and its states decay towards 0. Without the flush
+/// they would sit in subnormal numbers (100× slower arithmetic, and never reach 0: the smallest
+/// subnormal times 0.98 rounds back to itself); with it they are exactly 0 at the end, on f64 and
+/// f32, and the results stay finite.
+#[test]
+fn tiny_states_are_flushed_to_exact_zero() {
+    let t = trial(&BASE.replace("duration_min = 1440.0", "duration_min = 57600.0").replace("lanes = 20", "lanes = 4"));
+    for p in [Precision::F64, Precision::F32] {
+        let r = go(&t, p, 2);
+        for o in &r.cohorts[0].outcomes {
+            assert_eq!(o.diverged_at_min, None);
+            let s = o.final_state;
+            assert_eq!((s.d1, s.d2), (0.0, 0.0), "{p:?}: {s:?}");
+            for v in [s.x1, s.x2, s.x3, s.x4, s.h1, s.h2, s.h3, s.h4] {
+                assert!(v == 0.0 || v.abs() >= aptrial::kernel::FLUSH_BELOW * 0.5, "{p:?}: {v:e}");
+            }
+        }
+        assert!(r.cohorts[0].stats.metric("mean_mg_dl").unwrap().mean.is_finite());
+    }
+}
+
+#[test]
+fn flush_tiny_zeroes_only_tiny_values_and_only_when_due() {
+    use aptrial::kernel::{FLUSH_BELOW, State, flush_tiny};
+    let s = State { x1: 120.0, x2: 1e-31, x3: -1e-31, x4: FLUSH_BELOW, d1: 5e-324, d2: -0.0, h1: 1e-29, h2: -FLUSH_BELOW, h3: 0.5e-30, h4: 3.0 };
+    let f = flush_tiny(&s, true);
+    assert_eq!([f.x1, f.x2, f.x3, f.x4, f.d1, f.d2, f.h1, f.h2, f.h3, f.h4], [120.0, 0.0, 0.0, FLUSH_BELOW, 0.0, 0.0, 1e-29, -FLUSH_BELOW, 0.0, 3.0]);
+    let same = flush_tiny(&s, false);
+    assert_eq!(format!("{same:?}"), format!("{s:?}"));
+}

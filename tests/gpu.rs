@@ -268,6 +268,24 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
     }
 }
 
+/// 40 days after one meal: both backends flush the emptied gut to exact 0 at the sample instants
+/// (a GPU would flush subnormals on its own), so they agree on every lane's final state.
+#[test]
+fn tiny_states_are_flushed_alike() {
+    let t = trial(&common::BASE.replace("duration_min = 1440.0", "duration_min = 57600.0").replace("lanes = 20", "lanes = 8"));
+    for p in [Precision::F32, Precision::F64] {
+        let Some(e) = gpu_engine(p) else { return };
+        let (g, c) = (on(&t, &e, Chunking::default()), cpu(&t, p));
+        for (a, b) in g.cohorts[0].outcomes.iter().zip(&c.cohorts[0].outcomes) {
+            assert_eq!((a.final_state.d1, a.final_state.d2), (0.0, 0.0), "{p:?}");
+            assert_eq!((b.final_state.d1, b.final_state.d2), (0.0, 0.0), "{p:?}");
+            assert_eq!(a.diverged_at_min, b.diverged_at_min);
+        }
+        let d = diff(&g, &c);
+        assert!(d.state <= 1.0, "{p:?}: {d:?}");
+    }
+}
+
 #[test]
 fn diverging_lanes_are_flagged_identically() {
     let t = trial(&runaway(200));

@@ -174,22 +174,85 @@ pub fn metric_bounds(n: usize) -> Vec<Lmi> {
     ]
 }
 
+/// A constant metric (its 10 upper-triangle entries, scaled coordinates) with
+/// Jᵀ M + M J ≺ −2 λ M for every matrix, I ≺ M ≺ κ I, if the solver finds one.
+fn metric_at(js_scaled: &[M4], lambda: f64) -> Option<Vec<f64>> {
+    let mut lmis = metric_bounds(10);
+    for j in js_scaled {
+        lmis.push(affine(10, 4, |x| {
+            let m = sym(x);
+            dm(&(-(j.transpose() * m + m * j + m * (2.0 * lambda))))
+        }));
+    }
+    lmi::feasible(&lmis, &two_identity())
+}
+
 /// The best constant metric for matrices in the scaled coordinates.
 fn metric(js_scaled: &[M4]) -> Option<Metric> {
     let lo = -worst(js_scaled, mu2);
     let hi = js_scaled.iter().map(|j| -spectral_abscissa(j)).fold(f64::MAX, f64::min);
-    let point = |lambda: f64| -> Option<Vec<f64>> {
-        let mut lmis = metric_bounds(10);
-        for j in js_scaled {
-            lmis.push(affine(10, 4, |x| {
-                let m = sym(x);
-                dm(&(-(j.transpose() * m + m * j + m * (2.0 * lambda))))
-            }));
-        }
-        lmi::feasible(&lmis, &two_identity())
-    };
-    let (_, x) = lmi::bisect(lo - RATE_TOL, hi, RATE_TOL, point)?;
+    let (_, x) = lmi::bisect(lo - RATE_TOL, hi, RATE_TOL, |lambda| metric_at(js_scaled, lambda))?;
     Some(to_model_units(&sym(&x)))
+}
+
+/// Whether a recorded certificate holds for the gains that run: one semidefinite feasibility
+/// problem per part at the recorded rate, the rate recomputed from the metric found.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CertificateCheck {
+    /// A constant metric certifies the recorded observer rate for the cohort's observer gains.
+    pub observer_holds: bool,
+    /// ... and the recorded controller rate (pump inside its limits) for its controller gains.
+    pub controller_holds: bool,
+    /// The rates the metrics found certify, 1/min (None where none was found).
+    pub observer_rate_per_min: Option<f64>,
+    pub controller_rate_per_min: Option<f64>,
+    /// "holds for these gains", or "does not hold for these gains: …".
+    pub status: String,
+}
+
+impl CertificateCheck {
+    pub fn holds(&self) -> bool {
+        self.observer_holds && self.controller_holds
+    }
+}
+
+/// Slack of the check: a recorded rate holds when a metric certifies at least this fraction of
+/// it (less the bisection tolerance), since `design` records its rates to its own tolerance.
+const CHECK_SLACK: f64 = 1e-3;
+
+/// Checks cohort `c`'s recorded certificate (None when it has none) for the gains in the trial.
+pub fn check(c: &Cohort) -> Option<CertificateCheck> {
+    let cert = c.certificate.as_ref()?;
+    let g = (cert.glucose_range_mg_dl[0], cert.glucose_range_mg_dl[1]);
+    let p = &c.nominal;
+    let jo: Vec<M4> = [g.0, g.1].iter().map(|&x1| j_observer(p, &c.observer_gains, x1)).collect();
+    let verts = vertices(g, x2_range(p, c.u_max_u_per_h));
+    let jc: Vec<M4> = verts.iter().map(|v| j_controller(p, &c.controller_gains, v, 1.0)).collect();
+    let certified = |js: &[M4], rate: f64| -> Option<f64> {
+        let want = rate - CHECK_SLACK * rate.abs() - RATE_TOL;
+        let zs: Vec<M4> = js.iter().map(scaled).collect();
+        let m = to_model_units(&sym(&metric_at(&zs, want)?));
+        metric_rate(&M4::from_fn(|i, j| m.metric[i][j]), js)
+    };
+    let o = certified(&jo, cert.observer_rate_per_min);
+    let k = certified(&jc, cert.controller_rate_per_min);
+    let ok = |r: Option<f64>, want: f64| r.is_some_and(|r| r >= want - CHECK_SLACK * want.abs() - 2.0 * RATE_TOL);
+    let (observer_holds, controller_holds) = (ok(o, cert.observer_rate_per_min), ok(k, cert.controller_rate_per_min));
+    let failed: Vec<&str> = [(observer_holds, "the observer rate"), (controller_holds, "the controller rate")]
+        .into_iter()
+        .filter_map(|(holds, what)| (!holds).then_some(what))
+        .collect();
+    let status = if failed.is_empty() {
+        "holds for these gains".to_string()
+    } else {
+        format!(
+            "does not hold for these gains: no constant metric certifies {} recorded over {}–{} mg/dL (the gains were changed after it was recorded; run aptrial certify or design again)",
+            failed.join(" or "),
+            g.0,
+            g.1
+        )
+    };
+    Some(CertificateCheck { observer_holds, controller_holds, observer_rate_per_min: o, controller_rate_per_min: k, status })
 }
 
 /// A metric found in the scaled coordinates, in the model's units (M_x = S M_z S), normalized.

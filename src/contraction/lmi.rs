@@ -152,16 +152,31 @@ pub fn feasible(lmis: &[Lmi], x0: &[f64]) -> Option<Vec<f64>> {
     (lmis.iter().all(|l| l.min_eig(&point) > 0.0)).then_some(point)
 }
 
-/// The largest λ in [lo, hi] for which `point(λ)` exists, by bisection to `tol`, with the point;
-/// None when even `lo` has none.
+/// Bisection steps at most: halving a bracket of any finite width reaches the tolerance well
+/// before this, so the cap only ends a search whose bracket can no longer shrink.
+pub const MAX_BISECTIONS: usize = 200;
+
+/// The largest λ in [lo, hi] for which `point(λ)` exists, by bisection to `tol` (absolute) or
+/// 1e-12 of the bracket's magnitude, whichever is larger, in at most [`MAX_BISECTIONS`] steps,
+/// with the point; None when even `lo` has none, or the bracket is not finite (gains so large
+/// that the Jacobians overflow).
 pub fn bisect<T>(lo: f64, hi: f64, tol: f64, point: impl Fn(f64) -> Option<T>) -> Option<(f64, T)> {
+    if !(lo.is_finite() && hi.is_finite()) {
+        return None;
+    }
     let mut best = (lo, point(lo)?);
     let (mut a, mut b) = (lo, hi);
     if let Some(p) = point(hi) {
         return Some((hi, p));
     }
-    while b - a > tol {
+    for _ in 0..MAX_BISECTIONS {
+        if b - a <= tol.max(1e-12 * a.abs().max(b.abs())) {
+            break;
+        }
         let mid = 0.5 * (a + b);
+        if mid <= a || mid >= b {
+            break;
+        }
         match point(mid) {
             Some(p) => {
                 best = (mid, p);
@@ -171,4 +186,28 @@ pub fn bisect<T>(lo: f64, hi: f64, tol: f64, point: impl Fn(f64) -> Option<T>) -
         }
     }
     Some(best)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bisection_of_a_huge_bracket_ends_at_a_relative_tolerance() {
+        let calls = std::cell::Cell::new(0usize);
+        let threshold = 3.0e17;
+        let found = bisect(-1e20, 1e20, 1e-6, |x| {
+            calls.set(calls.get() + 1);
+            (x <= threshold).then_some(x)
+        });
+        let (x, _) = found.unwrap_or((f64::NAN, 0.0));
+        assert!((x - threshold).abs() <= 1e-11 * 1e20, "{x:e}");
+        assert!(calls.get() <= MAX_BISECTIONS + 2);
+        // a bracket that overflowed gives no answer instead of a search
+        assert!(bisect(f64::NEG_INFINITY, 1.0, 1e-6, |x| Some(x)).is_none());
+        assert!(bisect(0.0, f64::NAN, 1e-6, |x| Some(x)).is_none());
+        // and a small one still meets the absolute tolerance
+        let (x, _) = bisect(0.0, 1.0, 1e-9, |x| (x <= 0.25).then_some(())).unwrap_or((f64::NAN, ()));
+        assert!((x - 0.25).abs() <= 1e-9);
+    }
 }

@@ -8,7 +8,7 @@ use super::{
 };
 use crate::bands::{CohortBands, GLUCOSE_BUCKETS};
 use crate::kernel::{
-    ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, band_buckets, control, in_box,
+    ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, band_buckets, control, flush_tiny, in_box,
     rk4_step,
 };
 use crate::real::{Real, select};
@@ -105,12 +105,15 @@ fn add_meal<T: Real>(b: &mut Block<T>, grams: T) {
 }
 
 /// At a sample instant (and at the end of the trial): marks every living lane whose state is
-/// outside the box as diverged at step `now`. WGSL twin: `check_box` in shaders/lanes.wgsl.
+/// outside the box as diverged at step `now`, then flushes its tiny states to 0 (`flush_tiny`).
+/// WGSL twin: `check_box` in shaders/lanes.wgsl.
 #[inline(always)]
 fn check_box<T: Real>(b: &mut Block<T>, now: T) {
     for i in 0..B {
         let alive = b.status[i] < T::ZERO;
-        b.status[i] = select(alive & !in_box(&b.state(i)), now, b.status[i]);
+        let s = b.state(i);
+        b.status[i] = select(alive & !in_box(&s), now, b.status[i]);
+        b.set_state(i, &flush_tiny(&s, true));
     }
 }
 

@@ -6,7 +6,7 @@
 
 use crate::bands::{BAND_BUCKETS, GLUCOSE_BUCKETS, INSULIN_BUCKETS};
 use crate::engine::{ALIVE, Precision, TRACE_FIELDS};
-use crate::kernel::{ACC_FIELDS, ACC_NAMES, Acc, Nominal, RISK_FLOOR_MG_DL, STATE_BOUND, STATE_FIELDS};
+use crate::kernel::{ACC_FIELDS, ACC_NAMES, Acc, FLUSH_BELOW, Nominal, RISK_FLOOR_MG_DL, STATE_BOUND, STATE_FIELDS};
 use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL, STATE_NAMES};
 use crate::real::{self, Real};
 use std::fmt::Write;
@@ -359,6 +359,7 @@ pub fn prelude(p: Precision) -> String {
         ("GLUCOSE_MAX_MG_DL", GLUCOSE_MAX_MG_DL),
         ("INSULIN_NEG_TOL", INSULIN_NEG_TOL),
         ("STATE_BOUND", STATE_BOUND),
+        ("FLUSH_BELOW", FLUSH_BELOW),
         ("RISK_FLOOR_MG_DL", RISK_FLOOR_MG_DL),
     ];
     for (name, v) in consts {

@@ -67,10 +67,20 @@ impl Reference {
     }
 }
 
-/// The sentence a reference without its own `note` carries.
-pub const DEFAULT_REFERENCE_NOTE: &str = "The paper does not give its observer and controller gains \
-(aptrial's are provisional), and its meal scaling is ambiguous (\"Bio = 71\"; MODEL.md), so these \
-numbers show the size of the gap, not an error of either side.";
+/// The sentence a reference without its own `note` carries: what is true of the trial's gains
+/// (`certified`: every cohort records a certificate from `aptrial design`).
+pub fn default_reference_note(certified: bool) -> String {
+    let gains = if certified {
+        "aptrial's are designed and certified by `aptrial design`, not the paper's"
+    } else {
+        "aptrial's are the trial file's own, and not all of them record a certificate"
+    };
+    format!(
+        "The paper does not give its observer and controller gains ({gains}), and its meal scaling is \
+         ambiguous (\"Bio = 71\"; docs/MODEL.md), so these numbers show the size of the gap, not an error of \
+         either side."
+    )
+}
 
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct MealModel {

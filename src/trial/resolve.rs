@@ -3,7 +3,7 @@
 
 use super::file::{CohortFile, InitialValue, TrialFile};
 use super::file::ReferenceFile;
-use super::{Cohort, DEFAULT_REFERENCE_NOTE, Dist, Meal, MealModel, Overrides, Reference, Trial, Variability};
+use super::{Cohort, Dist, default_reference_note, Meal, MealModel, Overrides, Reference, Trial, Variability};
 use super::limits::*;
 use crate::error::{TrialError, num};
 use crate::metrics::METRIC_NAMES;
@@ -209,7 +209,8 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
             ),
         ));
     }
-    let reference = raw.reference.map(|r| resolve_reference(&cx, r, cohorts.len())).transpose()?;
+    let certified = cohorts.iter().all(|c| c.certificate.is_some());
+    let reference = raw.reference.map(|r| resolve_reference(&cx, r, cohorts.len(), certified)).transpose()?;
 
     Ok(Trial {
         source: path.display().to_string(),
@@ -250,7 +251,7 @@ fn check_certificate(cx: &Ctx, index: usize, c: &CohortFile) -> Result<Option<su
 }
 
 /// `[reference]`: one table per cohort, known metric names, finite values.
-fn resolve_reference(cx: &Ctx, r: ReferenceFile, cohorts: usize) -> Result<Reference, TrialError> {
+fn resolve_reference(cx: &Ctx, r: ReferenceFile, cohorts: usize, certified: bool) -> Result<Reference, TrialError> {
     if r.cohorts.len() != cohorts {
         return Err(cx.err(
             "reference.cohorts",
@@ -275,7 +276,7 @@ fn resolve_reference(cx: &Ctx, r: ReferenceFile, cohorts: usize) -> Result<Refer
         row.sort_by_key(|(n, _)| METRIC_NAMES.iter().position(|m| m == n));
         out.push(row);
     }
-    Ok(Reference { source: r.source, note: r.note.unwrap_or_else(|| DEFAULT_REFERENCE_NOTE.to_string()), cohorts: out })
+    Ok(Reference { source: r.source, note: r.note.unwrap_or_else(|| default_reference_note(certified)), cohorts: out })
 }
 
 fn half_width(cx: &Ctx, name: &str, v: Option<f64>) -> Result<f64, TrialError> {
