@@ -40,11 +40,20 @@ impl BandGrid {
 pub struct CohortBands {
     pub grid: BandGrid,
     pub counts: Vec<u32>,
+    /// A count that would not fit in u32, or counts that do not add up, was met while combining
+    /// parts: the run refuses such histograms ([`CohortBands::fits`] keeps it from happening).
+    pub inconsistent: bool,
 }
 
 impl CohortBands {
     pub fn new(grid: BandGrid) -> Self {
-        CohortBands { grid, counts: vec![0; grid.times * BAND_BUCKETS] }
+        CohortBands { grid, counts: vec![0; grid.times * BAND_BUCKETS], inconsistent: false }
+    }
+
+    /// Whether `lanes` lanes fit the u32 counters: a bucket of a time bin counts at most one
+    /// sample per lane and sample of the bin.
+    pub fn fits(grid: BandGrid, lanes: usize) -> bool {
+        (lanes as u64).saturating_mul(grid.band_every as u64) <= u64::from(u32::MAX)
     }
 
     /// The buckets of the time bin that sample index `k` falls in: glucose then insulin.
@@ -57,13 +66,19 @@ impl CohortBands {
     /// Adds another part of the same cohort's histograms.
     pub fn add(&mut self, other: &CohortBands) {
         self.add_counts(&other.counts);
+        self.inconsistent |= other.inconsistent || other.grid != self.grid;
     }
 
-    /// Adds another part's counts, laid out as `counts`.
+    /// Adds another part's counts, laid out as `counts` (an overflow marks the histograms
+    /// `inconsistent` instead of wrapping).
     pub fn add_counts(&mut self, counts: &[u32]) {
+        let mut overflow = false;
         for (a, b) in self.counts.iter_mut().zip(counts) {
-            *a += b;
+            let (sum, o) = a.overflowing_add(*b);
+            *a = sum;
+            overflow |= o;
         }
+        self.inconsistent |= overflow || counts.len() != self.counts.len();
     }
 
     pub fn glucose(&self, t: usize) -> &[u32] {

@@ -61,6 +61,9 @@ pub enum Error {
     /// A plot that could not be drawn or rasterized.
     #[error("can't draw {plot}: {message}")]
     Plot { plot: String, message: String },
+    /// A checked invariant that failed (a defect, reported instead of writing wrong results).
+    #[error("internal error: {what}; nothing was written")]
+    Internal { what: String },
     /// `aptrial design` found no certified gains that pass the tuning cohort's safety constraints.
     #[error("{cohort}: {message}")]
     Design { cohort: String, message: String },
@@ -75,7 +78,7 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Trial(_) | Error::Usage { .. } | Error::Results { .. } => 2,
-            Error::Write { .. } | Error::NotAFolder { .. } | Error::Threads { .. } | Error::Gpu(_) | Error::Plot { .. } | Error::Design { .. } => 1,
+            Error::Write { .. } | Error::NotAFolder { .. } | Error::Internal { .. } | Error::Threads { .. } | Error::Gpu(_) | Error::Plot { .. } | Error::Design { .. } => 1,
         }
     }
 }

@@ -1,4 +1,4 @@
-//! Clinical metrics of one lane (MODEL.md, "Metrics"): from the kernel's fixed-size accumulators,
+//! Clinical metrics of one lane (docs/MODEL.md, "Metrics"): from the kernel's fixed-size accumulators,
 //! and directly from a stored trace (the independent reference the tests compare against).
 
 use crate::kernel::{Acc, RISK_FLOOR_MG_DL};

@@ -1,4 +1,4 @@
-//! The model's constants, parameter sets and operating point (MODEL.md): one place for each fact.
+//! The model's constants, parameter sets and operating point (docs/MODEL.md): one place for each fact.
 
 use serde::Serialize;
 
@@ -7,7 +7,7 @@ pub const UU_PER_MIN_PER_U_PER_H: f64 = 1.0e6 / 60.0;
 
 /// Default carbohydrate bioavailability A_G (Hovorka). The paper's literal "Bio = 71" (mg/dL/min
 /// per gram, about 10x too much glucose) is available by setting `bioavailability` and `vg_dl`
-/// accordingly; see MODEL.md.
+/// accordingly; see docs/MODEL.md.
 pub const DEFAULT_BIOAVAILABILITY: f64 = 0.8;
 /// Default time-to-maximum of the gut absorption, min (the paper).
 pub const DEFAULT_TMAX_MIN: f64 = 43.0;
@@ -71,7 +71,7 @@ impl Params {
 }
 
 /// The operating point x* = [G*, x2*, x3*, x4*] at a target glucose G* and its basal infusion u_b
-/// (µU/min): x2* = EGP/G* − p1, x3* = x4* = p2 x2*/p3, u_b = p5 x4*/p6 (MODEL.md, "Controller").
+/// (µU/min): x2* = EGP/G* − p1, x3* = x4* = p2 x2*/p3, u_b = p5 x4*/p6 (docs/MODEL.md, "Controller").
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct OperatingPoint {
     pub x: [f64; 4],

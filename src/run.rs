@@ -183,6 +183,18 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
     let pool = builder
         .build()
         .map_err(|e| Error::Threads { threads: opts.threads.unwrap_or(0), message: e.to_string() })?;
+    if opts.recording.bands {
+        let grid = crate::engine::band_grid(trial);
+        if let Some(c) = trial.cohorts.iter().find(|c| !CohortBands::fits(grid, c.lanes)) {
+            return Err(Error::Usage {
+                option: "--lanes".into(),
+                message: format!(
+                    "cohort {} ({} lanes) would overflow the plots' 32-bit histogram counters with {} samples per time bin; use fewer lanes, a shorter trial or --no-plots",
+                    c.index, c.lanes, grid.band_every
+                ),
+            });
+        }
+    }
     let mut checks: Vec<Option<CertificateCheck>> = vec![None; trial.cohorts.len()];
     if opts.check_certificates {
         checks = pool.install(|| trial.cohorts.par_iter().map(certify::check).collect());
@@ -235,6 +247,9 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
                 CohortResult { specs, outcomes: run.outcomes, metrics, stats, bands: run.bands, traces: run.traces, certificate }
             })
             .collect();
+        if let Some(i) = cohorts.iter().position(|c| c.bands.as_ref().is_some_and(|b| b.inconsistent)) {
+            return Err(Error::Internal { what: format!("cohort {i}'s histogram counts overflowed or do not add up") });
+        }
         Ok((cohorts, gpu_stats, sampling_s, t_aggregate.elapsed().as_secs_f64()))
     })?;
     Ok(RunResult {

@@ -100,10 +100,11 @@ impl Linearization {
         j
     }
 
-    /// The eigenvalues of the Jacobian (empty if the Schur iteration does not converge). The
+    /// The eigenvalues of the Jacobian (None if the Schur iteration does not converge or gives a
+    /// non-finite eigenvalue: then nothing is known of the RK4 limit). The
     /// matrix is first scaled by the operating point's state magnitudes (a similarity, so the
     /// eigenvalues are unchanged) because its entries span twelve orders of magnitude.
-    pub fn modes(&self) -> Vec<Mode> {
+    pub fn modes(&self) -> Option<Vec<Mode>> {
         let [g, x2, x3, _] = self.op.x;
         let scale = [g, x2, x3, x3, g, g, g, x2, x3, x3].map(|v| if v.abs() > 0.0 { v.abs() } else { 1.0 });
         let mut j = self.jacobian();
@@ -112,20 +113,18 @@ impl Linearization {
                 j[(r, c)] *= scale[c] / scale[r];
             }
         }
-        match nalgebra::linalg::Schur::try_new(j, 1e-15, 100_000) {
-            Some(schur) => quasi_triangular_eigenvalues(&schur.unpack().1),
-            None => Vec::new(),
-        }
+        let modes = quasi_triangular_eigenvalues(&nalgebra::linalg::Schur::try_new(j, 1e-15, 100_000)?.unpack().1);
+        modes.iter().all(|m| m.re.is_finite() && m.im.is_finite()).then_some(modes)
     }
 
-    /// The RK4 stability limit over all modes.
-    pub fn rk4_limit(&self) -> Rk4Limit {
+    /// The RK4 stability limit over all modes; None when the modes can't be computed.
+    pub fn rk4_limit(&self) -> Option<Rk4Limit> {
         let mut out = Rk4Limit {
             max_dt_min: f64::INFINITY,
             fastest: Mode { re: 0.0, im: 0.0 },
             non_decaying_modes: 0,
         };
-        for m in self.modes() {
+        for m in self.modes()? {
             if m.re >= 0.0 {
                 out.non_decaying_modes += usize::from(m.re > 0.0 || m.im != 0.0);
                 continue;
@@ -136,13 +135,13 @@ impl Linearization {
                 out.fastest = m;
             }
         }
-        out
+        Some(out)
     }
 
     /// A sentence naming the gain that sets the RK4 limit: the one whose removal raises the
     /// limit most.
     pub fn blame(&self) -> String {
-        let base = self.rk4_limit().max_dt_min;
+        let base = self.rk4_limit().map_or(0.0, |r| r.max_dt_min);
         let mut best: Option<(String, f64, f64)> = None;
         for i in 0..8 {
             let mut lin = *self;
@@ -156,7 +155,7 @@ impl Linearization {
             if value == 0.0 {
                 continue;
             }
-            let limit = lin.rk4_limit().max_dt_min;
+            let Some(limit) = lin.rk4_limit().map(|r| r.max_dt_min) else { continue };
             if limit > base && best.as_ref().is_none_or(|b| limit > b.2) {
                 best = Some((name, value, limit));
             }

@@ -34,14 +34,26 @@ pub struct Subject {
     pub params: Params,
 }
 
-/// Every built-in subject, in id order. The CSV is compiled in and checked by the tests, so a
-/// failure here is a build defect, reported as an empty list rather than a panic.
+/// Every built-in subject, in id order. The CSV is compiled in and [`parse`] of it is checked by
+/// the tests (every row parses, ten subjects), so it can't fail in a built binary; were it to,
+/// the list is empty and every `subject = N` is rejected as unknown, never a subject dropped
+/// without a word.
 pub fn all() -> Vec<Subject> {
-    let mut reader = csv::Reader::from_reader(CSV.as_bytes());
-    reader
-        .deserialize::<Row>()
-        .filter_map(Result::ok)
-        .map(|r| Subject {
+    parse(CSV).unwrap_or_default()
+}
+
+/// The subjects of a CSV in the shipped file's form; a row that does not parse is an error that
+/// names it (1-based, after the header) and says why.
+pub fn parse(csv_text: &str) -> Result<Vec<Subject>, String> {
+    let mut reader = csv::Reader::from_reader(csv_text.as_bytes());
+    let mut out = Vec::new();
+    for (i, row) in reader.deserialize::<Row>().enumerate() {
+        let r = row.map_err(|e| format!("row {}: {e}", i + 1))?;
+        let values = [r.ci, r.tau1, r.tau2, r.vg, r.p2, r.egp, r.gezi, r.si];
+        if !values.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(format!("row {} (subject {}): expected positive finite parameters", i + 1, r.subject));
+        }
+        out.push(Subject {
             id: r.subject,
             params: Params {
                 p1: r.gezi,
@@ -53,9 +65,13 @@ pub fn all() -> Vec<Subject> {
                 p6: 1.0 / (r.tau1 * r.ci),
                 vg_dl: r.vg,
             },
-        })
-        .collect()
+        });
+    }
+    Ok(out)
 }
+
+/// The shipped CSV's text (for the tests of [`parse`]).
+pub const SHIPPED_CSV: &str = CSV;
 
 /// The built-in subject with this id.
 pub fn get(id: u32) -> Option<Subject> {

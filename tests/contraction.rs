@@ -99,7 +99,7 @@ fn certificates_hold_at_every_vertex_and_the_paper_inequalities_are_evaluated() 
             }
             assert!(a.measures.mu1 >= -a.diagonal_1.as_ref().unwrap().rate_per_min - 1e-12 || a.measures.mu1 > 0.0);
         }
-        // as MODEL.md says: column 2 of J_o gives -p2 + x1 > 0 at any glucose; subject 1 and 3
+        // as docs/MODEL.md says: column 2 of J_o gives -p2 + x1 > 0 at any glucose; subject 1 and 3
         // fail -p5 + p4 < 0 outright
         let col2: Vec<_> = cc.paper.iter().filter(|q| q.printed == "-p2 + x1 < 0").collect();
         assert_eq!(col2.len(), 2);
@@ -151,7 +151,7 @@ fn approach(
 
 #[test]
 fn two_observer_trajectories_approach_each_other_at_the_certified_rate() {
-    // the observer itself (MODEL.md, nominal parameters, no meal knowledge), two initial
+    // the observer itself (docs/MODEL.md, nominal parameters, no meal knowledge), two initial
     // estimates, the same measured glucose y(t) in 60–390 mg/dL and the same infusion u(t)
     let t = common::trial(&shipped("scenario2c.toml"));
     let c = &t.cohorts[1];

@@ -1,4 +1,4 @@
-//! MODEL.md's metric check values, computed three ways: the reference formulas, the kernel's
+//! docs/MODEL.md's metric check values, computed three ways: the reference formulas, the kernel's
 //! accumulators in f64 (the engine's path) and in f32; and every CVGA boundary.
 
 use aptrial::kernel::{Acc, accumulate, risk_f};
@@ -33,7 +33,7 @@ fn trace_check_values() {
         for (j, v) in expect {
             assert!((m.values[j] - v).abs() < 1e-6, "metric {j}: {} vs {v}", m.values[j]);
         }
-        // MODEL.md gives CV to 3 decimals: 54.168
+        // docs/MODEL.md gives CV to 3 decimals: 54.168
         assert!((m.values[idx::CV] - 54.168).abs() < 5e-4, "cv {}", m.values[idx::CV]);
         assert_eq!(m.values[idx::TBR70], 12.5);
         assert_eq!(m.values[idx::TIR], 50.0);
@@ -59,7 +59,7 @@ fn trace_check_values() {
 fn cvga_zones_at_every_boundary() {
     use CvgaZone::*;
     let cases = [
-        // (min, max, zone): the inequality sides of MODEL.md
+        // (min, max, zone): the inequality sides of docs/MODEL.md
         (90.01, 179.99, A),
         (90.0, 179.99, LowerB),
         (70.01, 179.99, LowerB),

@@ -1,4 +1,4 @@
-//! Built-in subjects against MODEL.md's table, the operating point, and lane sampling.
+//! Built-in subjects against docs/MODEL.md's table, the operating point, and lane sampling.
 
 mod common;
 
@@ -10,7 +10,7 @@ use common::{BASE, trial};
 fn built_in_subjects_match_model_md() {
     let all = subjects::all();
     assert_eq!(all.len(), 10);
-    // MODEL.md: subject | p1 | p2 | p3 | p4 | p5 | EGP | p6 | VG
+    // docs/MODEL.md: subject | p1 | p2 | p3 | p4 | p5 | EGP | p6 | VG
     let table = [
         (1, [2.20e-3, 1.06e-2, 8.60e-6, 0.0213, 0.0204, 1.33, 1.02e-5, 253.0]),
         (3, [3.50e-3, 2.33e-2, 1.079e-5, 0.0143, 0.0141, 1.07, 1.55e-5, 199.0]),
@@ -37,7 +37,7 @@ fn operating_point_is_an_equilibrium() {
             assert!(v.abs() < 1e-12 * scale.max(1.0), "subject {} state {j}: {v}", s.id);
         }
     }
-    // MODEL.md: G* = EGP/p1 gives back the paper's literal law, u_b = 0
+    // docs/MODEL.md: G* = EGP/p1 gives back the paper's literal law, u_b = 0
     let p = subjects::get(1).unwrap().params;
     assert!(p.operating_point(p.zero_insulin_equilibrium()).u_b.abs() < 1e-9);
 }
@@ -106,8 +106,22 @@ fn linearization_matches_finite_differences_of_the_kernel() {
         }
     }
     // every mode decays for these gains, and the limit is RK4's for the binding mode
-    let limit = lin.rk4_limit();
+    let limit = lin.rk4_limit().unwrap();
     assert_eq!(limit.non_decaying_modes, 0);
     let z = nalgebra::Complex::new(limit.fastest.re, limit.fastest.im) * limit.max_dt_min;
     assert!((aptrial::stability::rk4_amplification(z) - 1.0).abs() < 1e-6);
+}
+
+#[test]
+fn the_shipped_subjects_csv_parses_whole_and_a_bad_row_is_named() {
+    let all = aptrial::subjects::parse(aptrial::subjects::SHIPPED_CSV).unwrap();
+    assert_eq!(all.iter().map(|s| s.id).collect::<Vec<_>>(), (1..=10).collect::<Vec<u32>>());
+    assert_eq!(aptrial::subjects::all().len(), 10);
+    let mut lines: Vec<String> = aptrial::subjects::SHIPPED_CSV.lines().map(String::from).collect();
+    lines[3] = lines[3].replacen(',', ",x", 2);
+    let err = aptrial::subjects::parse(&lines.join("\n")).unwrap_err();
+    assert!(err.starts_with("row 3"), "{err}");
+    let mut lines: Vec<String> = aptrial::subjects::SHIPPED_CSV.lines().map(String::from).collect();
+    lines[2] = lines[2].rsplitn(2, ',').last().unwrap().to_string();
+    assert!(aptrial::subjects::parse(&lines.join("\n")).unwrap_err().starts_with("row 2"));
 }

@@ -82,7 +82,7 @@ fn shared_structs_have_the_hosts_layout() {
         for (name, _, _) in layout::BINDINGS {
             let gv = m.global_variables.iter().find(|(_, v)| v.name.as_deref() == Some(name)).map(|(_, v)| v);
             let b = gv.and_then(|v| v.binding).unwrap_or_else(|| panic!("no binding {name}"));
-            assert_eq!((b.group, b.binding), (0, layout::binding(name)));
+            assert_eq!((b.group, Some(b.binding)), (0, layout::binding(name)));
         }
     }
 }

@@ -174,7 +174,9 @@ fn simulate(trial: &Trial, ci: usize, l: [f64; 4], k: [f64; 4], lanes: usize, se
     c.lanes = lanes;
     c.index = 0;
     let lin = stability::Linearization { nominal: c.nominal, op: c.operating_point, inv_tmax: 1.0 / t.meal_model.tmax_min, l, k };
-    c.rk4 = lin.rk4_limit();
+    // modes that can't be computed: no dt is known to be stable
+    let Some(rk4) = lin.rk4_limit() else { return Ok((0.0, None)) };
+    c.rk4 = rk4;
     let max_dt = c.rk4.max_dt_min;
     t.cohorts = vec![c];
     t.seed = seed;

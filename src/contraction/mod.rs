@@ -1,4 +1,4 @@
-//! Contraction analysis of the paper's observer and controller (Theorems 1 and 2, MODEL.md): the
+//! Contraction analysis of the paper's observer and controller (Theorems 1 and 2, docs/MODEL.md): the
 //! differential dynamics J_o and J_c, the vertices of the state box that certify all of it, the
 //! matrix measures, and the paper's literal inequalities. `lmi` is the small semidefinite solver,
 //! `certify` the certificates, `design` the certified gain design.
@@ -35,7 +35,7 @@ pub fn x2_range(p: &Params, u_max_u_per_h: f64) -> (f64, f64) {
     (0.0, p.p3 * x4 / p.p2)
 }
 
-/// The observer's differential dynamics ∂ĥ'/∂ĥ at measured glucose x1 (MODEL.md J_o).
+/// The observer's differential dynamics ∂ĥ'/∂ĥ at measured glucose x1 (docs/MODEL.md J_o).
 pub fn j_observer(p: &Params, l: &[f64; 4], x1: f64) -> M4 {
     M4::new(
         -p.p1 + l[0], -x1, 0.0, 0.0, //
@@ -51,7 +51,7 @@ pub fn a_observer(p: &Params, x1: f64) -> M4 {
 }
 
 /// The closed loop's differential dynamics at (x1, x2) with the control law's slope `sigma`
-/// (1 where u = u_b + K(x − x*) is inside [0, u_max], 0 where the pump is clamped): MODEL.md J_c,
+/// (1 where u = u_b + K(x − x*) is inside [0, u_max], 0 where the pump is clamped): docs/MODEL.md J_c,
 /// with x1d = x1 − EGP/p1 and x2d = x2.
 pub fn j_controller(p: &Params, k: &[f64; 4], v: &Vertex, sigma: f64) -> M4 {
     let s = sigma * p.p6;

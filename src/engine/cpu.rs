@@ -211,7 +211,7 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
     }
 }
 
-/// The whole time grid for one block (MODEL.md order: meals, sample, control, RK4; the box is
+/// The whole time grid for one block (docs/MODEL.md order: meals, sample, control, RK4; the box is
 /// checked at each sample instant and after the last step). WGSL twin: the `lanes_main_*` entry
 /// points of shaders/lanes.wgsl, which run the same steps in segments between meals and in
 /// bodies of several steps.

@@ -106,12 +106,17 @@ fn pack_blocks<T: Real + Send + Sync, L: Sync>(b: LaneBuffer, cap: usize, lanes:
 /// counter): every counted sample has one glucose and one insulin bucket, so it is the bin's
 /// glucose total less its other insulin buckets.
 fn insulin_bucket_zero(h: &mut CohortBands) {
+    let mut inconsistent = false;
     for bin in h.counts.chunks_exact_mut(BAND_BUCKETS) {
         let (glucose, insulin) = bin.split_at_mut(GLUCOSE_BUCKETS);
-        let total: u32 = glucose.iter().sum();
-        let others: u32 = insulin[1..].iter().sum();
-        insulin[0] = total.saturating_sub(others);
+        let total: u64 = glucose.iter().map(|&c| u64::from(c)).sum();
+        let others: u64 = insulin[1..].iter().map(|&c| u64::from(c)).sum();
+        match total.checked_sub(others).and_then(|z| u32::try_from(z).ok()) {
+            Some(zero) => insulin[0] = zero,
+            None => inconsistent = true,
+        }
     }
+    h.inconsistent |= inconsistent;
 }
 
 impl Context {
@@ -485,8 +490,16 @@ impl Context {
         ];
         let entries: Vec<wgpu::BindGroupEntry> = buffers
             .iter()
-            .map(|(name, b)| wgpu::BindGroupEntry { binding: layout::binding(name), resource: b.as_entire_binding() })
-            .collect();
+            .map(|(name, b)| {
+                layout::binding(name)
+                    .map(|binding| wgpu::BindGroupEntry { binding, resource: b.as_entire_binding() })
+                    .ok_or_else(|| GpuError::Internal {
+                        adapter: self.adapter.label(),
+                        what: "binding the buffers".into(),
+                        message: format!("no binding named `{name}` in gpu::layout::BINDINGS"),
+                    })
+            })
+            .collect::<Result<_, _>>()?;
         let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("lanes bind group"),
             layout: &self.bind_layout,

@@ -298,9 +298,10 @@ pub const BINDINGS: [(&str, Access, &str); 8] = [
     ("traces", Access::ReadWrite, "array<R>"),
 ];
 
-/// Index of a binding by name.
-pub fn binding(name: &str) -> u32 {
-    BINDINGS.iter().position(|b| b.0 == name).map_or(u32::MAX, |i| i as u32)
+/// Index of a binding by name; None for a name not in [`BINDINGS`] (a defect the context
+/// reports instead of binding slot u32::MAX).
+pub fn binding(name: &str) -> Option<u32> {
+    BINDINGS.iter().position(|b| b.0 == name).map(|i| i as u32)
 }
 
 const REAL_WGSL: &str = include_str!("../../shaders/real.wgsl");
@@ -476,6 +477,19 @@ fn lane_buffer_fns() -> String {
     o
 }
 
+/// The WGSL constructor of a value of shape `dims` (any depth: a scalar, `array<R, n>(…)`,
+/// arrays of those), its elements from `next` in row-major order.
+fn construct(dims: &[usize], next: &mut dyn FnMut() -> String) -> String {
+    match dims.split_first() {
+        None => next(),
+        Some((&n, rest)) => {
+            let ty = rest.iter().rev().fold("R".to_string(), |t, m| format!("array<{t}, {m}>"));
+            let parts: Vec<String> = (0..n).map(|_| construct(rest, next)).collect();
+            format!("array<{ty}, {n}>({})", parts.join(", "))
+        }
+    }
+}
+
 /// `load_nominal()`: the `Nominal` from the `nominal` uniform, element e of the packed layout
 /// at `nominal.v[e / 4]`, component e % 4 (constant indices only).
 fn load_nominal_fn() -> String {
@@ -487,17 +501,7 @@ fn load_nominal_fn() -> String {
             e += 1;
             el(e - 1)
         };
-        args.push(match f.dims {
-            [] => one(),
-            [n] => format!("array<R, {n}>({})", (0..*n).map(|_| one()).collect::<Vec<_>>().join(", ")),
-            [n, m] => {
-                let rows: Vec<String> = (0..*n)
-                    .map(|_| format!("array<R, {m}>({})", (0..*m).map(|_| one()).collect::<Vec<_>>().join(", ")))
-                    .collect();
-                format!("array<array<R, {m}>, {n}>({})", rows.join(", "))
-            }
-            _ => String::from("unsupported"),
-        });
+        args.push(construct(f.dims, &mut one));
     }
     format!("fn load_nominal() -> Nominal {{\n    return Nominal({});\n}}", args.join(", "))
 }

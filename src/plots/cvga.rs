@@ -1,5 +1,5 @@
 //! Magni's control-variability grid: x = minimum glucose from 110 down to 50 mg/dL, y = maximum
-//! glucose from 110 up to 400 mg/dL, both clamped (MODEL.md), the nine zones shaded and labelled
+//! glucose from 110 up to 400 mg/dL, both clamped (docs/MODEL.md), the nine zones shaded and labelled
 //! as in Magni 2008; a dot per lane, or a density past `CVGA_DOT_LIMIT` lanes.
 
 use super::{CVGA_DOT_LIMIT, DrawResult, PlotData, cohort_color};

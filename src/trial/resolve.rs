@@ -435,7 +435,16 @@ fn resolve_cohort(
         l: c.observer_gains,
         k: c.controller_gains,
     };
-    let rk4 = lin.rk4_limit();
+    let rk4 = lin.rk4_limit().ok_or_else(|| {
+        cx.err(
+            f("controller_gains"),
+            format!(
+                "the eigenvalues of cohort {index}'s linearized closed loop at {target} mg/dL could not be computed \
+                 with these observer and controller gains, so RK4's stability can't be checked; expected gains of a \
+                 size the model can hold"
+            ),
+        )
+    })?;
     if dt > rk4.max_dt_min {
         let blame = lin.blame();
         return Err(cx.err(
