@@ -138,6 +138,12 @@ fn swap(dir: &Path, names: &[String], tmp: &[PathBuf], replaces: &[&str]) -> Res
     let done = (|| -> Result<()> {
         for name in old {
             let dest = dir.join(name);
+            if dest.is_dir() {
+                return Err(Error::Write {
+                    path: dest.clone(),
+                    source: std::io::Error::other("a folder is in the way of this result file"),
+                });
+            }
             if dest.exists() {
                 let backup = temporary(dir, name, "old");
                 std::fs::rename(&dest, &backup).map_err(|source| Error::Write { path: dest.clone(), source })?;

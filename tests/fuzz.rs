@@ -9,7 +9,7 @@ mod common;
 use aptrial::engine::Precision;
 use aptrial::run::{Backend, RunOptions, run};
 use aptrial::trial::{Overrides, Trial};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
 use std::time::{Duration, Instant};

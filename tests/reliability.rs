@@ -71,7 +71,7 @@ fn sizes_and_magnitudes_are_bounded_before_anything_runs() {
     rejected(&two, &[], "lanes in all");
     // threads, traces, seed
     rejected(BASE, &["--threads", "40000"], "--threads");
-    rejected(BASE, &["--traces", "100000000"], "--traces");
+    rejected(BASE, &["--lanes", "100000", "--traces", "100000"], "--traces");
     rejected(BASE, &["--seed", "18446744073709551615"], "--seed");
     // physical magnitudes
     rejected(&set("u_max_u_per_h = 10.0", "u_max_u_per_h = 1e308"), &[], "cohorts[0].u_max_u_per_h");
@@ -80,7 +80,7 @@ fn sizes_and_magnitudes_are_bounded_before_anything_runs() {
     rejected(&set("carbs_g = 75.0", "carbs_g = 1e9"), &[], "meals[0].carbs_g");
     rejected(&set("target_mg_dl = 120.0", "target_mg_dl = 1e6"), &[], "cohorts[0].target_mg_dl");
     rejected(&set("dt_min = 1.0", "dt_min = 1e-300"), &[], "dt_min");
-    rejected(&set("seed = 7", "seed = 7\n[meal_model]\ntmax_min = 1e200"), &[], "meal_model.tmax_min");
+    rejected(&set("[variability]", "[meal_model]\ntmax_min = 1e200\n[variability]"), &[], "meal_model.tmax_min");
     // gains of 1e100 name the controller gain, in exponent form
     let err = rejected(&set("controller_gains = [400.0", "controller_gains = [1e100"), &[], "cohorts[0].controller_gains[0]");
     assert!(err.contains("1e100") && !err.contains("00000000000"), "{err}");
