@@ -62,17 +62,23 @@ fn main() {
     let mut rows: Vec<(&str, f64)> = vec![("bare RK4 shader", bare)];
     for (name, bands) in [("kernel, no histograms", false), ("kernel, histograms", true)] {
         let rec = Recording { bands, traces: 0 };
-        rows.push((name, best(&mut || {
-            let _ = ctx.run(&trial, &input, &Chunking::default(), &rec, &|_| {});
-        })));
+        rows.push((
+            name,
+            best(&mut || {
+                let _ = ctx.run(&trial, &input, &Chunking::default(), &rec, &|_| {});
+            }),
+        ));
     }
     let engine = Engine::Gpu(Box::new(ctx));
     for (name, bands) in [("whole run, --no-plots", false), ("whole run (default)", true)] {
         let mut opts = RunOptions::new(Backend::Gpu, Precision::F32);
         opts.recording.bands = bands;
-        rows.push((name, best(&mut || {
-            let _ = run_on(&trial, &engine, &opts);
-        })));
+        rows.push((
+            name,
+            best(&mut || {
+                let _ = run_on(&trial, &engine, &opts);
+            }),
+        ));
     }
     println!("{:<26}{:>10}{:>16}{:>16}", "", "best s", "lane-steps/s", "of bare");
     for (name, s) in &rows {
@@ -94,9 +100,42 @@ fn bare_run(adapter: &wgpu::Adapter, trial: &Trial, repeat: usize) -> f64 {
     let nm = nominal::<f32>(trial, c);
     let g = &nm.gut;
     let nom: [f32; 36] = [
-        nm.p1, nm.p2, nm.p3, nm.p4, nm.p5, nm.egp, nm.p6, nm.inv_tmax, nm.l[0], nm.l[1], nm.l[2], nm.l[3], nm.k[0],
-        nm.k[1], nm.k[2], nm.k[3], nm.xs[0], nm.xs[1], nm.xs[2], nm.xs[3], nm.u_b, nm.u_max, nm.half_dt, nm.dt,
-        g.ra[1][0], g.ra[1][1], g.ra[2][0], g.ra[2][1], g.ra[3][0], g.ra[3][1], nm.dt_6, 0.0, g.d1, g.d2[0], g.d2[1], 0.0,
+        nm.p1,
+        nm.p2,
+        nm.p3,
+        nm.p4,
+        nm.p5,
+        nm.egp,
+        nm.p6,
+        nm.inv_tmax,
+        nm.l[0],
+        nm.l[1],
+        nm.l[2],
+        nm.l[3],
+        nm.k[0],
+        nm.k[1],
+        nm.k[2],
+        nm.k[3],
+        nm.xs[0],
+        nm.xs[1],
+        nm.xs[2],
+        nm.xs[3],
+        nm.u_b,
+        nm.u_max,
+        nm.half_dt,
+        nm.dt,
+        g.ra[1][0],
+        g.ra[1][1],
+        g.ra[2][0],
+        g.ra[2][1],
+        g.ra[3][0],
+        g.ra[3][1],
+        nm.dt_6,
+        0.0,
+        g.d1,
+        g.d2[0],
+        g.d2[1],
+        0.0,
     ];
     let specs = sampling::cohort(trial, c);
     let n = specs.len();
@@ -136,10 +175,25 @@ fn bare_run(adapter: &wgpu::Adapter, trial: &Trial, repeat: usize) -> f64 {
         contents: bytemuck::cast_slice(&run),
         usage: U::UNIFORM,
     });
-    let b_plant = device.create_buffer(&wgpu::BufferDescriptor { label: Some("plant"), size: (plant.len() * 4) as u64, usage: U::STORAGE | U::COPY_DST, mapped_at_creation: false });
+    let b_plant = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("plant"),
+        size: (plant.len() * 4) as u64,
+        usage: U::STORAGE | U::COPY_DST,
+        mapped_at_creation: false,
+    });
     let state_bytes = (state.len() * 4) as u64;
-    let b_state = device.create_buffer(&wgpu::BufferDescriptor { label: Some("state"), size: state_bytes, usage: U::STORAGE | U::COPY_DST | U::COPY_SRC, mapped_at_creation: false });
-    let b_read = device.create_buffer(&wgpu::BufferDescriptor { label: Some("read"), size: state_bytes, usage: U::MAP_READ | U::COPY_DST, mapped_at_creation: false });
+    let b_state = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("state"),
+        size: state_bytes,
+        usage: U::STORAGE | U::COPY_DST | U::COPY_SRC,
+        mapped_at_creation: false,
+    });
+    let b_read = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("read"),
+        size: state_bytes,
+        usage: U::MAP_READ | U::COPY_DST,
+        mapped_at_creation: false,
+    });
     let layout = pipeline.get_bind_group_layout(0);
     let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some("bare"),
@@ -159,7 +213,8 @@ fn bare_run(adapter: &wgpu::Adapter, trial: &Trial, repeat: usize) -> f64 {
         queue.write_buffer(&b_state, 0, bytemuck::cast_slice(&state));
         let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("bare") });
         {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("bare"), timestamp_writes: None });
+            let mut pass =
+                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("bare"), timestamp_writes: None });
             pass.set_pipeline(&pipeline);
             pass.set_bind_group(0, &bind, &[]);
             pass.dispatch_workgroups((cap / wg) as u32, 1, 1);

@@ -16,8 +16,8 @@
 //! `cargo bench --bench engine`; `-- 'whole_run/gpu'` filters. `APTRIAL_BENCH_QUICK=1` runs only
 //! 10^4 and 10^5 lanes.
 
-use aptrial::engine::{Precision, Recording};
 use aptrial::engine::cpu::run_cohort;
+use aptrial::engine::{Precision, Recording};
 use aptrial::gpu::{self, Chunking};
 use aptrial::run::{Backend, Engine, RunOptions, run_on};
 use aptrial::sampling;
@@ -132,7 +132,8 @@ fn whole_run(c: &mut Criterion) {
 fn long_trial(c: &mut Criterion) {
     let mut g = c.benchmark_group("long_trial");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(3));
-    let one_meal = TRIAL.replace("time_min = 360.0\ncarbs_g = 75.0", "time_min = 10.0\ncarbs_g = 0.0")
+    let one_meal = TRIAL
+        .replace("time_min = 360.0\ncarbs_g = 75.0", "time_min = 10.0\ncarbs_g = 0.0")
         .replace("time_min = 720.0\ncarbs_g = 75.0", "time_min = 10.0\ncarbs_g = 0.0");
     let pool = match rayon::ThreadPoolBuilder::new().num_threads(2).build() {
         Ok(p) => p,

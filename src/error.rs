@@ -78,7 +78,13 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Trial(_) | Error::Usage { .. } | Error::Results { .. } => 2,
-            Error::Write { .. } | Error::NotAFolder { .. } | Error::Internal { .. } | Error::Threads { .. } | Error::Gpu(_) | Error::Plot { .. } | Error::Design { .. } => 1,
+            Error::Write { .. }
+            | Error::NotAFolder { .. }
+            | Error::Internal { .. }
+            | Error::Threads { .. }
+            | Error::Gpu(_)
+            | Error::Plot { .. }
+            | Error::Design { .. } => 1,
         }
     }
 }

@@ -4,8 +4,8 @@
 //! drawn figures, so `aptrial report DIR` and `aptrial run --report` write the same page.
 
 use crate::metrics::{CvgaZone, METRIC_NAMES, idx};
-use crate::report::ROWS;
 use crate::plots::Figure;
+use crate::report::ROWS;
 use serde_json::Value;
 use std::fmt::Write;
 
@@ -82,7 +82,13 @@ pub fn page(doc: &Value, figures: &[Figure], certificate: Option<&Value>) -> Str
     }
     h.push_str("<h2>Figures</h2>\n");
     for f in figures {
-        let _ = write!(h, "<figure class=\"plot\" id=\"fig-{}\"><figcaption><b>{}</b></figcaption>\n{}\n</figure>\n", f.name, esc(f.title), strip_xml_decl(&f.svg));
+        let _ = write!(
+            h,
+            "<figure class=\"plot\" id=\"fig-{}\"><figcaption><b>{}</b></figcaption>\n{}\n</figure>\n",
+            f.name,
+            esc(f.title),
+            strip_xml_decl(&f.svg)
+        );
     }
     h.push_str("</body></html>\n");
     h
@@ -90,8 +96,10 @@ pub fn page(doc: &Value, figures: &[Figure], certificate: Option<&Value>) -> Str
 
 /// The contraction certificates of cohorts whose certified gains are the ones that ran.
 fn certificates(h: &mut String, doc: &Value, cert: &Value) {
-    h.push_str("<h2>Contraction certificates</h2>\n<table><thead><tr><th>cohort</th><th>observer rate (1/min)</th>\
-        <th>controller rate (1/min)</th><th>cascade (1/min)</th><th>in words</th></tr></thead><tbody>\n");
+    h.push_str(
+        "<h2>Contraction certificates</h2>\n<table><thead><tr><th>cohort</th><th>observer rate (1/min)</th>\
+        <th>controller rate (1/min)</th><th>cascade (1/min)</th><th>in words</th></tr></thead><tbody>\n",
+    );
     let ran = doc["trial"]["cohorts"].as_array();
     for (i, c) in cert["cohorts"].as_array().into_iter().flatten().enumerate() {
         let same = ran.and_then(|r| r.get(i)).is_some_and(|r| {
@@ -258,7 +266,12 @@ fn results(h: &mut String, doc: &Value) {
                 match paper(metric) {
                     Some(p) => {
                         let d = s["mean"].as_f64().zip(p.as_f64()).map(|(a, b)| format!("{:+.2}", a - b));
-                        let _ = write!(h, "<td class=\"paper\">{}</td><td class=\"paper\">{}</td>", num(p), d.unwrap_or_else(|| "–".into()));
+                        let _ = write!(
+                            h,
+                            "<td class=\"paper\">{}</td><td class=\"paper\">{}</td>",
+                            num(p),
+                            d.unwrap_or_else(|| "–".into())
+                        );
                     }
                     None => h.push_str("<td></td><td></td>"),
                 }

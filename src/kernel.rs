@@ -95,10 +95,8 @@ pub struct Acc<T> {
 pub const ACC_FIELDS: usize = 12;
 /// The fields of [`Acc`] in declaration order: the order of `Acc::to_array` and of the GPU's
 /// accumulator buffer.
-pub const ACC_NAMES: [&str; ACC_FIELDS] = [
-    "n", "below70", "below54", "below50", "above180", "above250", "s1", "s2", "risk_lo", "risk_hi",
-    "min", "max",
-];
+pub const ACC_NAMES: [&str; ACC_FIELDS] =
+    ["n", "below70", "below54", "below50", "above180", "above250", "s1", "s2", "risk_lo", "risk_hi", "min", "max"];
 /// Number of fields of [`State`] (named in `model::STATE_NAMES`, the order of `State::to_array`).
 pub const STATE_FIELDS: usize = 10;
 
@@ -151,9 +149,7 @@ impl GutRk4<f64> {
         let m3 = next(&m2, 0.5 * dt);
         let m4 = next(&m3, dt);
         let (k1, k2, k3, k4) = (mul(&g, &m1), mul(&g, &m2), mul(&g, &m3), mul(&g, &m4));
-        let step = |i: usize, j: usize| {
-            m1[i][j] + dt / 6.0 * (k1[i][j] + 2.0 * k2[i][j] + 2.0 * k3[i][j] + k4[i][j])
-        };
+        let step = |i: usize, j: usize| m1[i][j] + dt / 6.0 * (k1[i][j] + 2.0 * k2[i][j] + 2.0 * k3[i][j] + k4[i][j]);
         let ra = [m1, m2, m3, m4].map(|m| [r * m[1][0], r * m[1][1]]);
         GutRk4 { ra, d1: step(0, 0), d2: [step(1, 0), step(1, 1)] }
     }

@@ -2,8 +2,8 @@
 //! comes from the library's typed error (2 bad input, 1 run-time failure).
 
 use aptrial::engine::{Precision, Recording};
-use aptrial::plots::{self, PlotData};
 use aptrial::gpu::Chunking;
+use aptrial::plots::{self, PlotData};
 use aptrial::run::{Backend, RunOptions};
 use aptrial::trial::{Overrides, Trial, limits};
 use aptrial::{Error, html, output, report, subjects};
@@ -153,7 +153,11 @@ impl GpuArgs {
         {
             return Err(Error::Usage {
                 option: "--gpu-dispatch-ms".into(),
-                message: format!("expected a number of ms in (0, {}], found {}", limits::MAX_DISPATCH_MS, aptrial::error::num(ms)),
+                message: format!(
+                    "expected a number of ms in (0, {}], found {}",
+                    limits::MAX_DISPATCH_MS,
+                    aptrial::error::num(ms)
+                ),
             }
             .into());
         }
@@ -188,7 +192,11 @@ fn parse_range(s: &str) -> Result<(f64, f64), String> {
     let hi: f64 = b.trim().parse().map_err(|_| format!("`{b}` is not a number"))?;
     let max = aptrial::model::GLUCOSE_MAX_MG_DL;
     if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi && hi <= max) {
-        return Err(format!("expected 0 < LO < HI <= {max}, found {},{}", aptrial::error::num(lo), aptrial::error::num(hi)));
+        return Err(format!(
+            "expected 0 < LO < HI <= {max}, found {},{}",
+            aptrial::error::num(lo),
+            aptrial::error::num(hi)
+        ));
     }
     Ok((lo, hi))
 }
@@ -290,7 +298,21 @@ fn message(e: &anyhow::Error) -> String {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { trial, backend, precision, out, lanes, seed, threads, no_plots, traces, report, json, quiet, gpu } => {
+        Command::Run {
+            trial,
+            backend,
+            precision,
+            out,
+            lanes,
+            seed,
+            threads,
+            no_plots,
+            traces,
+            report,
+            json,
+            quiet,
+            gpu,
+        } => {
             let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
             let chunking = gpu.chunking()?;
             let recording = Recording { bands: !no_plots, traces };
@@ -311,7 +333,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 if report {
                     let doc: serde_json::Value = serde_json::from_str(&output::summary_json(&t, &res)?)?;
                     let cert = certificate_in(&dir)?;
-                    files.push(output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes()));
+                    files.push(output::bytes_file(
+                        "report.html",
+                        html::page(&doc, &figures, cert.as_ref()).into_bytes(),
+                    ));
                 }
                 files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
             }
@@ -328,7 +353,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let doc: serde_json::Value = plots::read_json(&dir.join("summary.json"))?;
             let figures = plots::draw_all(&PlotData::load(&dir)?)?;
             let cert = certificate_in(&dir)?;
-            output::write_files(&dir, vec![output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes())])?;
+            output::write_files(
+                &dir,
+                vec![output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes())],
+            )?;
             println!("wrote {}", dir.join("report.html").display());
         }
         Command::Certify { trial, glucose_range, out } => {
@@ -345,19 +373,40 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(r) = min_controller_rate
                 && !(r.is_finite() && r > 0.0 && r <= limits::MAX_RATE_ABS_PER_MIN)
             {
-                return Err(Error::Usage { option: "--min-controller-rate".into(), message: format!("expected a rate > 0 in 1/min, found {r}") }.into());
+                return Err(Error::Usage {
+                    option: "--min-controller-rate".into(),
+                    message: format!("expected a rate > 0 in 1/min, found {r}"),
+                }
+                .into());
             }
-            let text = std::fs::read_to_string(&trial).map_err(|source| Error::Trial(aptrial::error::TrialError::Read { path: trial.clone(), source }))?;
+            let text = std::fs::read_to_string(&trial)
+                .map_err(|source| Error::Trial(aptrial::error::TrialError::Read { path: trial.clone(), source }))?;
             let t = Trial::from_toml(&trial, &text, &Overrides::default()).map_err(Error::from)?;
-            let designs = aptrial::contraction::design::trial(&t, Some(glucose_range), tuning_lanes, min_controller_rate)?;
+            let designs =
+                aptrial::contraction::design::trial(&t, Some(glucose_range), tuning_lanes, min_controller_rate)?;
             for d in &designs {
-                println!("{} (cohort {}): largest certifiable controller rate {:.4e}/min; {} candidates", d.label, d.index, d.controller_max_rate_per_min, d.candidates.len());
-                println!("  {:>8} {:>10} {:>10} {:>10} {:>8} {:>9} {:>7} {:>5}", "rho_L", "rate_K", "obs rate", "ctl rate", "TIR %", "min mg/dL", "TBR70", "safe");
+                println!(
+                    "{} (cohort {}): largest certifiable controller rate {:.4e}/min; {} candidates",
+                    d.label,
+                    d.index,
+                    d.controller_max_rate_per_min,
+                    d.candidates.len()
+                );
+                println!(
+                    "  {:>8} {:>10} {:>10} {:>10} {:>8} {:>9} {:>7} {:>5}",
+                    "rho_L", "rate_K", "obs rate", "ctl rate", "TIR %", "min mg/dL", "TBR70", "safe"
+                );
                 for (i, c) in d.candidates.iter().enumerate() {
                     println!(
                         "  {:>8} {:>10.3e} {:>10.3e} {:>10.3e} {:>8.2} {:>9.1} {:>7.2} {:>5}{}",
-                        c.observer_gain_bound, c.requested_controller_rate_per_min, c.observer_rate_per_min, c.controller_rate_per_min,
-                        c.tir_pct, c.min_glucose_mg_dl, c.tbr70_pct, if c.safe { "yes" } else { "no" },
+                        c.observer_gain_bound,
+                        c.requested_controller_rate_per_min,
+                        c.observer_rate_per_min,
+                        c.controller_rate_per_min,
+                        c.tir_pct,
+                        c.min_glucose_mg_dl,
+                        c.tbr70_pct,
+                        if c.safe { "yes" } else { "no" },
                         if d.winner == Some(i) { "  <- winner" } else { "" }
                     );
                 }
@@ -386,10 +435,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let check = Trial::from_toml(&out, &written, &Overrides::default()).map_err(Error::from)?;
             for (c, d) in check.cohorts.iter().zip(&designs) {
                 if let Some(w) = d.winner {
-                    anyhow::ensure!(c.observer_gains == d.candidates[w].observer_gains && c.controller_gains == d.candidates[w].controller_gains, "the rewritten file lost cohort {}'s gains", c.index);
+                    anyhow::ensure!(
+                        c.observer_gains == d.candidates[w].observer_gains
+                            && c.controller_gains == d.candidates[w].controller_gains,
+                        "the rewritten file lost cohort {}'s gains",
+                        c.index
+                    );
                 }
             }
-            output::write_files(out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new(".")), vec![output::bytes_file(&out.file_name().map_or_else(|| "designed.toml".into(), |n| n.to_string_lossy().into_owned()), written.into_bytes())])?;
+            output::write_files(
+                out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new(".")),
+                vec![output::bytes_file(
+                    &out.file_name().map_or_else(|| "designed.toml".into(), |n| n.to_string_lossy().into_owned()),
+                    written.into_bytes(),
+                )],
+            )?;
             println!("wrote {}", out.display());
         }
         Command::Validate { trial } => {

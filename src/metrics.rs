@@ -6,8 +6,21 @@ use serde::Serialize;
 
 /// The per-lane metrics, in output order (lanes.csv columns and summary.json keys).
 pub const METRIC_NAMES: [&str; 15] = [
-    "tir_pct", "tbr70_pct", "tbr54_pct", "tbr50_pct", "tar180_pct", "tar250_pct", "mean_mg_dl",
-    "sd_mg_dl", "cv_pct", "ea1c_pct", "gmi_pct", "lbgi", "hbgi", "min_mg_dl", "max_mg_dl",
+    "tir_pct",
+    "tbr70_pct",
+    "tbr54_pct",
+    "tbr50_pct",
+    "tar180_pct",
+    "tar250_pct",
+    "mean_mg_dl",
+    "sd_mg_dl",
+    "cv_pct",
+    "ea1c_pct",
+    "gmi_pct",
+    "lbgi",
+    "hbgi",
+    "min_mg_dl",
+    "max_mg_dl",
 ];
 
 /// Index of a metric in `METRIC_NAMES`.
@@ -102,8 +115,20 @@ impl CvgaZone {
     pub fn of(min_mg_dl: f64, max_mg_dl: f64) -> CvgaZone {
         let (lo, hi) = CvgaZone::point(min_mg_dl, max_mg_dl);
         // rows: max < 180, 180 <= max < 300, max >= 300; columns: min > 90, 70 < min <= 90, min <= 70
-        let row = if hi < 180.0 { 0 } else if hi < 300.0 { 1 } else { 2 };
-        let col = if lo > 90.0 { 0 } else if lo > 70.0 { 1 } else { 2 };
+        let row = if hi < 180.0 {
+            0
+        } else if hi < 300.0 {
+            1
+        } else {
+            2
+        };
+        let col = if lo > 90.0 {
+            0
+        } else if lo > 70.0 {
+            1
+        } else {
+            2
+        };
         use CvgaZone::*;
         [[A, LowerB, LowerC], [UpperB, B, LowerD], [UpperC, UpperD, E]][row][col]
     }

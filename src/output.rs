@@ -4,10 +4,10 @@
 //! temporary names and renamed into place only when all are complete, so a failed run never leaves
 //! a partial result.
 
+use crate::bands::{BAND_PERCENTILES, insulin_bucket_u_per_h};
 use crate::engine::Precision;
 use crate::error::{Error, Result};
 use crate::gpu::{AdapterSummary, GpuStats};
-use crate::bands::{BAND_PERCENTILES, insulin_bucket_u_per_h};
 use crate::metrics::METRIC_NAMES;
 use crate::model::UU_PER_MIN_PER_U_PER_H;
 use crate::run::{Backend, RunResult};
@@ -18,10 +18,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The fixed leading columns of lanes.csv; the metrics and `status` follow.
-pub const LANE_COLUMNS: [&str; 15] = [
-    "cohort", "subject", "lane", "p1", "p2", "p3", "p4", "p5", "egp", "p6", "vg_dl", "x1_0", "x2_0",
-    "x3_0", "x4_0",
-];
+pub const LANE_COLUMNS: [&str; 15] =
+    ["cohort", "subject", "lane", "p1", "p2", "p3", "p4", "p5", "egp", "p6", "vg_dl", "x1_0", "x2_0", "x3_0", "x4_0"];
 
 #[derive(Serialize)]
 struct Summary<'a> {
@@ -112,10 +110,8 @@ pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
             })
             .collect(),
     };
-    serde_json::to_string_pretty(&doc).map_err(|e| Error::Write {
-        path: PathBuf::from("summary.json"),
-        source: std::io::Error::other(e),
-    })
+    serde_json::to_string_pretty(&doc)
+        .map_err(|e| Error::Write { path: PathBuf::from("summary.json"), source: std::io::Error::other(e) })
 }
 
 /// Writes lanes.csv to `w`.
@@ -179,8 +175,15 @@ pub fn write_bands_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::i
 
 /// The columns of traces.csv.
 pub const TRACE_COLUMNS: [&str; 9] = [
-    "cohort", "lane", "t_min", "glucose_mg_dl", "insulin_u_per_h", "est_glucose_mg_dl", "est_x2_per_min",
-    "est_x3_uU_ml", "est_x4_uU_ml",
+    "cohort",
+    "lane",
+    "t_min",
+    "glucose_mg_dl",
+    "insulin_u_per_h",
+    "est_glucose_mg_dl",
+    "est_x2_per_min",
+    "est_x3_uU_ml",
+    "est_x4_uU_ml",
 ];
 
 /// Writes traces.csv: long form, one row per traced lane and sample, up to the lane's divergence.
@@ -229,8 +232,19 @@ pub fn bytes_file<'a>(name: &str, bytes: Vec<u8>) -> (String, FileWriter<'a>) {
 /// without `--report`) are removed with the swap, so no earlier run's file stays beside the new
 /// summary. Other files (certificate.json from `aptrial certify`, a user's notes) are left alone.
 pub const RUN_FILES: [&str; 13] = [
-    "summary.json", "lanes.csv", "bands.csv", "traces.csv", "report.html", "cvga.svg", "cvga.png",
-    "glucose.svg", "glucose.png", "insulin.svg", "insulin.png", "risk.svg", "risk.png",
+    "summary.json",
+    "lanes.csv",
+    "bands.csv",
+    "traces.csv",
+    "report.html",
+    "cvga.svg",
+    "cvga.png",
+    "glucose.svg",
+    "glucose.png",
+    "insulin.svg",
+    "insulin.png",
+    "risk.svg",
+    "risk.png",
 ];
 
 /// Writes every file into `dir` (created if needed) under a temporary name and renames them into

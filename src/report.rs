@@ -48,7 +48,10 @@ pub fn provenance(res: &RunResult) -> String {
 /// What the cohort's recorded certificate says and whether it holds for the gains that ran:
 /// "certificate: observer 1.7e-2/min, controller 3.7e-3/min over 40–400 mg/dL: holds for these
 /// gains"; "recorded, not checked" when the run did not check it; None without a certificate.
-pub fn certificate_line(c: &crate::trial::Cohort, check: Option<&crate::contraction::certify::CertificateCheck>) -> Option<String> {
+pub fn certificate_line(
+    c: &crate::trial::Cohort,
+    check: Option<&crate::contraction::certify::CertificateCheck>,
+) -> Option<String> {
     let cert = c.certificate.as_ref()?;
     let [lo, hi] = cert.glucose_range_mg_dl;
     Some(format!(

@@ -2,7 +2,6 @@
 //! integrate them on the CPU or the GPU in the chosen precision, turn accumulators into lane
 //! metrics and cohort statistics.
 
-use crate::trial::limits::{MAX_THREADS, MAX_TRACED_SAMPLES};
 use crate::bands::CohortBands;
 use crate::contraction::certify::{self, CertificateCheck};
 use crate::engine::{LaneOutcome, LaneTrace, Precision, Progress, Recording, cpu};
@@ -12,6 +11,7 @@ use crate::metrics::LaneMetrics;
 use crate::sampling::{self, LaneSpec};
 use crate::stats::CohortStats;
 use crate::trial::Trial;
+use crate::trial::limits::{MAX_THREADS, MAX_TRACED_SAMPLES};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -160,11 +160,19 @@ pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunRe
 }
 
 /// [`run_on`] with progress reports.
-pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, progress: &Progress<'_>) -> Result<RunResult> {
+pub fn run_on_with_progress(
+    trial: &Trial,
+    engine: &Engine,
+    opts: &RunOptions,
+    progress: &Progress<'_>,
+) -> Result<RunResult> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(n) = opts.threads {
         if !(1..=MAX_THREADS).contains(&n) {
-            return Err(Error::Usage { option: "--threads".into(), message: format!("expected 1 to {MAX_THREADS} threads, found {n}") });
+            return Err(Error::Usage {
+                option: "--threads".into(),
+                message: format!("expected 1 to {MAX_THREADS} threads, found {n}"),
+            });
         }
         builder = builder.num_threads(n);
     }
@@ -180,9 +188,8 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
             ),
         });
     }
-    let pool = builder
-        .build()
-        .map_err(|e| Error::Threads { threads: opts.threads.unwrap_or(0), message: e.to_string() })?;
+    let pool =
+        builder.build().map_err(|e| Error::Threads { threads: opts.threads.unwrap_or(0), message: e.to_string() })?;
     if opts.recording.bands {
         let grid = crate::engine::band_grid(trial);
         if let Some(c) = trial.cohorts.iter().find(|c| !CohortBands::fits(grid, c.lanes)) {
@@ -244,7 +251,15 @@ pub fn run_on_with_progress(trial: &Trial, engine: &Engine, opts: &RunOptions, p
                     })
                     .collect();
                 let stats = CohortStats::of(&metrics);
-                CohortResult { specs, outcomes: run.outcomes, metrics, stats, bands: run.bands, traces: run.traces, certificate }
+                CohortResult {
+                    specs,
+                    outcomes: run.outcomes,
+                    metrics,
+                    stats,
+                    bands: run.bands,
+                    traces: run.traces,
+                    certificate,
+                }
             })
             .collect();
         if let Some(i) = cohorts.iter().position(|c| c.bands.as_ref().is_some_and(|b| b.inconsistent)) {

@@ -26,11 +26,7 @@ pub struct Mode {
 
 impl fmt::Display for Mode {
     fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
-        if self.im == 0.0 {
-            write!(f, "{:.4}", self.re)
-        } else {
-            write!(f, "{:.4}{:+.4}i", self.re, self.im)
-        }
+        if self.im == 0.0 { write!(f, "{:.4}", self.re) } else { write!(f, "{:.4}{:+.4}i", self.re, self.im) }
     }
 }
 
@@ -119,11 +115,7 @@ impl Linearization {
 
     /// The RK4 stability limit over all modes; None when the modes can't be computed.
     pub fn rk4_limit(&self) -> Option<Rk4Limit> {
-        let mut out = Rk4Limit {
-            max_dt_min: f64::INFINITY,
-            fastest: Mode { re: 0.0, im: 0.0 },
-            non_decaying_modes: 0,
-        };
+        let mut out = Rk4Limit { max_dt_min: f64::INFINITY, fastest: Mode { re: 0.0, im: 0.0 }, non_decaying_modes: 0 };
         for m in self.modes()? {
             if m.re >= 0.0 {
                 out.non_decaying_modes += usize::from(m.re > 0.0 || m.im != 0.0);

@@ -61,8 +61,8 @@ impl Summary {
         }
         let n = values.len() as f64;
         let mean = values.iter().sum::<f64>() / n;
-        let sd = (values.len() > 1)
-            .then(|| (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
+        let sd =
+            (values.len() > 1).then(|| (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
         let min = values.iter().copied().min_by(f64::total_cmp).unwrap_or(f64::NAN);
         let max = values.iter().copied().max_by(f64::total_cmp).unwrap_or(f64::NAN);
         let [p5, p50, p95] = percentiles(values, [5.0, 50.0, 95.0]);

@@ -64,7 +64,11 @@ fn check_against_traces(t: &Trial, res: &RunResult) -> usize {
                 let (eg, eu) = (percentile(&g, q), percentile(&u, q));
                 let hg = hist_percentile(hg, GLUCOSE_BUCKET_MG_DL, q, true).unwrap();
                 let hu = hist_percentile(hu, wu, q, false).unwrap();
-                assert!((hg - eg).abs() <= GLUCOSE_BUCKET_MG_DL, "cohort {} bin {tb} p{q}: glucose {hg} vs {eg}", c.index);
+                assert!(
+                    (hg - eg).abs() <= GLUCOSE_BUCKET_MG_DL,
+                    "cohort {} bin {tb} p{q}: glucose {hg} vs {eg}",
+                    c.index
+                );
                 assert!((hu - eu).abs() <= wu, "cohort {} bin {tb} p{q}: insulin {hu} vs {eu} (bucket {wu})", c.index);
                 checked += 1;
             }

@@ -53,12 +53,21 @@ fn bad_input_is_rejected_with_the_field_named() {
     rejects(&set("lanes = 20", "lanes = 0"), "cohorts[0].lanes");
     rejects(&set("p1 = 0.3", "p1 = 1.0"), "variability.p1");
     rejects(&set("p1 = 0.3", "p1 = -0.1"), "variability.p1");
-    rejects(&set("[variability]", "[initial]\nx1_mg_dl = { uniform = [140.0, 80.0] }\n[variability]"), "initial.x1_mg_dl");
-    rejects(&set("[variability]", "[initial]\nx3_uU_ml = { uniform = [-1.0, 3.0] }\n[variability]"), "initial.x3_uU_ml");
+    rejects(
+        &set("[variability]", "[initial]\nx1_mg_dl = { uniform = [140.0, 80.0] }\n[variability]"),
+        "initial.x1_mg_dl",
+    );
+    rejects(
+        &set("[variability]", "[initial]\nx3_uU_ml = { uniform = [-1.0, 3.0] }\n[variability]"),
+        "initial.x3_uU_ml",
+    );
     rejects(&set("[variability]", "[initial]\nx2_per_min = \"warm\"\n[variability]"), "x2_per_min");
     rejects(&set("subject = 1", "subject = 42"), "cohorts[0].subject");
     rejects(
-        &set("controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]", "controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]\ncertificate = { glucose_range_mg_dl = [400.0, 40.0], observer_rate_per_min = 0.01, controller_rate_per_min = 0.003, designed_by = \"me\" }"),
+        &set(
+            "controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]",
+            "controller_gains = [400.0, -10000000.0, -3000.0, -3000.0]\ncertificate = { glucose_range_mg_dl = [400.0, 40.0], observer_rate_per_min = 0.01, controller_rate_per_min = 0.003, designed_by = \"me\" }",
+        ),
         "cohorts[0].certificate.glucose_range_mg_dl",
     );
     let reference = |body: &str| format!("{BASE}\n[reference]\nsource = \"paper\"\n{body}\n");
@@ -66,10 +75,19 @@ fn bad_input_is_rejected_with_the_field_named() {
     rejects(&reference("cohorts = [{ tir = 80.0 }]"), "reference.cohorts[0].tir");
     rejects(&reference("cohorts = [{ tir_pct = nan }]"), "reference.cohorts[0].tir_pct");
     rejects(&reference("cohorts = [{ tir_pct = 80.0 }]\nsauce = 1"), "sauce");
-    rejects(&set("subject = 1", "subject = 1\nparams = { p1 = 0.002, p2 = 0.01, p3 = 1e-5, p4 = 0.02, p5 = 0.02, p6 = 1e-5, egp_mg_dl_per_min = 1.0, vg_dl = 200.0 }"), "cohorts[0].subject");
+    rejects(
+        &set(
+            "subject = 1",
+            "subject = 1\nparams = { p1 = 0.002, p2 = 0.01, p3 = 1e-5, p4 = 0.02, p5 = 0.02, p6 = 1e-5, egp_mg_dl_per_min = 1.0, vg_dl = 200.0 }",
+        ),
+        "cohorts[0].subject",
+    );
     rejects(&set("u_max_u_per_h = 10.0", "u_max_u_per_h = 0.0"), "cohorts[0].u_max_u_per_h");
     rejects(&set("u_max_u_per_h = 10.0", "u_max_u_per_h = 1.0"), "cohorts[0].u_max_u_per_h");
-    rejects(&set("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.0]"), "observer_gains");
+    rejects(
+        &set("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.0]"),
+        "observer_gains",
+    );
     // subject 5 settles at EGP/p1 = 138.6 mg/dL without insulin: a 140 mg/dL target needs negative basal
     let s5 = set("subject = 1", "subject = 5").replace("target_mg_dl = 120.0", "target_mg_dl = 140.0");
     rejects(&s5, "cohorts[0].target_mg_dl");
@@ -90,7 +108,9 @@ fn a_dt_beyond_rk4_stability_names_the_gain_and_the_largest_dt() {
     let limit: f64 = err.split("at most ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
     assert!((limit - 2.785_293_563 / 5.0022).abs() < 0.01, "limit {limit}: {err}");
     // and that dt passes
-    let ok = text.replace("dt_min = 1.0", "dt_min = 0.5").replace("sample_period_min = 5.0", "sample_period_min = 5.0\ncontrol_period_min = 0.5");
+    let ok = text
+        .replace("dt_min = 1.0", "dt_min = 0.5")
+        .replace("sample_period_min = 5.0", "sample_period_min = 5.0\ncontrol_period_min = 0.5");
     let trial = write_trial(dir.path(), &ok);
     let o = aptrial(&["validate", trial.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
@@ -101,13 +121,35 @@ fn run_writes_summary_and_lanes() {
     let dir = tempfile::tempdir().unwrap();
     let trial = write_trial(dir.path(), BASE);
     let out = dir.path().join("res");
-    let o = aptrial(&["run", trial.to_str().unwrap(), "--out", out.to_str().unwrap(), "--lanes", "7", "--precision", "f32", "--threads", "1"]);
+    let o = aptrial(&[
+        "run",
+        trial.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--lanes",
+        "7",
+        "--precision",
+        "f32",
+        "--threads",
+        "1",
+    ]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     let stdout = String::from_utf8_lossy(&o.stdout);
-    for row in ["Time in range 70-180 (%)", "Time above 180 (%)", "Time below 70 (%)", "Mean glucose (mg/dL)", "CoV (%)", "eA1c (%)", "LBGI", "HBGI", "CVGA: A"] {
+    for row in [
+        "Time in range 70-180 (%)",
+        "Time above 180 (%)",
+        "Time below 70 (%)",
+        "Mean glucose (mg/dL)",
+        "CoV (%)",
+        "eA1c (%)",
+        "LBGI",
+        "HBGI",
+        "CVGA: A",
+    ] {
         assert!(stdout.contains(row), "table row {row} missing:\n{stdout}");
     }
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["precision"], "f32");
     assert_eq!(summary["backend"], "cpu");
     assert_eq!(summary["threads"], 1);
@@ -191,7 +233,10 @@ fn no_adapter_is_a_run_time_failure_that_says_how_to_get_one() {
     );
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
-    assert!(err.contains("no GPU adapter") && err.contains("mesa-vulkan-drivers") && err.contains("--backend cpu"), "{err}");
+    assert!(
+        err.contains("no GPU adapter") && err.contains("mesa-vulkan-drivers") && err.contains("--backend cpu"),
+        "{err}"
+    );
     assert!(!out.exists(), "nothing may be written");
     // auto falls back to the CPU and says so
     let o = aptrial_env(
@@ -200,7 +245,8 @@ fn no_adapter_is_a_run_time_failure_that_says_how_to_get_one() {
     );
     assert_eq!(o.status.code(), Some(0));
     assert!(String::from_utf8_lossy(&o.stderr).contains("auto chose the CPU"));
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["backend"], "cpu");
     assert!(summary["adapter"].is_null());
 }
@@ -222,17 +268,37 @@ fn gpu_run_records_the_adapter_and_matches_the_cpu_tables() {
     assert!(text.contains("f64 shaders") && text.contains("max storage binding"), "{text}");
 
     let gpu_out = dir.path().join("gpu");
-    let o = aptrial(&["run", trial.to_str().unwrap(), "--backend", "gpu", "--precision", "f32", "--out", gpu_out.to_str().unwrap()]);
+    let o = aptrial(&[
+        "run",
+        trial.to_str().unwrap(),
+        "--backend",
+        "gpu",
+        "--precision",
+        "f32",
+        "--out",
+        gpu_out.to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(gpu_out.join("summary.json")).unwrap()).unwrap();
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(gpu_out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["backend"], "gpu");
     assert_eq!(s["precision"], "f32");
     assert!(s["adapter"]["name"].is_string() && s["adapter"]["backend"].is_string(), "{}", s["adapter"]);
     assert!(s["gpu"]["dispatches"].as_u64().unwrap() >= 1);
     let cpu_out = dir.path().join("cpu");
-    let o = aptrial(&["run", trial.to_str().unwrap(), "--backend", "cpu", "--precision", "f32", "--out", cpu_out.to_str().unwrap()]);
+    let o = aptrial(&[
+        "run",
+        trial.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "--precision",
+        "f32",
+        "--out",
+        cpu_out.to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(0));
-    let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(cpu_out.join("summary.json")).unwrap()).unwrap();
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(cpu_out.join("summary.json")).unwrap()).unwrap();
     // cohort time in range agrees to 0.01 points
     let tir = |v: &serde_json::Value| v["cohorts"][0]["metrics"]["tir_pct"]["mean"].as_f64().unwrap();
     assert!((tir(&s) - tir(&c)).abs() <= 0.01, "{} vs {}", tir(&s), tir(&c));
@@ -256,7 +322,12 @@ fn gpu_run_records_the_adapter_and_matches_the_cpu_tables() {
 fn gpu_options_are_checked() {
     let dir = tempfile::tempdir().unwrap();
     let trial = write_trial(dir.path(), BASE);
-    for (opt, v) in [("--gpu-dispatch-ms", "0"), ("--gpu-dispatch-ms", "nan"), ("--gpu-max-lanes-per-chunk", "0"), ("--gpu-max-steps-per-dispatch", "0")] {
+    for (opt, v) in [
+        ("--gpu-dispatch-ms", "0"),
+        ("--gpu-dispatch-ms", "nan"),
+        ("--gpu-max-lanes-per-chunk", "0"),
+        ("--gpu-max-steps-per-dispatch", "0"),
+    ] {
         let o = aptrial(&["run", trial.to_str().unwrap(), "--backend", "gpu", opt, v]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{opt} {v}: {err}");
@@ -271,8 +342,14 @@ fn certify_writes_certificates_and_design_checks_its_options() {
     let o = aptrial(&["certify", "trials/scenario2c.toml", "--out", out.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(text.contains("Theorem 1: -p2 + x1 < 0") && text.contains("FAILS") && text.contains("contracts at least e-fold"), "{text}");
-    let cert: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("certificate.json")).unwrap()).unwrap();
+    assert!(
+        text.contains("Theorem 1: -p2 + x1 < 0")
+            && text.contains("FAILS")
+            && text.contains("contracts at least e-fold"),
+        "{text}"
+    );
+    let cert: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("certificate.json")).unwrap()).unwrap();
     let cohorts = cert["cohorts"].as_array().unwrap();
     assert_eq!(cohorts.len(), 3);
     for c in cohorts {
@@ -280,7 +357,10 @@ fn certify_writes_certificates_and_design_checks_its_options() {
         assert!(c["cascade_rate_per_min"].as_f64().unwrap() > 0.0, "{}", c["summary"]);
         assert_eq!(c["glucose_range_mg_dl"], serde_json::json!([40.0, 400.0]));
     }
-    for bad in [["certify", "trials/scenario2c.toml", "--glucose-range", "400,40"], ["certify", "trials/scenario2c.toml", "--glucose-range", "forty,400"]] {
+    for bad in [
+        ["certify", "trials/scenario2c.toml", "--glucose-range", "400,40"],
+        ["certify", "trials/scenario2c.toml", "--glucose-range", "forty,400"],
+    ] {
         let o = aptrial(&bad);
         assert_eq!(o.status.code(), Some(2));
         assert!(String::from_utf8_lossy(&o.stderr).contains("--glucose-range"));
@@ -290,7 +370,16 @@ fn certify_writes_certificates_and_design_checks_its_options() {
     assert_eq!(o.status.code(), Some(2));
     assert!(!d.exists());
     // a rate no gain can certify: a run-time failure that says the largest, nothing written
-    let o = aptrial(&["design", "trials/scenario2c.toml", "--out", d.to_str().unwrap(), "--min-controller-rate", "0.5", "--tuning-lanes", "5"]);
+    let o = aptrial(&[
+        "design",
+        "trials/scenario2c.toml",
+        "--out",
+        d.to_str().unwrap(),
+        "--min-controller-rate",
+        "0.5",
+        "--tuning-lanes",
+        "5",
+    ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains("largest certifiable controller rate") && !d.exists(), "{err}");

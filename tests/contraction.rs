@@ -6,7 +6,9 @@
 mod common;
 
 use aptrial::contraction::certify::{self, metric_rate};
-use aptrial::contraction::{M4, design, j_controller, j_observer, mu_inf, mu1, mu2, spectral_abscissa, vertices, weighted, x2_range};
+use aptrial::contraction::{
+    M4, design, j_controller, j_observer, mu_inf, mu1, mu2, spectral_abscissa, vertices, weighted, x2_range,
+};
 use common::shipped;
 use nalgebra::Vector4;
 
@@ -173,7 +175,8 @@ fn two_observer_trajectories_approach_each_other_at_the_certified_rate() {
         )
     };
     // the observer's state has no box of its own: its input y(t) is kept in 60–390 mg/dL
-    let left = approach(&f, Vector4::new(150.0, 0.01, 5.0, 5.0), Vector4::new(90.0, 0.03, 15.0, 1.0), &mm, rate, &|_| true);
+    let left =
+        approach(&f, Vector4::new(150.0, 0.01, 5.0, 5.0), Vector4::new(90.0, 0.03, 15.0, 1.0), &mm, rate, &|_| true);
     assert!(left < 1e-4);
 }
 
@@ -202,7 +205,14 @@ fn two_closed_loop_trajectories_approach_each_other_at_the_certified_rate() {
     };
     let x0 = Vector4::from(op.x);
     let inside = |x: &Vector4<f64>| (40.0..=400.0).contains(&x[0]) && (x2lo..=x2hi).contains(&x[1]);
-    let left = approach(&f, x0 + Vector4::new(30.0, 0.0, 0.0, 0.0), x0 + Vector4::new(-15.0, 0.0, 1.0, -1.0), &mm, rate, &inside);
+    let left = approach(
+        &f,
+        x0 + Vector4::new(30.0, 0.0, 0.0, 0.0),
+        x0 + Vector4::new(-15.0, 0.0, 1.0, -1.0),
+        &mm,
+        rate,
+        &inside,
+    );
     assert!(left < 0.05);
 }
 

@@ -169,9 +169,23 @@ fn tiny_states_are_flushed_to_exact_zero() {
 #[test]
 fn flush_tiny_zeroes_only_tiny_values_and_only_when_due() {
     use aptrial::kernel::{FLUSH_BELOW, State, flush_tiny};
-    let s = State { x1: 120.0, x2: 1e-31, x3: -1e-31, x4: FLUSH_BELOW, d1: 5e-324, d2: -0.0, h1: 1e-29, h2: -FLUSH_BELOW, h3: 0.5e-30, h4: 3.0 };
+    let s = State {
+        x1: 120.0,
+        x2: 1e-31,
+        x3: -1e-31,
+        x4: FLUSH_BELOW,
+        d1: 5e-324,
+        d2: -0.0,
+        h1: 1e-29,
+        h2: -FLUSH_BELOW,
+        h3: 0.5e-30,
+        h4: 3.0,
+    };
     let f = flush_tiny(&s, true);
-    assert_eq!([f.x1, f.x2, f.x3, f.x4, f.d1, f.d2, f.h1, f.h2, f.h3, f.h4], [120.0, 0.0, 0.0, FLUSH_BELOW, 0.0, 0.0, 1e-29, -FLUSH_BELOW, 0.0, 3.0]);
+    assert_eq!(
+        [f.x1, f.x2, f.x3, f.x4, f.d1, f.d2, f.h1, f.h2, f.h3, f.h4],
+        [120.0, 0.0, 0.0, FLUSH_BELOW, 0.0, 0.0, 1e-29, -FLUSH_BELOW, 0.0, 3.0]
+    );
     let same = flush_tiny(&s, false);
     assert_eq!(format!("{same:?}"), format!("{s:?}"));
 }

@@ -18,9 +18,30 @@ const CASES: usize = 3000;
 const DEADLINE: Duration = Duration::from_secs(240);
 
 const NUMBERS: [&str; 24] = [
-    "0", "-0.0", "-1", "1", "0.5", "3.5", "1440.5", "1e-5", "1e-300", "5e-324", "1e300", "1e20", "-1e20", "1e12",
-    "1e15", "nan", "inf", "-inf", "18446744073709551615", "9223372036854775807", "-9223372036854775808", "100000",
-    "10000001", "57600.0",
+    "0",
+    "-0.0",
+    "-1",
+    "1",
+    "0.5",
+    "3.5",
+    "1440.5",
+    "1e-5",
+    "1e-300",
+    "5e-324",
+    "1e300",
+    "1e20",
+    "-1e20",
+    "1e12",
+    "1e15",
+    "nan",
+    "inf",
+    "-inf",
+    "18446744073709551615",
+    "9223372036854775807",
+    "-9223372036854775808",
+    "100000",
+    "10000001",
+    "57600.0",
 ];
 const STRINGS: [&str; 8] = ["", "..", "a/b", "\\u0000", "\\u001b[31m", "steady", "x", "é✓"];
 
@@ -29,17 +50,21 @@ fn mutate(rng: &mut ChaCha8Rng, text: &str) -> String {
     let lines: Vec<&str> = text.lines().collect();
     match rng.random_range(0..8) {
         // a number replaced by an extreme one
-        0 | 1 | 2 => {
+        0..=2 => {
             let starts: Vec<usize> = text
                 .char_indices()
-                .filter(|&(i, c)| (c.is_ascii_digit() || c == '-') && (i == 0 || !text.as_bytes()[i - 1].is_ascii_alphanumeric()))
+                .filter(|&(i, c)| {
+                    (c.is_ascii_digit() || c == '-') && (i == 0 || !text.as_bytes()[i - 1].is_ascii_alphanumeric())
+                })
                 .map(|(i, _)| i)
                 .collect();
             if starts.is_empty() {
                 return text.to_string();
             }
             let s = starts[rng.random_range(0..starts.len())];
-            let e = text[s..].find(|c: char| !(c.is_ascii_alphanumeric() || "+-.".contains(c))).map_or(text.len(), |k| s + k);
+            let e = text[s..]
+                .find(|c: char| !(c.is_ascii_alphanumeric() || "+-.".contains(c)))
+                .map_or(text.len(), |k| s + k);
             format!("{}{}{}", &text[..s], NUMBERS[rng.random_range(0..NUMBERS.len())], &text[e..])
         }
         // a line dropped, repeated or swapped with another
@@ -67,7 +92,11 @@ fn mutate(rng: &mut ChaCha8Rng, text: &str) -> String {
             }
             let k = rng.random_range(0..quotes.len() / 2) * 2;
             let (a, b) = (quotes[k], quotes[k + 1]);
-            let s = if rng.random_bool(0.2) { "n".repeat(300) } else { STRINGS[rng.random_range(0..STRINGS.len())].to_string() };
+            let s = if rng.random_bool(0.2) {
+                "n".repeat(300)
+            } else {
+                STRINGS[rng.random_range(0..STRINGS.len())].to_string()
+            };
             format!("{}\"{s}\"{}", &text[..a], &text[b + 1..])
         }
         // a byte inserted, or the text cut
@@ -107,7 +136,11 @@ fn check_resolved(t: &Trial, text: &str) {
 fn mutated_trial_files_never_panic_hang_or_give_non_finite_results() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials");
     let mut seeds: Vec<String> = vec![common::BASE.to_string()];
-    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "toml")).collect();
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
     files.sort();
     seeds.extend(files.iter().map(|p| std::fs::read_to_string(p).unwrap()));
     let (tx, rx) = std::sync::mpsc::channel();
@@ -120,7 +153,8 @@ fn mutated_trial_files_never_panic_hang_or_give_non_finite_results() {
             for _ in 0..rng.random_range(1..4) {
                 text = mutate(&mut rng, &text);
             }
-            let parsed = std::panic::catch_unwind(|| Trial::from_toml(Path::new("fuzz.toml"), &text, &Overrides::default()));
+            let parsed =
+                std::panic::catch_unwind(|| Trial::from_toml(Path::new("fuzz.toml"), &text, &Overrides::default()));
             let Ok(parsed) = parsed else {
                 let _ = tx.send(Err(format!("case {case}: resolving panicked on:\n{text}")));
                 return;
@@ -130,15 +164,19 @@ fn mutated_trial_files_never_panic_hang_or_give_non_finite_results() {
             check_resolved(&t, &text);
             // run what is short enough, on two lanes
             if t.steps * t.cohorts.len() <= 50_000 {
-                let t2 = match Trial::from_toml(Path::new("fuzz.toml"), &text, &Overrides { lanes: Some(2), seed: None }) {
-                    Ok(t) => t,
-                    Err(e) => {
-                        let _ = tx.send(Err(format!("case {case}: resolves alone but not with --lanes 2: {e}\n{text}")));
-                        return;
-                    }
-                };
+                let t2 =
+                    match Trial::from_toml(Path::new("fuzz.toml"), &text, &Overrides { lanes: Some(2), seed: None }) {
+                        Ok(t) => t,
+                        Err(e) => {
+                            let _ = tx
+                                .send(Err(format!("case {case}: resolves alone but not with --lanes 2: {e}\n{text}")));
+                            return;
+                        }
+                    };
                 let p = if case % 2 == 0 { Precision::F64 } else { Precision::F32 };
-                let r = std::panic::catch_unwind(|| run(&t2, &RunOptions { threads: Some(1), ..RunOptions::new(Backend::Cpu, p) }));
+                let r = std::panic::catch_unwind(|| {
+                    run(&t2, &RunOptions { threads: Some(1), ..RunOptions::new(Backend::Cpu, p) })
+                });
                 let Ok(Ok(r)) = r else {
                     let _ = tx.send(Err(format!("case {case}: the run failed or panicked:\n{text}")));
                     return;
@@ -148,7 +186,10 @@ fn mutated_trial_files_never_panic_hang_or_give_non_finite_results() {
                     assert_eq!(c.stats.evaluated + c.stats.diverged, c.stats.lanes, "{text}");
                     for (name, s) in &c.stats.metrics {
                         if let Some(s) = s {
-                            assert!(s.mean.is_finite() && s.min.is_finite() && s.max.is_finite(), "case {case}: {name} not finite:\n{text}");
+                            assert!(
+                                s.mean.is_finite() && s.min.is_finite() && s.max.is_finite(),
+                                "case {case}: {name} not finite:\n{text}"
+                            );
                         }
                     }
                 }
@@ -164,7 +205,9 @@ fn mutated_trial_files_never_panic_hang_or_give_non_finite_results() {
             assert!(simulated > 50, "{simulated} simulated");
         }
         Ok(Err(e)) => panic!("{e}"),
-        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => panic!("a check failed in the fuzzer's thread (its message is above)"),
+        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+            panic!("a check failed in the fuzzer's thread (its message is above)")
+        }
         Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
             panic!("the fuzzer did not finish {CASES} cases within {DEADLINE:?}: a case hangs")
         }

@@ -89,7 +89,9 @@ fn diff(a: &RunResult, b: &RunResult) -> Diff {
         for (oa, ob) in ca.outcomes.iter().zip(&cb.outcomes) {
             assert_eq!(oa.diverged_at_min, ob.diverged_at_min);
             d.lanes += 1;
-            for (j, ((x, y), s)) in oa.final_state.to_array().iter().zip(ob.final_state.to_array()).zip(scales).enumerate() {
+            for (j, ((x, y), s)) in
+                oa.final_state.to_array().iter().zip(ob.final_state.to_array()).zip(scales).enumerate()
+            {
                 let e = (x - y).abs() / (1e-5 * y.abs() + 1e-4 * s);
                 if e > d.state {
                     d.state = e;
@@ -183,7 +185,12 @@ fn chunking_is_invisible() {
     let split = on(
         &t,
         &e,
-        Chunking { max_lanes_per_chunk: Some(300), max_steps_per_dispatch: Some(7), target_dispatch_ms: None, max_body_steps: None },
+        Chunking {
+            max_lanes_per_chunk: Some(300),
+            max_steps_per_dispatch: Some(7),
+            target_dispatch_ms: None,
+            max_body_steps: None,
+        },
     );
     let (ws, ss) = (whole.gpu.clone().unwrap(), split.gpu.clone().unwrap());
     // a chunk holds one cohort: 3 unsplit, 3 x 3 of at most 256 lanes split
@@ -199,10 +206,16 @@ fn chunking_is_invisible() {
 fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
     let t = trial_with(&shipped("scenario2d.toml"), Overrides { lanes: Some(700), seed: None });
     let rec = Recording { bands: true, traces: 40 };
-    let split = Chunking { max_lanes_per_chunk: Some(256), max_steps_per_dispatch: Some(101), target_dispatch_ms: None, max_body_steps: None };
+    let split = Chunking {
+        max_lanes_per_chunk: Some(256),
+        max_steps_per_dispatch: Some(101),
+        target_dispatch_ms: None,
+        max_body_steps: None,
+    };
     for (p, tol) in [(Precision::F32, 1e-5), (Precision::F64, 1e-10)] {
         let Some(e) = gpu_engine(p) else { return };
-        let g = run_on(&t, &e, &RunOptions { recording: rec, chunking: split, ..RunOptions::new(Backend::Gpu, p) }).unwrap();
+        let g = run_on(&t, &e, &RunOptions { recording: rec, chunking: split, ..RunOptions::new(Backend::Gpu, p) })
+            .unwrap();
         let c = run_on(&t, &Engine::Cpu, &RunOptions { recording: rec, ..RunOptions::new(Backend::Cpu, p) }).unwrap();
         assert!(g.gpu.as_ref().unwrap().chunks >= 9);
         for ((a, b), co) in g.cohorts.iter().zip(&c.cohorts).zip(&t.cohorts) {
@@ -241,7 +254,10 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
                 for q in BAND_PERCENTILES {
                     let pg = |h| hist_percentile(h, GLUCOSE_BUCKET_MG_DL, q, true).unwrap();
                     let pu = |h| hist_percentile(h, wu, q, false).unwrap();
-                    assert!((pg(ba.glucose(tb)) - pg(bb.glucose(tb))).abs() <= GLUCOSE_BUCKET_MG_DL, "{p:?} bin {tb} p{q}");
+                    assert!(
+                        (pg(ba.glucose(tb)) - pg(bb.glucose(tb))).abs() <= GLUCOSE_BUCKET_MG_DL,
+                        "{p:?} bin {tb} p{q}"
+                    );
                     assert!((pu(ba.insulin(tb)) - pu(bb.insulin(tb))).abs() <= wu, "{p:?} bin {tb} p{q}");
                 }
             }
@@ -255,9 +271,11 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
         // the context keeps its buffers and pacing for the next run: a second run of the same
         // shape (reusing every buffer, the histograms cleared) and one of another shape after
         // it give the same bits
-        let again = run_on(&t, &e, &RunOptions { recording: rec, chunking: split, ..RunOptions::new(Backend::Gpu, p) }).unwrap();
+        let again = run_on(&t, &e, &RunOptions { recording: rec, chunking: split, ..RunOptions::new(Backend::Gpu, p) })
+            .unwrap();
         let other = Chunking { max_lanes_per_chunk: Some(128), ..split };
-        let third = run_on(&t, &e, &RunOptions { recording: rec, chunking: other, ..RunOptions::new(Backend::Gpu, p) }).unwrap();
+        let third = run_on(&t, &e, &RunOptions { recording: rec, chunking: other, ..RunOptions::new(Backend::Gpu, p) })
+            .unwrap();
         for r in [&again, &third] {
             for (a, b) in r.cohorts.iter().zip(&g.cohorts) {
                 assert_eq!(a.bands, b.bands, "{p:?}");
@@ -272,7 +290,9 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
 /// (a GPU would flush subnormals on its own), so they agree on every lane's final state.
 #[test]
 fn tiny_states_are_flushed_alike() {
-    let t = trial(&common::BASE.replace("duration_min = 1440.0", "duration_min = 57600.0").replace("lanes = 20", "lanes = 8"));
+    let t = trial(
+        &common::BASE.replace("duration_min = 1440.0", "duration_min = 57600.0").replace("lanes = 20", "lanes = 8"),
+    );
     for p in [Precision::F32, Precision::F64] {
         let Some(e) = gpu_engine(p) else { return };
         let (g, c) = (on(&t, &e, Chunking::default()), cpu(&t, p));
@@ -301,7 +321,6 @@ fn diverging_lanes_are_flagged_identically() {
         assert_eq!(g.cohorts[0].stats.diverged, c.cohorts[0].stats.diverged);
     }
 }
-
 
 #[test]
 fn a_million_lanes_of_a_full_day_run_and_agree_with_the_cpu() {
@@ -349,8 +368,10 @@ fn body_lengths_and_variants_give_the_same_lanes() {
             .replace("sample_period_min = 5.0", &format!("sample_period_min = {sample}"));
         let t = trial_with(&text, Overrides { lanes: Some(200), seed: None });
         let run = |max_body: u32, rec: Recording| {
-            let chunking = Chunking { max_steps_per_dispatch: Some(97), max_body_steps: Some(max_body), ..Default::default() };
-            run_on(&t, &e, &RunOptions { recording: rec, chunking, ..RunOptions::new(Backend::Gpu, Precision::F32) }).unwrap()
+            let chunking =
+                Chunking { max_steps_per_dispatch: Some(97), max_body_steps: Some(max_body), ..Default::default() };
+            run_on(&t, &e, &RunOptions { recording: rec, chunking, ..RunOptions::new(Backend::Gpu, Precision::F32) })
+                .unwrap()
         };
         let first = run(bodies[0], Recording { bands: false, traces: 0 });
         for &u in bodies {

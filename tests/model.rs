@@ -44,7 +44,10 @@ fn operating_point_is_an_equilibrium() {
 
 #[test]
 fn lanes_sample_within_their_ranges() {
-    let text = BASE.replace("[variability]", "[initial]\nx1_mg_dl = { uniform = [80.0, 140.0] }\nx3_uU_ml = { uniform = [0.0, 10.0] }\n[variability]");
+    let text = BASE.replace(
+        "[variability]",
+        "[initial]\nx1_mg_dl = { uniform = [80.0, 140.0] }\nx3_uU_ml = { uniform = [0.0, 10.0] }\n[variability]",
+    );
     let t = trial(&text).clone();
     let c = &t.cohorts[0];
     let lanes = sampling::cohort(&t, c);
@@ -74,7 +77,8 @@ fn linearization_matches_finite_differences_of_the_kernel() {
     use aptrial::engine::nominal;
     use aptrial::kernel::{Core, Plant, rhs};
     use aptrial::stability::Linearization;
-    let text = BASE.replace("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.003, -0.002]");
+    let text =
+        BASE.replace("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.003, -0.002]");
     let t = trial(&text);
     let c = &t.cohorts[0];
     let mut nom = nominal::<f64>(&t, c);
@@ -83,7 +87,18 @@ fn linearization_matches_finite_differences_of_the_kernel() {
     let plant = Plant { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6 };
     // the continuous closed loop: z = [x1..x4, d1, d2, h1..h4], y = x1, u = control(h)
     let field = |z: &[f64; 10]| -> [f64; 10] {
-        let s = aptrial::kernel::State { x1: z[0], x2: z[1], x3: z[2], x4: z[3], d1: z[4], d2: z[5], h1: z[6], h2: z[7], h3: z[8], h4: z[9] };
+        let s = aptrial::kernel::State {
+            x1: z[0],
+            x2: z[1],
+            x3: z[2],
+            x4: z[3],
+            d1: z[4],
+            d2: z[5],
+            h1: z[6],
+            h2: z[7],
+            h3: z[8],
+            h4: z[9],
+        };
         let u = aptrial::kernel::control(&nom, &s);
         let core = Core { x1: z[0], x2: z[1], x3: z[2], x4: z[3], h1: z[6], h2: z[7], h3: z[8], h4: z[9] };
         let k = rhs(&nom, &plant, &core, z[5] * nom.inv_tmax, u, z[0]);
@@ -91,7 +106,13 @@ fn linearization_matches_finite_differences_of_the_kernel() {
     };
     let x = c.operating_point.x;
     let z0 = [x[0], x[1], x[2], x[3], 0.0, 0.0, x[0], x[1], x[2], x[3]];
-    let lin = Linearization { nominal: *p, op: c.operating_point, inv_tmax: nom.inv_tmax, l: c.observer_gains, k: c.controller_gains };
+    let lin = Linearization {
+        nominal: *p,
+        op: c.operating_point,
+        inv_tmax: nom.inv_tmax,
+        l: c.observer_gains,
+        k: c.controller_gains,
+    };
     let j = lin.jacobian();
     for col in 0..10 {
         let h = if z0[col] == 0.0 { 1e-3 } else { 1e-6 * z0[col].abs() };
@@ -102,7 +123,11 @@ fn linearization_matches_finite_differences_of_the_kernel() {
         for row in 0..10 {
             let fd = (fp[row] - fm[row]) / (2.0 * h);
             let tol = 1e-6 * j[(row, col)].abs().max(1e-9);
-            assert!((fd - j[(row, col)]).abs() <= tol.max(1e-7 * fd.abs()), "J[{row},{col}] = {} vs {fd}", j[(row, col)]);
+            assert!(
+                (fd - j[(row, col)]).abs() <= tol.max(1e-7 * fd.abs()),
+                "J[{row},{col}] = {} vs {fd}",
+                j[(row, col)]
+            );
         }
     }
     // every mode decays for these gains, and the limit is RK4's for the binding mode

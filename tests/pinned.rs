@@ -52,7 +52,8 @@ fn shipped_trials_give_the_pinned_bytes() {
         write_bands_csv(&t, &r, &mut bands).unwrap();
         got.push((file, precision, fnv1a(&lanes), fnv1a(&bands)));
     }
-    let table: String = got.iter().map(|(f, p, l, b)| format!("    (\"{f}\", \"{p}\", {l:#018x}, {b:#018x}),\n")).collect();
+    let table: String =
+        got.iter().map(|(f, p, l, b)| format!("    (\"{f}\", \"{p}\", {l:#018x}, {b:#018x}),\n")).collect();
     for (g, want) in got.iter().zip(PINS) {
         assert_eq!((g.2, g.3), (want.2, want.3), "{} {} changed; the table now would be:\n{table}", g.0, g.1);
     }

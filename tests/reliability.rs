@@ -67,7 +67,11 @@ fn sizes_and_magnitudes_are_bounded_before_anything_runs() {
     rejected(BASE, &["--lanes", "18446744073709551615"], "--lanes");
     rejected(BASE, &["--lanes", "10000001"], "--lanes");
     // two cohorts of 6e6 pass one by one but not together
-    let two = format!("{}\n{}", set("lanes = 20", "lanes = 6000000"), &BASE[BASE.find("[[cohorts]]").unwrap()..].replace("lanes = 20", "lanes = 6000000"));
+    let two = format!(
+        "{}\n{}",
+        set("lanes = 20", "lanes = 6000000"),
+        &BASE[BASE.find("[[cohorts]]").unwrap()..].replace("lanes = 20", "lanes = 6000000")
+    );
     rejected(&two, &[], "lanes in all");
     // threads, traces, seed
     rejected(BASE, &["--threads", "40000"], "--threads");
@@ -82,9 +86,11 @@ fn sizes_and_magnitudes_are_bounded_before_anything_runs() {
     rejected(&set("dt_min = 1.0", "dt_min = 1e-300"), &[], "dt_min");
     rejected(&set("[variability]", "[meal_model]\ntmax_min = 1e200\n[variability]"), &[], "meal_model.tmax_min");
     // gains of 1e100 name the controller gain, in exponent form
-    let err = rejected(&set("controller_gains = [400.0", "controller_gains = [1e100"), &[], "cohorts[0].controller_gains[0]");
+    let err =
+        rejected(&set("controller_gains = [400.0", "controller_gains = [1e100"), &[], "cohorts[0].controller_gains[0]");
     assert!(err.contains("1e100") && !err.contains("00000000000"), "{err}");
-    let err = rejected(&set("observer_gains = [-0.02", "observer_gains = [-1e300"), &[], "cohorts[0].observer_gains[0]");
+    let err =
+        rejected(&set("observer_gains = [-0.02", "observer_gains = [-1e300"), &[], "cohorts[0].observer_gains[0]");
     assert!(err.len() < 300, "{err}");
     // a 0-step grid names duration_min, not control_period_min
     let err = rejected(&set("duration_min = 1440.0", "duration_min = 1e-300"), &[], "duration_min");
@@ -122,8 +128,16 @@ fn options_outside_their_range_are_refused() {
 #[test]
 fn arrays_have_exactly_their_length() {
     rejected(&set("controller_gains = [400.0", "controller_gains = [1.0, 400.0"), &[], "controller_gains");
-    rejected(&set("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.0]"), &[], "observer_gains");
-    let err = rejected(&set("[variability]", "[initial]\nx1_mg_dl = { uniform = [80, 140, 1000] }\n[variability]"), &[], "x1_mg_dl");
+    rejected(
+        &set("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.0]"),
+        &[],
+        "observer_gains",
+    );
+    let err = rejected(
+        &set("[variability]", "[initial]\nx1_mg_dl = { uniform = [80, 140, 1000] }\n[variability]"),
+        &[],
+        "x1_mg_dl",
+    );
     assert!(err.contains("exactly 2"), "{err}");
 }
 
@@ -135,7 +149,11 @@ fn a_trial_name_is_one_folder_name() {
     // and a good one still lands under results/
     let dir = tempfile::tempdir().unwrap();
     let trial = write(dir.path(), "t.toml", &set("name = \"base\"", "name = \"base 2-a_b.c\""));
-    let o = Command::new(env!("CARGO_BIN_EXE_aptrial")).current_dir(dir.path()).args(["run", trial.to_str().unwrap(), "-q", "--no-plots"]).output().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_aptrial"))
+        .current_dir(dir.path())
+        .args(["run", trial.to_str().unwrap(), "-q", "--no-plots"])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(dir.path().join("results/base 2-a_b.c/summary.json").exists());
 }
@@ -161,7 +179,8 @@ fn os_errors_are_printed_once_and_a_file_is_not_a_folder() {
 
 /// Lists a folder's file names, sorted.
 fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let mut v: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     v.sort();
     v
 }
@@ -171,7 +190,8 @@ fn a_run_replaces_every_result_file_of_the_last_run_and_only_those() {
     let dir = tempfile::tempdir().unwrap();
     let trial = write(dir.path(), "t.toml", BASE);
     let out = dir.path().join("out");
-    let o = aptrial(&["run", trial.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q", "--traces", "2", "--report"]);
+    let o =
+        aptrial(&["run", trial.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q", "--traces", "2", "--report"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for f in ["traces.csv", "report.html", "bands.csv", "cvga.png", "summary.json"] {
         assert!(out.join(f).exists(), "{f}");
@@ -196,11 +216,18 @@ fn a_failed_swap_leaves_the_earlier_set_whole() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path();
     let one = |name: &str, text: &'static str| aptrial::output::bytes_file(name, text.as_bytes().to_vec());
-    aptrial::output::write_run_files(out, vec![one("summary.json", "old"), one("lanes.csv", "old"), one("traces.csv", "old")]).unwrap();
+    aptrial::output::write_run_files(
+        out,
+        vec![one("summary.json", "old"), one("lanes.csv", "old"), one("traces.csv", "old")],
+    )
+    .unwrap();
     // a folder where bands.csv must go: its rename fails after summary.json's backup was made
     std::fs::create_dir(out.join("bands.csv")).unwrap();
     std::fs::write(out.join("bands.csv/x"), "x").unwrap();
-    let e = aptrial::output::write_run_files(out, vec![one("summary.json", "new"), one("lanes.csv", "new"), one("bands.csv", "new")]);
+    let e = aptrial::output::write_run_files(
+        out,
+        vec![one("summary.json", "new"), one("lanes.csv", "new"), one("bands.csv", "new")],
+    );
     assert!(e.is_err());
     assert_eq!(std::fs::read_to_string(out.join("summary.json")).unwrap(), "old");
     assert_eq!(std::fs::read_to_string(out.join("lanes.csv")).unwrap(), "old");
@@ -235,7 +262,11 @@ fn an_interrupted_run_leaves_no_temporaries() {
     }
     for (sig, code) in [("-TERM", 143), ("-INT", 130)] {
         let dir = tempfile::tempdir().unwrap();
-        let trial = write(dir.path(), "t.toml", &set("lanes = 20", "lanes = 100000").replace("duration_min = 1440.0", "duration_min = 60.0"));
+        let trial = write(
+            dir.path(),
+            "t.toml",
+            &set("lanes = 20", "lanes = 100000").replace("duration_min = 1440.0", "duration_min = 60.0"),
+        );
         let out = dir.path().join("out");
         let mut child = Command::new(env!("CARGO_BIN_EXE_aptrial"))
             .args(["run", trial.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q", "--no-plots"])
@@ -336,12 +367,22 @@ fn a_changed_gain_marks_the_recorded_certificate_as_not_holding() {
     for (name, t, holds) in [("ok.toml", &text, true), ("stale.toml", &stale, false)] {
         let trial = write(dir.path(), name, t);
         let out = dir.path().join(name.replace(".toml", ""));
-        let o = aptrial(&["run", trial.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q", "--lanes", "4", "--report"]);
+        let o = aptrial(&[
+            "run",
+            trial.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+            "--lanes",
+            "4",
+            "--report",
+        ]);
         let stdout = String::from_utf8_lossy(&o.stdout);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let first = stdout.lines().find(|l| l.contains("certificate:")).unwrap();
         assert_eq!(first.contains("holds for these gains") && !first.contains("does not hold"), holds, "{first}");
-        let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
         assert_eq!(summary["cohorts"][0]["certificate_check"]["controller_holds"], holds);
         assert_eq!(summary["cohorts"][1]["certificate_check"]["controller_holds"], true);
         let html = std::fs::read_to_string(out.join("report.html")).unwrap();

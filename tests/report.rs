@@ -102,7 +102,8 @@ fn run_writes_plots_traces_and_json_and_report_rebuilds_the_page() {
     let o = run_shipped("scenario2c.toml", 30, &out, &["--traces", "2", "--report", "--json"]);
     // --json: stdout is summary.json
     let printed: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let file: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(printed, file);
     assert_eq!(file["cohorts"][0]["reference"][0]["metric"], "tir_pct");
     assert_eq!(file["cohorts"][0]["reference"][0]["paper"], 77.85);
@@ -205,7 +206,11 @@ fn the_report_loads_in_a_headless_browser_with_every_figure_drawn() {
     assert!(body.contains("data-errors=\"0\""), "body: {body}");
     // a screenshot with something on it
     let shot = dir.path().join("shot.png");
-    let o = headless(&chromium, &dir.path().join("p2"), &["--window-size=1200,3000", &format!("--screenshot={}", shot.display()), &url]);
+    let o = headless(
+        &chromium,
+        &dir.path().join("p2"),
+        &["--window-size=1200,3000", &format!("--screenshot={}", shot.display()), &url],
+    );
     assert!(shot.exists(), "no screenshot: {}", String::from_utf8_lossy(&o.stderr));
     let px = resvg::tiny_skia::Pixmap::load_png(&shot).unwrap();
     let data = px.data();

@@ -45,7 +45,8 @@ fn nominal(dt: f64) -> Nominal<f64> {
 fn error_at(dt: f64, t_end: f64) -> f64 {
     let nom = nominal(dt);
     let p = Plant { p1: nom.p1, p2: nom.p2, p3: nom.p3, p4: P4, p5: P5, egp: nom.egp, p6: P6 };
-    let mut s = State { x1: 120.0, x2: 0.01, x3: 1.0, x4: 1.0, h1: 120.0, h2: 0.01, h3: 1.0, h4: 1.0, ..Default::default() };
+    let mut s =
+        State { x1: 120.0, x2: 0.01, x3: 1.0, x4: 1.0, h1: 120.0, h2: 0.01, h3: 1.0, h4: 1.0, ..Default::default() };
     let n = (t_end / dt).round() as usize;
     for _ in 0..n {
         s = rk4_step(&nom, &p, &s, U, 120.0);

@@ -162,7 +162,8 @@ fn lane_buffers_place_every_value_once() {
 fn the_dispatch_clock_is_the_grid_at_step_begin() {
     for (se, ce, be) in [(5u32, 1u32, 1u32), (5, 5, 1), (3, 2, 4), (1, 1, 0), (7, 3, 2)] {
         for n in 0..60u32 {
-            let mut d = Dispatch { step_begin: n, sample_every: se, control_every: ce, band_every: be, ..Dispatch::default() };
+            let mut d =
+                Dispatch { step_begin: n, sample_every: se, control_every: ce, band_every: be, ..Dispatch::default() };
             d.set_clock();
             // the first sample instant at or after n, counted by brute force
             let k = (0..).find(|k| k * se >= n).unwrap_or(0);

@@ -5,8 +5,8 @@
 
 use super::lmi::{self, Lmi, affine};
 use super::{
-    DEFAULT_GLUCOSE_RANGE, Inequality, M4, STATE_SCALE, Vertex, dynamic as dm, unscale_metric, a_controller, j_controller, j_observer, mu1, mu2,
-    mu_inf, paper_inequalities, scaled, spectral_abscissa, vertices, weighted, x2_range,
+    DEFAULT_GLUCOSE_RANGE, Inequality, M4, STATE_SCALE, Vertex, a_controller, dynamic as dm, j_controller, j_observer,
+    mu_inf, mu1, mu2, paper_inequalities, scaled, spectral_abscissa, unscale_metric, vertices, weighted, x2_range,
 };
 use crate::trial::{Cohort, Trial};
 use nalgebra::{DMatrix, SymmetricEigen};
@@ -104,7 +104,9 @@ fn diagonal(js_scaled: &[M4], rows: bool) -> Option<Diagonal> {
         let mut lmis: Vec<Lmi> = Vec::new();
         for m in &ms {
             for i in 0..4 {
-                lmis.push(affine(4, 1, |w| DMatrix::from_element(1, 1, -((0..4).map(|j| m[(i, j)] * w[j]).sum::<f64>() + lambda * w[i]))));
+                lmis.push(affine(4, 1, |w| {
+                    DMatrix::from_element(1, 1, -((0..4).map(|j| m[(i, j)] * w[j]).sum::<f64>() + lambda * w[i]))
+                }));
             }
         }
         for i in 0..4 {
@@ -252,7 +254,13 @@ pub fn check(c: &Cohort) -> Option<CertificateCheck> {
             g.1
         )
     };
-    Some(CertificateCheck { observer_holds, controller_holds, observer_rate_per_min: o, controller_rate_per_min: k, status })
+    Some(CertificateCheck {
+        observer_holds,
+        controller_holds,
+        observer_rate_per_min: o,
+        controller_rate_per_min: k,
+        status,
+    })
 }
 
 /// A metric found in the scaled coordinates, in the model's units (M_x = S M_z S), normalized.
@@ -280,10 +288,14 @@ pub fn analyse(js: &[M4]) -> Analysis {
         let mat = M4::from_fn(|i, j| m.metric[i][j]);
         m.rate_per_min = metric_rate(&mat, js).unwrap_or(f64::NEG_INFINITY);
     }
-    let rate = [d1.as_ref().map(|d| d.rate_per_min), dinf.as_ref().map(|d| d.rate_per_min), m.as_ref().map(|m| m.rate_per_min)]
-        .into_iter()
-        .flatten()
-        .fold(-measures.mu1.min(measures.mu2).min(measures.mu_inf), f64::max);
+    let rate = [
+        d1.as_ref().map(|d| d.rate_per_min),
+        dinf.as_ref().map(|d| d.rate_per_min),
+        m.as_ref().map(|m| m.rate_per_min),
+    ]
+    .into_iter()
+    .flatten()
+    .fold(-measures.mu1.min(measures.mu2).min(measures.mu_inf), f64::max);
     Analysis { measures, diagonal_1: d1, diagonal_inf: dinf, metric: m, rate_per_min: rate }
 }
 
@@ -358,7 +370,12 @@ pub fn text(t: &TrialCertificate) -> String {
         let _ = writeln!(
             s,
             "{} (cohort {}): glucose {}–{} mg/dL, x2 {:.3e}–{:.3e} /min",
-            c.label, c.index, c.glucose_range_mg_dl.0, c.glucose_range_mg_dl.1, c.x2_range_per_min.0, c.x2_range_per_min.1
+            c.label,
+            c.index,
+            c.glucose_range_mg_dl.0,
+            c.glucose_range_mg_dl.1,
+            c.x2_range_per_min.0,
+            c.x2_range_per_min.1
         );
         let _ = writeln!(s, "  the paper's inequalities as printed:");
         for q in &c.paper {
@@ -390,7 +407,11 @@ pub fn text(t: &TrialCertificate) -> String {
                 rate(a.metric.as_ref().map(|d| d.rate_per_min)),
             );
         }
-        let _ = writeln!(s, "  controller with the pump clamp: metric rate {}", rate(c.controller_with_clamp.as_ref().map(|m| m.rate_per_min)));
+        let _ = writeln!(
+            s,
+            "  controller with the pump clamp: metric rate {}",
+            rate(c.controller_with_clamp.as_ref().map(|m| m.rate_per_min))
+        );
         let _ = writeln!(s, "  {}\n", c.summary);
     }
     s

@@ -7,7 +7,10 @@
 
 use super::certify::{RATE_TOL, metric_bounds, metric_rate, sym, two_identity};
 use super::lmi::{self, affine};
-use super::{DEFAULT_GLUCOSE_RANGE, M4, STATE_SCALE, dynamic as dm, unscale_metric, a_controller, a_observer, scaled, spectral_abscissa, vertices, x2_range};
+use super::{
+    DEFAULT_GLUCOSE_RANGE, M4, STATE_SCALE, a_controller, a_observer, dynamic as dm, scaled, spectral_abscissa,
+    unscale_metric, vertices, x2_range,
+};
 use crate::engine::Precision;
 use crate::error::Result;
 use crate::model::Params;
@@ -166,14 +169,27 @@ struct Tuning {
 
 /// RK4's largest stable dt for cohort `ci` with gains (l, k), and the tuning cohort's run with
 /// them (None when the trial's dt is beyond that limit).
-fn simulate(trial: &Trial, ci: usize, l: [f64; 4], k: [f64; 4], lanes: usize, seed: u64) -> Result<(f64, Option<Tuning>)> {
+fn simulate(
+    trial: &Trial,
+    ci: usize,
+    l: [f64; 4],
+    k: [f64; 4],
+    lanes: usize,
+    seed: u64,
+) -> Result<(f64, Option<Tuning>)> {
     let mut t = trial.clone();
     let mut c = t.cohorts[ci].clone();
     c.observer_gains = l;
     c.controller_gains = k;
     c.lanes = lanes;
     c.index = 0;
-    let lin = stability::Linearization { nominal: c.nominal, op: c.operating_point, inv_tmax: 1.0 / t.meal_model.tmax_min, l, k };
+    let lin = stability::Linearization {
+        nominal: c.nominal,
+        op: c.operating_point,
+        inv_tmax: 1.0 / t.meal_model.tmax_min,
+        l,
+        k,
+    };
     // modes that can't be computed: no dt is known to be stable
     let Some(rk4) = lin.rk4_limit() else { return Ok((0.0, None)) };
     c.rk4 = rk4;
@@ -204,7 +220,12 @@ fn simulate(trial: &Trial, ci: usize, l: [f64; 4], k: [f64; 4], lanes: usize, se
 /// of `tuning_lanes` lanes and seed `TUNING_SEED` (or the next one, if the trial uses it).
 /// `min_controller_rate` (1/min), when given, is the lowest controller rate a candidate may have:
 /// the candidates are that rate and the fractions of the largest rate above it.
-pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>, tuning_lanes: usize, min_controller_rate: Option<f64>) -> Result<Vec<CohortDesign>> {
+pub fn trial(
+    trial: &Trial,
+    glucose: Option<(f64, f64)>,
+    tuning_lanes: usize,
+    min_controller_rate: Option<f64>,
+) -> Result<Vec<CohortDesign>> {
     let g = range(glucose);
     let seed = if trial.seed == TUNING_SEED { TUNING_SEED + 1 } else { TUNING_SEED };
     let mut out = Vec::new();
@@ -227,7 +248,12 @@ pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>, tuning_lanes: usize, mi
             for (rate, k) in &controllers {
                 let (max_dt, run) = simulate(trial, ci, o.gains, k.gains, tuning_lanes, seed)?;
                 let rk4_ok = run.is_some();
-                let r = run.unwrap_or(Tuning { tir_pct: f64::NAN, min_glucose_mg_dl: f64::NAN, tbr70_pct: f64::NAN, diverged: 0 });
+                let r = run.unwrap_or(Tuning {
+                    tir_pct: f64::NAN,
+                    min_glucose_mg_dl: f64::NAN,
+                    tbr70_pct: f64::NAN,
+                    diverged: 0,
+                });
                 let safe = rk4_ok
                     && r.diverged == 0
                     && r.min_glucose_mg_dl >= MIN_GLUCOSE_MG_DL
@@ -299,7 +325,13 @@ pub fn rewrite(text: &str, designs: &[CohortDesign]) -> String {
                 out.push_str(&format!("controller_gains = {}\n", fmt(&c.controller_gains)));
                 pending = Some(format!(
                     "certificate = {{ glucose_range_mg_dl = [{:?}, {:?}], observer_rate_per_min = {:e}, controller_rate_per_min = {:e}, designed_by = \"aptrial design on {} (tuning seed {}, {} lanes)\" }}\n",
-                    d.glucose_range_mg_dl.0, d.glucose_range_mg_dl.1, c.observer_rate_per_min, c.controller_rate_per_min, d.trial, d.tuning_seed, d.tuning_lanes
+                    d.glucose_range_mg_dl.0,
+                    d.glucose_range_mg_dl.1,
+                    c.observer_rate_per_min,
+                    c.controller_rate_per_min,
+                    d.trial,
+                    d.tuning_seed,
+                    d.tuning_lanes
                 ));
                 continue;
             }

@@ -204,8 +204,8 @@ mod tests {
         assert!((x - threshold).abs() <= 1e-11 * 1e20, "{x:e}");
         assert!(calls.get() <= MAX_BISECTIONS + 2);
         // a bracket that overflowed gives no answer instead of a search
-        assert!(bisect(f64::NEG_INFINITY, 1.0, 1e-6, |x| Some(x)).is_none());
-        assert!(bisect(0.0, f64::NAN, 1e-6, |x| Some(x)).is_none());
+        assert!(bisect(f64::NEG_INFINITY, 1.0, 1e-6, Some).is_none());
+        assert!(bisect(0.0, f64::NAN, 1e-6, Some).is_none());
         // and a small one still meets the absolute tolerance
         let (x, _) = bisect(0.0, 1.0, 1e-9, |x| (x <= 0.25).then_some(())).unwrap_or((f64::NAN, ()));
         assert!((x - 0.25).abs() <= 1e-9);

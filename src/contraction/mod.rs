@@ -38,10 +38,22 @@ pub fn x2_range(p: &Params, u_max_u_per_h: f64) -> (f64, f64) {
 /// The observer's differential dynamics ∂ĥ'/∂ĥ at measured glucose x1 (docs/MODEL.md J_o).
 pub fn j_observer(p: &Params, l: &[f64; 4], x1: f64) -> M4 {
     M4::new(
-        -p.p1 + l[0], -x1, 0.0, 0.0, //
-        l[1], -p.p2, p.p3, 0.0, //
-        l[2], 0.0, -p.p4, p.p4, //
-        l[3], 0.0, 0.0, -p.p5,
+        -p.p1 + l[0],
+        -x1,
+        0.0,
+        0.0, //
+        l[1],
+        -p.p2,
+        p.p3,
+        0.0, //
+        l[2],
+        0.0,
+        -p.p4,
+        p.p4, //
+        l[3],
+        0.0,
+        0.0,
+        -p.p5,
     )
 }
 
@@ -56,10 +68,22 @@ pub fn a_observer(p: &Params, x1: f64) -> M4 {
 pub fn j_controller(p: &Params, k: &[f64; 4], v: &Vertex, sigma: f64) -> M4 {
     let s = sigma * p.p6;
     M4::new(
-        -p.p1 - v.x2_per_min, -v.x1_mg_dl, 0.0, 0.0, //
-        0.0, -p.p2, p.p3, 0.0, //
-        0.0, 0.0, -p.p4, p.p4, //
-        s * k[0], s * k[1], s * k[2], s * k[3] - p.p5,
+        -p.p1 - v.x2_per_min,
+        -v.x1_mg_dl,
+        0.0,
+        0.0, //
+        0.0,
+        -p.p2,
+        p.p3,
+        0.0, //
+        0.0,
+        0.0,
+        -p.p4,
+        p.p4, //
+        s * k[0],
+        s * k[1],
+        s * k[2],
+        s * k[3] - p.p5,
     )
 }
 
@@ -82,7 +106,9 @@ pub fn vertices(glucose: (f64, f64), x2: (f64, f64)) -> Vec<Vertex> {
 
 /// μ1: the largest column sum a_jj + Σ_{i≠j} |a_ij|.
 pub fn mu1(a: &M4) -> f64 {
-    (0..4).map(|j| a[(j, j)] + (0..4).filter(|&i| i != j).map(|i| a[(i, j)].abs()).sum::<f64>()).fold(f64::MIN, f64::max)
+    (0..4)
+        .map(|j| a[(j, j)] + (0..4).filter(|&i| i != j).map(|i| a[(i, j)].abs()).sum::<f64>())
+        .fold(f64::MIN, f64::max)
 }
 
 /// μ∞: the largest row sum a_ii + Σ_{j≠i} |a_ij|.

@@ -3,8 +3,8 @@
 //! runs blocks in parallel. Lanes never interact, so results do not depend on the thread count.
 
 use super::{
-    ALIVE, CohortRun, LaneOutcome, LaneTrace, PLANT_FIELDS, Progress, Recording, Schedule, TRACE_FIELDS,
-    band_grid, initial_state, nominal, plant_values,
+    ALIVE, CohortRun, LaneOutcome, LaneTrace, PLANT_FIELDS, Progress, Recording, Schedule, TRACE_FIELDS, band_grid,
+    initial_state, nominal, plant_values,
 };
 use crate::bands::{CohortBands, GLUCOSE_BUCKETS};
 use crate::kernel::{
@@ -325,7 +325,12 @@ pub fn run_cohort<T: Real>(
                 part.bands = Some(CohortBands::new(grid));
             }
             let mut b = Block::<T>::new(trial, c, chunk);
-            let mut r = BlockRecorder::new(part.bands.as_mut(), chunk.len(), traced.saturating_sub(first).min(chunk.len()), grid.samples);
+            let mut r = BlockRecorder::new(
+                part.bands.as_mut(),
+                chunk.len(),
+                traced.saturating_sub(first).min(chunk.len()),
+                grid.samples,
+            );
             run_block(&sched, &nom, &mut b, &mut r);
             part.traces.extend(r.traces.into_iter().enumerate().map(|(i, t)| LaneTrace {
                 lane: first + i,

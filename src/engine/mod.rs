@@ -117,12 +117,7 @@ impl Schedule {
                 _ => meals.push((m.step, m.carbs_g)),
             }
         }
-        Schedule {
-            steps: trial.steps,
-            control_every: trial.control_every,
-            sample_every: trial.sample_every,
-            meals,
-        }
+        Schedule { steps: trial.steps, control_every: trial.control_every, sample_every: trial.sample_every, meals }
     }
 }
 

@@ -81,15 +81,14 @@ pub fn instance() -> wgpu::Instance {
 
 /// Every adapter the instance finds, best first.
 pub fn enumerate(instance: &wgpu::Instance) -> Vec<(wgpu::Adapter, AdapterSummary)> {
-    let mut all: Vec<(wgpu::Adapter, AdapterSummary)> = pollster::block_on(
-        instance.enumerate_adapters(wgpu::Backends::all()),
-    )
-    .into_iter()
-    .map(|a| {
-        let s = AdapterSummary::of(&a);
-        (a, s)
-    })
-    .collect();
+    let mut all: Vec<(wgpu::Adapter, AdapterSummary)> =
+        pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+            .into_iter()
+            .map(|a| {
+                let s = AdapterSummary::of(&a);
+                (a, s)
+            })
+            .collect();
     all.sort_by_key(|(_, s)| s.rank());
     all
 }

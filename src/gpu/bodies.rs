@@ -18,7 +18,7 @@ pub const BODY_STEPS: [u32; 5] = [5, 4, 3, 2, 1];
 /// The body length for a sample period of `sample_every` steps: the longest of at most `max`
 /// steps that divides it.
 pub fn body_steps(sample_every: usize, max: u32) -> u32 {
-    BODY_STEPS.into_iter().find(|&u| u <= max && sample_every % u as usize == 0).unwrap_or(1)
+    BODY_STEPS.into_iter().find(|&u| u <= max && sample_every.is_multiple_of(u as usize)).unwrap_or(1)
 }
 
 /// What a run records at the sample instants besides the accumulators.
@@ -152,7 +152,10 @@ pub fn entry_fn(u: u32, v: Variant) -> String {
     let _ = writeln!(o, "    loop {{");
     let _ = writeln!(o, "        let end = segment_end(c);");
     if u > 1 {
-        let _ = writeln!(o, "        while c.n < end && c.n % {u}u != 0u {{\n            body_1{sfx}(&l, &c, x);\n        }}");
+        let _ = writeln!(
+            o,
+            "        while c.n < end && c.n % {u}u != 0u {{\n            body_1{sfx}(&l, &c, x);\n        }}"
+        );
         let _ = writeln!(o, "        while c.n + {u}u <= end {{\n            body_{u}{sfx}(&l, &c, x);\n        }}");
     }
     let _ = writeln!(o, "        while c.n < end {{\n            body_1{sfx}(&l, &c, x);\n        }}");

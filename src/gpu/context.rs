@@ -5,15 +5,15 @@
 
 use super::adapter::AdapterSummary;
 use super::bodies::{self, Record, Variant};
-use super::pacing::{self, Pacer};
 use super::layout::{
     self, ACC_AT, Access, BINDINGS, Dispatch, LaneBuffer, MEAL_FIELDS, PLANT_FIELDS, STATUS_AT, WORKGROUP_SIZE,
     block_at,
 };
+use super::pacing::{self, Pacer};
 use crate::bands::{BAND_BUCKETS, CohortBands, GLUCOSE_BUCKETS};
 use crate::engine::{
-    CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, TRACE_FIELDS,
-    band_grid, initial_state, nominal, plant_values,
+    CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, TRACE_FIELDS, band_grid,
+    initial_state, nominal, plant_values,
 };
 use crate::error::GpuError;
 use crate::kernel::{ACC_FIELDS, Acc, STATE_FIELDS, State};
@@ -82,10 +82,14 @@ pub struct Context {
     sink: Arc<Mutex<Sink>>,
 }
 
-
 /// A per-lane buffer's contents for `cap` lanes (layout::block_at), the first values of each
 /// from `values(lane)`, the rest zero.
-fn pack_blocks<T: Real + Send + Sync, L: Sync>(b: LaneBuffer, cap: usize, lanes: &[L], values: impl Fn(&L) -> &[T] + Sync) -> Vec<T> {
+fn pack_blocks<T: Real + Send + Sync, L: Sync>(
+    b: LaneBuffer,
+    cap: usize,
+    lanes: &[L],
+    values: impl Fn(&L) -> &[T] + Sync,
+) -> Vec<T> {
     let mut out = vec![T::ZERO; b.blocks() * 4 * cap];
     // one task per block (its cap lanes' vec4s are contiguous)
     out.par_chunks_mut(4 * cap).enumerate().for_each(|(k, block)| {
@@ -206,7 +210,8 @@ impl Context {
     /// first use.
     fn pipeline(&self, u: u32, v: Variant) -> Result<wgpu::ComputePipeline, GpuError> {
         let what = "compiling the kernel";
-        let mut cache = self.pipelines.lock().map_err(|_| self.internal(what, "the pipeline cache was poisoned".into()))?;
+        let mut cache =
+            self.pipelines.lock().map_err(|_| self.internal(what, "the pipeline cache was poisoned".into()))?;
         if let Some((_, p)) = cache.iter().find(|(k, _)| *k == (u, v)) {
             return Ok(p.clone());
         }
@@ -310,7 +315,12 @@ impl Context {
         {
             return (pool.swap_remove(i).1, true);
         }
-        let b = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false });
+        let b = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size,
+            usage,
+            mapped_at_creation: false,
+        });
         (b, false)
     }
 
@@ -349,7 +359,11 @@ impl Context {
     }
 
     /// Copies the first `bytes` of each buffer to the host: copy → map → poll → read.
-    fn read_back<T: bytemuck::Pod + Send + Sync>(&self, what: &str, bufs: &[(&wgpu::Buffer, usize)]) -> Result<Vec<Vec<T>>, GpuError> {
+    fn read_back<T: bytemuck::Pod + Send + Sync>(
+        &self,
+        what: &str,
+        bufs: &[(&wgpu::Buffer, usize)],
+    ) -> Result<Vec<Vec<T>>, GpuError> {
         self.read_back_with(what, bufs, |views| views.iter().map(|v| v.to_vec()).collect())
     }
 
@@ -449,7 +463,8 @@ impl Context {
 
         // trial-wide inputs and outputs
         let sched = Schedule::new(trial);
-        let nominals: Vec<Vec<T>> = cohorts.iter().map(|(c, _)| layout::pack_nominal_uniform(&nominal::<T>(trial, c))).collect();
+        let nominals: Vec<Vec<T>> =
+            cohorts.iter().map(|(c, _)| layout::pack_nominal_uniform(&nominal::<T>(trial, c))).collect();
         let mut meals: Vec<T> = sched.meals.iter().flat_map(|&(s, g)| [T::c(s as f64), T::c(g)]).collect();
         // a binding may not be empty; the kernel never reads past meal_end
         meals.extend([T::ZERO; MEAL_FIELDS]);
@@ -474,7 +489,8 @@ impl Context {
         let b_state = self.buffer("lane_state", state_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         let b_acc = self.buffer("acc", acc_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         // run_buffer's buffers are zeroed: the histograms start empty
-        let b_bands = self.run_buffer("bands", band_bytes, "the glucose and insulin histograms (turn them off with --no-plots)")?;
+        let b_bands =
+            self.run_buffer("bands", band_bytes, "the glucose and insulin histograms (turn them off with --no-plots)")?;
         let b_traces = self.run_buffer("traces", trace_len * size, "the traces (--traces)")?;
         self.check("allocating buffers")?;
         self.queue.write_buffer(&b_meals, 0, bytemuck::cast_slice(&meals));
@@ -514,9 +530,7 @@ impl Context {
             .enumerate()
             .flat_map(|(ci, (_, s))| (0..s.len()).step_by(cap).map(move |a| (ci, a, (a + cap).min(s.len()))))
             .collect();
-        let target_ms = chunking
-            .target_dispatch_ms
-            .unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 4000.0 });
+        let target_ms = chunking.target_dispatch_ms.unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 4000.0 });
         let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).max(1);
         let body = bodies::body_steps(sched.sample_every, chunking.max_body_steps.unwrap_or(u32::MAX));
         let record = match (slots > 0, rec.bands) {
@@ -539,9 +553,7 @@ impl Context {
             // (`start_lane`)
             let lanes: Vec<([T; PLANT_FIELDS], [T; STATE_FIELDS])> = specs[first..end]
                 .par_iter()
-                .map(|spec| {
-                    (plant_values(trial, spec).map(T::c), initial_state(c, spec).to_array().map(T::c))
-                })
+                .map(|spec| (plant_values(trial, spec).map(T::c), initial_state(c, spec).to_array().map(T::c)))
                 .collect();
             let plant = pack_blocks(LaneBuffer::Plant, cap, &lanes, |l| &l.0[..]);
             let state = pack_blocks(LaneBuffer::State, cap, &lanes, |l| &l.1[..]);
@@ -582,7 +594,8 @@ impl Context {
                 d.set_clock();
                 let t0 = Instant::now();
                 self.queue.write_buffer(&b_dispatch, 0, bytemuck::bytes_of(&d));
-                let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("lanes steps") });
+                let mut enc =
+                    self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("lanes steps") });
                 {
                     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                         label: Some("lanes pass"),
@@ -610,8 +623,10 @@ impl Context {
             let read = self.read_back_with::<T, _>(what, &[(&b_state, state_bytes), (&b_acc, acc_bytes)], |v| {
                 let &[state, acc] = v else { return false };
                 outcomes.par_extend((0..n).into_par_iter().map(|i| {
-                    let st = State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[block_at(j, i, cap)]));
-                    let a = Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[block_at(ACC_AT + j, i, cap)]));
+                    let st =
+                        State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[block_at(j, i, cap)]));
+                    let a =
+                        Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[block_at(ACC_AT + j, i, cap)]));
                     LaneOutcome::from_lane(&a, &st, acc[block_at(STATUS_AT, i, cap)], trial.dt_min)
                 }));
                 true
@@ -651,7 +666,10 @@ impl Context {
                         let v = &values[0][at..at + per];
                         LaneTrace {
                             lane: k,
-                            samples: v.chunks_exact(TRACE_FIELDS).map(|s| std::array::from_fn(|j| s[j].to_f64())).collect(),
+                            samples: v
+                                .chunks_exact(TRACE_FIELDS)
+                                .map(|s| std::array::from_fn(|j| s[j].to_f64()))
+                                .collect(),
                         }
                     })
                     .collect();

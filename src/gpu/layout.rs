@@ -52,7 +52,8 @@ impl LaneBuffer {
         }
     }
 
-    /// Values per lane.
+    /// Values per lane (never 0: a buffer kind, not a collection, so no `is_empty`).
+    #[allow(clippy::len_without_is_empty)]
     pub const fn len(self) -> usize {
         match self {
             LaneBuffer::Plant => PLANT_FIELDS,
@@ -154,9 +155,27 @@ pub struct Dispatch {
 impl Dispatch {
     /// The fields in declaration order (all u32).
     pub const FIELDS: [&str; 21] = [
-        "lane_count", "stride", "step_begin", "step_end", "meal_begin", "meal_end", "control_every",
-        "sample_every", "samples", "band_every", "band_times", "cohort", "band_copies", "final_check",
-        "trace_lanes", "trace_slot", "next_sample", "to_sample", "to_control", "bin", "to_bin",
+        "lane_count",
+        "stride",
+        "step_begin",
+        "step_end",
+        "meal_begin",
+        "meal_end",
+        "control_every",
+        "sample_every",
+        "samples",
+        "band_every",
+        "band_times",
+        "cohort",
+        "band_copies",
+        "final_check",
+        "trace_lanes",
+        "trace_slot",
+        "next_sample",
+        "to_sample",
+        "to_control",
+        "bin",
+        "to_bin",
     ];
 
     /// Sets the clock fields from step_begin, sample_every, control_every and band_every (both
@@ -321,13 +340,9 @@ fn lit(x: f64) -> String {
 fn real_consts(p: Precision) -> (Vec<f64>, Vec<f64>, f64, f64, (f64, f64)) {
     let w = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
     match p {
-        Precision::F64 => (
-            real::LN_POLY_F64.to_vec(),
-            real::EXP_POLY_F64.to_vec(),
-            real::LN2_HI,
-            real::LN2_LO,
-            real::EXP_RANGE_F64,
-        ),
+        Precision::F64 => {
+            (real::LN_POLY_F64.to_vec(), real::EXP_POLY_F64.to_vec(), real::LN2_HI, real::LN2_LO, real::EXP_RANGE_F64)
+        }
         Precision::F32 => (
             w(&real::LN_POLY_F32),
             w(&real::EXP_POLY_F32),
@@ -452,7 +467,8 @@ fn lane_buffer_fns() -> String {
     };
     let all = |_: &str| true;
     let mut o = String::new();
-    let _ = writeln!(o, "fn load_plant(i: u32, x: ptr<function, Ctx>) {{\n{}}}", load(LaneBuffer::Plant, "(*x).", &all));
+    let _ =
+        writeln!(o, "fn load_plant(i: u32, x: ptr<function, Ctx>) {{\n{}}}", load(LaneBuffer::Plant, "(*x).", &all));
     let _ = writeln!(
         o,
         "fn load_lane(i: u32) -> Lane {{\n    var l: Lane;\n{}{}    return l;\n}}",

@@ -115,7 +115,7 @@ mod tests {
         p.record(16, lanes, time(16, lanes));
         // one sample: all of it taken as per-step, so the estimate is short
         let second = p.next(lanes, far);
-        assert!(second > 16 && (time(second, lanes) as f64) < 2000.0, "{second}");
+        assert!(second > 16 && time(second, lanes) < 2000.0, "{second}");
         p.record(second, lanes, time(second, lanes));
         // two: the fixed cost is known and the next dispatch takes the target to a step
         let third = p.next(lanes, far);

@@ -5,10 +5,10 @@
 use crate::bands::{BAND_PERCENTILES, BandRow, insulin_bucket_u_per_h};
 use crate::error::{Error, Result};
 use crate::metrics::{CvgaZone, idx};
+use crate::model::GLUCOSE_MAX_MG_DL;
 use crate::output::bands_header;
 use crate::run::RunResult;
 use crate::stats::Summary;
-use crate::model::GLUCOSE_MAX_MG_DL;
 use crate::trial::Trial;
 use crate::trial::limits::{MAX_CARBS_G, MAX_COHORTS, MAX_DT_MIN, MAX_MEALS, MAX_PUMP_U_PER_H, MAX_STEPS};
 use serde::Deserialize;
@@ -174,17 +174,27 @@ impl SummaryDoc {
         let t = &self.trial;
         let max_duration = (MAX_STEPS as f64) * MAX_DT_MIN;
         if !(t.duration_min.is_finite() && t.duration_min > 0.0 && t.duration_min <= max_duration) {
-            return Err(format!("trial.duration_min: expected a number in (0, {max_duration}], found {}", num_text(t.duration_min)));
+            return Err(format!(
+                "trial.duration_min: expected a number in (0, {max_duration}], found {}",
+                num_text(t.duration_min)
+            ));
         }
         if t.meals.len() > MAX_MEALS {
             return Err(format!("trial.meals: expected at most {MAX_MEALS} meals, found {}", t.meals.len()));
         }
         for (i, m) in t.meals.iter().enumerate() {
             if !(m.time_min.is_finite() && (0.0..=t.duration_min).contains(&m.time_min)) {
-                return Err(format!("trial.meals[{i}].time_min: expected a time in [0, {}], found {}", t.duration_min, num_text(m.time_min)));
+                return Err(format!(
+                    "trial.meals[{i}].time_min: expected a time in [0, {}], found {}",
+                    t.duration_min,
+                    num_text(m.time_min)
+                ));
             }
             if !(m.carbs_g.is_finite() && (0.0..=MAX_CARBS_G).contains(&m.carbs_g)) {
-                return Err(format!("trial.meals[{i}].carbs_g: expected grams in [0, {MAX_CARBS_G}], found {}", num_text(m.carbs_g)));
+                return Err(format!(
+                    "trial.meals[{i}].carbs_g: expected grams in [0, {MAX_CARBS_G}], found {}",
+                    num_text(m.carbs_g)
+                ));
             }
         }
         if self.cohorts.len() > MAX_COHORTS {
@@ -193,9 +203,14 @@ impl SummaryDoc {
         for (i, c) in self.cohorts.iter().enumerate() {
             for name in ["lbgi", "hbgi"] {
                 if let Some(Some(s)) = c.metrics.get(name) {
-                    for (what, v) in [("mean", s.mean), ("min", s.min), ("p5", s.p5), ("p50", s.p50), ("p95", s.p95), ("max", s.max)] {
+                    for (what, v) in
+                        [("mean", s.mean), ("min", s.min), ("p5", s.p5), ("p50", s.p50), ("p95", s.p95), ("max", s.max)]
+                    {
                         if !(v.is_finite() && (0.0..=MAX_RISK).contains(&v)) {
-                            return Err(format!("cohorts[{i}].metrics.{name}.{what}: expected a risk index in [0, {MAX_RISK}], found {}", num_text(v)));
+                            return Err(format!(
+                                "cohorts[{i}].metrics.{name}.{what}: expected a risk index in [0, {MAX_RISK}], found {}",
+                                num_text(v)
+                            ));
                         }
                     }
                 }
@@ -235,9 +250,8 @@ fn results_err(path: &Path, message: impl Into<String>) -> Error {
 
 /// Reads and parses a JSON file of a results folder.
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|e| {
-        results_err(path, format!("can't read it ({e}); expected the output folder of `aptrial run`"))
-    })?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| results_err(path, format!("can't read it ({e}); expected the output folder of `aptrial run`")))?;
     let what = if path.file_name().is_some_and(|n| n == "certificate.json") {
         "not a certificate written by `aptrial certify`"
     } else {

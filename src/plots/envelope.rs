@@ -31,7 +31,8 @@ pub fn draw(data: &PlotData, q: Quantity, svg: &mut String) -> DrawResult {
         Quantity::Glucose => ("Glucose", "mg/dL"),
         Quantity::Insulin => ("Insulin infusion", "U/h"),
     };
-    let root = root.titled(&format!("{what} — {}: median, 25–75 % and 5–95 % of lanes", data.title), ("sans-serif", 20))?;
+    let root =
+        root.titled(&format!("{what} — {}: median, 25–75 % and 5–95 % of lanes", data.title), ("sans-serif", 20))?;
     let hours = data.duration_min / 60.0;
     for (i, (panel, c)) in root.split_evenly((n, 1)).iter().zip(&data.cohorts).enumerate() {
         let color = cohort_color(i);
@@ -42,7 +43,11 @@ pub fn draw(data: &PlotData, q: Quantity, svg: &mut String) -> DrawResult {
         };
         let caption = match c.diverged {
             0 => c.label.clone(),
-            n => format!("{} ({n} of {} lanes left the physiological box; each counts until it did)", c.label, n + c.extremes.len()),
+            n => format!(
+                "{} ({n} of {} lanes left the physiological box; each counts until it did)",
+                c.label,
+                n + c.extremes.len()
+            ),
         };
         let mut chart = ChartBuilder::on(panel)
             .caption(&caption, ("sans-serif", 16))

@@ -29,7 +29,11 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
             .x_labels(n.max(1))
             .x_label_formatter(&|v| {
                 let k = v.round();
-                if (v - k).abs() < 1e-6 && k >= 0.0 { labels.get(k as usize).cloned().unwrap_or_default() } else { String::new() }
+                if (v - k).abs() < 1e-6 && k >= 0.0 {
+                    labels.get(k as usize).cloned().unwrap_or_default()
+                } else {
+                    String::new()
+                }
             })
             .y_desc("risk index")
             .draw()?;
@@ -37,12 +41,22 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
             let Some(s) = get(c) else { continue };
             let x = i as f64;
             let color = cohort_color(i);
-            chart.draw_series(std::iter::once(Rectangle::new([(x - 0.3, 0.0), (x + 0.3, s.mean)], color.mix(0.75).filled())))?;
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(x - 0.3, 0.0), (x + 0.3, s.mean)],
+                color.mix(0.75).filled(),
+            )))?;
             chart.draw_series(std::iter::once(PathElement::new(vec![(x, s.p5), (x, s.p95)], BLACK.stroke_width(2))))?;
             for y in [s.p5, s.p95] {
-                chart.draw_series(std::iter::once(PathElement::new(vec![(x - 0.1, y), (x + 0.1, y)], BLACK.stroke_width(2))))?;
+                chart.draw_series(std::iter::once(PathElement::new(
+                    vec![(x - 0.1, y), (x + 0.1, y)],
+                    BLACK.stroke_width(2),
+                )))?;
             }
-            chart.draw_series(std::iter::once(Text::new(format!("{:.2}", s.mean), (x + 0.05, s.mean), ("sans-serif", 13))))?;
+            chart.draw_series(std::iter::once(Text::new(
+                format!("{:.2}", s.mean),
+                (x + 0.05, s.mean),
+                ("sans-serif", 13),
+            )))?;
         }
     }
     root.present()?;

@@ -101,7 +101,10 @@ impl<'de> Deserialize<'de> for InitialValue {
                         "uniform" if range.is_none() => {
                             let v: Vec<f64> = map.next_value()?;
                             let n = v.len();
-                            range = Some(v.try_into().map_err(|_| de::Error::invalid_length(n, &"[lo, hi]: exactly 2 numbers"))?);
+                            range = Some(
+                                v.try_into()
+                                    .map_err(|_| de::Error::invalid_length(n, &"[lo, hi]: exactly 2 numbers"))?,
+                            );
                         }
                         "uniform" => return Err(de::Error::duplicate_field("uniform")),
                         other => return Err(de::Error::unknown_field(other, &["uniform"])),

@@ -165,8 +165,8 @@ pub struct Cohort {
 impl Trial {
     /// Reads, parses and resolves a trial file.
     pub fn load(path: &Path, ov: &Overrides) -> Result<Trial, TrialError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| TrialError::Read { path: path.to_path_buf(), source })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| TrialError::Read { path: path.to_path_buf(), source })?;
         Trial::from_toml(path, &text, ov)
     }
 
@@ -211,11 +211,15 @@ fn key_context(text: &str, offset: usize, missing: bool) -> String {
     let key = line.split_once('=').map(|(k, _)| k.trim()).filter(|k| !k.is_empty() && !k.starts_with('['));
     // the table the offset is in: the last header at or before its line
     let upto = &text[..line_start + line.len()];
-    let headers: Vec<&str> = upto.lines().map(|l| l.split('#').next().unwrap_or(l).trim()).filter(|l| l.starts_with('[')).collect();
+    let headers: Vec<&str> =
+        upto.lines().map(|l| l.split('#').next().unwrap_or(l).trim()).filter(|l| l.starts_with('[')).collect();
     let table = headers.last().map(|&h| match h.strip_prefix("[[").and_then(|r| r.strip_suffix("]]")) {
         Some(name) => {
             let name = name.trim();
-            let nth = headers.iter().filter(|o| o.strip_prefix("[[").and_then(|r| r.strip_suffix("]]")).map(str::trim) == Some(name)).count();
+            let nth = headers
+                .iter()
+                .filter(|o| o.strip_prefix("[[").and_then(|r| r.strip_suffix("]]")).map(str::trim) == Some(name))
+                .count();
             format!("{name}[{}]", nth.saturating_sub(1))
         }
         None => h.to_string(),

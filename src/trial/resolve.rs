@@ -1,15 +1,13 @@
 //! Raw trial file → resolved [`Trial`]: defaults, range and grid checks, built-in subjects, the
 //! operating point and the RK4 stability limit. Every rejection names the field.
 
-use super::file::{CohortFile, InitialValue, TrialFile};
 use super::file::ReferenceFile;
-use super::{Cohort, Dist, default_reference_note, Meal, MealModel, Overrides, Reference, Trial, Variability};
+use super::file::{CohortFile, InitialValue, TrialFile};
 use super::limits::*;
+use super::{Cohort, Dist, Meal, MealModel, Overrides, Reference, Trial, Variability, default_reference_note};
 use crate::error::{TrialError, num};
 use crate::metrics::METRIC_NAMES;
-use crate::model::{
-    DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN, GLUCOSE_MAX_MG_DL, Params, UU_PER_MIN_PER_U_PER_H,
-};
+use crate::model::{DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN, GLUCOSE_MAX_MG_DL, Params, UU_PER_MIN_PER_U_PER_H};
 use crate::stability;
 use crate::subjects;
 use std::path::Path;
@@ -26,11 +24,7 @@ struct Ctx<'a> {
 
 impl Ctx<'_> {
     fn err(&self, field: impl Into<String>, message: impl Into<String>) -> TrialError {
-        TrialError::Invalid {
-            path: self.path.to_path_buf(),
-            field: field.into(),
-            message: message.into(),
-        }
+        TrialError::Invalid { path: self.path.to_path_buf(), field: field.into(), message: message.into() }
     }
 
     fn positive(&self, field: &str, v: f64) -> Result<f64, TrialError> {
@@ -87,7 +81,12 @@ impl Ctx<'_> {
         if !(k.is_finite() && k <= MAX_STEPS as f64) {
             return Err(self.err(
                 field,
-                format!("expected at most {MAX_STEPS} steps of dt_min = {}, found {} (= {} dt)", num(dt), num(v), num(v / dt)),
+                format!(
+                    "expected at most {MAX_STEPS} steps of dt_min = {}, found {} (= {} dt)",
+                    num(dt),
+                    num(v),
+                    num(v / dt)
+                ),
             ));
         }
         if (v / dt - k).abs() > 1e-9 * k.max(1.0) {
@@ -114,8 +113,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         ));
     }
     let control = cx.positive("control_period_min", raw.control_period_min.unwrap_or(dt))?;
-    let sample =
-        cx.positive("sample_period_min", raw.sample_period_min.unwrap_or(DEFAULT_SAMPLE_PERIOD_MIN))?;
+    let sample = cx.positive("sample_period_min", raw.sample_period_min.unwrap_or(DEFAULT_SAMPLE_PERIOD_MIN))?;
     let control_every = cx.on_grid("control_period_min", control, dt)?;
     let sample_every = cx.on_grid("sample_period_min", sample, dt)?;
     if control_every == 0 || control_every > steps {
@@ -154,7 +152,9 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         let f = |k: &str| format!("meals[{i}].{k}");
         let t = m.time_min;
         if !(t.is_finite() && (0.0..duration).contains(&t)) {
-            return Err(cx.err(f("time_min"), format!("expected a time in [0, {}) min, found {}", num(duration), num(t))));
+            return Err(
+                cx.err(f("time_min"), format!("expected a time in [0, {}) min, found {}", num(duration), num(t)))
+            );
         }
         let step = cx.on_grid(&f("time_min"), t, dt)?;
         let carbs = cx.within(&f("carbs_g"), m.carbs_g, (0.0, MAX_CARBS_G), " g")?;
@@ -188,10 +188,9 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     }
 
     if raw.cohorts.is_empty() || raw.cohorts.len() > MAX_COHORTS {
-        return Err(cx.err(
-            "cohorts",
-            format!("expected 1 to {MAX_COHORTS} [[cohorts]] tables, found {}", raw.cohorts.len()),
-        ));
+        return Err(
+            cx.err("cohorts", format!("expected 1 to {MAX_COHORTS} [[cohorts]] tables, found {}", raw.cohorts.len()))
+        );
     }
     let mut cohorts = Vec::with_capacity(raw.cohorts.len());
     for (index, c) in raw.cohorts.iter().enumerate() {
@@ -241,7 +240,11 @@ fn check_certificate(cx: &Ctx, index: usize, c: &CohortFile) -> Result<Option<su
     if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi && hi <= GLUCOSE_MAX_MG_DL) {
         return Err(cx.err(
             f("glucose_range_mg_dl"),
-            format!("expected [lo, hi] with 0 < lo < hi <= {GLUCOSE_MAX_MG_DL} mg/dL, found [{}, {}]", num(lo), num(hi)),
+            format!(
+                "expected [lo, hi] with 0 < lo < hi <= {GLUCOSE_MAX_MG_DL} mg/dL, found [{}, {}]",
+                num(lo),
+                num(hi)
+            ),
         ));
     }
     cx.finite_abs(&f("observer_rate_per_min"), cert.observer_rate_per_min, MAX_RATE_ABS_PER_MIN)?;
@@ -284,10 +287,8 @@ fn half_width(cx: &Ctx, name: &str, v: Option<f64>) -> Result<f64, TrialError> {
     if v.is_finite() && (0.0..1.0).contains(&v) {
         Ok(v)
     } else {
-        Err(cx.err(
-            format!("variability.{name}"),
-            format!("expected a relative half-width in [0, 1), found {}", num(v)),
-        ))
+        Err(cx
+            .err(format!("variability.{name}"), format!("expected a relative half-width in [0, 1), found {}", num(v))))
     }
 }
 
@@ -308,14 +309,12 @@ fn check_initial(cx: &Ctx, field: &str, v: InitialValue) -> Result<(), TrialErro
         InitialValue::Steady => Ok(()),
         InitialValue::Fixed(x) if ok(x) => Ok(()),
         InitialValue::Fixed(x) => Err(cx.err(field, format!("expected a value {expected}, found {}", num(x)))),
-        InitialValue::Uniform(lo, hi) if !(ok(lo) && ok(hi)) => Err(cx.err(
-            field,
-            format!("expected uniform bounds {expected}, found [{}, {}]", num(lo), num(hi)),
-        )),
-        InitialValue::Uniform(lo, hi) if lo > hi => Err(cx.err(
-            field,
-            format!("expected uniform = [lo, hi] with lo <= hi, found [{}, {}]", num(lo), num(hi)),
-        )),
+        InitialValue::Uniform(lo, hi) if !(ok(lo) && ok(hi)) => {
+            Err(cx.err(field, format!("expected uniform bounds {expected}, found [{}, {}]", num(lo), num(hi))))
+        }
+        InitialValue::Uniform(lo, hi) if lo > hi => {
+            Err(cx.err(field, format!("expected uniform = [lo, hi] with lo <= hi, found [{}, {}]", num(lo), num(hi))))
+        }
         InitialValue::Uniform(..) => Ok(()),
     }
 }
@@ -335,18 +334,12 @@ fn resolve_cohort(
             return Err(cx.err(f("subject"), "expected either `subject` or `params`, not both"));
         }
         (None, None) => {
-            return Err(cx.err(
-                f("subject"),
-                "expected `subject = <built-in id>` or `params = { p1 = …, … }`",
-            ));
+            return Err(cx.err(f("subject"), "expected `subject = <built-in id>` or `params = { p1 = …, … }`"));
         }
         (Some(id), None) => {
             let known: Vec<String> = subjects::all().iter().map(|s| s.id.to_string()).collect();
             let s = u32::try_from(id).ok().and_then(subjects::get).ok_or_else(|| {
-                cx.err(
-                    f("subject"),
-                    format!("expected a built-in subject id ({}), found {id}", known.join(", ")),
-                )
+                cx.err(f("subject"), format!("expected a built-in subject id ({}), found {id}", known.join(", ")))
             })?;
             (Some(s.id), s.params)
         }
@@ -384,7 +377,9 @@ fn resolve_cohort(
         }
         None if c.lanes > 0 && c.lanes as u64 <= MAX_TOTAL_LANES as u64 => c.lanes as usize,
         None => {
-            return Err(cx.err(f("lanes"), format!("expected a lane count in [1, {MAX_TOTAL_LANES}], found {}", c.lanes)));
+            return Err(
+                cx.err(f("lanes"), format!("expected a lane count in [1, {MAX_TOTAL_LANES}], found {}", c.lanes))
+            );
         }
     };
 
