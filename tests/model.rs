@@ -150,3 +150,20 @@ fn the_shipped_subjects_csv_parses_whole_and_a_bad_row_is_named() {
     lines[2] = lines[2].rsplitn(2, ',').last().unwrap().to_string();
     assert!(aptrial::subjects::parse(&lines.join("\n")).unwrap_err().starts_with("row 2"));
 }
+
+/// Gains the eigenvalue iteration can't handle give no RK4 limit at all (None), never an empty
+/// list of modes that would pass every dt.
+#[test]
+fn an_rk4_limit_that_cant_be_computed_is_none() {
+    let t = trial(BASE);
+    let c = &t.cohorts[0];
+    let lin = |k: [f64; 4]| Linearization {
+        nominal: c.nominal,
+        op: c.operating_point,
+        inv_tmax: 1.0 / t.meal_model.tmax_min,
+        l: c.observer_gains,
+        k,
+    };
+    assert!(lin(c.controller_gains).rk4_limit().is_some());
+    assert!(lin([f64::NAN, 0.0, 0.0, 0.0]).rk4_limit().is_none());
+}

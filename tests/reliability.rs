@@ -421,3 +421,38 @@ fn histograms_that_would_overflow_their_counters_are_refused() {
     a.add(&b);
     assert!(a.inconsistent, "an overflow must be flagged, not wrapped");
 }
+
+#[test]
+fn the_model_document_is_in_the_repository_and_every_reference_points_there() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let doc = std::fs::read_to_string(root.join("docs/MODEL.md")).unwrap();
+    for must in ["## Units", "## The time grid", "## Metrics", "18.461365", "Departure", "1e-30", "1e30"] {
+        assert!(doc.contains(must), "docs/MODEL.md lacks {must}");
+    }
+    let mut files = vec![root.join("README.md"), root.join("ARCHITECTURE.md"), root.join("trials/README.md")];
+    for dir in ["src", "trials"] {
+        let mut stack = vec![root.join(dir)];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else if p.extension().is_some_and(|x| x == "rs" || x == "toml" || x == "md") {
+                    files.push(p);
+                }
+            }
+        }
+    }
+    for f in files {
+        let text = std::fs::read_to_string(&f).unwrap();
+        for (i, _) in text.match_indices("MODEL.md") {
+            assert!(text[..i].ends_with("docs/"), "{}: a reference to MODEL.md outside docs/", f.display());
+        }
+    }
+}
+
+#[test]
+fn an_unknown_binding_is_none_not_a_slot() {
+    assert_eq!(aptrial::gpu::layout::binding("no such binding"), None);
+    assert!(aptrial::gpu::layout::binding("plant").is_some());
+}
