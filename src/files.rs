@@ -96,10 +96,12 @@ pub fn write_set(dir: &Path, files: Vec<(String, FileWriter)>, replaces: &[&str]
     ensure_folder(dir)?;
     remove_stale(dir);
     let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-    let written = write_temporaries(dir, files);
-    let result = written.and_then(|tmp| swap(dir, &names, &tmp, replaces));
+    let ours: Vec<PathBuf> = names.iter().map(|n| temporary(dir, n, "tmp")).collect();
+    let result = write_temporaries(dir, files).and_then(|tmp| swap(dir, &names, &tmp, replaces));
+    // this call's temporaries only: another thread may be writing its own set
     let mut p = pending();
-    for t in p.temporaries.drain(..) {
+    p.temporaries.retain(|t| !ours.contains(t));
+    for t in ours {
         let _ = std::fs::remove_file(t);
     }
     result

@@ -3,7 +3,7 @@
 //!
 //! The standard library's `ln`/`exp` are calls into libm, which stop the loop vectorizer; these
 //! are plain arithmetic and bit manipulation, accurate to about one unit in the last place over
-//! the ranges the kernel uses (tested against `std` in `tests/real.rs`). The WGSL twin
+//! the ranges the kernel uses (tested against `std` in `tests/suite/real.rs`). The WGSL twin
 //! (`shaders/real.wgsl`) uses the same polynomials and constants: `gpu::layout` generates them from
 //! the consts here.
 

@@ -2,7 +2,7 @@
 //! exact percentiles of the stored traces to within one bucket, at every time bin; they count
 //! only living lanes; they do not depend on the thread count.
 
-mod common;
+use crate::common;
 
 use aptrial::bands::{
     BAND_PERCENTILES, BandGrid, GLUCOSE_BUCKET_MG_DL, GLUCOSE_BUCKETS, hist_percentile, insulin_bucket_u_per_h,

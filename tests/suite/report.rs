@@ -4,7 +4,7 @@
 //! every figure drawn and a screenshot that is not blank. Without a browser the browser test
 //! skips with a printed reason, unless APTRIAL_REQUIRE_BROWSER is set (as `.ci/run` does).
 
-mod common;
+use crate::common;
 
 use aptrial::engine::{Precision, Recording};
 use aptrial::plots::{self, CVGA_DOT_LIMIT, FIGURES, PlotCohort, PlotData};

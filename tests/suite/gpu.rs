@@ -3,7 +3,7 @@
 //! (lavapipe in CI): without one these tests skip with a printed reason, unless
 //! APTRIAL_REQUIRE_GPU is set (as `.ci/run` does), when they fail.
 
-mod common;
+use crate::common;
 
 use aptrial::bands::{BAND_PERCENTILES, GLUCOSE_BUCKET_MG_DL, hist_percentile, insulin_bucket_u_per_h};
 use aptrial::engine::{LaneOutcome, Precision, Recording, TRACE_FIELDS};

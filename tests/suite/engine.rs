@@ -1,6 +1,6 @@
 //! The CPU engine end to end: steady state, determinism, f32 against the f64 oracle, divergence.
 
-mod common;
+use crate::common;
 
 use aptrial::engine::Precision;
 use aptrial::metrics::idx;

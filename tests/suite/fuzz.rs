@@ -4,7 +4,7 @@
 //! briefly. No case may panic or hang (the whole loop has a deadline), and a trial that resolves
 //! must hold finite values and give finite statistics.
 
-mod common;
+use crate::common;
 
 use aptrial::engine::Precision;
 use aptrial::run::{Backend, RunOptions, run};

@@ -1,7 +1,7 @@
 //! The command line: bad input exits 2 with a message naming the file and field and writes
 //! nothing; good runs write summary.json and lanes.csv; validate and subjects work.
 
-mod common;
+use crate::common;
 
 use common::BASE;
 use std::path::{Path, PathBuf};

@@ -3,7 +3,7 @@
 //! whole, interrupted runs, result files with non-finite values, messages that name the right
 //! field once.
 
-mod common;
+use crate::common;
 
 use common::BASE;
 use std::path::{Path, PathBuf};

@@ -3,7 +3,7 @@
 //! inequality's eigenvalues at every vertex), a certificate honoured in simulation, and designed
 //! gains that `certify` confirms on subjects 1, 3 and 5.
 
-mod common;
+use crate::common;
 
 use aptrial::contraction::certify::{self, metric_rate};
 use aptrial::contraction::{

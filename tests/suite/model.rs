@@ -1,6 +1,6 @@
 //! Built-in subjects against docs/MODEL.md's table, the operating point, and lane sampling.
 
-mod common;
+use crate::common;
 
 use aptrial::sampling;
 use aptrial::subjects;
@@ -157,7 +157,7 @@ fn the_shipped_subjects_csv_parses_whole_and_a_bad_row_is_named() {
 fn an_rk4_limit_that_cant_be_computed_is_none() {
     let t = trial(BASE);
     let c = &t.cohorts[0];
-    let lin = |k: [f64; 4]| Linearization {
+    let lin = |k: [f64; 4]| aptrial::stability::Linearization {
         nominal: c.nominal,
         op: c.operating_point,
         inv_tmax: 1.0 / t.meal_model.tmax_min,

@@ -1,0 +1,20 @@
+//! The integration tests, compiled as one test binary (one link instead of one per file, so the
+//! first `cargo test --release` after `cargo run --release` compiles little more than this crate).
+//! Each module is one area: see its own first line.
+
+mod common;
+
+mod bands;
+mod cli;
+mod contraction;
+mod engine;
+mod fuzz;
+mod gpu;
+mod metrics;
+mod model;
+mod pinned;
+mod real;
+mod reliability;
+mod report;
+mod rk4;
+mod shader;
