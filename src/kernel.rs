@@ -272,12 +272,19 @@ pub fn in_box<T: Real>(s: &State<T>) -> bool {
 /// physical in any state's unit, and above f32's smallest normal number (1.2e-38).
 pub const FLUSH_BELOW: f64 = 1.0e-30;
 
-/// The state with every value smaller than FLUSH_BELOW in magnitude set to 0, where `due`.
+/// `v`, or 0 where `due` and |v| < FLUSH_BELOW. WGSL twin: each line of `flush_tiny`.
+#[inline(always)]
+pub fn flush_value<T: Real>(v: T, due: bool) -> T {
+    let t = T::c(FLUSH_BELOW);
+    select(due & (v > -t) & (v < t), T::ZERO, v)
+}
+
+/// The state with every value smaller than FLUSH_BELOW in magnitude set to 0, where `due`
+/// (`flush_value` on each state; the CPU engine applies it row by row).
 /// WGSL twin: `flush_tiny` in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn flush_tiny<T: Real>(s: &State<T>, due: bool) -> State<T> {
-    let t = T::c(FLUSH_BELOW);
-    let f = |v: T| select(due & (v > -t) & (v < t), T::ZERO, v);
+    let f = |v: T| flush_value(v, due);
     State {
         x1: f(s.x1),
         x2: f(s.x2),

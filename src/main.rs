@@ -317,6 +317,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let chunking = gpu.chunking()?;
             let recording = Recording { bands: !no_plots, traces };
             let opts = RunOptions { threads, chunking, recording, ..RunOptions::new(backend, precision) };
+            let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
+            // an output path that can't be a folder fails before the simulation, not after it
+            if dir.exists() && !dir.is_dir() {
+                return Err(Error::NotAFolder { path: dir }.into());
+            }
             let bar = progress::Bar::new((t.total_lanes() * t.steps) as u64, quiet);
             let res = aptrial::run::run_with_progress(&t, &opts, &|n| bar.inc(n));
             bar.finish();
@@ -326,7 +331,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             {
                 eprintln!("{note}");
             }
-            let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
             let mut files = output::result_files(&t, &res)?;
             if !no_plots {
                 let figures = plots::draw_all(&PlotData::from_run(&t, &res))?;

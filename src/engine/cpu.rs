@@ -8,7 +8,7 @@ use super::{
 };
 use crate::bands::{CohortBands, GLUCOSE_BUCKETS};
 use crate::kernel::{
-    ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, band_buckets, control, flush_tiny, in_box,
+    ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, band_buckets, control, flush_value, in_box,
     rk4_step,
 };
 use crate::real::{Real, select};
@@ -111,9 +111,13 @@ fn add_meal<T: Real>(b: &mut Block<T>, grams: T) {
 fn check_box<T: Real>(b: &mut Block<T>, now: T) {
     for i in 0..B {
         let alive = b.status[i] < T::ZERO;
-        let s = b.state(i);
-        b.status[i] = select(alive & !in_box(&s), now, b.status[i]);
-        b.set_state(i, &flush_tiny(&s, true));
+        b.status[i] = select(alive & !in_box(&b.state(i)), now, b.status[i]);
+    }
+    // flush_tiny, row by row (one vectorized pass per state)
+    for row in b.x.iter_mut() {
+        for v in row.iter_mut() {
+            *v = flush_value(*v, true);
+        }
     }
 }
 
