@@ -48,6 +48,9 @@ const STRINGS: [&str; 8] = ["", "..", "a/b", "\\u0000", "\\u001b[31m", "steady",
 /// One random mutation of `text`.
 fn mutate(rng: &mut ChaCha8Rng, text: &str) -> String {
     let lines: Vec<&str> = text.lines().collect();
+    if lines.is_empty() {
+        return text.to_string();
+    }
     match rng.random_range(0..8) {
         // a number replaced by an extreme one
         0..=2 => {
