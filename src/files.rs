@@ -15,31 +15,21 @@ pub type FileWriter<'a> = Box<dyn FnOnce(&mut dyn Write) -> std::io::Result<()> 
 /// The file a reader takes as the mark of a complete result set: renamed into place last.
 pub const LAST: &str = "summary.json";
 
-/// This process's temporaries and backups that exist now: the interrupt handler removes the
-/// temporaries and puts the backups back. A file is created, and a swap runs, only while this is
-/// held, so a handler that holds it sees every file as it is.
-static PENDING: Mutex<Pending> = Mutex::new(Pending { temporaries: Vec::new(), backups: Vec::new() });
+/// This process's temporaries that exist now: the interrupt handler removes them. A temporary is
+/// created, and a swap runs from its first backup to its last rename or rollback, only while this
+/// is held, so a handler that holds it never sees a swap half done.
+static PENDING: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
 
-#[derive(Default)]
-pub(crate) struct Pending {
-    temporaries: Vec<PathBuf>,
-    /// (backup, the name it came from).
-    backups: Vec<(PathBuf, PathBuf)>,
-}
-
-fn pending() -> MutexGuard<'static, Pending> {
+fn pending() -> MutexGuard<'static, Vec<PathBuf>> {
     PENDING.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-/// Removes this process's temporaries and restores its backups; returns the lock so that nothing
-/// more is written before the process exits. For the interrupt handler.
-pub(crate) fn abandon() -> MutexGuard<'static, Pending> {
+/// Removes this process's temporaries; returns the lock so that nothing more is written before
+/// the process exits. For the interrupt handler.
+pub(crate) fn abandon() -> MutexGuard<'static, Vec<PathBuf>> {
     let mut p = pending();
-    for t in p.temporaries.drain(..) {
+    for t in p.drain(..) {
         let _ = std::fs::remove_file(t);
-    }
-    for (backup, original) in p.backups.drain(..).rev() {
-        let _ = std::fs::rename(backup, original);
     }
     p
 }
@@ -97,40 +87,40 @@ pub fn write_set(dir: &Path, files: Vec<(String, FileWriter)>, replaces: &[&str]
     remove_stale(dir);
     let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
     let ours: Vec<PathBuf> = names.iter().map(|n| temporary(dir, n, "tmp")).collect();
-    let result = write_temporaries(dir, files).and_then(|tmp| swap(dir, &names, &tmp, replaces));
+    let result = write_temporaries(files, &ours).and_then(|()| swap(dir, &names, &ours, replaces));
     // this call's temporaries only: another thread may be writing its own set
     let mut p = pending();
-    p.temporaries.retain(|t| !ours.contains(t));
+    p.retain(|t| !ours.contains(t));
     for t in ours {
         let _ = std::fs::remove_file(t);
     }
     result
 }
 
-/// Writes every file under its temporary name; the paths, in `files` order.
-fn write_temporaries(dir: &Path, files: Vec<(String, FileWriter)>) -> Result<Vec<PathBuf>> {
-    let mut tmp = Vec::with_capacity(files.len());
-    for (name, write) in files {
-        let t = temporary(dir, &name, "tmp");
+/// Writes every file to its temporary path (`tmp`, in `files` order).
+fn write_temporaries(files: Vec<(String, FileWriter)>, tmp: &[PathBuf]) -> Result<()> {
+    for ((_, write), t) in files.into_iter().zip(tmp) {
         let wrap = |source| Error::Write { path: t.clone(), source };
         let f = {
             let mut p = pending();
-            p.temporaries.push(t.clone());
-            File::create(&t).map_err(wrap)?
+            p.push(t.clone());
+            File::create(t).map_err(wrap)?
         };
         let mut w = BufWriter::with_capacity(1 << 20, f);
         write(&mut w).map_err(wrap)?;
         w.into_inner().map_err(|e| wrap(e.into_error()))?.sync_all().map_err(wrap)?;
-        tmp.push(t);
     }
-    Ok(tmp)
+    Ok(())
 }
 
 /// Moves the files being replaced to backups (summary.json first, so no reader takes the folder
 /// for a complete set meanwhile), renames the temporaries into place (summary.json last) and
 /// removes the backups; on a failure, puts everything back.
 fn swap(dir: &Path, names: &[String], tmp: &[PathBuf], replaces: &[&str]) -> Result<()> {
-    let mut p = pending();
+    // held throughout: the interrupt handler waits until the swap is done or rolled back
+    let _held = pending();
+    // (backup, the file it came from)
+    let mut backups: Vec<(PathBuf, PathBuf)> = Vec::new();
     let mut old: Vec<&str> = names.iter().map(String::as_str).chain(replaces.iter().copied()).collect();
     old.sort_by_key(|n| (*n != LAST, *n));
     old.dedup();
@@ -149,7 +139,7 @@ fn swap(dir: &Path, names: &[String], tmp: &[PathBuf], replaces: &[&str]) -> Res
             if dest.exists() {
                 let backup = temporary(dir, name, "old");
                 std::fs::rename(&dest, &backup).map_err(|source| Error::Write { path: dest.clone(), source })?;
-                p.backups.push((backup, dest));
+                backups.push((backup, dest));
             }
         }
         for i in order {
@@ -161,7 +151,7 @@ fn swap(dir: &Path, names: &[String], tmp: &[PathBuf], replaces: &[&str]) -> Res
     })();
     match done {
         Ok(()) => {
-            for (backup, _) in p.backups.drain(..) {
+            for (backup, _) in backups {
                 let _ = std::fs::remove_file(backup);
             }
             Ok(())
@@ -170,7 +160,7 @@ fn swap(dir: &Path, names: &[String], tmp: &[PathBuf], replaces: &[&str]) -> Res
             for dest in placed {
                 let _ = std::fs::remove_file(dest);
             }
-            for (backup, original) in p.backups.drain(..).rev() {
+            for (backup, original) in backups.into_iter().rev() {
                 let _ = std::fs::rename(backup, original);
             }
             Err(e)

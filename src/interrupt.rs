@@ -1,5 +1,6 @@
-//! SIGINT and SIGTERM: the process removes its temporary files (and puts back any file a swap had
-//! moved aside) before it exits with 130 or 143, so an interrupted run leaves nothing behind.
+//! SIGINT and SIGTERM: the process removes its temporary files (after any swap in progress has
+//! finished or rolled back) before it exits with 130 or 143, so an interrupted run leaves nothing
+//! behind.
 
 use crate::files;
 

@@ -3,7 +3,7 @@
 //! figures `aptrial run` did.
 
 use crate::bands::{BAND_PERCENTILES, BandRow, insulin_bucket_u_per_h};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, num};
 use crate::metrics::{CvgaZone, idx};
 use crate::model::GLUCOSE_MAX_MG_DL;
 use crate::output::bands_header;
@@ -172,51 +172,37 @@ impl SummaryDoc {
     /// never drawn with an infinite axis.
     fn check(&self) -> std::result::Result<(), String> {
         let t = &self.trial;
-        let max_duration = (MAX_STEPS as f64) * MAX_DT_MIN;
-        if !(t.duration_min.is_finite() && t.duration_min > 0.0 && t.duration_min <= max_duration) {
-            return Err(format!(
-                "trial.duration_min: expected a number in (0, {max_duration}], found {}",
-                num_text(t.duration_min)
-            ));
-        }
+        within("trial.duration_min", t.duration_min, f64::MIN_POSITIVE, (MAX_STEPS as f64) * MAX_DT_MIN)?;
         if t.meals.len() > MAX_MEALS {
             return Err(format!("trial.meals: expected at most {MAX_MEALS} meals, found {}", t.meals.len()));
         }
         for (i, m) in t.meals.iter().enumerate() {
-            if !(m.time_min.is_finite() && (0.0..=t.duration_min).contains(&m.time_min)) {
-                return Err(format!(
-                    "trial.meals[{i}].time_min: expected a time in [0, {}], found {}",
-                    t.duration_min,
-                    num_text(m.time_min)
-                ));
-            }
-            if !(m.carbs_g.is_finite() && (0.0..=MAX_CARBS_G).contains(&m.carbs_g)) {
-                return Err(format!(
-                    "trial.meals[{i}].carbs_g: expected grams in [0, {MAX_CARBS_G}], found {}",
-                    num_text(m.carbs_g)
-                ));
-            }
+            within(&format!("trial.meals[{i}].time_min"), m.time_min, 0.0, t.duration_min)?;
+            within(&format!("trial.meals[{i}].carbs_g"), m.carbs_g, 0.0, MAX_CARBS_G)?;
         }
         if self.cohorts.len() > MAX_COHORTS {
             return Err(format!("cohorts: expected at most {MAX_COHORTS}, found {}", self.cohorts.len()));
         }
         for (i, c) in self.cohorts.iter().enumerate() {
             for name in ["lbgi", "hbgi"] {
-                if let Some(Some(s)) = c.metrics.get(name) {
-                    for (what, v) in
-                        [("mean", s.mean), ("min", s.min), ("p5", s.p5), ("p50", s.p50), ("p95", s.p95), ("max", s.max)]
-                    {
-                        if !(v.is_finite() && (0.0..=MAX_RISK).contains(&v)) {
-                            return Err(format!(
-                                "cohorts[{i}].metrics.{name}.{what}: expected a risk index in [0, {MAX_RISK}], found {}",
-                                num_text(v)
-                            ));
-                        }
-                    }
+                let Some(Some(s)) = c.metrics.get(name) else { continue };
+                for (what, v) in
+                    [("mean", s.mean), ("min", s.min), ("p5", s.p5), ("p50", s.p50), ("p95", s.p95), ("max", s.max)]
+                {
+                    within(&format!("cohorts[{i}].metrics.{name}.{what}"), v, 0.0, MAX_RISK)?;
                 }
             }
         }
         Ok(())
+    }
+}
+
+/// `v` if it is finite and in [lo, hi]; else a message naming `field`.
+fn within(field: &str, v: f64, lo: f64, hi: f64) -> std::result::Result<f64, String> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{field}: expected a finite number in [{}, {}], found {}", num(lo), num(hi), num(v)))
     }
 }
 
@@ -260,18 +246,10 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     serde_json::from_str(&text).map_err(|e| results_err(path, format!("{what}: {e}")))
 }
 
-fn num_text(v: f64) -> String {
-    crate::error::num(v)
-}
-
-/// A finite number in [lo, hi].
+/// A finite number in [lo, hi], from a CSV field.
 fn in_range(s: &str, lo: f64, hi: f64) -> std::result::Result<f64, String> {
     let v: f64 = s.trim().parse().map_err(|_| format!("`{s}` is not a number"))?;
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!("expected a finite number in [{}, {}], found `{s}`", num_text(lo), num_text(hi)))
-    }
+    within("value", v, lo, hi)
 }
 
 /// A glucose in mg/dL: [0, GLUCOSE_MAX_MG_DL].

@@ -3,13 +3,9 @@
 
 use crate::common;
 
-use common::BASE;
+use common::{BASE, aptrial};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-
-fn aptrial(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aptrial")).args(args).output().unwrap()
-}
 
 fn write_trial(dir: &Path, text: &str) -> PathBuf {
     let p = dir.join("trial.toml");

@@ -5,14 +5,10 @@
 
 use crate::common;
 
-use common::BASE;
+use common::{BASE, aptrial};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
-
-fn aptrial(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aptrial")).args(args).output().unwrap()
-}
 
 /// Runs `aptrial args`, killing it after `secs` (a hang fails the test instead of the suite).
 fn aptrial_within(args: &[&str], secs: u64) -> Output {

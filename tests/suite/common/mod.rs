@@ -1,8 +1,14 @@
-//! Shared test helpers: a small base trial and resolution from text.
+//! Shared test helpers: a small base trial, resolution from text, the binary.
 #![allow(dead_code)]
 
 use aptrial::trial::{Overrides, Trial};
 use std::path::Path;
+use std::process::{Command, Output};
+
+/// Runs the `aptrial` binary with `args` and waits for it.
+pub fn aptrial(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aptrial")).args(args).output().unwrap()
+}
 
 /// A small valid trial: subject 1, scenario-2C variability, one meal.
 pub const BASE: &str = r#"
