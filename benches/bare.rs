@@ -7,10 +7,13 @@
 //!
 //! `cargo bench --bench bare`
 
-use aptrial::engine::{Precision, Recording, initial_state, nominal, plant_values};
+use aptrial::engine::{EngineNominal, Precision, Recording};
 use aptrial::gpu::{self, Chunking};
+use aptrial::parts::model::ivp::Ivp;
+use aptrial::parts::{Controller, Model, Nominals};
 use aptrial::run::{Backend, Engine, RunOptions, run_on};
 use aptrial::sampling;
+use aptrial::stability::PaperLoop;
 use aptrial::trial::{Overrides, Trial};
 use std::path::Path;
 use std::time::Instant;
@@ -97,44 +100,52 @@ fn bare_run(adapter: &wgpu::Adapter, trial: &Trial, repeat: usize) -> f64 {
         Err(e) => panic!("{e}"),
     };
     let c = &trial.cohorts[0];
-    let nm = nominal::<f32>(trial, c);
-    let g = &nm.gut;
+    let Some(of) = c.parts.observer_feedback() else { panic!("scenario 2C runs the paper's controller") };
+    let cfg = aptrial::parts::Configs::<PaperLoop> {
+        model: &Default::default(),
+        sensor: &Default::default(),
+        pump: &Default::default(),
+        controller: of,
+    };
+    let n = Nominals::<f64, PaperLoop>::new(trial, c, cfg).cast::<f32>();
+    let e = EngineNominal::new(trial, c).cast::<f32>();
+    let (m, k, u_max) = (&n.model, &n.controller, n.pump.u_max);
     let nom: [f32; 36] = [
-        nm.p1,
-        nm.p2,
-        nm.p3,
-        nm.p4,
-        nm.p5,
-        nm.egp,
-        nm.p6,
-        nm.inv_tmax,
-        nm.l[0],
-        nm.l[1],
-        nm.l[2],
-        nm.l[3],
-        nm.k[0],
-        nm.k[1],
-        nm.k[2],
-        nm.k[3],
-        nm.xs[0],
-        nm.xs[1],
-        nm.xs[2],
-        nm.xs[3],
-        nm.u_b,
-        nm.u_max,
-        nm.half_dt,
-        nm.dt,
-        g.ra[1][0],
-        g.ra[1][1],
-        g.ra[2][0],
-        g.ra[2][1],
-        g.ra[3][0],
-        g.ra[3][1],
-        nm.dt_6,
+        k.p1,
+        k.p2,
+        k.p3,
+        k.p4,
+        k.p5,
+        k.egp,
+        k.p6,
+        m.inv_tmax,
+        k.l[0],
+        k.l[1],
+        k.l[2],
+        k.l[3],
+        k.k[0],
+        k.k[1],
+        k.k[2],
+        k.k[3],
+        k.xs[0],
+        k.xs[1],
+        k.xs[2],
+        k.xs[3],
+        k.u_b,
+        u_max,
+        e.grid.half_dt,
+        e.grid.dt,
+        m.gut_ra[2],
+        m.gut_ra[3],
+        m.gut_ra[4],
+        m.gut_ra[5],
+        m.gut_ra[6],
+        m.gut_ra[7],
+        e.grid.dt_6,
         0.0,
-        g.d1,
-        g.d2[0],
-        g.d2[1],
+        m.gut_d1,
+        m.gut_d2[0],
+        m.gut_d2[1],
         0.0,
     ];
     let specs = sampling::cohort(trial, c);
@@ -144,10 +155,14 @@ fn bare_run(adapter: &wgpu::Adapter, trial: &Trial, repeat: usize) -> f64 {
     let mut plant = vec![0f32; 7 * cap];
     let mut state = vec![0f32; 10 * cap];
     for (i, s) in specs.iter().enumerate() {
-        for (j, v) in plant_values(trial, s).iter().take(7).enumerate() {
+        let p = Ivp::lane(trial, c, s);
+        for (j, v) in [p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6].iter().enumerate() {
             plant[j * cap + i] = *v as f32;
         }
-        for (j, v) in initial_state(c, s).to_array().iter().enumerate() {
+        let x = Ivp::initial(c, s);
+        let h =
+            <aptrial::parts::controller::observer_feedback::ObserverFeedback as Controller>::initial(c, of, s, x.x1);
+        for (j, v) in [x.x1, x.x2, x.x3, x.x4, x.d1, x.d2, h.h1, h.h2, h.h3, h.h4].iter().enumerate() {
             state[j * cap + i] = *v as f32;
         }
     }

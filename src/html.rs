@@ -103,7 +103,8 @@ fn certificates(h: &mut String, doc: &Value, cert: &Value) {
     let ran = doc["trial"]["cohorts"].as_array();
     for (i, c) in cert["cohorts"].as_array().into_iter().flatten().enumerate() {
         let same = ran.and_then(|r| r.get(i)).is_some_and(|r| {
-            r["observer_gains"] == c["observer_gains"] && r["controller_gains"] == c["controller_gains"]
+            let ctl = &r["parts"]["controller"];
+            ctl["observer_gains"] == c["observer_gains"] && ctl["controller_gains"] == c["controller_gains"]
         });
         let r = |v: &Value| v.as_f64().map_or_else(|| "–".to_string(), |x| format!("{x:.3e}"));
         if same {
@@ -188,24 +189,29 @@ fn settings(h: &mut String, t: &Value, results: &Value) {
     );
     h.push_str(
         "<table><thead><tr><th>cohort</th><th>lanes</th><th>target (mg/dL)</th><th>basal (U/h)</th>\
-         <th>pump max (U/h)</th><th>observer gains L</th><th>controller gains K</th><th>RK4 max dt (min)</th>\
+         <th>pump max (U/h)</th><th>model, sensor, pump, controller</th><th>observer gains L</th><th>controller gains K</th><th>RK4 max dt (min)</th>\
          <th>certified rates: observer, controller (1/min)</th></tr></thead><tbody>\n",
     );
     for (i, c) in t["cohorts"].as_array().into_iter().flatten().enumerate() {
         let check = results[i]["certificate_check"]["status"].as_str().unwrap_or("recorded, not checked");
         let basal = c["operating_point"]["u_b"].as_f64().map(|u| u / crate::model::UU_PER_MIN_PER_U_PER_H);
+        let parts = &c["parts"];
+        let kinds =
+            ["model", "sensor", "pump", "controller"].map(|k| parts[k]["kind"].as_str().unwrap_or("–")).join(", ");
+        let ctl = &parts["controller"];
         let _ = writeln!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             esc(c["label"].as_str().unwrap_or("")),
             num(&c["lanes"]),
             num(&c["target_mg_dl"]),
             basal.map_or_else(|| "–".to_string(), |b| format!("{b:.3}")),
             num(&c["u_max_u_per_h"]),
-            list(&c["observer_gains"]),
-            list(&c["controller_gains"]),
+            esc(&kinds),
+            list(&ctl["observer_gains"]),
+            list(&ctl["controller_gains"]),
             num(&c["rk4"]["max_dt_min"]),
-            match c["certificate"].as_object() {
+            match ctl["certificate"].as_object() {
                 Some(cert) => {
                     let r = |v: &Value| v.as_f64().map_or_else(|| "–".to_string(), |x| format!("{x:.3e}"));
                     let g = &cert["glucose_range_mg_dl"];

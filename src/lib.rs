@@ -9,6 +9,7 @@
 pub mod bands;
 pub mod bench;
 pub mod contraction;
+pub mod dual;
 pub mod engine;
 pub mod error;
 pub mod files;
@@ -19,6 +20,7 @@ pub mod kernel;
 pub mod metrics;
 pub mod model;
 pub mod output;
+pub mod parts;
 pub mod plots;
 pub mod real;
 pub mod report;

@@ -365,7 +365,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Certify { trial, glucose_range, out } => {
             let t = Trial::load(&trial, &Overrides::default()).map_err(Error::from)?;
-            let cert = aptrial::contraction::certify::trial(&t, Some(glucose_range));
+            let cert = aptrial::contraction::certify::trial(&t, Some(glucose_range)).map_err(Error::from)?;
             let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
             let json = serde_json::to_string_pretty(&cert)?;
             output::write_files(&dir, vec![output::bytes_file("certificate.json", json.into_bytes())])?;
@@ -439,9 +439,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let check = Trial::from_toml(&out, &written, &Overrides::default()).map_err(Error::from)?;
             for (c, d) in check.cohorts.iter().zip(&designs) {
                 if let Some(w) = d.winner {
+                    let of = c.parts.observer_feedback();
                     anyhow::ensure!(
-                        c.observer_gains == d.candidates[w].observer_gains
-                            && c.controller_gains == d.candidates[w].controller_gains,
+                        of.is_some_and(|of| of.observer_gains == d.candidates[w].observer_gains
+                            && of.controller_gains == d.candidates[w].controller_gains),
                         "the rewritten file lost cohort {}'s gains",
                         c.index
                     );

@@ -19,10 +19,6 @@ pub const GLUCOSE_MAX_MG_DL: f64 = 10_000.0;
 /// Insulin states (x2, x3, x4) below minus this (in each state's unit) are not rounding: diverged.
 pub const INSULIN_NEG_TOL: f64 = 1.0e-6;
 
-/// The names of the ten integrated states, in kernel order: plant x1..x4, gut d1, d2, observer
-/// h1..h4 (the estimates of x1..x4).
-pub const STATE_NAMES: [&str; 10] = ["x1", "x2", "x3", "x4", "d1", "d2", "h1", "h2", "h3", "h4"];
-
 /// Plant parameters of one patient (nominal or perturbed). Units: p1, p2, p4, p5 in 1/min; p3 in
 /// 1/min² per µU/mL (= p2·SI); p6 in (µU/mL)/µU (= 1/(tau1·CI)); egp in mg/dL/min; vg_dl in dL.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]

@@ -173,43 +173,42 @@ pub fn write_bands_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::i
     out.flush()
 }
 
-/// The columns of traces.csv.
-pub const TRACE_COLUMNS: [&str; 9] = [
-    "cohort",
-    "lane",
-    "t_min",
-    "glucose_mg_dl",
-    "insulin_u_per_h",
-    "est_glucose_mg_dl",
-    "est_x2_per_min",
-    "est_x3_uU_ml",
-    "est_x4_uU_ml",
-];
+/// The columns of traces.csv before the controllers' own ([`write_traces_csv`]).
+pub const TRACE_COLUMNS: [&str; 5] = ["cohort", "lane", "t_min", "glucose_mg_dl", "insulin_u_per_h"];
 
 /// Writes traces.csv: long form, one row per traced lane and sample, up to the lane's divergence.
 pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::io::Result<()> {
     let mut out = csv::Writer::from_writer(w);
-    out.write_record(TRACE_COLUMNS)?;
+    // the controllers' columns (`Controller::TRACE`), in order of first appearance over the
+    // cohorts; a cohort whose controller lacks one leaves it empty
+    let mut extra: Vec<&str> = Vec::new();
+    for r in &res.cohorts {
+        for n in r.trace_names.iter().skip(2) {
+            if !extra.contains(&n.as_str()) {
+                extra.push(n);
+            }
+        }
+    }
+    out.write_record(TRACE_COLUMNS.iter().copied().chain(extra.iter().copied()))?;
     for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
+        let at: Vec<Option<usize>> = extra.iter().map(|e| r.trace_names.iter().position(|n| n == e)).collect();
         for tr in &r.traces {
             let died = r.outcomes[tr.lane].diverged_at_min.unwrap_or(f64::INFINITY);
-            for (k, v) in tr.samples.iter().enumerate() {
+            for (k, v) in tr.samples().enumerate() {
                 let t = (k * trial.sample_every) as f64 * trial.dt_min;
                 if t >= died {
                     break;
                 }
-                let [x1, u, h1, h2, h3, h4] = *v;
-                out.write_record([
+                let (g, u) = (v.first().copied().unwrap_or(f64::NAN), v.get(1).copied().unwrap_or(f64::NAN));
+                let mut rec = vec![
                     c.index.to_string(),
                     tr.lane.to_string(),
                     t.to_string(),
-                    x1.to_string(),
+                    g.to_string(),
                     (u / UU_PER_MIN_PER_U_PER_H).to_string(),
-                    h1.to_string(),
-                    h2.to_string(),
-                    h3.to_string(),
-                    h4.to_string(),
-                ])?;
+                ];
+                rec.extend(at.iter().map(|j| j.and_then(|j| v.get(j)).map_or_else(String::new, |x| x.to_string())));
+                out.write_record(rec)?;
             }
         }
     }

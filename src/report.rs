@@ -52,7 +52,7 @@ pub fn certificate_line(
     c: &crate::trial::Cohort,
     check: Option<&crate::contraction::certify::CertificateCheck>,
 ) -> Option<String> {
-    let cert = c.certificate.as_ref()?;
+    let cert = c.certificate()?;
     let [lo, hi] = cert.glucose_range_mg_dl;
     Some(format!(
         "certificate: observer {:.3e}/min, controller {:.3e}/min over {lo}–{hi} mg/dL: {}",

@@ -81,9 +81,26 @@ pub struct CohortResult {
     pub bands: Option<CohortBands>,
     /// Traces of the first lanes, when asked for.
     pub traces: Vec<LaneTrace>,
+    /// What a trace holds per sample (`engine::CohortRun::trace_names`).
+    pub trace_names: Vec<String>,
+    /// Every lane's final state, `state_names` per lane (`engine::CohortRun::final_states`).
+    pub final_states: Vec<f64>,
+    pub state_names: Vec<String>,
     /// Whether the cohort's recorded certificate holds for its gains (None: no certificate, or
     /// not checked).
     pub certificate: Option<CertificateCheck>,
+}
+
+impl CohortResult {
+    /// Lane `lane`'s final state, in `state_names` order.
+    pub fn final_state(&self, lane: usize) -> &[f64] {
+        crate::engine::final_state(&self.final_states, &self.state_names, lane)
+    }
+
+    /// The final value of state `name` (`x1`, `h4`, …) of lane `lane`.
+    pub fn final_value(&self, lane: usize, name: &str) -> Option<f64> {
+        crate::engine::final_value(&self.final_states, &self.state_names, lane, name)
+    }
 }
 
 /// A finished run.
@@ -258,6 +275,9 @@ pub fn run_on_with_progress(
                     stats,
                     bands: run.bands,
                     traces: run.traces,
+                    trace_names: run.trace_names,
+                    final_states: run.final_states,
+                    state_names: run.state_names,
                     certificate,
                 }
             })

@@ -2,12 +2,19 @@
 //! nominal parameters) and the largest dt for which classical RK4 keeps every decaying mode
 //! decaying.
 
+use crate::dual::{self, Dual};
 use crate::model::{OperatingPoint, Params};
-use nalgebra::{Complex, SMatrix};
+use crate::parts::controller::observer_feedback::{ObserverFeedback, ObserverNominal};
+use crate::parts::model::ivp::{Ivp, IvpLane, IvpNominal};
+use crate::parts::pump::ideal::{IdealPump, IdealPumpNominal};
+use crate::parts::sensor::ideal::IdealSensor;
+use crate::parts::{Controller, Empty, Fields, Loop, Model, Nominals, Part, Sensor};
+use nalgebra::{Complex, DMatrix, SMatrix};
 use serde::Serialize;
 use std::fmt;
 
-/// The ten states in `model::STATE_NAMES` order.
+/// The paper's loop's ten states: the model's x1..x4, d1, d2, then the observer's h1..h4
+/// (`engine::state_names`).
 pub type Jacobian = SMatrix<f64, 10, 10>;
 
 /// RK4's stability function R(z) = 1 + z + z²/2 + z³/6 + z⁴/24: one step multiplies a mode
@@ -55,45 +62,33 @@ pub struct Linearization {
 }
 
 impl Linearization {
-    /// ∂(state')/∂(state) at x = h = x*, d = 0, u = u_b + K (h − x*), y = x1.
+    /// ∂(state')/∂(state) at x = h = x*, d = 0, u = u_b + K (h − x*), y = x1: [`loop_jacobian`]
+    /// of the paper's loop, from the parts' right-hand sides.
     pub fn jacobian(&self) -> Jacobian {
         let p = &self.nominal;
-        let [g, x2, _, _] = self.op.x;
-        let (l, k, it) = (self.l, self.k, self.inv_tmax);
-        let mut j = Jacobian::zeros();
-        // plant
-        j[(0, 0)] = -(p.p1 + x2);
-        j[(0, 1)] = -g;
-        j[(0, 5)] = it;
-        j[(1, 1)] = -p.p2;
-        j[(1, 2)] = p.p3;
-        j[(2, 2)] = -p.p4;
-        j[(2, 3)] = p.p4;
-        j[(3, 3)] = -p.p5;
-        j[(4, 4)] = -it;
-        j[(5, 4)] = it;
-        j[(5, 5)] = -it;
-        // observer: e = h1 − x1; h1' also has −h2·y with y = x1
-        j[(6, 0)] = -l[0] - x2;
-        j[(6, 6)] = l[0] - p.p1;
-        j[(6, 7)] = -g;
-        j[(7, 0)] = -l[1];
-        j[(7, 6)] = l[1];
-        j[(7, 7)] = -p.p2;
-        j[(7, 8)] = p.p3;
-        j[(8, 0)] = -l[2];
-        j[(8, 6)] = l[2];
-        j[(8, 8)] = -p.p4;
-        j[(8, 9)] = p.p4;
-        j[(9, 0)] = -l[3];
-        j[(9, 6)] = l[3];
-        j[(9, 9)] = -p.p5;
-        // u = u_b + K (h − x*) enters x4' and h4' through p6
-        for (c, kc) in k.iter().enumerate() {
-            j[(3, 6 + c)] += p.p6 * kc;
-            j[(9, 6 + c)] += p.p6 * kc;
-        }
-        j
+        let [g, x2, x3, x4] = self.op.x;
+        let nom = Nominals::<f64, PaperLoop> {
+            model: IvpNominal { inv_tmax: self.inv_tmax, ..IvpNominal::default() },
+            sensor: Empty::new(),
+            pump: IdealPumpNominal { u_max: f64::INFINITY },
+            controller: ObserverNominal {
+                p1: p.p1,
+                p2: p.p2,
+                p3: p.p3,
+                p4: p.p4,
+                p5: p.p5,
+                egp: p.egp,
+                p6: p.p6,
+                l: self.l,
+                k: self.k,
+                xs: self.op.x,
+                u_b: self.op.u_b,
+            },
+        };
+        let lane = IvpLane { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6, meal_gain: 0.0 };
+        let z0 = [g, x2, x3, x4, 0.0, 0.0, g, x2, x3, x4];
+        let j = loop_jacobian::<PaperLoop>(&nom, &lane, &Empty::new(), &Empty::new(), &z0);
+        Jacobian::from_fn(|r, c| j[(r, c)])
     }
 
     /// The eigenvalues of the Jacobian (None if the Schur iteration does not converge or gives a
@@ -160,6 +155,40 @@ impl Linearization {
             None => "No single gain causes it: the plant's own modes set the limit.".into(),
         }
     }
+}
+
+/// The paper's loop: `ivp`, ideal sensor and pump, `observer_feedback`.
+pub type PaperLoop = (Ivp, IdealSensor, IdealPump, ObserverFeedback);
+
+/// The continuous closed loop's Jacobian at `z0` (the model's states, then the controller's),
+/// by dual numbers through the parts' one right-hand side each: the model's `rhs` with
+/// u = the controller's command, unclamped (the pump's clamp is left out: the linearization is
+/// of the loop inside its limits), y = the sensor's measurement of the model's glucose (its
+/// state held at `ss`), and the controller's `rhs`.
+pub fn loop_jacobian<L: Loop>(
+    n: &Nominals<f64, L>,
+    model_lane: &<L::M as Part>::Lane<f64>,
+    sensor_lane: &<L::S as Part>::Lane<f64>,
+    sensor_state: &<L::S as Part>::State<f64>,
+    z0: &[f64],
+) -> DMatrix<f64> {
+    let nm = <<L::M as Part>::State<f64> as Fields>::LEN;
+    let mn: <L::M as Part>::Nominal<Dual> = dual::constants(&n.model);
+    let sn: <L::S as Part>::Nominal<Dual> = dual::constants(&n.sensor);
+    let cn: <L::C as Part>::Nominal<Dual> = dual::constants(&n.controller);
+    let ml: <L::M as Part>::Lane<Dual> = dual::constants(model_lane);
+    let sl: <L::S as Part>::Lane<Dual> = dual::constants(sensor_lane);
+    let ss: <L::S as Part>::State<Dual> = dual::constants(sensor_state);
+    dual::jacobian(z0, z0.len(), |z| {
+        let ms: <L::M as Part>::State<Dual> = dual::slice(z, 0);
+        let cs: <L::C as Part>::State<Dual> = dual::slice(z, nm);
+        let y = L::S::measure(&sn, &sl, &ss, L::M::glucose(&ms));
+        let u = L::C::command(&cn, &cs, y);
+        let mut out = Vec::with_capacity(z.len());
+        dual::extend(&mut out, &L::M::rhs(&mn, &ml, &ms, u));
+        dual::extend(&mut out, &L::C::rhs(&cn, &cs, u, y));
+        out
+    })
 }
 
 /// The largest h with |R(h λ)| <= 1 on all of (0, h], for Re λ < 0.

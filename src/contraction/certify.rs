@@ -8,6 +8,8 @@ use super::{
     DEFAULT_GLUCOSE_RANGE, Inequality, M4, STATE_SCALE, Vertex, a_controller, dynamic as dm, j_controller, j_observer,
     mu_inf, mu1, mu2, paper_inequalities, scaled, spectral_abscissa, unscale_metric, vertices, weighted, x2_range,
 };
+use crate::error::TrialError;
+use crate::parts::controller::observer_feedback::ObserverFeedbackConfig;
 use crate::trial::{Cohort, Trial};
 use nalgebra::{DMatrix, SymmetricEigen};
 use serde::Serialize;
@@ -224,12 +226,13 @@ const CHECK_SLACK: f64 = 1e-3;
 
 /// Checks cohort `c`'s recorded certificate (None when it has none) for the gains in the trial.
 pub fn check(c: &Cohort) -> Option<CertificateCheck> {
-    let cert = c.certificate.as_ref()?;
+    let of = c.parts.observer_feedback()?;
+    let cert = of.certificate.as_ref()?;
     let g = (cert.glucose_range_mg_dl[0], cert.glucose_range_mg_dl[1]);
     let p = &c.nominal;
-    let jo: Vec<M4> = [g.0, g.1].iter().map(|&x1| j_observer(p, &c.observer_gains, x1)).collect();
+    let jo: Vec<M4> = [g.0, g.1].iter().map(|&x1| j_observer(p, &of.observer_gains, x1)).collect();
     let verts = vertices(g, x2_range(p, c.u_max_u_per_h));
-    let jc: Vec<M4> = verts.iter().map(|v| j_controller(p, &c.controller_gains, v, 1.0)).collect();
+    let jc: Vec<M4> = verts.iter().map(|v| j_controller(p, &of.controller_gains, v, 1.0)).collect();
     let certified = |js: &[M4], rate: f64| -> Option<f64> {
         let want = rate - CHECK_SLACK * rate.abs() - RATE_TOL;
         let zs: Vec<M4> = js.iter().map(scaled).collect();
@@ -299,13 +302,13 @@ pub fn analyse(js: &[M4]) -> Analysis {
     Analysis { measures, diagonal_1: d1, diagonal_inf: dinf, metric: m, rate_per_min: rate }
 }
 
-/// The certificate of cohort `c` over `glucose` (mg/dL).
-pub fn cohort(c: &Cohort, glucose: (f64, f64)) -> CohortCertificate {
+/// The certificate of cohort `c` with gains `of` over `glucose` (mg/dL).
+pub fn cohort(c: &Cohort, of: &ObserverFeedbackConfig, glucose: (f64, f64)) -> CohortCertificate {
     let p = &c.nominal;
     let x2 = x2_range(p, c.u_max_u_per_h);
     let verts = vertices(glucose, x2);
-    let l = c.observer_gains;
-    let k = c.controller_gains;
+    let l = of.observer_gains;
+    let k = of.controller_gains;
     let jo: Vec<M4> = [glucose.0, glucose.1].iter().map(|&x1| j_observer(p, &l, x1)).collect();
     let jc: Vec<M4> = verts.iter().map(|v| j_controller(p, &k, v, 1.0)).collect();
     let mut clamp: Vec<M4> = jc.clone();
@@ -356,9 +359,11 @@ pub fn cohort(c: &Cohort, glucose: (f64, f64)) -> CohortCertificate {
 }
 
 /// Every cohort of `trial` over `glucose` [default 40–400 mg/dL].
-pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>) -> TrialCertificate {
+/// (A cohort with another controller than `observer_feedback` is an error naming it.)
+pub fn trial(trial: &Trial, glucose: Option<(f64, f64)>) -> Result<TrialCertificate, TrialError> {
     let g = glucose.unwrap_or(DEFAULT_GLUCOSE_RANGE);
-    TrialCertificate { trial: trial.name.clone(), cohorts: trial.cohorts.iter().map(|c| cohort(c, g)).collect() }
+    let cohorts = trial.cohorts.iter().map(|c| Ok(cohort(c, super::gains(trial, c)?, g))).collect::<Result<_, _>>()?;
+    Ok(TrialCertificate { trial: trial.name.clone(), cohorts })
 }
 
 /// The certificate as text for the terminal.

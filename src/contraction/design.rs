@@ -14,6 +14,8 @@ use super::{
 use crate::engine::Precision;
 use crate::error::Result;
 use crate::model::Params;
+use crate::parts::controller::observer_feedback::ObserverFeedbackConfig;
+use crate::parts::registry::ControllerSpec;
 use crate::run::{self, Backend, Engine, RunOptions};
 use crate::stability;
 use crate::trial::Trial;
@@ -179,8 +181,12 @@ fn simulate(
 ) -> Result<(f64, Option<Tuning>)> {
     let mut t = trial.clone();
     let mut c = t.cohorts[ci].clone();
-    c.observer_gains = l;
-    c.controller_gains = k;
+    let certificate = c.parts.observer_feedback().and_then(|of| of.certificate.clone());
+    c.parts.controller = ControllerSpec::ObserverFeedback(ObserverFeedbackConfig {
+        observer_gains: l,
+        controller_gains: k,
+        certificate,
+    });
     c.lanes = lanes;
     c.index = 0;
     let lin = stability::Linearization {
@@ -230,6 +236,7 @@ pub fn trial(
     let seed = if trial.seed == TUNING_SEED { TUNING_SEED + 1 } else { TUNING_SEED };
     let mut out = Vec::new();
     for (ci, c) in trial.cohorts.iter().enumerate() {
+        super::gains(trial, c)?;
         let p = &c.nominal;
         let observers: Vec<(f64, Designed)> =
             OBSERVER_GAIN_BOUNDS.iter().filter_map(|&rho| observer(p, g, rho).map(|d| (rho, d))).collect();

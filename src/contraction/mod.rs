@@ -7,7 +7,16 @@ pub mod certify;
 pub mod design;
 pub mod lmi;
 
+use crate::dual::{self, Dual};
+use crate::error::TrialError;
 use crate::model::{Params, UU_PER_MIN_PER_U_PER_H};
+use crate::parts::controller::observer_feedback::{
+    ObserverFeedback, ObserverFeedbackConfig, ObserverNominal, ObserverState,
+};
+use crate::parts::model::ivp::{Ivp, IvpLane, IvpNominal, IvpState};
+use crate::parts::{Controller, Model, Part, fields};
+use crate::real::Real;
+use crate::trial::{Cohort, Trial};
 use nalgebra::{Matrix4, SymmetricEigen};
 use serde::Serialize;
 
@@ -19,6 +28,20 @@ pub const STATE_SCALE: [f64; 4] = [100.0, 0.01, 10.0, 10.0];
 
 /// The default glucose range of a certificate, mg/dL.
 pub const DEFAULT_GLUCOSE_RANGE: (f64, f64) = (40.0, 400.0);
+
+/// Cohort `c`'s observer and controller gains: the analysis here is of the paper's controller
+/// (`observer_feedback`), so another controller is an error naming the cohort's.
+pub fn gains<'a>(trial: &Trial, c: &'a Cohort) -> Result<&'a ObserverFeedbackConfig, TrialError> {
+    c.parts.observer_feedback().ok_or_else(|| TrialError::Invalid {
+        path: trial.source.clone().into(),
+        field: format!("cohorts[{}].controller", c.index),
+        message: format!(
+            "expected kind \"{}\": contraction certificates and gain design are of the paper's controller, found \"{}\"",
+            ObserverFeedback::KIND,
+            c.parts.controller.kind()
+        ),
+    })
+}
 
 /// A corner of the region the differential dynamics is evaluated over.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -35,26 +58,33 @@ pub fn x2_range(p: &Params, u_max_u_per_h: f64) -> (f64, f64) {
     (0.0, p.p3 * x4 / p.p2)
 }
 
-/// The observer's differential dynamics ∂ĥ'/∂ĥ at measured glucose x1 (docs/MODEL.md J_o).
+/// The observer's nominal values with gains `l` and `k` (the operating point and basal rate do
+/// not enter J_o or J_c).
+fn observer_nominal(p: &Params, l: &[f64; 4], k: &[f64; 4]) -> ObserverNominal<f64> {
+    ObserverNominal {
+        p1: p.p1,
+        p2: p.p2,
+        p3: p.p3,
+        p4: p.p4,
+        p5: p.p5,
+        egp: p.egp,
+        p6: p.p6,
+        l: *l,
+        k: *k,
+        xs: [0.0; 4],
+        u_b: 0.0,
+    }
+}
+
+/// The observer's differential dynamics ∂ĥ'/∂ĥ at measured glucose x1 (docs/MODEL.md J_o): the
+/// Jacobian of `ObserverFeedback::rhs` by dual numbers (it does not depend on ĥ or u).
 pub fn j_observer(p: &Params, l: &[f64; 4], x1: f64) -> M4 {
-    M4::new(
-        -p.p1 + l[0],
-        -x1,
-        0.0,
-        0.0, //
-        l[1],
-        -p.p2,
-        p.p3,
-        0.0, //
-        l[2],
-        0.0,
-        -p.p4,
-        p.p4, //
-        l[3],
-        0.0,
-        0.0,
-        -p.p5,
-    )
+    let n: ObserverNominal<Dual> = dual::constants(&observer_nominal(p, l, &[0.0; 4]));
+    let j = dual::jacobian(&[x1, 0.0, 0.0, 0.0], 4, |z| {
+        let h: ObserverState<Dual> = dual::slice(z, 0);
+        fields::to_vec(&ObserverFeedback::rhs(&n, &h, Dual::ZERO, Dual::constant(x1)))
+    });
+    M4::from_fn(|i, k| j[(i, k)])
 }
 
 /// The observer's J_o without the gains (J_o = A + L e1ᵀ).
@@ -64,27 +94,21 @@ pub fn a_observer(p: &Params, x1: f64) -> M4 {
 
 /// The closed loop's differential dynamics at (x1, x2) with the control law's slope `sigma`
 /// (1 where u = u_b + K(x − x*) is inside [0, u_max], 0 where the pump is clamped): docs/MODEL.md J_c,
-/// with x1d = x1 − EGP/p1 and x2d = x2.
+/// with x1d = x1 − EGP/p1 and x2d = x2. The Jacobian of the model's `rhs` (x1..x4, the gut
+/// empty) under the state feedback `ObserverFeedback::command` of the true state, its slope
+/// scaled by `sigma`, by dual numbers.
 pub fn j_controller(p: &Params, k: &[f64; 4], v: &Vertex, sigma: f64) -> M4 {
-    let s = sigma * p.p6;
-    M4::new(
-        -p.p1 - v.x2_per_min,
-        -v.x1_mg_dl,
-        0.0,
-        0.0, //
-        0.0,
-        -p.p2,
-        p.p3,
-        0.0, //
-        0.0,
-        0.0,
-        -p.p4,
-        p.p4, //
-        s * k[0],
-        s * k[1],
-        s * k[2],
-        s * k[3] - p.p5,
-    )
+    let n: ObserverNominal<Dual> = dual::constants(&observer_nominal(p, &[0.0; 4], k));
+    let lane = IvpLane { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6, meal_gain: 0.0 };
+    let lane: IvpLane<Dual> = dual::constants(&lane);
+    let gut: IvpNominal<Dual> = dual::constants(&IvpNominal::default());
+    let j = dual::jacobian(&[v.x1_mg_dl, v.x2_per_min, 0.0, 0.0], 4, |z| {
+        let x = IvpState { x1: z[0], x2: z[1], x3: z[2], x4: z[3], d1: Dual::ZERO, d2: Dual::ZERO };
+        let c = ObserverFeedback::command(&n, &ObserverState { h1: z[0], h2: z[1], h3: z[2], h4: z[3] }, z[0]);
+        let u = Dual { v: c.v, d: sigma * c.d };
+        fields::to_vec(&Ivp::rhs(&gut, &lane, &x, u))
+    });
+    M4::from_fn(|i, k| j[(i, k)])
 }
 
 /// J_c without the feedback (J_c = A + B K with B = p6 e4).

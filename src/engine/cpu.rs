@@ -2,150 +2,228 @@
 //! and a loop over the block's lanes inside, so the kernel's scalar functions vectorize; rayon
 //! runs blocks in parallel. Lanes never interact, so results do not depend on the thread count.
 
-use super::{
-    ALIVE, CohortRun, LaneOutcome, LaneTrace, PLANT_FIELDS, Progress, Recording, Schedule, TRACE_FIELDS, band_grid,
-    initial_state, nominal, plant_values,
-};
+use super::{ALIVE, CohortRun, EngineNominal, LaneOutcome, LaneTrace, Progress, Recording, Schedule, band_grid};
 use crate::bands::{CohortBands, GLUCOSE_BUCKETS};
-use crate::kernel::{
-    ACC_FIELDS, Acc, Nominal, Plant, STATE_FIELDS, State, accumulate, band_buckets, control, flush_value, in_box,
-    rk4_step,
-};
+use crate::kernel::{ACC_FIELDS, Acc, accumulate, band_buckets, flush_value};
+use crate::parts::fields::Elem;
+use crate::parts::registry::{self, WithLoop};
+use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Part, Pump, Sensor, fields};
 use crate::real::{Real, select};
 use crate::sampling::LaneSpec;
 use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
+use std::marker::PhantomData;
 
 /// Lanes advanced together by one inner loop: a multiple of every vector width (16 f32 lanes in
-/// an AVX-512 register), small enough that a block's arrays stay in L1 (17 KiB in f64).
+/// an AVX-512 register), small enough that a block's rows stay in L1 (17 KiB in f64 for the
+/// paper's loop).
 pub const LANES_PER_BLOCK: usize = 64;
 const B: usize = LANES_PER_BLOCK;
 
-/// One block of lanes, struct-of-arrays: `x[j][i]` is state j of lane i. Lanes past the real
-/// count are copies of the first one and are dropped on output.
+/// Rows in a block's slab: enough for any loop's per-lane values, states, held values and
+/// accumulators ([`Rows::END`] is checked against it when a loop is compiled). Rows a loop does
+/// not use are never touched after the block is made.
+pub const MAX_ROWS: usize = 64;
+
+/// One block of lanes, struct-of-arrays in one slab: `rows[r][i]` is value r of lane i, the rows
+/// laid out by [`Rows`]. Lanes past the real count are copies of the first one and are dropped
+/// on output.
 #[repr(C, align(64))]
 struct Block<T> {
-    plant: [[T; B]; PLANT_FIELDS],
-    x: [[T; B]; STATE_FIELDS],
+    rows: [[T; B]; MAX_ROWS],
+}
+
+type ML<L, T> = <<L as Loop>::M as Part>::Lane<T>;
+type SL<L, T> = <<L as Loop>::S as Part>::Lane<T>;
+type PL<L, T> = <<L as Loop>::P as Part>::Lane<T>;
+type CL<L, T> = <<L as Loop>::C as Part>::Lane<T>;
+type MS<L, T> = <<L as Loop>::M as Part>::State<T>;
+type SS<L, T> = <<L as Loop>::S as Part>::State<T>;
+type PS<L, T> = <<L as Loop>::P as Part>::State<T>;
+type CS<L, T> = <<L as Loop>::C as Part>::State<T>;
+
+/// Where loop L's values are in a block: the parts' per-lane values, their states (model,
+/// sensor, pump, controller: [`Rows::STATES`] to [`Rows::U`]), the held infusion and measurement,
+/// the status, the accumulators.
+struct Rows<L>(PhantomData<L>);
+
+impl<L: Loop> Rows<L> {
+    const ML: usize = 0;
+    const SL: usize = Self::ML + <ML<L, f64> as Fields>::LEN;
+    const PL: usize = Self::SL + <SL<L, f64> as Fields>::LEN;
+    const CL: usize = Self::PL + <PL<L, f64> as Fields>::LEN;
+    const STATES: usize = Self::CL + <CL<L, f64> as Fields>::LEN;
+    const MS: usize = Self::STATES;
+    const SS: usize = Self::MS + <MS<L, f64> as Fields>::LEN;
+    const PS: usize = Self::SS + <SS<L, f64> as Fields>::LEN;
+    const CS: usize = Self::PS + <PS<L, f64> as Fields>::LEN;
     /// Infusion (µU/min) and measurement (mg/dL) held since the last control instant.
-    u: [T; B],
-    y: [T; B],
+    const U: usize = Self::CS + <CS<L, f64> as Fields>::LEN;
+    const Y: usize = Self::U + 1;
     /// Negative while the lane is alive; else the step at which it was found outside the box.
-    status: [T; B],
-    acc: [[T; B]; ACC_FIELDS],
+    const STATUS: usize = Self::Y + 1;
+    const ACC: usize = Self::STATUS + 1;
+    const END: usize = Self::ACC + ACC_FIELDS;
+    const FITS: () = assert!(Self::END <= MAX_ROWS, "a loop's values must fit in a block's MAX_ROWS rows");
+}
+
+/// Lane i's values at rows `at..` as `F`.
+#[inline(always)]
+fn get<T: Real, F: Fields<Elem = T>>(rows: &[[T; B]; MAX_ROWS], at: usize, i: usize) -> F {
+    F::from_fn(|k| rows[at + k][i])
+}
+
+/// Stores `v` as lane i's values at rows `at..`.
+#[inline(always)]
+fn put<T: Real, F: Fields<Elem = T>>(rows: &mut [[T; B]; MAX_ROWS], at: usize, i: usize, v: &F) {
+    v.for_each(|k, e| rows[at + k][i] = e);
+}
+
+/// A cohort's per-lane-constant values: the parts' and the engine's.
+struct Noms<T: Elem, L: Loop> {
+    parts: Nominals<T, L>,
+    engine: EngineNominal<T>,
 }
 
 impl<T: Real> Block<T> {
-    fn new(trial: &Trial, c: &Cohort, specs: &[LaneSpec]) -> Box<Self> {
-        let mut b = Box::new(Block {
-            plant: [[T::ZERO; B]; PLANT_FIELDS],
-            x: [[T::ZERO; B]; STATE_FIELDS],
-            u: [T::ZERO; B],
-            y: [T::ZERO; B],
-            status: [T::c(ALIVE); B],
-            acc: [[T::ZERO; B]; ACC_FIELDS],
-        });
+    fn new<L: Loop>(trial: &Trial, c: &Cohort, cfg: Configs<'_, L>, specs: &[LaneSpec]) -> Box<Self> {
+        #[allow(clippy::let_unit_value)]
+        let () = Rows::<L>::FITS;
+        let mut b = Box::new(Block { rows: [[T::ZERO; B]; MAX_ROWS] });
         let empty = Acc::<T>::empty();
+        let t = T::c;
         for i in 0..B {
             let spec = &specs[if i < specs.len() { i } else { 0 }];
-            for (j, v) in plant_values(trial, spec).iter().enumerate() {
-                b.plant[j][i] = T::c(*v);
+            let ms = L::M::initial(c, spec);
+            let g0 = L::M::glucose(&ms);
+            let r = &mut b.rows;
+            put::<T, ML<L, T>>(r, Rows::<L>::ML, i, &fields::convert(&L::M::lane(trial, c, spec), t));
+            put::<T, SL<L, T>>(r, Rows::<L>::SL, i, &fields::convert(&L::S::lane(trial, c, spec), t));
+            put::<T, PL<L, T>>(r, Rows::<L>::PL, i, &fields::convert(&L::P::lane(trial, c, spec), t));
+            put::<T, CL<L, T>>(r, Rows::<L>::CL, i, &fields::convert(&L::C::lane(trial, c, spec), t));
+            put::<T, MS<L, T>>(r, Rows::<L>::MS, i, &fields::convert(&ms, t));
+            put::<T, SS<L, T>>(r, Rows::<L>::SS, i, &fields::convert(&L::S::initial(c, spec, g0), t));
+            put::<T, PS<L, T>>(r, Rows::<L>::PS, i, &fields::convert(&L::P::initial(c, spec), t));
+            let cs = L::C::initial(c, cfg.controller, spec, g0);
+            put::<T, CS<L, T>>(r, Rows::<L>::CS, i, &fields::convert(&cs, t));
+            r[Rows::<L>::STATUS][i] = T::c(ALIVE);
+            for (j, v) in empty.to_array().into_iter().enumerate() {
+                r[Rows::<L>::ACC + j][i] = v;
             }
-            b.set_state(i, &initial_state(c, spec).map(T::c));
-            b.set_acc(i, &empty);
         }
         b
     }
 
     #[inline(always)]
-    fn plant(&self, i: usize) -> Plant<T> {
-        let p = &self.plant;
-        Plant { p1: p[0][i], p2: p[1][i], p3: p[2][i], p4: p[3][i], p5: p[4][i], egp: p[5][i], p6: p[6][i] }
+    fn alive<L: Loop>(&self, i: usize) -> bool {
+        self.rows[Rows::<L>::STATUS][i] < T::ZERO
     }
 
     #[inline(always)]
-    fn state(&self, i: usize) -> State<T> {
-        State::from_array(std::array::from_fn(|j| self.x[j][i]))
+    fn acc<L: Loop>(&self, i: usize) -> Acc<T> {
+        Acc::from_array(std::array::from_fn(|j| self.rows[Rows::<L>::ACC + j][i]))
     }
 
     #[inline(always)]
-    fn set_state(&mut self, i: usize, s: &State<T>) {
-        for (j, v) in s.to_array().into_iter().enumerate() {
-            self.x[j][i] = v;
-        }
-    }
-
-    #[inline(always)]
-    fn acc(&self, i: usize) -> Acc<T> {
-        Acc::from_array(std::array::from_fn(|j| self.acc[j][i]))
-    }
-
-    #[inline(always)]
-    fn set_acc(&mut self, i: usize, a: &Acc<T>) {
+    fn set_acc<L: Loop>(&mut self, i: usize, a: &Acc<T>) {
         for (j, v) in a.to_array().into_iter().enumerate() {
-            self.acc[j][i] = v;
+            self.rows[Rows::<L>::ACC + j][i] = v;
         }
     }
 
     /// The first `n` lanes' outcomes, widened to f64.
-    fn outcomes(&self, n: usize, dt_min: f64) -> impl Iterator<Item = LaneOutcome> + '_ {
-        (0..n).map(move |i| LaneOutcome::from_lane(&self.acc(i), &self.state(i), self.status[i], dt_min))
+    fn outcomes<L: Loop>(&self, n: usize, dt_min: f64) -> impl Iterator<Item = LaneOutcome> + '_ {
+        (0..n).map(move |i| LaneOutcome::from_lane(&self.acc::<L>(i), self.rows[Rows::<L>::STATUS][i], dt_min))
+    }
+
+    /// The first `n` lanes' states (rows STATES..U), widened to f64, lane-major.
+    fn final_states<L: Loop>(&self, n: usize, out: &mut Vec<f64>) {
+        for i in 0..n {
+            out.extend((Rows::<L>::STATES..Rows::<L>::U).map(|r| self.rows[r][i].to_f64()));
+        }
     }
 }
 
-/// Adds `grams` of carbohydrate to d1 of every living lane. WGSL twin: `add_meal` in
-/// shaders/lanes.wgsl (at the end of a segment of the `lanes_main_*` entry points).
+/// Adds `grams` of carbohydrate to every living lane (`Model::add_meal`). WGSL twin: `add_meal`
+/// in shaders/lanes.wgsl (at the end of a segment of the `lanes_main_*` entry points).
 #[inline(always)]
-fn add_meal<T: Real>(b: &mut Block<T>, grams: T) {
+fn add_meal<T: Real, L: Loop>(b: &mut Block<T>, grams: T) {
     for i in 0..B {
-        let alive = b.status[i] < T::ZERO;
-        let d1 = b.x[4][i];
-        b.x[4][i] = select(alive, grams.fma(b.plant[7][i], d1), d1);
+        let alive = b.alive::<L>(i);
+        let p: ML<L, T> = get(&b.rows, Rows::<L>::ML, i);
+        let mut s: MS<L, T> = get(&b.rows, Rows::<L>::MS, i);
+        L::M::add_meal(&p, &mut s, grams, alive);
+        put(&mut b.rows, Rows::<L>::MS, i, &s);
     }
+}
+
+/// Whether every part's state of lane i is inside its box.
+#[inline(always)]
+fn in_box<T: Real, L: Loop>(b: &Block<T>, i: usize) -> bool {
+    let r = &b.rows;
+    L::M::in_box::<T>(&get(r, Rows::<L>::MS, i))
+        & L::S::in_box::<T>(&get(r, Rows::<L>::SS, i))
+        & L::P::in_box::<T>(&get(r, Rows::<L>::PS, i))
+        & L::C::in_box::<T>(&get(r, Rows::<L>::CS, i))
 }
 
 /// At a sample instant (and at the end of the trial): marks every living lane whose state is
-/// outside the box as diverged at step `now`, then flushes its tiny states to 0 (`flush_tiny`).
+/// outside the box as diverged at step `now`, then flushes its tiny states to 0 (`flush_value`).
 /// WGSL twin: `check_box` in shaders/lanes.wgsl.
 #[inline(always)]
-fn check_box<T: Real>(b: &mut Block<T>, now: T) {
+fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
     for i in 0..B {
-        let alive = b.status[i] < T::ZERO;
-        b.status[i] = select(alive & !in_box(&b.state(i)), now, b.status[i]);
+        let out = b.alive::<L>(i) & !in_box::<T, L>(b, i);
+        let st = &mut b.rows[Rows::<L>::STATUS][i];
+        *st = select(out, now, *st);
     }
-    // flush_tiny, row by row (one vectorized pass per state)
-    for row in b.x.iter_mut() {
+    // the flush, row by row (one vectorized pass per state)
+    for row in b.rows[Rows::<L>::STATES..Rows::<L>::U].iter_mut() {
         for v in row.iter_mut() {
             *v = flush_value(*v, true);
         }
     }
 }
 
-/// One time step of every lane of the block: sample, control, RK4. WGSL twin: the steps of
-/// `body_U` (src/gpu/bodies.rs: `control_every_step` or `control_held`, the sample stages,
-/// `advance`).
+/// One time step of every lane of the block: sample; at a control instant measure, command,
+/// deliver and hold; every part's step. WGSL twin: the steps of `body_U` (src/gpu/bodies.rs:
+/// `control_every_step` or `control_held`, the sample stages, `advance`).
 #[inline(always)]
-fn step<T: Real, const CONTROL: bool, const SAMPLE: bool>(nom: &Nominal<T>, b: &mut Block<T>) {
+fn step<T: Real, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom: &Noms<T, L>, b: &mut Block<T>) {
+    let (n, e) = (&nom.parts, &nom.engine);
     for i in 0..B {
-        let s = b.state(i);
-        let p = b.plant(i);
-        let alive = b.status[i] < T::ZERO;
+        let r = &b.rows;
+        let ml: ML<L, T> = get(r, Rows::<L>::ML, i);
+        let sl: SL<L, T> = get(r, Rows::<L>::SL, i);
+        let pl: PL<L, T> = get(r, Rows::<L>::PL, i);
+        let ms: MS<L, T> = get(r, Rows::<L>::MS, i);
+        let ss: SS<L, T> = get(r, Rows::<L>::SS, i);
+        let ps: PS<L, T> = get(r, Rows::<L>::PS, i);
+        let cs: CS<L, T> = get(r, Rows::<L>::CS, i);
+        let alive = b.alive::<L>(i);
+        let g = L::M::glucose(&ms);
         if SAMPLE {
-            let mut a = b.acc(i);
-            accumulate(&mut a, s.x1, nom.g_shift, alive);
-            b.set_acc(i, &a);
+            let mut a = b.acc::<L>(i);
+            accumulate(&mut a, g, e.g_shift, alive);
+            b.set_acc::<L>(i, &a);
         }
         let (u, y) = if CONTROL {
-            let u = control(nom, &s);
-            b.u[i] = u;
-            b.y[i] = s.x1;
-            (u, s.x1)
+            let y = L::S::measure(&n.sensor, &sl, &ss, g);
+            let u = L::P::deliver(&n.pump, &pl, &ps, L::C::command(&n.controller, &cs, y));
+            b.rows[Rows::<L>::U][i] = u;
+            b.rows[Rows::<L>::Y][i] = y;
+            (u, y)
         } else {
-            (b.u[i], b.y[i])
+            (b.rows[Rows::<L>::U][i], b.rows[Rows::<L>::Y][i])
         };
         // A lane that left the box keeps being computed in its vector lane (no branch, no blend);
         // its accumulators no longer change and its results are discarded.
-        b.set_state(i, &rk4_step(nom, &p, &s, u, y));
+        let gr = &e.grid;
+        let r = &mut b.rows;
+        put(r, Rows::<L>::MS, i, &L::M::step(&n.model, gr, &ml, &ms, u));
+        put(r, Rows::<L>::SS, i, &L::S::step(&n.sensor, gr, &sl, &ss, g));
+        put(r, Rows::<L>::PS, i, &L::P::step(&n.pump, gr, &pl, &ps, u));
+        put(r, Rows::<L>::CS, i, &L::C::step(&n.controller, gr, &cs, u, y));
     }
 }
 
@@ -156,21 +234,24 @@ struct BlockRecorder<'a, T> {
     bands: Option<&'a mut CohortBands>,
     /// Real lanes in the block (the rest are padding).
     lanes: usize,
-    traces: Vec<Vec<[T; TRACE_FIELDS]>>,
-    /// Glucose, observer estimates and liveness at the current sample instant (before its step).
+    /// Per traced lane, its samples' values, sample-major.
+    traces: Vec<Vec<T>>,
+    /// Glucose, the controller's states and liveness at the current sample instant (before its
+    /// step).
     g: [T; B],
-    h: [[T; B]; 4],
+    c: Vec<[T; B]>,
     alive: [bool; B],
 }
 
 impl<'a, T: Real> BlockRecorder<'a, T> {
-    fn new(bands: Option<&'a mut CohortBands>, lanes: usize, traced: usize, samples: usize) -> Self {
+    fn new<L: Loop>(bands: Option<&'a mut CohortBands>, lanes: usize, traced: usize, samples: usize) -> Self {
+        let per = 2 + <CS<L, f64> as Fields>::LEN;
         BlockRecorder {
             bands,
             lanes,
-            traces: (0..traced).map(|_| Vec::with_capacity(samples)).collect(),
+            traces: (0..traced).map(|_| Vec::with_capacity(samples * per)).collect(),
             g: [T::ZERO; B],
-            h: [[T::ZERO; B]; 4],
+            c: vec![[T::ZERO; B]; if traced > 0 { <CS<L, f64> as Fields>::LEN } else { 0 }],
             alive: [false; B],
         }
     }
@@ -181,25 +262,26 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
 
     /// Before the sample's step: the state at the instant.
     #[inline(always)]
-    fn before(&mut self, b: &Block<T>) {
+    fn before<L: Loop>(&mut self, b: &Block<T>) {
         for i in 0..B {
-            self.g[i] = b.x[0][i];
-            self.alive[i] = b.status[i] < T::ZERO;
-            for j in 0..4 {
-                self.h[j][i] = b.x[6 + j][i];
-            }
+            self.g[i] = L::M::glucose::<T>(&get(&b.rows, Rows::<L>::MS, i));
+            self.alive[i] = b.alive::<L>(i);
+        }
+        for (j, row) in self.c.iter_mut().enumerate() {
+            *row = b.rows[Rows::<L>::CS + j];
         }
     }
 
     /// After the sample's step: the infusion that step held; records sample `k`. The buckets are
     /// computed for the whole block first (a loop that vectorizes), then counted lane by lane.
     #[inline(always)]
-    fn after(&mut self, nom: &Nominal<T>, b: &Block<T>, k: usize) {
+    fn after<L: Loop>(&mut self, e: &EngineNominal<T>, b: &Block<T>, k: usize) {
+        let u = &b.rows[Rows::<L>::U];
         if let Some(bands) = self.bands.as_deref_mut() {
             let mut gb = [0u32; B];
             let mut ub = [0u32; B];
             for i in 0..B {
-                (gb[i], ub[i]) = band_buckets(nom, self.g[i], b.u[i]);
+                (gb[i], ub[i]) = band_buckets(e.u_bucket_scale, self.g[i], u[i]);
             }
             let hist = bands.time_bin_mut(k);
             for i in 0..self.lanes {
@@ -210,7 +292,9 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
             }
         }
         for (i, t) in self.traces.iter_mut().enumerate() {
-            t.push([self.g[i], b.u[i], self.h[0][i], self.h[1][i], self.h[2][i], self.h[3][i]]);
+            t.push(self.g[i]);
+            t.push(u[i]);
+            t.extend(self.c.iter().map(|row| row[i]));
         }
     }
 }
@@ -220,51 +304,56 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
 /// points of shaders/lanes.wgsl, which run the same steps in segments between meals and in
 /// bodies of several steps.
 #[inline(always)]
-fn run_block_impl<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block_impl<T: Real, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
     let recording = rec.active();
     let mut meals = sched.meals.iter().peekable();
     for n in 0..sched.steps {
         if let Some(&&(step_at, grams)) = meals.peek()
             && step_at == n
         {
-            add_meal(b, T::c(grams));
+            add_meal::<T, L>(b, T::c(grams));
             meals.next();
         }
         let sample = n % sched.sample_every == 0;
         if sample {
-            check_box(b, T::c(n as f64));
+            check_box::<T, L>(b, T::c(n as f64));
         }
         if sample && recording {
-            rec.before(b);
+            rec.before::<L>(b);
         }
         match (n % sched.control_every == 0, sample) {
-            (true, true) => step::<T, true, true>(nom, b),
-            (true, false) => step::<T, true, false>(nom, b),
-            (false, true) => step::<T, false, true>(nom, b),
-            (false, false) => step::<T, false, false>(nom, b),
+            (true, true) => step::<T, L, true, true>(nom, b),
+            (true, false) => step::<T, L, true, false>(nom, b),
+            (false, true) => step::<T, L, false, true>(nom, b),
+            (false, false) => step::<T, L, false, false>(nom, b),
         }
         if sample && recording {
-            rec.after(nom, b, n / sched.sample_every);
+            rec.after::<L>(&nom.engine, b, n / sched.sample_every);
         }
     }
-    check_box(b, T::c(sched.steps as f64));
+    check_box::<T, L>(b, T::c(sched.steps as f64));
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
-fn run_block_avx512<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block_avx512<T: Real, L: Loop>(
+    sched: &Schedule,
+    nom: &Noms<T, L>,
+    b: &mut Block<T>,
+    rec: &mut BlockRecorder<T>,
+) {
     run_block_impl(sched, nom, b, rec)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn run_block_avx2<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block_avx2<T: Real, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
     run_block_impl(sched, nom, b, rec)
 }
 
 /// Runs one block with the widest vector instructions this CPU has. Every version computes the
 /// same bits: the kernel uses only IEEE operations and fused multiply-adds.
-fn run_block<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block<T: Real, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f")
@@ -285,16 +374,18 @@ fn run_block<T: Real>(sched: &Schedule, nom: &Nominal<T>, b: &mut Block<T>, rec:
 
 /// What one rayon fold of blocks produced, in lane order.
 #[derive(Default)]
-struct Part {
+struct Folded {
     outcomes: Vec<LaneOutcome>,
+    final_states: Vec<f64>,
     bands: Option<CohortBands>,
     traces: Vec<LaneTrace>,
 }
 
-impl Part {
+impl Folded {
     /// `self` then `next` (rayon reduces adjacent parts in order).
-    fn then(mut self, next: Part) -> Part {
+    fn then(mut self, next: Folded) -> Folded {
         self.outcomes.extend(next.outcomes);
+        self.final_states.extend(next.final_states);
         self.traces.extend(next.traces);
         self.bands = match (self.bands, next.bands) {
             (Some(mut a), Some(b)) => {
@@ -308,7 +399,8 @@ impl Part {
 }
 
 /// Runs every lane of cohort `c` (specs in lane order) in precision T on the current rayon pool,
-/// recording what `rec` asks for; `progress` hears of each finished block.
+/// with the loop of the cohort's parts, recording what `rec` asks for; `progress` hears of each
+/// finished block.
 pub fn run_cohort<T: Real>(
     trial: &Trial,
     c: &Cohort,
@@ -316,20 +408,50 @@ pub fn run_cohort<T: Real>(
     rec: &Recording,
     progress: &Progress<'_>,
 ) -> CohortRun {
+    registry::dispatch(&c.parts, RunCohort::<T> { trial, c, specs, rec, progress, t: PhantomData })
+}
+
+struct RunCohort<'a, T> {
+    trial: &'a Trial,
+    c: &'a Cohort,
+    specs: &'a [LaneSpec],
+    rec: &'a Recording,
+    progress: &'a Progress<'a>,
+    t: PhantomData<T>,
+}
+
+impl<T: Real> WithLoop for RunCohort<'_, T> {
+    type Out = CohortRun;
+    fn call<L: Loop>(self, cfg: Configs<'_, L>) -> CohortRun {
+        let RunCohort { trial, c, specs, rec, progress, .. } = self;
+        run_loop::<T, L>(trial, c, cfg, specs, rec, progress)
+    }
+}
+
+/// [`run_cohort`] for loop L.
+fn run_loop<T: Real, L: Loop>(
+    trial: &Trial,
+    c: &Cohort,
+    cfg: Configs<'_, L>,
+    specs: &[LaneSpec],
+    rec: &Recording,
+    progress: &Progress<'_>,
+) -> CohortRun {
     let sched = Schedule::new(trial);
-    let nom = nominal::<T>(trial, c);
+    let nom = Noms::<T, L> { parts: Nominals::new(trial, c, cfg).cast(), engine: EngineNominal::new(trial, c).cast() };
     let grid = band_grid(trial);
     let traced = rec.traces.min(specs.len());
+    let per_trace = 2 + <CS<L, f64> as Fields>::LEN;
     let part = specs
         .par_chunks(B)
         .enumerate()
-        .fold(Part::default, |mut part, (bi, chunk)| {
+        .fold(Folded::default, |mut part, (bi, chunk)| {
             let first = bi * B;
             if rec.bands && part.bands.is_none() {
                 part.bands = Some(CohortBands::new(grid));
             }
-            let mut b = Block::<T>::new(trial, c, chunk);
-            let mut r = BlockRecorder::new(
+            let mut b = Block::<T>::new::<L>(trial, c, cfg, chunk);
+            let mut r = BlockRecorder::new::<L>(
                 part.bands.as_mut(),
                 chunk.len(),
                 traced.saturating_sub(first).min(chunk.len()),
@@ -338,17 +460,26 @@ pub fn run_cohort<T: Real>(
             run_block(&sched, &nom, &mut b, &mut r);
             part.traces.extend(r.traces.into_iter().enumerate().map(|(i, t)| LaneTrace {
                 lane: first + i,
-                samples: t.into_iter().map(|v| v.map(T::to_f64)).collect(),
+                fields: per_trace,
+                values: t.into_iter().map(T::to_f64).collect(),
             }));
-            part.outcomes.extend(b.outcomes(chunk.len(), trial.dt_min));
+            part.outcomes.extend(b.outcomes::<L>(chunk.len(), trial.dt_min));
+            b.final_states::<L>(chunk.len(), &mut part.final_states);
             progress((chunk.len() * sched.steps) as u64);
             part
         })
-        .reduce(Part::default, Part::then);
+        .reduce(Folded::default, Folded::then);
     let bands = match (rec.bands, part.bands) {
         // a cohort with no lanes still has (empty) histograms
         (true, None) => Some(CohortBands::new(grid)),
         (_, b) => b,
     };
-    CohortRun { outcomes: part.outcomes, bands, traces: part.traces }
+    CohortRun {
+        outcomes: part.outcomes,
+        final_states: part.final_states,
+        state_names: super::state_names::<L>(),
+        bands,
+        traces: part.traces,
+        trace_names: super::trace_names::<L>(),
+    }
 }

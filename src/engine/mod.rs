@@ -6,9 +6,9 @@
 pub mod cpu;
 
 use crate::bands::{BandGrid, CohortBands, INSULIN_BUCKETS};
-use crate::kernel::{Acc, GutRk4, Nominal, State};
+use crate::kernel::Acc;
+use crate::parts::{Grid, Loop, Part, fields};
 use crate::real::Real;
-use crate::sampling::LaneSpec;
 use crate::trial::{Cohort, Trial};
 use serde::Serialize;
 
@@ -31,12 +31,11 @@ impl Precision {
     }
 }
 
-/// What one lane's run produced (widened to f64 whatever the precision).
+/// What one lane's run produced (widened to f64 whatever the precision); its final state is in
+/// [`CohortRun::final_states`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LaneOutcome {
     pub acc: Acc<f64>,
-    /// The state at the end of the trial; for a diverged lane, whatever its discarded steps left.
-    pub final_state: State<f64>,
     /// The time (min) at which the state was found outside the physiological box (checked at
     /// every sample instant and at the end), if it was.
     pub diverged_at_min: Option<f64>,
@@ -54,26 +53,58 @@ pub struct Recording {
 /// Called by a backend with the lane-steps it just finished (from any thread).
 pub type Progress<'a> = dyn Fn(u64) + Sync + 'a;
 
-/// Values a trace holds per sample, in [`TRACE_NAMES`] order: glucose (mg/dL) at the sample
-/// instant, the infusion held over the step that starts there (µU/min), and the observer's
-/// estimates h1..h4 at the instant.
-pub const TRACE_NAMES: [&str; TRACE_FIELDS] = ["x1", "u", "h1", "h2", "h3", "h4"];
-pub const TRACE_FIELDS: usize = 6;
-
-/// One traced lane: every sample's values (after a divergence, whatever the discarded steps
-/// left: cut at `LaneOutcome::diverged_at_min`).
+/// One traced lane: every sample's values, [`CohortRun::trace_names`] each (after a divergence,
+/// whatever the discarded steps left: cut at `LaneOutcome::diverged_at_min`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct LaneTrace {
     pub lane: usize,
-    pub samples: Vec<[f64; TRACE_FIELDS]>,
+    /// Values per sample.
+    pub fields: usize,
+    /// Sample-major.
+    pub values: Vec<f64>,
 }
 
-/// One cohort's run: outcomes in lane order, the histograms, the traces in lane order.
+impl LaneTrace {
+    pub fn samples(&self) -> impl Iterator<Item = &[f64]> {
+        self.values.chunks_exact(self.fields.max(1))
+    }
+}
+
+/// One cohort's run: outcomes in lane order, the final states, the histograms, the traces in
+/// lane order.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct CohortRun {
     pub outcomes: Vec<LaneOutcome>,
+    /// Every lane's state at the end of the trial (for a diverged lane, whatever its discarded
+    /// steps left), [`Self::state_names`] per lane, lane-major.
+    pub final_states: Vec<f64>,
+    /// The loop's states: the model's, the sensor's, the pump's, the controller's.
+    pub state_names: Vec<String>,
     pub bands: Option<CohortBands>,
     pub traces: Vec<LaneTrace>,
+    /// A trace's values: glucose at the sample instant (mg/dL), the infusion held over the step
+    /// that starts there (µU/min), then the controller's states at the instant
+    /// (`Controller::TRACE` names them).
+    pub trace_names: Vec<String>,
+}
+
+impl CohortRun {
+    /// Lane `lane`'s final state, in [`Self::state_names`] order.
+    pub fn final_state(&self, lane: usize) -> &[f64] {
+        final_state(&self.final_states, &self.state_names, lane)
+    }
+}
+
+/// Lane `lane`'s final state in lane-major `states` of `names` per lane (empty past the end).
+pub fn final_state<'a>(states: &'a [f64], names: &[String], lane: usize) -> &'a [f64] {
+    let n = names.len();
+    states.get(lane * n..(lane + 1) * n).unwrap_or(&[])
+}
+
+/// The final value of state `name` of lane `lane` in lane-major `states`.
+pub fn final_value(states: &[f64], names: &[String], lane: usize, name: &str) -> Option<f64> {
+    let j = names.iter().position(|s| s == name)?;
+    final_state(states, names, lane).get(j).copied()
 }
 
 /// The band time grid of a trial.
@@ -87,14 +118,10 @@ pub fn band_grid(trial: &Trial) -> BandGrid {
 pub const ALIVE: f64 = -1.0;
 
 impl LaneOutcome {
-    /// The outcome of a lane from its accumulators, final state and status, widened to f64.
-    pub fn from_lane<T: Real>(acc: &Acc<T>, state: &State<T>, status: T, dt_min: f64) -> Self {
+    /// The outcome of a lane from its accumulators and status, widened to f64.
+    pub fn from_lane<T: Real>(acc: &Acc<T>, status: T, dt_min: f64) -> Self {
         let status = status.to_f64();
-        LaneOutcome {
-            acc: acc.map(T::to_f64),
-            final_state: state.map(T::to_f64),
-            diverged_at_min: (status >= 0.0).then_some(status * dt_min),
-        }
+        LaneOutcome { acc: acc.map(T::to_f64), diverged_at_min: (status >= 0.0).then_some(status * dt_min) }
     }
 }
 
@@ -121,48 +148,44 @@ impl Schedule {
     }
 }
 
-/// The cohort's per-lane-constant data in precision T.
-pub fn nominal<T: Real>(trial: &Trial, c: &Cohort) -> Nominal<T> {
-    let p = &c.nominal;
-    let dt = trial.dt_min;
-    let t = T::c;
-    Nominal {
-        p1: t(p.p1),
-        p2: t(p.p2),
-        p3: t(p.p3),
-        p4: t(p.p4),
-        p5: t(p.p5),
-        egp: t(p.egp),
-        p6: t(p.p6),
-        l: c.observer_gains.map(t),
-        k: c.controller_gains.map(t),
-        xs: c.operating_point.x.map(t),
-        u_b: t(c.operating_point.u_b),
-        u_max: t(c.u_max_uu_per_min),
-        inv_tmax: t(1.0 / trial.meal_model.tmax_min),
-        gut: GutRk4::new(dt, trial.meal_model.tmax_min).cast(),
-        dt: t(dt),
-        half_dt: t(0.5 * dt),
-        dt_6: t(dt / 6.0),
-        g_shift: t(c.target_mg_dl),
-        u_bucket_scale: t(INSULIN_BUCKETS as f64 / c.u_max_uu_per_min),
+/// The names of the loop's states, in the order of the engine's rows and the GPU's lane buffer:
+/// the model's, the sensor's, the pump's, the controller's.
+pub fn state_names<L: Loop>() -> Vec<String> {
+    let mut v = fields::element_names::<<L::M as Part>::State<f64>>();
+    v.extend(fields::element_names::<<L::S as Part>::State<f64>>());
+    v.extend(fields::element_names::<<L::P as Part>::State<f64>>());
+    v.extend(fields::element_names::<<L::C as Part>::State<f64>>());
+    v
+}
+
+/// The names of a trace's values (see [`CohortRun::trace_names`]).
+pub fn trace_names<L: Loop>() -> Vec<String> {
+    let mut v = vec!["glucose_mg_dl".to_string(), "u_uU_per_min".to_string()];
+    v.extend(<L::C as crate::parts::Controller>::TRACE.iter().map(|s| s.to_string()));
+    v
+}
+
+/// The cohort's per-lane-constant data of the engine (not of a part) in precision T.
+#[derive(Clone, Copy, Debug)]
+pub struct EngineNominal<T> {
+    pub grid: Grid<T>,
+    /// Glucose offset subtracted before summing (the cohort's target): keeps the sum of squares
+    /// well conditioned in f32.
+    pub g_shift: T,
+    /// Insulin histogram buckets per µU/min (`bands::INSULIN_BUCKETS` / u_max).
+    pub u_bucket_scale: T,
+}
+
+impl EngineNominal<f64> {
+    pub fn new(trial: &Trial, c: &Cohort) -> Self {
+        EngineNominal {
+            grid: Grid::new(trial.dt_min),
+            g_shift: c.target_mg_dl,
+            u_bucket_scale: INSULIN_BUCKETS as f64 / c.u_max_uu_per_min,
+        }
     }
-}
 
-/// The per-lane plant values both backends store: the lane's parameters p1..p6, EGP and its meal
-/// gain (mg/dL per g), in [`PLANT_NAMES`] order.
-pub const PLANT_NAMES: [&str; PLANT_FIELDS] = ["p1", "p2", "p3", "p4", "p5", "egp", "p6", "meal_gain"];
-pub const PLANT_FIELDS: usize = 8;
-
-/// Lane `spec`'s plant values in [`PLANT_NAMES`] order.
-pub fn plant_values(trial: &Trial, spec: &LaneSpec) -> [f64; PLANT_FIELDS] {
-    let p = &spec.params;
-    [p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6, p.meal_gain(trial.meal_model.bioavailability)]
-}
-
-/// The initial kernel state of a lane: plant at x0, gut empty, observer at [y(0), nominal x2..x4].
-pub fn initial_state(c: &Cohort, spec: &LaneSpec) -> State<f64> {
-    let [x1, x2, x3, x4] = spec.x0;
-    let [h2, h3, h4] = c.observer_initial;
-    State { x1, x2, x3, x4, d1: 0.0, d2: 0.0, h1: x1, h2, h3, h4 }
+    pub fn cast<T: Real>(&self) -> EngineNominal<T> {
+        EngineNominal { grid: self.grid.cast(), g_shift: T::c(self.g_shift), u_bucket_scale: T::c(self.u_bucket_scale) }
+    }
 }

@@ -75,7 +75,7 @@ impl Variant {
     }
 
     fn control(self) -> &'static str {
-        if self.held { "control_held(l, c, x.nom);" } else { "control_every_step(l, x.nom);" }
+        if self.held { "control_held(l, c, x);" } else { "control_every_step(l, x);" }
     }
 }
 
@@ -107,7 +107,7 @@ pub fn body_fn(u: u32, v: Variant) -> String {
     let _ = writeln!(o, "    let due = (*c).to_sample == 0u;");
     let _ = writeln!(o, "    {control}");
     let _ = writeln!(o, "    let alive = check_box(l, (*c).n, due);");
-    let _ = writeln!(o, "    let g = (*l).s.x1;");
+    let _ = writeln!(o, "    let g = model_glucose((*l).s.m);");
     if !v.records().is_empty() {
         let _ = writeln!(o, "    if due {{");
         for r in v.records() {

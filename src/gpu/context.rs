@@ -6,21 +6,22 @@
 use super::adapter::AdapterSummary;
 use super::bodies::{self, Record, Variant};
 use super::layout::{
-    self, ACC_AT, Access, BINDINGS, Dispatch, LaneBuffer, MEAL_FIELDS, PLANT_FIELDS, STATUS_AT, WORKGROUP_SIZE,
-    block_at,
+    self, ACC_AT, Access, BINDINGS, Dispatch, LaneBuffer, LoopLayout, MEAL_FIELDS, STATUS_AT, WORKGROUP_SIZE, block_at,
 };
 use super::pacing::{self, Pacer};
 use crate::bands::{BAND_BUCKETS, CohortBands, GLUCOSE_BUCKETS};
 use crate::engine::{
-    CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, TRACE_FIELDS, band_grid,
-    initial_state, nominal, plant_values,
+    CohortRun, EngineNominal, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, band_grid,
 };
 use crate::error::GpuError;
-use crate::kernel::{ACC_FIELDS, Acc, STATE_FIELDS, State};
+use crate::kernel::{ACC_FIELDS, Acc};
+use crate::parts::registry::{self, WithLoop};
+use crate::parts::{Configs, Controller, Loop, Model, Nominals, Pump, Sensor, fields};
 use crate::real::Real;
 use crate::sampling::LaneSpec;
 use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
+use std::marker::PhantomData;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -61,18 +62,22 @@ struct Sink {
     lost: Option<String>,
 }
 
-/// An open device with the kernel's module for one precision; its entry points (one per body
-/// length) are compiled when a run first needs them.
+/// A pipeline's key: the loop (`LoopLayout::key`), the body length and the variant.
+type PipelineKey = (String, u32, Variant);
+
+/// An open device for one precision; the kernel's module for each loop (combination of parts)
+/// and its entry points (one per body length and variant) are compiled when a run first needs
+/// them.
 pub struct Context {
     pub adapter: AdapterSummary,
     pub precision: Precision,
     device: wgpu::Device,
     queue: wgpu::Queue,
-    module: wgpu::ShaderModule,
+    modules: Mutex<Vec<(String, wgpu::ShaderModule)>>,
     pipeline_layout: wgpu::PipelineLayout,
-    pipelines: Mutex<Vec<((u32, Variant), wgpu::ComputePipeline)>>,
+    pipelines: Mutex<Vec<(PipelineKey, wgpu::ComputePipeline)>>,
     /// Each entry point's dispatch timing model, as the last run that used it left it.
-    paces: Mutex<Vec<((u32, Variant), pacing::Model)>>,
+    paces: Mutex<Vec<(PipelineKey, pacing::Model)>>,
     /// The buffers of the last run, one per label, handed to the next run that needs the same
     /// size and usage (`take`, `recycle`): allocating them afresh, some 300 MB at 10^6 lanes,
     /// cost lavapipe page faults on every run.
@@ -82,18 +87,18 @@ pub struct Context {
     sink: Arc<Mutex<Sink>>,
 }
 
-/// A per-lane buffer's contents for `cap` lanes (layout::block_at), the first values of each
-/// from `values(lane)`, the rest zero.
-fn pack_blocks<T: Real + Send + Sync, L: Sync>(
-    b: LaneBuffer,
+/// A per-lane buffer's contents for `cap` lanes of `blocks` vec4s each (layout::block_at), the
+/// first values of each of the `n` lanes from `values(lane)`, the rest zero.
+fn pack_blocks<'v, T: Real + Send + Sync>(
+    blocks: usize,
     cap: usize,
-    lanes: &[L],
-    values: impl Fn(&L) -> &[T] + Sync,
+    n: usize,
+    values: impl Fn(usize) -> &'v [T] + Sync,
 ) -> Vec<T> {
-    let mut out = vec![T::ZERO; b.blocks() * 4 * cap];
+    let mut out = vec![T::ZERO; blocks * 4 * cap];
     // one task per block (its cap lanes' vec4s are contiguous)
     out.par_chunks_mut(4 * cap).enumerate().for_each(|(k, block)| {
-        for (lane, v4) in lanes.iter().zip(block.chunks_exact_mut(4)) {
+        for (lane, v4) in (0..n).zip(block.chunks_exact_mut(4)) {
             let v = values(lane);
             for (c, slot) in v4.iter_mut().enumerate() {
                 if let Some(x) = v.get(4 * k + c) {
@@ -156,11 +161,6 @@ impl Context {
                 g.lost = Some(format!("{reason:?}: {msg}"));
             }
         });
-        let source = layout::shader_source(precision);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("lanes.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(source.into()),
-        });
         let entries: Vec<wgpu::BindGroupLayoutEntry> = BINDINGS
             .iter()
             .enumerate()
@@ -193,7 +193,7 @@ impl Context {
             precision,
             device,
             queue,
-            module,
+            modules: Mutex::new(Vec::new()),
             pipeline_layout,
             pipelines: Mutex::new(Vec::new()),
             paces: Mutex::new(Vec::new()),
@@ -202,30 +202,55 @@ impl Context {
             limits,
             sink,
         };
-        ctx.check("compiling the kernel")?;
+        ctx.check("opening the device")?;
         Ok(ctx)
     }
 
-    /// The pipeline of the entry point with bodies of `u` steps in variant `v`, compiled on
-    /// first use.
-    fn pipeline(&self, u: u32, v: Variant) -> Result<wgpu::ComputePipeline, GpuError> {
+    /// The kernel's module for loop layout `lay`, compiled on first use.
+    fn module(&self, lay: &LoopLayout) -> Result<wgpu::ShaderModule, GpuError> {
         let what = "compiling the kernel";
-        let mut cache =
-            self.pipelines.lock().map_err(|_| self.internal(what, "the pipeline cache was poisoned".into()))?;
-        if let Some((_, p)) = cache.iter().find(|(k, _)| *k == (u, v)) {
+        let mut cache = self.modules.lock().map_err(|_| self.internal(what, "the module cache was poisoned".into()))?;
+        if let Some((_, m)) = cache.iter().find(|(k, _)| *k == lay.key) {
+            return Ok(m.clone());
+        }
+        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(&format!("lanes.wgsl ({})", lay.key)),
+            source: wgpu::ShaderSource::Wgsl(layout::shader_source(self.precision, lay).into()),
+        });
+        self.check(what)?;
+        cache.push((lay.key.clone(), module.clone()));
+        Ok(module)
+    }
+
+    /// The pipeline of loop `lay`'s entry point with bodies of `u` steps in variant `v`,
+    /// compiled on first use.
+    fn pipeline(&self, lay: &LoopLayout, u: u32, v: Variant) -> Result<wgpu::ComputePipeline, GpuError> {
+        let what = "compiling the kernel";
+        let key = (lay.key.clone(), u, v);
+        if let Some((_, p)) = self
+            .pipelines
+            .lock()
+            .map_err(|_| self.internal(what, "the pipeline cache was poisoned".into()))?
+            .iter()
+            .find(|(k, _)| *k == key)
+        {
             return Ok(p.clone());
         }
+        let module = self.module(lay)?;
         let entry = bodies::entry_point(u, v);
         let p = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(&entry),
+            label: Some(&format!("{entry} ({})", lay.key)),
             layout: Some(&self.pipeline_layout),
-            module: &self.module,
+            module: &module,
             entry_point: Some(&entry),
             compilation_options: Default::default(),
             cache: None,
         });
         self.check(what)?;
-        cache.push(((u, v), p.clone()));
+        self.pipelines
+            .lock()
+            .map_err(|_| self.internal(what, "the pipeline cache was poisoned".into()))?
+            .push((key, p.clone()));
         Ok(p)
     }
 
@@ -275,12 +300,12 @@ impl Context {
         self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
     }
 
-    /// The most lanes one chunk may hold: every per-lane buffer within the binding and buffer
-    /// size limits, one dispatch within the workgroup-count limit; a multiple of the workgroup
-    /// size.
-    pub fn max_chunk_lanes(&self) -> usize {
+    /// The most lanes one chunk may hold when a lane's largest per-lane buffer has `blocks`
+    /// vec4s: every per-lane buffer within the binding and buffer size limits, one dispatch
+    /// within the workgroup-count limit; a multiple of the workgroup size.
+    pub fn max_chunk_lanes(&self, blocks: usize) -> usize {
         let bytes = self.binding_limit();
-        let blocks = LaneBuffer::ALL.iter().map(|b| b.blocks()).max().unwrap_or(1);
+        let blocks = blocks.max(1);
         let per_lane = (blocks * 4 * layout::real_size(self.precision)) as u64;
         let by_memory = (bytes / per_lane) as usize;
         let by_groups = self.limits.max_compute_workgroups_per_dimension as usize * WORKGROUP_SIZE as usize;
@@ -434,19 +459,31 @@ impl Context {
         let size = std::mem::size_of::<T>();
         let total: usize = cohorts.iter().map(|(_, s)| s.len()).sum();
         let grid = band_grid(trial);
+        // each cohort's loop: its layout, nominal values and lane values
+        let loops: Vec<GpuLoop<'_, T>> = cohorts
+            .iter()
+            .map(|(c, _)| registry::dispatch(&c.parts, MakeGpuLoop::<T> { trial, c, t: PhantomData }))
+            .collect();
         let mut out: Vec<CohortRun> = cohorts
             .iter()
-            .map(|(_, s)| CohortRun {
+            .zip(&loops)
+            .map(|((_, s), lp)| CohortRun {
                 outcomes: Vec::with_capacity(s.len()),
+                final_states: Vec::with_capacity(s.len() * lp.state_names.len()),
+                state_names: lp.state_names.clone(),
                 bands: rec.bands.then(|| CohortBands::new(grid)),
                 traces: Vec::new(),
+                trace_names: lp.trace_names.clone(),
             })
             .collect();
         if total == 0 {
             return Ok((out, GpuStats::default()));
         }
         let wg = WORKGROUP_SIZE as usize;
-        let mut cap = self.max_chunk_lanes();
+        // the per-lane buffers hold the run's largest loop
+        let blocks = |b: LaneBuffer| loops.iter().map(|lp| b.blocks(&lp.lay)).max().unwrap_or(1);
+        let widest = LaneBuffer::ALL.iter().map(|&b| blocks(b)).max().unwrap_or(1);
+        let mut cap = self.max_chunk_lanes(widest);
         if let Some(m) = chunking.max_lanes_per_chunk {
             cap = cap.min(m.max(wg) / wg * wg);
         }
@@ -463,8 +500,6 @@ impl Context {
 
         // trial-wide inputs and outputs
         let sched = Schedule::new(trial);
-        let nominals: Vec<Vec<T>> =
-            cohorts.iter().map(|(c, _)| layout::pack_nominal_uniform(&nominal::<T>(trial, c))).collect();
         let mut meals: Vec<T> = sched.meals.iter().flat_map(|&(s, g)| [T::c(s as f64), T::c(g)]).collect();
         // a binding may not be empty; the kernel never reads past meal_end
         meals.extend([T::ZERO; MEAL_FIELDS]);
@@ -472,17 +507,19 @@ impl Context {
         let traced: Vec<usize> = cohorts.iter().map(|(_, s)| rec.traces.min(s.len())).collect();
         let slot_base: Vec<usize> = traced.iter().scan(0, |acc, &n| Some(std::mem::replace(acc, *acc + n))).collect();
         let slots: usize = traced.iter().sum();
+        let trace_stride = loops.iter().map(|lp| lp.lay.trace_fields()).max().unwrap_or(2);
         // the histograms: as many copies per cohort as fit (layout::MAX_BAND_COPIES)
         let per_copy = grid.times * BAND_BUCKETS * 4;
         let band_limit = (self.binding_limit() as usize).min(layout::BAND_COPIES_BYTES);
         let copies = (band_limit / (cohorts.len() * per_copy).max(1)).clamp(1, layout::MAX_BAND_COPIES);
         let band_bytes = if rec.bands { cohorts.len() * copies * per_copy } else { 0 };
-        let trace_len = slots * grid.samples * TRACE_FIELDS;
+        let trace_len = slots * grid.samples * trace_stride;
+        let nominal_vec4 = loops.iter().map(|lp| lp.lay.nominal_vec4()).max().unwrap_or(1);
 
         let b_dispatch = self.buffer("dispatch", std::mem::size_of::<Dispatch>(), U::UNIFORM | U::COPY_DST);
-        let b_nominal = self.buffer("nominal", layout::NOMINAL_VEC4 * 4 * size, U::UNIFORM | U::COPY_DST);
+        let b_nominal = self.buffer("nominal", nominal_vec4 * 4 * size, U::UNIFORM | U::COPY_DST);
         let b_meals = self.buffer("meals", meals.len() * size, U::STORAGE | U::COPY_DST);
-        let lane_bytes = |b: LaneBuffer| b.blocks() * 4 * cap * size;
+        let lane_bytes = |b: LaneBuffer| blocks(b) * 4 * cap * size;
         let b_plant = self.buffer("plant", lane_bytes(LaneBuffer::Plant), U::STORAGE | U::COPY_DST);
         let state_bytes = lane_bytes(LaneBuffer::State);
         let acc_bytes = lane_bytes(LaneBuffer::Acc);
@@ -539,28 +576,42 @@ impl Context {
             (false, false) => Record::Nothing,
         };
         let variant = Variant { record, held: sched.control_every > 1 };
-        let pipeline = self.pipeline(body, variant)?;
-        let key = (body, variant);
-        let prior = self.paces.lock().ok().and_then(|p| p.iter().find(|(k, _)| *k == key).map(|(_, m)| *m));
-        let mut pacer = Pacer::new(target_ms, max_steps, self.adapter.is_hardware(), prior);
+        // one pacer per loop: its entry point's timing model
+        let mut pacers: Vec<(PipelineKey, Pacer)> = Vec::new();
         let mut stats = GpuStats { lanes_per_chunk: cap, ..GpuStats::default() };
 
         for &(ci, first, end) in &chunks {
             let t_upload = Instant::now();
             let n = end - first;
-            let (c, specs) = cohorts[ci];
-            // upload (layout::block_at): the plant and the ten states; the kernel starts the rest
-            // (`start_lane`)
-            let lanes: Vec<([T; PLANT_FIELDS], [T; STATE_FIELDS])> = specs[first..end]
-                .par_iter()
-                .map(|spec| (plant_values(trial, spec).map(T::c), initial_state(c, spec).to_array().map(T::c)))
-                .collect();
-            let plant = pack_blocks(LaneBuffer::Plant, cap, &lanes, |l| &l.0[..]);
-            let state = pack_blocks(LaneBuffer::State, cap, &lanes, |l| &l.1[..]);
+            let specs = cohorts[ci].1;
+            let lp = &loops[ci];
+            let pipeline = self.pipeline(&lp.lay, body, variant)?;
+            let key: PipelineKey = (lp.lay.key.clone(), body, variant);
+            let pi = match pacers.iter().position(|(k, _)| *k == key) {
+                Some(i) => i,
+                None => {
+                    let prior = self.paces.lock().ok().and_then(|p| p.iter().find(|(k, _)| *k == key).map(|(_, m)| *m));
+                    pacers.push((key, Pacer::new(target_ms, max_steps, self.adapter.is_hardware(), prior)));
+                    pacers.len() - 1
+                }
+            };
+            let pacer = &mut pacers[pi].1;
+            // upload (layout::block_at): the plant and the initial states; the kernel starts the
+            // rest (`start_lane`)
+            let (np, ns) = (lp.lay.plant.len(), lp.states);
+            let mut plant_v = vec![T::ZERO; n * np];
+            let mut state_v = vec![T::ZERO; n * ns];
+            plant_v
+                .par_chunks_mut(np.max(1))
+                .zip(state_v.par_chunks_mut(ns.max(1)))
+                .zip(&specs[first..end])
+                .for_each(|((p, s), spec)| (lp.lane)(spec, p, s));
+            let plant = pack_blocks(blocks(LaneBuffer::Plant), cap, n, |i| &plant_v[i * np..(i + 1) * np]);
+            let state = pack_blocks(blocks(LaneBuffer::State), cap, n, |i| &state_v[i * ns..(i + 1) * ns]);
             self.queue.write_buffer(&b_plant, 0, bytemuck::cast_slice(&plant));
             self.queue.write_buffer(&b_state, 0, bytemuck::cast_slice(&state));
-            self.queue.write_buffer(&b_nominal, 0, bytemuck::cast_slice(&nominals[ci]));
-            drop((lanes, plant, state));
+            self.queue.write_buffer(&b_nominal, 0, bytemuck::cast_slice(&lp.nominal));
+            drop((plant_v, state_v, plant, state));
             // the copies go now, not with the first dispatch, whose time the pacer models
             self.queue.submit([]);
             self.wait("uploading lanes")?;
@@ -589,6 +640,7 @@ impl Context {
                     final_check: u32::from(end == sched.steps),
                     trace_lanes: traced[ci].saturating_sub(first).min(n) as u32,
                     trace_slot: (slot_base[ci] + first) as u32,
+                    trace_stride: trace_stride as u32,
                     ..Dispatch::default()
                 };
                 d.set_clock();
@@ -618,17 +670,17 @@ impl Context {
 
             // download
             let t_read = Instant::now();
-            let outcomes = &mut out[ci].outcomes;
+            let run = &mut out[ci];
             let what = "reading results back";
             let read = self.read_back_with::<T, _>(what, &[(&b_state, state_bytes), (&b_acc, acc_bytes)], |v| {
                 let &[state, acc] = v else { return false };
-                outcomes.par_extend((0..n).into_par_iter().map(|i| {
-                    let st =
-                        State::from_array(std::array::from_fn::<T, STATE_FIELDS, _>(|j| state[block_at(j, i, cap)]));
+                run.outcomes.par_extend((0..n).into_par_iter().map(|i| {
                     let a =
                         Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[block_at(ACC_AT + j, i, cap)]));
-                    LaneOutcome::from_lane(&a, &st, acc[block_at(STATUS_AT, i, cap)], trial.dt_min)
+                    LaneOutcome::from_lane(&a, acc[block_at(STATUS_AT, i, cap)], trial.dt_min)
                 }));
+                run.final_states
+                    .par_extend((0..n * ns).into_par_iter().map(|k| state[block_at(k % ns, k / ns, cap)].to_f64()));
                 true
             })?;
             if !read {
@@ -638,9 +690,13 @@ impl Context {
             stats.readback_s += t_read.elapsed().as_secs_f64();
         }
 
-        if let (Some(m), Ok(mut paces)) = (pacer.model(), self.paces.lock()) {
-            paces.retain(|(k, _)| *k != key);
-            paces.push((key, m));
+        if let Ok(mut paces) = self.paces.lock() {
+            for (key, pacer) in &pacers {
+                if let Some(m) = pacer.model() {
+                    paces.retain(|(k, _)| k != key);
+                    paces.push((key.clone(), m));
+                }
+            }
         }
 
         // the whole run's histograms and traces
@@ -658,17 +714,19 @@ impl Context {
         }
         if slots > 0 {
             let values = self.read_back::<T>("reading the traces", &[(&b_traces, trace_len * size)])?;
-            let per = grid.samples * TRACE_FIELDS;
+            let per = grid.samples * trace_stride;
             for (ci, r) in out.iter_mut().enumerate() {
+                let fields = loops[ci].lay.trace_fields();
                 r.traces = (0..traced[ci])
                     .map(|k| {
                         let at = (slot_base[ci] + k) * per;
                         let v = &values[0][at..at + per];
                         LaneTrace {
                             lane: k,
-                            samples: v
-                                .chunks_exact(TRACE_FIELDS)
-                                .map(|s| std::array::from_fn(|j| s[j].to_f64()))
+                            fields,
+                            values: v
+                                .chunks_exact(trace_stride)
+                                .flat_map(|s| s[..fields].iter().map(|x| x.to_f64()))
                                 .collect(),
                         }
                     })
@@ -677,5 +735,61 @@ impl Context {
         }
         self.recycle(buffers.iter().map(|(label, b)| (label.to_string(), (*b).clone())));
         Ok((out, stats))
+    }
+}
+
+/// What a run needs of one cohort's loop on the GPU, from its parts.
+struct GpuLoop<'a, T> {
+    lay: LoopLayout,
+    /// The packed `nominal` uniform.
+    nominal: Vec<T>,
+    /// The number of state values (the `lane_state` buffer less u and y).
+    states: usize,
+    /// Writes one lane's per-lane values (`LaneBuffer::Plant`) and initial states.
+    lane: Box<dyn Fn(&LaneSpec, &mut [T], &mut [T]) + Send + Sync + 'a>,
+    state_names: Vec<String>,
+    trace_names: Vec<String>,
+}
+
+struct MakeGpuLoop<'a, T> {
+    trial: &'a Trial,
+    c: &'a Cohort,
+    t: PhantomData<T>,
+}
+
+impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
+    type Out = GpuLoop<'a, T>;
+    fn call<L: Loop>(self, cfg: Configs<'_, L>) -> GpuLoop<'a, T> {
+        let (trial, c) = (self.trial, self.c);
+        let lay = layout::loop_layout::<L>();
+        let nominal = layout::pack_nominal::<T, L>(&Nominals::new(trial, c, cfg), &EngineNominal::new(trial, c), &lay);
+        let controller = cfg.controller.clone();
+        let lane = move |spec: &LaneSpec, plant: &mut [T], state: &mut [T]| {
+            let mut p = fields::to_vec(&L::M::lane(trial, c, spec));
+            p.extend(fields::to_vec(&L::S::lane(trial, c, spec)));
+            p.extend(fields::to_vec(&L::P::lane(trial, c, spec)));
+            p.extend(fields::to_vec(&L::C::lane(trial, c, spec)));
+            let ms = L::M::initial(c, spec);
+            let g0 = L::M::glucose(&ms);
+            let mut s = fields::to_vec(&ms);
+            s.extend(fields::to_vec(&L::S::initial(c, spec, g0)));
+            s.extend(fields::to_vec(&L::P::initial(c, spec)));
+            s.extend(fields::to_vec(&L::C::initial(c, &controller, spec, g0)));
+            for (slot, v) in plant.iter_mut().zip(p) {
+                *slot = T::c(v);
+            }
+            for (slot, v) in state.iter_mut().zip(s) {
+                *slot = T::c(v);
+            }
+        };
+        let states = lay.state.len() - 2;
+        GpuLoop {
+            lay,
+            nominal,
+            states,
+            lane: Box::new(lane),
+            state_names: crate::engine::state_names::<L>(),
+            trace_names: crate::engine::trace_names::<L>(),
+        }
     }
 }

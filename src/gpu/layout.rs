@@ -5,17 +5,16 @@
 //! every size and offset against naga's reflection of the assembled shader.
 
 use crate::bands::{BAND_BUCKETS, GLUCOSE_BUCKETS, INSULIN_BUCKETS};
-use crate::engine::{ALIVE, Precision, TRACE_FIELDS};
-use crate::kernel::{ACC_FIELDS, ACC_NAMES, Acc, FLUSH_BELOW, Nominal, RISK_FLOOR_MG_DL, STATE_BOUND, STATE_FIELDS};
-use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL, STATE_NAMES};
+use crate::engine::{ALIVE, EngineNominal, Precision};
+use crate::kernel::{ACC_NAMES, Acc, FLUSH_BELOW, RISK_FLOOR_MG_DL, STATE_BOUND};
+use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
+use crate::parts::fields::{self, Fields, wgsl_construct, wgsl_struct};
+use crate::parts::{Loop, Nominals, Part};
 use crate::real::{self, Real};
 use std::fmt::Write;
 
 /// Invocations per workgroup (one lane each).
 pub const WORKGROUP_SIZE: u32 = 64;
-
-/// Values of the `plant` buffer: `engine::PLANT_NAMES`, the last one the meal gain.
-pub use crate::engine::{PLANT_FIELDS, PLANT_NAMES};
 
 /// A per-lane buffer. A lane's values are packed four to a `vec4<R>` block: value v of lane i is
 /// component v % 4 of element (v / 4) * stride + i ([`block_at`]). A software adapter (lavapipe)
@@ -23,9 +22,9 @@ pub use crate::engine::{PLANT_FIELDS, PLANT_NAMES};
 /// does: scalar rows made the loads and stores half of a dispatch's fixed cost.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LaneBuffer {
-    /// `plant`: `PLANT_NAMES` (read only).
+    /// `plant`: the parts' per-lane values, model, sensor, pump, controller (read only).
     Plant,
-    /// `lane_state`: the ten states, then the held infusion and measurement ([`U_AT`], [`Y_AT`]).
+    /// `lane_state`: the parts' states in the same order, then the held infusion and measurement.
     State,
     /// `acc`: the status ([`STATUS_AT`]: negative while alive, else the step at which the lane
     /// was found outside the box), then the accumulators from [`ACC_AT`] in `ACC_NAMES` order.
@@ -35,8 +34,6 @@ pub enum LaneBuffer {
 /// The trace slot of an untraced lane.
 pub const NO_TRACE: u32 = u32::MAX;
 
-pub const U_AT: usize = STATE_FIELDS;
-pub const Y_AT: usize = STATE_FIELDS + 1;
 pub const STATUS_AT: usize = 0;
 pub const ACC_AT: usize = 1;
 
@@ -52,40 +49,22 @@ impl LaneBuffer {
         }
     }
 
-    /// Values per lane (never 0: a buffer kind, not a collection, so no `is_empty`).
-    #[allow(clippy::len_without_is_empty)]
-    pub const fn len(self) -> usize {
-        match self {
-            LaneBuffer::Plant => PLANT_FIELDS,
-            LaneBuffer::State => STATE_FIELDS + 2,
-            LaneBuffer::Acc => 1 + ACC_FIELDS,
-        }
+    /// Values per lane of this buffer in loop layout `lay`.
+    pub fn len(self, lay: &LoopLayout) -> usize {
+        self.places(lay).len()
     }
 
-    /// `vec4<R>` blocks per lane.
-    pub const fn blocks(self) -> usize {
-        self.len().div_ceil(4)
+    /// `vec4<R>` blocks per lane (at least one: a binding may not be empty).
+    pub fn blocks(self, lay: &LoopLayout) -> usize {
+        self.len(lay).div_ceil(4).max(1)
     }
 
     /// Each value's place in WGSL: a field of the kernel's `Ctx` (plant) or `Lane` (the others).
-    pub fn places(self) -> Vec<String> {
-        let under = |prefix: &str, names: &[&str]| names.iter().map(|n| format!("{prefix}.{n}")).collect::<Vec<_>>();
+    pub fn places(self, lay: &LoopLayout) -> &[String] {
         match self {
-            LaneBuffer::Plant => {
-                let mut v = under("p", &PLANT_NAMES[..PLANT_FIELDS - 1]);
-                v.push("meal_gain".into());
-                v
-            }
-            LaneBuffer::State => {
-                let mut v = under("s", &STATE_NAMES);
-                v.extend(["u".into(), "y".into()]);
-                v
-            }
-            LaneBuffer::Acc => {
-                let mut v = vec!["status".to_string()];
-                v.extend(under("a", &ACC_NAMES));
-                v
-            }
+            LaneBuffer::Plant => &lay.plant,
+            LaneBuffer::State => &lay.state,
+            LaneBuffer::Acc => &lay.acc,
         }
     }
 }
@@ -141,6 +120,8 @@ pub struct Dispatch {
     /// `traces` (the traced lanes are the first of each cohort).
     pub trace_lanes: u32,
     pub trace_slot: u32,
+    /// Values per sample of a trace slot (the run's widest loop's `LoopLayout::trace_fields`).
+    pub trace_stride: u32,
     /// Where step_begin is on the sample, control and band grids ([`Dispatch::set_clock`]): the
     /// next sample's index, the steps to it and to the next control instant, its band time bin
     /// and the samples left in that bin. The same for every lane, so the host works them out:
@@ -154,7 +135,7 @@ pub struct Dispatch {
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 21] = [
+    pub const FIELDS: [&str; 22] = [
         "lane_count",
         "stride",
         "step_begin",
@@ -171,6 +152,7 @@ impl Dispatch {
         "final_check",
         "trace_lanes",
         "trace_slot",
+        "trace_stride",
         "next_sample",
         "to_sample",
         "to_control",
@@ -194,99 +176,175 @@ impl Dispatch {
     }
 }
 
-/// One field of the WGSL `Nominal` struct: a name and its shape (scalar, array, array of arrays).
-#[derive(Clone, Copy, Debug)]
-pub struct Field {
-    pub name: &'static str,
-    pub dims: &'static [usize],
+/// What the generated WGSL and the host's buffers look like for one loop (one combination of
+/// parts), from the parts' `fields!` declarations.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopLayout {
+    /// `model/sensor/pump/controller` kinds: the module cache key.
+    pub key: String,
+    /// The per-slot WGSL structs (`ModelNominal`, `ModelLane`, `ModelState`, … `ControllerState`)
+    /// and the parts' own extra types, with the generated helpers.
+    pub structs: String,
+    /// The four parts' WGSL modules.
+    pub modules: [&'static str; 4],
+    /// The element names of the `nominal` uniform, in packing order.
+    pub nominal: Vec<String>,
+    /// The parts' nominal structs (`Fields::LAYOUT`), model, sensor, pump, controller.
+    pub nominal_layouts: [&'static [(&'static str, usize)]; 4],
+    /// The places of the per-lane buffers' values (`LaneBuffer::places`).
+    pub plant: Vec<String>,
+    pub state: Vec<String>,
+    pub acc: Vec<String>,
+    /// The controller state's scalar fields (traced after glucose and the infusion).
+    pub traced: Vec<String>,
 }
 
-impl Field {
-    /// Elements of `R` in the field.
-    pub fn elements(&self) -> usize {
-        self.dims.iter().product()
+impl LoopLayout {
+    /// The `vec4<R>`s of the uniform buffer that carries a chunk's nominal values (WGSL
+    /// `NominalU`; uniform arrays need a 16-byte stride, so elements are packed four to a vec4).
+    pub fn nominal_vec4(&self) -> usize {
+        self.nominal.len().div_ceil(4).max(1)
     }
 
-    fn wgsl_type(&self) -> String {
-        self.dims.iter().rev().fold("R".to_string(), |t, n| format!("array<{t}, {n}>"))
+    /// Values a trace holds per sample.
+    pub fn trace_fields(&self) -> usize {
+        2 + self.traced.len()
     }
 }
 
-const fn f(name: &'static str, dims: &'static [usize]) -> Field {
-    Field { name, dims }
+/// The slots' WGSL struct names, in the order of the lane buffers: (prefix in `Lanes` and
+/// `State`, struct name prefix).
+const SLOTS: [(&str, &str); 4] = [("m", "Model"), ("s", "Sensor"), ("p", "Pump"), ("c", "Controller")];
+
+/// The engine's nominal values after the parts' (twin: `engine::EngineNominal`).
+const ENGINE_NOMINAL: [&str; 5] = ["grid.dt", "grid.half_dt", "grid.dt_6", "g_shift", "u_bucket_scale"];
+
+/// `<name>_axpy`, `<name>_bounded` and `<name>_flush` for struct F (twins: `parts::axpy`,
+/// `parts::bounded`, `kernel::flush_value` on each state).
+pub fn helpers<F: Fields>(name: &str) -> String {
+    let mut o = String::new();
+    let elems = |e: &dyn Fn(&str) -> String| -> String {
+        wgsl_construct::<F>(name, &mut |j| {
+            let (f, n) = element(F::LAYOUT, j);
+            e(&if n == 0 { f.to_string() } else { format!("{f}[{}]", j - first_of(F::LAYOUT, f)) })
+        })
+    };
+    if F::LAYOUT.is_empty() {
+        let _ = writeln!(o, "fn {name}_axpy(a: R, k: {name}, s: {name}) -> {name} {{\n    return s;\n}}");
+        let _ = writeln!(o, "fn {name}_bounded(s: {name}) -> bool {{\n    return true;\n}}");
+        let _ = writeln!(o, "fn {name}_flush(s: {name}, due: bool) -> {name} {{\n    return s;\n}}");
+        return o;
+    }
+    let _ = writeln!(o, "fn {name}_axpy(a: R, k: {name}, s: {name}) -> {name} {{");
+    let _ = writeln!(o, "    return {};\n}}", elems(&|f| format!("fma(a, k.{f}, s.{f})")));
+    let mut all = Vec::new();
+    for j in 0..F::LEN {
+        let (f, n) = element(F::LAYOUT, j);
+        let v = if n == 0 { format!("s.{f}") } else { format!("s.{f}[{}]", j - first_of(F::LAYOUT, f)) };
+        all.push(format!("(({v}) >= -STATE_BOUND) & (({v}) <= STATE_BOUND)"));
+    }
+    let _ = writeln!(o, "fn {name}_bounded(s: {name}) -> bool {{\n    return {};\n}}", all.join("\n        & "));
+    let _ = writeln!(o, "fn {name}_flush(s: {name}, due: bool) -> {name} {{");
+    let _ = writeln!(
+        o,
+        "    return {};\n}}",
+        elems(&|f| format!("select(s.{f}, 0.0, due & (s.{f} > -FLUSH_BELOW) & (s.{f} < FLUSH_BELOW))"))
+    );
+    o
 }
 
-/// The WGSL `Nominal` struct, field by field (every element an `R`, densely packed: storage
-/// buffers lay out arrays of scalars with the scalar's stride). The gut's coefficients are
-/// flattened into `gut_ra`, `gut_d1`, `gut_d2` (`nom.gut.ra` in Rust is `nom.gut_ra` in WGSL).
-pub const NOMINAL_LAYOUT: [Field; 21] = [
-    f("p1", &[]),
-    f("p2", &[]),
-    f("p3", &[]),
-    f("p4", &[]),
-    f("p5", &[]),
-    f("egp", &[]),
-    f("p6", &[]),
-    f("l", &[4]),
-    f("k", &[4]),
-    f("xs", &[4]),
-    f("u_b", &[]),
-    f("u_max", &[]),
-    f("inv_tmax", &[]),
-    f("gut_ra", &[4, 2]),
-    f("gut_d1", &[]),
-    f("gut_d2", &[2]),
-    f("dt", &[]),
-    f("half_dt", &[]),
-    f("dt_6", &[]),
-    f("g_shift", &[]),
-    f("u_bucket_scale", &[]),
-];
-
-/// Elements of one packed `Nominal`.
-pub const NOMINAL_LEN: usize = 38;
-/// The `vec4<R>`s of the uniform buffer that carries a chunk's `Nominal` (WGSL `NominalU`;
-/// uniform arrays need a 16-byte stride, so the elements are packed four to a vec4).
-pub const NOMINAL_VEC4: usize = NOMINAL_LEN.div_ceil(4);
-
-/// `n`'s values in [`NOMINAL_LAYOUT`] order, each with its field name (checked against the
-/// layout in the tests).
-pub fn nominal_fields<T: Real>(n: &Nominal<T>) -> [(&'static str, Vec<T>); 21] {
-    let g = &n.gut;
-    [
-        ("p1", vec![n.p1]),
-        ("p2", vec![n.p2]),
-        ("p3", vec![n.p3]),
-        ("p4", vec![n.p4]),
-        ("p5", vec![n.p5]),
-        ("egp", vec![n.egp]),
-        ("p6", vec![n.p6]),
-        ("l", n.l.to_vec()),
-        ("k", n.k.to_vec()),
-        ("xs", n.xs.to_vec()),
-        ("u_b", vec![n.u_b]),
-        ("u_max", vec![n.u_max]),
-        ("inv_tmax", vec![n.inv_tmax]),
-        ("gut_ra", g.ra.iter().flatten().copied().collect()),
-        ("gut_d1", vec![g.d1]),
-        ("gut_d2", g.d2.to_vec()),
-        ("dt", vec![n.dt]),
-        ("half_dt", vec![n.half_dt]),
-        ("dt_6", vec![n.dt_6]),
-        ("g_shift", vec![n.g_shift]),
-        ("u_bucket_scale", vec![n.u_bucket_scale]),
-    ]
+/// The field holding flat element j of a layout, and its length (0: a scalar).
+fn element(layout: &[(&'static str, usize)], j: usize) -> (&'static str, usize) {
+    let mut base = 0;
+    for &(f, n) in layout {
+        let len = n.max(1);
+        if j < base + len {
+            return (f, n);
+        }
+        base += len;
+    }
+    ("", 0)
 }
 
-/// `n` packed in [`NOMINAL_LAYOUT`] order.
-pub fn pack_nominal<T: Real>(n: &Nominal<T>) -> Vec<T> {
-    nominal_fields(n).into_iter().flat_map(|(_, v)| v).collect()
+/// The flat index of field `f`'s first element.
+fn first_of(layout: &[(&'static str, usize)], f: &str) -> usize {
+    layout.iter().take_while(|(g, _)| *g != f).map(|(_, n)| n.max(&1)).sum()
 }
 
-/// `n` packed for the `nominal` uniform buffer: [`pack_nominal`] padded to whole vec4s.
-pub fn pack_nominal_uniform<T: Real>(n: &Nominal<T>) -> Vec<T> {
-    let mut v = pack_nominal(n);
-    v.resize(NOMINAL_VEC4 * 4, T::ZERO);
+/// The places of a per-lane struct's values under `prefix` (its fields are scalars).
+fn places<F: Fields>(prefix: &str) -> Vec<String> {
+    fields::scalar_names::<F>().into_iter().map(|n| format!("{prefix}.{n}")).collect()
+}
+
+/// Loop L's layout.
+pub fn loop_layout<L: Loop>() -> LoopLayout {
+    type N<P> = <P as Part>::Nominal<f64>;
+    type La<P> = <P as Part>::Lane<f64>;
+    type St<P> = <P as Part>::State<f64>;
+    let mut structs = String::new();
+    macro_rules! slot {
+        ($p:ty, $name:literal) => {{
+            structs += &wgsl_struct::<N<$p>>(concat!($name, "Nominal"));
+            structs += &wgsl_struct::<La<$p>>(concat!($name, "Lane"));
+            structs += &wgsl_struct::<St<$p>>(concat!($name, "State"));
+            structs += &helpers::<St<$p>>(concat!($name, "State"));
+            structs += &<$p as Part>::wgsl_types();
+        }};
+    }
+    slot!(L::M, "Model");
+    slot!(L::S, "Sensor");
+    slot!(L::P, "Pump");
+    slot!(L::C, "Controller");
+    let mut nominal = Vec::new();
+    for (slot, names) in [
+        ("model", fields::element_names::<N<L::M>>()),
+        ("sensor", fields::element_names::<N<L::S>>()),
+        ("pump", fields::element_names::<N<L::P>>()),
+        ("controller", fields::element_names::<N<L::C>>()),
+    ] {
+        nominal.extend(names.into_iter().map(|n| format!("{slot}.{n}")));
+    }
+    nominal.extend(ENGINE_NOMINAL.iter().map(|s| s.to_string()));
+    let mut plant = places::<La<L::M>>("p.m");
+    plant.extend(places::<La<L::S>>("p.s"));
+    plant.extend(places::<La<L::P>>("p.p"));
+    plant.extend(places::<La<L::C>>("p.c"));
+    let mut state = places::<St<L::M>>("s.m");
+    state.extend(places::<St<L::S>>("s.s"));
+    state.extend(places::<St<L::P>>("s.p"));
+    state.extend(places::<St<L::C>>("s.c"));
+    state.extend(["u".to_string(), "y".to_string()]);
+    let mut acc = vec!["status".to_string()];
+    acc.extend(ACC_NAMES.iter().map(|n| format!("a.{n}")));
+    LoopLayout {
+        key: format!("{}/{}/{}/{}", L::M::KIND, L::S::KIND, L::P::KIND, L::C::KIND),
+        structs,
+        modules: [L::M::WGSL, L::S::WGSL, L::P::WGSL, L::C::WGSL],
+        nominal,
+        nominal_layouts: [
+            <N<L::M> as Fields>::LAYOUT,
+            <N<L::S> as Fields>::LAYOUT,
+            <N<L::P> as Fields>::LAYOUT,
+            <N<L::C> as Fields>::LAYOUT,
+        ],
+        plant,
+        state,
+        acc,
+        traced: fields::scalar_names::<St<L::C>>().into_iter().map(String::from).collect(),
+    }
+}
+
+/// A cohort's nominal values packed for the `nominal` uniform of `lay`: the parts', then the
+/// engine's ([`ENGINE_NOMINAL`]), padded to whole vec4s.
+pub fn pack_nominal<T: Real, L: Loop>(n: &Nominals<f64, L>, e: &EngineNominal<f64>, lay: &LoopLayout) -> Vec<T> {
+    let mut v: Vec<T> = Vec::with_capacity(lay.nominal_vec4() * 4);
+    v.extend(fields::to_vec(&n.model).into_iter().map(T::c));
+    v.extend(fields::to_vec(&n.sensor).into_iter().map(T::c));
+    v.extend(fields::to_vec(&n.pump).into_iter().map(T::c));
+    v.extend(fields::to_vec(&n.controller).into_iter().map(T::c));
+    let e = e.cast::<T>();
+    v.extend([e.grid.dt, e.grid.half_dt, e.grid.dt_6, e.g_shift, e.u_bucket_scale]);
+    v.resize(lay.nominal_vec4() * 4, T::ZERO);
     v
 }
 
@@ -361,8 +419,8 @@ fn horner_fn(out: &mut String, name: &str, coef: &[f64]) {
     let _ = writeln!(out, "    return p;\n}}");
 }
 
-/// The generated declarations for precision `p`.
-pub fn prelude(p: Precision) -> String {
+/// The generated declarations for precision `p` and loop layout `lay`.
+pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     let mut o = String::new();
     let r = match p {
         Precision::F64 => "f64",
@@ -404,15 +462,23 @@ pub fn prelude(p: Precision) -> String {
     for name in Dispatch::FIELDS {
         let _ = writeln!(o, "    {name}: u32,");
     }
-    let _ = writeln!(o, "}}\nstruct Nominal {{");
-    for fl in NOMINAL_LAYOUT {
-        let _ = writeln!(o, "    {}: {},", fl.name, fl.wgsl_type());
-    }
     let _ = writeln!(o, "}}");
-    let _ = writeln!(o, "struct NominalU {{\n    v: array<vec4<R>, {NOMINAL_VEC4}>,\n}}");
+    let _ = writeln!(o, "struct Grid {{\n    dt: R,\n    half_dt: R,\n    dt_6: R,\n}}");
+    o += &lay.structs;
+    let _ = writeln!(o, "struct Nominal {{");
+    for (slot, name) in SLOTS.iter().map(|(_, n)| n).zip(["model", "sensor", "pump", "controller"]) {
+        let _ = writeln!(o, "    {name}: {slot}Nominal,");
+    }
+    let _ = writeln!(o, "    grid: Grid,\n    g_shift: R,\n    u_bucket_scale: R,\n}}");
+    let _ = writeln!(o, "struct NominalU {{\n    v: array<vec4<R>, {}>,\n}}", lay.nominal_vec4());
+    for (what, kind) in [("Lanes", "Lane"), ("State", "State")] {
+        let _ = writeln!(o, "struct {what} {{");
+        for (prefix, slot) in SLOTS {
+            let _ = writeln!(o, "    {prefix}: {slot}{kind},");
+        }
+        let _ = writeln!(o, "}}");
+    }
     let names = |n: &[&str]| n.iter().map(|s| format!("    {s}: R,\n")).collect::<String>();
-    let _ = writeln!(o, "struct Plant {{\n{}}}", names(&PLANT_NAMES[..7]));
-    let _ = writeln!(o, "struct State {{\n{}}}", names(&STATE_NAMES));
     let _ = writeln!(o, "struct Acc {{\n{}}}", names(&ACC_NAMES));
     for (i, (name, access, ty)) in BINDINGS.iter().enumerate() {
         let space = match access {
@@ -428,16 +494,16 @@ pub fn prelude(p: Precision) -> String {
         ("GLUCOSE_BUCKETS", GLUCOSE_BUCKETS as u32),
         ("INSULIN_BUCKETS", INSULIN_BUCKETS as u32),
         ("BAND_BUCKETS", BAND_BUCKETS as u32),
-        ("TRACE_FIELDS", TRACE_FIELDS as u32),
     ] {
         let _ = writeln!(o, "const {name}: u32 = {v}u;");
     }
-    o += &lane_buffer_fns();
+    o += &lane_buffer_fns(lay);
+    o += &record_trace_fn(lay);
     // a lane's values before its first step (twin: engine::cpu's Block::new)
     let _ = writeln!(o, "const ALIVE: R = {};", lit(ALIVE));
     let empty = Acc::<f64>::empty().to_array().map(round);
     let _ = writeln!(o, "fn empty_acc() -> Acc {{ return Acc({}); }}", empty.map(lit).join(", "));
-    let _ = writeln!(o, "{}", load_nominal_fn());
+    let _ = writeln!(o, "{}", load_nominal_fn(lay));
     o
 }
 
@@ -445,11 +511,11 @@ pub fn prelude(p: Precision) -> String {
 /// `load_plant(i, x)` fills the `Ctx` x's plant and meal gain; `load_lane(i)` is the lane as the
 /// last dispatch left it, `load_state(i)` only its ten states (the trial's first dispatch);
 /// `store_lane(i, l)` writes all of it back.
-fn lane_buffer_fns() -> String {
+fn lane_buffer_fns(lay: &LoopLayout) -> String {
     let block = |b: LaneBuffer, k: usize| format!("{}[{k}u * dispatch.stride + i]", b.binding());
     // the statements that set `var.place` from the blocks that hold the values `keep` selects
     let load = |b: LaneBuffer, var: &str, keep: &dyn Fn(&str) -> bool| {
-        let places = b.places();
+        let places = b.places(lay);
         let mut o = String::new();
         for (k, chunk) in places.chunks(4).enumerate() {
             if !chunk.iter().any(|p| keep(p)) {
@@ -482,7 +548,7 @@ fn lane_buffer_fns() -> String {
     );
     let mut store = String::new();
     for b in [LaneBuffer::State, LaneBuffer::Acc] {
-        let places = b.places();
+        let places = b.places(lay);
         for (k, chunk) in places.chunks(4).enumerate() {
             let mut c: Vec<String> = chunk.iter().map(|p| format!("l.{p}")).collect();
             c.resize(4, "R(0.0)".into());
@@ -493,43 +559,48 @@ fn lane_buffer_fns() -> String {
     o
 }
 
-/// The WGSL constructor of a value of shape `dims` (any depth: a scalar, `array<R, n>(…)`,
-/// arrays of those), its elements from `next` in row-major order.
-fn construct(dims: &[usize], next: &mut dyn FnMut() -> String) -> String {
-    match dims.split_first() {
-        None => next(),
-        Some((&n, rest)) => {
-            let ty = rest.iter().rev().fold("R".to_string(), |t, m| format!("array<{t}, {m}>"));
-            let parts: Vec<String> = (0..n).map(|_| construct(rest, next)).collect();
-            format!("array<{ty}, {n}>({})", parts.join(", "))
-        }
+/// `record_trace(slot, k, s, u)`: sample k of a lane into its trace slot, when it has one:
+/// glucose, the infusion, the controller's states (twin: the trace half of engine::cpu's
+/// BlockRecorder).
+fn record_trace_fn(lay: &LoopLayout) -> String {
+    let mut o = String::from("fn record_trace(slot: u32, k: u32, s: State, u: R) {\n    if slot != NO_TRACE {\n");
+    o += "        let at = (slot * dispatch.samples + k) * dispatch.trace_stride;\n";
+    o += "        traces[at] = model_glucose(s.m);\n        traces[at + 1u] = u;\n";
+    for (j, f) in lay.traced.iter().enumerate() {
+        let _ = writeln!(o, "        traces[at + {}u] = s.c.{f};", j + 2);
     }
+    o += "    }\n}\n";
+    o
 }
 
 /// `load_nominal()`: the `Nominal` from the `nominal` uniform, element e of the packed layout
 /// at `nominal.v[e / 4]`, component e % 4 (constant indices only).
-fn load_nominal_fn() -> String {
+fn load_nominal_fn(lay: &LoopLayout) -> String {
     let el = |e: usize| format!("nominal.v[{}].{}", e / 4, ["x", "y", "z", "w"][e % 4]);
     let mut e = 0;
     let mut args = Vec::new();
-    for f in NOMINAL_LAYOUT {
-        let mut one = || {
+    for (layout, (_, slot)) in lay.nominal_layouts.iter().zip(SLOTS) {
+        args.push(fields::wgsl_construct_layout(&format!("{slot}Nominal"), layout, &mut |_| {
             e += 1;
             el(e - 1)
-        };
-        args.push(construct(f.dims, &mut one));
+        }));
     }
+    args.push(format!("Grid({}, {}, {})", el(e), el(e + 1), el(e + 2)));
+    args.push(el(e + 3));
+    args.push(el(e + 4));
     format!("fn load_nominal() -> Nominal {{\n    return Nominal({});\n}}", args.join(", "))
 }
 
-/// The complete WGSL module for precision `p`: generated declarations, the exponent split for
-/// `p`, `real.wgsl`, `lanes.wgsl`, the generated bodies and entry points (`bodies`).
-pub fn shader_source(p: Precision) -> String {
+/// The complete WGSL module for precision `p` and loop layout `lay`: generated declarations,
+/// the exponent split for `p`, `real.wgsl`, the four parts' modules, `lanes.wgsl` (the loop
+/// skeleton), the generated bodies and entry points (`bodies`).
+pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
     let split = match p {
         Precision::F64 => SPLIT_F64_WGSL,
         Precision::F32 => SPLIT_F32_WGSL,
     };
-    format!("{}\n{split}\n{REAL_WGSL}\n{LANES_WGSL}\n{}", prelude(p), super::bodies::generated())
+    let parts = lay.modules.join("\n");
+    format!("{}\n{split}\n{REAL_WGSL}\n{parts}\n{LANES_WGSL}\n{}", prelude(p, lay), super::bodies::generated())
 }
 
 /// Bytes of one `R`.

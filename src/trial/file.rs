@@ -140,12 +140,18 @@ pub struct CohortFile {
     pub lanes: i64,
     pub target_mg_dl: f64,
     pub u_max_u_per_h: f64,
-    #[serde(deserialize_with = "exact")]
-    pub observer_gains: [f64; 4],
-    #[serde(deserialize_with = "exact")]
-    pub controller_gains: [f64; 4],
-    /// What `aptrial design` certified for these gains (recorded, not used by the run).
-    pub certificate: Option<CertificateFile>,
+    /// The patient model's kind (`parts::registry`; default the first).
+    pub model: Option<String>,
+    /// `[cohorts.sensor]`, `[cohorts.pump]`, `[cohorts.controller]`: `kind = "…"` and that kind's
+    /// parameters, checked by the part (`parts::registry`).
+    pub sensor: Option<toml::Table>,
+    pub pump: Option<toml::Table>,
+    pub controller: Option<toml::Table>,
+    /// The `observer_feedback` controller's parameters, as trial files before parts wrote them
+    /// in the cohort table itself (the same as a `[cohorts.controller]` of that kind).
+    pub observer_gains: Option<toml::Value>,
+    pub controller_gains: Option<toml::Value>,
+    pub certificate: Option<toml::Value>,
 }
 
 /// The certified rates `aptrial design` records with the gains it writes.
@@ -174,7 +180,7 @@ pub struct ParamsFile {
 }
 
 /// An array of exactly `N` numbers: serde's fixed-size arrays would ignore extra elements.
-fn exact<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<[f64; N], D::Error> {
+pub(crate) fn exact<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<[f64; N], D::Error> {
     let v: Vec<f64> = Vec::deserialize(d)?;
     let n = v.len();
     v.try_into().map_err(|_| de::Error::invalid_length(n, &format!("an array of exactly {N} numbers").as_str()))

@@ -2,10 +2,12 @@
 //! limit of each cohort computed. Built only by [`Trial::load`] / [`Trial::from_toml`], so code
 //! that holds a `Trial` never re-checks it.
 
+pub(crate) mod check;
 mod file;
 pub mod limits;
 mod resolve;
 
+pub(crate) use file::exact;
 pub use file::{CertificateFile, InitialValue, TrialFile};
 pub use limits::MAX_STEPS;
 
@@ -149,17 +151,20 @@ pub struct Cohort {
     pub target_mg_dl: f64,
     pub u_max_u_per_h: f64,
     pub u_max_uu_per_min: f64,
-    pub observer_gains: [f64; 4],
-    pub controller_gains: [f64; 4],
+    /// The patient model, sensor, pump and controller, with their parameters.
+    pub parts: crate::parts::registry::Parts,
     pub operating_point: OperatingPoint,
     /// Initial x1..x4 of the plant (d1 = d2 = 0).
     pub initial: [Dist; 4],
-    /// Observer initial h2..h4 (h1 = the lane's y(0)).
-    pub observer_initial: [f64; 3],
     /// The RK4 stability check of the linearized closed loop at the operating point.
     pub rk4: Rk4Limit,
+}
+
+impl Cohort {
     /// The certified rates recorded with the gains (`aptrial design`), if any.
-    pub certificate: Option<CertificateFile>,
+    pub fn certificate(&self) -> Option<&CertificateFile> {
+        self.parts.observer_feedback()?.certificate.as_ref()
+    }
 }
 
 impl Trial {

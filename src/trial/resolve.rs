@@ -1,6 +1,7 @@
 //! Raw trial file → resolved [`Trial`]: defaults, range and grid checks, built-in subjects, the
 //! operating point and the RK4 stability limit. Every rejection names the field.
 
+use super::check::Ctx;
 use super::file::ReferenceFile;
 use super::file::{CohortFile, InitialValue, TrialFile};
 use super::limits::*;
@@ -8,6 +9,9 @@ use super::{Cohort, Dist, Meal, MealModel, Overrides, Reference, Trial, Variabil
 use crate::error::{TrialError, num};
 use crate::metrics::METRIC_NAMES;
 use crate::model::{DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN, GLUCOSE_MAX_MG_DL, Params, UU_PER_MIN_PER_U_PER_H};
+use crate::parts::controller::observer_feedback::ObserverFeedback;
+use crate::parts::registry::{ControllerSpec, ModelSpec, Parts, PumpSpec, SensorSpec};
+use crate::parts::{Part, PartCx};
 use crate::stability;
 use crate::subjects;
 use std::path::Path;
@@ -17,87 +21,6 @@ pub const DEFAULT_INITIAL: [f64; 4] = [120.0, 0.01, 1.0, 1.0];
 pub const DEFAULT_DURATION_MIN: f64 = 1440.0;
 pub const DEFAULT_DT_MIN: f64 = 1.0;
 pub const DEFAULT_SAMPLE_PERIOD_MIN: f64 = 5.0;
-
-struct Ctx<'a> {
-    path: &'a Path,
-}
-
-impl Ctx<'_> {
-    fn err(&self, field: impl Into<String>, message: impl Into<String>) -> TrialError {
-        TrialError::Invalid { path: self.path.to_path_buf(), field: field.into(), message: message.into() }
-    }
-
-    fn positive(&self, field: &str, v: f64) -> Result<f64, TrialError> {
-        if v.is_finite() && v > 0.0 {
-            Ok(v)
-        } else {
-            Err(self.err(field, format!("expected a finite number > 0, found {}", num(v))))
-        }
-    }
-
-    /// A number in (0, max].
-    fn positive_max(&self, field: &str, v: f64, max: f64, unit: &str) -> Result<f64, TrialError> {
-        if v.is_finite() && v > 0.0 && v <= max {
-            Ok(v)
-        } else {
-            Err(self.err(field, format!("expected a number in (0, {}]{unit}, found {}", num(max), num(v))))
-        }
-    }
-
-    /// A number in [lo, hi].
-    fn within(&self, field: &str, v: f64, (lo, hi): (f64, f64), unit: &str) -> Result<f64, TrialError> {
-        if v.is_finite() && (lo..=hi).contains(&v) {
-            Ok(v)
-        } else {
-            Err(self.err(field, format!("expected a number in [{}, {}]{unit}, found {}", num(lo), num(hi), num(v))))
-        }
-    }
-
-    /// A finite number with |v| <= max.
-    fn finite_abs(&self, field: &str, v: f64, max: f64) -> Result<f64, TrialError> {
-        if v.is_finite() && v.abs() <= max {
-            Ok(v)
-        } else {
-            Err(self.err(field, format!("expected a finite number with |value| <= {}, found {}", num(max), num(v))))
-        }
-    }
-
-    /// Text of at most `max` characters with no control characters (newlines and tabs allowed
-    /// where `multiline`).
-    fn text(&self, field: &str, s: &str, max: usize, multiline: bool) -> Result<(), TrialError> {
-        let n = s.chars().count();
-        if n > max {
-            return Err(self.err(field, format!("expected at most {max} characters, found {n}")));
-        }
-        if let Some(c) = s.chars().find(|&c| c.is_control() && !(multiline && (c == '\n' || c == '\t'))) {
-            return Err(self.err(field, format!("expected no control characters, found {:?}", c)));
-        }
-        Ok(())
-    }
-
-    /// `v / dt` as a whole number of steps, or an error saying the value is off the dt grid.
-    fn on_grid(&self, field: &str, v: f64, dt: f64) -> Result<usize, TrialError> {
-        let k = (v / dt).round();
-        if !(k.is_finite() && k <= MAX_STEPS as f64) {
-            return Err(self.err(
-                field,
-                format!(
-                    "expected at most {MAX_STEPS} steps of dt_min = {}, found {} (= {} dt)",
-                    num(dt),
-                    num(v),
-                    num(v / dt)
-                ),
-            ));
-        }
-        if (v / dt - k).abs() > 1e-9 * k.max(1.0) {
-            return Err(self.err(
-                field,
-                format!("expected a multiple of dt_min = {}, found {} (= {} dt)", num(dt), num(v), num(v / dt)),
-            ));
-        }
-        Ok(k as usize)
-    }
-}
 
 pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, TrialError> {
     let cx = Ctx { path };
@@ -208,7 +131,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
             ),
         ));
     }
-    let certified = cohorts.iter().all(|c| c.certificate.is_some());
+    let certified = cohorts.iter().all(|c| c.certificate().is_some());
     let reference = raw.reference.map(|r| resolve_reference(&cx, r, cohorts.len(), certified)).transpose()?;
 
     Ok(Trial {
@@ -230,27 +153,6 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         cohorts,
         reference,
     })
-}
-
-/// A recorded certificate: a glucose range 0 < lo < hi and finite rates.
-fn check_certificate(cx: &Ctx, index: usize, c: &CohortFile) -> Result<Option<super::CertificateFile>, TrialError> {
-    let Some(cert) = &c.certificate else { return Ok(None) };
-    let f = |k: &str| format!("cohorts[{index}].certificate.{k}");
-    let [lo, hi] = cert.glucose_range_mg_dl;
-    if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi && hi <= GLUCOSE_MAX_MG_DL) {
-        return Err(cx.err(
-            f("glucose_range_mg_dl"),
-            format!(
-                "expected [lo, hi] with 0 < lo < hi <= {GLUCOSE_MAX_MG_DL} mg/dL, found [{}, {}]",
-                num(lo),
-                num(hi)
-            ),
-        ));
-    }
-    cx.finite_abs(&f("observer_rate_per_min"), cert.observer_rate_per_min, MAX_RATE_ABS_PER_MIN)?;
-    cx.finite_abs(&f("controller_rate_per_min"), cert.controller_rate_per_min, MAX_RATE_ABS_PER_MIN)?;
-    cx.text(&f("designed_by"), &cert.designed_by, MAX_TEXT_CHARS, false)?;
-    Ok(Some(cert.clone()))
 }
 
 /// `[reference]`: one table per cohort, known metric names, finite values.
@@ -406,12 +308,7 @@ fn resolve_cohort(
             ),
         ));
     }
-    for (k, v) in c.observer_gains.iter().enumerate() {
-        cx.finite_abs(&format!("{}[{k}]", f("observer_gains")), *v, MAX_OBSERVER_GAIN)?;
-    }
-    for (k, v) in c.controller_gains.iter().enumerate() {
-        cx.finite_abs(&format!("{}[{k}]", f("controller_gains")), *v, MAX_CONTROLLER_GAIN)?;
-    }
+    let parts = resolve_parts(cx, index, c)?;
 
     let mut initial = [Dist::Fixed(0.0); 4];
     for (j, (_, value, default)) in initial_raw.iter().enumerate() {
@@ -421,14 +318,15 @@ fn resolve_cohort(
             InitialValue::Steady => Dist::Fixed(op.x[j]),
         };
     }
-    let observer_initial = [initial[1].nominal(), initial[2].nominal(), initial[3].nominal()];
-
+    let Some(of) = parts.observer_feedback() else {
+        return Err(cx.err(f("controller"), "expected a controller whose loop aptrial can linearize"));
+    };
     let lin = stability::Linearization {
         nominal,
         op,
         inv_tmax: 1.0 / meal_model.tmax_min,
-        l: c.observer_gains,
-        k: c.controller_gains,
+        l: of.observer_gains,
+        k: of.controller_gains,
     };
     let rk4 = lin.rk4_limit().ok_or_else(|| {
         cx.err(
@@ -460,14 +358,57 @@ fn resolve_cohort(
         target_mg_dl: target,
         u_max_u_per_h,
         u_max_uu_per_min: u_max,
-        observer_gains: c.observer_gains,
-        controller_gains: c.controller_gains,
+        parts,
         operating_point: op,
         initial,
-        observer_initial,
         rk4,
-        certificate: check_certificate(cx, index, c)?,
     })
+}
+
+/// The cohort's parts: `model = "…"`, `[cohorts.sensor]`, `[cohorts.pump]`, `[cohorts.controller]`
+/// (each absent: the slot's default kind); the controller keys of the cohort table itself, as
+/// trial files wrote them before parts, are an `observer_feedback` controller's table.
+fn resolve_parts(cx: &Ctx, index: usize, c: &CohortFile) -> Result<Parts, TrialError> {
+    let table = |name: &str| format!("cohorts[{index}].{name}");
+    let pcx = |t: String| PartCx { check: cx, table: t };
+    let model = c.model.clone().map(|k| toml::Table::from_iter([("kind".to_string(), toml::Value::String(k))]));
+    let model = ModelSpec::resolve(&PartCx { check: cx, table: format!("cohorts[{index}]") }, model)
+        .map_err(|e| rename_field(e, &table("kind"), &table("model")))?;
+    let sensor = SensorSpec::resolve(&pcx(table("sensor")), c.sensor.clone())?;
+    let pump = PumpSpec::resolve(&pcx(table("pump")), c.pump.clone())?;
+    let legacy: Vec<(&str, &toml::Value)> = [
+        ("observer_gains", &c.observer_gains),
+        ("controller_gains", &c.controller_gains),
+        ("certificate", &c.certificate),
+    ]
+    .into_iter()
+    .filter_map(|(k, v)| v.as_ref().map(|v| (k, v)))
+    .collect();
+    let controller = match (&c.controller, legacy.first()) {
+        (Some(_), Some((key, _))) => {
+            return Err(cx.err(
+                table(key),
+                format!("expected the controller's parameters in one place: `{key}` is in the cohort table and [cohorts.controller] is given too"),
+            ));
+        }
+        (Some(t), None) => ControllerSpec::resolve(&pcx(table("controller")), Some(t.clone()))?,
+        (None, _) => {
+            let mut t: toml::Table = legacy.iter().map(|(k, v)| (k.to_string(), (*v).clone())).collect();
+            t.insert("kind".into(), toml::Value::String(ObserverFeedback::KIND.into()));
+            ControllerSpec::resolve(&pcx(format!("cohorts[{index}]")), Some(t))?
+        }
+    };
+    Ok(Parts { model, sensor, pump, controller })
+}
+
+/// `e` with its field `from` renamed `to` (the model's kind is the cohort's `model` key).
+fn rename_field(e: TrialError, from: &str, to: &str) -> TrialError {
+    match e {
+        TrialError::Invalid { path, field, message } if field == from => {
+            TrialError::Invalid { path, field: to.to_string(), message }
+        }
+        e => e,
+    }
 }
 
 /// The trial's name names its results folder: one path component of at most

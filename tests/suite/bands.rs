@@ -32,8 +32,8 @@ fn exact(t: &Trial, r: &CohortResult, grid: &BandGrid, tb: usize) -> (Vec<f64>, 
             let t_min = (k * t.sample_every) as f64 * t.dt_min;
             if t_min < died {
                 // the last glucose bucket is open: a histogram sees values above it at its edge
-                g.push(tr.samples[k][0].min(GLUCOSE_OPEN_MG_DL));
-                u.push(tr.samples[k][1] / UU_PER_MIN_PER_U_PER_H);
+                g.push(tr.samples().nth(k).unwrap()[0].min(GLUCOSE_OPEN_MG_DL));
+                u.push(tr.samples().nth(k).unwrap()[1] / UU_PER_MIN_PER_U_PER_H);
             }
         }
     }

@@ -86,12 +86,13 @@ fn assert_metric_holds(m: &[[f64; 4]; 4], js: &[M4], rate: f64) {
 #[test]
 fn certificates_hold_at_every_vertex_and_the_paper_inequalities_are_evaluated() {
     let t = common::trial(&shipped("scenario2c.toml"));
-    let cert = certify::trial(&t, None);
+    let cert = certify::trial(&t, None).unwrap();
     for (c, cc) in t.cohorts.iter().zip(&cert.cohorts) {
         let x2 = x2_range(&c.nominal, c.u_max_u_per_h);
         assert_eq!(cc.vertices, vertices((40.0, 400.0), x2));
-        let jo: Vec<M4> = [40.0, 400.0].iter().map(|&x1| j_observer(&c.nominal, &c.observer_gains, x1)).collect();
-        let jc: Vec<M4> = cc.vertices.iter().map(|v| j_controller(&c.nominal, &c.controller_gains, v, 1.0)).collect();
+        let of = c.parts.observer_feedback().unwrap();
+        let jo: Vec<M4> = [40.0, 400.0].iter().map(|&x1| j_observer(&c.nominal, &of.observer_gains, x1)).collect();
+        let jc: Vec<M4> = cc.vertices.iter().map(|v| j_controller(&c.nominal, &of.controller_gains, v, 1.0)).collect();
         for (a, js) in [(&cc.observer, &jo), (&cc.controller, &jc)] {
             let m = a.metric.as_ref().unwrap();
             assert_metric_holds(&m.metric, js, m.rate_per_min - 1e-9);
@@ -157,8 +158,9 @@ fn two_observer_trajectories_approach_each_other_at_the_certified_rate() {
     // estimates, the same measured glucose y(t) in 60–390 mg/dL and the same infusion u(t)
     let t = common::trial(&shipped("scenario2c.toml"));
     let c = &t.cohorts[1];
-    let (p, l) = (c.nominal, c.observer_gains);
-    let cert = certify::cohort(c, (40.0, 400.0));
+    let of = c.parts.observer_feedback().unwrap();
+    let (p, l) = (c.nominal, of.observer_gains);
+    let cert = certify::cohort(c, of, (40.0, 400.0));
     let m = cert.observer.metric.as_ref().unwrap();
     let mm = M4::from_fn(|i, j| m.metric[i][j]);
     let rate = m.rate_per_min;
@@ -186,8 +188,9 @@ fn two_closed_loop_trajectories_approach_each_other_at_the_certified_rate() {
     // initial states near the operating point; both stay in the certified box
     let t = common::trial(&shipped("scenario2c.toml"));
     let c = &t.cohorts[0];
-    let (p, k, op) = (c.nominal, c.controller_gains, c.operating_point);
-    let cert = certify::cohort(c, (40.0, 400.0));
+    let of = c.parts.observer_feedback().unwrap();
+    let (p, k, op) = (c.nominal, of.controller_gains, c.operating_point);
+    let cert = certify::cohort(c, of, (40.0, 400.0));
     let m = cert.controller.metric.as_ref().unwrap();
     let mm = M4::from_fn(|i, j| m.metric[i][j]);
     let rate = m.rate_per_min;
@@ -223,12 +226,13 @@ fn designed_gains_are_confirmed_by_certify_on_subjects_1_3_5() {
     let designs = design::trial(&t, None, 60, None).unwrap();
     let text = design::rewrite(&shipped("scenario2c.toml"), &designs);
     let designed = common::trial(&text);
-    let cert = certify::trial(&designed, None);
+    let cert = certify::trial(&designed, None).unwrap();
     for ((d, c), cc) in designs.iter().zip(&designed.cohorts).zip(&cert.cohorts) {
         let w = &d.candidates[d.winner.expect("a safe candidate")];
         assert!(w.safe && w.min_glucose_mg_dl >= 54.0 && w.tbr70_pct < 1.0 && w.diverged == 0);
-        assert_eq!((c.observer_gains, c.controller_gains), (w.observer_gains, w.controller_gains));
-        let rec = c.certificate.as_ref().unwrap();
+        let of = c.parts.observer_feedback().unwrap();
+        assert_eq!((of.observer_gains, of.controller_gains), (w.observer_gains, w.controller_gains));
+        let rec = c.certificate().unwrap();
         assert!(cc.observer.rate_per_min >= rec.observer_rate_per_min - 1e-6, "{} observer", c.label);
         assert!(cc.controller.rate_per_min >= rec.controller_rate_per_min - 1e-6, "{} controller", c.label);
         assert!(cc.cascade_rate_per_min > 0.0 && cc.summary.contains("contracts at least e-fold"), "{}", cc.summary);
@@ -242,12 +246,15 @@ fn designed_gains_are_confirmed_by_certify_on_subjects_1_3_5() {
 fn certify_of_huge_gains_ends_and_certifies_nothing() {
     let t = common::trial(&shipped("scenario2c.toml"));
     for gain in [1e15, 1e20] {
-        let mut c = t.cohorts[0].clone();
-        c.controller_gains = [gain, -gain, -gain, -gain];
-        c.observer_gains = [gain, gain, gain, gain];
+        let c = t.cohorts[0].clone();
+        let of = aptrial::parts::controller::observer_feedback::ObserverFeedbackConfig {
+            observer_gains: [gain, gain, gain, gain],
+            controller_gains: [gain, -gain, -gain, -gain],
+            certificate: None,
+        };
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
-            let _ = tx.send(certify::cohort(&c, (40.0, 400.0)));
+            let _ = tx.send(certify::cohort(&c, &of, (40.0, 400.0)));
         });
         let cert = rx.recv_timeout(std::time::Duration::from_secs(120)).expect("certify did not return within 120 s");
         assert!(cert.cascade_time_constant_min.is_none(), "{gain:e}: {}", cert.summary);

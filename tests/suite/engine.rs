@@ -32,10 +32,10 @@ fn nominal_lane_at_the_operating_point_stays_at_target() {
         assert!(t.meals.is_empty() && t.variability.p1 == 0.0);
         let r = go(&t, Precision::F64, 1);
         let target = t.cohorts[0].target_mg_dl;
-        for o in &r.cohorts[0].outcomes {
+        for (i, o) in r.cohorts[0].outcomes.iter().enumerate() {
             assert!(o.diverged_at_min.is_none());
             assert!((o.acc.min - target).abs() < 1e-9 && (o.acc.max - target).abs() < 1e-9, "{:?}", o.acc);
-            assert!((o.final_state.x1 - target).abs() < 1e-9);
+            assert!((r.cohorts[0].final_value(i, "x1").unwrap() - target).abs() < 1e-9);
             assert_eq!(o.acc.n as usize, t.samples_per_lane);
         }
     }
@@ -154,12 +154,14 @@ fn tiny_states_are_flushed_to_exact_zero() {
     let t = trial(&BASE.replace("duration_min = 1440.0", "duration_min = 57600.0").replace("lanes = 20", "lanes = 4"));
     for p in [Precision::F64, Precision::F32] {
         let r = go(&t, p, 2);
-        for o in &r.cohorts[0].outcomes {
+        let c = &r.cohorts[0];
+        assert_eq!(c.state_names, ["x1", "x2", "x3", "x4", "d1", "d2", "h1", "h2", "h3", "h4"]);
+        for (i, o) in c.outcomes.iter().enumerate() {
             assert_eq!(o.diverged_at_min, None);
-            let s = o.final_state;
-            assert_eq!((s.d1, s.d2), (0.0, 0.0), "{p:?}: {s:?}");
-            for v in [s.x1, s.x2, s.x3, s.x4, s.h1, s.h2, s.h3, s.h4] {
-                assert!(v == 0.0 || v.abs() >= aptrial::kernel::FLUSH_BELOW * 0.5, "{p:?}: {v:e}");
+            let s = c.final_state(i);
+            assert_eq!((s[4], s[5]), (0.0, 0.0), "{p:?}: {s:?}");
+            for v in s {
+                assert!(*v == 0.0 || v.abs() >= aptrial::kernel::FLUSH_BELOW * 0.5, "{p:?}: {v:e}");
             }
         }
         assert!(r.cohorts[0].stats.metric("mean_mg_dl").unwrap().mean.is_finite());
@@ -167,25 +169,10 @@ fn tiny_states_are_flushed_to_exact_zero() {
 }
 
 #[test]
-fn flush_tiny_zeroes_only_tiny_values_and_only_when_due() {
-    use aptrial::kernel::{FLUSH_BELOW, State, flush_tiny};
-    let s = State {
-        x1: 120.0,
-        x2: 1e-31,
-        x3: -1e-31,
-        x4: FLUSH_BELOW,
-        d1: 5e-324,
-        d2: -0.0,
-        h1: 1e-29,
-        h2: -FLUSH_BELOW,
-        h3: 0.5e-30,
-        h4: 3.0,
-    };
-    let f = flush_tiny(&s, true);
-    assert_eq!(
-        [f.x1, f.x2, f.x3, f.x4, f.d1, f.d2, f.h1, f.h2, f.h3, f.h4],
-        [120.0, 0.0, 0.0, FLUSH_BELOW, 0.0, 0.0, 1e-29, -FLUSH_BELOW, 0.0, 3.0]
-    );
-    let same = flush_tiny(&s, false);
-    assert_eq!(format!("{same:?}"), format!("{s:?}"));
+fn flush_value_zeroes_only_tiny_values_and_only_when_due() {
+    use aptrial::kernel::{FLUSH_BELOW, flush_value};
+    let v = [120.0, 1e-31, -1e-31, FLUSH_BELOW, 5e-324, -0.0, 1e-29, -FLUSH_BELOW, 0.5e-30, 3.0];
+    let f = v.map(|x| flush_value(x, true));
+    assert_eq!(f, [120.0, 0.0, 0.0, FLUSH_BELOW, 0.0, 0.0, 1e-29, -FLUSH_BELOW, 0.0, 3.0]);
+    assert_eq!(v.map(|x| flush_value(x, false)).map(f64::to_bits), v.map(f64::to_bits));
 }

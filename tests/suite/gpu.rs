@@ -6,16 +6,20 @@
 use crate::common;
 
 use aptrial::bands::{BAND_PERCENTILES, GLUCOSE_BUCKET_MG_DL, hist_percentile, insulin_bucket_u_per_h};
-use aptrial::engine::{LaneOutcome, Precision, Recording, TRACE_FIELDS};
+use aptrial::engine::{Precision, Recording};
 use aptrial::gpu::{self, Chunking};
 use aptrial::metrics::idx;
-use aptrial::model::STATE_NAMES;
-use aptrial::run::{Backend, Engine, RunOptions, RunResult, run_on};
+use aptrial::run::{Backend, CohortResult, Engine, RunOptions, RunResult, run_on};
 use aptrial::trial::{Overrides, Trial};
 use common::{runaway, shipped, trial, trial_with};
 
+/// The paper's loop's states, in the order of a final state.
+fn state_names() -> Vec<String> {
+    aptrial::engine::state_names::<aptrial::stability::PaperLoop>()
+}
+
 /// An open GPU engine for `p`, or None (skip) when this machine has no suitable adapter.
-fn gpu_engine(p: Precision) -> Option<Engine> {
+pub(crate) fn gpu_engine(p: Precision) -> Option<Engine> {
     let instance = gpu::adapter::instance();
     let found = gpu::adapter::enumerate(&instance);
     match gpu::adapter::choose_gpu(found, p) {
@@ -49,10 +53,10 @@ fn scenario_2d() -> Trial {
 
 /// Per state, the largest magnitude over the lanes: the scale below which a state's
 /// difference is measured absolutely (d1 and d2 decay to ~1e-8 of their peak by the day's end).
-fn state_scales(outcomes: &[LaneOutcome]) -> [f64; 10] {
+fn state_scales(c: &CohortResult) -> [f64; 10] {
     let mut s = [0.0f64; 10];
-    for o in outcomes {
-        for (j, v) in o.final_state.to_array().iter().enumerate() {
+    for i in 0..c.outcomes.len() {
+        for (j, v) in c.final_state(i).iter().enumerate() {
             s[j] = s[j].max(v.abs());
         }
     }
@@ -69,7 +73,7 @@ struct Diff {
     /// max |a − b| / (1e-5 |b| + 1e-4 scale) over lanes and states: a weighted error norm (≤ 1).
     state: f64,
     /// The state with the largest weighted difference: name, value, reference, scale.
-    worst_state: (&'static str, f64, f64, f64),
+    worst_state: (String, f64, f64, f64),
     /// Per state, max |a − b| / scale.
     state_abs: [f64; 10],
     /// Glucose (x1) and its estimate (h1): max relative difference.
@@ -85,17 +89,15 @@ struct Diff {
 fn diff(a: &RunResult, b: &RunResult) -> Diff {
     let mut d = Diff::default();
     for (ca, cb) in a.cohorts.iter().zip(&b.cohorts) {
-        let scales = state_scales(&cb.outcomes);
-        for (oa, ob) in ca.outcomes.iter().zip(&cb.outcomes) {
+        let scales = state_scales(cb);
+        for (i, (oa, ob)) in ca.outcomes.iter().zip(&cb.outcomes).enumerate() {
             assert_eq!(oa.diverged_at_min, ob.diverged_at_min);
             d.lanes += 1;
-            for (j, ((x, y), s)) in
-                oa.final_state.to_array().iter().zip(ob.final_state.to_array()).zip(scales).enumerate()
-            {
+            for (j, ((x, &y), s)) in ca.final_state(i).iter().zip(cb.final_state(i)).zip(scales).enumerate() {
                 let e = (x - y).abs() / (1e-5 * y.abs() + 1e-4 * s);
                 if e > d.state {
                     d.state = e;
-                    d.worst_state = (STATE_NAMES[j], *x, y, s);
+                    d.worst_state = (cb.state_names[j].clone(), *x, y, s);
                 }
                 d.state_abs[j] = d.state_abs[j].max((x - y).abs() / s.max(f64::MIN_POSITIVE));
                 if j == 0 || j == 6 {
@@ -151,7 +153,7 @@ fn f32_shader_matches_the_f32_cpu_path_on_scenario_2d() {
     assert!(d.state <= 1.0, "final state {d:?}");
     // and no state is further from the CPU's f32 than the CPU's f32 is from the f64 oracle
     let oracle = diff(&c, &cpu(&t, Precision::F64));
-    for (j, name) in STATE_NAMES.iter().enumerate() {
+    for (j, name) in state_names().iter().enumerate() {
         assert!(d.state_abs[j] <= oracle.state_abs[j] + 1e-7, "{name}: {d:?} vs oracle {oracle:?}");
     }
     assert!(d.mean <= 1e-5, "mean glucose {}", d.mean);
@@ -167,7 +169,7 @@ fn f32_shader_matches_the_f32_cpu_path_on_scenario_2d() {
 fn f64_shader_matches_the_f64_cpu_path_on_scenario_2d() {
     let Some((_, _, _, d)) = scenario_2d_on_both(Precision::F64) else { return };
     // relative 1e-10, or 1e-10 of the state's scale near zero
-    for (j, name) in STATE_NAMES.iter().enumerate() {
+    for (j, name) in state_names().iter().enumerate() {
         assert!(d.state_abs[j] <= 1e-10, "{name}: {d:?}");
     }
     assert!(d.glucose <= 1e-10, "glucose {}", d.glucose);
@@ -221,18 +223,20 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
         for ((a, b), co) in g.cohorts.iter().zip(&c.cohorts).zip(&t.cohorts) {
             // traces: the same lanes, every value within the precision's tolerance of its scale
             assert_eq!(a.traces.len(), 40);
-            let mut scale = [0.0f64; TRACE_FIELDS];
+            assert_eq!(a.trace_names, b.trace_names);
+            let fields = b.trace_names.len();
+            let mut scale = vec![0.0f64; fields];
             for tr in &b.traces {
-                for s in &tr.samples {
-                    for j in 0..TRACE_FIELDS {
+                for s in tr.samples() {
+                    for j in 0..fields {
                         scale[j] = scale[j].max(s[j].abs());
                     }
                 }
             }
             for (x, y) in a.traces.iter().zip(&b.traces) {
-                assert_eq!((x.lane, x.samples.len()), (y.lane, y.samples.len()));
-                for (k, (sx, sy)) in x.samples.iter().zip(&y.samples).enumerate() {
-                    for j in 0..TRACE_FIELDS {
+                assert_eq!((x.lane, x.fields, x.values.len()), (y.lane, y.fields, y.values.len()));
+                for (k, (sx, sy)) in x.samples().zip(y.samples()).enumerate() {
+                    for j in 0..fields {
                         let err = (sx[j] - sy[j]).abs() / (sy[j].abs() + scale[j]);
                         assert!(err <= tol, "{p:?} lane {} sample {k} field {j}: {} vs {}", x.lane, sx[j], sy[j]);
                     }
@@ -296,9 +300,11 @@ fn tiny_states_are_flushed_alike() {
     for p in [Precision::F32, Precision::F64] {
         let Some(e) = gpu_engine(p) else { return };
         let (g, c) = (on(&t, &e, Chunking::default()), cpu(&t, p));
-        for (a, b) in g.cohorts[0].outcomes.iter().zip(&c.cohorts[0].outcomes) {
-            assert_eq!((a.final_state.d1, a.final_state.d2), (0.0, 0.0), "{p:?}");
-            assert_eq!((b.final_state.d1, b.final_state.d2), (0.0, 0.0), "{p:?}");
+        for (i, (a, b)) in g.cohorts[0].outcomes.iter().zip(&c.cohorts[0].outcomes).enumerate() {
+            for r in [&g, &c] {
+                let s = r.cohorts[0].final_state(i);
+                assert_eq!((s[4], s[5]), (0.0, 0.0), "{p:?}");
+            }
             assert_eq!(a.diverged_at_min, b.diverged_at_min);
         }
         let d = diff(&g, &c);
@@ -334,17 +340,19 @@ fn a_million_lanes_of_a_full_day_run_and_agree_with_the_cpu() {
     assert!(st.chunks >= 1 && st.lanes_per_chunk * st.chunks >= 1_000_000, "{st:?}");
     // no binding over the adapter's limit
     let Engine::Gpu(ctx) = &e else { unreachable!() };
-    use aptrial::gpu::layout::LaneBuffer;
-    let values = LaneBuffer::ALL.iter().map(|b| b.blocks() as u64 * 4).max().unwrap();
+    use aptrial::gpu::layout::{LaneBuffer, loop_layout};
+    let lay = loop_layout::<aptrial::stability::PaperLoop>();
+    let values = LaneBuffer::ALL.iter().map(|b| b.blocks(&lay) as u64 * 4).max().unwrap();
     assert!(st.lanes_per_chunk as u64 * values * 4 <= ctx.adapter.max_storage_buffer_binding_size);
     assert_eq!(g.cohorts[0].stats.diverged, 0);
     // lane k does not depend on the lane count: the first 5000 lanes equal a 5000-lane CPU run
     let mut small = trial_with(&shipped("scenario2c.toml"), Overrides { lanes: Some(5000), seed: None });
     small.cohorts.truncate(1);
     let c = cpu(&small, Precision::F32);
-    for (a, b) in g.cohorts[0].outcomes.iter().zip(&c.cohorts[0].outcomes) {
+    for (i, (a, b)) in g.cohorts[0].outcomes.iter().zip(&c.cohorts[0].outcomes).enumerate() {
         assert_eq!(a.acc.n, b.acc.n);
-        assert!(rel(a.final_state.x1, b.final_state.x1, 0.0) <= 1e-5);
+        let x1 = |r: &RunResult| r.cohorts[0].final_value(i, "x1").unwrap();
+        assert!(rel(x1(&g), x1(&c), 0.0) <= 1e-5);
     }
     for (a, b) in g.cohorts[0].metrics.iter().zip(&c.cohorts[0].metrics) {
         let (Some(a), Some(b)) = (a, b) else { panic!("no lane diverges here") };
@@ -397,7 +405,7 @@ fn body_lengths_and_variants_give_the_same_lanes() {
     let t = trial_with(&text, Overrides { lanes: Some(200), seed: None });
     assert_eq!(t.control_every, 3);
     let d = diff(&on(&t, &e64, Chunking::default()), &cpu(&t, Precision::F64));
-    for (j, name) in STATE_NAMES.iter().enumerate() {
+    for (j, name) in state_names().iter().enumerate() {
         assert!(d.state_abs[j] <= 1e-10, "{name}: {d:?}");
     }
     assert!(d.mean <= 1e-10 && d.risk <= 1e-10 && d.count_max == 0.0, "{d:?}");

@@ -12,6 +12,7 @@ mod fuzz;
 mod gpu;
 mod metrics;
 mod model;
+mod parts;
 mod pinned;
 mod real;
 mod reliability;

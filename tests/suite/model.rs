@@ -2,6 +2,7 @@
 
 use crate::common;
 
+use aptrial::parts::Controller;
 use aptrial::sampling;
 use aptrial::subjects;
 use common::{BASE, trial};
@@ -67,51 +68,56 @@ fn lanes_sample_within_their_ranges() {
     }
     assert!(lo < 0.8 && hi > 1.2, "the factors should spread over the range: {lo}..{hi}");
     // the observer starts at the nominal initial state: midpoints of the ranges
-    assert_eq!(c.observer_initial, [0.01, 5.0, 1.0]);
+    let of = aptrial::parts::controller::observer_feedback::ObserverFeedback::initial(
+        c,
+        c.parts.observer_feedback().unwrap(),
+        &lanes[0],
+        123.0,
+    );
+    assert_eq!([of.h1, of.h2, of.h3, of.h4], [123.0, 0.01, 5.0, 1.0]);
     // lane k does not depend on how many lanes are drawn
     assert_eq!(sampling::lane(&t, c, 13), lanes[13]);
 }
 
 #[test]
 fn linearization_matches_finite_differences_of_the_kernel() {
-    use aptrial::engine::nominal;
-    use aptrial::kernel::{Core, Plant, rhs};
-    use aptrial::stability::Linearization;
+    use aptrial::parts::controller::observer_feedback::{ObserverFeedback, ObserverState};
+    use aptrial::parts::model::ivp::{Ivp, IvpLane, IvpNominal, IvpState};
+    use aptrial::parts::{Controller, Model, Nominals};
+    use aptrial::stability::{Linearization, PaperLoop};
     let text =
         BASE.replace("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.003, -0.002]");
     let t = trial(&text);
     let c = &t.cohorts[0];
-    let mut nom = nominal::<f64>(&t, c);
-    nom.u_max = 1e12; // the linearization is of the unclamped law
+    let of = c.parts.observer_feedback().unwrap();
+    let cfg = aptrial::parts::Configs::<PaperLoop> {
+        model: &Default::default(),
+        sensor: &Default::default(),
+        pump: &Default::default(),
+        controller: of,
+    };
+    let nom = Nominals::<f64, PaperLoop>::new(&t, c, cfg);
     let p = &c.nominal;
-    let plant = Plant { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6 };
-    // the continuous closed loop: z = [x1..x4, d1, d2, h1..h4], y = x1, u = control(h)
+    let lane = IvpLane { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6, meal_gain: 0.0 };
+    let gut = IvpNominal { inv_tmax: 1.0 / t.meal_model.tmax_min, ..nom.model };
+    // the continuous closed loop in f64: z = [x1..x4, d1, d2, h1..h4], y = x1, u = the command
+    // of h, unclamped
     let field = |z: &[f64; 10]| -> [f64; 10] {
-        let s = aptrial::kernel::State {
-            x1: z[0],
-            x2: z[1],
-            x3: z[2],
-            x4: z[3],
-            d1: z[4],
-            d2: z[5],
-            h1: z[6],
-            h2: z[7],
-            h3: z[8],
-            h4: z[9],
-        };
-        let u = aptrial::kernel::control(&nom, &s);
-        let core = Core { x1: z[0], x2: z[1], x3: z[2], x4: z[3], h1: z[6], h2: z[7], h3: z[8], h4: z[9] };
-        let k = rhs(&nom, &plant, &core, z[5] * nom.inv_tmax, u, z[0]);
-        [k.x1, k.x2, k.x3, k.x4, -z[4] * nom.inv_tmax, (z[4] - z[5]) * nom.inv_tmax, k.h1, k.h2, k.h3, k.h4]
+        let x = IvpState { x1: z[0], x2: z[1], x3: z[2], x4: z[3], d1: z[4], d2: z[5] };
+        let h = ObserverState { h1: z[6], h2: z[7], h3: z[8], h4: z[9] };
+        let u = ObserverFeedback::command(&nom.controller, &h, z[0]);
+        let dx = Ivp::rhs(&gut, &lane, &x, u);
+        let dh = ObserverFeedback::rhs(&nom.controller, &h, u, z[0]);
+        [dx.x1, dx.x2, dx.x3, dx.x4, dx.d1, dx.d2, dh.h1, dh.h2, dh.h3, dh.h4]
     };
     let x = c.operating_point.x;
     let z0 = [x[0], x[1], x[2], x[3], 0.0, 0.0, x[0], x[1], x[2], x[3]];
     let lin = Linearization {
         nominal: *p,
         op: c.operating_point,
-        inv_tmax: nom.inv_tmax,
-        l: c.observer_gains,
-        k: c.controller_gains,
+        inv_tmax: 1.0 / t.meal_model.tmax_min,
+        l: of.observer_gains,
+        k: of.controller_gains,
     };
     let j = lin.jacobian();
     for col in 0..10 {
@@ -157,13 +163,14 @@ fn the_shipped_subjects_csv_parses_whole_and_a_bad_row_is_named() {
 fn an_rk4_limit_that_cant_be_computed_is_none() {
     let t = trial(BASE);
     let c = &t.cohorts[0];
+    let of = c.parts.observer_feedback().unwrap();
     let lin = |k: [f64; 4]| aptrial::stability::Linearization {
         nominal: c.nominal,
         op: c.operating_point,
         inv_tmax: 1.0 / t.meal_model.tmax_min,
-        l: c.observer_gains,
+        l: of.observer_gains,
         k,
     };
-    assert!(lin(c.controller_gains).rk4_limit().is_some());
+    assert!(lin(of.controller_gains).rk4_limit().is_some());
     assert!(lin([f64::NAN, 0.0, 0.0, 0.0]).rk4_limit().is_none());
 }

@@ -1,7 +1,9 @@
 //! The integrator: fourth order on a problem with a closed form, the gut's closed-form RK4 equal
 //! to literal RK4, the RK4 stability function.
 
-use aptrial::kernel::{GutRk4, Nominal, Plant, State, rk4_step};
+use aptrial::parts::Grid;
+use aptrial::parts::Model;
+use aptrial::parts::model::ivp::{GutRk4, Ivp, IvpLane, IvpNominal, IvpState};
 use aptrial::stability::rk4_amplification;
 use nalgebra::Complex;
 
@@ -18,38 +20,14 @@ fn closed_form(t: f64, x30: f64, x40: f64) -> (f64, f64) {
     (xs + a * (-P5 * t).exp() + b * (-P4 * t).exp(), xs + (x40 - xs) * (-P5 * t).exp())
 }
 
-fn nominal(dt: f64) -> Nominal<f64> {
-    Nominal {
-        p1: 0.0022,
-        p2: 0.0106,
-        p3: 8.6e-6,
-        p4: P4,
-        p5: P5,
-        egp: 1.33,
-        p6: P6,
-        l: [0.0; 4],
-        k: [0.0; 4],
-        xs: [0.0; 4],
-        u_b: 0.0,
-        u_max: 1e9,
-        inv_tmax: 1.0 / 43.0,
-        gut: GutRk4::new(dt, 43.0),
-        dt,
-        half_dt: 0.5 * dt,
-        dt_6: dt / 6.0,
-        g_shift: 0.0,
-        u_bucket_scale: 0.0,
-    }
-}
-
 fn error_at(dt: f64, t_end: f64) -> f64 {
-    let nom = nominal(dt);
-    let p = Plant { p1: nom.p1, p2: nom.p2, p3: nom.p3, p4: P4, p5: P5, egp: nom.egp, p6: P6 };
-    let mut s =
-        State { x1: 120.0, x2: 0.01, x3: 1.0, x4: 1.0, h1: 120.0, h2: 0.01, h3: 1.0, h4: 1.0, ..Default::default() };
+    let nom = IvpNominal::new(dt, 43.0);
+    let p = IvpLane { p1: 0.0022, p2: 0.0106, p3: 8.6e-6, p4: P4, p5: P5, egp: 1.33, p6: P6, meal_gain: 0.0 };
+    let g = Grid::new(dt);
+    let mut s = IvpState { x1: 120.0, x2: 0.01, x3: 1.0, x4: 1.0, d1: 0.0, d2: 0.0 };
     let n = (t_end / dt).round() as usize;
     for _ in 0..n {
-        s = rk4_step(&nom, &p, &s, U, 120.0);
+        s = Ivp::step(&nom, &g, &p, &s, U);
     }
     let (x3, x4) = closed_form(t_end, 1.0, 1.0);
     (s.x3 - x3).abs().max((s.x4 - x4).abs())

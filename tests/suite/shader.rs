@@ -2,11 +2,16 @@
 //! the host has the size and offsets the host assumes.
 
 use aptrial::engine::Precision;
-use aptrial::gpu::layout::{self, Dispatch, NOMINAL_LAYOUT, NOMINAL_LEN};
+use aptrial::gpu::layout::{self, Dispatch, LoopLayout, loop_layout};
+use aptrial::stability::PaperLoop;
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
+fn paper() -> LoopLayout {
+    loop_layout::<PaperLoop>()
+}
+
 fn module(p: Precision) -> (naga::Module, naga::valid::ModuleInfo) {
-    let src = layout::shader_source(p);
+    let src = layout::shader_source(p, &paper());
     let module = match naga::front::wgsl::parse_str(&src) {
         Ok(m) => m,
         Err(e) => panic!("{p:?} shader does not parse:\n{}", e.emit_to_string(&src)),
@@ -57,27 +62,34 @@ fn shared_structs_have_the_hosts_layout() {
         for (k, (_, off)) in members.iter().enumerate() {
             assert_eq!(*off as usize, 4 * k);
         }
-        // Nominal: dense R elements in NOMINAL_LAYOUT order
+        // the parts' structs: dense R elements in their fields! order, with the host's names
         let size = layout::real_size(p);
-        let (members, span) = struct_members(&m, "Nominal");
-        assert_eq!(members.len(), NOMINAL_LAYOUT.len());
-        let mut at = 0;
-        for ((name, off), f) in members.iter().zip(NOMINAL_LAYOUT) {
-            assert_eq!(name, f.name);
-            assert_eq!(*off as usize, at * size, "{p:?} Nominal.{name}");
-            at += f.elements();
+        let lay = paper();
+        for (name, n) in [
+            ("ModelState", 6),
+            ("ModelLane", 8),
+            ("ModelNominal", 12),
+            ("ControllerState", 4),
+            ("ControllerNominal", 20),
+            ("PumpNominal", 1),
+            ("Acc", 12),
+        ] {
+            let (members, span) = struct_members(&m, name);
+            assert_eq!(span as usize, n * size, "{p:?} {name}");
+            assert!(!members.is_empty());
         }
-        assert_eq!(at, NOMINAL_LEN);
-        assert_eq!(span as usize, NOMINAL_LEN * size);
-        // the uniform that carries it: whole vec4s
+        let (members, _) = struct_members(&m, "ControllerNominal");
+        let names: Vec<&str> = members.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["p1", "p2", "p3", "p4", "p5", "egp", "p6", "l", "k", "xs", "u_b"]);
+        assert_eq!(members[8].1 as usize, 11 * size, "k after seven scalars and l[4]");
+        // Nominal: the four parts' then the engine's, and the uniform that carries it packed
+        let (members, _) = struct_members(&m, "Nominal");
+        let names: Vec<&str> = members.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["model", "sensor", "pump", "controller", "grid", "g_shift", "u_bucket_scale"]);
+        assert_eq!(lay.nominal.len(), 12 + 1 + 20 + 5);
         let (members, span) = struct_members(&m, "NominalU");
         assert_eq!(members.len(), 1);
-        assert_eq!(span as usize, layout::NOMINAL_VEC4 * 4 * size);
-        for (name, n) in [("State", 10), ("Acc", 12), ("Plant", 7)] {
-            let (members, span) = struct_members(&m, name);
-            assert_eq!(members.len(), n);
-            assert_eq!(span as usize, n * size);
-        }
+        assert_eq!(span as usize, lay.nominal_vec4() * 4 * size);
         // the bindings are declared in BINDINGS order, group 0
         for (name, _, _) in layout::BINDINGS {
             let gv = m.global_variables.iter().find(|(_, v)| v.name.as_deref() == Some(name)).map(|(_, v)| v);
@@ -89,56 +101,72 @@ fn shared_structs_have_the_hosts_layout() {
 
 #[test]
 fn packed_nominal_follows_the_layout() {
+    use aptrial::engine::EngineNominal;
+    use aptrial::parts::Nominals;
     let t = aptrial::trial::Trial::from_toml(
         std::path::Path::new("t.toml"),
         &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/trials/scenario2d.toml")).unwrap(),
         &Default::default(),
     )
     .unwrap();
-    let nom = aptrial::engine::nominal::<f64>(&t, &t.cohorts[0]);
-    let fields = layout::nominal_fields(&nom);
-    for ((name, v), f) in fields.iter().zip(NOMINAL_LAYOUT) {
-        assert_eq!(*name, f.name);
-        assert_eq!(v.len(), f.elements(), "{name}");
-    }
-    let packed = layout::pack_nominal(&nom);
-    assert_eq!(packed.len(), NOMINAL_LEN);
-    // spot checks of position: gains, dt, and the last field
-    assert_eq!(packed[7..11], nom.l);
-    assert_eq!(packed[11..15], nom.k);
-    assert_eq!(packed[NOMINAL_LEN - 2], nom.g_shift);
-    assert_eq!(packed[NOMINAL_LEN - 1], nom.u_bucket_scale);
+    let c = &t.cohorts[0];
+    let of = c.parts.observer_feedback().unwrap();
+    let cfg = aptrial::parts::Configs::<PaperLoop> {
+        model: &Default::default(),
+        sensor: &Default::default(),
+        pump: &Default::default(),
+        controller: of,
+    };
+    let nom = Nominals::<f64, PaperLoop>::new(&t, c, cfg);
+    let e = EngineNominal::new(&t, c);
+    let lay = paper();
+    let packed: Vec<f64> = layout::pack_nominal(&nom, &e, &lay);
+    assert_eq!(packed.len(), lay.nominal_vec4() * 4);
+    // every element where its name says: the gains, the pump's maximum, the engine's last
+    let at = |name: &str| lay.nominal.iter().position(|n| n == name).unwrap_or_else(|| panic!("{name}"));
+    assert_eq!(packed[at("controller.l[0]")..at("controller.l[3]") + 1], of.observer_gains);
+    assert_eq!(packed[at("controller.k[0]")..at("controller.k[3]") + 1], of.controller_gains);
+    assert_eq!(packed[at("pump.u_max")], c.u_max_uu_per_min);
+    assert_eq!(packed[at("model.inv_tmax")], 1.0 / t.meal_model.tmax_min);
+    assert_eq!(packed[at("grid.dt")], t.dt_min);
+    assert_eq!(packed[at("g_shift")], c.target_mg_dl);
+    assert_eq!(packed[at("u_bucket_scale")], e.u_bucket_scale);
+    assert_eq!(at("u_bucket_scale"), lay.nominal.len() - 1);
+    // and the shader reads element e at nominal.v[e / 4]: the last one's place is in load_nominal
+    let src = layout::shader_source(Precision::F32, &lay);
+    let last = lay.nominal.len() - 1;
+    assert!(src.contains(&format!("nominal.v[{}].{}", last / 4, ["x", "y", "z", "w"][last % 4])));
 }
 
-/// The per-lane buffers hold each value once, in the order the host reads them back: the ten
-/// states then u and y; the status then the accumulators; the plant values. block_at maps
-/// (value, lane) one to one onto the buffer.
+/// The per-lane buffers hold each value once, in the order the host reads them back: the
+/// parts' states then u and y; the status then the accumulators; the parts' per-lane values.
+/// block_at maps (value, lane) one to one onto the buffer.
 #[test]
 fn lane_buffers_place_every_value_once() {
-    use aptrial::engine::PLANT_NAMES;
-    use aptrial::gpu::layout::{ACC_AT, LaneBuffer, STATUS_AT, U_AT, Y_AT, block_at};
+    use aptrial::gpu::layout::{ACC_AT, LaneBuffer, STATUS_AT, block_at};
     use aptrial::kernel::ACC_NAMES;
-    use aptrial::model::STATE_NAMES;
-    let state = LaneBuffer::State.places();
-    assert_eq!(state.len(), LaneBuffer::State.len());
-    for (j, n) in STATE_NAMES.iter().enumerate() {
-        assert_eq!(state[j], format!("s.{n}"));
+    let lay = paper();
+    let state = LaneBuffer::State.places(&lay);
+    let names = aptrial::engine::state_names::<PaperLoop>();
+    assert_eq!(state.len(), names.len() + 2);
+    for (j, n) in names.iter().enumerate() {
+        let slot = if j < 6 { "m" } else { "c" };
+        assert_eq!(state[j], format!("s.{slot}.{n}"));
     }
-    assert_eq!((state[U_AT].as_str(), state[Y_AT].as_str()), ("u", "y"));
-    let acc = LaneBuffer::Acc.places();
-    assert_eq!(acc.len(), LaneBuffer::Acc.len());
+    assert_eq!((state[names.len()].as_str(), state[names.len() + 1].as_str()), ("u", "y"));
+    let acc = LaneBuffer::Acc.places(&lay);
     assert_eq!(acc[STATUS_AT], "status");
     for (j, n) in ACC_NAMES.iter().enumerate() {
         assert_eq!(acc[ACC_AT + j], format!("a.{n}"));
     }
-    let plant = LaneBuffer::Plant.places();
-    assert_eq!(plant.len(), PLANT_NAMES.len());
-    assert_eq!(plant.last().map(String::as_str), Some("meal_gain"));
-    let src = layout::shader_source(Precision::F32);
+    let plant = LaneBuffer::Plant.places(&lay);
+    assert_eq!(plant.len(), 8);
+    assert_eq!(plant.last().map(String::as_str), Some("p.m.meal_gain"));
+    let src = layout::shader_source(Precision::F32, &lay);
     for b in LaneBuffer::ALL {
-        assert_eq!(b.blocks(), b.len().div_ceil(4));
+        assert_eq!(b.blocks(&lay), b.len(&lay).div_ceil(4));
         // every value is loaded (the plant's into the context) and, but for the plant, stored
-        for p in b.places() {
+        for p in b.places(&lay) {
             let prefix = if b == LaneBuffer::Plant { "(*x)." } else { "l." };
             assert!(src.contains(&format!("{prefix}{p} = ")), "{p} is never loaded");
             if b != LaneBuffer::Plant {
@@ -146,8 +174,8 @@ fn lane_buffers_place_every_value_once() {
             }
         }
         let cap = 128;
-        let mut seen = vec![false; b.blocks() * 4 * cap];
-        for v in 0..b.len() {
+        let mut seen = vec![false; b.blocks(&lay) * 4 * cap];
+        for v in 0..b.len(&lay) {
             for i in 0..cap {
                 let at = block_at(v, i, cap);
                 assert!(!seen[at], "{b:?} value {v} lane {i}");

@@ -1,0 +1,16 @@
+// The `ideal` pump: the twin of src/parts/pump/ideal.rs.
+
+// Twin: IdealPump::deliver (max then min).
+fn pump_deliver(n: PumpNominal, p: PumpLane, s: PumpState, command: R) -> R {
+    return min(max(command, R(0.0)), n.u_max);
+}
+
+// Twin: IdealPump::step.
+fn pump_step(n: PumpNominal, g: Grid, p: PumpLane, s: PumpState, u: R) -> PumpState {
+    return s;
+}
+
+// Twin: IdealPump::in_box.
+fn pump_in_box(s: PumpState) -> bool {
+    return true;
+}

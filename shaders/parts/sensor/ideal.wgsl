@@ -1,0 +1,16 @@
+// The `ideal` sensor: the twin of src/parts/sensor/ideal.rs.
+
+// Twin: IdealSensor::measure.
+fn sensor_measure(n: SensorNominal, p: SensorLane, s: SensorState, g: R) -> R {
+    return g;
+}
+
+// Twin: IdealSensor::step.
+fn sensor_step(n: SensorNominal, gr: Grid, p: SensorLane, s: SensorState, g: R) -> SensorState {
+    return s;
+}
+
+// Twin: IdealSensor::in_box.
+fn sensor_in_box(s: SensorState) -> bool {
+    return true;
+}

@@ -1,0 +1,4 @@
+//! Controllers. A new one is a module here, its WGSL twin in `shaders/parts/controller/`, and one
+//! line in `parts::registry`.
+
+pub mod observer_feedback;

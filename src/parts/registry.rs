@@ -1,0 +1,249 @@
+//! The kinds a cohort may choose for each part, in one list ([`registry!`] below: adding a part
+//! is one line there), and the dispatch from a cohort's choice to code monomorphized for it
+//! ([`dispatch`]): the CPU engine, the GPU kernel's source, the linearization.
+
+use super::controller::observer_feedback::{ObserverFeedback, ObserverFeedbackConfig};
+use super::model::ivp::Ivp;
+use super::pump::ideal::IdealPump;
+use super::sensor::ideal::IdealSensor;
+use super::{Configs, Controller, Loop, Model, Part, PartCx, Pump, Sensor};
+use crate::error::TrialError;
+use serde::Serialize;
+
+/// Code generic over a loop, called with the cohort's parts ([`dispatch`]).
+pub trait WithLoop {
+    type Out;
+    fn call<L: Loop>(self, cfg: Configs<'_, L>) -> Self::Out;
+}
+
+/// A cohort's parts with their checked parameters.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Parts {
+    pub model: ModelSpec,
+    pub sensor: SensorSpec,
+    pub pump: PumpSpec,
+    pub controller: ControllerSpec,
+}
+
+impl Parts {
+    /// The kinds, as `model/sensor/pump/controller` (the GPU's pipeline cache key).
+    pub fn key(&self) -> String {
+        format!("{}/{}/{}/{}", self.model.kind(), self.sensor.kind(), self.pump.kind(), self.controller.kind())
+    }
+
+    /// The paper's controller's parameters, when the cohort uses it (certificates and design
+    /// exist only for it).
+    pub fn observer_feedback(&self) -> Option<&ObserverFeedbackConfig> {
+        match &self.controller {
+            ControllerSpec::ObserverFeedback(c) => Some(c),
+            #[allow(unreachable_patterns)]
+            _ => None,
+        }
+    }
+}
+
+/// The checked parameters of part `P` from its table (`kind` removed). The table is read as TOML
+/// text so that a wrong value's error names its key (`cohorts[0].controller.observer_gains`).
+fn parse<P: Part>(cx: &PartCx, table: toml::Table) -> Result<P::Config, TrialError> {
+    let text = toml::to_string(&table).unwrap_or_default();
+    let file: P::File = toml::from_str(&text).map_err(|e| {
+        let field = e.span().and_then(|s| key_at(&text, s.start)).map_or_else(|| cx.table.clone(), |k| cx.field(&k));
+        cx.check.err(field, format!("{} (kind `{}`)", e.message().trim(), P::KIND))
+    })?;
+    P::resolve(cx, file)
+}
+
+/// The dotted key whose value is at byte `offset` of TOML `text` (the key on that line, under the
+/// last `[table]` header before it).
+fn key_at(text: &str, offset: usize) -> Option<String> {
+    let before = text.get(..offset.min(text.len()))?;
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let key = line.split_once('=').map(|(k, _)| k.trim().to_string()).filter(|k| !k.is_empty())?;
+    let header = before[..line_start]
+        .lines()
+        .rev()
+        .find_map(|l| l.trim().strip_prefix('[').and_then(|r| r.strip_suffix(']')).map(|h| h.trim().to_string()));
+    Some(header.map_or_else(|| key.clone(), |h| format!("{h}.{key}")))
+}
+
+/// Every slot's kinds and their parameters: (slot, [(kind, parameters)]).
+fn all_fields() -> [(&'static str, &'static [(&'static str, &'static [&'static str])]); 4] {
+    [
+        ("model", ModelSpec::FIELDS),
+        ("sensor", SensorSpec::FIELDS),
+        ("pump", PumpSpec::FIELDS),
+        ("controller", ControllerSpec::FIELDS),
+    ]
+}
+
+/// Rejects a key no parameter of `slot` kind `kind` has, naming the kinds (of any slot) that do
+/// have it.
+fn check_keys(
+    cx: &PartCx,
+    slot: &str,
+    kind: &str,
+    table: &toml::Table,
+    kinds: &[(&'static str, &'static [&'static str])],
+) -> Result<(), TrialError> {
+    let own = kinds.iter().find(|(k, _)| *k == kind).map_or(&[][..], |(_, f)| *f);
+    for key in table.keys() {
+        if own.contains(&key.as_str()) {
+            continue;
+        }
+        let owners: Vec<String> = all_fields()
+            .iter()
+            .flat_map(|(s, ks)| {
+                ks.iter().filter(|(_, f)| f.contains(&key.as_str())).map(move |(k, _)| format!("{s} kind `{k}`"))
+            })
+            .collect();
+        let known = if own.is_empty() { "none".to_string() } else { own.join(", ") };
+        let message = if owners.is_empty() {
+            format!("unknown parameter of {slot} kind `{kind}` (its parameters: {known})")
+        } else {
+            format!("a parameter of {}, not of {slot} kind `{kind}` (its parameters: {known})", owners.join(" and "))
+        };
+        return Err(cx.err(key, message));
+    }
+    Ok(())
+}
+
+/// The slot's kind from `kind = "…"` (removed from the table), or `default` when there is no
+/// table.
+fn take_kind(cx: &PartCx, slot: &str, table: &mut toml::Table, kinds: &[&str]) -> Result<String, TrialError> {
+    let listed = kinds.iter().map(|k| format!("\"{k}\"")).collect::<Vec<_>>().join(", ");
+    match table.remove("kind") {
+        Some(toml::Value::String(k)) if kinds.contains(&k.as_str()) => Ok(k),
+        Some(toml::Value::String(k)) => {
+            Err(cx.err("kind", format!("expected a {slot} kind, one of {listed}; found \"{}\"", k.escape_debug())))
+        }
+        Some(v) => Err(cx.err("kind", format!("expected a {slot} kind as a string, one of {listed}; found {v}"))),
+        None => Err(cx.err("kind", format!("expected `kind = …`, one of {listed}"))),
+    }
+}
+
+/// The registry: per slot, its enum of kinds (each variant holding that part's checked
+/// parameters) and the part types. The first kind of each slot is its default.
+macro_rules! registry {
+    ($($spec:ident, $visit:ident, $trait:ident, $name:literal, [$($v:ident => $t:ty),+ $(,)?];)+) => {
+        $(
+            /// Code generic over this slot's part, called with the cohort's kind.
+            pub trait $visit<'a> {
+                type Out;
+                fn visit<X: $trait>(self, cfg: &'a <X as Part>::Config) -> Self::Out;
+            }
+
+            #[derive(Clone, Debug, PartialEq, Serialize)]
+            #[serde(tag = "kind", rename_all = "snake_case")]
+            pub enum $spec {
+                $($v(<$t as Part>::Config),)+
+            }
+
+            impl $spec {
+                /// Every kind, the default first.
+                pub const KINDS: &'static [&'static str] = &[$(<$t as Part>::KIND),+];
+                /// (kind, its parameters), in [`Self::KINDS`] order.
+                pub const FIELDS: &'static [(&'static str, &'static [&'static str])] =
+                    &[$((<$t as Part>::KIND, <$t as Part>::FIELDS)),+];
+                /// (kind, one sentence), for `aptrial kinds` and the docs.
+                pub const ABOUT: &'static [(&'static str, &'static str)] = &[$((<$t as Part>::KIND, <$t as Part>::ABOUT)),+];
+
+                pub fn kind(&self) -> &'static str {
+                    match self {
+                        $(Self::$v(_) => <$t as Part>::KIND,)+
+                    }
+                }
+
+                /// This slot's part from its table (with `kind`), or the default kind with no
+                /// parameters.
+                pub fn resolve(cx: &PartCx, table: Option<toml::Table>) -> Result<Self, TrialError> {
+                    let (kind, table) = match table {
+                        None => (Self::KINDS[0].to_string(), toml::Table::new()),
+                        Some(mut t) => (take_kind(cx, $name, &mut t, Self::KINDS)?, t),
+                    };
+                    check_keys(cx, $name, &kind, &table, Self::FIELDS)?;
+                    $(
+                        if kind == <$t as Part>::KIND {
+                            return Ok(Self::$v(parse::<$t>(cx, table)?));
+                        }
+                    )+
+                    Err(cx.err("kind", format!("no {} kind `{kind}`", $name)))
+                }
+
+                /// Calls `v` with the part of this kind.
+                pub fn visit<'a, V: $visit<'a>>(&'a self, v: V) -> V::Out {
+                    match self {
+                        $(Self::$v(c) => v.visit::<$t>(c),)+
+                    }
+                }
+            }
+        )+
+    };
+}
+
+registry! {
+    ModelSpec, VisitModel, Model, "model", [Ivp => Ivp];
+    SensorSpec, VisitSensor, Sensor, "sensor", [Ideal => IdealSensor];
+    PumpSpec, VisitPump, Pump, "pump", [Ideal => IdealPump];
+    ControllerSpec, VisitController, Controller, "controller", [ObserverFeedback => ObserverFeedback];
+}
+
+/// Calls `w` with the loop of the cohort's parts, monomorphized for them.
+pub fn dispatch<W: WithLoop>(p: &Parts, w: W) -> W::Out {
+    p.model.visit(ByModel { p, w })
+}
+
+struct ByModel<'a, W> {
+    p: &'a Parts,
+    w: W,
+}
+
+impl<'a, W: WithLoop> VisitModel<'a> for ByModel<'a, W> {
+    type Out = W::Out;
+    fn visit<M: Model>(self, model: &'a M::Config) -> W::Out {
+        self.p.sensor.visit(BySensor::<W, M> { p: self.p, w: self.w, model })
+    }
+}
+
+struct BySensor<'a, W, M: Model> {
+    p: &'a Parts,
+    w: W,
+    model: &'a M::Config,
+}
+
+impl<'a, W: WithLoop, M: Model> VisitSensor<'a> for BySensor<'a, W, M> {
+    type Out = W::Out;
+    fn visit<S: Sensor>(self, sensor: &'a S::Config) -> W::Out {
+        self.p.pump.visit(ByPump::<W, M, S> { p: self.p, w: self.w, model: self.model, sensor })
+    }
+}
+
+struct ByPump<'a, W, M: Model, S: Sensor> {
+    p: &'a Parts,
+    w: W,
+    model: &'a M::Config,
+    sensor: &'a S::Config,
+}
+
+impl<'a, W: WithLoop, M: Model, S: Sensor> VisitPump<'a> for ByPump<'a, W, M, S> {
+    type Out = W::Out;
+    fn visit<P: Pump>(self, pump: &'a P::Config) -> W::Out {
+        let (model, sensor) = (self.model, self.sensor);
+        self.p.controller.visit(ByController::<W, M, S, P> { w: self.w, model, sensor, pump })
+    }
+}
+
+struct ByController<'a, W, M: Model, S: Sensor, P: Pump> {
+    w: W,
+    model: &'a M::Config,
+    sensor: &'a S::Config,
+    pump: &'a P::Config,
+}
+
+impl<'a, W: WithLoop, M: Model, S: Sensor, P: Pump> VisitController<'a> for ByController<'a, W, M, S, P> {
+    type Out = W::Out;
+    fn visit<C: Controller>(self, controller: &'a C::Config) -> W::Out {
+        let cfg = Configs::<(M, S, P, C)> { model: self.model, sensor: self.sensor, pump: self.pump, controller };
+        self.w.call(cfg)
+    }
+}
