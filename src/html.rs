@@ -159,6 +159,25 @@ fn provenance(h: &mut String, doc: &Value) {
     }
 }
 
+/// The cohorts' parts as `model/sensor/pump/controller` kinds, each combination once, with the
+/// cohorts that use it when they differ.
+fn part_kinds(t: &Value) -> String {
+    let mut seen: Vec<(String, Vec<String>)> = Vec::new();
+    for c in t["cohorts"].as_array().into_iter().flatten() {
+        let p = &c["parts"];
+        let key = ["model", "sensor", "pump", "controller"].map(|k| p[k]["kind"].as_str().unwrap_or("–")).join("/");
+        let label = c["label"].as_str().unwrap_or("").to_string();
+        match seen.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, labels)) => labels.push(label),
+            None => seen.push((key, vec![label])),
+        }
+    }
+    match seen.as_slice() {
+        [(key, _)] => key.clone(),
+        many => many.iter().map(|(k, l)| format!("{k} ({})", l.join(", "))).collect::<Vec<_>>().join("; "),
+    }
+}
+
 /// The resolved settings; `results` is summary.json's `cohorts` (for each certificate's check).
 fn settings(h: &mut String, t: &Value, results: &Value) {
     let _ = writeln!(
@@ -168,6 +187,7 @@ fn settings(h: &mut String, t: &Value, results: &Value) {
          <tr><td>control period (min)</td><td>{}</td></tr><tr><td>sample period (min)</td><td>{}</td></tr>\
          <tr><td>meal model</td><td>bioavailability {}, t<sub>max</sub> {} min</td></tr>\
          <tr><td>meals (min: g)</td><td>{}</td></tr><tr><td>variability (± fraction)</td><td>{}</td></tr>\
+         <tr><td>parts (model/sensor/pump/controller)</td><td>{}</td></tr>\
          </tbody></table>",
         num(&t["duration_min"]),
         num(&t["dt_min"]),
@@ -186,28 +206,25 @@ fn settings(h: &mut String, t: &Value, results: &Value) {
             .map(|(k, x)| format!("{} {}", esc(k), num(x)))
             .collect::<Vec<_>>()
             .join(", ")),
+        esc(&part_kinds(t)),
     );
     h.push_str(
         "<table><thead><tr><th>cohort</th><th>lanes</th><th>target (mg/dL)</th><th>basal (U/h)</th>\
-         <th>pump max (U/h)</th><th>model, sensor, pump, controller</th><th>observer gains L</th><th>controller gains K</th><th>RK4 max dt (min)</th>\
+         <th>pump max (U/h)</th><th>observer gains L</th><th>controller gains K</th><th>RK4 max dt (min)</th>\
          <th>certified rates: observer, controller (1/min)</th></tr></thead><tbody>\n",
     );
     for (i, c) in t["cohorts"].as_array().into_iter().flatten().enumerate() {
         let check = results[i]["certificate_check"]["status"].as_str().unwrap_or("recorded, not checked");
         let basal = c["operating_point"]["u_b"].as_f64().map(|u| u / crate::model::UU_PER_MIN_PER_U_PER_H);
-        let parts = &c["parts"];
-        let kinds =
-            ["model", "sensor", "pump", "controller"].map(|k| parts[k]["kind"].as_str().unwrap_or("–")).join(", ");
-        let ctl = &parts["controller"];
+        let ctl = &c["parts"]["controller"];
         let _ = writeln!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             esc(c["label"].as_str().unwrap_or("")),
             num(&c["lanes"]),
             num(&c["target_mg_dl"]),
             basal.map_or_else(|| "–".to_string(), |b| format!("{b:.3}")),
             num(&c["u_max_u_per_h"]),
-            esc(&kinds),
             list(&ctl["observer_gains"]),
             list(&ctl["controller_gains"]),
             num(&c["rk4"]["max_dt_min"]),
