@@ -32,12 +32,12 @@ fn risk_ln(g: R) -> R {
 
 // Twin: kernel::risk_ln_ln.
 fn risk_ln_ln(lg: R) -> R {
-    return real_ln(max(lg, R(1.0e-30)));
+    return real_ln(max(lg, RISK_LN_FLOOR));
 }
 
-// Twin: kernel::risk_of (real_exp(1.084 ln x) is powf(x, 1.084)).
+// Twin: kernel::risk_of (real_exp(p ln x) is powf(x, p)).
 fn risk_of(llg: R) -> R {
-    return 1.509 * (real_exp(R(1.084) * llg) - 5.381);
+    return RISK_SCALE * (real_exp(RISK_EXPONENT * llg) - RISK_OFFSET);
 }
 
 // Twin: the `add` closure of kernel::accumulate_risk.
@@ -49,15 +49,15 @@ fn add_if(alive: bool, acc: R, inc: R) -> R {
 fn accumulate_risk(a: Acc, g: R, f: R, shift: R, alive: bool) -> Acc {
     let one = R(1.0);
     let zero = R(0.0);
-    let r = 10.0 * f * f;
+    let r = RISK_WEIGHT * f * f;
     let dg = g - shift;
     var o = a;
     o.n = add_if(alive, a.n, one);
-    o.below70 = add_if(alive, a.below70, select(zero, one, g < 70.0));
-    o.below54 = add_if(alive, a.below54, select(zero, one, g < 54.0));
-    o.below50 = add_if(alive, a.below50, select(zero, one, g < 50.0));
-    o.above180 = add_if(alive, a.above180, select(zero, one, g > 180.0));
-    o.above250 = add_if(alive, a.above250, select(zero, one, g > 250.0));
+    o.below70 = add_if(alive, a.below70, select(zero, one, g < BELOW_70_MG_DL));
+    o.below54 = add_if(alive, a.below54, select(zero, one, g < BELOW_54_MG_DL));
+    o.below50 = add_if(alive, a.below50, select(zero, one, g < BELOW_50_MG_DL));
+    o.above180 = add_if(alive, a.above180, select(zero, one, g > ABOVE_180_MG_DL));
+    o.above250 = add_if(alive, a.above250, select(zero, one, g > ABOVE_250_MG_DL));
     o.s1 = add_if(alive, a.s1, dg);
     o.s2 = select(a.s2, fma(dg, dg, a.s2), alive);
     o.risk_lo = add_if(alive, a.risk_lo, select(zero, r, f < zero));

@@ -29,6 +29,17 @@ pub struct Acc<T> {
     pub max: T,
 }
 
+/// [`ACC_NAMES`] as a `fields!` layout (every field a scalar): the WGSL `Acc` struct's.
+pub const ACC_LAYOUT: [(&str, usize); ACC_FIELDS] = {
+    let mut a = [("", 0); ACC_FIELDS];
+    let mut i = 0;
+    while i < ACC_FIELDS {
+        a[i] = (ACC_NAMES[i], 0);
+        i += 1;
+    }
+    a
+};
+
 /// Number of fields of [`Acc`], in declaration order (the engine stores them in that order).
 pub const ACC_FIELDS: usize = 12;
 /// The fields of [`Acc`] in declaration order: the order of `Acc::to_array` and of the GPU's
@@ -71,17 +82,32 @@ pub fn risk_ln<T: Real>(g: T) -> T {
 /// ln ln g (the argument kept positive). WGSL twin: `risk_ln_ln`.
 #[inline(always)]
 pub fn risk_ln_ln<T: Real>(lg: T) -> T {
-    lg.max(T::c(1.0e-30)).ln()
+    lg.max(T::c(RISK_LN_FLOOR)).ln()
 }
 
 /// f from ln ln g: (ln g)^1.084 as exp(1.084 ln ln g), which is `real::powf`. WGSL twin: `risk_of`.
 #[inline(always)]
 pub fn risk_of<T: Real>(llg: T) -> T {
-    T::c(1.509) * ((T::c(1.084) * llg).exp() - T::c(5.381))
+    T::c(RISK_SCALE) * ((T::c(RISK_EXPONENT) * llg).exp() - T::c(RISK_OFFSET))
 }
 
 /// The glucose below which the risk function is evaluated at the floor, mg/dL.
 pub const RISK_FLOOR_MG_DL: f64 = 1.0;
+/// The floor of ln g before its logarithm (keeps it positive).
+pub const RISK_LN_FLOOR: f64 = 1.0e-30;
+/// Kovatchev's f(g) = RISK_SCALE ((ln g)^RISK_EXPONENT − RISK_OFFSET) and r(g) = RISK_WEIGHT f²
+/// (docs/MODEL.md, "Metrics"); one place for the kernel, its WGSL twin (through the prelude) and
+/// the two-pass reference in `metrics`.
+pub const RISK_SCALE: f64 = 1.509;
+pub const RISK_EXPONENT: f64 = 1.084;
+pub const RISK_OFFSET: f64 = 5.381;
+pub const RISK_WEIGHT: f64 = 10.0;
+/// The glucose thresholds of the counts, mg/dL: below 70, 54, 50; above 180, 250.
+pub const BELOW_70_MG_DL: f64 = 70.0;
+pub const BELOW_54_MG_DL: f64 = 54.0;
+pub const BELOW_50_MG_DL: f64 = 50.0;
+pub const ABOVE_180_MG_DL: f64 = 180.0;
+pub const ABOVE_250_MG_DL: f64 = 250.0;
 
 /// Adds the sample `g` (mg/dL) to the accumulators when `alive`.
 /// WGSL twin: the sample stages of `body_U` (src/gpu/bodies.rs), which end in `accumulate_risk`.
@@ -96,15 +122,15 @@ pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
 pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, alive: bool) {
     let one = T::ONE;
     let zero = T::ZERO;
-    let r = T::c(10.0) * f * f;
+    let r = T::c(RISK_WEIGHT) * f * f;
     let dg = g - shift;
     let add = |acc: T, inc: T| select(alive, acc + inc, acc);
     a.n = add(a.n, one);
-    a.below70 = add(a.below70, select(g < T::c(70.0), one, zero));
-    a.below54 = add(a.below54, select(g < T::c(54.0), one, zero));
-    a.below50 = add(a.below50, select(g < T::c(50.0), one, zero));
-    a.above180 = add(a.above180, select(g > T::c(180.0), one, zero));
-    a.above250 = add(a.above250, select(g > T::c(250.0), one, zero));
+    a.below70 = add(a.below70, select(g < T::c(BELOW_70_MG_DL), one, zero));
+    a.below54 = add(a.below54, select(g < T::c(BELOW_54_MG_DL), one, zero));
+    a.below50 = add(a.below50, select(g < T::c(BELOW_50_MG_DL), one, zero));
+    a.above180 = add(a.above180, select(g > T::c(ABOVE_180_MG_DL), one, zero));
+    a.above250 = add(a.above250, select(g > T::c(ABOVE_250_MG_DL), one, zero));
     a.s1 = add(a.s1, dg);
     a.s2 = select(alive, dg.fma(dg, a.s2), a.s2);
     a.risk_lo = add(a.risk_lo, select(f < zero, r, zero));

@@ -1,7 +1,10 @@
 //! Clinical metrics of one lane (docs/MODEL.md, "Metrics"): from the kernel's fixed-size accumulators,
 //! and directly from a stored trace (the independent reference the tests compare against).
 
-use crate::kernel::{Acc, RISK_FLOOR_MG_DL};
+use crate::kernel::{
+    ABOVE_180_MG_DL, ABOVE_250_MG_DL, Acc, BELOW_50_MG_DL, BELOW_54_MG_DL, BELOW_70_MG_DL, RISK_EXPONENT,
+    RISK_FLOOR_MG_DL, RISK_OFFSET, RISK_SCALE,
+};
 use serde::Serialize;
 
 /// The per-lane metrics, in output order (lanes.csv columns and summary.json keys).
@@ -55,7 +58,7 @@ pub fn gmi_pct(mean_mg_dl: f64) -> f64 {
 /// Kovatchev's risk r(g) = 10 f(g)², signed by f: negative for the low side. Reference version
 /// with the standard library's ln and powf (the kernel's `risk_f` uses its own vectorizable ones).
 pub fn risk_signed(g: f64) -> f64 {
-    let f = 1.509 * (g.max(RISK_FLOOR_MG_DL).ln().powf(1.084) - 5.381);
+    let f = RISK_SCALE * (g.max(RISK_FLOOR_MG_DL).ln().powf(RISK_EXPONENT) - RISK_OFFSET);
     10.0 * f * f * f.signum()
 }
 
@@ -186,12 +189,12 @@ impl LaneMetrics {
         let lo = g.iter().cloned().fold(f64::INFINITY, f64::min);
         let hi = g.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let mut v = [0.0; 15];
-        v[idx::TIR] = frac(&|x| (70.0..=180.0).contains(&x));
-        v[idx::TBR70] = frac(&|x| x < 70.0);
-        v[idx::TBR54] = frac(&|x| x < 54.0);
-        v[idx::TBR50] = frac(&|x| x < 50.0);
-        v[idx::TAR180] = frac(&|x| x > 180.0);
-        v[idx::TAR250] = frac(&|x| x > 250.0);
+        v[idx::TIR] = frac(&|x| (BELOW_70_MG_DL..=ABOVE_180_MG_DL).contains(&x));
+        v[idx::TBR70] = frac(&|x| x < BELOW_70_MG_DL);
+        v[idx::TBR54] = frac(&|x| x < BELOW_54_MG_DL);
+        v[idx::TBR50] = frac(&|x| x < BELOW_50_MG_DL);
+        v[idx::TAR180] = frac(&|x| x > ABOVE_180_MG_DL);
+        v[idx::TAR250] = frac(&|x| x > ABOVE_250_MG_DL);
         v[idx::MEAN] = mean;
         v[idx::SD] = sd;
         v[idx::CV] = 100.0 * sd / mean;

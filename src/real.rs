@@ -118,14 +118,76 @@ pub(crate) const EXP_POLY_F32: [f32; 8] =
 pub(crate) const EXP_RANGE_F64: (f64, f64) = (-708.0, 709.0);
 pub(crate) const EXP_RANGE_F32: (f32, f32) = (-87.0, 88.0);
 
-/// Horner's rule, highest coefficient first, one fused multiply-add per coefficient.
+/// Horner's rule, highest coefficient first, one multiply-add `fma` per coefficient.
 #[inline(always)]
-fn horner<T: Real>(coef: &[T], x: T) -> T {
+fn horner<T: Copy>(coef: &[T], x: T, fma: &impl Fn(T, T, T) -> T) -> T {
     let mut p = coef[0];
     for &c in &coef[1..] {
-        p = p.fma(x, c);
+        p = fma(p, x, c);
     }
     p
+}
+
+/// f64 `ln` with multiply-add `fma` (fused for [`Real::ln`]; [`unfused`] passes a mul then add).
+#[inline(always)]
+pub(crate) fn ln_f64(x: f64, fma: impl Fn(f64, f64, f64) -> f64) -> f64 {
+    let bits = x.to_bits();
+    let e_raw = ((bits >> 52) & 0x7ff) as i64 - 1023;
+    let m_raw = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+    let big = m_raw > SQRT_2;
+    let m = select(big, m_raw * 0.5, m_raw);
+    let e = select(big, (e_raw + 1) as f64, e_raw as f64);
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let p = horner(&LN_POLY_F64, z, &fma);
+    let two_s = s + s;
+    let tail = fma(two_s * z, p, e * LN2_LO);
+    fma(e, LN2_HI, two_s + tail)
+}
+
+/// f64 `exp` with multiply-add `fma`.
+#[inline(always)]
+pub(crate) fn exp_f64(x: f64, fma: impl Fn(f64, f64, f64) -> f64) -> f64 {
+    #[allow(clippy::manual_clamp)] // clamp() panics on NaN bounds checks and differs on NaN
+    let x = x.max(EXP_RANGE_F64.0).min(EXP_RANGE_F64.1);
+    let k = fma(x, LOG2_E, 0.5).floor();
+    // k + 1.5·2^52 holds k in its low mantissa bits: 2^k without a float→int conversion
+    // (a saturating `as` cast does not vectorize).
+    let kbits = (k + EXP_MAGIC_F64).to_bits().wrapping_sub(EXP_MAGIC_F64.to_bits());
+    let r = fma(-k, LN2_LO, fma(-k, LN2_HI, x));
+    let p = horner(&EXP_POLY_F64, r, &fma);
+    let scale = f64::from_bits(kbits.wrapping_add(1023) << 52);
+    p * scale
+}
+
+/// f32 `ln` with multiply-add `fma`.
+#[inline(always)]
+pub(crate) fn ln_f32(x: f32, fma: impl Fn(f32, f32, f32) -> f32) -> f32 {
+    let bits = x.to_bits();
+    let e_raw = ((bits >> 23) & 0xff) as i32 - 127;
+    let m_raw = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let big = m_raw > SQRT_2 as f32;
+    let m = select(big, m_raw * 0.5, m_raw);
+    let e = select(big, (e_raw + 1) as f32, e_raw as f32);
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let p = horner(&LN_POLY_F32, z, &fma);
+    let two_s = s + s;
+    let tail = fma(two_s * z, p, e * LN2_LO_F32);
+    fma(e, LN2_HI_F32, two_s + tail)
+}
+
+/// f32 `exp` with multiply-add `fma`.
+#[inline(always)]
+pub(crate) fn exp_f32(x: f32, fma: impl Fn(f32, f32, f32) -> f32) -> f32 {
+    #[allow(clippy::manual_clamp)]
+    let x = x.max(EXP_RANGE_F32.0).min(EXP_RANGE_F32.1);
+    let k = fma(x, LOG2_E as f32, 0.5).floor();
+    let kbits = (k + EXP_MAGIC_F32).to_bits().wrapping_sub(EXP_MAGIC_F32.to_bits());
+    let r = fma(-k, LN2_LO_F32, fma(-k, LN2_HI_F32, x));
+    let p = horner(&EXP_POLY_F32, r, &fma);
+    let scale = f32::from_bits(kbits.wrapping_add(127) << 23);
+    p * scale
 }
 
 impl Real for f64 {
@@ -163,31 +225,11 @@ impl Real for f64 {
     }
     #[inline(always)]
     fn ln(self) -> Self {
-        let bits = self.to_bits();
-        let e_raw = ((bits >> 52) & 0x7ff) as i64 - 1023;
-        let m_raw = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
-        let big = m_raw > SQRT_2;
-        let m = select(big, m_raw * 0.5, m_raw);
-        let e = select(big, (e_raw + 1) as f64, e_raw as f64);
-        let s = (m - 1.0) / (m + 1.0);
-        let z = s * s;
-        let p = horner(&LN_POLY_F64, z);
-        let two_s = s + s;
-        let tail = (two_s * z).fma(p, e * LN2_LO);
-        e.fma(LN2_HI, two_s + tail)
+        ln_f64(self, f64::mul_add)
     }
     #[inline(always)]
     fn exp(self) -> Self {
-        #[allow(clippy::manual_clamp)] // clamp() panics on NaN bounds checks and differs on NaN
-        let x = self.max(EXP_RANGE_F64.0).min(EXP_RANGE_F64.1);
-        let k = x.fma(LOG2_E, 0.5).floor();
-        // k + 1.5·2^52 holds k in its low mantissa bits: 2^k without a float→int conversion
-        // (a saturating `as` cast does not vectorize).
-        let kbits = (k + EXP_MAGIC_F64).to_bits().wrapping_sub(EXP_MAGIC_F64.to_bits());
-        let r = (-k).fma(LN2_LO, (-k).fma(LN2_HI, x));
-        let p = horner(&EXP_POLY_F64, r);
-        let scale = f64::from_bits(kbits.wrapping_add(1023) << 52);
-        p * scale
+        exp_f64(self, f64::mul_add)
     }
 }
 
@@ -226,28 +268,105 @@ impl Real for f32 {
     }
     #[inline(always)]
     fn ln(self) -> Self {
-        let bits = self.to_bits();
-        let e_raw = ((bits >> 23) & 0xff) as i32 - 127;
-        let m_raw = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
-        let big = m_raw > SQRT_2 as f32;
-        let m = select(big, m_raw * 0.5, m_raw);
-        let e = select(big, (e_raw + 1) as f32, e_raw as f32);
-        let s = (m - 1.0) / (m + 1.0);
-        let z = s * s;
-        let p = horner(&LN_POLY_F32, z);
-        let two_s = s + s;
-        let tail = (two_s * z).fma(p, e * LN2_LO_F32);
-        e.fma(LN2_HI_F32, two_s + tail)
+        ln_f32(self, f32::mul_add)
     }
     #[inline(always)]
     fn exp(self) -> Self {
-        #[allow(clippy::manual_clamp)]
-        let x = self.max(EXP_RANGE_F32.0).min(EXP_RANGE_F32.1);
-        let k = x.fma(LOG2_E as f32, 0.5).floor();
-        let kbits = (k + EXP_MAGIC_F32).to_bits().wrapping_sub(EXP_MAGIC_F32.to_bits());
-        let r = (-k).fma(LN2_LO_F32, (-k).fma(LN2_HI_F32, x));
-        let p = horner(&EXP_POLY_F32, r);
-        let scale = f32::from_bits(kbits.wrapping_add(127) << 23);
-        p * scale
+        exp_f32(self, f32::mul_add)
     }
+}
+
+pub mod unfused {
+    //! The arithmetic of an adapter whose `fma` rounds twice (a multiply, then an add): lavapipe
+    //! computes WGSL's `fma` that way, which WGSL allows. [`Unfused`] runs the kernel's Rust
+    //! code with it, so the twin tests can compare a shader function bit for bit on either kind
+    //! of adapter.
+
+    use super::{Real, exp_f32, exp_f64, ln_f32, ln_f64};
+    use std::fmt;
+    use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
+
+    /// A float whose `fma` is `a * b + c`, two roundings.
+    #[derive(Clone, Copy, Debug, Default, PartialEq, PartialOrd)]
+    pub struct Unfused<T>(pub T);
+
+    impl<T: fmt::Display> fmt::Display for Unfused<T> {
+        fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            self.0.fmt(f)
+        }
+    }
+
+    macro_rules! unfused {
+        ($t:ty, $name:literal, $ln:ident, $exp:ident) => {
+            impl Add for Unfused<$t> {
+                type Output = Self;
+                fn add(self, o: Self) -> Self {
+                    Unfused(self.0 + o.0)
+                }
+            }
+            impl Sub for Unfused<$t> {
+                type Output = Self;
+                fn sub(self, o: Self) -> Self {
+                    Unfused(self.0 - o.0)
+                }
+            }
+            impl Mul for Unfused<$t> {
+                type Output = Self;
+                fn mul(self, o: Self) -> Self {
+                    Unfused(self.0 * o.0)
+                }
+            }
+            impl Div for Unfused<$t> {
+                type Output = Self;
+                fn div(self, o: Self) -> Self {
+                    Unfused(self.0 / o.0)
+                }
+            }
+            impl Neg for Unfused<$t> {
+                type Output = Self;
+                fn neg(self) -> Self {
+                    Unfused(-self.0)
+                }
+            }
+            impl AddAssign for Unfused<$t> {
+                fn add_assign(&mut self, o: Self) {
+                    self.0 += o.0;
+                }
+            }
+            impl Real for Unfused<$t> {
+                const NAME: &'static str = $name;
+                const ZERO: Self = Unfused(0.0);
+                const ONE: Self = Unfused(1.0);
+                fn c(x: f64) -> Self {
+                    Unfused(<$t as Real>::c(x))
+                }
+                fn to_f64(self) -> f64 {
+                    self.0 as f64
+                }
+                fn floor_u32(self) -> u32 {
+                    self.0.floor_u32()
+                }
+                fn fma(self, a: Self, b: Self) -> Self {
+                    Unfused(self.0 * a.0 + b.0)
+                }
+                fn min(self, o: Self) -> Self {
+                    Unfused(Real::min(self.0, o.0))
+                }
+                fn max(self, o: Self) -> Self {
+                    Unfused(Real::max(self.0, o.0))
+                }
+                fn floor(self) -> Self {
+                    Unfused(self.0.floor())
+                }
+                fn ln(self) -> Self {
+                    Unfused($ln(self.0, |a, b, c| a * b + c))
+                }
+                fn exp(self) -> Self {
+                    Unfused($exp(self.0, |a, b, c| a * b + c))
+                }
+            }
+        };
+    }
+    unfused!(f64, "f64 (unfused)", ln_f64, exp_f64);
+    unfused!(f32, "f32 (unfused)", ln_f32, exp_f32);
 }

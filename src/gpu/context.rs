@@ -313,6 +313,69 @@ impl Context {
         by_memory.min(by_groups) / wg * wg
     }
 
+    /// Runs probe `pr` of module `source` (`probe::source`) over `input`, records of
+    /// `pr.inputs()` values each, and returns `pr.out.len()` values per record: one kernel
+    /// function on the device, for the twin tests.
+    pub fn probe<T: Real + bytemuck::Pod>(
+        &self,
+        source: &str,
+        pr: &super::probe::Probe,
+        input: &[T],
+    ) -> Result<Vec<T>, GpuError> {
+        use wgpu::BufferUsages as U;
+        let what = "running a probe";
+        let records = input.len() / pr.inputs().max(1);
+        let size = std::mem::size_of::<T>();
+        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("probe"),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        });
+        let entry = pr.entry();
+        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(&entry),
+            layout: None,
+            module: &module,
+            entry_point: Some(&entry),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        self.check("compiling a probe")?;
+        let out_bytes = (records * pr.out.len()).max(1) * size;
+        let b_in = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("probe_in"),
+            size: (input.len().max(1) * size) as u64,
+            usage: U::STORAGE | U::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let b_out = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("probe_out"),
+            size: out_bytes as u64,
+            usage: U::STORAGE | U::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        self.queue.write_buffer(&b_in, 0, bytemuck::cast_slice(input));
+        let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("probe bind group"),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &[
+                wgpu::BindGroupEntry { binding: super::probe::PROBE_IN, resource: b_in.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: super::probe::PROBE_OUT, resource: b_out.as_entire_binding() },
+            ],
+        });
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("probe") });
+        {
+            let mut pass = enc
+                .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("probe pass"), timestamp_writes: None });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind_group, &[]);
+            pass.dispatch_workgroups(records.div_ceil(WORKGROUP_SIZE as usize).max(1) as u32, 1, 1);
+        }
+        self.queue.submit([enc.finish()]);
+        self.wait(what)?;
+        let mut out = self.read_back::<T>(what, &[(&b_out, records * pr.out.len() * size)])?;
+        out.pop().ok_or_else(|| self.internal(what, "no buffer read back".into()))
+    }
+
     /// Runs every lane of the given cohorts (each with its specs in lane order), recording what
     /// `rec` asks for, and returns each cohort's run. `progress` is called with the lane-steps
     /// of each finished dispatch.

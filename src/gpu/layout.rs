@@ -6,7 +6,7 @@
 
 use crate::bands::{BAND_BUCKETS, GLUCOSE_BUCKETS, INSULIN_BUCKETS};
 use crate::engine::{ALIVE, EngineNominal, Precision};
-use crate::kernel::{ACC_NAMES, Acc, FLUSH_BELOW, RISK_FLOOR_MG_DL, STATE_BOUND};
+use crate::kernel::{self, ACC_NAMES, Acc, FLUSH_BELOW, RISK_FLOOR_MG_DL, STATE_BOUND};
 use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
 use crate::parts::fields::{self, Fields, wgsl_construct, wgsl_struct};
 use crate::parts::{Loop, Nominals, Part};
@@ -435,6 +435,16 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("STATE_BOUND", STATE_BOUND),
         ("FLUSH_BELOW", FLUSH_BELOW),
         ("RISK_FLOOR_MG_DL", RISK_FLOOR_MG_DL),
+        ("RISK_LN_FLOOR", kernel::RISK_LN_FLOOR),
+        ("RISK_SCALE", kernel::RISK_SCALE),
+        ("RISK_EXPONENT", kernel::RISK_EXPONENT),
+        ("RISK_OFFSET", kernel::RISK_OFFSET),
+        ("RISK_WEIGHT", kernel::RISK_WEIGHT),
+        ("BELOW_70_MG_DL", kernel::BELOW_70_MG_DL),
+        ("BELOW_54_MG_DL", kernel::BELOW_54_MG_DL),
+        ("BELOW_50_MG_DL", kernel::BELOW_50_MG_DL),
+        ("ABOVE_180_MG_DL", kernel::ABOVE_180_MG_DL),
+        ("ABOVE_250_MG_DL", kernel::ABOVE_250_MG_DL),
     ];
     for (name, v) in consts {
         let _ = writeln!(o, "const {name}: R = {};", lit(v));

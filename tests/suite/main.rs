@@ -19,3 +19,4 @@ mod reliability;
 mod report;
 mod rk4;
 mod shader;
+mod twins;

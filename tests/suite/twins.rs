@@ -1,0 +1,324 @@
+//! The kernel's functions one by one on the GPU against their Rust twins (`gpu::probe`): each
+//! WGSL function of the loop's module runs over adversarial arguments (zero, the smallest normal
+//! numbers, the flush threshold, the box edges, huge gains, typical physiology) and every result
+//! is compared with the Rust twin's on the same arguments, within the units in the last place
+//! [`allowed`] states per function: 0 (bit for bit) for every function of straight-line
+//! arithmetic. The twin runs with the adapter's `fma`: lavapipe rounds WGSL's `fma` twice (WGSL
+//! allows it), so there the twin runs in `real::unfused::Unfused`. Its compiler also contracts
+//! some multiply-adds of long chains back into fused ones, which is what the few ulp allowed for
+//! the RK4 steps and the logarithms cover. Values below the smallest normal number count as 0 on
+//! both sides (a GPU may flush them); NaN matches NaN. Needs an adapter, like tests/suite/gpu.rs.
+
+use aptrial::engine::Precision;
+use aptrial::gpu::layout::loop_layout;
+use aptrial::gpu::probe::{self, Probe, Ty};
+use aptrial::kernel::{
+    ACC_LAYOUT, Acc, accumulate_risk, band_buckets, flush_value, risk_f, risk_ln, risk_ln_ln, risk_of,
+};
+use aptrial::parts::controller::observer_feedback::{ObserverFeedback, ObserverNominal, ObserverState};
+use aptrial::parts::model::ivp::{Core, Ivp, IvpLane, IvpNominal, IvpState, core_rhs};
+use aptrial::parts::pump::ideal::{IdealPump, IdealPumpNominal};
+use aptrial::parts::{Controller, Empty, Fields, Grid, Model, Pump};
+use aptrial::real::Real;
+use aptrial::real::unfused::Unfused;
+use aptrial::run::Engine;
+use aptrial::stability::PaperLoop;
+use rand::{RngExt, SeedableRng};
+
+/// The most a function's results may differ from its Rust twin's, in units in the last place
+/// (measured on lavapipe, Mesa 22.3, LLVM 15: the allowances are twice the worst seen).
+fn allowed(p: Precision, call: &str) -> u64 {
+    let f64 = p == Precision::F64;
+    match call {
+        // a chain of ln's reduction and polynomial, then exp's
+        "risk_f" => 12,
+        "real_ln" | "risk_ln" | "risk_ln_ln" => 2,
+        // four right-hand sides and their combination
+        "model_step" if f64 => 8,
+        "model_step" => 24,
+        "controller_step" => 4,
+        _ => 0,
+    }
+}
+
+/// Records per probe.
+const RECORDS: usize = 600;
+
+const GRID: Ty = Ty::Struct("Grid", &[("dt", 0), ("half_dt", 0), ("dt_6", 0)]);
+
+fn st<F: Fields>(name: &'static str) -> Ty {
+    Ty::Struct(name, F::LAYOUT)
+}
+
+/// A float of precision T for the tests: its bits as u64 and its conversions.
+trait Float: Real + bytemuck::Pod + std::fmt::LowerExp {
+    const MIN_NORMAL: f64;
+    /// T with an `fma` that rounds twice.
+    type Unfused: Real;
+    fn ordered(self) -> i64;
+}
+impl Float for f64 {
+    const MIN_NORMAL: f64 = f64::MIN_POSITIVE;
+    type Unfused = Unfused<f64>;
+    fn ordered(self) -> i64 {
+        let b = self.to_bits() as i64;
+        if b < 0 { i64::MIN - b } else { b }
+    }
+}
+impl Float for f32 {
+    const MIN_NORMAL: f64 = f32::MIN_POSITIVE as f64;
+    type Unfused = Unfused<f32>;
+    fn ordered(self) -> i64 {
+        let b = self.to_bits() as i32 as i64;
+        if b < 0 { i32::MIN as i64 - b } else { b }
+    }
+}
+
+/// Units in the last place between a and b (values below the smallest normal as 0; NaN = NaN).
+fn ulps<T: Float>(a: T, b: T) -> u64 {
+    let z = |x: T| if x.to_f64().abs() < T::MIN_NORMAL { T::ZERO } else { x };
+    let (a, b) = (z(a), z(b));
+    if a.to_f64().is_nan() && b.to_f64().is_nan() {
+        return 0;
+    }
+    if a.to_f64().is_nan() || b.to_f64().is_nan() {
+        return u64::MAX;
+    }
+    a.ordered().abs_diff(b.ordered())
+}
+
+/// The adversarial values: zero and signed zero, one, the smallest normal numbers, the flush
+/// threshold and its neighbours, the box edges, huge gains, and typical values.
+fn pool<T: Float>() -> Vec<f64> {
+    let mut v = vec![0.0, -0.0, 1.0, -1.0, 0.5, 2.0];
+    v.extend([T::MIN_NORMAL, -T::MIN_NORMAL, T::MIN_NORMAL * 4.0, 1e-37]);
+    let f = aptrial::kernel::FLUSH_BELOW;
+    v.extend([f, -f, f * (1.0 + 1e-6), f * (1.0 - 1e-6), 1e-29, -0.5e-30]);
+    v.extend([10_000.0, 10_000.001, 9_999.999, -1e-6, -1.0000001e-6, 1e30, -1e30, 1.0000001e30]);
+    v.extend([1e6, -1e6, 1e12, -1e12, 2.75e3, -1.18e8, -4.0e4]);
+    v.extend([120.0, 40.0, 400.0, 54.0, 70.0, 180.0, 250.0, 0.01, 0.0022, 0.0106, 8.6e-6, 0.0213, 1.33, 1.02e-5]);
+    v
+}
+
+/// `n` records of `len` arguments: each element from the pool or, as often, a typical
+/// positive value of a random magnitude.
+fn records<T: Float>(len: usize, n: usize, seed: u64) -> Vec<T> {
+    let pool = pool::<T>();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n * len)
+        .map(|_| {
+            let x = if rng.random_bool(0.5) {
+                pool[rng.random_range(0..pool.len())]
+            } else {
+                let m: f64 = rng.random_range(-6.0..4.0);
+                let s = if rng.random_bool(0.2) { -1.0 } else { 1.0 };
+                s * 10f64.powf(m) * rng.random_range(1.0..10.0)
+            };
+            T::c(x)
+        })
+        .collect()
+}
+
+/// A struct of T from a record's elements.
+fn get<T: Real, F: Fields<Elem = T>>(r: &[T], at: usize) -> F {
+    F::from_fn(|k| r[at + k])
+}
+
+fn flat<T: Real, F: Fields<Elem = T>>(v: &F) -> Vec<T> {
+    aptrial::parts::fields::to_vec(v)
+}
+
+/// A bool argument from a record's element, as the probe reads it.
+fn bool_of<T: Real>(x: T) -> bool {
+    x > T::c(0.5)
+}
+
+fn b<T: Real>(v: bool) -> T {
+    if v { T::ONE } else { T::ZERO }
+}
+
+type Twin<T> = Box<dyn Fn(&[T]) -> Vec<T>>;
+
+/// Every probe with its Rust twin, computed in `T` (the precision, with the adapter's `fma`).
+fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
+    let r = Ty::R;
+    let mn = st::<IvpNominal<T>>("ModelNominal");
+    let ml = st::<IvpLane<T>>("ModelLane");
+    let ms = st::<IvpState<T>>("ModelState");
+    let core = st::<Core<T>>("IvpCore");
+    let cn = st::<ObserverNominal<T>>("ControllerNominal");
+    let cs = st::<ObserverState<T>>("ControllerState");
+    let acc = Ty::Struct("Acc", &ACC_LAYOUT);
+    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
+    let (nm, nl, ns, nc) = (IvpNominal::<T>::LEN, IvpLane::<T>::LEN, IvpState::<T>::LEN, Core::<T>::LEN);
+    let (ncn, ncs) = (ObserverNominal::<T>::LEN, ObserverState::<T>::LEN);
+    vec![
+        (Probe::new("real_ln", &[r], r), Box::new(|x: &[T]| vec![x[0].ln()])),
+        (Probe::new("real_exp", &[r], r), Box::new(|x: &[T]| vec![x[0].exp()])),
+        (Probe::new("risk_ln", &[r], r), Box::new(|x: &[T]| vec![risk_ln(x[0])])),
+        (Probe::new("risk_ln_ln", &[r], r), Box::new(|x: &[T]| vec![risk_ln_ln(x[0])])),
+        (Probe::new("risk_of", &[r], r), Box::new(|x: &[T]| vec![risk_of(x[0])])),
+        (Probe::new("risk_f", &[r], r), Box::new(|x: &[T]| vec![risk_f(x[0])])),
+        (
+            Probe::new("band_buckets", &[r, r, r], Ty::U32x2),
+            Box::new(|x: &[T]| {
+                let (g, u) = band_buckets(x[0], x[1], x[2]);
+                vec![T::c(g as f64), T::c(u as f64)]
+            }),
+        ),
+        (
+            Probe::new("accumulate_risk", &[acc, r, r, r, Ty::Bool], acc),
+            Box::new(|x: &[T]| {
+                let mut a = Acc::from_array(std::array::from_fn(|k| x[k]));
+                accumulate_risk(&mut a, x[12], x[13], x[14], bool_of(x[15]));
+                a.to_array().to_vec()
+            }),
+        ),
+        (
+            Probe::new("ivp_core_rhs", &[ml, core, r, r], core),
+            Box::new(move |x: &[T]| {
+                let p: IvpLane<T> = get(x, 0);
+                let s: Core<T> = get(x, nl);
+                flat(&core_rhs(&p, &s, x[nl + nc], x[nl + nc + 1]))
+            }),
+        ),
+        (
+            Probe::new("model_step", &[mn, GRID, ml, ms, r], ms),
+            Box::new(move |x: &[T]| {
+                let n: IvpNominal<T> = get(x, 0);
+                let g = grid(x, nm);
+                let p: IvpLane<T> = get(x, nm + 3);
+                let s: IvpState<T> = get(x, nm + 3 + nl);
+                flat(&Ivp::step(&n, &g, &p, &s, x[nm + 3 + nl + ns]))
+            }),
+        ),
+        (
+            Probe::new("model_add_meal", &[ml, ms, r, Ty::Bool], ms),
+            Box::new(move |x: &[T]| {
+                let p: IvpLane<T> = get(x, 0);
+                let mut s: IvpState<T> = get(x, nl);
+                Ivp::add_meal(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
+                flat(&s)
+            }),
+        ),
+        (
+            Probe::new("model_in_box", &[ms], Ty::Bool),
+            Box::new(|x: &[T]| vec![b(Ivp::in_box(&get::<T, IvpState<T>>(x, 0)))]),
+        ),
+        (
+            Probe::new("ModelState_flush", &[ms, Ty::Bool], ms),
+            Box::new(move |x: &[T]| {
+                let due = bool_of(x[ns]);
+                (0..ns).map(|k| flush_value(x[k], due)).collect()
+            }),
+        ),
+        (
+            Probe::new("observer_rhs", &[cn, cs, r, r], cs),
+            Box::new(move |x: &[T]| {
+                let n: ObserverNominal<T> = get(x, 0);
+                let s: ObserverState<T> = get(x, ncn);
+                flat(&ObserverFeedback::rhs(&n, &s, x[ncn + ncs], x[ncn + ncs + 1]))
+            }),
+        ),
+        (
+            Probe::new("controller_step", &[cn, GRID, cs, r, r], cs),
+            Box::new(move |x: &[T]| {
+                let n: ObserverNominal<T> = get(x, 0);
+                let g = grid(x, ncn);
+                let s: ObserverState<T> = get(x, ncn + 3);
+                flat(&ObserverFeedback::step(&n, &g, &s, x[ncn + 3 + ncs], x[ncn + 4 + ncs]))
+            }),
+        ),
+        (
+            Probe::new("controller_command", &[cn, cs, r], r),
+            Box::new(move |x: &[T]| {
+                let n: ObserverNominal<T> = get(x, 0);
+                vec![ObserverFeedback::command(&n, &get(x, ncn), x[ncn + ncs])]
+            }),
+        ),
+        (
+            Probe::new("controller_in_box", &[cs], Ty::Bool),
+            Box::new(|x: &[T]| vec![b(ObserverFeedback::in_box(&get::<T, ObserverState<T>>(x, 0)))]),
+        ),
+        (
+            Probe::new(
+                "pump_deliver",
+                &[st::<IdealPumpNominal<T>>("PumpNominal"), st::<Empty<T>>("PumpLane"), st::<Empty<T>>("PumpState"), r],
+                r,
+            ),
+            Box::new(|x: &[T]| {
+                let n = IdealPumpNominal { u_max: x[0] };
+                vec![IdealPump::deliver(&n, &Empty::new(), &Empty::new(), x[1])]
+            }),
+        ),
+    ]
+}
+
+/// Whether the adapter's `fma` rounds once: (1 + e)(1 − e) − 1 is −e² fused and 0 unfused.
+fn fused<T: Float>(ctx: &aptrial::gpu::Context, p: Precision) -> bool {
+    let pr = Probe::new("fma", &[Ty::R, Ty::R, Ty::R], Ty::R);
+    let src = probe::source(p, &loop_layout::<PaperLoop>(), std::slice::from_ref(&pr));
+    let e = if p == Precision::F64 { 2f64.powi(-30) } else { 2f64.powi(-13) };
+    let got = ctx.probe(&src, &pr, &[T::c(1.0 + e), T::c(1.0 - e), T::c(-1.0)]).unwrap();
+    got[0].to_f64() != 0.0
+}
+
+fn check<T: Float>(p: Precision) {
+    let Some(engine) = crate::gpu::gpu_engine(p) else { return };
+    let Engine::Gpu(ctx) = &engine else { unreachable!() };
+    if fused::<T>(ctx, p) {
+        eprintln!("{}: fma is fused", ctx.adapter.label());
+        compare::<T, T>(ctx, p);
+    } else {
+        eprintln!("{}: fma rounds twice; the twins run with real::unfused::Unfused", ctx.adapter.label());
+        compare::<T, T::Unfused>(ctx, p);
+    }
+}
+
+/// Every probe on the adapter against its twin computed in U.
+fn compare<T: Float, U: Real>(ctx: &aptrial::gpu::Context, p: Precision) {
+    let all = twins::<U>();
+    let probes: Vec<Probe> = all.iter().map(|(p, _)| p.clone()).collect();
+    let src = probe::source(p, &loop_layout::<PaperLoop>(), &probes);
+    let mut report = String::new();
+    let mut failed = false;
+    for (seed, (pr, twin)) in all.iter().enumerate() {
+        let n_in = pr.inputs();
+        let mut input = records::<T>(n_in, RECORDS, seed as u64);
+        if pr.call == "real_ln" {
+            // ln's domain in the kernel: 1e-30 (risk_ln_ln's floor) and up; the f64 shader's
+            // exponent split holds over f32's normal range (shaders/split_f64.wgsl)
+            for x in &mut input {
+                *x = T::c(x.to_f64().abs().clamp(1e-30, 1e30));
+            }
+        }
+        let got = ctx.probe(&src, pr, &input).unwrap();
+        assert_eq!(got.len(), RECORDS * pr.out.len(), "{}", pr.call);
+        let mut worst = (0u64, String::new());
+        for (k, rec) in input.chunks_exact(n_in).enumerate() {
+            let args: Vec<U> = rec.iter().map(|x| U::c(x.to_f64())).collect();
+            let want: Vec<T> = twin(&args).into_iter().map(|u| T::c(u.to_f64())).collect();
+            for (j, (&g, &w)) in got[k * want.len()..(k + 1) * want.len()].iter().zip(&want).enumerate() {
+                let d = ulps(g, w);
+                if d > worst.0 {
+                    worst = (d, format!("record {k} output {j}: shader {g:e}, Rust {w:e}, arguments {rec:?}"));
+                }
+            }
+        }
+        let allowed = allowed(p, &pr.call);
+        report += &format!("{p:?} {}: {} ulp (allowed {allowed}) {}\n", pr.call, worst.0, worst.1);
+        failed |= worst.0 > allowed;
+    }
+    eprintln!("{report}");
+    assert!(!failed, "{report}");
+}
+
+#[test]
+fn f64_shader_functions_equal_their_rust_twins() {
+    check::<f64>(Precision::F64);
+}
+
+#[test]
+fn f32_shader_functions_equal_their_rust_twins() {
+    check::<f32>(Precision::F32);
+}
