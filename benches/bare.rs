@@ -7,13 +7,13 @@
 //!
 //! `cargo bench --bench bare`
 
-use aptrial::engine::{EngineNominal, Precision, Recording};
-use aptrial::gpu::{self, Chunking};
+use aptrial::analysis::stability::PaperLoop;
+use aptrial::backend::gpu::{self, Chunking};
 use aptrial::parts::model::ivp::Ivp;
 use aptrial::parts::{Controller, Model, Nominals};
 use aptrial::run::{Backend, Engine, RunOptions, run_on};
-use aptrial::sampling;
-use aptrial::stability::PaperLoop;
+use aptrial::sim::sampling;
+use aptrial::sim::{EngineNominal, Precision, Recording};
 use aptrial::trial::{Overrides, Trial};
 use std::path::Path;
 use std::time::Instant;

@@ -16,11 +16,11 @@
 //! `cargo bench --bench engine`; `-- 'whole_run/gpu'` filters. `APTRIAL_BENCH_QUICK=1` runs only
 //! 10^4 and 10^5 lanes.
 
-use aptrial::engine::cpu::run_cohort;
-use aptrial::engine::{Precision, Recording};
-use aptrial::gpu::{self, Chunking};
+use aptrial::backend::cpu::run_cohort;
+use aptrial::backend::gpu::{self, Chunking};
 use aptrial::run::{Backend, Engine, RunOptions, run_on};
-use aptrial::sampling;
+use aptrial::sim::sampling;
+use aptrial::sim::{Precision, Recording};
 use aptrial::trial::{Overrides, Trial};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use std::path::Path;

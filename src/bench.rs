@@ -1,10 +1,10 @@
 //! `aptrial bench`: whole-run throughput (sampling, integration, upload and readback, metrics)
 //! of each available backend and precision on this machine, on a built-in or given trial.
 
-use crate::engine::Precision;
+use crate::backend::gpu::GpuStats;
 use crate::error::Result;
-use crate::gpu::GpuStats;
 use crate::run::{self, Backend, Engine, RunOptions};
+use crate::sim::Precision;
 use crate::trial::{Overrides, Trial};
 use std::path::Path;
 use std::time::Instant;

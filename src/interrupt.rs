@@ -2,7 +2,7 @@
 //! finished or rolled back) before it exits with 130 or 143, so an interrupted run leaves nothing
 //! behind.
 
-use crate::files;
+use crate::report::files;
 
 /// The exit code for a process ended by signal `sig`: 128 + the signal's number.
 pub fn exit_code(sig: i32) -> i32 {

@@ -1,34 +1,26 @@
-//! aptrial: in-silico trials of an observer-based artificial-pancreas controller on the
-//! identifiable virtual patient model, simulated lane by lane in lockstep.
+//! aptrial: in-silico trials of artificial-pancreas controllers on virtual patients, simulated
+//! lane by lane in lockstep, on the CPU or a GPU.
 //!
-//! Data flow: a trial file is resolved into a [`trial::Trial`]; [`sampling`] draws each lane's
-//! parameters; [`engine`] integrates the lanes with the [`kernel`]; [`metrics`] and [`stats`]
-//! turn accumulators into clinical statistics; [`output`] and [`report`] write and print them.
+//! Data flow, one folder per stage: a trial file is resolved into a [`trial::Trial`]; each
+//! cohort's loop is made of [`parts`] (model, sensor, pump, controller); [`sim`] draws each
+//! lane and holds what the engines share (precision, schedule, outcomes, the per-lane kernel
+//! functions); a [`backend`] (cpu or gpu) integrates the lanes; [`metrics`] turns accumulators
+//! into clinical statistics; [`report`] writes and prints them. [`analysis`] linearizes and
+//! certifies a loop, [`design`] designs the paper's gains; [`run`] drives a run end to end.
 //! ARCHITECTURE.md has the whole picture.
 
-pub mod bands;
+pub mod analysis;
+pub mod backend;
 pub mod bench;
-pub mod contraction;
-pub mod dual;
-pub mod engine;
+pub mod design;
 pub mod error;
-pub mod files;
-pub mod gpu;
-pub mod html;
 pub mod interrupt;
-pub mod kernel;
 pub mod metrics;
 pub mod model;
-pub mod output;
 pub mod parts;
-pub mod plots;
-pub mod real;
 pub mod report;
 pub mod run;
-pub mod sampling;
-pub mod stability;
-pub mod stats;
-pub mod subjects;
+pub mod sim;
 pub mod trial;
 
 pub use error::{Error, GpuError, Result, TrialError};

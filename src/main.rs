@@ -1,12 +1,14 @@
 //! The `aptrial` command line: run, report, validate, subjects, adapters, bench. `anyhow` lives only here; the exit code
 //! comes from the library's typed error (2 bad input, 1 run-time failure).
 
-use aptrial::engine::{Precision, Recording};
-use aptrial::gpu::Chunking;
-use aptrial::plots::{self, PlotData};
+use aptrial::Error;
+use aptrial::backend::gpu::Chunking;
+use aptrial::report::plots::{self, PlotData};
+use aptrial::report::{html, output, terminal as report};
 use aptrial::run::{Backend, RunOptions};
+use aptrial::sim::{Precision, Recording};
+use aptrial::trial::subjects;
 use aptrial::trial::{Overrides, Trial, limits};
-use aptrial::{Error, html, output, report, subjects};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -18,47 +20,51 @@ struct Cli {
     command: Command,
 }
 
+/// `aptrial run`'s arguments.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The trial file (TOML; see trials/README.md).
+    trial: PathBuf,
+    #[arg(long, value_enum, default_value = "cpu")]
+    backend: Backend,
+    #[arg(long, value_enum, default_value = "f64")]
+    precision: Precision,
+    /// Output folder [default: results/<trial name>/].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Lanes per cohort, overriding every cohort's `lanes`.
+    #[arg(long)]
+    lanes: Option<usize>,
+    /// Random seed, overriding the file's `seed`.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Worker threads [default: one per core].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Don't record the glucose and insulin histograms or draw the plots.
+    #[arg(long)]
+    no_plots: bool,
+    /// Write traces.csv with every sample of the first N lanes of each cohort.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    traces: usize,
+    /// Also write report.html (as `aptrial report` does).
+    #[arg(long, conflicts_with = "no_plots")]
+    report: bool,
+    /// Print summary.json to stdout instead of the tables.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar and no notes on stderr.
+    #[arg(long, short)]
+    quiet: bool,
+    #[command(flatten)]
+    gpu: GpuArgs,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run a trial: print the per-cohort tables; write summary.json, lanes.csv, bands.csv and the
     /// plots (and traces.csv, report.html when asked).
-    Run {
-        /// The trial file (TOML; see trials/README.md).
-        trial: PathBuf,
-        #[arg(long, value_enum, default_value = "cpu")]
-        backend: Backend,
-        #[arg(long, value_enum, default_value = "f64")]
-        precision: Precision,
-        /// Output folder [default: results/<trial name>/].
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Lanes per cohort, overriding every cohort's `lanes`.
-        #[arg(long)]
-        lanes: Option<usize>,
-        /// Random seed, overriding the file's `seed`.
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Worker threads [default: one per core].
-        #[arg(long)]
-        threads: Option<usize>,
-        /// Don't record the glucose and insulin histograms or draw the plots.
-        #[arg(long)]
-        no_plots: bool,
-        /// Write traces.csv with every sample of the first N lanes of each cohort.
-        #[arg(long, value_name = "N", default_value_t = 0)]
-        traces: usize,
-        /// Also write report.html (as `aptrial report` does).
-        #[arg(long, conflicts_with = "no_plots")]
-        report: bool,
-        /// Print summary.json to stdout instead of the tables.
-        #[arg(long)]
-        json: bool,
-        /// No progress bar and no notes on stderr.
-        #[arg(long, short)]
-        quiet: bool,
-        #[command(flatten)]
-        gpu: GpuArgs,
-    },
+    Run(RunArgs),
     /// Write DIR/report.html from the results `aptrial run` wrote into DIR: one self-contained
     /// page with the settings, the tables beside the paper's numbers, the plots and the provenance.
     Report { dir: PathBuf },
@@ -296,234 +302,268 @@ fn message(e: &anyhow::Error) -> String {
     out
 }
 
+/// One function per command.
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run {
-            trial,
-            backend,
-            precision,
-            out,
-            lanes,
-            seed,
-            threads,
-            no_plots,
-            traces,
-            report,
-            json,
-            quiet,
-            gpu,
-        } => {
-            let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
-            let chunking = gpu.chunking()?;
-            let recording = Recording { bands: !no_plots, traces };
-            let opts = RunOptions { threads, chunking, recording, ..RunOptions::new(backend, precision) };
-            let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
-            // an output path that can't be a folder fails before the simulation, not after it
-            if dir.exists() && !dir.is_dir() {
-                return Err(Error::NotAFolder { path: dir }.into());
-            }
-            let bar = progress::Bar::new((t.total_lanes() * t.steps) as u64, quiet);
-            let res = aptrial::run::run_with_progress(&t, &opts, &|n| bar.inc(n));
-            bar.finish();
-            let res = res?;
-            if let Some(note) = &res.backend_note
-                && !quiet
-            {
-                eprintln!("{note}");
-            }
-            let mut files = output::result_files(&t, &res)?;
-            if !no_plots {
-                let figures = plots::draw_all(&PlotData::from_run(&t, &res))?;
-                if report {
-                    let doc: serde_json::Value = serde_json::from_str(&output::summary_json(&t, &res)?)?;
-                    let cert = certificate_in(&dir)?;
-                    files.push(output::bytes_file(
-                        "report.html",
-                        html::page(&doc, &figures, cert.as_ref()).into_bytes(),
-                    ));
-                }
-                files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
-            }
-            let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-            output::write_run_files(&dir, files)?;
-            if json {
-                println!("{}", output::summary_json(&t, &res)?);
-            } else {
-                print!("{}", report::tables(&t, &res));
-                println!("\nwrote {} into {}", names.join(", "), dir.display());
-            }
-        }
-        Command::Report { dir } => {
-            let doc: serde_json::Value = plots::read_json(&dir.join("summary.json"))?;
-            let figures = plots::draw_all(&PlotData::load(&dir)?)?;
-            let cert = certificate_in(&dir)?;
-            output::write_files(
-                &dir,
-                vec![output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes())],
-            )?;
-            println!("wrote {}", dir.join("report.html").display());
-        }
-        Command::Certify { trial, glucose_range, out } => {
-            let t = Trial::load(&trial, &Overrides::default()).map_err(Error::from)?;
-            let cert = aptrial::contraction::certify::trial(&t, Some(glucose_range)).map_err(Error::from)?;
-            let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
-            let json = serde_json::to_string_pretty(&cert)?;
-            output::write_files(&dir, vec![output::bytes_file("certificate.json", json.into_bytes())])?;
-            print!("{}", aptrial::contraction::certify::text(&cert));
-            println!("wrote {}", dir.join("certificate.json").display());
-        }
+        Command::Run(args) => cmd_run(args),
+        Command::Report { dir } => cmd_report(dir),
+        Command::Certify { trial, glucose_range, out } => cmd_certify(trial, glucose_range, out),
         Command::Design { trial, out, glucose_range, tuning_lanes, min_controller_rate } => {
-            let tuning_lanes = tuning_lanes as usize;
-            if let Some(r) = min_controller_rate
-                && !(r.is_finite() && r > 0.0 && r <= limits::MAX_RATE_ABS_PER_MIN)
-            {
-                return Err(Error::Usage {
-                    option: "--min-controller-rate".into(),
-                    message: format!("expected a rate > 0 in 1/min, found {r}"),
-                }
-                .into());
-            }
-            let text = std::fs::read_to_string(&trial)
-                .map_err(|source| Error::Trial(aptrial::error::TrialError::Read { path: trial.clone(), source }))?;
-            let t = Trial::from_toml(&trial, &text, &Overrides::default()).map_err(Error::from)?;
-            let designs =
-                aptrial::contraction::design::trial(&t, Some(glucose_range), tuning_lanes, min_controller_rate)?;
-            for d in &designs {
-                println!(
-                    "{} (cohort {}): largest certifiable controller rate {:.4e}/min; {} candidates",
-                    d.label,
-                    d.index,
-                    d.controller_max_rate_per_min,
-                    d.candidates.len()
-                );
-                println!(
-                    "  {:>8} {:>10} {:>10} {:>10} {:>8} {:>9} {:>7} {:>5}",
-                    "rho_L", "rate_K", "obs rate", "ctl rate", "TIR %", "min mg/dL", "TBR70", "safe"
-                );
-                for (i, c) in d.candidates.iter().enumerate() {
-                    println!(
-                        "  {:>8} {:>10.3e} {:>10.3e} {:>10.3e} {:>8.2} {:>9.1} {:>7.2} {:>5}{}",
-                        c.observer_gain_bound,
-                        c.requested_controller_rate_per_min,
-                        c.observer_rate_per_min,
-                        c.controller_rate_per_min,
-                        c.tir_pct,
-                        c.min_glucose_mg_dl,
-                        c.tbr70_pct,
-                        if c.safe { "yes" } else { "no" },
-                        if d.winner == Some(i) { "  <- winner" } else { "" }
-                    );
-                }
-            }
-            if let Some(d) = designs.iter().find(|d| d.winner.is_none()) {
-                return Err(Error::Design {
-                    cohort: format!("{}: {} (cohort {})", trial.display(), d.label, d.index),
-                    message: if d.candidates.is_empty() {
-                        format!(
-                            "no gains certify the requested rates over the range (the largest certifiable controller rate is {:.3e}/min); nothing written",
-                            d.controller_max_rate_per_min
-                        )
-                    } else {
-                        format!(
-                            "none of the {} certified candidates kept the tuning cohort at or above {} mg/dL with under {} % below 70 and no divergence; nothing written (try a narrower --glucose-range or a lower --min-controller-rate)",
-                            d.candidates.len(),
-                            aptrial::contraction::design::MIN_GLUCOSE_MG_DL,
-                            aptrial::contraction::design::MAX_TBR70_PCT
-                        )
-                    },
-                }
-                .into());
-            }
-            let written = aptrial::contraction::design::rewrite(&text, &designs);
-            // the written file must resolve, with the winners' gains
-            let check = Trial::from_toml(&out, &written, &Overrides::default()).map_err(Error::from)?;
-            for (c, d) in check.cohorts.iter().zip(&designs) {
-                if let Some(w) = d.winner {
-                    let of = c.parts.observer_feedback();
-                    anyhow::ensure!(
-                        of.is_some_and(|of| of.observer_gains == d.candidates[w].observer_gains
-                            && of.controller_gains == d.candidates[w].controller_gains),
-                        "the rewritten file lost cohort {}'s gains",
-                        c.index
-                    );
-                }
-            }
-            output::write_files(
-                out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new(".")),
-                vec![output::bytes_file(
-                    &out.file_name().map_or_else(|| "designed.toml".into(), |n| n.to_string_lossy().into_owned()),
-                    written.into_bytes(),
-                )],
-            )?;
-            println!("wrote {}", out.display());
+            cmd_design(trial, out, glucose_range, tuning_lanes, min_controller_rate)
         }
-        Command::Validate { trial } => {
-            let t = Trial::load(&trial, &Overrides::default()).map_err(Error::from)?;
-            println!("{}", serde_json::to_string_pretty(&t)?);
-            for c in &t.cohorts {
-                eprintln!(
-                    "{}: cohort {} ({}): basal {:.3} U/h at {} mg/dL; RK4 needs dt <= {:.4} min (mode {} /min){}",
-                    trial.display(),
-                    c.index,
-                    c.label,
-                    c.operating_point.basal_u_per_h(),
-                    c.target_mg_dl,
-                    c.rk4.max_dt_min,
-                    c.rk4.fastest,
-                    if c.rk4.non_decaying_modes > 0 {
-                        format!("; warning: {} mode(s) of the linearized loop do not decay", c.rk4.non_decaying_modes)
-                    } else {
-                        String::new()
-                    }
-                );
-            }
-            eprintln!("{}: ok ({} cohorts, {} lanes)", trial.display(), t.cohorts.len(), t.total_lanes());
-        }
-        Command::Subjects => {
-            println!(
-                "{:>3} {:>10} {:>10} {:>10} {:>8} {:>8} {:>6} {:>10} {:>6} {:>12} {:>14}",
-                "id", "p1", "p2", "p3", "p4", "p5", "EGP", "p6", "VG dL", "basal@120", "EGP/p1 mg/dL"
-            );
-            for s in subjects::all() {
-                let p = &s.params;
-                let eq = p.zero_insulin_equilibrium();
-                let basal = if eq > 120.0 {
-                    format!("{:.3} U/h", p.operating_point(120.0).basal_u_per_h())
-                } else {
-                    "n/a".to_string()
-                };
-                println!(
-                    "{:>3} {:>10.3e} {:>10.3e} {:>10.3e} {:>8.4} {:>8.4} {:>6.3} {:>10.3e} {:>6.0} {:>12} {:>14.1}",
-                    s.id, p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6, p.vg_dl, basal, eq
-                );
-            }
-        }
-        Command::Adapters { json } => adapters(json)?,
+        Command::Validate { trial } => cmd_validate(trial),
+        Command::Subjects => cmd_subjects(),
+        Command::Adapters { json } => adapters(json),
         Command::Bench { backend, precision, lanes, trial, repeat, threads, no_plots } => {
-            let b = aptrial::bench::run(&aptrial::bench::BenchOptions {
-                backend,
-                precision,
-                lanes,
-                trial: trial.as_deref(),
-                repeat: repeat as usize,
-                threads,
-                bands: !no_plots,
-            })?;
-            print!("{}", aptrial::bench::table(&b));
+            cmd_bench(backend, precision, lanes, trial, repeat, threads, no_plots)
         }
     }
+}
+
+/// `aptrial run`.
+fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
+    let RunArgs { trial, backend, precision, out, lanes, seed, threads, no_plots, traces, report, json, quiet, gpu } =
+        args;
+    let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
+    let chunking = gpu.chunking()?;
+    let recording = Recording { bands: !no_plots, traces };
+    let opts = RunOptions { threads, chunking, recording, ..RunOptions::new(backend, precision) };
+    let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
+    // an output path that can't be a folder fails before the simulation, not after it
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::NotAFolder { path: dir }.into());
+    }
+    let bar = progress::Bar::new((t.total_lanes() * t.steps) as u64, quiet);
+    let res = aptrial::run::run_with_progress(&t, &opts, &|n| bar.inc(n));
+    bar.finish();
+    let res = res?;
+    if let Some(note) = &res.backend_note
+        && !quiet
+    {
+        eprintln!("{note}");
+    }
+    let mut files = output::result_files(&t, &res)?;
+    if !no_plots {
+        let figures = plots::draw_all(&PlotData::from_run(&t, &res))?;
+        if report {
+            let doc: serde_json::Value = serde_json::from_str(&output::summary_json(&t, &res)?)?;
+            let cert = certificate_in(&dir)?;
+            files.push(output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes()));
+        }
+        files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
+    }
+    let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+    output::write_run_files(&dir, files)?;
+    if json {
+        println!("{}", output::summary_json(&t, &res)?);
+    } else {
+        print!("{}", report::tables(&t, &res));
+        println!("\nwrote {} into {}", names.join(", "), dir.display());
+    }
+
+    Ok(())
+}
+
+/// `aptrial report DIR`.
+fn cmd_report(dir: PathBuf) -> anyhow::Result<()> {
+    let doc: serde_json::Value = plots::read_json(&dir.join("summary.json"))?;
+    let figures = plots::draw_all(&PlotData::load(&dir)?)?;
+    let cert = certificate_in(&dir)?;
+    output::write_files(
+        &dir,
+        vec![output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes())],
+    )?;
+    println!("wrote {}", dir.join("report.html").display());
+
+    Ok(())
+}
+
+/// `aptrial certify`.
+fn cmd_certify(trial: PathBuf, glucose_range: (f64, f64), out: Option<PathBuf>) -> anyhow::Result<()> {
+    let t = Trial::load(&trial, &Overrides::default()).map_err(Error::from)?;
+    let cert = aptrial::analysis::contraction::certify::trial(&t, Some(glucose_range)).map_err(Error::from)?;
+    let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
+    let json = serde_json::to_string_pretty(&cert)?;
+    output::write_files(&dir, vec![output::bytes_file("certificate.json", json.into_bytes())])?;
+    print!("{}", aptrial::analysis::contraction::certify::text(&cert));
+    println!("wrote {}", dir.join("certificate.json").display());
+
+    Ok(())
+}
+
+/// `aptrial design`.
+fn cmd_design(
+    trial: PathBuf,
+    out: PathBuf,
+    glucose_range: (f64, f64),
+    tuning_lanes: u64,
+    min_controller_rate: Option<f64>,
+) -> anyhow::Result<()> {
+    let tuning_lanes = tuning_lanes as usize;
+    if let Some(r) = min_controller_rate
+        && !(r.is_finite() && r > 0.0 && r <= limits::MAX_RATE_ABS_PER_MIN)
+    {
+        return Err(Error::Usage {
+            option: "--min-controller-rate".into(),
+            message: format!("expected a rate > 0 in 1/min, found {r}"),
+        }
+        .into());
+    }
+    let text = std::fs::read_to_string(&trial)
+        .map_err(|source| Error::Trial(aptrial::error::TrialError::Read { path: trial.clone(), source }))?;
+    let t = Trial::from_toml(&trial, &text, &Overrides::default()).map_err(Error::from)?;
+    let designs = aptrial::design::trial(&t, Some(glucose_range), tuning_lanes, min_controller_rate)?;
+    for d in &designs {
+        println!(
+            "{} (cohort {}): largest certifiable controller rate {:.4e}/min; {} candidates",
+            d.label,
+            d.index,
+            d.controller_max_rate_per_min,
+            d.candidates.len()
+        );
+        println!(
+            "  {:>8} {:>10} {:>10} {:>10} {:>8} {:>9} {:>7} {:>5}",
+            "rho_L", "rate_K", "obs rate", "ctl rate", "TIR %", "min mg/dL", "TBR70", "safe"
+        );
+        for (i, c) in d.candidates.iter().enumerate() {
+            println!(
+                "  {:>8} {:>10.3e} {:>10.3e} {:>10.3e} {:>8.2} {:>9.1} {:>7.2} {:>5}{}",
+                c.observer_gain_bound,
+                c.requested_controller_rate_per_min,
+                c.observer_rate_per_min,
+                c.controller_rate_per_min,
+                c.tir_pct,
+                c.min_glucose_mg_dl,
+                c.tbr70_pct,
+                if c.safe { "yes" } else { "no" },
+                if d.winner == Some(i) { "  <- winner" } else { "" }
+            );
+        }
+    }
+    if let Some(d) = designs.iter().find(|d| d.winner.is_none()) {
+        return Err(Error::Design {
+            cohort: format!("{}: {} (cohort {})", trial.display(), d.label, d.index),
+            message: if d.candidates.is_empty() {
+                format!(
+                    "no gains certify the requested rates over the range (the largest certifiable controller rate is {:.3e}/min); nothing written",
+                    d.controller_max_rate_per_min
+                )
+            } else {
+                format!(
+                    "none of the {} certified candidates kept the tuning cohort at or above {} mg/dL with under {} % below 70 and no divergence; nothing written (try a narrower --glucose-range or a lower --min-controller-rate)",
+                    d.candidates.len(),
+                    aptrial::design::MIN_GLUCOSE_MG_DL,
+                    aptrial::design::MAX_TBR70_PCT
+                )
+            },
+        }
+        .into());
+    }
+    let written = aptrial::design::rewrite(&text, &designs);
+    // the written file must resolve, with the winners' gains
+    let check = Trial::from_toml(&out, &written, &Overrides::default()).map_err(Error::from)?;
+    for (c, d) in check.cohorts.iter().zip(&designs) {
+        if let Some(w) = d.winner {
+            let of = c.parts.observer_feedback();
+            anyhow::ensure!(
+                of.is_some_and(|of| of.observer_gains == d.candidates[w].observer_gains
+                    && of.controller_gains == d.candidates[w].controller_gains),
+                "the rewritten file lost cohort {}'s gains",
+                c.index
+            );
+        }
+    }
+    output::write_files(
+        out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new(".")),
+        vec![output::bytes_file(
+            &out.file_name().map_or_else(|| "designed.toml".into(), |n| n.to_string_lossy().into_owned()),
+            written.into_bytes(),
+        )],
+    )?;
+    println!("wrote {}", out.display());
+
+    Ok(())
+}
+
+/// `aptrial validate`.
+fn cmd_validate(trial: PathBuf) -> anyhow::Result<()> {
+    let t = Trial::load(&trial, &Overrides::default()).map_err(Error::from)?;
+    println!("{}", serde_json::to_string_pretty(&t)?);
+    for c in &t.cohorts {
+        eprintln!(
+            "{}: cohort {} ({}): basal {:.3} U/h at {} mg/dL; RK4 needs dt <= {:.4} min (mode {} /min){}",
+            trial.display(),
+            c.index,
+            c.label,
+            c.operating_point.basal_u_per_h(),
+            c.target_mg_dl,
+            c.rk4.max_dt_min,
+            c.rk4.fastest,
+            if c.rk4.non_decaying_modes > 0 {
+                format!("; warning: {} mode(s) of the linearized loop do not decay", c.rk4.non_decaying_modes)
+            } else {
+                String::new()
+            }
+        );
+    }
+    eprintln!("{}: ok ({} cohorts, {} lanes)", trial.display(), t.cohorts.len(), t.total_lanes());
+
+    Ok(())
+}
+
+/// `aptrial subjects`.
+fn cmd_subjects() -> anyhow::Result<()> {
+    println!(
+        "{:>3} {:>10} {:>10} {:>10} {:>8} {:>8} {:>6} {:>10} {:>6} {:>12} {:>14}",
+        "id", "p1", "p2", "p3", "p4", "p5", "EGP", "p6", "VG dL", "basal@120", "EGP/p1 mg/dL"
+    );
+    for s in subjects::all() {
+        let p = &s.params;
+        let eq = p.zero_insulin_equilibrium();
+        let basal =
+            if eq > 120.0 { format!("{:.3} U/h", p.operating_point(120.0).basal_u_per_h()) } else { "n/a".to_string() };
+        println!(
+            "{:>3} {:>10.3e} {:>10.3e} {:>10.3e} {:>8.4} {:>8.4} {:>6.3} {:>10.3e} {:>6.0} {:>12} {:>14.1}",
+            s.id, p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6, p.vg_dl, basal, eq
+        );
+    }
+
+    Ok(())
+}
+
+/// `aptrial bench`.
+fn cmd_bench(
+    backend: Option<Backend>,
+    precision: Option<Precision>,
+    lanes: usize,
+    trial: Option<PathBuf>,
+    repeat: u64,
+    threads: Option<usize>,
+    no_plots: bool,
+) -> anyhow::Result<()> {
+    let b = aptrial::bench::run(&aptrial::bench::BenchOptions {
+        backend,
+        precision,
+        lanes,
+        trial: trial.as_deref(),
+        repeat: repeat as usize,
+        threads,
+        bands: !no_plots,
+    })?;
+    print!("{}", aptrial::bench::table(&b));
+
     Ok(())
 }
 
 fn adapters(json: bool) -> anyhow::Result<()> {
-    let instance = aptrial::gpu::adapter::instance();
-    let found: Vec<_> = aptrial::gpu::adapter::enumerate(&instance).into_iter().map(|(_, s)| s).collect();
+    let instance = aptrial::backend::gpu::adapter::instance();
+    let found: Vec<_> = aptrial::backend::gpu::adapter::enumerate(&instance).into_iter().map(|(_, s)| s).collect();
     if json {
         println!("{}", serde_json::to_string_pretty(&found)?);
         return Ok(());
     }
     if found.is_empty() {
-        println!("no GPU adapters: {}", aptrial::gpu::adapter::NO_ADAPTER_HINT);
+        println!("no GPU adapters: {}", aptrial::backend::gpu::adapter::NO_ADAPTER_HINT);
         return Ok(());
     }
     for (i, a) in found.iter().enumerate() {

@@ -2,14 +2,15 @@
 //! integrate them on the CPU or the GPU in the chosen precision, turn accumulators into lane
 //! metrics and cohort statistics.
 
-use crate::bands::CohortBands;
-use crate::contraction::certify::{self, CertificateCheck};
-use crate::engine::{LaneOutcome, LaneTrace, Precision, Progress, Recording, cpu};
+use crate::analysis::contraction::certify::{self, CertificateCheck};
+use crate::backend::cpu;
+use crate::backend::gpu::{self, AdapterSummary, AutoChoice, Chunking, GpuStats};
 use crate::error::{Error, Result};
-use crate::gpu::{self, AdapterSummary, AutoChoice, Chunking, GpuStats};
 use crate::metrics::LaneMetrics;
-use crate::sampling::{self, LaneSpec};
-use crate::stats::CohortStats;
+use crate::metrics::bands::CohortBands;
+use crate::metrics::stats::CohortStats;
+use crate::sim::sampling::{self, LaneSpec};
+use crate::sim::{LaneOutcome, LaneTrace, Precision, Progress, Recording};
 use crate::trial::Trial;
 use crate::trial::limits::{MAX_THREADS, MAX_TRACED_SAMPLES};
 use rayon::prelude::*;
@@ -94,12 +95,12 @@ pub struct CohortResult {
 impl CohortResult {
     /// Lane `lane`'s final state, in `state_names` order.
     pub fn final_state(&self, lane: usize) -> &[f64] {
-        crate::engine::final_state(&self.final_states, &self.state_names, lane)
+        crate::sim::final_state(&self.final_states, &self.state_names, lane)
     }
 
     /// The final value of state `name` (`x1`, `h4`, …) of lane `lane`.
     pub fn final_value(&self, lane: usize, name: &str) -> Option<f64> {
-        crate::engine::final_value(&self.final_states, &self.state_names, lane, name)
+        crate::sim::final_value(&self.final_states, &self.state_names, lane, name)
     }
 }
 
@@ -208,7 +209,7 @@ pub fn run_on_with_progress(
     let pool =
         builder.build().map_err(|e| Error::Threads { threads: opts.threads.unwrap_or(0), message: e.to_string() })?;
     if opts.recording.bands {
-        let grid = crate::engine::band_grid(trial);
+        let grid = crate::sim::band_grid(trial);
         if let Some(c) = trial.cohorts.iter().find(|c| !CohortBands::fits(grid, c.lanes)) {
             return Err(Error::Usage {
                 option: "--lanes".into(),

@@ -18,8 +18,8 @@ pub use fields::{Empty, Fields};
 
 use crate::error::TrialError;
 use crate::parts::fields::Elem;
-use crate::real::Real;
-use crate::sampling::LaneSpec;
+use crate::sim::real::Real;
+use crate::sim::sampling::LaneSpec;
 use crate::trial::{Cohort, Trial};
 
 /// The step constants every part's RK4 uses.
@@ -110,7 +110,7 @@ pub trait Model: Part {
     /// Finite and inside the physiological box.
     fn in_box<T: Real>(s: &Self::State<T>) -> bool;
     /// The right-hand side with infusion `u` (µU/min): the one definition the RK4 step and the
-    /// Jacobians (`crate::dual`) come from.
+    /// Jacobians (`crate::sim::dual`) come from.
     fn rhs<T: Real>(n: &Self::Nominal<T>, p: &Self::Lane<T>, s: &Self::State<T>, u: T) -> Self::State<T>;
     /// One RK4 step with `u` held.
     fn step<T: Real>(n: &Self::Nominal<T>, g: &Grid<T>, p: &Self::Lane<T>, s: &Self::State<T>, u: T) -> Self::State<T>;
@@ -248,7 +248,7 @@ pub fn rk4<T: Real, F: Fields<Elem = T>>(g: &Grid<T>, s: &F, f: impl Fn(&F) -> F
 /// `<Struct>_bounded`.
 #[inline(always)]
 pub fn bounded<T: Real, F: Fields<Elem = T>>(s: &F) -> bool {
-    let b = T::c(crate::kernel::STATE_BOUND);
+    let b = T::c(crate::sim::kernel::STATE_BOUND);
     let mut ok = true;
     s.for_each(|_, v| ok &= (v >= -b) & (v <= b));
     ok

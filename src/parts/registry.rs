@@ -67,8 +67,11 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
     Some(header.map_or_else(|| key.clone(), |h| format!("{h}.{key}")))
 }
 
+/// A slot's kinds and their parameters: [(kind, parameters)].
+type KindFields = &'static [(&'static str, &'static [&'static str])];
+
 /// Every slot's kinds and their parameters: (slot, [(kind, parameters)]).
-fn all_fields() -> [(&'static str, &'static [(&'static str, &'static [&'static str])]); 4] {
+fn all_fields() -> [(&'static str, KindFields); 4] {
     [
         ("model", ModelSpec::FIELDS),
         ("sensor", SensorSpec::FIELDS),

@@ -6,14 +6,15 @@ pub(crate) mod check;
 mod file;
 pub mod limits;
 mod resolve;
+pub mod subjects;
 
 pub(crate) use file::exact;
 pub use file::{CertificateFile, InitialValue, TrialFile};
 pub use limits::MAX_STEPS;
 
+use crate::analysis::stability::Rk4Limit;
 use crate::error::TrialError;
 use crate::model::{OperatingPoint, Params};
-use crate::stability::Rk4Limit;
 use serde::Serialize;
 use std::path::Path;
 

@@ -6,14 +6,14 @@ use super::file::ReferenceFile;
 use super::file::{CohortFile, InitialValue, TrialFile};
 use super::limits::*;
 use super::{Cohort, Dist, Meal, MealModel, Overrides, Reference, Trial, Variability, default_reference_note};
+use crate::analysis::stability;
 use crate::error::{TrialError, num};
 use crate::metrics::METRIC_NAMES;
 use crate::model::{DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN, GLUCOSE_MAX_MG_DL, Params, UU_PER_MIN_PER_U_PER_H};
 use crate::parts::controller::observer_feedback::ObserverFeedback;
 use crate::parts::registry::{ControllerSpec, ModelSpec, Parts, PumpSpec, SensorSpec};
 use crate::parts::{Part, PartCx};
-use crate::stability;
-use crate::subjects;
+use crate::trial::subjects;
 use std::path::Path;
 
 /// The paper's initial state [x1, x2, x3, x4] (Scenario 1), used where `[initial]` is silent.

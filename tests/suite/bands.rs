@@ -4,13 +4,13 @@
 
 use crate::common;
 
-use aptrial::bands::{
+use aptrial::metrics::bands::{
     BAND_PERCENTILES, BandGrid, GLUCOSE_BUCKET_MG_DL, GLUCOSE_BUCKETS, hist_percentile, insulin_bucket_u_per_h,
 };
-use aptrial::engine::{Precision, Recording};
+use aptrial::metrics::stats::percentile;
 use aptrial::model::UU_PER_MIN_PER_U_PER_H;
 use aptrial::run::{Backend, CohortResult, RunOptions, RunResult, run};
-use aptrial::stats::percentile;
+use aptrial::sim::{Precision, Recording};
 use aptrial::trial::{Overrides, Trial};
 use common::{BASE, runaway, shipped, trial, trial_with};
 

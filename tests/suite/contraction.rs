@@ -5,10 +5,11 @@
 
 use crate::common;
 
-use aptrial::contraction::certify::{self, metric_rate};
-use aptrial::contraction::{
-    M4, design, j_controller, j_observer, mu_inf, mu1, mu2, spectral_abscissa, vertices, weighted, x2_range,
+use aptrial::analysis::contraction::certify::{self, metric_rate};
+use aptrial::analysis::contraction::{
+    M4, j_controller, j_observer, mu_inf, mu1, mu2, spectral_abscissa, vertices, weighted, x2_range,
 };
+use aptrial::design;
 use common::shipped;
 use nalgebra::Vector4;
 
@@ -58,7 +59,7 @@ fn weighted_measures_against_a_hand_computed_case() {
     // (-3 + sqrt(1 + 4)) / 2 = -0.381966; the certificate finds it to its tolerance. The solvers
     // work in the model's scaled coordinates, so the case is posed in model units (a diagonal
     // similarity changes no rate): J_x = S⁻¹ J S
-    let sc = aptrial::contraction::STATE_SCALE;
+    let sc = aptrial::analysis::contraction::STATE_SCALE;
     let jx = M4::from_fn(|i, k| j[(i, k)] * sc[i] / sc[k]);
     let a = certify::analyse(&[jx]);
     let best = -(-3.0 + 5f64.sqrt()) / 2.0;

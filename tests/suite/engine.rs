@@ -2,10 +2,10 @@
 
 use crate::common;
 
-use aptrial::engine::Precision;
 use aptrial::metrics::idx;
-use aptrial::output::write_lanes_csv;
+use aptrial::report::output::write_lanes_csv;
 use aptrial::run::{Backend, RunOptions, RunResult, run};
+use aptrial::sim::Precision;
 use aptrial::trial::{Overrides, Trial};
 use common::{BASE, shipped, trial, trial_with};
 
@@ -161,7 +161,7 @@ fn tiny_states_are_flushed_to_exact_zero() {
             let s = c.final_state(i);
             assert_eq!((s[4], s[5]), (0.0, 0.0), "{p:?}: {s:?}");
             for v in s {
-                assert!(*v == 0.0 || v.abs() >= aptrial::kernel::FLUSH_BELOW * 0.5, "{p:?}: {v:e}");
+                assert!(*v == 0.0 || v.abs() >= aptrial::sim::kernel::FLUSH_BELOW * 0.5, "{p:?}: {v:e}");
             }
         }
         assert!(r.cohorts[0].stats.metric("mean_mg_dl").unwrap().mean.is_finite());
@@ -170,7 +170,7 @@ fn tiny_states_are_flushed_to_exact_zero() {
 
 #[test]
 fn flush_value_zeroes_only_tiny_values_and_only_when_due() {
-    use aptrial::kernel::{FLUSH_BELOW, flush_value};
+    use aptrial::sim::kernel::{FLUSH_BELOW, flush_value};
     let v = [120.0, 1e-31, -1e-31, FLUSH_BELOW, 5e-324, -0.0, 1e-29, -FLUSH_BELOW, 0.5e-30, 3.0];
     let f = v.map(|x| flush_value(x, true));
     assert_eq!(f, [120.0, 0.0, 0.0, FLUSH_BELOW, 0.0, 0.0, 1e-29, -FLUSH_BELOW, 0.0, 3.0]);

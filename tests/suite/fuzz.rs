@@ -6,8 +6,8 @@
 
 use crate::common;
 
-use aptrial::engine::Precision;
 use aptrial::run::{Backend, RunOptions, run};
+use aptrial::sim::Precision;
 use aptrial::trial::{Overrides, Trial};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -5,17 +5,17 @@
 
 use crate::common;
 
-use aptrial::bands::{BAND_PERCENTILES, GLUCOSE_BUCKET_MG_DL, hist_percentile, insulin_bucket_u_per_h};
-use aptrial::engine::{Precision, Recording};
-use aptrial::gpu::{self, Chunking};
+use aptrial::backend::gpu::{self, Chunking};
+use aptrial::metrics::bands::{BAND_PERCENTILES, GLUCOSE_BUCKET_MG_DL, hist_percentile, insulin_bucket_u_per_h};
 use aptrial::metrics::idx;
 use aptrial::run::{Backend, CohortResult, Engine, RunOptions, RunResult, run_on};
+use aptrial::sim::{Precision, Recording};
 use aptrial::trial::{Overrides, Trial};
 use common::{runaway, shipped, trial, trial_with};
 
 /// The paper's loop's states, in the order of a final state.
 fn state_names() -> Vec<String> {
-    aptrial::engine::state_names::<aptrial::stability::PaperLoop>()
+    aptrial::sim::state_names::<aptrial::analysis::stability::PaperLoop>()
 }
 
 /// An open GPU engine for `p`, or None (skip) when this machine has no suitable adapter.
@@ -125,7 +125,7 @@ fn diff(a: &RunResult, b: &RunResult) -> Diff {
                 d.risk = d.risk.max(rel(ma.values[k], mb.values[k], 0.01));
             }
         }
-        let tir = |r: &aptrial::stats::CohortStats| r.metric("tir_pct").map_or(f64::NAN, |s| s.mean);
+        let tir = |r: &aptrial::metrics::stats::CohortStats| r.metric("tir_pct").map_or(f64::NAN, |s| s.mean);
         d.tir_points = d.tir_points.max((tir(&ca.stats) - tir(&cb.stats)).abs());
     }
     d
@@ -340,8 +340,8 @@ fn a_million_lanes_of_a_full_day_run_and_agree_with_the_cpu() {
     assert!(st.chunks >= 1 && st.lanes_per_chunk * st.chunks >= 1_000_000, "{st:?}");
     // no binding over the adapter's limit
     let Engine::Gpu(ctx) = &e else { unreachable!() };
-    use aptrial::gpu::layout::{LaneBuffer, loop_layout};
-    let lay = loop_layout::<aptrial::stability::PaperLoop>();
+    use aptrial::backend::gpu::layout::{LaneBuffer, loop_layout};
+    let lay = loop_layout::<aptrial::analysis::stability::PaperLoop>();
     let values = LaneBuffer::ALL.iter().map(|b| b.blocks(&lay) as u64 * 4).max().unwrap();
     assert!(st.lanes_per_chunk as u64 * values * 4 <= ctx.adapter.max_storage_buffer_binding_size);
     assert_eq!(g.cohorts[0].stats.diverged, 0);

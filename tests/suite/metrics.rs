@@ -1,9 +1,9 @@
 //! docs/MODEL.md's metric check values, computed three ways: the reference formulas, the kernel's
 //! accumulators in f64 (the engine's path) and in f32; and every CVGA boundary.
 
-use aptrial::kernel::{Acc, accumulate, risk_f};
 use aptrial::metrics::{CvgaZone, LaneMetrics, idx, risk_signed};
-use aptrial::real::Real;
+use aptrial::sim::kernel::{Acc, accumulate, risk_f};
+use aptrial::sim::real::Real;
 
 const TRACE: [f64; 8] = [60.0, 80.0, 100.0, 120.0, 150.0, 200.0, 250.0, 300.0];
 

@@ -3,8 +3,8 @@
 use crate::common;
 
 use aptrial::parts::Controller;
-use aptrial::sampling;
-use aptrial::subjects;
+use aptrial::sim::sampling;
+use aptrial::trial::subjects;
 use common::{BASE, trial};
 
 #[test]
@@ -81,10 +81,10 @@ fn lanes_sample_within_their_ranges() {
 
 #[test]
 fn linearization_matches_finite_differences_of_the_kernel() {
+    use aptrial::analysis::stability::{Linearization, PaperLoop};
     use aptrial::parts::controller::observer_feedback::{ObserverFeedback, ObserverState};
     use aptrial::parts::model::ivp::{Ivp, IvpLane, IvpNominal, IvpState};
     use aptrial::parts::{Controller, Model, Nominals};
-    use aptrial::stability::{Linearization, PaperLoop};
     let text =
         BASE.replace("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.003, -0.002]");
     let t = trial(&text);
@@ -140,21 +140,21 @@ fn linearization_matches_finite_differences_of_the_kernel() {
     let limit = lin.rk4_limit().unwrap();
     assert_eq!(limit.non_decaying_modes, 0);
     let z = nalgebra::Complex::new(limit.fastest.re, limit.fastest.im) * limit.max_dt_min;
-    assert!((aptrial::stability::rk4_amplification(z) - 1.0).abs() < 1e-6);
+    assert!((aptrial::analysis::stability::rk4_amplification(z) - 1.0).abs() < 1e-6);
 }
 
 #[test]
 fn the_shipped_subjects_csv_parses_whole_and_a_bad_row_is_named() {
-    let all = aptrial::subjects::parse(aptrial::subjects::SHIPPED_CSV).unwrap();
+    let all = aptrial::trial::subjects::parse(aptrial::trial::subjects::SHIPPED_CSV).unwrap();
     assert_eq!(all.iter().map(|s| s.id).collect::<Vec<_>>(), (1..=10).collect::<Vec<u32>>());
-    assert_eq!(aptrial::subjects::all().len(), 10);
-    let mut lines: Vec<String> = aptrial::subjects::SHIPPED_CSV.lines().map(String::from).collect();
+    assert_eq!(aptrial::trial::subjects::all().len(), 10);
+    let mut lines: Vec<String> = aptrial::trial::subjects::SHIPPED_CSV.lines().map(String::from).collect();
     lines[3] = lines[3].replacen(',', ",x", 2);
-    let err = aptrial::subjects::parse(&lines.join("\n")).unwrap_err();
+    let err = aptrial::trial::subjects::parse(&lines.join("\n")).unwrap_err();
     assert!(err.starts_with("row 3"), "{err}");
-    let mut lines: Vec<String> = aptrial::subjects::SHIPPED_CSV.lines().map(String::from).collect();
+    let mut lines: Vec<String> = aptrial::trial::subjects::SHIPPED_CSV.lines().map(String::from).collect();
     lines[2] = lines[2].rsplitn(2, ',').last().unwrap().to_string();
-    assert!(aptrial::subjects::parse(&lines.join("\n")).unwrap_err().starts_with("row 2"));
+    assert!(aptrial::trial::subjects::parse(&lines.join("\n")).unwrap_err().starts_with("row 2"));
 }
 
 /// Gains the eigenvalue iteration can't handle give no RK4 limit at all (None), never an empty
@@ -164,7 +164,7 @@ fn an_rk4_limit_that_cant_be_computed_is_none() {
     let t = trial(BASE);
     let c = &t.cohorts[0];
     let of = c.parts.observer_feedback().unwrap();
-    let lin = |k: [f64; 4]| aptrial::stability::Linearization {
+    let lin = |k: [f64; 4]| aptrial::analysis::stability::Linearization {
         nominal: c.nominal,
         op: c.operating_point,
         inv_tmax: 1.0 / t.meal_model.tmax_min,

@@ -3,15 +3,15 @@
 //! results as the keys they replace, and every rejection naming its field and the kinds).
 
 use crate::common::{BASE, shipped, trial};
-use aptrial::contraction::{Vertex, j_controller, j_observer};
-use aptrial::dual::Dual;
-use aptrial::engine::Precision;
-use aptrial::output::write_lanes_csv;
+use aptrial::analysis::contraction::{Vertex, j_controller, j_observer};
+use aptrial::analysis::stability::{Jacobian, Linearization};
 use aptrial::parts::fields::{self, Fields, element_names, wgsl_struct};
 use aptrial::parts::model::ivp::{IvpNominal, IvpState};
-use aptrial::real::Real;
+use aptrial::report::output::write_lanes_csv;
 use aptrial::run::{Backend, RunOptions, run};
-use aptrial::stability::{Jacobian, Linearization};
+use aptrial::sim::Precision;
+use aptrial::sim::dual::Dual;
+use aptrial::sim::real::Real;
 use aptrial::trial::{Overrides, Trial};
 use nalgebra::Matrix4;
 use std::path::Path;
@@ -57,7 +57,7 @@ fn dual_numbers_differentiate_the_kernels_operations() {
     assert!(close(x.exp().d, 1.7f64.exp()));
     // the kernel's risk function: f(g) = 1.509 ((ln g)^1.084 - 5.381)
     let g = 150.0;
-    let f = aptrial::kernel::risk_f(Dual::variable(g));
+    let f = aptrial::sim::kernel::risk_f(Dual::variable(g));
     let exact = 1.509 * 1.084 * g.ln().powf(0.084) / g;
     assert!((f.d - exact).abs() <= 1e-9 * exact, "{} vs {exact}", f.d);
     // min/max pass the chosen operand's derivative on
@@ -285,8 +285,8 @@ fn every_slot_lists_its_kinds_and_the_defaults_reproduce_the_paper() {
 
 #[test]
 fn each_loop_has_its_own_kernel_source() {
-    use aptrial::gpu::layout::{loop_layout, shader_source};
-    use aptrial::stability::PaperLoop;
+    use aptrial::analysis::stability::PaperLoop;
+    use aptrial::backend::gpu::layout::{loop_layout, shader_source};
     let lay = loop_layout::<PaperLoop>();
     assert_eq!(lay.key, "ivp/ideal/ideal/observer_feedback");
     let src = shader_source(Precision::F32, &lay);

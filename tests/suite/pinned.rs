@@ -4,9 +4,9 @@
 //! only when an issue says that trial's results should change, and say so in the commit. (The
 //! GPU pins are of lavapipe's arithmetic: on another adapter they are skipped.)
 
-use aptrial::engine::Precision;
-use aptrial::output::{write_bands_csv, write_lanes_csv};
+use aptrial::report::output::{write_bands_csv, write_lanes_csv};
 use aptrial::run::{Backend, Engine, RunOptions, run, run_on};
+use aptrial::sim::Precision;
 use aptrial::trial::{Overrides, Trial};
 use std::path::Path;
 

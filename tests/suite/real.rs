@@ -1,6 +1,6 @@
 //! The kernel's vectorizable ln and exp against the standard library.
 
-use aptrial::real::{Real, powf};
+use aptrial::sim::real::{Real, powf};
 
 #[test]
 fn ln_and_exp_match_std() {

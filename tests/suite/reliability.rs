@@ -199,11 +199,11 @@ fn a_run_replaces_every_result_file_of_the_last_run_and_only_those() {
     assert_eq!(names(&out), ["certificate.json", "lanes.csv", "notes.txt", "summary.json"]);
     // every file a run writes is one it owns
     for f in ["summary.json", "lanes.csv", "bands.csv", "traces.csv", "report.html"] {
-        assert!(aptrial::output::RUN_FILES.contains(&f));
+        assert!(aptrial::report::output::RUN_FILES.contains(&f));
     }
-    for (fig, _) in aptrial::plots::FIGURES {
-        assert!(aptrial::output::RUN_FILES.contains(&format!("{fig}.svg").as_str()));
-        assert!(aptrial::output::RUN_FILES.contains(&format!("{fig}.png").as_str()));
+    for (fig, _) in aptrial::report::plots::FIGURES {
+        assert!(aptrial::report::output::RUN_FILES.contains(&format!("{fig}.svg").as_str()));
+        assert!(aptrial::report::output::RUN_FILES.contains(&format!("{fig}.png").as_str()));
     }
 }
 
@@ -211,8 +211,8 @@ fn a_run_replaces_every_result_file_of_the_last_run_and_only_those() {
 fn a_failed_swap_leaves_the_earlier_set_whole() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path();
-    let one = |name: &str, text: &'static str| aptrial::output::bytes_file(name, text.as_bytes().to_vec());
-    aptrial::output::write_run_files(
+    let one = |name: &str, text: &'static str| aptrial::report::output::bytes_file(name, text.as_bytes().to_vec());
+    aptrial::report::output::write_run_files(
         out,
         vec![one("summary.json", "old"), one("lanes.csv", "old"), one("traces.csv", "old")],
     )
@@ -220,7 +220,7 @@ fn a_failed_swap_leaves_the_earlier_set_whole() {
     // a folder where bands.csv must go: its rename fails after summary.json's backup was made
     std::fs::create_dir(out.join("bands.csv")).unwrap();
     std::fs::write(out.join("bands.csv/x"), "x").unwrap();
-    let e = aptrial::output::write_run_files(
+    let e = aptrial::report::output::write_run_files(
         out,
         vec![one("summary.json", "new"), one("lanes.csv", "new"), one("bands.csv", "new")],
     );
@@ -240,7 +240,8 @@ fn stale_temporaries_of_dead_processes_are_removed() {
     write(out, ".summary.json.old-999999998", "stale");
     let mine = format!(".lanes.csv.tmp-{}", std::process::id());
     write(out, &mine, "in use");
-    aptrial::output::write_files(out, vec![aptrial::output::bytes_file("x.txt", b"x".to_vec())]).unwrap();
+    aptrial::report::output::write_files(out, vec![aptrial::report::output::bytes_file("x.txt", b"x".to_vec())])
+        .unwrap();
     let left = names(out);
     assert!(!left.iter().any(|n| n.contains("99999999")), "{left:?}");
     if Path::new("/proc/self").exists() {
@@ -390,10 +391,10 @@ fn a_changed_gain_marks_the_recorded_certificate_as_not_holding() {
 
 #[test]
 fn short_runs_print_their_time_with_significant_digits() {
-    assert_eq!(aptrial::report::seconds(0.00412), "0.00412 s");
-    assert_eq!(aptrial::report::seconds(0.52), "0.52 s");
-    assert_eq!(aptrial::report::seconds(12.314), "12.31 s");
-    assert_eq!(aptrial::report::seconds(0.0), "0.00 s");
+    assert_eq!(aptrial::report::terminal::seconds(0.00412), "0.00412 s");
+    assert_eq!(aptrial::report::terminal::seconds(0.52), "0.52 s");
+    assert_eq!(aptrial::report::terminal::seconds(12.314), "12.31 s");
+    assert_eq!(aptrial::report::terminal::seconds(0.0), "0.00 s");
 }
 
 #[test]
@@ -406,7 +407,7 @@ fn gpu_commands_print_no_xdg_runtime_warning() {
 
 #[test]
 fn histograms_that_would_overflow_their_counters_are_refused() {
-    use aptrial::bands::{BandGrid, CohortBands};
+    use aptrial::metrics::bands::{BandGrid, CohortBands};
     let grid = BandGrid::new(1 << 22);
     assert!(CohortBands::fits(grid, 2000));
     assert!(!CohortBands::fits(grid, 3_000_000));
@@ -449,6 +450,6 @@ fn the_model_document_is_in_the_repository_and_every_reference_points_there() {
 
 #[test]
 fn an_unknown_binding_is_none_not_a_slot() {
-    assert_eq!(aptrial::gpu::layout::binding("no such binding"), None);
-    assert!(aptrial::gpu::layout::binding("plant").is_some());
+    assert_eq!(aptrial::backend::gpu::layout::binding("no such binding"), None);
+    assert!(aptrial::backend::gpu::layout::binding("plant").is_some());
 }

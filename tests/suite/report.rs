@@ -6,9 +6,9 @@
 
 use crate::common;
 
-use aptrial::engine::{Precision, Recording};
-use aptrial::plots::{self, CVGA_DOT_LIMIT, FIGURES, PlotCohort, PlotData};
+use aptrial::report::plots::{self, CVGA_DOT_LIMIT, FIGURES, PlotCohort, PlotData};
 use aptrial::run::{Backend, RunOptions, run};
+use aptrial::sim::{Precision, Recording};
 use common::{shipped, trial_with};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -33,7 +33,7 @@ fn plot_data_read_back_from_the_files_equals_the_runs() {
     let dir = tempfile::tempdir().unwrap();
     let t = trial_with(&shipped("scenario2d.toml"), aptrial::trial::Overrides { lanes: Some(80), seed: None });
     let res = run(&t, &RunOptions::new(Backend::Cpu, Precision::F64)).unwrap();
-    aptrial::output::write_results(dir.path(), &t, &res).unwrap();
+    aptrial::report::output::write_results(dir.path(), &t, &res).unwrap();
     let a = PlotData::from_run(&t, &res);
     let b = PlotData::load(dir.path()).unwrap();
     assert_eq!((&a.title, a.duration_min, &a.meals), (&b.title, b.duration_min, &b.meals));

@@ -1,10 +1,10 @@
 //! The integrator: fourth order on a problem with a closed form, the gut's closed-form RK4 equal
 //! to literal RK4, the RK4 stability function.
 
+use aptrial::analysis::stability::rk4_amplification;
 use aptrial::parts::Grid;
 use aptrial::parts::Model;
 use aptrial::parts::model::ivp::{GutRk4, Ivp, IvpLane, IvpNominal, IvpState};
-use aptrial::stability::rk4_amplification;
 use nalgebra::Complex;
 
 /// Subject 1's insulin chain with constant u: x4' = −p5 x4 + p6 u, x3' = p4 (x4 − x3).

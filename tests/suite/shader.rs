@@ -1,9 +1,9 @@
 //! The WGSL kernel parses and validates with naga (no GPU needed), and every struct shared with
 //! the host has the size and offsets the host assumes.
 
-use aptrial::engine::Precision;
-use aptrial::gpu::layout::{self, Dispatch, LoopLayout, loop_layout};
-use aptrial::stability::PaperLoop;
+use aptrial::analysis::stability::PaperLoop;
+use aptrial::backend::gpu::layout::{self, Dispatch, LoopLayout, loop_layout};
+use aptrial::sim::Precision;
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
 fn paper() -> LoopLayout {
@@ -42,9 +42,9 @@ fn struct_members(m: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
 fn both_precisions_validate() {
     for p in [Precision::F32, Precision::F64] {
         let (m, _) = module(p);
-        for u in aptrial::gpu::bodies::BODY_STEPS {
-            for v in aptrial::gpu::bodies::Variant::ALL {
-                let name = aptrial::gpu::bodies::entry_point(u, v);
+        for u in aptrial::backend::gpu::bodies::BODY_STEPS {
+            for v in aptrial::backend::gpu::bodies::Variant::ALL {
+                let name = aptrial::backend::gpu::bodies::entry_point(u, v);
                 assert!(m.entry_points.iter().any(|e| e.name == name), "{name}");
             }
         }
@@ -101,8 +101,8 @@ fn shared_structs_have_the_hosts_layout() {
 
 #[test]
 fn packed_nominal_follows_the_layout() {
-    use aptrial::engine::EngineNominal;
     use aptrial::parts::Nominals;
+    use aptrial::sim::EngineNominal;
     let t = aptrial::trial::Trial::from_toml(
         std::path::Path::new("t.toml"),
         &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/trials/scenario2d.toml")).unwrap(),
@@ -143,11 +143,11 @@ fn packed_nominal_follows_the_layout() {
 /// block_at maps (value, lane) one to one onto the buffer.
 #[test]
 fn lane_buffers_place_every_value_once() {
-    use aptrial::gpu::layout::{ACC_AT, LaneBuffer, STATUS_AT, block_at};
-    use aptrial::kernel::ACC_NAMES;
+    use aptrial::backend::gpu::layout::{ACC_AT, LaneBuffer, STATUS_AT, block_at};
+    use aptrial::sim::kernel::ACC_NAMES;
     let lay = paper();
     let state = LaneBuffer::State.places(&lay);
-    let names = aptrial::engine::state_names::<PaperLoop>();
+    let names = aptrial::sim::state_names::<PaperLoop>();
     assert_eq!(state.len(), names.len() + 2);
     for (j, n) in names.iter().enumerate() {
         let slot = if j < 6 { "m" } else { "c" };

@@ -9,20 +9,20 @@
 //! the RK4 steps and the logarithms cover. Values below the smallest normal number count as 0 on
 //! both sides (a GPU may flush them); NaN matches NaN. Needs an adapter, like tests/suite/gpu.rs.
 
-use aptrial::engine::Precision;
-use aptrial::gpu::layout::loop_layout;
-use aptrial::gpu::probe::{self, Probe, Ty};
-use aptrial::kernel::{
-    ACC_LAYOUT, Acc, accumulate_risk, band_buckets, flush_value, risk_f, risk_ln, risk_ln_ln, risk_of,
-};
+use aptrial::analysis::stability::PaperLoop;
+use aptrial::backend::gpu::layout::loop_layout;
+use aptrial::backend::gpu::probe::{self, Probe, Ty};
 use aptrial::parts::controller::observer_feedback::{ObserverFeedback, ObserverNominal, ObserverState};
 use aptrial::parts::model::ivp::{Core, Ivp, IvpLane, IvpNominal, IvpState, core_rhs};
 use aptrial::parts::pump::ideal::{IdealPump, IdealPumpNominal};
 use aptrial::parts::{Controller, Empty, Fields, Grid, Model, Pump};
-use aptrial::real::Real;
-use aptrial::real::unfused::Unfused;
 use aptrial::run::Engine;
-use aptrial::stability::PaperLoop;
+use aptrial::sim::Precision;
+use aptrial::sim::kernel::{
+    ACC_LAYOUT, Acc, accumulate_risk, band_buckets, flush_value, risk_f, risk_ln, risk_ln_ln, risk_of,
+};
+use aptrial::sim::real::Real;
+use aptrial::sim::real::unfused::Unfused;
 use rand::{RngExt, SeedableRng};
 
 /// The most a function's results may differ from its Rust twin's, in units in the last place
@@ -92,7 +92,7 @@ fn ulps<T: Float>(a: T, b: T) -> u64 {
 fn pool<T: Float>() -> Vec<f64> {
     let mut v = vec![0.0, -0.0, 1.0, -1.0, 0.5, 2.0];
     v.extend([T::MIN_NORMAL, -T::MIN_NORMAL, T::MIN_NORMAL * 4.0, 1e-37]);
-    let f = aptrial::kernel::FLUSH_BELOW;
+    let f = aptrial::sim::kernel::FLUSH_BELOW;
     v.extend([f, -f, f * (1.0 + 1e-6), f * (1.0 - 1e-6), 1e-29, -0.5e-30]);
     v.extend([10_000.0, 10_000.001, 9_999.999, -1e-6, -1.0000001e-6, 1e30, -1e30, 1.0000001e30]);
     v.extend([1e6, -1e6, 1e12, -1e12, 2.75e3, -1.18e8, -4.0e4]);
@@ -255,7 +255,7 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
 }
 
 /// Whether the adapter's `fma` rounds once: (1 + e)(1 − e) − 1 is −e² fused and 0 unfused.
-fn fused<T: Float>(ctx: &aptrial::gpu::Context, p: Precision) -> bool {
+fn fused<T: Float>(ctx: &aptrial::backend::gpu::Context, p: Precision) -> bool {
     let pr = Probe::new("fma", &[Ty::R, Ty::R, Ty::R], Ty::R);
     let src = probe::source(p, &loop_layout::<PaperLoop>(), std::slice::from_ref(&pr));
     let e = if p == Precision::F64 { 2f64.powi(-30) } else { 2f64.powi(-13) };
@@ -276,7 +276,7 @@ fn check<T: Float>(p: Precision) {
 }
 
 /// Every probe on the adapter against its twin computed in U.
-fn compare<T: Float, U: Real>(ctx: &aptrial::gpu::Context, p: Precision) {
+fn compare<T: Float, U: Real>(ctx: &aptrial::backend::gpu::Context, p: Precision) {
     let all = twins::<U>();
     let probes: Vec<Probe> = all.iter().map(|(p, _)| p.clone()).collect();
     let src = probe::source(p, &loop_layout::<PaperLoop>(), &probes);

@@ -8,8 +8,8 @@ use crate::error::TrialError;
 use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
 use crate::parts::fields::Elem;
 use crate::parts::{Grid, Model, NoParams, Part, PartCx, axpy};
-use crate::real::Real;
-use crate::sampling::LaneSpec;
+use crate::sim::real::Real;
+use crate::sim::sampling::LaneSpec;
 use crate::trial::{Cohort, Trial};
 
 pub struct Ivp;
@@ -52,7 +52,8 @@ impl Part for Ivp {
     }
 
     fn wgsl_types() -> String {
-        crate::parts::fields::wgsl_struct::<Core<f64>>("IvpCore") + &crate::gpu::layout::helpers::<Core<f64>>("IvpCore")
+        crate::parts::fields::wgsl_struct::<Core<f64>>("IvpCore")
+            + &crate::backend::gpu::layout::helpers::<Core<f64>>("IvpCore")
     }
 }
 
@@ -156,14 +157,14 @@ impl Model for Ivp {
     /// WGSL twin: `ivp_add_meal`.
     #[inline(always)]
     fn add_meal<T: Real>(p: &IvpLane<T>, s: &mut IvpState<T>, grams: T, alive: bool) {
-        s.d1 = crate::real::select(alive, grams.fma(p.meal_gain, s.d1), s.d1);
+        s.d1 = crate::sim::real::select(alive, grams.fma(p.meal_gain, s.d1), s.d1);
     }
 
     /// Glucose in (0, 10 000] mg/dL, insulin states not below −INSULIN_NEG_TOL, every state
     /// within ±STATE_BOUND. NaN fails every comparison. WGSL twin: `ivp_in_box`.
     #[inline(always)]
     fn in_box<T: Real>(s: &IvpState<T>) -> bool {
-        let b = T::c(crate::kernel::STATE_BOUND);
+        let b = T::c(crate::sim::kernel::STATE_BOUND);
         let neg = T::c(-INSULIN_NEG_TOL);
         (s.x1 > T::ZERO)
             & (s.x1 <= T::c(GLUCOSE_MAX_MG_DL))

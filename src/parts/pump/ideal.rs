@@ -4,8 +4,8 @@
 use crate::error::TrialError;
 use crate::parts::fields::Elem;
 use crate::parts::{Empty, Grid, NoParams, Part, PartCx, Pump};
-use crate::real::Real;
-use crate::sampling::LaneSpec;
+use crate::sim::real::Real;
+use crate::sim::sampling::LaneSpec;
 use crate::trial::{Cohort, Trial};
 
 pub struct IdealPump;

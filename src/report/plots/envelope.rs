@@ -1,8 +1,8 @@
 //! Glucose and insulin over time, one panel per cohort: the median, the 25–75 % and 5–95 % bands
-//! from the run's histograms (`crate::bands`), the 70 and 180 mg/dL lines, the meals.
+//! from the run's histograms (`crate::metrics::bands`), the 70 and 180 mg/dL lines, the meals.
 
 use super::{DrawResult, PlotData, cohort_color};
-use crate::bands::BandRow;
+use crate::metrics::bands::BandRow;
 use plotters::prelude::*;
 
 #[derive(Clone, Copy, PartialEq, Eq)]

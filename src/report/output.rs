@@ -4,14 +4,14 @@
 //! temporary names and renamed into place only when all are complete, so a failed run never leaves
 //! a partial result.
 
-use crate::bands::{BAND_PERCENTILES, insulin_bucket_u_per_h};
-use crate::engine::Precision;
+use crate::backend::gpu::{AdapterSummary, GpuStats};
 use crate::error::{Error, Result};
-use crate::gpu::{AdapterSummary, GpuStats};
 use crate::metrics::METRIC_NAMES;
+use crate::metrics::bands::{BAND_PERCENTILES, insulin_bucket_u_per_h};
+use crate::metrics::stats::CohortStats;
 use crate::model::UU_PER_MIN_PER_U_PER_H;
 use crate::run::{Backend, RunResult};
-use crate::stats::CohortStats;
+use crate::sim::Precision;
 use crate::trial::Trial;
 use serde::Serialize;
 use std::io::Write;
@@ -49,7 +49,7 @@ struct CohortSummary<'a> {
     diverged_lanes: Vec<(usize, f64)>,
     /// Whether the recorded certificate holds for the cohort's gains (absent without one).
     #[serde(skip_serializing_if = "Option::is_none")]
-    certificate_check: Option<&'a crate::contraction::certify::CertificateCheck>,
+    certificate_check: Option<&'a crate::analysis::contraction::certify::CertificateCheck>,
     /// The trial's published numbers next to the cohort means, when it has a `[reference]`.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     reference: Vec<Comparison>,
@@ -219,7 +219,7 @@ fn subject_name(c: &crate::trial::Cohort) -> String {
     c.subject.map_or_else(|| "inline".to_string(), |s| s.to_string())
 }
 
-pub use crate::files::FileWriter;
+pub use crate::report::files::FileWriter;
 
 /// A file of a result set whose bytes are ready.
 pub fn bytes_file<'a>(name: &str, bytes: Vec<u8>) -> (String, FileWriter<'a>) {
@@ -250,13 +250,13 @@ pub const RUN_FILES: [&str; 13] = [
 /// place only when all are complete: a failure leaves the folder as it was. Files not in `files`
 /// are left alone.
 pub fn write_files(dir: &Path, files: Vec<(String, FileWriter)>) -> Result<()> {
-    crate::files::write_set(dir, files, &[])
+    crate::report::files::write_set(dir, files, &[])
 }
 
 /// [`write_files`] for a run's result set: also removes, in the same swap, the [`RUN_FILES`] the
 /// set lacks.
 pub fn write_run_files(dir: &Path, files: Vec<(String, FileWriter)>) -> Result<()> {
-    crate::files::write_set(dir, files, &RUN_FILES)
+    crate::report::files::write_set(dir, files, &RUN_FILES)
 }
 
 /// The result files of a run: summary.json, lanes.csv, bands.csv (when histograms were

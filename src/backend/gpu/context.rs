@@ -9,16 +9,16 @@ use super::layout::{
     self, ACC_AT, Access, BINDINGS, Dispatch, LaneBuffer, LoopLayout, MEAL_FIELDS, STATUS_AT, WORKGROUP_SIZE, block_at,
 };
 use super::pacing::{self, Pacer};
-use crate::bands::{BAND_BUCKETS, CohortBands, GLUCOSE_BUCKETS};
-use crate::engine::{
-    CohortRun, EngineNominal, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, band_grid,
-};
 use crate::error::GpuError;
-use crate::kernel::{ACC_FIELDS, Acc};
+use crate::metrics::bands::{BAND_BUCKETS, CohortBands, GLUCOSE_BUCKETS};
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Loop, Model, Nominals, Pump, Sensor, fields};
-use crate::real::Real;
-use crate::sampling::LaneSpec;
+use crate::sim::kernel::{ACC_FIELDS, Acc};
+use crate::sim::real::Real;
+use crate::sim::sampling::LaneSpec;
+use crate::sim::{
+    CohortRun, EngineNominal, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, band_grid,
+};
 use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
 use std::marker::PhantomData;
@@ -801,6 +801,9 @@ impl Context {
     }
 }
 
+/// Writes one lane's per-lane values and initial states into the two slices.
+type LaneFill<'a, T> = dyn Fn(&LaneSpec, &mut [T], &mut [T]) + Send + Sync + 'a;
+
 /// What a run needs of one cohort's loop on the GPU, from its parts.
 struct GpuLoop<'a, T> {
     lay: LoopLayout,
@@ -809,7 +812,7 @@ struct GpuLoop<'a, T> {
     /// The number of state values (the `lane_state` buffer less u and y).
     states: usize,
     /// Writes one lane's per-lane values (`LaneBuffer::Plant`) and initial states.
-    lane: Box<dyn Fn(&LaneSpec, &mut [T], &mut [T]) + Send + Sync + 'a>,
+    lane: Box<LaneFill<'a, T>>,
     state_names: Vec<String>,
     trace_names: Vec<String>,
 }
@@ -851,8 +854,8 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
             nominal,
             states,
             lane: Box::new(lane),
-            state_names: crate::engine::state_names::<L>(),
-            trace_names: crate::engine::trace_names::<L>(),
+            state_names: crate::sim::state_names::<L>(),
+            trace_names: crate::sim::trace_names::<L>(),
         }
     }
 }

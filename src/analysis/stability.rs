@@ -2,13 +2,13 @@
 //! nominal parameters) and the largest dt for which classical RK4 keeps every decaying mode
 //! decaying.
 
-use crate::dual::{self, Dual};
 use crate::model::{OperatingPoint, Params};
 use crate::parts::controller::observer_feedback::{ObserverFeedback, ObserverNominal};
 use crate::parts::model::ivp::{Ivp, IvpLane, IvpNominal};
 use crate::parts::pump::ideal::{IdealPump, IdealPumpNominal};
 use crate::parts::sensor::ideal::IdealSensor;
 use crate::parts::{Controller, Empty, Fields, Loop, Model, Nominals, Part, Sensor};
+use crate::sim::dual::{self, Dual};
 use nalgebra::{Complex, DMatrix, SMatrix};
 use serde::Serialize;
 use std::fmt;

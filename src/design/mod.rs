@@ -5,19 +5,19 @@
 //! their own seed; the winner has the highest time in range with no glucose below 54 mg/dL and
 //! under 1 % of samples below 70.
 
-use super::certify::{RATE_TOL, metric_bounds, metric_rate, sym, two_identity};
-use super::lmi::{self, affine};
-use super::{
+use crate::analysis::contraction::certify::{RATE_TOL, metric_bounds, metric_rate, sym, two_identity};
+use crate::analysis::contraction::lmi::{self, affine};
+use crate::analysis::contraction::{
     DEFAULT_GLUCOSE_RANGE, M4, STATE_SCALE, a_controller, a_observer, dynamic as dm, scaled, spectral_abscissa,
     unscale_metric, vertices, x2_range,
 };
-use crate::engine::Precision;
+use crate::analysis::stability;
 use crate::error::Result;
 use crate::model::Params;
 use crate::parts::controller::observer_feedback::ObserverFeedbackConfig;
 use crate::parts::registry::ControllerSpec;
 use crate::run::{self, Backend, Engine, RunOptions};
-use crate::stability;
+use crate::sim::Precision;
 use crate::trial::Trial;
 use nalgebra::{DMatrix, Vector4};
 
@@ -56,7 +56,7 @@ pub fn observer(p: &Params, glucose: (f64, f64), rho: f64) -> Option<Designed> {
     // variables: M (10), Y (4)
     let n = 14;
     let hi = 1.0;
-    let lo = -az.iter().map(super::mu2).fold(f64::MIN, f64::max) - RATE_TOL;
+    let lo = -az.iter().map(crate::analysis::contraction::mu2).fold(f64::MIN, f64::max) - RATE_TOL;
     let point = |lambda: f64| {
         let mut lmis = metric_bounds(n);
         for a in &az {
@@ -77,7 +77,8 @@ pub fn observer(p: &Params, glucose: (f64, f64), rho: f64) -> Option<Designed> {
     let lz = m.cholesky()?.solve(&Vector4::new(x[10], x[11], x[12], x[13]));
     // J_z = S J S⁻¹ and e1ᵀ S⁻¹ = scale_1 e1ᵀ: L_z = scale_1 S L
     let gains: [f64; 4] = std::array::from_fn(|i| lz[i] * STATE_SCALE[i] / STATE_SCALE[0]);
-    let js: Vec<M4> = [glucose.0, glucose.1].iter().map(|&x1| super::j_observer(p, &gains, x1)).collect();
+    let js: Vec<M4> =
+        [glucose.0, glucose.1].iter().map(|&x1| crate::analysis::contraction::j_observer(p, &gains, x1)).collect();
     let rate = metric_rate(&unscale_metric(&m), &js)?;
     Some(Designed { gains, rate_per_min: rate })
 }
@@ -114,7 +115,7 @@ pub fn controller(p: &Params, u_max_u_per_h: f64, glucose: (f64, f64), rate: f64
     let kz = q.cholesky()?.solve(&Vector4::new(x[10], x[11], x[12], x[13]));
     // K_z = K S⁻¹: K = K_z S
     let gains: [f64; 4] = std::array::from_fn(|i| kz[i] / STATE_SCALE[i]);
-    let js: Vec<M4> = verts.iter().map(|v| super::j_controller(p, &gains, v, 1.0)).collect();
+    let js: Vec<M4> = verts.iter().map(|v| crate::analysis::contraction::j_controller(p, &gains, v, 1.0)).collect();
     let qi = q.try_inverse()?;
     let certified = metric_rate(&unscale_metric(&qi), &js)?;
     Some(Designed { gains, rate_per_min: certified })
@@ -210,7 +211,7 @@ fn simulate(
     opts.recording.bands = false;
     let r = run::run_on(&t, &Engine::Cpu, &opts)?;
     let st = &r.cohorts[0].stats;
-    let get = |m: &str, f: fn(&crate::stats::Summary) -> f64| st.metric(m).map_or(f64::NAN, f);
+    let get = |m: &str, f: fn(&crate::metrics::stats::Summary) -> f64| st.metric(m).map_or(f64::NAN, f);
     Ok((
         max_dt,
         Some(Tuning {
@@ -236,7 +237,7 @@ pub fn trial(
     let seed = if trial.seed == TUNING_SEED { TUNING_SEED + 1 } else { TUNING_SEED };
     let mut out = Vec::new();
     for (ci, c) in trial.cohorts.iter().enumerate() {
-        super::gains(trial, c)?;
+        crate::analysis::contraction::gains(trial, c)?;
         let p = &c.nominal;
         let observers: Vec<(f64, Designed)> =
             OBSERVER_GAIN_BOUNDS.iter().filter_map(|&rho| observer(p, g, rho).map(|d| (rho, d))).collect();

@@ -4,10 +4,8 @@
 //! `certify` the certificates, `design` the certified gain design.
 
 pub mod certify;
-pub mod design;
 pub mod lmi;
 
-use crate::dual::{self, Dual};
 use crate::error::TrialError;
 use crate::model::{Params, UU_PER_MIN_PER_U_PER_H};
 use crate::parts::controller::observer_feedback::{
@@ -15,7 +13,8 @@ use crate::parts::controller::observer_feedback::{
 };
 use crate::parts::model::ivp::{Ivp, IvpLane, IvpNominal, IvpState};
 use crate::parts::{Controller, Model, Part, fields};
-use crate::real::Real;
+use crate::sim::dual::{self, Dual};
+use crate::sim::real::Real;
 use crate::trial::{Cohort, Trial};
 use nalgebra::{Matrix4, SymmetricEigen};
 use serde::Serialize;

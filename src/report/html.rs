@@ -4,8 +4,8 @@
 //! drawn figures, so `aptrial report DIR` and `aptrial run --report` write the same page.
 
 use crate::metrics::{CvgaZone, METRIC_NAMES, idx};
-use crate::plots::Figure;
-use crate::report::ROWS;
+use crate::report::plots::Figure;
+use crate::report::terminal::ROWS;
 use serde_json::Value;
 use std::fmt::Write;
 

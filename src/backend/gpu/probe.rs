@@ -5,8 +5,8 @@
 //! arguments (tests/suite/twins.rs).
 
 use super::layout::{self, LoopLayout};
-use crate::engine::Precision;
 use crate::parts::fields::wgsl_construct_layout;
+use crate::sim::Precision;
 use std::fmt::Write;
 
 /// The bindings of the probe entry points (group 0, after the kernel's).

@@ -1,7 +1,10 @@
 //! Clinical metrics of one lane (docs/MODEL.md, "Metrics"): from the kernel's fixed-size accumulators,
 //! and directly from a stored trace (the independent reference the tests compare against).
 
-use crate::kernel::{
+pub mod bands;
+pub mod stats;
+
+use crate::sim::kernel::{
     ABOVE_180_MG_DL, ABOVE_250_MG_DL, Acc, BELOW_50_MG_DL, BELOW_54_MG_DL, BELOW_70_MG_DL, RISK_EXPONENT,
     RISK_FLOOR_MG_DL, RISK_OFFSET, RISK_SCALE,
 };

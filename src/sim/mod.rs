@@ -1,14 +1,17 @@
 //! Runs a resolved trial's sampled lanes through the kernel and returns each lane's accumulators,
 //! final state and divergence. `cpu` is the reference backend (rayon over blocks of lanes); the
-//! GPU backend (`crate::gpu`) consumes the same `Schedule`, `nominal`, `plant_values` and
+//! GPU backend (`crate::backend::gpu`) consumes the same `Schedule`, `nominal`, `plant_values` and
 //! `initial_state`.
 
-pub mod cpu;
+pub mod dual;
+pub mod kernel;
+pub mod real;
+pub mod sampling;
 
-use crate::bands::{BandGrid, CohortBands, INSULIN_BUCKETS};
-use crate::kernel::Acc;
+use crate::metrics::bands::{BandGrid, CohortBands, INSULIN_BUCKETS};
 use crate::parts::{Grid, Loop, Part, fields};
-use crate::real::Real;
+use crate::sim::kernel::Acc;
+use crate::sim::real::Real;
 use crate::trial::{Cohort, Trial};
 use serde::Serialize;
 
@@ -44,7 +47,7 @@ pub struct LaneOutcome {
 /// What a run records besides the per-lane accumulators.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Recording {
-    /// Glucose and insulin histograms per cohort and time bin (`crate::bands`).
+    /// Glucose and insulin histograms per cohort and time bin (`crate::metrics::bands`).
     pub bands: bool,
     /// Full traces of the first this many lanes of each cohort.
     pub traces: usize,

@@ -2,7 +2,7 @@
 //! of lanes as a whisker.
 
 use super::{DrawResult, PlotData, cohort_color};
-use crate::stats::Summary;
+use crate::metrics::stats::Summary;
 use plotters::prelude::*;
 
 pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {

@@ -2,9 +2,9 @@
 //! 70, mean glucose, CoV, eA1c) plus the other metrics, LBGI, HBGI and the CVGA zone shares; the
 //! trial's published numbers beside them when it has a `[reference]`.
 
+use crate::metrics::stats::Summary;
 use crate::metrics::{METRIC_NAMES, idx};
 use crate::run::{Backend, RunResult};
-use crate::stats::Summary;
 use crate::trial::Trial;
 use std::fmt::Write;
 
@@ -50,7 +50,7 @@ pub fn provenance(res: &RunResult) -> String {
 /// gains"; "recorded, not checked" when the run did not check it; None without a certificate.
 pub fn certificate_line(
     c: &crate::trial::Cohort,
-    check: Option<&crate::contraction::certify::CertificateCheck>,
+    check: Option<&crate::analysis::contraction::certify::CertificateCheck>,
 ) -> Option<String> {
     let cert = c.certificate()?;
     let [lo, hi] = cert.glucose_range_mg_dl;

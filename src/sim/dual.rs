@@ -4,7 +4,7 @@
 //! J_c) take their matrices from here instead of from hand-derived formulas.
 
 use crate::parts::fields::{Fields, convert};
-use crate::real::Real;
+use crate::sim::real::Real;
 use nalgebra::DMatrix;
 use std::fmt;
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};

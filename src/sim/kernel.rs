@@ -4,8 +4,8 @@
 //! WGSL kernel (`shaders/lanes.wgsl`) is their twin: the same function names and operation order.
 //! The closed loop itself is made of parts (`crate::parts`).
 
-use crate::bands::{GLUCOSE_BUCKETS, INSULIN_BUCKETS};
-use crate::real::{Real, select};
+use crate::metrics::bands::{GLUCOSE_BUCKETS, INSULIN_BUCKETS};
+use crate::sim::real::{Real, select};
 
 /// Fixed-size per-lane metric accumulators: counts of samples, shifted sums, risk sums, extremes.
 /// `metrics::LaneMetrics::from_acc` turns them into the clinical metrics.
@@ -110,7 +110,7 @@ pub const ABOVE_180_MG_DL: f64 = 180.0;
 pub const ABOVE_250_MG_DL: f64 = 250.0;
 
 /// Adds the sample `g` (mg/dL) to the accumulators when `alive`.
-/// WGSL twin: the sample stages of `body_U` (src/gpu/bodies.rs), which end in `accumulate_risk`.
+/// WGSL twin: the sample stages of `body_U` (src/backend/gpu/bodies.rs), which end in `accumulate_risk`.
 #[inline(always)]
 pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
     accumulate_risk(a, g, risk_f(g), shift, alive)
@@ -139,7 +139,7 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, alive: boo
     a.max = select(alive, a.max.max(g), a.max);
 }
 
-/// The glucose and insulin histogram buckets (`crate::bands`) of a sample of glucose `g` (mg/dL)
+/// The glucose and insulin histogram buckets (`crate::metrics::bands`) of a sample of glucose `g` (mg/dL)
 /// with infusion `u` (µU/min): truncation of the clamped scaled values.
 /// WGSL twin: `band_buckets` in shaders/lanes.wgsl.
 #[inline(always)]

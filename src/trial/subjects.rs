@@ -4,7 +4,7 @@
 use crate::model::Params;
 use serde::Deserialize;
 
-const CSV: &str = include_str!("../data/kanderian2009_ivp_subjects.csv");
+const CSV: &str = include_str!("../../data/kanderian2009_ivp_subjects.csv");
 
 /// One row of the CSV (units as in Kanderian 2009: ci mL/min, tau1/tau2 min, vg dL, p2 1/min,
 /// egp mg/dL/min, gezi 1/min, si mL/µU/min). `tausen` is not Kanderian's and is not used.

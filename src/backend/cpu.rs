@@ -2,14 +2,14 @@
 //! and a loop over the block's lanes inside, so the kernel's scalar functions vectorize; rayon
 //! runs blocks in parallel. Lanes never interact, so results do not depend on the thread count.
 
-use super::{ALIVE, CohortRun, EngineNominal, LaneOutcome, LaneTrace, Progress, Recording, Schedule, band_grid};
-use crate::bands::{CohortBands, GLUCOSE_BUCKETS};
-use crate::kernel::{ACC_FIELDS, Acc, accumulate, band_buckets, flush_value};
+use crate::metrics::bands::{CohortBands, GLUCOSE_BUCKETS};
 use crate::parts::fields::Elem;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Part, Pump, Sensor, fields};
-use crate::real::{Real, select};
-use crate::sampling::LaneSpec;
+use crate::sim::kernel::{ACC_FIELDS, Acc, accumulate, band_buckets, flush_value};
+use crate::sim::real::{Real, select};
+use crate::sim::sampling::LaneSpec;
+use crate::sim::{ALIVE, CohortRun, EngineNominal, LaneOutcome, LaneTrace, Progress, Recording, Schedule, band_grid};
 use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
 use std::marker::PhantomData;
@@ -186,7 +186,7 @@ fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
 }
 
 /// One time step of every lane of the block: sample; at a control instant measure, command,
-/// deliver and hold; every part's step. WGSL twin: the steps of `body_U` (src/gpu/bodies.rs:
+/// deliver and hold; every part's step. WGSL twin: the steps of `body_U` (src/backend/gpu/bodies.rs:
 /// `control_every_step` or `control_held`, the sample stages, `advance`).
 #[inline(always)]
 fn step<T: Real, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom: &Noms<T, L>, b: &mut Block<T>) {
@@ -477,9 +477,9 @@ fn run_loop<T: Real, L: Loop>(
     CohortRun {
         outcomes: part.outcomes,
         final_states: part.final_states,
-        state_names: super::state_names::<L>(),
+        state_names: crate::sim::state_names::<L>(),
         bands,
         traces: part.traces,
-        trace_names: super::trace_names::<L>(),
+        trace_names: crate::sim::trace_names::<L>(),
     }
 }

@@ -2,13 +2,13 @@
 //! results folder (summary.json, lanes.csv, bands.csv), so `aptrial report DIR` draws the same
 //! figures `aptrial run` did.
 
-use crate::bands::{BAND_PERCENTILES, BandRow, insulin_bucket_u_per_h};
 use crate::error::{Error, Result, num};
+use crate::metrics::bands::{BAND_PERCENTILES, BandRow, insulin_bucket_u_per_h};
+use crate::metrics::stats::Summary;
 use crate::metrics::{CvgaZone, idx};
 use crate::model::GLUCOSE_MAX_MG_DL;
-use crate::output::bands_header;
+use crate::report::output::bands_header;
 use crate::run::RunResult;
-use crate::stats::Summary;
 use crate::trial::Trial;
 use crate::trial::limits::{MAX_CARBS_G, MAX_COHORTS, MAX_DT_MIN, MAX_MEALS, MAX_PUMP_U_PER_H, MAX_STEPS};
 use serde::Deserialize;

@@ -1,8 +1,8 @@
 //! Finding GPU adapters, describing them (`aptrial adapters`, summary.json) and choosing one for
 //! `--backend gpu` or `--backend auto`.
 
-use crate::engine::Precision;
 use crate::error::GpuError;
+use crate::sim::Precision;
 use serde::Serialize;
 
 /// What a user needs to know about an adapter, and what summary.json records.
