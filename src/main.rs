@@ -346,7 +346,7 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
     if !no_plots {
         let figures = plots::draw_all(&PlotData::from_run(&t, &res))?;
         if report {
-            let doc: serde_json::Value = serde_json::from_str(&output::summary_json(&t, &res)?)?;
+            let doc = aptrial::report::summary::Summary::of(&t, &res);
             let cert = certificate_in(&dir)?;
             files.push(output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes()));
         }
@@ -366,7 +366,7 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
 
 /// `aptrial report DIR`.
 fn cmd_report(dir: PathBuf) -> anyhow::Result<()> {
-    let doc: serde_json::Value = plots::read_json(&dir.join("summary.json"))?;
+    let doc = aptrial::report::summary::Summary::read(&dir.join("summary.json"))?;
     let figures = plots::draw_all(&PlotData::load(&dir)?)?;
     let cert = certificate_in(&dir)?;
     output::write_files(

@@ -21,7 +21,7 @@ pub const INSULIN_NEG_TOL: f64 = 1.0e-6;
 
 /// Plant parameters of one patient (nominal or perturbed). Units: p1, p2, p4, p5 in 1/min; p3 in
 /// 1/min² per µU/mL (= p2·SI); p6 in (µU/mL)/µU (= 1/(tau1·CI)); egp in mg/dL/min; vg_dl in dL.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Params {
     pub p1: f64,
     pub p2: f64,
@@ -68,7 +68,7 @@ impl Params {
 
 /// The operating point x* = [G*, x2*, x3*, x4*] at a target glucose G* and its basal infusion u_b
 /// (µU/min): x2* = EGP/G* − p1, x3* = x4* = p2 x2*/p3, u_b = p5 x4*/p6 (docs/MODEL.md, "Controller").
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct OperatingPoint {
     pub x: [f64; 4],
     pub u_b: f64,

@@ -18,7 +18,7 @@ use serde::Serialize;
 use std::time::Instant;
 
 /// Where the lanes are integrated (`--backend`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
     /// rayon over blocks of lanes on this machine's cores (the reference path).

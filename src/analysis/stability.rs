@@ -25,7 +25,7 @@ pub fn rk4_amplification(z: Complex<f64>) -> f64 {
 }
 
 /// An eigenvalue, 1/min.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Mode {
     pub re: f64,
     pub im: f64,
@@ -38,10 +38,11 @@ impl fmt::Display for Mode {
 }
 
 /// The RK4 stability limit of a cohort's closed loop.
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Copy, Debug, Serialize, serde::Deserialize)]
 pub struct Rk4Limit {
     /// Largest dt (min) for which |R(dt λ)| <= 1 for every mode with Re λ < 0 (infinite when no
     /// mode limits it).
+    #[serde(deserialize_with = "crate::report::summary::f64_or_infinity")]
     pub max_dt_min: f64,
     /// The mode that sets the limit.
     pub fastest: Mode,

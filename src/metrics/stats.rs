@@ -71,17 +71,17 @@ impl Summary {
 }
 
 /// One cohort's statistics.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct CohortStats {
     pub lanes: usize,
     pub diverged: usize,
     /// Lanes with metrics (not diverged).
     pub evaluated: usize,
     /// One summary per metric, `METRIC_NAMES` order; None when every lane diverged.
-    #[serde(serialize_with = "as_map")]
+    #[serde(serialize_with = "as_map", deserialize_with = "from_map")]
     pub metrics: Vec<(String, Option<Summary>)>,
     /// Lanes per CVGA zone, `CvgaZone::ALL` order.
-    #[serde(serialize_with = "as_map")]
+    #[serde(serialize_with = "as_map", deserialize_with = "from_map")]
     pub cvga: Vec<(String, usize)>,
 }
 
@@ -119,6 +119,25 @@ impl CohortStats {
 /// Serializes (name, value) pairs as a JSON object in their order.
 fn as_map<S: Serializer, V: Serialize>(pairs: &[(String, V)], s: S) -> Result<S::Ok, S::Error> {
     s.collect_map(pairs.iter().map(|(k, v)| (k, v)))
+}
+
+/// The inverse of [`as_map`]: the object's (name, value) pairs in the document's order.
+fn from_map<'de, D: serde::Deserializer<'de>, V: serde::Deserialize<'de>>(d: D) -> Result<Vec<(String, V)>, D::Error> {
+    struct Pairs<V>(std::marker::PhantomData<V>);
+    impl<'de, V: serde::Deserialize<'de>> serde::de::Visitor<'de> for Pairs<V> {
+        type Value = Vec<(String, V)>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("an object of named values")
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(self, mut m: A) -> Result<Self::Value, A::Error> {
+            let mut out = Vec::new();
+            while let Some(pair) = m.next_entry()? {
+                out.push(pair);
+            }
+            Ok(out)
+        }
+    }
+    d.deserialize_map(Pairs(std::marker::PhantomData))
 }
 
 #[cfg(test)]

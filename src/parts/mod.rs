@@ -86,7 +86,7 @@ pub trait Part: 'static + Send + Sync {
     /// The table as written (serde, unknown keys rejected).
     type File: serde::de::DeserializeOwned;
     /// The checked parameters.
-    type Config: Clone + std::fmt::Debug + serde::Serialize + PartialEq + Send + Sync;
+    type Config: Clone + std::fmt::Debug + serde::Serialize + serde::de::DeserializeOwned + PartialEq + Send + Sync;
     type Nominal<T: Elem>: Fields<Elem = T>;
     type Lane<T: Elem>: Fields<Elem = T>;
     type State<T: Elem>: Fields<Elem = T>;

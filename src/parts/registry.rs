@@ -17,7 +17,7 @@ pub trait WithLoop {
 }
 
 /// A cohort's parts with their checked parameters.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Parts {
     pub model: ModelSpec,
     pub sensor: SensorSpec,
@@ -136,7 +136,7 @@ macro_rules! registry {
                 fn visit<X: $trait>(self, cfg: &'a <X as Part>::Config) -> Self::Out;
             }
 
-            #[derive(Clone, Debug, PartialEq, Serialize)]
+            #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
             #[serde(tag = "kind", rename_all = "snake_case")]
             pub enum $spec {
                 $($v(<$t as Part>::Config),)+

@@ -4,8 +4,11 @@
 //! drawn figures, so `aptrial report DIR` and `aptrial run --report` write the same page.
 
 use crate::metrics::{CvgaZone, METRIC_NAMES, idx};
+use crate::model::PARAM_NAMES;
 use crate::report::plots::Figure;
+use crate::report::summary::{CohortSummary, Summary};
 use crate::report::terminal::ROWS;
+use crate::trial::Trial;
 use serde_json::Value;
 use std::fmt::Write;
 
@@ -19,32 +22,27 @@ pub fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
-fn num(v: &Value) -> String {
-    if let Some(i) = v.as_i64() {
-        return i.to_string();
-    }
-    match v.as_f64() {
-        Some(x) if x.abs() >= 1000.0 => format!("{x:.0}"),
-        Some(x) if x != 0.0 && x.abs() < 0.01 => format!("{x:.3e}"),
-        Some(x) => format!("{x:.2}"),
-        None => match v {
-            Value::Null => "–".to_string(),
-            Value::String(s) => esc(s),
-            other => esc(&other.to_string()),
-        },
+/// A number for a table: integers as such, large ones without decimals, small ones in exponent
+/// form; "–" for a missing or non-finite one.
+fn num(x: f64) -> String {
+    match x {
+        x if !x.is_finite() => "–".to_string(),
+        x if x.abs() >= 1000.0 => format!("{x:.0}"),
+        x if x != 0.0 && x.abs() < 0.01 => format!("{x:.3e}"),
+        x => format!("{x:.2}"),
     }
 }
 
-fn seconds(v: &Value) -> String {
-    v.as_f64().map_or_else(|| "–".to_string(), |s| format!("{s:.3}"))
+fn opt(x: Option<f64>) -> String {
+    x.map_or_else(|| "–".to_string(), num)
 }
 
-fn text<'a>(v: &'a Value, ptr: &str) -> &'a str {
-    v.pointer(ptr).and_then(Value::as_str).unwrap_or("")
+fn seconds(s: f64) -> String {
+    format!("{s:.3}")
 }
 
-fn list(v: &Value) -> String {
-    v.as_array().map_or_else(|| num(v), |a| a.iter().map(num).collect::<Vec<_>>().join(", "))
+fn list(v: &[f64]) -> String {
+    v.iter().map(|x| num(*x)).collect::<Vec<_>>().join(", ")
 }
 
 const STYLE: &str = "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}\
@@ -64,18 +62,18 @@ b.dataset.status=(figs.length>0&&drawn.length===figs.length&&window.__errors.len
 
 /// The page for summary.json's document `doc` and the drawn `figures`.
 /// `certificate` is certificate.json's document (`aptrial certify`) when the folder has one.
-pub fn page(doc: &Value, figures: &[Figure], certificate: Option<&Value>) -> String {
+pub fn page(doc: &Summary, figures: &[Figure], certificate: Option<&Value>) -> String {
     let mut h = String::new();
-    let trial = &doc["trial"];
-    let name = esc(text(trial, "/name"));
+    let trial = &doc.trial;
+    let name = esc(&trial.name);
     let _ = write!(
         h,
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>aptrial report: {name}</title>\
          <style>{STYLE}</style><script>{SCRIPT}</script></head><body>\n<h1>Trial {name}</h1>\n<p>{}</p>\n",
-        esc(text(trial, "/description"))
+        esc(&trial.description)
     );
     provenance(&mut h, doc);
-    settings(&mut h, trial, &doc["cohorts"]);
+    settings(&mut h, trial, &doc.cohorts);
     results(&mut h, doc);
     if let Some(c) = certificate {
         certificates(&mut h, doc, c);
@@ -95,16 +93,16 @@ pub fn page(doc: &Value, figures: &[Figure], certificate: Option<&Value>) -> Str
 }
 
 /// The contraction certificates of cohorts whose certified gains are the ones that ran.
-fn certificates(h: &mut String, doc: &Value, cert: &Value) {
+fn certificates(h: &mut String, doc: &Summary, cert: &Value) {
     h.push_str(
         "<h2>Contraction certificates</h2>\n<table><thead><tr><th>cohort</th><th>observer rate (1/min)</th>\
         <th>controller rate (1/min)</th><th>cascade (1/min)</th><th>in words</th></tr></thead><tbody>\n",
     );
-    let ran = doc["trial"]["cohorts"].as_array();
     for (i, c) in cert["cohorts"].as_array().into_iter().flatten().enumerate() {
-        let same = ran.and_then(|r| r.get(i)).is_some_and(|r| {
-            let ctl = &r["parts"]["controller"];
-            ctl["observer_gains"] == c["observer_gains"] && ctl["controller_gains"] == c["controller_gains"]
+        let gains = |k: &str| c[k].as_array().map(|a| a.iter().filter_map(Value::as_f64).collect::<Vec<f64>>());
+        let same = doc.trial.cohorts.get(i).and_then(|r| r.parts.observer_feedback()).is_some_and(|of| {
+            gains("observer_gains").as_deref() == Some(&of.observer_gains[..])
+                && gains("controller_gains").as_deref() == Some(&of.controller_gains[..])
         });
         let r = |v: &Value| v.as_f64().map_or_else(|| "–".to_string(), |x| format!("{x:.3e}"));
         if same {
@@ -135,8 +133,8 @@ fn strip_xml_decl(svg: &str) -> &str {
     }
 }
 
-fn provenance(h: &mut String, doc: &Value) {
-    let adapter = doc["adapter"].get("name").and_then(Value::as_str).map(esc);
+fn provenance(h: &mut String, doc: &Summary) {
+    let adapter = doc.adapter.as_ref().map(|a| esc(&a.name));
     let _ = writeln!(
         h,
         "<h2>Provenance</h2><table><tbody>\
@@ -144,32 +142,30 @@ fn provenance(h: &mut String, doc: &Value) {
          <tr><td>adapter</td><td>{}</td></tr><tr><td>threads</td><td>{}</td></tr><tr><td>seed</td><td>{}</td></tr>\
          <tr><td>wall time (s)</td><td>{}</td></tr><tr><td>device setup (s)</td><td>{}</td></tr>\
          <tr><td>trial file</td><td>{}</td></tr></tbody></table>",
-        esc(text(doc, "/aptrial_version")),
-        esc(text(doc, "/backend")),
-        esc(text(doc, "/precision")),
+        esc(&doc.aptrial_version),
+        esc(doc.backend.name()),
+        esc(doc.precision.name()),
         adapter.unwrap_or_else(|| "–".to_string()),
-        num(&doc["threads"]),
-        num(&doc["trial"]["seed"]),
-        seconds(&doc["wall_time_s"]),
-        seconds(&doc["setup_time_s"]),
-        esc(text(doc, "/trial/source")),
+        doc.threads,
+        doc.trial.seed,
+        seconds(doc.wall_time_s),
+        seconds(doc.setup_time_s),
+        esc(&doc.trial.source),
     );
-    if let Some(note) = doc["backend_note"].as_str() {
+    if let Some(note) = &doc.backend_note {
         let _ = writeln!(h, "<p>{}</p>", esc(note));
     }
 }
 
 /// The cohorts' parts as `model/sensor/pump/controller` kinds, each combination once, with the
 /// cohorts that use it when they differ.
-fn part_kinds(t: &Value) -> String {
+fn part_kinds(t: &Trial) -> String {
     let mut seen: Vec<(String, Vec<String>)> = Vec::new();
-    for c in t["cohorts"].as_array().into_iter().flatten() {
-        let p = &c["parts"];
-        let key = ["model", "sensor", "pump", "controller"].map(|k| p[k]["kind"].as_str().unwrap_or("–")).join("/");
-        let label = c["label"].as_str().unwrap_or("").to_string();
+    for c in &t.cohorts {
+        let key = c.parts.key();
         match seen.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, labels)) => labels.push(label),
-            None => seen.push((key, vec![label])),
+            Some((_, labels)) => labels.push(c.label.clone()),
+            None => seen.push((key, vec![c.label.clone()])),
         }
     }
     match seen.as_slice() {
@@ -178,8 +174,15 @@ fn part_kinds(t: &Value) -> String {
     }
 }
 
-/// The resolved settings; `results` is summary.json's `cohorts` (for each certificate's check).
-fn settings(h: &mut String, t: &Value, results: &Value) {
+/// The resolved settings; `results` holds each cohort's certificate check.
+fn settings(h: &mut String, t: &Trial, results: &[CohortSummary]) {
+    let variability: Vec<String> = PARAM_NAMES
+        .iter()
+        .zip(t.variability.to_array())
+        .filter(|(_, x)| *x != 0.0)
+        .map(|(k, x)| format!("{} {}", esc(k), num(x)))
+        .collect();
+    let meals: Vec<String> = t.meals.iter().map(|m| format!("{}: {}", num(m.time_min), num(m.carbs_g))).collect();
     let _ = writeln!(
         h,
         "<h2>Settings</h2><table><tbody>\
@@ -189,23 +192,14 @@ fn settings(h: &mut String, t: &Value, results: &Value) {
          <tr><td>meals (min: g)</td><td>{}</td></tr><tr><td>variability (± fraction)</td><td>{}</td></tr>\
          <tr><td>parts (model/sensor/pump/controller)</td><td>{}</td></tr>\
          </tbody></table>",
-        num(&t["duration_min"]),
-        num(&t["dt_min"]),
-        num(&t["control_period_min"]),
-        num(&t["sample_period_min"]),
-        num(&t["meal_model"]["bioavailability"]),
-        num(&t["meal_model"]["tmax_min"]),
-        t["meals"].as_array().map_or_else(String::new, |m| m
-            .iter()
-            .map(|m| format!("{}: {}", num(&m["time_min"]), num(&m["carbs_g"])))
-            .collect::<Vec<_>>()
-            .join("; ")),
-        t["variability"].as_object().map_or_else(String::new, |v| v
-            .iter()
-            .filter(|(_, x)| x.as_f64().is_some_and(|x| x != 0.0))
-            .map(|(k, x)| format!("{} {}", esc(k), num(x)))
-            .collect::<Vec<_>>()
-            .join(", ")),
+        num(t.duration_min),
+        num(t.dt_min),
+        num(t.control_period_min),
+        num(t.sample_period_min),
+        num(t.meal_model.bioavailability),
+        num(t.meal_model.tmax_min),
+        meals.join("; "),
+        variability.join(", "),
         esc(&part_kinds(t)),
     );
     h.push_str(
@@ -213,31 +207,33 @@ fn settings(h: &mut String, t: &Value, results: &Value) {
          <th>pump max (U/h)</th><th>observer gains L</th><th>controller gains K</th><th>RK4 max dt (min)</th>\
          <th>certified rates: observer, controller (1/min)</th></tr></thead><tbody>\n",
     );
-    for (i, c) in t["cohorts"].as_array().into_iter().flatten().enumerate() {
-        let check = results[i]["certificate_check"]["status"].as_str().unwrap_or("recorded, not checked");
-        let basal = c["operating_point"]["u_b"].as_f64().map(|u| u / crate::model::UU_PER_MIN_PER_U_PER_H);
-        let ctl = &c["parts"]["controller"];
+    for (i, c) in t.cohorts.iter().enumerate() {
+        let check = results
+            .get(i)
+            .and_then(|r| r.certificate_check.as_ref())
+            .map_or("recorded, not checked", |k| k.status.as_str());
+        let of = c.parts.observer_feedback();
+        let gains = |g: Option<&[f64; 4]>| g.map_or_else(|| "–".to_string(), |g| list(g));
         let _ = writeln!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-            esc(c["label"].as_str().unwrap_or("")),
-            num(&c["lanes"]),
-            num(&c["target_mg_dl"]),
-            basal.map_or_else(|| "–".to_string(), |b| format!("{b:.3}")),
-            num(&c["u_max_u_per_h"]),
-            list(&ctl["observer_gains"]),
-            list(&ctl["controller_gains"]),
-            num(&c["rk4"]["max_dt_min"]),
-            match ctl["certificate"].as_object() {
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{:.3}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            esc(&c.label),
+            c.lanes,
+            num(c.target_mg_dl),
+            c.operating_point.basal_u_per_h(),
+            num(c.u_max_u_per_h),
+            gains(of.map(|o| &o.observer_gains)),
+            gains(of.map(|o| &o.controller_gains)),
+            num(c.rk4.max_dt_min),
+            match c.certificate() {
                 Some(cert) => {
-                    let r = |v: &Value| v.as_f64().map_or_else(|| "–".to_string(), |x| format!("{x:.3e}"));
-                    let g = &cert["glucose_range_mg_dl"];
+                    let [lo, hi] = cert.glucose_range_mg_dl;
                     format!(
-                        "{}, {} over {}–{} mg/dL: <span class=\"{}\">{}</span>",
-                        r(&cert["observer_rate_per_min"]),
-                        r(&cert["controller_rate_per_min"]),
-                        num(&g[0]),
-                        num(&g[1]),
+                        "{:.3e}, {:.3e} over {}–{} mg/dL: <span class=\"{}\">{}</span>",
+                        cert.observer_rate_per_min,
+                        cert.controller_rate_per_min,
+                        num(lo),
+                        num(hi),
                         if check.starts_with("holds") { "ok" } else { "warn" },
                         esc(check)
                     )
@@ -249,25 +245,23 @@ fn settings(h: &mut String, t: &Value, results: &Value) {
     h.push_str("</tbody></table>\n");
 }
 
-fn results(h: &mut String, doc: &Value) {
-    let reference = doc["trial"]["reference"].as_object();
+fn results(h: &mut String, doc: &Summary) {
+    let reference = doc.trial.reference.as_ref();
     h.push_str("<h2>Results per cohort</h2>\n");
     let mut diverged_total = 0;
-    for c in doc["cohorts"].as_array().into_iter().flatten() {
-        let diverged = c["diverged"].as_u64().unwrap_or(0);
-        diverged_total += diverged;
+    for c in &doc.cohorts {
+        let st = &c.stats;
+        diverged_total += st.diverged;
         let _ = writeln!(
             h,
             "<h3>{}</h3><p>{} lanes, {} with metrics, <span class=\"{}\">{} diverged</span>.</p>",
-            esc(c["label"].as_str().unwrap_or("")),
-            num(&c["lanes"]),
-            num(&c["evaluated"]),
-            if diverged > 0 { "warn" } else { "" },
-            diverged
+            esc(&c.label),
+            st.lanes,
+            st.evaluated,
+            if st.diverged > 0 { "warn" } else { "" },
+            st.diverged
         );
-        let paper = |metric: &str| {
-            c["reference"].as_array().and_then(|r| r.iter().find(|x| x["metric"] == metric)).map(|x| &x["paper"])
-        };
+        let paper = |metric: &str| c.reference.iter().find(|x| x.metric == metric).map(|x| x.paper);
         let has_ref = reference.is_some();
         let _ = writeln!(
             h,
@@ -275,20 +269,20 @@ fn results(h: &mut String, doc: &Value) {
             if has_ref { "<th>paper</th><th>difference</th>" } else { "" }
         );
         for (label, metric) in rows() {
-            let s = &c["metrics"][metric];
+            let s = st.metric(metric);
             let _ = write!(
                 h,
                 "<tr><td>{label}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td>",
-                num(&s["mean"]),
-                num(&s["sd"]),
-                num(&s["p5"]),
-                num(&s["p50"]),
-                num(&s["p95"])
+                opt(s.map(|s| s.mean)),
+                opt(s.and_then(|s| s.sd)),
+                opt(s.map(|s| s.p5)),
+                opt(s.map(|s| s.p50)),
+                opt(s.map(|s| s.p95))
             );
             if has_ref {
                 match paper(metric) {
                     Some(p) => {
-                        let d = s["mean"].as_f64().zip(p.as_f64()).map(|(a, b)| format!("{:+.2}", a - b));
+                        let d = s.map(|s| format!("{:+.2}", s.mean - p));
                         let _ = write!(
                             h,
                             "<td class=\"paper\">{}</td><td class=\"paper\">{}</td>",
@@ -301,22 +295,17 @@ fn results(h: &mut String, doc: &Value) {
             }
             h.push_str("</tr>\n");
         }
-        let z = &c["cvga"];
-        let n: f64 = CvgaZone::ALL.iter().filter_map(|k| z[k.name()].as_f64()).sum();
+        let count = |name: &str| st.cvga.iter().find(|(z, _)| z == name).map_or(0, |(_, n)| *n);
+        let n: usize = CvgaZone::ALL.iter().map(|k| count(k.name())).sum();
         let zones = CvgaZone::ALL
             .iter()
-            .map(|k| format!("{} {:.1} %", k.name(), 100.0 * z[k.name()].as_f64().unwrap_or(0.0) / n.max(1.0)))
+            .map(|k| format!("{} {:.1} %", k.name(), 100.0 * count(k.name()) as f64 / n.max(1) as f64))
             .collect::<Vec<_>>()
             .join(", ");
         let _ = writeln!(h, "</tbody></table><p>CVGA zones: {zones}</p>");
     }
     if let Some(r) = reference {
-        let _ = writeln!(
-            h,
-            "<p class=\"note\"><b>Paper:</b> {}. {}</p>",
-            esc(r.get("source").and_then(Value::as_str).unwrap_or("")),
-            esc(r.get("note").and_then(Value::as_str).unwrap_or(""))
-        );
+        let _ = writeln!(h, "<p class=\"note\"><b>Paper:</b> {}. {}</p>", esc(&r.source), esc(&r.note));
     }
     let _ = writeln!(h, "<p>Diverged lanes in all cohorts: <b>{diverged_total}</b>.</p>");
 }

@@ -1,9 +1,10 @@
 //! What a run leaves for its reader: `output` (summary.json, lanes.csv, bands.csv, traces.csv),
-//! `files` (writing a set of files all or nothing), `plots` (the figures), `html` (the
+//! `summary` (summary.json's one schema, written and read), `files` (writing a set of files all or nothing), `plots` (the figures), `html` (the
 //! self-contained report page), `terminal` (the tables `aptrial run` prints).
 
 pub mod files;
 pub mod html;
 pub mod output;
 pub mod plots;
+pub mod summary;
 pub mod terminal;

@@ -4,114 +4,23 @@
 //! temporary names and renamed into place only when all are complete, so a failed run never leaves
 //! a partial result.
 
-use crate::backend::gpu::{AdapterSummary, GpuStats};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::metrics::METRIC_NAMES;
 use crate::metrics::bands::{BAND_PERCENTILES, insulin_bucket_u_per_h};
-use crate::metrics::stats::CohortStats;
 use crate::model::UU_PER_MIN_PER_U_PER_H;
-use crate::run::{Backend, RunResult};
-use crate::sim::Precision;
+use crate::run::RunResult;
 use crate::trial::Trial;
-use serde::Serialize;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// The fixed leading columns of lanes.csv; the metrics and `status` follow.
 pub const LANE_COLUMNS: [&str; 15] =
     ["cohort", "subject", "lane", "p1", "p2", "p3", "p4", "p5", "egp", "p6", "vg_dl", "x1_0", "x2_0", "x3_0", "x4_0"];
 
-#[derive(Serialize)]
-struct Summary<'a> {
-    aptrial_version: &'static str,
-    /// The backend that ran (cpu or gpu), and why, when `auto` chose it.
-    backend: Backend,
-    backend_note: Option<&'a str>,
-    precision: Precision,
-    /// The GPU adapter, when the GPU ran.
-    adapter: Option<&'a AdapterSummary>,
-    gpu: Option<&'a GpuStats>,
-    threads: usize,
-    setup_time_s: f64,
-    wall_time_s: f64,
-    trial: &'a Trial,
-    cohorts: Vec<CohortSummary<'a>>,
-}
-
-#[derive(Serialize)]
-struct CohortSummary<'a> {
-    index: usize,
-    label: &'a str,
-    subject: Option<u32>,
-    #[serde(flatten)]
-    stats: &'a CohortStats,
-    /// (lane, minute) of every diverged lane.
-    diverged_lanes: Vec<(usize, f64)>,
-    /// Whether the recorded certificate holds for the cohort's gains (absent without one).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    certificate_check: Option<&'a crate::analysis::contraction::certify::CertificateCheck>,
-    /// The trial's published numbers next to the cohort means, when it has a `[reference]`.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    reference: Vec<Comparison>,
-}
-
-/// A published cohort mean beside aptrial's.
-#[derive(Serialize)]
-struct Comparison {
-    metric: &'static str,
-    paper: f64,
-    aptrial: Option<f64>,
-    difference: Option<f64>,
-}
-
-fn comparisons(trial: &Trial, index: usize, stats: &CohortStats) -> Vec<Comparison> {
-    let Some(r) = &trial.reference else { return Vec::new() };
-    METRIC_NAMES
-        .iter()
-        .zip(&stats.metrics)
-        .filter_map(|(&metric, (_, summary))| {
-            let paper = r.value(index, metric)?;
-            let aptrial = summary.map(|s| s.mean);
-            Some(Comparison { metric, paper, aptrial, difference: aptrial.map(|a| a - paper) })
-        })
-        .collect()
-}
-
-/// The summary.json document.
+/// The summary.json document (`report::summary::Summary`, the one schema `aptrial report`
+/// reads back).
 pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
-    let doc = Summary {
-        aptrial_version: env!("CARGO_PKG_VERSION"),
-        backend: res.backend,
-        backend_note: res.backend_note.as_deref(),
-        precision: res.precision,
-        adapter: res.adapter.as_ref(),
-        gpu: res.gpu.as_ref(),
-        threads: res.threads,
-        setup_time_s: res.setup_time_s,
-        wall_time_s: res.wall_time_s,
-        trial,
-        cohorts: trial
-            .cohorts
-            .iter()
-            .zip(&res.cohorts)
-            .map(|(c, r)| CohortSummary {
-                index: c.index,
-                label: &c.label,
-                subject: c.subject,
-                stats: &r.stats,
-                diverged_lanes: r
-                    .outcomes
-                    .iter()
-                    .enumerate()
-                    .filter_map(|(k, o)| o.diverged_at_min.map(|t| (k, t)))
-                    .collect(),
-                certificate_check: r.certificate.as_ref(),
-                reference: comparisons(trial, c.index, &r.stats),
-            })
-            .collect(),
-    };
-    serde_json::to_string_pretty(&doc)
-        .map_err(|e| Error::Write { path: PathBuf::from("summary.json"), source: std::io::Error::other(e) })
+    crate::report::summary::Summary::of(trial, res).to_json()
 }
 
 /// Writes lanes.csv to `w`.

@@ -16,7 +16,7 @@ use crate::trial::{Cohort, Trial};
 use serde::Serialize;
 
 /// Floating-point precision of the integration.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     /// Double precision: the oracle.

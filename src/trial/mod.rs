@@ -25,7 +25,7 @@ pub struct Overrides {
     pub seed: Option<u64>,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Trial {
     /// The file it came from, as given.
     pub source: String,
@@ -53,7 +53,7 @@ pub struct Trial {
 }
 
 /// Published results for the trial (`[reference]`): per cohort, the cohort means of some metrics.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Reference {
     /// Where the numbers come from.
     pub source: String,
@@ -85,13 +85,13 @@ pub fn default_reference_note(certified: bool) -> String {
     )
 }
 
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Copy, Debug, Serialize, serde::Deserialize)]
 pub struct MealModel {
     pub bioavailability: f64,
     pub tmax_min: f64,
 }
 
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Copy, Debug, Serialize, serde::Deserialize)]
 pub struct Meal {
     pub time_min: f64,
     pub carbs_g: f64,
@@ -100,7 +100,7 @@ pub struct Meal {
 }
 
 /// Relative half-widths of the uniform parameter factors, in `model::PARAM_NAMES` order.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
 pub struct Variability {
     pub p1: f64,
     pub p2: f64,
@@ -119,7 +119,7 @@ impl Variability {
 }
 
 /// A resolved initial value of one plant state.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Dist {
     Fixed(f64),
@@ -140,7 +140,7 @@ impl Dist {
     }
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Cohort {
     pub index: usize,
     pub label: String,

@@ -220,3 +220,36 @@ fn the_report_loads_in_a_headless_browser_with_every_figure_drawn() {
     assert!(inked as f64 > 0.02 * pixels as f64, "{inked} of {pixels} pixels inked");
     assert!(colored > 1000, "{colored} coloured pixels: the tables and figures should show");
 }
+
+/// summary.json has one schema (`report::summary::Summary`): what `run` writes reads back as the
+/// same document, field for field, and a file whose fields do not match is rejected by name.
+#[test]
+fn summary_json_reads_back_through_its_one_schema() {
+    use aptrial::report::summary::Summary;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    // scenario 2C: a [reference], recorded certificates and their checks
+    run_shipped("scenario2c.toml", 30, &out, &["--no-plots"]);
+    let path = out.join("summary.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let doc = Summary::read(&path).unwrap();
+    assert_eq!(doc.to_json().unwrap(), text, "the typed document writes back the same text");
+    assert_eq!(doc.trial.cohorts.len(), 3);
+    assert_eq!(doc.cohorts[0].stats.lanes, 30);
+    assert!(doc.cohorts.iter().all(|c| c.certificate_check.as_ref().is_some_and(|k| k.holds())));
+    assert!(!doc.cohorts[0].reference.is_empty());
+    assert_eq!(doc.trial.cohorts[0].parts.key(), "ivp/ideal/ideal/observer_feedback");
+    // a renamed field, an unknown one, a value of the wrong type: errors that say which
+    for (from, to, says) in [
+        ("\"duration_min\"", "\"duration\"", "duration"),
+        ("\"wall_time_s\"", "\"wall_s\"", "wall_s"),
+        ("\"threads\": 2", "\"threads\": \"two\"", "threads"),
+    ] {
+        assert!(text.contains(from), "{from}");
+        std::fs::write(&path, text.replacen(from, to, 1)).unwrap();
+        let err = Summary::read(&path).unwrap_err().to_string();
+        assert!(err.contains("summary.json") && err.contains(says), "{err}");
+        let r = aptrial(&["report", out.to_str().unwrap()]);
+        assert_eq!(r.status.code(), Some(2), "{}", String::from_utf8_lossy(&r.stderr));
+    }
+}

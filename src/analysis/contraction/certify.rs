@@ -201,7 +201,7 @@ fn metric(js_scaled: &[M4]) -> Option<Metric> {
 
 /// Whether a recorded certificate holds for the gains that run: one semidefinite feasibility
 /// problem per part at the recorded rate, the rate recomputed from the metric found.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct CertificateCheck {
     /// A constant metric certifies the recorded observer rate for the cohort's observer gains.
     pub observer_holds: bool,

@@ -6,7 +6,7 @@ use crate::sim::Precision;
 use serde::Serialize;
 
 /// What a user needs to know about an adapter, and what summary.json records.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
 pub struct AdapterSummary {
     pub name: String,
     /// Vulkan, Metal, Dx12, Gl.

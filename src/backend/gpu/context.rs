@@ -43,7 +43,7 @@ pub struct Chunking {
 }
 
 /// What a run on the GPU did, for the user and the benchmark.
-#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GpuStats {
     pub chunks: usize,
     pub dispatches: usize,

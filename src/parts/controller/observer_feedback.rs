@@ -40,7 +40,7 @@ pub struct ObserverFeedbackFile {
 }
 
 /// The checked gains and the recorded certificate.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ObserverFeedbackConfig {
     pub observer_gains: [f64; 4],
     pub controller_gains: [f64; 4],

@@ -2,17 +2,16 @@
 //! results folder (summary.json, lanes.csv, bands.csv), so `aptrial report DIR` draws the same
 //! figures `aptrial run` did.
 
-use crate::error::{Error, Result, num};
+use crate::error::{Error, Result};
 use crate::metrics::bands::{BAND_PERCENTILES, BandRow, insulin_bucket_u_per_h};
 use crate::metrics::stats::Summary;
 use crate::metrics::{CvgaZone, idx};
 use crate::model::GLUCOSE_MAX_MG_DL;
 use crate::report::output::bands_header;
+use crate::report::summary::{self, within};
 use crate::run::RunResult;
 use crate::trial::Trial;
-use crate::trial::limits::{MAX_CARBS_G, MAX_COHORTS, MAX_DT_MIN, MAX_MEALS, MAX_PUMP_U_PER_H, MAX_STEPS};
-use serde::Deserialize;
-use std::collections::BTreeMap;
+use crate::trial::limits::MAX_PUMP_U_PER_H;
 use std::path::Path;
 
 /// Everything the figures show.
@@ -99,9 +98,7 @@ impl PlotData {
     /// From the files `aptrial run` wrote into `dir`; bands.csv is optional (a run with
     /// `--no-plots` records no histograms).
     pub fn load(dir: &Path) -> Result<PlotData> {
-        let summary_path = dir.join("summary.json");
-        let summary: SummaryDoc = read_json(&summary_path)?;
-        summary.check().map_err(|m| results_err(&summary_path, m))?;
+        let summary = summary::Summary::read(&dir.join("summary.json"))?;
         let duration = summary.trial.duration_min;
         let n = summary.cohorts.len();
         let mut extremes: Vec<Vec<(f64, f64)>> = vec![Vec::new(); n];
@@ -140,15 +137,16 @@ impl PlotData {
             .into_iter()
             .zip(extremes.into_iter().zip(bands))
             .map(|(c, (extremes, bands))| {
-                let zones = std::array::from_fn(|i| c.cvga.get(CvgaZone::ALL[i].name()).copied().unwrap_or(0));
+                let count = |name: &str| c.stats.cvga.iter().find(|(z, _)| z == name).map_or(0, |(_, n)| *n);
+                let zones = std::array::from_fn(|i| count(CvgaZone::ALL[i].name()));
                 PlotCohort {
+                    lbgi: c.stats.metric("lbgi").copied(),
+                    hbgi: c.stats.metric("hbgi").copied(),
                     label: c.label,
                     extremes,
                     zones,
-                    lbgi: c.metrics.get("lbgi").copied().flatten(),
-                    hbgi: c.metrics.get("hbgi").copied().flatten(),
                     bands,
-                    diverged: c.diverged,
+                    diverged: c.stats.diverged,
                 }
             })
             .collect();
@@ -159,75 +157,6 @@ impl PlotData {
             cohorts,
         })
     }
-}
-
-#[derive(Deserialize)]
-struct SummaryDoc {
-    trial: TrialDoc,
-    cohorts: Vec<CohortDoc>,
-}
-
-impl SummaryDoc {
-    /// The values the plots draw are finite and in range: an edited or damaged file is rejected,
-    /// never drawn with an infinite axis.
-    fn check(&self) -> std::result::Result<(), String> {
-        let t = &self.trial;
-        within("trial.duration_min", t.duration_min, f64::MIN_POSITIVE, (MAX_STEPS as f64) * MAX_DT_MIN)?;
-        if t.meals.len() > MAX_MEALS {
-            return Err(format!("trial.meals: expected at most {MAX_MEALS} meals, found {}", t.meals.len()));
-        }
-        for (i, m) in t.meals.iter().enumerate() {
-            within(&format!("trial.meals[{i}].time_min"), m.time_min, 0.0, t.duration_min)?;
-            within(&format!("trial.meals[{i}].carbs_g"), m.carbs_g, 0.0, MAX_CARBS_G)?;
-        }
-        if self.cohorts.len() > MAX_COHORTS {
-            return Err(format!("cohorts: expected at most {MAX_COHORTS}, found {}", self.cohorts.len()));
-        }
-        for (i, c) in self.cohorts.iter().enumerate() {
-            for name in ["lbgi", "hbgi"] {
-                let Some(Some(s)) = c.metrics.get(name) else { continue };
-                for (what, v) in
-                    [("mean", s.mean), ("min", s.min), ("p5", s.p5), ("p50", s.p50), ("p95", s.p95), ("max", s.max)]
-                {
-                    within(&format!("cohorts[{i}].metrics.{name}.{what}"), v, 0.0, MAX_RISK)?;
-                }
-            }
-        }
-        Ok(())
-    }
-}
-
-/// `v` if it is finite and in [lo, hi]; else a message naming `field`.
-fn within(field: &str, v: f64, lo: f64, hi: f64) -> std::result::Result<f64, String> {
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!("{field}: expected a finite number in [{}, {}], found {}", num(lo), num(hi), num(v)))
-    }
-}
-
-/// The largest LBGI or HBGI a glucose in (0, 10 000] mg/dL can give (about 740).
-const MAX_RISK: f64 = 1000.0;
-
-#[derive(Deserialize)]
-struct TrialDoc {
-    name: String,
-    duration_min: f64,
-    meals: Vec<MealDoc>,
-}
-
-#[derive(Deserialize)]
-struct MealDoc {
-    time_min: f64,
-    carbs_g: f64,
-}
-
-#[derive(Deserialize)]
-struct CohortDoc {
-    label: String,
-    diverged: usize,
-    metrics: BTreeMap<String, Option<Summary>>,
-    cvga: BTreeMap<String, usize>,
 }
 
 fn results_err(path: &Path, message: impl Into<String>) -> Error {
@@ -243,7 +172,17 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     } else {
         "not a summary written by `aptrial run`"
     };
-    serde_json::from_str(&text).map_err(|e| results_err(path, format!("{what}: {e}")))
+    serde_json::from_str(&text).map_err(|e| {
+        // name the key on the line the error is at (serde_json gives only the position)
+        let key = text
+            .lines()
+            .nth(e.line().saturating_sub(1))
+            .and_then(|l| l.trim().strip_prefix('"'))
+            .and_then(|l| l.split_once("\":"))
+            .map(|(k, _)| format!(" (field `{k}`)"))
+            .unwrap_or_default();
+        results_err(path, format!("{what}: {e}{key}"))
+    })
 }
 
 /// A finite number in [lo, hi], from a CSV field.
