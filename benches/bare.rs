@@ -7,10 +7,9 @@
 //!
 //! `cargo bench --bench bare`
 
-use aptrial::analysis::stability::PaperLoop;
 use aptrial::backend::gpu::{self, Chunking};
 use aptrial::parts::model::ivp::Ivp;
-use aptrial::parts::{Controller, Model, Nominals};
+use aptrial::parts::{Controller, Model};
 use aptrial::run::{Backend, Engine, RunOptions, run_on};
 use aptrial::sim::sampling;
 use aptrial::sim::{EngineNominal, Precision, Recording};
@@ -101,13 +100,8 @@ fn bare_run(adapter: &wgpu::Adapter, trial: &Trial, repeat: usize) -> f64 {
     };
     let c = &trial.cohorts[0];
     let Some(of) = c.parts.observer_feedback() else { panic!("scenario 2C runs the paper's controller") };
-    let cfg = aptrial::parts::Configs::<PaperLoop> {
-        model: &Default::default(),
-        sensor: &Default::default(),
-        pump: &Default::default(),
-        controller: of,
-    };
-    let n = Nominals::<f64, PaperLoop>::new(trial, c, cfg).cast::<f32>();
+    let Some(n) = aptrial::analysis::stability::paper_nominals(trial, c) else { unreachable!() };
+    let n = n.cast::<f32>();
     let e = EngineNominal::new(trial, c).cast::<f32>();
     let (m, k, u_max) = (&n.model, &n.controller, n.pump.u_max);
     let nom: [f32; 36] = [

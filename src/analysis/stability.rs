@@ -6,9 +6,12 @@ use crate::model::{OperatingPoint, Params};
 use crate::parts::controller::observer_feedback::{ObserverFeedback, ObserverNominal};
 use crate::parts::model::ivp::{Ivp, IvpLane, IvpNominal};
 use crate::parts::pump::ideal::{IdealPump, IdealPumpNominal};
+use crate::parts::registry::{self, WithLoop};
 use crate::parts::sensor::ideal::IdealSensor;
-use crate::parts::{Controller, Empty, Fields, Loop, Model, Nominals, Part, Sensor};
+use crate::parts::{Configs, Controller, Empty, Fields, Loop, Model, Nominals, Part, Sensor, fields};
 use crate::sim::dual::{self, Dual};
+use crate::sim::sampling::LaneSpec;
+use crate::trial::{Cohort, Trial};
 use nalgebra::{Complex, DMatrix, SMatrix};
 use serde::Serialize;
 use std::fmt;
@@ -50,6 +53,13 @@ pub struct Rk4Limit {
     pub non_decaying_modes: usize,
 }
 
+impl Rk4Limit {
+    /// Not computed yet (a cohort between resolving its fields and `trial::resolve`'s check).
+    pub fn unchecked() -> Self {
+        Rk4Limit { max_dt_min: f64::INFINITY, fastest: Mode { re: 0.0, im: 0.0 }, non_decaying_modes: 0 }
+    }
+}
+
 /// The data of the linearization.
 #[derive(Clone, Copy, Debug)]
 pub struct Linearization {
@@ -72,19 +82,7 @@ impl Linearization {
             model: IvpNominal { inv_tmax: self.inv_tmax, ..IvpNominal::default() },
             sensor: Empty::new(),
             pump: IdealPumpNominal { u_max: f64::INFINITY },
-            controller: ObserverNominal {
-                p1: p.p1,
-                p2: p.p2,
-                p3: p.p3,
-                p4: p.p4,
-                p5: p.p5,
-                egp: p.egp,
-                p6: p.p6,
-                l: self.l,
-                k: self.k,
-                xs: self.op.x,
-                u_b: self.op.u_b,
-            },
+            controller: ObserverNominal::of(p, self.l, self.k, &self.op),
         };
         let lane = IvpLane { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6, meal_gain: 0.0 };
         let z0 = [g, x2, x3, x4, 0.0, 0.0, g, x2, x3, x4];
@@ -105,25 +103,14 @@ impl Linearization {
                 j[(r, c)] *= scale[c] / scale[r];
             }
         }
-        let modes = quasi_triangular_eigenvalues(&nalgebra::linalg::Schur::try_new(j, 1e-15, 100_000)?.unpack().1);
+        let t = nalgebra::linalg::Schur::try_new(j, 1e-15, 100_000)?.unpack().1;
+        let modes = quasi_triangular_eigenvalues(10, |r, c| t[(r, c)]);
         modes.iter().all(|m| m.re.is_finite() && m.im.is_finite()).then_some(modes)
     }
 
     /// The RK4 stability limit over all modes; None when the modes can't be computed.
     pub fn rk4_limit(&self) -> Option<Rk4Limit> {
-        let mut out = Rk4Limit { max_dt_min: f64::INFINITY, fastest: Mode { re: 0.0, im: 0.0 }, non_decaying_modes: 0 };
-        for m in self.modes()? {
-            if m.re >= 0.0 {
-                out.non_decaying_modes += usize::from(m.re > 0.0 || m.im != 0.0);
-                continue;
-            }
-            let h = ray_limit(Complex::new(m.re, m.im));
-            if h < out.max_dt_min {
-                out.max_dt_min = h;
-                out.fastest = m;
-            }
-        }
-        Some(out)
+        Some(limit_of(&self.modes()?))
     }
 
     /// A sentence naming the gain that sets the RK4 limit: the one whose removal raises the
@@ -158,8 +145,48 @@ impl Linearization {
     }
 }
 
+/// The RK4 limit of cohort `c`'s loop, whatever its parts: [`loop_jacobian`] at the model's and
+/// the controller's operating states, its modes (the matrix scaled by the states' magnitudes, 1
+/// where a state is 0 there). `trial::resolve` uses it for a controller other than the paper's
+/// (whose [`Linearization`] also names the gain that sets the limit).
+pub fn cohort_rk4(trial: &Trial, c: &Cohort) -> Option<Rk4Limit> {
+    registry::dispatch(&c.parts, CohortRk4 { trial, c })
+}
+
+struct CohortRk4<'a> {
+    trial: &'a Trial,
+    c: &'a Cohort,
+}
+
+impl WithLoop for CohortRk4<'_> {
+    type Out = Option<Rk4Limit>;
+    fn call<L: Loop>(self, cfg: Configs<'_, L>) -> Option<Rk4Limit> {
+        let (trial, c) = (self.trial, self.c);
+        let spec = LaneSpec { params: c.nominal, x0: c.operating_point.x };
+        let ms = L::M::operating_state(c);
+        let ss = L::S::initial(c, &spec, L::M::glucose(&ms));
+        let mut z0 = fields::to_vec(&ms);
+        z0.extend(fields::to_vec(&L::C::operating_state(c, cfg.controller)));
+        let n = Nominals::<f64, L>::new(trial, c, cfg);
+        let j = loop_jacobian::<L>(&n, &L::M::lane(trial, c, &spec), &L::S::lane(trial, c, &spec), &ss, &z0);
+        let scale: Vec<f64> = z0.iter().map(|v| if v.abs() > 0.0 { v.abs() } else { 1.0 }).collect();
+        let n = z0.len();
+        let scaled = DMatrix::from_fn(n, n, |r, col| j[(r, col)] * scale[col] / scale[r]);
+        let t = nalgebra::linalg::Schur::try_new(scaled, 1e-15, 100_000)?.unpack().1;
+        let modes = quasi_triangular_eigenvalues(n, |r, col| t[(r, col)]);
+        modes.iter().all(|m| m.re.is_finite() && m.im.is_finite()).then(|| limit_of(&modes))
+    }
+}
+
 /// The paper's loop: `ivp`, ideal sensor and pump, `observer_feedback`.
 pub type PaperLoop = (Ivp, IdealSensor, IdealPump, ObserverFeedback);
+
+/// Cohort `c`'s nominal values as the paper's loop (None when its controller is another).
+pub fn paper_nominals(trial: &Trial, c: &Cohort) -> Option<Nominals<f64, PaperLoop>> {
+    let (none, of) = (crate::parts::NoParams {}, c.parts.observer_feedback()?);
+    let cfg = Configs::<PaperLoop> { model: &none, sensor: &none, pump: &none, controller: of };
+    Some(Nominals::new(trial, c, cfg))
+}
 
 /// The continuous closed loop's Jacobian at `z0` (the model's states, then the controller's),
 /// by dual numbers through the parts' one right-hand side each: the model's `rhs` with
@@ -192,6 +219,23 @@ pub fn loop_jacobian<L: Loop>(
     })
 }
 
+/// The RK4 limit over `modes`.
+fn limit_of(modes: &[Mode]) -> Rk4Limit {
+    let mut out = Rk4Limit { max_dt_min: f64::INFINITY, fastest: Mode { re: 0.0, im: 0.0 }, non_decaying_modes: 0 };
+    for &m in modes {
+        if m.re >= 0.0 {
+            out.non_decaying_modes += usize::from(m.re > 0.0 || m.im != 0.0);
+            continue;
+        }
+        let h = ray_limit(Complex::new(m.re, m.im));
+        if h < out.max_dt_min {
+            out.max_dt_min = h;
+            out.fastest = m;
+        }
+    }
+    out
+}
+
 /// The largest h with |R(h λ)| <= 1 on all of (0, h], for Re λ < 0.
 fn ray_limit(lambda: Complex<f64>) -> f64 {
     // RK4's region lies within |z| < 3; scan for the first exit, then bisect.
@@ -221,17 +265,16 @@ fn ray_limit(lambda: Complex<f64>) -> f64 {
 /// The eigenvalues of a real Schur form: 1×1 blocks on the diagonal, and 2×2 blocks whose
 /// eigenvalues may be real or a complex pair (nalgebra assumes the latter and returns NaN for a
 /// real pair it did not split).
-fn quasi_triangular_eigenvalues(t: &Jacobian) -> Vec<Mode> {
-    let n = t.nrows();
+fn quasi_triangular_eigenvalues(n: usize, t: impl Fn(usize, usize) -> f64) -> Vec<Mode> {
     let mut out = Vec::with_capacity(n);
     let mut m = 0;
     while m < n {
-        if m + 1 == n || t[(m + 1, m)] == 0.0 {
-            out.push(Mode { re: t[(m, m)], im: 0.0 });
+        if m + 1 == n || t(m + 1, m) == 0.0 {
+            out.push(Mode { re: t(m, m), im: 0.0 });
             m += 1;
             continue;
         }
-        let (a, b, c, d) = (t[(m, m)], t[(m, m + 1)], t[(m + 1, m)], t[(m + 1, m + 1)]);
+        let (a, b, c, d) = (t(m, m), t(m, m + 1), t(m + 1, m), t(m + 1, m + 1));
         let half_tr = 0.5 * (a + d);
         let half_diff = 0.5 * (a - d);
         let disc = half_diff * half_diff + b * c;

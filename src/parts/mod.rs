@@ -103,6 +103,8 @@ pub trait Model: Part {
     fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
     fn lane(trial: &Trial, c: &Cohort, spec: &LaneSpec) -> Self::Lane<f64>;
     fn initial(c: &Cohort, spec: &LaneSpec) -> Self::State<f64>;
+    /// The state at the cohort's operating point (no meal): where the loop is linearized.
+    fn operating_state(c: &Cohort) -> Self::State<f64>;
     /// Plasma glucose, mg/dL.
     fn glucose<T: Real>(s: &Self::State<T>) -> T;
     /// Adds `grams` of carbohydrate where `alive`.
@@ -149,6 +151,8 @@ pub trait Controller: Part {
     fn lane(trial: &Trial, c: &Cohort, spec: &LaneSpec) -> Self::Lane<f64>;
     /// The state at t = 0 given the first measurement `y0`.
     fn initial(c: &Cohort, cfg: &Self::Config, spec: &LaneSpec, y0: f64) -> Self::State<f64>;
+    /// Its steady state with the model at the operating point: where the loop is linearized.
+    fn operating_state(c: &Cohort, cfg: &Self::Config) -> Self::State<f64>;
     /// The command (µU/min) at a control instant with measurement `y` (mg/dL).
     fn command<T: Real>(n: &Self::Nominal<T>, s: &Self::State<T>, y: T) -> T;
     /// The state's right-hand side with infusion `u` and measurement `y` held.

@@ -134,7 +134,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     let certified = cohorts.iter().all(|c| c.certificate().is_some());
     let reference = raw.reference.map(|r| resolve_reference(&cx, r, cohorts.len(), certified)).transpose()?;
 
-    Ok(Trial {
+    let mut trial = Trial {
         source: path.display().to_string(),
         name: raw.name,
         description: raw.description,
@@ -152,7 +152,47 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         variability: var,
         cohorts,
         reference,
-    })
+    };
+    check_rk4(&cx, &mut trial)?;
+    Ok(trial)
+}
+
+/// The RK4 limit of every cohort whose controller is not the paper's (`stability::cohort_rk4`:
+/// the loop of its parts linearized at the operating point), and dt against it.
+fn check_rk4(cx: &Ctx, trial: &mut Trial) -> Result<(), TrialError> {
+    for i in 0..trial.cohorts.len() {
+        let c = &trial.cohorts[i];
+        if c.parts.observer_feedback().is_some() {
+            continue;
+        }
+        let rk4 = stability::cohort_rk4(trial, c).ok_or_else(|| {
+            cx.err(
+                format!("cohorts[{i}].controller"),
+                format!(
+                    "the eigenvalues of cohort {i}'s linearized closed loop ({}) could not be computed, so RK4's \
+                     stability can't be checked; expected parameters of a size the model can hold",
+                    c.parts.key()
+                ),
+            )
+        })?;
+        if trial.dt_min > rk4.max_dt_min {
+            return Err(cx.err(
+                "dt_min",
+                format!(
+                    "dt_min = {} is outside RK4's stability region for cohort {i} ({}): the linearized closed loop \
+                     ({}) at {} mg/dL has a mode at {} /min, so dt must be at most {:.4} min",
+                    trial.dt_min,
+                    c.label,
+                    c.parts.key(),
+                    c.target_mg_dl,
+                    rk4.fastest,
+                    rk4.max_dt_min
+                ),
+            ));
+        }
+        trial.cohorts[i].rk4 = rk4;
+    }
+    Ok(())
 }
 
 /// `[reference]`: one table per cohort, known metric names, finite values.
@@ -318,9 +358,43 @@ fn resolve_cohort(
             InitialValue::Steady => Dist::Fixed(op.x[j]),
         };
     }
-    let Some(of) = parts.observer_feedback() else {
-        return Err(cx.err(f("controller"), "expected a controller whose loop aptrial can linearize"));
+    // the paper's controller: its linearization names the gain that sets the limit; any other
+    // loop is checked by `check_rk4` once the trial is built
+    let rk4 = match parts.observer_feedback() {
+        Some(of) => paper_rk4(cx, index, &label, nominal, op, dt, meal_model, of)?,
+        None => stability::Rk4Limit::unchecked(),
     };
+    Ok(Cohort {
+        index,
+        label,
+        subject,
+        nominal,
+        lanes,
+        target_mg_dl: target,
+        u_max_u_per_h,
+        u_max_uu_per_min: u_max,
+        parts,
+        operating_point: op,
+        initial,
+        rk4,
+    })
+}
+
+/// The RK4 limit of the paper's loop at the operating point, and dt against it (the error names
+/// the gain that sets the limit).
+#[allow(clippy::too_many_arguments)]
+fn paper_rk4(
+    cx: &Ctx,
+    index: usize,
+    label: &str,
+    nominal: Params,
+    op: crate::model::OperatingPoint,
+    dt: f64,
+    meal_model: &MealModel,
+    of: &crate::parts::controller::observer_feedback::ObserverFeedbackConfig,
+) -> Result<stability::Rk4Limit, TrialError> {
+    let f = |k: &str| format!("cohorts[{index}].{k}");
+    let target = op.x[0];
     let lin = stability::Linearization {
         nominal,
         op,
@@ -349,20 +423,7 @@ fn resolve_cohort(
             ),
         ));
     }
-    Ok(Cohort {
-        index,
-        label,
-        subject,
-        nominal,
-        lanes,
-        target_mg_dl: target,
-        u_max_u_per_h,
-        u_max_uu_per_min: u_max,
-        parts,
-        operating_point: op,
-        initial,
-        rk4,
-    })
+    Ok(rk4)
 }
 
 /// The cohort's parts: `model = "…"`, `[cohorts.sensor]`, `[cohorts.pump]`, `[cohorts.controller]`

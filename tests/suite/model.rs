@@ -81,24 +81,18 @@ fn lanes_sample_within_their_ranges() {
 
 #[test]
 fn linearization_matches_finite_differences_of_the_kernel() {
-    use aptrial::analysis::stability::{Linearization, PaperLoop};
+    use aptrial::analysis::stability::Linearization;
     use aptrial::parts::controller::observer_feedback::{ObserverFeedback, ObserverState};
     use aptrial::parts::model::ivp::{Ivp, IvpLane, IvpNominal, IvpState};
-    use aptrial::parts::{Controller, Model, Nominals};
+    use aptrial::parts::{Controller, Model};
     let text =
         BASE.replace("observer_gains = [-0.02, 0.0001, 0.0, 0.0]", "observer_gains = [-0.02, 0.0001, 0.003, -0.002]");
     let t = trial(&text);
     let c = &t.cohorts[0];
     let of = c.parts.observer_feedback().unwrap();
-    let cfg = aptrial::parts::Configs::<PaperLoop> {
-        model: &Default::default(),
-        sensor: &Default::default(),
-        pump: &Default::default(),
-        controller: of,
-    };
-    let nom = Nominals::<f64, PaperLoop>::new(&t, c, cfg);
+    let nom = aptrial::analysis::stability::paper_nominals(&t, c).unwrap();
     let p = &c.nominal;
-    let lane = IvpLane { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6, meal_gain: 0.0 };
+    let lane = IvpLane::of(p, 0.0);
     let gut = IvpNominal { inv_tmax: 1.0 / t.meal_model.tmax_min, ..nom.model };
     // the continuous closed loop in f64: z = [x1..x4, d1, d2, h1..h4], y = x1, u = the command
     // of h, unclamped

@@ -297,3 +297,20 @@ fn each_loop_has_its_own_kernel_source() {
     assert_eq!(lay.trace_fields(), 6);
     assert_eq!(lay.traced, ["h1", "h2", "h3", "h4"]);
 }
+
+/// The RK4 check of a loop of any parts (`stability::cohort_rk4`, used for controllers other than
+/// the paper's) gives the paper's loop the limit its own linearization gives.
+#[test]
+fn the_generic_rk4_limit_is_the_papers_on_its_loop() {
+    for file in ["scenario2c.toml", "scenario2d.toml", "observer.toml"] {
+        let t = trial(&shipped(file));
+        for c in &t.cohorts {
+            let generic = aptrial::analysis::stability::cohort_rk4(&t, c).unwrap();
+            let paper = c.rk4;
+            let rel = (generic.max_dt_min - paper.max_dt_min).abs() / paper.max_dt_min;
+            assert!(rel <= 1e-9, "{file} {}: {} vs {}", c.label, generic.max_dt_min, paper.max_dt_min);
+            assert!((generic.fastest.re - paper.fastest.re).abs() <= 1e-9 * paper.fastest.re.abs());
+            assert_eq!(generic.non_decaying_modes, paper.non_decaying_modes);
+        }
+    }
+}

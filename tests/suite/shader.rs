@@ -101,7 +101,6 @@ fn shared_structs_have_the_hosts_layout() {
 
 #[test]
 fn packed_nominal_follows_the_layout() {
-    use aptrial::parts::Nominals;
     use aptrial::sim::EngineNominal;
     let t = aptrial::trial::Trial::from_toml(
         std::path::Path::new("t.toml"),
@@ -111,13 +110,7 @@ fn packed_nominal_follows_the_layout() {
     .unwrap();
     let c = &t.cohorts[0];
     let of = c.parts.observer_feedback().unwrap();
-    let cfg = aptrial::parts::Configs::<PaperLoop> {
-        model: &Default::default(),
-        sensor: &Default::default(),
-        pump: &Default::default(),
-        controller: of,
-    };
-    let nom = Nominals::<f64, PaperLoop>::new(&t, c, cfg);
+    let nom = aptrial::analysis::stability::paper_nominals(&t, c).unwrap();
     let e = EngineNominal::new(&t, c);
     let lay = paper();
     let packed: Vec<f64> = layout::pack_nominal(&nom, &e, &lay);

@@ -60,19 +60,7 @@ pub fn x2_range(p: &Params, u_max_u_per_h: f64) -> (f64, f64) {
 /// The observer's nominal values with gains `l` and `k` (the operating point and basal rate do
 /// not enter J_o or J_c).
 fn observer_nominal(p: &Params, l: &[f64; 4], k: &[f64; 4]) -> ObserverNominal<f64> {
-    ObserverNominal {
-        p1: p.p1,
-        p2: p.p2,
-        p3: p.p3,
-        p4: p.p4,
-        p5: p.p5,
-        egp: p.egp,
-        p6: p.p6,
-        l: *l,
-        k: *k,
-        xs: [0.0; 4],
-        u_b: 0.0,
-    }
+    ObserverNominal::of(p, *l, *k, &crate::model::OperatingPoint { x: [0.0; 4], u_b: 0.0 })
 }
 
 /// The observer's differential dynamics ∂ĥ'/∂ĥ at measured glucose x1 (docs/MODEL.md J_o): the
@@ -98,8 +86,7 @@ pub fn a_observer(p: &Params, x1: f64) -> M4 {
 /// scaled by `sigma`, by dual numbers.
 pub fn j_controller(p: &Params, k: &[f64; 4], v: &Vertex, sigma: f64) -> M4 {
     let n: ObserverNominal<Dual> = dual::constants(&observer_nominal(p, &[0.0; 4], k));
-    let lane = IvpLane { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6, meal_gain: 0.0 };
-    let lane: IvpLane<Dual> = dual::constants(&lane);
+    let lane: IvpLane<Dual> = dual::constants(&IvpLane::of(p, 0.0));
     let gut: IvpNominal<Dual> = dual::constants(&IvpNominal::default());
     let j = dual::jacobian(&[v.x1_mg_dl, v.x2_per_min, 0.0, 0.0], 4, |z| {
         let x = IvpState { x1: z[0], x2: z[1], x3: z[2], x4: z[3], d1: Dual::ZERO, d2: Dual::ZERO };

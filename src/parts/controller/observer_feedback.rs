@@ -4,7 +4,7 @@
 //! WGSL twin: shaders/parts/controller/observer_feedback.wgsl.
 
 use crate::error::TrialError;
-use crate::model::GLUCOSE_MAX_MG_DL;
+use crate::model::{GLUCOSE_MAX_MG_DL, OperatingPoint, Params};
 use crate::parts::fields::Elem;
 use crate::parts::{Controller, Empty, Grid, Part, PartCx, bounded, rk4};
 use crate::sim::real::Real;
@@ -45,6 +45,14 @@ pub struct ObserverFeedbackConfig {
     pub observer_gains: [f64; 4],
     pub controller_gains: [f64; 4],
     pub certificate: Option<CertificateFile>,
+}
+
+impl ObserverNominal<f64> {
+    /// The nominal model `p`, gains `l` and `k`, operating point `op`.
+    pub fn of(p: &Params, l: [f64; 4], k: [f64; 4], op: &OperatingPoint) -> Self {
+        let (p1, p2, p3, p4, p5, egp, p6) = (p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6);
+        ObserverNominal { p1, p2, p3, p4, p5, egp, p6, l, k, xs: op.x, u_b: op.u_b }
+    }
 }
 
 impl Part for ObserverFeedback {
@@ -93,20 +101,7 @@ impl Controller for ObserverFeedback {
     const TRACE: &'static [&'static str] = &["est_glucose_mg_dl", "est_x2_per_min", "est_x3_uU_ml", "est_x4_uU_ml"];
 
     fn nominal(_: &Trial, c: &Cohort, cfg: &ObserverFeedbackConfig) -> ObserverNominal<f64> {
-        let p = &c.nominal;
-        ObserverNominal {
-            p1: p.p1,
-            p2: p.p2,
-            p3: p.p3,
-            p4: p.p4,
-            p5: p.p5,
-            egp: p.egp,
-            p6: p.p6,
-            l: cfg.observer_gains,
-            k: cfg.controller_gains,
-            xs: c.operating_point.x,
-            u_b: c.operating_point.u_b,
-        }
+        ObserverNominal::of(&c.nominal, cfg.observer_gains, cfg.controller_gains, &c.operating_point)
     }
 
     fn lane(_: &Trial, _: &Cohort, _: &LaneSpec) -> Empty<f64> {
@@ -116,6 +111,12 @@ impl Controller for ObserverFeedback {
     /// h1 = y(0); h2..h4 the nominal initial x2..x4 (the midpoint of a uniform range).
     fn initial(c: &Cohort, _: &ObserverFeedbackConfig, _: &LaneSpec, y0: f64) -> ObserverState<f64> {
         ObserverState { h1: y0, h2: c.initial[1].nominal(), h3: c.initial[2].nominal(), h4: c.initial[3].nominal() }
+    }
+
+    /// ĥ = x*: the estimates equal the plant at the operating point.
+    fn operating_state(c: &Cohort, _: &ObserverFeedbackConfig) -> ObserverState<f64> {
+        let [h1, h2, h3, h4] = c.operating_point.x;
+        ObserverState { h1, h2, h3, h4 }
     }
 
     /// u_b + K (ĥ − x*), µU/min, the pump's clamp left to the pump. WGSL twin: `controller_command`.

@@ -5,7 +5,7 @@
 //! WGSL twin: shaders/parts/model/ivp.wgsl.
 
 use crate::error::TrialError;
-use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
+use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL, Params};
 use crate::parts::fields::Elem;
 use crate::parts::{Grid, Model, NoParams, Part, PartCx, axpy};
 use crate::sim::real::Real;
@@ -99,6 +99,14 @@ impl GutRk4 {
     }
 }
 
+impl IvpLane<f64> {
+    /// Parameters `p` with meal gain `meal_gain` (mg/dL per g).
+    pub fn of(p: &Params, meal_gain: f64) -> Self {
+        let (p1, p2, p3, p4, p5, egp, p6) = (p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6);
+        IvpLane { p1, p2, p3, p4, p5, egp, p6, meal_gain }
+    }
+}
+
 impl IvpNominal<f64> {
     /// The nominal values for step `dt` and time-to-maximum `tmax` (min).
     pub fn new(dt: f64, tmax: f64) -> Self {
@@ -130,22 +138,18 @@ impl Model for Ivp {
     }
 
     fn lane(trial: &Trial, _: &Cohort, spec: &LaneSpec) -> IvpLane<f64> {
-        let p = &spec.params;
-        IvpLane {
-            p1: p.p1,
-            p2: p.p2,
-            p3: p.p3,
-            p4: p.p4,
-            p5: p.p5,
-            egp: p.egp,
-            p6: p.p6,
-            meal_gain: p.meal_gain(trial.meal_model.bioavailability),
-        }
+        IvpLane::of(&spec.params, spec.params.meal_gain(trial.meal_model.bioavailability))
     }
 
     /// The plant at the lane's x0, the gut empty.
     fn initial(_: &Cohort, spec: &LaneSpec) -> IvpState<f64> {
         let [x1, x2, x3, x4] = spec.x0;
+        IvpState { x1, x2, x3, x4, d1: 0.0, d2: 0.0 }
+    }
+
+    /// x = x*, the gut empty.
+    fn operating_state(c: &Cohort) -> IvpState<f64> {
+        let [x1, x2, x3, x4] = c.operating_point.x;
         IvpState { x1, x2, x3, x4, d1: 0.0, d2: 0.0 }
     }
 
