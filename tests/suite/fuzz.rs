@@ -43,7 +43,8 @@ const NUMBERS: [&str; 24] = [
     "10000001",
     "57600.0",
 ];
-const STRINGS: [&str; 8] = ["", "..", "a/b", "\\u0000", "\\u001b[31m", "steady", "x", "é✓"];
+const STRINGS: [&str; 11] =
+    ["", "..", "a/b", "\\u0000", "\\u001b[31m", "steady", "x", "é✓", "ivp", "ideal", "observer_feedback"];
 
 /// One random mutation of `text`.
 fn mutate(rng: &mut ChaCha8Rng, text: &str) -> String {
@@ -139,7 +140,17 @@ fn check_resolved(t: &Trial, text: &str) {
 #[test]
 fn mutated_trial_files_never_panic_hang_or_give_non_finite_results() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials");
-    let mut seeds: Vec<String> = vec![common::BASE.to_string()];
+    // the base trial, once with its controller keys in the cohort table and once with every part
+    // in its own table (a certificate included)
+    let legacy =
+        "observer_gains = [-0.02, 0.0001, 0.0, 0.0]\ncontroller_gains = [400.0, -10000000.0, -3000.0, -3000.0]";
+    let parts = common::BASE.replace(legacy, "model = \"ivp\"")
+        + "[cohorts.sensor]\nkind = \"ideal\"\n[cohorts.pump]\nkind = \"ideal\"\n[cohorts.controller]\n\
+           kind = \"observer_feedback\"\n"
+        + legacy
+        + "\ncertificate = { glucose_range_mg_dl = [40.0, 400.0], observer_rate_per_min = 0.01, \
+           controller_rate_per_min = 0.003, designed_by = \"me\" }\n";
+    let mut seeds: Vec<String> = vec![common::BASE.to_string(), parts];
     let mut files: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
