@@ -188,7 +188,10 @@ registry! {
     ModelSpec, VisitModel, Model, "model", [Ivp => Ivp];
     SensorSpec, VisitSensor, Sensor, "sensor", [Ideal => IdealSensor];
     PumpSpec, VisitPump, Pump, "pump", [Ideal => IdealPump];
-    ControllerSpec, VisitController, Controller, "controller", [ObserverFeedback => ObserverFeedback];
+    ControllerSpec, VisitController, Controller, "controller", [
+        ObserverFeedback => ObserverFeedback,
+        Basal => super::controller::basal::Basal,
+    ];
 }
 
 /// Calls `w` with the loop of the cohort's parts, monomorphized for them.

@@ -314,3 +314,131 @@ fn the_generic_rk4_limit_is_the_papers_on_its_loop() {
         }
     }
 }
+
+/// BASE with cohort 0's controller `basal` (open loop at u_b) instead of the paper's.
+fn basal(text: &str) -> String {
+    text.replace(LEGACY, "[cohorts.controller]\nkind = \"basal\"")
+}
+
+#[test]
+fn a_new_controller_is_its_module_and_one_registry_line() {
+    // basal at the steady state: glucose stays at the target
+    let steady = format!(
+        "name = \"steady\"\nseed = 1\n[initial]\nx1_mg_dl = \"steady\"\nx2_per_min = \"steady\"\n\
+         x3_uU_ml = \"steady\"\nx4_uU_ml = \"steady\"\n{}",
+        BASE.split("[[cohorts]]").nth(1).map(|c| format!("[[cohorts]]{c}")).unwrap()
+    );
+    let t = trial(&basal(&steady));
+    assert_eq!(t.cohorts[0].parts.key(), "ivp/ideal/ideal/basal");
+    assert!(t.cohorts[0].rk4.max_dt_min > 1.0, "the open loop's RK4 limit is the plant's: {:?}", t.cohorts[0].rk4);
+    let r = run(&t, &RunOptions { threads: Some(2), ..RunOptions::new(Backend::Cpu, Precision::F64) }).unwrap();
+    let target = t.cohorts[0].target_mg_dl;
+    for o in &r.cohorts[0].outcomes {
+        assert!((o.acc.min - target).abs() < 1e-9 && (o.acc.max - target).abs() < 1e-9, "{:?}", o.acc);
+    }
+    assert_eq!(r.cohorts[0].trace_names, ["glucose_mg_dl", "u_uU_per_min"]);
+    assert_eq!(r.cohorts[0].state_names, ["x1", "x2", "x3", "x4", "d1", "d2"]);
+}
+
+/// The basal loop with meals against an independent simulation: literal RK4 on the six plant
+/// states with u = u_b, the meals added to d1 at their steps.
+#[test]
+fn the_basal_loop_matches_an_independent_simulation() {
+    let t = trial(&basal(BASE));
+    let c = &t.cohorts[0];
+    let r = run(&t, &RunOptions { threads: Some(1), ..RunOptions::new(Backend::Cpu, Precision::F64) }).unwrap();
+    let specs = aptrial::sim::sampling::cohort(&t, c);
+    let (u, dt, tmax) = (c.operating_point.u_b, t.dt_min, t.meal_model.tmax_min);
+    for (k, spec) in specs.iter().enumerate() {
+        let p = &spec.params;
+        let f = |x: [f64; 6]| -> [f64; 6] {
+            [
+                -(p.p1 + x[1]) * x[0] + p.egp + x[5] / tmax,
+                p.p3 * x[2] - p.p2 * x[1],
+                p.p4 * (x[3] - x[2]),
+                p.p6 * u - p.p5 * x[3],
+                -x[4] / tmax,
+                (x[4] - x[5]) / tmax,
+            ]
+        };
+        let add = |x: [f64; 6], h: f64, d: [f64; 6]| std::array::from_fn::<f64, 6, _>(|j| x[j] + h * d[j]);
+        let mut x = [spec.x0[0], spec.x0[1], spec.x0[2], spec.x0[3], 0.0, 0.0];
+        let (mut sum, mut n) = (0.0, 0usize);
+        for step in 0..t.steps {
+            for m in t.meals.iter().filter(|m| m.step == step) {
+                x[4] += m.carbs_g * p.meal_gain(t.meal_model.bioavailability);
+            }
+            if step % t.sample_every == 0 {
+                sum += x[0];
+                n += 1;
+            }
+            let k1 = f(x);
+            let k2 = f(add(x, dt / 2.0, k1));
+            let k3 = f(add(x, dt / 2.0, k2));
+            let k4 = f(add(x, dt, k3));
+            x = std::array::from_fn(|j| x[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]));
+        }
+        let o = &r.cohorts[0].outcomes[k];
+        assert_eq!(o.acc.n as usize, n);
+        let mean = o.acc.s1 / o.acc.n + c.target_mg_dl;
+        assert!((mean - sum / n as f64).abs() <= 1e-9 * mean, "lane {k}: mean {mean} vs {}", sum / n as f64);
+        let x1 = r.cohorts[0].final_value(k, "x1").unwrap();
+        assert!((x1 - x[0]).abs() <= 1e-9 * x[0], "lane {k}: x1 {x1} vs {}", x[0]);
+    }
+}
+
+#[test]
+fn a_trial_may_mix_controllers_and_each_cohort_runs_as_it_would_alone() {
+    // cohort 0 the paper's controller, cohort 1 basal, on the CPU and the GPU
+    let second = |text: &str| format!("[[cohorts]]{}", text.split("[[cohorts]]").nth(1).unwrap());
+    let both = BASE.to_string() + &second(&basal(BASE));
+    let t = trial(&both);
+    assert_eq!(t.cohorts[1].parts.key(), "ivp/ideal/ideal/basal");
+    let opts = |b| RunOptions { threads: Some(2), ..RunOptions::new(b, Precision::F64) };
+    let cpu = run(&t, &opts(Backend::Cpu)).unwrap();
+    // each cohort gives the lanes it gives in a trial of its own loop only (lane k of cohort i is
+    // the same virtual patient in both)
+    for (i, same) in [BASE.to_string() + &second(BASE), basal(BASE) + &second(&basal(BASE))].iter().enumerate() {
+        let r = run(&trial(same), &opts(Backend::Cpu)).unwrap();
+        assert_eq!(r.cohorts[i].outcomes, cpu.cohorts[i].outcomes, "cohort {i}");
+    }
+    // the open loop is not the closed one
+    assert_ne!(cpu.cohorts[0].outcomes[0].acc, cpu.cohorts[1].outcomes[0].acc);
+    // the GPU runs the two loops' kernels in one run, each chunk with its own
+    let Some(engine) = crate::gpu::gpu_engine(Precision::F64) else { return };
+    let rec = aptrial::sim::Recording { bands: true, traces: 3 };
+    let gpu = aptrial::run::run_on(&t, &engine, &RunOptions { recording: rec, ..opts(Backend::Gpu) }).unwrap();
+    let cpu = run(&t, &RunOptions { recording: rec, ..opts(Backend::Cpu) }).unwrap();
+    for (g, c) in gpu.cohorts.iter().zip(&cpu.cohorts) {
+        assert_eq!(g.state_names, c.state_names);
+        assert_eq!(g.trace_names, c.trace_names);
+        for (a, b) in g.outcomes.iter().zip(&c.outcomes) {
+            assert_eq!((a.acc.n, a.acc.below70, a.diverged_at_min), (b.acc.n, b.acc.below70, b.diverged_at_min));
+            assert!((a.acc.s1 - b.acc.s1).abs() <= 1e-10 * b.acc.s1.abs().max(1.0), "{} vs {}", a.acc.s1, b.acc.s1);
+        }
+        for (x, y) in g.final_states.iter().zip(&c.final_states) {
+            assert!((x - y).abs() <= 1e-10 * y.abs().max(1e-6), "{x} vs {y}");
+        }
+        assert_eq!(g.bands, c.bands);
+        assert_eq!(g.traces.len(), 3);
+        for (a, b) in g.traces.iter().zip(&c.traces) {
+            assert_eq!((a.fields, a.values.len()), (b.fields, b.values.len()));
+        }
+    }
+}
+
+#[test]
+fn basal_checks_its_rate_and_is_not_certified() {
+    let parts = with_parts();
+    let e = rejected(&parts.replace("kind = \"observer_feedback\"", "kind = \"basal\""));
+    assert!(
+        e.contains("cohorts[0].controller.")
+            && e.contains("controller kind `observer_feedback`, not of controller kind `basal`"),
+        "{e}"
+    );
+    let e = rejected(&basal(BASE).replace("kind = \"basal\"", "kind = \"basal\"\nrate_u_per_h = -1.0"));
+    assert!(e.contains("cohorts[0].controller.rate_u_per_h") && e.contains("[0, 1000]"), "{e}");
+    let t = trial(&basal(BASE).replace("kind = \"basal\"", "kind = \"basal\"\nrate_u_per_h = 2.0"));
+    let of = aptrial::analysis::contraction::certify::trial(&t, None).unwrap_err().to_string();
+    assert!(of.contains("cohorts[0].controller") && of.contains("\"basal\""), "{of}");
+}

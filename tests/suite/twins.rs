@@ -322,3 +322,27 @@ fn f64_shader_functions_equal_their_rust_twins() {
 fn f32_shader_functions_equal_their_rust_twins() {
     check::<f32>(Precision::F32);
 }
+
+/// A second loop's kernel: `basal`'s function against its twin (every loop gets its own module).
+#[test]
+fn the_basal_controllers_shader_function_equals_its_twin() {
+    use aptrial::parts::controller::basal::{Basal, BasalNominal};
+    use aptrial::parts::pump::ideal::IdealPump;
+    use aptrial::parts::sensor::ideal::IdealSensor;
+    let Some(engine) = crate::gpu::gpu_engine(Precision::F64) else { return };
+    let Engine::Gpu(ctx) = &engine else { unreachable!() };
+    let lay = loop_layout::<(Ivp, IdealSensor, IdealPump, Basal)>();
+    assert_eq!(lay.key, "ivp/ideal/ideal/basal");
+    let pr = Probe::new(
+        "controller_command",
+        &[st::<BasalNominal<f64>>("ControllerNominal"), st::<Empty<f64>>("ControllerState"), Ty::R],
+        Ty::R,
+    );
+    let src = probe::source(Precision::F64, &lay, std::slice::from_ref(&pr));
+    let input = records::<f64>(pr.inputs(), RECORDS, 99);
+    let got = ctx.probe(&src, &pr, &input).unwrap();
+    for (rec, g) in input.chunks_exact(2).zip(&got) {
+        let want = Basal::command(&BasalNominal { u: rec[0] }, &Empty::new(), rec[1]);
+        assert_eq!(ulps(*g, want), 0, "{rec:?}: {g} vs {want}");
+    }
+}

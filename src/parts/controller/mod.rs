@@ -1,4 +1,5 @@
 //! Controllers. A new one is a module here, its WGSL twin in `shaders/parts/controller/`, and one
 //! line in `parts::registry`.
 
+pub mod basal;
 pub mod observer_feedback;

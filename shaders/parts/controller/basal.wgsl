@@ -1,0 +1,16 @@
+// The `basal` controller: the twin of src/parts/controller/basal.rs.
+
+// Twin: Basal::command.
+fn controller_command(n: ControllerNominal, s: ControllerState, y: R) -> R {
+    return n.u;
+}
+
+// Twin: Basal::step.
+fn controller_step(n: ControllerNominal, g: Grid, s: ControllerState, u: R, y: R) -> ControllerState {
+    return s;
+}
+
+// Twin: Basal::in_box.
+fn controller_in_box(s: ControllerState) -> bool {
+    return true;
+}
