@@ -14,6 +14,7 @@ mod metrics;
 mod model;
 mod parts;
 mod pinned;
+mod random;
 mod real;
 mod reliability;
 mod report;

@@ -385,6 +385,7 @@ const REAL_WGSL: &str = include_str!("../../../shaders/real.wgsl");
 const SPLIT_F32_WGSL: &str = include_str!("../../../shaders/split_f32.wgsl");
 const SPLIT_F64_WGSL: &str = include_str!("../../../shaders/split_f64.wgsl");
 const LANES_WGSL: &str = include_str!("../../../shaders/lanes.wgsl");
+const RANDOM_WGSL: &str = include_str!("../../../shaders/random.wgsl");
 
 /// A float as a WGSL abstract literal that converts exactly to `R`: Rust prints the shortest
 /// decimal that reads back as the same f64 (an f32 value widened to f64 reads back exactly), and
@@ -465,6 +466,20 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     ] {
         let _ = writeln!(o, "const {name}: R = {};", lit(v));
     }
+    // twin: random::Uniform for the precision
+    let _ = match p {
+        Precision::F64 => writeln!(
+            o,
+            "fn uniform01(hi: u32, lo: u32) -> R {{\n    return (R(hi >> 5u) * {} + R(lo >> 6u) + 0.5) * {};\n}}",
+            lit(crate::sim::random::U53_HI),
+            lit(crate::sim::random::U53_SCALE)
+        ),
+        Precision::F32 => writeln!(
+            o,
+            "fn uniform01(hi: u32, lo: u32) -> R {{\n    return (R(hi >> 8u) + 0.5) * {};\n}}",
+            lit(crate::sim::random::U24_SCALE)
+        ),
+    };
     horner_fn(&mut o, "ln_poly", &ln_poly);
     horner_fn(&mut o, "exp_poly", &exp_poly);
 
@@ -499,6 +514,11 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         let _ = writeln!(o, "@group(0) @binding({i}) var<{space}> {name}: {ty};");
     }
     for (name, v) in [
+        ("PHILOX_M0", crate::sim::random::PHILOX_M0),
+        ("PHILOX_M1", crate::sim::random::PHILOX_M1),
+        ("PHILOX_W0", crate::sim::random::PHILOX_W0),
+        ("PHILOX_W1", crate::sim::random::PHILOX_W1),
+        ("PHILOX_ROUNDS", crate::sim::random::PHILOX_ROUNDS as u32),
         ("NO_TRACE", NO_TRACE),
         ("MEAL_FIELDS", MEAL_FIELDS as u32),
         ("GLUCOSE_BUCKETS", GLUCOSE_BUCKETS as u32),
@@ -610,7 +630,11 @@ pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
         Precision::F32 => SPLIT_F32_WGSL,
     };
     let parts = lay.modules.join("\n");
-    format!("{}\n{split}\n{REAL_WGSL}\n{parts}\n{LANES_WGSL}\n{}", prelude(p, lay), super::bodies::generated())
+    format!(
+        "{}\n{split}\n{REAL_WGSL}\n{RANDOM_WGSL}\n{parts}\n{LANES_WGSL}\n{}",
+        prelude(p, lay),
+        super::bodies::generated()
+    )
 }
 
 /// Bytes of one `R`.

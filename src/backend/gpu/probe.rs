@@ -21,6 +21,10 @@ pub enum Ty {
     Bool,
     /// `vec2<u32>` (the histogram buckets), each as an `R`.
     U32x2,
+    /// `vec4<u32>` (a Philox counter or output), each as an `R` (exact only in f64).
+    U32x4,
+    /// A `u32`, as an `R`.
+    U32,
     /// A struct of `R`s declared with `fields!`: its WGSL name and layout.
     Struct(&'static str, &'static [(&'static str, usize)]),
 }
@@ -29,8 +33,9 @@ impl Ty {
     /// `R`s in the flat form.
     pub fn len(&self) -> usize {
         match self {
-            Ty::R | Ty::Bool => 1,
+            Ty::R | Ty::Bool | Ty::U32 => 1,
             Ty::U32x2 => 2,
+            Ty::U32x4 => 4,
             Ty::Struct(_, l) => l.iter().map(|(_, n)| (*n).max(1)).sum(),
         }
     }
@@ -45,6 +50,8 @@ impl Ty {
             Ty::R => el(0),
             Ty::Bool => format!("({} > 0.5)", el(0)),
             Ty::U32x2 => format!("vec2<u32>(u32({}), u32({}))", el(0), el(1)),
+            Ty::U32x4 => format!("vec4<u32>(u32({}), u32({}), u32({}), u32({}))", el(0), el(1), el(2), el(3)),
+            Ty::U32 => format!("u32({})", el(0)),
             Ty::Struct(name, l) => wgsl_construct_layout(name, l, el),
         }
     }
@@ -55,6 +62,8 @@ impl Ty {
             Ty::R => vec![v.to_string()],
             Ty::Bool => vec![format!("select(R(0.0), R(1.0), {v})")],
             Ty::U32x2 => vec![format!("R({v}.x)"), format!("R({v}.y)")],
+            Ty::U32x4 => ["x", "y", "z", "w"].iter().map(|c| format!("R({v}.{c})")).collect(),
+            Ty::U32 => vec![format!("R({v})")],
             Ty::Struct(_, l) => l
                 .iter()
                 .flat_map(|&(f, n)| {

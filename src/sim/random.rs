@@ -1,0 +1,79 @@
+//! Counter-based random numbers the kernel can draw on both backends: Philox4x32-10 (Salmon et
+//! al. 2011, "Parallel random numbers: as easy as 1, 2, 3"), keyed by the trial's seed and
+//! counted by (lane, stream, step, 0), so a lane's k-th draw is the same whatever the lane
+//! count, chunking, thread count or backend. Integer operations only (the 32 × 32 → 64-bit
+//! products in 16-bit halves, as WGSL has no 64-bit integers). WGSL twin: shaders/random.wgsl.
+//! For the parts that need noise (issue 13's CGM); the lane draws of `sampling` stay ChaCha8.
+
+/// Philox's multipliers and Weyl increments (the paper's constants).
+pub const PHILOX_M0: u32 = 0xD251_1F53;
+pub const PHILOX_M1: u32 = 0xCD9E_8D57;
+pub const PHILOX_W0: u32 = 0x9E37_79B9;
+pub const PHILOX_W1: u32 = 0xBB67_AE85;
+/// Rounds of the bijection.
+pub const PHILOX_ROUNDS: usize = 10;
+
+/// The high and low 32 bits of a × b, from 16-bit halves (WGSL twin: `mulhilo`).
+#[inline(always)]
+pub fn mulhilo(a: u32, b: u32) -> (u32, u32) {
+    let (a0, a1) = (a & 0xffff, a >> 16);
+    let (b0, b1) = (b & 0xffff, b >> 16);
+    let p00 = a0 * b0;
+    let p01 = a0 * b1;
+    let p10 = a1 * b0;
+    let p11 = a1 * b1;
+    // the middle terms, carried into the high word
+    let mid = (p00 >> 16) + (p01 & 0xffff) + (p10 & 0xffff);
+    let hi = p11 + (p01 >> 16) + (p10 >> 16) + (mid >> 16);
+    let lo = a.wrapping_mul(b);
+    (hi, lo)
+}
+
+/// Philox4x32-10 of `counter` under `key`. WGSL twin: `philox`.
+#[inline(always)]
+pub fn philox(counter: [u32; 4], key: [u32; 2]) -> [u32; 4] {
+    let mut c = counter;
+    let mut k = key;
+    for r in 0..PHILOX_ROUNDS {
+        if r > 0 {
+            k = [k[0].wrapping_add(PHILOX_W0), k[1].wrapping_add(PHILOX_W1)];
+        }
+        let (h0, l0) = mulhilo(PHILOX_M0, c[0]);
+        let (h1, l1) = mulhilo(PHILOX_M1, c[2]);
+        c = [h1 ^ c[1] ^ k[0], l1, h0 ^ c[3] ^ k[1], l0];
+    }
+    c
+}
+
+/// The key of a trial's seed (its low and high 32 bits).
+pub fn key(seed: u64) -> [u32; 2] {
+    [seed as u32, (seed >> 32) as u32]
+}
+
+/// 2^26: the weight of a 53-bit uniform's high word.
+pub const U53_HI: f64 = 67_108_864.0;
+/// 2^-53 and 2^-24: the uniforms' scales.
+pub const U53_SCALE: f64 = 1.0 / 9_007_199_254_740_992.0;
+pub const U24_SCALE: f64 = 1.0 / 16_777_216.0;
+
+/// A uniform number in (0, 1) of a precision from two 32-bit words of a Philox output, the same
+/// on both backends. WGSL twin: the generated `uniform01` (`gpu::layout`).
+pub trait Uniform: Sized {
+    fn uniform(hi: u32, lo: u32) -> Self;
+}
+
+impl Uniform for f64 {
+    /// 53 random bits: ((hi >> 5) 2^26 + (lo >> 6) + 1/2) 2^-53, every step exact.
+    #[inline(always)]
+    fn uniform(hi: u32, lo: u32) -> f64 {
+        ((hi >> 5) as f64 * U53_HI + (lo >> 6) as f64 + 0.5) * U53_SCALE
+    }
+}
+
+impl Uniform for f32 {
+    /// 24 random bits of `hi`: ((hi >> 8) + 1/2) 2^-24, exact in f32.
+    #[inline(always)]
+    fn uniform(hi: u32, _: u32) -> f32 {
+        ((hi >> 8) as f32 + 0.5) * U24_SCALE as f32
+    }
+}
