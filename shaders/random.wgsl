@@ -30,3 +30,15 @@ fn philox(counter: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
     }
     return c;
 }
+
+// Twin: random::normal (Acklam's quantile; every region computed, one selected).
+fn normal01(u: R) -> R {
+    let q = u - 0.5;
+    let r = q * q;
+    let central = normal_a(r) * q / normal_b(r);
+    let low = u < 0.5;
+    let t = select(R(1.0) - u, u, low);
+    let s = sqrt(R(-2.0) * real_ln(t));
+    let tail = normal_c(s) / normal_d(s);
+    return select(central, select(-tail, tail, low), t < NORMAL_TAIL);
+}

@@ -101,6 +101,10 @@ impl Real for Dual {
     fn floor(self) -> Self {
         Dual::constant(self.v.floor())
     }
+    fn sqrt(self) -> Self {
+        let r = self.v.sqrt();
+        Dual { v: r, d: self.d / (2.0 * r) }
+    }
     fn ln(self) -> Self {
         Dual { v: Real::ln(self.v), d: self.d / self.v }
     }

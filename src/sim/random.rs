@@ -3,7 +3,10 @@
 //! counted by (lane, stream, step, 0), so a lane's k-th draw is the same whatever the lane
 //! count, chunking, thread count or backend. Integer operations only (the 32 × 32 → 64-bit
 //! products in 16-bit halves, as WGSL has no 64-bit integers). WGSL twin: shaders/random.wgsl.
-//! For the parts that need noise (issue 13's CGM); the lane draws of `sampling` stay ChaCha8.
+//! [`normal`] turns a uniform into a normal deviate. For the parts that need noise (issue 13's
+//! CGM); the lane draws of `sampling` stay ChaCha8.
+
+use crate::sim::real::Real;
 
 /// Philox's multipliers and Weyl increments (the paper's constants).
 pub const PHILOX_M0: u32 = 0xD251_1F53;
@@ -76,4 +79,64 @@ impl Uniform for f32 {
     fn uniform(hi: u32, _: u32) -> f32 {
         ((hi >> 8) as f32 + 0.5) * U24_SCALE as f32
     }
+}
+
+/// Acklam's rational approximation of the standard normal quantile (relative error below
+/// 1.15e-9 in f64; about 1e-4 in f32, where the coefficients' alternating signs cancel),
+/// highest coefficient first: the central region's numerator `A` and
+/// denominator `B` in r = (u − 1/2)², the tails' `C` and `D` in q = sqrt(−2 ln u).
+pub const NORMAL_A: [f64; 6] = [
+    -3.969_683_028_665_376e1,
+    2.209_460_984_245_205e2,
+    -2.759_285_104_469_687e2,
+    1.383_577_518_672_69e2,
+    -3.066_479_806_614_716e1,
+    2.506_628_277_459_239,
+];
+pub const NORMAL_B: [f64; 6] = [
+    -5.447_609_879_822_406e1,
+    1.615_858_368_580_409e2,
+    -1.556_989_798_598_866e2,
+    6.680_131_188_771_972e1,
+    -1.328_068_155_288_572e1,
+    1.0,
+];
+pub const NORMAL_C: [f64; 6] = [
+    -7.784_894_002_430_293e-3,
+    -3.223_964_580_411_365e-1,
+    -2.400_758_277_161_838,
+    -2.549_732_539_343_734,
+    4.374_664_141_464_968,
+    2.938_163_982_698_783,
+];
+pub const NORMAL_D: [f64; 5] =
+    [7.784_695_709_041_462e-3, 3.224_671_290_700_398e-1, 2.445_134_137_142_996, 3.754_408_661_907_416, 1.0];
+/// Below this (and above 1 − it) u is in a tail.
+pub const NORMAL_TAIL: f64 = 0.024_25;
+
+#[inline(always)]
+fn horner<T: Real>(coef: &[f64], x: T) -> T {
+    let mut p = T::c(coef[0]);
+    for &c in &coef[1..] {
+        p = p.fma(x, T::c(c));
+    }
+    p
+}
+
+/// The standard normal quantile of u in (0, 1) (Acklam): a normal deviate from a uniform. All
+/// three regions are computed and one selected (no branch, so a loop of them vectorizes).
+/// WGSL twin: `normal01` in shaders/random.wgsl.
+#[inline(always)]
+pub fn normal<T: Real>(u: T) -> T {
+    let half = T::c(0.5);
+    let q = u - half;
+    let r = q * q;
+    let central = horner(&NORMAL_A, r) * q / horner(&NORMAL_B, r);
+    // the tail nearer to u: its distance from 0 or 1
+    let low = u < half;
+    let t = crate::sim::real::select(low, u, T::ONE - u);
+    let s = (T::c(-2.0) * t.ln()).sqrt();
+    let tail = horner(&NORMAL_C, s) / horner(&NORMAL_D, s);
+    let tail = crate::sim::real::select(low, tail, -tail);
+    crate::sim::real::select(t < T::c(NORMAL_TAIL), tail, central)
 }

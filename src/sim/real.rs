@@ -45,6 +45,8 @@ pub trait Real:
     fn min(self, other: Self) -> Self;
     fn max(self, other: Self) -> Self;
     fn floor(self) -> Self;
+    /// The correctly rounded square root (IEEE; WGSL's `sqrt`).
+    fn sqrt(self) -> Self;
     /// Natural logarithm for positive, normal, finite inputs. WGSL twin: `real_ln` in
     /// shaders/real.wgsl (with split_f32.wgsl / split_f64.wgsl for the exponent split).
     fn ln(self) -> Self;
@@ -224,6 +226,10 @@ impl Real for f64 {
         f64::floor(self)
     }
     #[inline(always)]
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+    #[inline(always)]
     fn ln(self) -> Self {
         ln_f64(self, f64::mul_add)
     }
@@ -265,6 +271,10 @@ impl Real for f32 {
     #[inline(always)]
     fn floor(self) -> Self {
         f32::floor(self)
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        f32::sqrt(self)
     }
     #[inline(always)]
     fn ln(self) -> Self {
@@ -357,6 +367,9 @@ pub mod unfused {
                 }
                 fn floor(self) -> Self {
                     Unfused(self.0.floor())
+                }
+                fn sqrt(self) -> Self {
+                    Unfused(self.0.sqrt())
                 }
                 fn ln(self) -> Self {
                     Unfused($ln(self.0, |a, b, c| a * b + c))

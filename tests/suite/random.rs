@@ -8,6 +8,7 @@ use aptrial::backend::gpu::probe::{self, Probe, Ty};
 use aptrial::run::Engine;
 use aptrial::sim::Precision;
 use aptrial::sim::random::{Uniform, key, mulhilo, philox};
+use aptrial::sim::real::unfused::Unfused;
 
 #[test]
 fn philox_gives_the_published_known_answers() {
@@ -103,6 +104,81 @@ fn the_shaders_generator_and_uniforms_equal_the_rust_ones() {
             let got = ctx.probe(&src, &pu, &input).unwrap();
             for (rec, g) in words.chunks_exact(2).zip(&got) {
                 assert_eq!(g.to_bits(), f32::uniform(rec[0] << 8, rec[1] << 8).to_bits(), "{rec:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn normals_have_the_normal_quantiles_and_moments() {
+    use aptrial::sim::random::normal;
+    // Φ⁻¹ at a few probabilities (to 16 digits), each region and both tails; Acklam's relative
+    // error is below 1.15e-9
+    for (p, z) in [
+        (0.5, 0.0),
+        (0.975, 1.959_963_984_540_054),
+        (0.025, -1.959_963_984_540_054),
+        (0.8413447460685429, 1.0),
+        (0.001, -3.090_232_306_167_813_5),
+        (0.999, 3.090_232_306_167_813_5),
+        (1e-6, -4.753_424_308_822_899),
+        (0.02, -2.053_748_910_631_823),
+    ] {
+        let x: f64 = normal(p);
+        assert!((x - z).abs() <= 1.2e-9 * z.abs().max(1e-9), "Φ⁻¹({p}) = {x}, expected {z}");
+        // f32: the rational's coefficients (up to 276, alternating signs) cancel, leaving about
+        // 1e-4 of relative accuracy, ample for sensor noise
+        let x32: f32 = normal(p as f32);
+        assert!((f64::from(x32) - z).abs() <= 1e-4 * z.abs().max(1.0), "f32 Φ⁻¹({p}) = {x32}");
+    }
+    // the moments of 200 000 deviates from the Philox uniforms
+    let z: Vec<f64> = draws(5, 0, 100_000)
+        .iter()
+        .flat_map(|w| [normal(f64::uniform(w[0], w[1])), normal(f64::uniform(w[2], w[3]))])
+        .collect();
+    let n = z.len() as f64;
+    let mean = z.iter().sum::<f64>() / n;
+    let m = |k: i32| z.iter().map(|x| (x - mean).powi(k)).sum::<f64>() / n;
+    let (var, skew, kurt) = (m(2), m(3) / m(2).powf(1.5), m(4) / (m(2) * m(2)));
+    // standard errors: 1/sqrt(n), sqrt(2/n), sqrt(6/n), sqrt(24/n)
+    assert!(mean.abs() < 5.0 / n.sqrt(), "mean {mean}");
+    assert!((var - 1.0).abs() < 5.0 * (2.0 / n).sqrt(), "variance {var}");
+    assert!(skew.abs() < 5.0 * (6.0 / n).sqrt(), "skewness {skew}");
+    assert!((kurt - 3.0).abs() < 5.0 * (24.0 / n).sqrt(), "kurtosis {kurt}");
+}
+
+#[test]
+fn the_shaders_normal_equals_the_rust_one() {
+    for p in [Precision::F64, Precision::F32] {
+        let Some(engine) = crate::gpu::gpu_engine(p) else { return };
+        let Engine::Gpu(ctx) = &engine else { unreachable!() };
+        let pr = Probe::new("normal01", &[Ty::R], Ty::R);
+        let fused = Probe::new("fma", &[Ty::R, Ty::R, Ty::R], Ty::R);
+        let src = probe::source(p, &loop_layout::<PaperLoop>(), &[pr.clone(), fused.clone()]);
+        let words = draws(11, 2, 500);
+        // the uniforms, the region edges and the extremes
+        let mut us: Vec<f64> = words.iter().map(|w| f64::uniform(w[0], w[1])).collect();
+        us.extend([0.02425, 0.975_75, 0.5, 1e-9, 1.0 - 1e-9, 0.024_25 * (1.0 + 1e-7)]);
+        // the twin with the adapter's fma (lavapipe rounds it twice: tests/suite/twins.rs)
+        if p == Precision::F64 {
+            let e = 2f64.powi(-30);
+            let once = ctx.probe(&src, &fused, &[1.0 + e, 1.0 - e, -1.0]).unwrap()[0] != 0.0;
+            let got = ctx.probe(&src, &pr, &us).unwrap();
+            for (u, g) in us.iter().zip(&got) {
+                let want =
+                    if once { aptrial::sim::random::normal(*u) } else { aptrial::sim::random::normal(Unfused(*u)).0 };
+                // ln inside: the ulp the twin tests allow real_ln, carried through the quotient
+                assert!((g - want).abs() <= 8.0 * f64::EPSILON * want.abs().max(1e-3), "Φ⁻¹({u}): {g} vs {want}");
+            }
+        } else {
+            let us: Vec<f32> = us.iter().map(|&u| u as f32).filter(|&u| u > 0.0 && u < 1.0).collect();
+            let e = 2f32.powi(-13);
+            let once = ctx.probe(&src, &fused, &[1.0 + e, 1.0 - e, -1.0]).unwrap()[0] != 0.0;
+            let got = ctx.probe(&src, &pr, &us).unwrap();
+            for (u, g) in us.iter().zip(&got) {
+                let want =
+                    if once { aptrial::sim::random::normal(*u) } else { aptrial::sim::random::normal(Unfused(*u)).0 };
+                assert!((g - want).abs() <= 8.0 * f32::EPSILON * want.abs().max(1e-3), "Φ⁻¹({u}): {g} vs {want}");
             }
         }
     }

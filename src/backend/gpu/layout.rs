@@ -480,6 +480,16 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
             lit(crate::sim::random::U24_SCALE)
         ),
     };
+    // random::normal's polynomials and threshold, each coefficient as `T::c` rounds it
+    for (name, coef) in [
+        ("normal_a", &crate::sim::random::NORMAL_A[..]),
+        ("normal_b", &crate::sim::random::NORMAL_B[..]),
+        ("normal_c", &crate::sim::random::NORMAL_C[..]),
+        ("normal_d", &crate::sim::random::NORMAL_D[..]),
+    ] {
+        horner_fn(&mut o, name, &coef.iter().map(|&c| round(c)).collect::<Vec<_>>());
+    }
+    let _ = writeln!(o, "const NORMAL_TAIL: R = {};", lit(round(crate::sim::random::NORMAL_TAIL)));
     horner_fn(&mut o, "ln_poly", &ln_poly);
     horner_fn(&mut o, "exp_poly", &exp_poly);
 
