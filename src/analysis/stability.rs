@@ -90,22 +90,14 @@ impl Linearization {
         Jacobian::from_fn(|r, c| j[(r, c)])
     }
 
-    /// The eigenvalues of the Jacobian (None if the Schur iteration does not converge or gives a
-    /// non-finite eigenvalue: then nothing is known of the RK4 limit). The
-    /// matrix is first scaled by the operating point's state magnitudes (a similarity, so the
-    /// eigenvalues are unchanged) because its entries span twelve orders of magnitude.
+    /// The eigenvalues of the Jacobian (None if they can't be computed: then nothing is known of
+    /// the RK4 limit), scaled by the operating point's state magnitudes ([`modes_of`]; the entries
+    /// span twelve orders of magnitude).
     pub fn modes(&self) -> Option<Vec<Mode>> {
         let [g, x2, x3, _] = self.op.x;
         let scale = [g, x2, x3, x3, g, g, g, x2, x3, x3].map(|v| if v.abs() > 0.0 { v.abs() } else { 1.0 });
-        let mut j = self.jacobian();
-        for r in 0..10 {
-            for c in 0..10 {
-                j[(r, c)] *= scale[c] / scale[r];
-            }
-        }
-        let t = nalgebra::linalg::Schur::try_new(j, 1e-15, 100_000)?.unpack().1;
-        let modes = quasi_triangular_eigenvalues(10, |r, c| t[(r, c)]);
-        modes.iter().all(|m| m.re.is_finite() && m.im.is_finite()).then_some(modes)
+        let j = self.jacobian();
+        modes_of(DMatrix::from_fn(10, 10, |r, c| j[(r, c)]), &scale)
     }
 
     /// The RK4 stability limit over all modes; None when the modes can't be computed.
@@ -170,11 +162,7 @@ impl WithLoop for CohortRk4<'_> {
         let n = Nominals::<f64, L>::new(trial, c, cfg);
         let j = loop_jacobian::<L>(&n, &L::M::lane(trial, c, &spec), &L::S::lane(trial, c, &spec), &ss, &z0);
         let scale: Vec<f64> = z0.iter().map(|v| if v.abs() > 0.0 { v.abs() } else { 1.0 }).collect();
-        let n = z0.len();
-        let scaled = DMatrix::from_fn(n, n, |r, col| j[(r, col)] * scale[col] / scale[r]);
-        let t = nalgebra::linalg::Schur::try_new(scaled, 1e-15, 100_000)?.unpack().1;
-        let modes = quasi_triangular_eigenvalues(n, |r, col| t[(r, col)]);
-        modes.iter().all(|m| m.re.is_finite() && m.im.is_finite()).then(|| limit_of(&modes))
+        Some(limit_of(&modes_of(j, &scale)?))
     }
 }
 
@@ -219,9 +207,24 @@ pub fn loop_jacobian<L: Loop>(
     })
 }
 
+/// The eigenvalues of `j` (None if the Schur iteration does not converge or gives a non-finite
+/// one), the matrix first scaled by the states' magnitudes `scale` (a similarity, so the
+/// eigenvalues are unchanged) because its entries span many orders of magnitude.
+fn modes_of(mut j: DMatrix<f64>, scale: &[f64]) -> Option<Vec<Mode>> {
+    let n = j.nrows();
+    for r in 0..n {
+        for c in 0..n {
+            j[(r, c)] *= scale[c] / scale[r];
+        }
+    }
+    let t = nalgebra::linalg::Schur::try_new(j, 1e-15, 100_000)?.unpack().1;
+    let modes = quasi_triangular_eigenvalues(n, |r, c| t[(r, c)]);
+    modes.iter().all(|m| m.re.is_finite() && m.im.is_finite()).then_some(modes)
+}
+
 /// The RK4 limit over `modes`.
 fn limit_of(modes: &[Mode]) -> Rk4Limit {
-    let mut out = Rk4Limit { max_dt_min: f64::INFINITY, fastest: Mode { re: 0.0, im: 0.0 }, non_decaying_modes: 0 };
+    let mut out = Rk4Limit::unchecked();
     for &m in modes {
         if m.re >= 0.0 {
             out.non_decaying_modes += usize::from(m.re > 0.0 || m.im != 0.0);

@@ -32,14 +32,11 @@ pub fn to_vec<F: Fields>(v: &F) -> Vec<F::Elem> {
 }
 
 /// `v` converted element by element into `G`, a struct of the same layout (precision
-/// conversions on the host: `M::State<f64>` from `M::State<f32>`); elements `G` has beyond `F`'s
-/// are left at their default.
-pub fn convert<F: Fields, G: Fields>(v: &F, f: impl Fn(F::Elem) -> G::Elem) -> G
-where
-    G::Elem: Default,
-{
-    let v = to_vec(v);
-    G::from_fn(|k| v.get(k).map(|&e| f(e)).unwrap_or_default())
+/// conversions: `M::State<f32>` from `M::State<f64>`). Element by element through `at`, so it
+/// allocates nothing.
+#[inline(always)]
+pub fn convert<F: Fields, G: Fields>(v: &F, f: impl Fn(F::Elem) -> G::Elem) -> G {
+    G::from_fn(|k| f(v.at(k)))
 }
 
 /// The flat element names: `name` for a scalar, `name[j]` for an array's elements.

@@ -153,16 +153,14 @@ fn the_shaders_normal_equals_the_rust_one() {
         let Some(engine) = crate::gpu::gpu_engine(p) else { return };
         let Engine::Gpu(ctx) = &engine else { unreachable!() };
         let pr = Probe::new("normal01", &[Ty::R], Ty::R);
-        let fused = Probe::new("fma", &[Ty::R, Ty::R, Ty::R], Ty::R);
-        let src = probe::source(p, &loop_layout::<PaperLoop>(), &[pr.clone(), fused.clone()]);
+        let src = probe::source(p, &loop_layout::<PaperLoop>(), std::slice::from_ref(&pr));
         let words = draws(11, 2, 500);
         // the uniforms, the region edges and the extremes
         let mut us: Vec<f64> = words.iter().map(|w| f64::uniform(w[0], w[1])).collect();
         us.extend([0.02425, 0.975_75, 0.5, 1e-9, 1.0 - 1e-9, 0.024_25 * (1.0 + 1e-7)]);
         // the twin with the adapter's fma (lavapipe rounds it twice: tests/suite/twins.rs)
         if p == Precision::F64 {
-            let e = 2f64.powi(-30);
-            let once = ctx.probe(&src, &fused, &[1.0 + e, 1.0 - e, -1.0]).unwrap()[0] != 0.0;
+            let once = crate::twins::fused::<f64>(ctx, p);
             let got = ctx.probe(&src, &pr, &us).unwrap();
             for (u, g) in us.iter().zip(&got) {
                 let want =
@@ -172,8 +170,7 @@ fn the_shaders_normal_equals_the_rust_one() {
             }
         } else {
             let us: Vec<f32> = us.iter().map(|&u| u as f32).filter(|&u| u > 0.0 && u < 1.0).collect();
-            let e = 2f32.powi(-13);
-            let once = ctx.probe(&src, &fused, &[1.0 + e, 1.0 - e, -1.0]).unwrap()[0] != 0.0;
+            let once = crate::twins::fused::<f32>(ctx, p);
             let got = ctx.probe(&src, &pr, &us).unwrap();
             for (u, g) in us.iter().zip(&got) {
                 let want =

@@ -51,7 +51,7 @@ fn st<F: Fields>(name: &'static str) -> Ty {
 }
 
 /// A float of precision T for the tests: its bits as u64 and its conversions.
-trait Float: Real + bytemuck::Pod + std::fmt::LowerExp {
+pub(crate) trait Float: Real + bytemuck::Pod + std::fmt::LowerExp {
     const MIN_NORMAL: f64;
     /// T with an `fma` that rounds twice.
     type Unfused: Real;
@@ -255,7 +255,7 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
 }
 
 /// Whether the adapter's `fma` rounds once: (1 + e)(1 − e) − 1 is −e² fused and 0 unfused.
-fn fused<T: Float>(ctx: &aptrial::backend::gpu::Context, p: Precision) -> bool {
+pub(crate) fn fused<T: Float>(ctx: &aptrial::backend::gpu::Context, p: Precision) -> bool {
     let pr = Probe::new("fma", &[Ty::R, Ty::R, Ty::R], Ty::R);
     let src = probe::source(p, &loop_layout::<PaperLoop>(), std::slice::from_ref(&pr));
     let e = if p == Precision::F64 { 2f64.powi(-30) } else { 2f64.powi(-13) };

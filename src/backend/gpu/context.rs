@@ -12,7 +12,7 @@ use super::pacing::{self, Pacer};
 use crate::error::GpuError;
 use crate::metrics::bands::{BAND_BUCKETS, CohortBands, GLUCOSE_BUCKETS};
 use crate::parts::registry::{self, WithLoop};
-use crate::parts::{Configs, Controller, Loop, Model, Nominals, Pump, Sensor, fields};
+use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Pump, Sensor};
 use crate::sim::kernel::{ACC_FIELDS, Acc};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
@@ -817,6 +817,16 @@ struct GpuLoop<'a, T> {
     trace_names: Vec<String>,
 }
 
+/// Writes `v`'s elements into `out` from `*at` on, and moves `*at` past them.
+fn fill<T: Real, F: Fields<Elem = f64>>(out: &mut [T], at: &mut usize, v: &F) {
+    v.for_each(|k, x| {
+        if let Some(slot) = out.get_mut(*at + k) {
+            *slot = T::c(x);
+        }
+    });
+    *at += F::LEN;
+}
+
 struct MakeGpuLoop<'a, T> {
     trial: &'a Trial,
     c: &'a Cohort,
@@ -831,22 +841,18 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
         let nominal = layout::pack_nominal::<T, L>(&Nominals::new(trial, c, cfg), &EngineNominal::new(trial, c), &lay);
         let controller = cfg.controller.clone();
         let lane = move |spec: &LaneSpec, plant: &mut [T], state: &mut [T]| {
-            let mut p = fields::to_vec(&L::M::lane(trial, c, spec));
-            p.extend(fields::to_vec(&L::S::lane(trial, c, spec)));
-            p.extend(fields::to_vec(&L::P::lane(trial, c, spec)));
-            p.extend(fields::to_vec(&L::C::lane(trial, c, spec)));
+            let mut at = 0;
+            fill(plant, &mut at, &L::M::lane(trial, c, spec));
+            fill(plant, &mut at, &L::S::lane(trial, c, spec));
+            fill(plant, &mut at, &L::P::lane(trial, c, spec));
+            fill(plant, &mut at, &L::C::lane(trial, c, spec));
             let ms = L::M::initial(c, spec);
             let g0 = L::M::glucose(&ms);
-            let mut s = fields::to_vec(&ms);
-            s.extend(fields::to_vec(&L::S::initial(c, spec, g0)));
-            s.extend(fields::to_vec(&L::P::initial(c, spec)));
-            s.extend(fields::to_vec(&L::C::initial(c, &controller, spec, g0)));
-            for (slot, v) in plant.iter_mut().zip(p) {
-                *slot = T::c(v);
-            }
-            for (slot, v) in state.iter_mut().zip(s) {
-                *slot = T::c(v);
-            }
+            let mut at = 0;
+            fill(state, &mut at, &ms);
+            fill(state, &mut at, &L::S::initial(c, spec, g0));
+            fill(state, &mut at, &L::P::initial(c, spec));
+            fill(state, &mut at, &L::C::initial(c, &controller, spec, g0));
         };
         let states = lay.state.len() - 2;
         GpuLoop {
