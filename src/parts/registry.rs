@@ -113,10 +113,11 @@ fn check_keys(
 
 /// The slot's kind from `kind = "…"` (removed from the table), or `default` when there is no
 /// table.
-fn take_kind(cx: &PartCx, slot: &str, table: &mut toml::Table, kinds: &[&str]) -> Result<String, TrialError> {
-    let listed = kinds.iter().map(|k| format!("\"{k}\"")).collect::<Vec<_>>().join(", ");
+/// `kinds` is (kind, one sentence): the message lists each kind with what it is.
+fn take_kind(cx: &PartCx, slot: &str, table: &mut toml::Table, kinds: &[(&str, &str)]) -> Result<String, TrialError> {
+    let listed = kinds.iter().map(|(k, about)| format!("\"{k}\" ({about})")).collect::<Vec<_>>().join(", ");
     match table.remove("kind") {
-        Some(toml::Value::String(k)) if kinds.contains(&k.as_str()) => Ok(k),
+        Some(toml::Value::String(k)) if kinds.iter().any(|(known, _)| *known == k) => Ok(k),
         Some(toml::Value::String(k)) => {
             Err(cx.err("kind", format!("expected a {slot} kind, one of {listed}; found \"{}\"", k.escape_debug())))
         }
@@ -148,7 +149,7 @@ macro_rules! registry {
                 /// (kind, its parameters), in [`Self::KINDS`] order.
                 pub const FIELDS: &'static [(&'static str, &'static [&'static str])] =
                     &[$((<$t as Part>::KIND, <$t as Part>::FIELDS)),+];
-                /// (kind, one sentence), for `aptrial kinds` and the docs.
+                /// (kind, one sentence), for the error that lists the kinds.
                 pub const ABOUT: &'static [(&'static str, &'static str)] = &[$((<$t as Part>::KIND, <$t as Part>::ABOUT)),+];
 
                 pub fn kind(&self) -> &'static str {
@@ -162,7 +163,7 @@ macro_rules! registry {
                 pub fn resolve(cx: &PartCx, table: Option<toml::Table>) -> Result<Self, TrialError> {
                     let (kind, table) = match table {
                         None => (Self::KINDS[0].to_string(), toml::Table::new()),
-                        Some(mut t) => (take_kind(cx, $name, &mut t, Self::KINDS)?, t),
+                        Some(mut t) => (take_kind(cx, $name, &mut t, Self::ABOUT)?, t),
                     };
                     check_keys(cx, $name, &kind, &table, Self::FIELDS)?;
                     $(
