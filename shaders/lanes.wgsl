@@ -75,11 +75,11 @@ fn band_buckets(u_bucket_scale: R, g: R, u: R) -> vec2<u32> {
 }
 
 // Twin: the histogram half of backend::cpu's BlockRecorder (before and after): a living lane's
-// sample (in band time bin `bin`) into its copy `hist` of its cohort's histograms, when bands
-// are on; but for insulin bucket 0.
-fn record_bands(hist: u32, bin: u32, nom: Nominal, s: State, u: R, alive: bool) {
+// sample of glucose g (the metrics') in band time bin `bin` into its copy `hist` of its cohort's
+// histograms, when bands are on; but for insulin bucket 0.
+fn record_bands(hist: u32, bin: u32, nom: Nominal, g: R, u: R, alive: bool) {
     if alive && dispatch.band_every != 0u {
-        let b = band_buckets(nom.u_bucket_scale, model_glucose(s.m), u);
+        let b = band_buckets(nom.u_bucket_scale, g, u);
         let base = (hist * dispatch.band_times + bin) * BAND_BUCKETS;
         atomicAdd(&bands[base + b.x], 1u);
         // insulin bucket 0 (a third of the samples: the control law clamped at 0) is left to the
@@ -106,6 +106,9 @@ struct Clock {
     n: u32,
     m: u32,
     k: u32,
+    // the next reading's index and the steps to it (when the sensor reads)
+    kr: u32,
+    to_read: u32,
     // steps until the next sample and control instants (0: step n is one); counters, because
     // integer division is scalar code on a software adapter and slow on every GPU
     to_sample: u32,
@@ -119,6 +122,8 @@ struct Clock {
 struct Ctx {
     nom: Nominal,
     p: Lanes,
+    // the lane's index in its cohort (the counter of its random draws)
+    lane: u32,
     slot: u32,
     // the copy of the cohort's histograms the lane counts into (layout::Dispatch::band_copies)
     hist: u32,
@@ -141,6 +146,7 @@ fn lane_ctx(i: u32) -> Ctx {
     var x: Ctx;
     x.nom = load_nominal();
     load_plant(i, &x);
+    x.lane = dispatch.lane_begin + i;
     x.slot = select(NO_TRACE, dispatch.trace_slot + i, i < dispatch.trace_lanes);
     let copies = max(dispatch.band_copies, 1u);
     x.hist = dispatch.cohort * copies + (i / WORKGROUP_SIZE) % copies;
@@ -150,7 +156,8 @@ fn lane_ctx(i: u32) -> Ctx {
 // The clock at step_begin, which the host works out (layout::Dispatch::set_clock).
 fn start_clock() -> Clock {
     let d = dispatch;
-    return Clock(d.step_begin, d.meal_begin, d.next_sample, d.to_sample, d.to_control, d.bin, d.to_bin);
+    return Clock(d.step_begin, d.meal_begin, d.next_sample, d.next_read, d.to_read, d.to_sample, d.to_control, d.bin,
+        d.to_bin);
 }
 
 // After sample instant k (when `due`): the next sample's index and band time bin.
@@ -166,25 +173,65 @@ fn segment_end(c: Clock) -> u32 {
     return select(dispatch.step_end, u32(meals[c.m * MEAL_FIELDS]), c.m < dispatch.meal_end);
 }
 
-// Twin: backend::cpu's add_meal. Meal c.m falls on step c.n, before that step's sample.
+// Twin: backend::cpu's add_meal. Meal c.m falls on step c.n, before that step's sample; with a
+// controller that gives boluses, its bolus for the announced grams, through the pump.
 fn add_meal(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {
     let grams = meals[(*c).m * MEAL_FIELDS + 1u];
-    (*l).s.m = model_add_meal(x.p.m, (*l).s.m, grams, (*l).status < 0.0);
+    let alive = (*l).status < 0.0;
+    var m = model_add_meal(x.p.m, (*l).s.m, grams, alive);
+    let announced = meals[(*c).m * MEAL_FIELDS + 2u];
+    if CONTROLLER_BOLUS && announced > 0.0 {
+        let y = sensor_measure(x.nom.sensor, x.p.s, (*l).s.s, model_glucose(m));
+        let ask = controller_bolus(x.nom.controller, x.p.c, (*l).s.c, y, announced);
+        let b = pump_bolus(x.nom.pump, (*l).s.p, ask);
+        m = model_add_bolus(x.p.m, m, b.given, alive);
+        (*l).s.p = b.s;
+    }
+    (*l).s.m = m;
     (*c).m++;
 }
 
-// Twin: the control branch of backend::cpu's step: measure, command, deliver. Returns (u, y).
-fn control(x: Ctx, s: State) -> vec2<R> {
+// Twin: backend::cpu's read: at a reading instant (`due`, the first step of a body), the
+// sensor's reading with the lane's normal deviate of draw c.kr of stream SENSOR_NOISE; then the
+// reading clock advances by the body's `steps`.
+fn sensor_read_due(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx, steps: u32) {
+    let due = (*c).to_read == 0u;
+    if due {
+        let w = philox(vec4<u32>(x.lane, SENSOR_NOISE, (*c).kr, dispatch.rng_cohort),
+            vec2<u32>(dispatch.key_lo, dispatch.key_hi));
+        (*l).s.s = sensor_read(x.nom.sensor, x.p.s, (*l).s.s, normal01(uniform01(w.x, w.y)));
+    }
+    (*c).kr += select(0u, 1u, due);
+    (*c).to_read = select((*c).to_read, dispatch.read_every, due) - steps;
+}
+
+// Twin: backend::cpu's metric_glucose: plasma glucose, or the sensor's measurement of it.
+fn metric_glucose(x: Ctx, s: State) -> R {
+    let g = model_glucose(s.m);
+    return select(g, sensor_measure(x.nom.sensor, x.p.s, s.s, g), dispatch.metrics_on_sensor != 0u);
+}
+
+// What a control instant gives: the infusion, the measurement and the pump's state after it.
+struct Control {
+    u: R,
+    y: R,
+    p: PumpState,
+}
+
+// Twin: the control branch of backend::cpu's step: measure, command, deliver, account.
+fn control(x: Ctx, s: State) -> Control {
     let y = sensor_measure(x.nom.sensor, x.p.s, s.s, model_glucose(s.m));
-    let u = pump_deliver(x.nom.pump, x.p.p, s.p, controller_command(x.nom.controller, s.c, y));
-    return vec2<R>(u, y);
+    let command = controller_command(x.nom.controller, s.c, y);
+    let u = pump_deliver(x.nom.pump, x.p.p, s.p, command);
+    return Control(u, y, pump_account(x.nom.pump, s.p, command, u));
 }
 
 // Twin: the control branch of backend::cpu's step when every step is a control instant.
 fn control_every_step(l: ptr<function, Lane>, x: Ctx) {
-    let uy = control(x, (*l).s);
-    (*l).u = uy.x;
-    (*l).y = uy.y;
+    let k = control(x, (*l).s);
+    (*l).u = k.u;
+    (*l).y = k.y;
+    (*l).s.p = k.p;
 }
 
 // Twin: the control branch of backend::cpu's step: the control law at the control instants, the
@@ -192,9 +239,12 @@ fn control_every_step(l: ptr<function, Lane>, x: Ctx) {
 // A fifth slower on lavapipe than `control_every_step`, so it is used only when control_every > 1.
 fn control_held(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {
     let due = (*c).to_control == 0u;
-    let uy = control(x, (*l).s);
-    (*l).u = select((*l).u, uy.x, due);
-    (*l).y = select((*l).y, uy.y, due);
+    let k = control(x, (*l).s);
+    (*l).u = select((*l).u, k.u, due);
+    (*l).y = select((*l).y, k.y, due);
+    if due {
+        (*l).s.p = k.p;
+    }
     (*c).to_control = select((*c).to_control, dispatch.control_every, due) - 1u;
 }
 

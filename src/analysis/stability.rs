@@ -154,13 +154,13 @@ impl WithLoop for CohortRk4<'_> {
     type Out = Option<Rk4Limit>;
     fn call<L: Loop>(self, cfg: Configs<'_, L>) -> Option<Rk4Limit> {
         let (trial, c) = (self.trial, self.c);
-        let spec = LaneSpec { params: c.nominal, x0: c.operating_point.x };
+        let spec = LaneSpec { index: 0, params: c.nominal, x0: c.operating_point.x };
         let ms = L::M::operating_state(c);
-        let ss = L::S::initial(c, &spec, L::M::glucose(&ms));
+        let ss = L::S::initial(trial, c, cfg.sensor, &spec, L::M::glucose(&ms));
         let mut z0 = fields::to_vec(&ms);
         z0.extend(fields::to_vec(&L::C::operating_state(c, cfg.controller)));
         let n = Nominals::<f64, L>::new(trial, c, cfg);
-        let j = loop_jacobian::<L>(&n, &L::M::lane(trial, c, &spec), &L::S::lane(trial, c, &spec), &ss, &z0);
+        let j = loop_jacobian::<L>(&n, &L::M::lane(trial, c, &spec), &L::S::lane(trial, c, cfg.sensor, &spec), &ss, &z0);
         let scale: Vec<f64> = z0.iter().map(|v| if v.abs() > 0.0 { v.abs() } else { 1.0 }).collect();
         Some(limit_of(&modes_of(j, &scale)?))
     }

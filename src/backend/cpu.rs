@@ -7,9 +7,10 @@ use crate::parts::fields::Elem;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Part, Pump, Sensor, fields};
 use crate::sim::kernel::{ACC_FIELDS, Acc, accumulate, band_buckets, flush_value};
+use crate::sim::random::{self, Uniform};
 use crate::sim::real::{Real, select};
 use crate::sim::sampling::LaneSpec;
-use crate::sim::{ALIVE, CohortRun, EngineNominal, LaneOutcome, LaneTrace, Progress, Recording, Schedule, band_grid};
+use crate::sim::{ALIVE, CohortRun, TRACE_ENGINE, EngineNominal, LaneOutcome, LaneTrace, Progress, Recording, Schedule, band_grid};
 use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
 use std::marker::PhantomData;
@@ -31,6 +32,8 @@ pub const MAX_ROWS: usize = 64;
 #[repr(C, align(64))]
 struct Block<T> {
     rows: [[T; B]; MAX_ROWS],
+    /// The cohort index of lane 0 (the counter of the lanes' random draws).
+    first: u32,
 }
 
 type ML<L, T> = <<L as Loop>::M as Part>::Lane<T>;
@@ -69,13 +72,13 @@ impl<L: Loop> Rows<L> {
 
 /// Lane i's values at rows `at..` as `F`.
 #[inline(always)]
-fn get<T: Real, F: Fields<Elem = T>>(rows: &[[T; B]; MAX_ROWS], at: usize, i: usize) -> F {
+fn get<T: Real + Uniform, F: Fields<Elem = T>>(rows: &[[T; B]; MAX_ROWS], at: usize, i: usize) -> F {
     F::from_fn(|k| rows[at + k][i])
 }
 
 /// Stores `v` as lane i's values at rows `at..`.
 #[inline(always)]
-fn put<T: Real, F: Fields<Elem = T>>(rows: &mut [[T; B]; MAX_ROWS], at: usize, i: usize, v: &F) {
+fn put<T: Real + Uniform, F: Fields<Elem = T>>(rows: &mut [[T; B]; MAX_ROWS], at: usize, i: usize, v: &F) {
     v.for_each(|k, e| rows[at + k][i] = e);
 }
 
@@ -83,13 +86,18 @@ fn put<T: Real, F: Fields<Elem = T>>(rows: &mut [[T; B]; MAX_ROWS], at: usize, i
 struct Noms<T: Elem, L: Loop> {
     parts: Nominals<T, L>,
     engine: EngineNominal<T>,
+    /// The sensor's steps between readings (0: it does not read).
+    read_every: usize,
+    /// The random draws' key (the trial's seed) and the cohort's index.
+    key: [u32; 2],
+    cohort: u32,
 }
 
-impl<T: Real> Block<T> {
-    fn new<L: Loop>(trial: &Trial, c: &Cohort, cfg: Configs<'_, L>, specs: &[LaneSpec]) -> Box<Self> {
+impl<T: Real + Uniform> Block<T> {
+    fn new<L: Loop>(trial: &Trial, c: &Cohort, cfg: Configs<'_, L>, first: usize, specs: &[LaneSpec]) -> Box<Self> {
         #[allow(clippy::let_unit_value)]
         let () = Rows::<L>::FITS;
-        let mut b = Box::new(Block { rows: [[T::ZERO; B]; MAX_ROWS] });
+        let mut b = Box::new(Block { rows: [[T::ZERO; B]; MAX_ROWS], first: first as u32 });
         let empty = Acc::<T>::empty();
         let t = T::c;
         for i in 0..B {
@@ -98,11 +106,11 @@ impl<T: Real> Block<T> {
             let g0 = L::M::glucose(&ms);
             let r = &mut b.rows;
             put::<T, ML<L, T>>(r, Rows::<L>::ML, i, &fields::convert(&L::M::lane(trial, c, spec), t));
-            put::<T, SL<L, T>>(r, Rows::<L>::SL, i, &fields::convert(&L::S::lane(trial, c, spec), t));
+            put::<T, SL<L, T>>(r, Rows::<L>::SL, i, &fields::convert(&L::S::lane(trial, c, cfg.sensor, spec), t));
             put::<T, PL<L, T>>(r, Rows::<L>::PL, i, &fields::convert(&L::P::lane(trial, c, spec), t));
             put::<T, CL<L, T>>(r, Rows::<L>::CL, i, &fields::convert(&L::C::lane(trial, c, spec), t));
             put::<T, MS<L, T>>(r, Rows::<L>::MS, i, &fields::convert(&ms, t));
-            put::<T, SS<L, T>>(r, Rows::<L>::SS, i, &fields::convert(&L::S::initial(c, spec, g0), t));
+            put::<T, SS<L, T>>(r, Rows::<L>::SS, i, &fields::convert(&L::S::initial(trial, c, cfg.sensor, spec, g0), t));
             put::<T, PS<L, T>>(r, Rows::<L>::PS, i, &fields::convert(&L::P::initial(c, spec), t));
             let cs = L::C::initial(c, cfg.controller, spec, g0);
             put::<T, CS<L, T>>(r, Rows::<L>::CS, i, &fields::convert(&cs, t));
@@ -144,22 +152,59 @@ impl<T: Real> Block<T> {
     }
 }
 
-/// Adds `grams` of carbohydrate to every living lane (`Model::add_meal`). WGSL twin: `add_meal`
-/// in shaders/lanes.wgsl (at the end of a segment of the `lanes_main_*` entry points).
+/// Adds `grams` of carbohydrate to every living lane (`Model::add_meal`); when the controller
+/// gives boluses and `announced` grams of it were announced, the controller's bolus for them
+/// (with the sensor's measurement at that instant) through the pump into the model. WGSL twin:
+/// `add_meal` in shaders/lanes.wgsl (at the end of a segment of the `lanes_main_*` entry points).
 #[inline(always)]
-fn add_meal<T: Real, L: Loop>(b: &mut Block<T>, grams: T) {
+fn add_meal<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, grams: T, announced: T) {
+    let n = &nom.parts;
     for i in 0..B {
         let alive = b.alive::<L>(i);
         let p: ML<L, T> = get(&b.rows, Rows::<L>::ML, i);
         let mut s: MS<L, T> = get(&b.rows, Rows::<L>::MS, i);
         L::M::add_meal(&p, &mut s, grams, alive);
+        if L::C::BOLUS && announced > T::ZERO {
+            let (sl, ss): (SL<L, T>, SS<L, T>) = (get(&b.rows, Rows::<L>::SL, i), get(&b.rows, Rows::<L>::SS, i));
+            let (cl, cs): (CL<L, T>, CS<L, T>) = (get(&b.rows, Rows::<L>::CL, i), get(&b.rows, Rows::<L>::CS, i));
+            let y = L::S::measure(&n.sensor, &sl, &ss, L::M::glucose(&s));
+            let ask = L::C::bolus(&n.controller, &cl, &cs, y, announced);
+            let ps: PS<L, T> = get(&b.rows, Rows::<L>::PS, i);
+            let (given, ps) = L::P::bolus(&n.pump, &ps, ask);
+            L::M::add_bolus(&p, &mut s, given, alive);
+            put(&mut b.rows, Rows::<L>::PS, i, &ps);
+        }
         put(&mut b.rows, Rows::<L>::MS, i, &s);
     }
 }
 
+/// Reading `k` of the sensor of every lane (`Sensor::read`), each with its lane's normal
+/// deviate of draw k of stream `random::SENSOR_NOISE`. WGSL twin: `sensor_read_due` in
+/// shaders/lanes.wgsl (at the first step of a body).
+#[inline(always)]
+fn read<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, k: u32) {
+    let mut z = [T::ZERO; B];
+    for (i, z) in z.iter_mut().enumerate() {
+        let w = random::philox([b.first + i as u32, random::SENSOR_NOISE, k, nom.cohort], nom.key);
+        *z = random::normal(T::uniform(w[0], w[1]));
+    }
+    for (i, &z) in z.iter().enumerate() {
+        let sl: SL<L, T> = get(&b.rows, Rows::<L>::SL, i);
+        let ss: SS<L, T> = get(&b.rows, Rows::<L>::SS, i);
+        put(&mut b.rows, Rows::<L>::SS, i, &L::S::read(&nom.parts.sensor, &sl, &ss, z));
+    }
+}
+
+/// The glucose the metrics count: plasma glucose `g`, or the sensor's measurement of it
+/// (`metrics_on = "sensor"`). WGSL twin: `metric_glucose`.
+#[inline(always)]
+fn metric_glucose<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, sl: &SL<L, T>, ss: &SS<L, T>, g: T) -> T {
+    if nom.engine.on_sensor { L::S::measure(&nom.parts.sensor, sl, ss, g) } else { g }
+}
+
 /// Whether every part's state of lane i is inside its box.
 #[inline(always)]
-fn in_box<T: Real, L: Loop>(b: &Block<T>, i: usize) -> bool {
+fn in_box<T: Real + Uniform, L: Loop>(b: &Block<T>, i: usize) -> bool {
     let r = &b.rows;
     L::M::in_box::<T>(&get(r, Rows::<L>::MS, i))
         & L::S::in_box::<T>(&get(r, Rows::<L>::SS, i))
@@ -171,7 +216,7 @@ fn in_box<T: Real, L: Loop>(b: &Block<T>, i: usize) -> bool {
 /// outside the box as diverged at step `now`, then flushes its tiny states to 0 (`flush_value`).
 /// WGSL twin: `check_box` in shaders/lanes.wgsl.
 #[inline(always)]
-fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
+fn check_box<T: Real + Uniform, L: Loop>(b: &mut Block<T>, now: T) {
     for i in 0..B {
         let out = b.alive::<L>(i) & !in_box::<T, L>(b, i);
         let st = &mut b.rows[Rows::<L>::STATUS][i];
@@ -189,7 +234,7 @@ fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
 /// deliver and hold; every part's step. WGSL twin: the steps of `body_U` (src/backend/gpu/bodies.rs:
 /// `control_every_step` or `control_held`, the sample stages, `advance`).
 #[inline(always)]
-fn step<T: Real, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom: &Noms<T, L>, b: &mut Block<T>) {
+fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom: &Noms<T, L>, b: &mut Block<T>) {
     let (n, e) = (&nom.parts, &nom.engine);
     for i in 0..B {
         let r = &b.rows;
@@ -204,17 +249,18 @@ fn step<T: Real, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom: &Noms<T,
         let g = L::M::glucose(&ms);
         if SAMPLE {
             let mut a = b.acc::<L>(i);
-            accumulate(&mut a, g, e.g_shift, alive);
+            accumulate(&mut a, metric_glucose(nom, &sl, &ss, g), e.g_shift, alive);
             b.set_acc::<L>(i, &a);
         }
-        let (u, y) = if CONTROL {
+        let (u, y, ps) = if CONTROL {
             let y = L::S::measure(&n.sensor, &sl, &ss, g);
-            let u = L::P::deliver(&n.pump, &pl, &ps, L::C::command(&n.controller, &cs, y));
+            let command = L::C::command(&n.controller, &cs, y);
+            let u = L::P::deliver(&n.pump, &pl, &ps, command);
             b.rows[Rows::<L>::U][i] = u;
             b.rows[Rows::<L>::Y][i] = y;
-            (u, y)
+            (u, y, L::P::account(&n.pump, &ps, command, u))
         } else {
-            (b.rows[Rows::<L>::U][i], b.rows[Rows::<L>::Y][i])
+            (b.rows[Rows::<L>::U][i], b.rows[Rows::<L>::Y][i], ps)
         };
         // A lane that left the box keeps being computed in its vector lane (no branch, no blend);
         // its accumulators no longer change and its results are discarded.
@@ -236,21 +282,23 @@ struct BlockRecorder<'a, T> {
     lanes: usize,
     /// Per traced lane, its samples' values, sample-major.
     traces: Vec<Vec<T>>,
-    /// Glucose, the controller's states and liveness at the current sample instant (before its
-    /// step).
+    /// Glucose (the metrics'), the sensor's measurement, the controller's states and liveness at
+    /// the current sample instant (before its step).
     g: [T; B],
+    y: [T; B],
     c: Vec<[T; B]>,
     alive: [bool; B],
 }
 
-impl<'a, T: Real> BlockRecorder<'a, T> {
+impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
     fn new<L: Loop>(bands: Option<&'a mut CohortBands>, lanes: usize, traced: usize, samples: usize) -> Self {
-        let per = 2 + <CS<L, f64> as Fields>::LEN;
+        let per = TRACE_ENGINE + <CS<L, f64> as Fields>::LEN;
         BlockRecorder {
             bands,
             lanes,
             traces: (0..traced).map(|_| Vec::with_capacity(samples * per)).collect(),
             g: [T::ZERO; B],
+            y: [T::ZERO; B],
             c: vec![[T::ZERO; B]; if traced > 0 { <CS<L, f64> as Fields>::LEN } else { 0 }],
             alive: [false; B],
         }
@@ -262,9 +310,12 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
 
     /// Before the sample's step: the state at the instant.
     #[inline(always)]
-    fn before<L: Loop>(&mut self, b: &Block<T>) {
+    fn before<L: Loop>(&mut self, nom: &Noms<T, L>, b: &Block<T>) {
         for i in 0..B {
-            self.g[i] = L::M::glucose::<T>(&get(&b.rows, Rows::<L>::MS, i));
+            let g = L::M::glucose::<T>(&get(&b.rows, Rows::<L>::MS, i));
+            let (sl, ss): (SL<L, T>, SS<L, T>) = (get(&b.rows, Rows::<L>::SL, i), get(&b.rows, Rows::<L>::SS, i));
+            self.y[i] = L::S::measure(&nom.parts.sensor, &sl, &ss, g);
+            self.g[i] = if nom.engine.on_sensor { self.y[i] } else { g };
             self.alive[i] = b.alive::<L>(i);
         }
         for (j, row) in self.c.iter_mut().enumerate() {
@@ -294,6 +345,7 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
         for (i, t) in self.traces.iter_mut().enumerate() {
             t.push(self.g[i]);
             t.push(u[i]);
+            t.push(self.y[i]);
             t.extend(self.c.iter().map(|row| row[i]));
         }
     }
@@ -304,22 +356,25 @@ impl<'a, T: Real> BlockRecorder<'a, T> {
 /// points of shaders/lanes.wgsl, which run the same steps in segments between meals and in
 /// bodies of several steps.
 #[inline(always)]
-fn run_block_impl<T: Real, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block_impl<T: Real + Uniform, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
     let recording = rec.active();
     let mut meals = sched.meals.iter().peekable();
     for n in 0..sched.steps {
-        if let Some(&&(step_at, grams)) = meals.peek()
+        if let Some(&&(step_at, grams, announced)) = meals.peek()
             && step_at == n
         {
-            add_meal::<T, L>(b, T::c(grams));
+            add_meal::<T, L>(nom, b, T::c(grams), T::c(announced));
             meals.next();
+        }
+        if L::S::READS && nom.read_every > 0 && n % nom.read_every == 0 {
+            read::<T, L>(nom, b, (n / nom.read_every) as u32);
         }
         let sample = n % sched.sample_every == 0;
         if sample {
             check_box::<T, L>(b, T::c(n as f64));
         }
         if sample && recording {
-            rec.before::<L>(b);
+            rec.before::<L>(nom, b);
         }
         match (n % sched.control_every == 0, sample) {
             (true, true) => step::<T, L, true, true>(nom, b),
@@ -336,7 +391,7 @@ fn run_block_impl<T: Real, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut 
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
-fn run_block_avx512<T: Real, L: Loop>(
+fn run_block_avx512<T: Real + Uniform, L: Loop>(
     sched: &Schedule,
     nom: &Noms<T, L>,
     b: &mut Block<T>,
@@ -347,13 +402,13 @@ fn run_block_avx512<T: Real, L: Loop>(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn run_block_avx2<T: Real, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block_avx2<T: Real + Uniform, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
     run_block_impl(sched, nom, b, rec)
 }
 
 /// Runs one block with the widest vector instructions this CPU has. Every version computes the
 /// same bits: the kernel uses only IEEE operations and fused multiply-adds.
-fn run_block<T: Real, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block<T: Real + Uniform, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f")
@@ -401,7 +456,7 @@ impl Folded {
 /// Runs every lane of cohort `c` (specs in lane order) in precision T on the current rayon pool,
 /// with the loop of the cohort's parts, recording what `rec` asks for; `progress` hears of each
 /// finished block.
-pub fn run_cohort<T: Real>(
+pub fn run_cohort<T: Real + Uniform>(
     trial: &Trial,
     c: &Cohort,
     specs: &[LaneSpec],
@@ -420,7 +475,7 @@ struct RunCohort<'a, T> {
     t: PhantomData<T>,
 }
 
-impl<T: Real> WithLoop for RunCohort<'_, T> {
+impl<T: Real + Uniform> WithLoop for RunCohort<'_, T> {
     type Out = CohortRun;
     fn call<L: Loop>(self, cfg: Configs<'_, L>) -> CohortRun {
         let RunCohort { trial, c, specs, rec, progress, .. } = self;
@@ -429,7 +484,7 @@ impl<T: Real> WithLoop for RunCohort<'_, T> {
 }
 
 /// [`run_cohort`] for loop L.
-fn run_loop<T: Real, L: Loop>(
+fn run_loop<T: Real + Uniform, L: Loop>(
     trial: &Trial,
     c: &Cohort,
     cfg: Configs<'_, L>,
@@ -438,10 +493,16 @@ fn run_loop<T: Real, L: Loop>(
     progress: &Progress<'_>,
 ) -> CohortRun {
     let sched = Schedule::new(trial);
-    let nom = Noms::<T, L> { parts: Nominals::new(trial, c, cfg).cast(), engine: EngineNominal::new(trial, c).cast() };
+    let nom = Noms::<T, L> {
+        parts: Nominals::new(trial, c, cfg).cast(),
+        engine: EngineNominal::new(trial, c).cast(),
+        read_every: L::S::read_every(trial, cfg.sensor),
+        key: random::key(trial.seed),
+        cohort: c.index as u32,
+    };
     let grid = band_grid(trial);
     let traced = rec.traces.min(specs.len());
-    let per_trace = 2 + <CS<L, f64> as Fields>::LEN;
+    let per_trace = TRACE_ENGINE + <CS<L, f64> as Fields>::LEN;
     let part = specs
         .par_chunks(B)
         .enumerate()
@@ -450,7 +511,7 @@ fn run_loop<T: Real, L: Loop>(
             if rec.bands && part.bands.is_none() {
                 part.bands = Some(CohortBands::new(grid));
             }
-            let mut b = Block::<T>::new::<L>(trial, c, cfg, chunk);
+            let mut b = Block::<T>::new::<L>(trial, c, cfg, first, chunk);
             let mut r = BlockRecorder::new::<L>(
                 part.bands.as_mut(),
                 chunk.len(),

@@ -46,6 +46,16 @@ pub struct PartCx<'a> {
     /// The table the part's parameters are in (`cohorts[0].controller`; `cohorts[0]` for the
     /// controller keys trial files wrote before parts).
     pub table: String,
+    pub env: PartEnv,
+}
+
+/// What a part's checks may need of the trial and cohort around it.
+#[derive(Clone, Copy, Debug)]
+pub struct PartEnv {
+    pub dt_min: f64,
+    pub control_period_min: f64,
+    /// The cohort's pump maximum.
+    pub u_max_u_per_h: f64,
 }
 
 impl PartCx<'_> {
@@ -109,6 +119,9 @@ pub trait Model: Part {
     fn glucose<T: Real>(s: &Self::State<T>) -> T;
     /// Adds `grams` of carbohydrate where `alive`.
     fn add_meal<T: Real>(p: &Self::Lane<T>, s: &mut Self::State<T>, grams: T, alive: bool);
+    /// Adds a bolus of `uu` µU of insulin, given at once, where `alive` (an impulse into the
+    /// insulin depot, as a meal is into the gut).
+    fn add_bolus<T: Real>(p: &Self::Lane<T>, s: &mut Self::State<T>, uu: T, alive: bool);
     /// Finite and inside the physiological box.
     fn in_box<T: Real>(s: &Self::State<T>) -> bool;
     /// The right-hand side with infusion `u` (µU/min): the one definition the RK4 step and the
@@ -120,9 +133,23 @@ pub trait Model: Part {
 
 /// A glucose sensor: the measurement the controller sees.
 pub trait Sensor: Part {
+    /// Whether it takes readings at instants of its own ([`Sensor::read`]); the engines compile
+    /// the reading pass only for sensors that do.
+    const READS: bool = false;
     fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
-    fn lane(trial: &Trial, c: &Cohort, spec: &LaneSpec) -> Self::Lane<f64>;
-    fn initial(c: &Cohort, spec: &LaneSpec, glucose: f64) -> Self::State<f64>;
+    fn lane(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec) -> Self::Lane<f64>;
+    fn initial(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec, glucose: f64) -> Self::State<f64>;
+    /// Steps between two readings (a reading at every multiple), 0 for a sensor that does not
+    /// read. `resolve` has checked that it is a whole number of steps.
+    fn read_every(_trial: &Trial, _cfg: &Self::Config) -> usize {
+        0
+    }
+    /// A reading, at a reading instant (before that step's sample and control): `z` is the lane's
+    /// standard normal deviate for this reading (`random::draw`, stream `random::SENSOR_NOISE`).
+    #[inline(always)]
+    fn read<T: Real>(_n: &Self::Nominal<T>, _p: &Self::Lane<T>, s: &Self::State<T>, _z: T) -> Self::State<T> {
+        *s
+    }
     /// The measurement of plasma glucose `g`, mg/dL.
     fn measure<T: Real>(n: &Self::Nominal<T>, p: &Self::Lane<T>, s: &Self::State<T>, g: T) -> T;
     /// One step with the model's glucose `g` at the step's start.
@@ -136,8 +163,16 @@ pub trait Pump: Part {
     fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
     fn lane(trial: &Trial, c: &Cohort, spec: &LaneSpec) -> Self::Lane<f64>;
     fn initial(c: &Cohort, spec: &LaneSpec) -> Self::State<f64>;
-    /// The infusion (µU/min) delivered for `command` (µU/min).
+    /// The infusion (µU/min) delivered over the control period for `command` (µU/min).
     fn deliver<T: Real>(n: &Self::Nominal<T>, p: &Self::Lane<T>, s: &Self::State<T>, command: T) -> T;
+    /// The state after a control instant at which `command` was given and `u` delivered (a pump
+    /// that quantizes carries what it did not deliver).
+    #[inline(always)]
+    fn account<T: Real>(_n: &Self::Nominal<T>, s: &Self::State<T>, _command: T, _u: T) -> Self::State<T> {
+        *s
+    }
+    /// The bolus (µU) given for a request of `uu` µU, and the state after it.
+    fn bolus<T: Real>(n: &Self::Nominal<T>, s: &Self::State<T>, uu: T) -> (T, Self::State<T>);
     /// One step with infusion `u` held.
     fn step<T: Real>(n: &Self::Nominal<T>, g: &Grid<T>, p: &Self::Lane<T>, s: &Self::State<T>, u: T) -> Self::State<T>;
     fn in_box<T: Real>(s: &Self::State<T>) -> bool;
@@ -153,8 +188,16 @@ pub trait Controller: Part {
     fn initial(c: &Cohort, cfg: &Self::Config, spec: &LaneSpec, y0: f64) -> Self::State<f64>;
     /// Its steady state with the model at the operating point: where the loop is linearized.
     fn operating_state(c: &Cohort, cfg: &Self::Config) -> Self::State<f64>;
+    /// Whether it gives boluses at announced meals ([`Controller::bolus`]).
+    const BOLUS: bool = false;
     /// The command (µU/min) at a control instant with measurement `y` (mg/dL).
     fn command<T: Real>(n: &Self::Nominal<T>, s: &Self::State<T>, y: T) -> T;
+    /// The bolus (µU) it asks for at a meal announced as `grams` of carbohydrate, with the
+    /// sensor's current measurement `y`.
+    #[inline(always)]
+    fn bolus<T: Real>(_n: &Self::Nominal<T>, _p: &Self::Lane<T>, _s: &Self::State<T>, _y: T, _grams: T) -> T {
+        T::ZERO
+    }
     /// The state's right-hand side with infusion `u` and measurement `y` held.
     fn rhs<T: Real>(n: &Self::Nominal<T>, s: &Self::State<T>, u: T, y: T) -> Self::State<T>;
     /// One RK4 step with `u` and `y` held.

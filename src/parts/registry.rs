@@ -187,12 +187,28 @@ macro_rules! registry {
 
 registry! {
     ModelSpec, VisitModel, Model, "model", [Ivp => Ivp];
-    SensorSpec, VisitSensor, Sensor, "sensor", [Ideal => IdealSensor];
-    PumpSpec, VisitPump, Pump, "pump", [Ideal => IdealPump];
+    SensorSpec, VisitSensor, Sensor, "sensor", [Ideal => IdealSensor, Cgm => super::sensor::cgm::Cgm];
+    PumpSpec, VisitPump, Pump, "pump", [Ideal => IdealPump, Quantized => super::pump::quantized::QuantizedPump];
     ControllerSpec, VisitController, Controller, "controller", [
         ObserverFeedback => ObserverFeedback,
         Basal => super::controller::basal::Basal,
+        Pid => super::controller::pid::Pid,
+        BasalBolus => super::controller::basal_bolus::BasalBolus,
     ];
+}
+
+impl ControllerSpec {
+    /// Whether the controller doses for announced meals (`Controller::BOLUS`).
+    pub fn uses_announcements(&self) -> bool {
+        struct Bolus;
+        impl VisitController<'_> for Bolus {
+            type Out = bool;
+            fn visit<X: Controller>(self, _: &X::Config) -> bool {
+                X::BOLUS
+            }
+        }
+        self.visit(Bolus)
+    }
 }
 
 /// Calls `w` with the loop of the cohort's parts, monomorphized for them.

@@ -13,7 +13,7 @@ use crate::metrics::bands::{BandGrid, CohortBands, INSULIN_BUCKETS};
 use crate::parts::{Grid, Loop, Part, fields};
 use crate::sim::kernel::Acc;
 use crate::sim::real::Real;
-use crate::trial::{Cohort, Trial};
+use crate::trial::{Cohort, MetricsOn, Trial};
 use serde::Serialize;
 
 /// Floating-point precision of the integration.
@@ -135,17 +135,21 @@ pub struct Schedule {
     pub steps: usize,
     pub control_every: usize,
     pub sample_every: usize,
-    /// (step, grams) sorted by step, one entry per step that has meals.
-    pub meals: Vec<(usize, f64)>,
+    /// (step, grams, announced grams) sorted by step, one entry per step that has meals.
+    pub meals: Vec<(usize, f64, f64)>,
 }
 
 impl Schedule {
     pub fn new(trial: &Trial) -> Self {
-        let mut meals: Vec<(usize, f64)> = Vec::new();
+        let mut meals: Vec<(usize, f64, f64)> = Vec::new();
         for m in &trial.meals {
+            let announced = if m.announced { m.carbs_g } else { 0.0 };
             match meals.last_mut() {
-                Some((s, g)) if *s == m.step => *g += m.carbs_g,
-                _ => meals.push((m.step, m.carbs_g)),
+                Some((s, g, a)) if *s == m.step => {
+                    *g += m.carbs_g;
+                    *a += announced;
+                }
+                _ => meals.push((m.step, m.carbs_g, announced)),
             }
         }
         Schedule { steps: trial.steps, control_every: trial.control_every, sample_every: trial.sample_every, meals }
@@ -162,9 +166,14 @@ pub fn state_names<L: Loop>() -> Vec<String> {
     v
 }
 
+/// The values a trace holds at each sample before the controller's states: glucose (the
+/// metrics': plasma, or the sensor's with `metrics_on = "sensor"`), the infusion, the sensor's
+/// measurement.
+pub const TRACE_ENGINE: usize = 3;
+
 /// The names of a trace's values (see [`CohortRun::trace_names`]).
 pub fn trace_names<L: Loop>() -> Vec<String> {
-    let mut v = vec!["glucose_mg_dl".to_string(), "u_uU_per_min".to_string()];
+    let mut v = vec!["glucose_mg_dl".to_string(), "u_uU_per_min".to_string(), "sensor_mg_dl".to_string()];
     v.extend(<L::C as crate::parts::Controller>::TRACE.iter().map(|s| s.to_string()));
     v
 }
@@ -178,6 +187,8 @@ pub struct EngineNominal<T> {
     pub g_shift: T,
     /// Insulin histogram buckets per µU/min (`bands::INSULIN_BUCKETS` / u_max).
     pub u_bucket_scale: T,
+    /// The metrics count the sensor's measurement, not plasma glucose (`metrics_on`).
+    pub on_sensor: bool,
 }
 
 impl EngineNominal<f64> {
@@ -186,10 +197,16 @@ impl EngineNominal<f64> {
             grid: Grid::new(trial.dt_min),
             g_shift: c.target_mg_dl,
             u_bucket_scale: INSULIN_BUCKETS as f64 / c.u_max_uu_per_min,
+            on_sensor: c.metrics_on == MetricsOn::Sensor,
         }
     }
 
     pub fn cast<T: Real>(&self) -> EngineNominal<T> {
-        EngineNominal { grid: self.grid.cast(), g_shift: T::c(self.g_shift), u_bucket_scale: T::c(self.u_bucket_scale) }
+        EngineNominal {
+            grid: self.grid.cast(),
+            g_shift: T::c(self.g_shift),
+            u_bucket_scale: T::c(self.u_bucket_scale),
+            on_sensor: self.on_sensor,
+        }
     }
 }

@@ -53,6 +53,36 @@ pub fn key(seed: u64) -> [u32; 2] {
     [seed as u32, (seed >> 32) as u32]
 }
 
+/// The streams of the parts' draws (the counter's second word), one per use, so no two uses
+/// ever share a number.
+/// The CGM's noise, one draw per reading (the counter's third word is the reading's index).
+pub const SENSOR_NOISE: u32 = 1;
+/// A sensor's per-lane draws at t = 0 (its initial noise state, its time constant).
+pub const SENSOR_LANE: u32 = 2;
+/// The per-lane carbohydrate-counting error of announced meals.
+pub const CARB_COUNT: u32 = 3;
+
+/// Draw `n` of stream `stream` of lane `lane` of cohort `cohort`: Philox of the counter
+/// (lane, stream, n, cohort) under the seed's key. WGSL twin: the counter `sensor_read_due` in
+/// shaders/lanes.wgsl builds.
+#[inline(always)]
+pub fn draw(seed: u64, cohort: usize, lane: usize, stream: u32, n: u32) -> [u32; 4] {
+    philox([lane as u32, stream, n, cohort as u32], key(seed))
+}
+
+/// A standard normal deviate in f64 from draw `n` (its first two words), for values the host
+/// computes once per lane.
+pub fn normal_f64(seed: u64, cohort: usize, lane: usize, stream: u32, n: u32) -> f64 {
+    let w = draw(seed, cohort, lane, stream, n);
+    normal(f64::uniform(w[0], w[1]))
+}
+
+/// A uniform number in (0, 1) in f64 from draw `n` (its last two words).
+pub fn uniform_f64(seed: u64, cohort: usize, lane: usize, stream: u32, n: u32) -> f64 {
+    let w = draw(seed, cohort, lane, stream, n);
+    f64::uniform(w[2], w[3])
+}
+
 /// 2^26: the weight of a 53-bit uniform's high word.
 pub const U53_HI: f64 = 67_108_864.0;
 /// 2^-53 and 2^-24: the uniforms' scales.

@@ -10,6 +10,8 @@ use rayon::prelude::*;
 /// One lane's perturbed plant and initial plant state [x1, x2, x3, x4].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LaneSpec {
+    /// The lane's index in its cohort (the counter of its random draws, `random::draw`).
+    pub index: usize,
     pub params: Params,
     pub x0: [f64; 4],
 }
@@ -49,7 +51,7 @@ pub fn lane(trial: &Trial, c: &Cohort, lane: usize) -> LaneSpec {
     for (j, x) in x0.iter_mut().enumerate() {
         *x = c.initial[j].at(uniform01(&mut rng));
     }
-    LaneSpec { params: Params::from_array(p), x0 }
+    LaneSpec { index: lane, params: Params::from_array(p), x0 }
 }
 
 /// Every lane of cohort `c`, in lane order (in parallel).

@@ -50,6 +50,9 @@ pub struct MealModelFile {
 pub struct MealFile {
     pub time_min: f64,
     pub carbs_g: f64,
+    /// Announced to the controller (a bolus controller doses for it).
+    #[serde(default)]
+    pub announced: bool,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -129,6 +132,10 @@ pub struct VariabilityFile {
     pub egp: Option<f64>,
     pub p6: Option<f64>,
     pub vg: Option<f64>,
+    /// The per-lane relative error of counting an announced meal's carbohydrate: a uniform
+    /// half-width or a normal standard deviation (`carb_count_distribution`).
+    pub carb_count_error: Option<f64>,
+    pub carb_count_distribution: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -140,6 +147,8 @@ pub struct CohortFile {
     pub lanes: i64,
     pub target_mg_dl: f64,
     pub u_max_u_per_h: f64,
+    /// `"plasma"` (default) or `"sensor"`: the glucose the metrics count.
+    pub metrics_on: Option<String>,
     /// The patient model's kind (`parts::registry`; default the first).
     pub model: Option<String>,
     /// `[cohorts.sensor]`, `[cohorts.pump]`, `[cohorts.controller]`: `kind = "…"` and that kind's
@@ -184,4 +193,9 @@ pub(crate) fn exact<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<[
     let v: Vec<f64> = Vec::deserialize(d)?;
     let n = v.len();
     v.try_into().map_err(|_| de::Error::invalid_length(n, &format!("an array of exactly {N} numbers").as_str()))
+}
+
+/// [`exact`] for an optional field (with `#[serde(default)]`).
+pub(crate) fn exact_opt<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<Option<[f64; N]>, D::Error> {
+    exact(d).map(Some)
 }

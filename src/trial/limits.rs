@@ -60,3 +60,5 @@ pub const MAX_REFERENCE_ABS: f64 = 1e6;
 pub const MAX_DISPATCH_MS: f64 = 600_000.0;
 /// `--gpu-max-body-steps`: the kernel's unrolled bodies are 1 to 5 steps.
 pub const MAX_BODY_STEPS: u32 = 5;
+/// The largest bolus a controller may give or a pump step by, U.
+pub const MAX_BOLUS_U: f64 = 100.0;

@@ -8,7 +8,7 @@ pub mod limits;
 mod resolve;
 pub mod subjects;
 
-pub(crate) use file::exact;
+pub(crate) use file::{exact, exact_opt};
 pub use file::{CertificateFile, InitialValue, TrialFile};
 pub use limits::MAX_STEPS;
 
@@ -50,6 +50,9 @@ pub struct Trial {
     pub cohorts: Vec<Cohort>,
     /// Published numbers to compare with, when the file gives them.
     pub reference: Option<Reference>,
+    /// What is legal but probably not meant (printed by the CLI before the run).
+    #[serde(default)]
+    pub warnings: Vec<String>,
 }
 
 /// Published results for the trial (`[reference]`): per cohort, the cohort means of some metrics.
@@ -97,6 +100,9 @@ pub struct Meal {
     pub carbs_g: f64,
     /// The step at whose start the meal is added to d1.
     pub step: usize,
+    /// Announced to the controller (`Controller::bolus`).
+    #[serde(default)]
+    pub announced: bool,
 }
 
 /// Relative half-widths of the uniform parameter factors, in `model::PARAM_NAMES` order.
@@ -110,6 +116,48 @@ pub struct Variability {
     pub egp: f64,
     pub p6: f64,
     pub vg: f64,
+    /// The per-lane carbohydrate-counting error of announced meals.
+    #[serde(default)]
+    pub carb_count: CarbCount,
+}
+
+/// The per-lane relative error of counting an announced meal's carbohydrate: each lane
+/// announces `(1 + e) × carbs` for every meal, e drawn once per lane (stream
+/// `random::CARB_COUNT`), and never below 0.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CarbCount {
+    /// Counted exactly.
+    #[default]
+    Exact,
+    /// e uniform in [−half_width, half_width].
+    Uniform { half_width: f64 },
+    /// e normal with mean 0 and this standard deviation.
+    Normal { sd: f64 },
+}
+
+impl CarbCount {
+    /// Lane `lane`'s factor 1 + e (at least 0) in cohort `cohort` of a trial seeded `seed`.
+    pub fn factor(&self, seed: u64, cohort: usize, lane: usize) -> f64 {
+        use crate::sim::random::{CARB_COUNT, normal_f64, uniform_f64};
+        let e = match *self {
+            CarbCount::Exact => 0.0,
+            CarbCount::Uniform { half_width } => half_width * (2.0 * uniform_f64(seed, cohort, lane, CARB_COUNT, 0) - 1.0),
+            CarbCount::Normal { sd } => sd * normal_f64(seed, cohort, lane, CARB_COUNT, 0),
+        };
+        (1.0 + e).max(0.0)
+    }
+}
+
+/// The glucose a cohort's metrics count.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MetricsOn {
+    /// Plasma glucose, as in-silico trials report.
+    #[default]
+    Plasma,
+    /// The sensor's readings.
+    Sensor,
 }
 
 impl Variability {
@@ -152,6 +200,9 @@ pub struct Cohort {
     pub target_mg_dl: f64,
     pub u_max_u_per_h: f64,
     pub u_max_uu_per_min: f64,
+    /// The glucose the metrics count.
+    #[serde(default)]
+    pub metrics_on: MetricsOn,
     /// The patient model, sensor, pump and controller, with their parameters.
     pub parts: crate::parts::registry::Parts,
     pub operating_point: OperatingPoint,

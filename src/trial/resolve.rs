@@ -5,14 +5,16 @@ use super::check::Ctx;
 use super::file::ReferenceFile;
 use super::file::{CohortFile, InitialValue, TrialFile};
 use super::limits::*;
-use super::{Cohort, Dist, Meal, MealModel, Overrides, Reference, Trial, Variability, default_reference_note};
+use super::{
+    CarbCount, Cohort, Dist, Meal, MealModel, MetricsOn, Overrides, Reference, Trial, Variability, default_reference_note,
+};
 use crate::analysis::stability;
 use crate::error::{TrialError, num};
 use crate::metrics::METRIC_NAMES;
 use crate::model::{DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN, GLUCOSE_MAX_MG_DL, Params, UU_PER_MIN_PER_U_PER_H};
 use crate::parts::controller::observer_feedback::ObserverFeedback;
 use crate::parts::registry::{ControllerSpec, ModelSpec, Parts, PumpSpec, SensorSpec};
-use crate::parts::{Part, PartCx};
+use crate::parts::{Part, PartCx, PartEnv};
 use crate::trial::subjects;
 use std::path::Path;
 
@@ -81,7 +83,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         }
         let step = cx.on_grid(&f("time_min"), t, dt)?;
         let carbs = cx.within(&f("carbs_g"), m.carbs_g, (0.0, MAX_CARBS_G), " g")?;
-        meals.push(Meal { time_min: t, carbs_g: carbs, step });
+        meals.push(Meal { time_min: t, carbs_g: carbs, step, announced: m.announced });
     }
     meals.sort_by_key(|m| m.step);
 
@@ -95,6 +97,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         egp: half_width(&cx, "egp", v.egp)?,
         p6: half_width(&cx, "p6", v.p6)?,
         vg: half_width(&cx, "vg", v.vg)?,
+        carb_count: carb_count(&cx, v.carb_count_error, v.carb_count_distribution.as_deref())?,
     };
 
     let init = &raw.initial;
@@ -117,7 +120,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     }
     let mut cohorts = Vec::with_capacity(raw.cohorts.len());
     for (index, c) in raw.cohorts.iter().enumerate() {
-        cohorts.push(resolve_cohort(&cx, index, c, &initial_raw, dt, &meal_model, ov)?);
+        cohorts.push(resolve_cohort(&cx, index, c, &initial_raw, (dt, control), &meal_model, ov)?);
     }
 
     let total: usize = cohorts.iter().map(|c| c.lanes).sum();
@@ -152,7 +155,15 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         variability: var,
         cohorts,
         reference,
+        warnings: Vec::new(),
     };
+    let announced = trial.meals.iter().any(|m| m.announced);
+    if announced && !trial.cohorts.iter().any(|c| c.parts.controller.uses_announcements()) {
+        trial.warnings.push(format!(
+            "{}: meals are `announced = true` but no cohort's controller uses announcements (basal_bolus does)",
+            path.display()
+        ));
+    }
     check_rk4(&cx, &mut trial)?;
     Ok(trial)
 }
@@ -224,6 +235,29 @@ fn resolve_reference(cx: &Ctx, r: ReferenceFile, cohorts: usize, certified: bool
     Ok(Reference { source: r.source, note: r.note.unwrap_or_else(|| default_reference_note(certified)), cohorts: out })
 }
 
+/// `variability.carb_count_error` (a relative error in [0, 1)) and its distribution.
+fn carb_count(cx: &Ctx, error: Option<f64>, dist: Option<&str>) -> Result<CarbCount, TrialError> {
+    let Some(e) = error else {
+        return match dist {
+            Some(_) => Err(cx.err(
+                "variability.carb_count_distribution",
+                "expected `carb_count_error` with it (the error's size)",
+            )),
+            None => Ok(CarbCount::Exact),
+        };
+    };
+    let e = half_width(cx, "carb_count_error", Some(e))?;
+    match dist.unwrap_or("uniform") {
+        _ if e == 0.0 => Ok(CarbCount::Exact),
+        "uniform" => Ok(CarbCount::Uniform { half_width: e }),
+        "normal" => Ok(CarbCount::Normal { sd: e }),
+        other => Err(cx.err(
+            "variability.carb_count_distribution",
+            format!("expected \"uniform\" or \"normal\", found {other:?}"),
+        )),
+    }
+}
+
 fn half_width(cx: &Ctx, name: &str, v: Option<f64>) -> Result<f64, TrialError> {
     let v = v.unwrap_or(0.0);
     if v.is_finite() && (0.0..1.0).contains(&v) {
@@ -266,7 +300,8 @@ fn resolve_cohort(
     index: usize,
     c: &CohortFile,
     initial_raw: &[(&str, Option<InitialValue>, f64); 4],
-    dt: f64,
+    // (dt_min, control_period_min)
+    dt: (f64, f64),
     meal_model: &MealModel,
     ov: &Overrides,
 ) -> Result<Cohort, TrialError> {
@@ -348,7 +383,14 @@ fn resolve_cohort(
             ),
         ));
     }
-    let parts = resolve_parts(cx, index, c)?;
+    let metrics_on = match c.metrics_on.as_deref() {
+        None | Some("plasma") => MetricsOn::Plasma,
+        Some("sensor") => MetricsOn::Sensor,
+        Some(other) => {
+            return Err(cx.err(f("metrics_on"), format!("expected \"plasma\" or \"sensor\", found {other:?}")));
+        }
+    };
+    let parts = resolve_parts(cx, index, c, PartEnv { dt_min: dt.0, control_period_min: dt.1, u_max_u_per_h })?;
 
     let mut initial = [Dist::Fixed(0.0); 4];
     for (j, (_, value, default)) in initial_raw.iter().enumerate() {
@@ -361,7 +403,7 @@ fn resolve_cohort(
     // the paper's controller: its linearization names the gain that sets the limit; any other
     // loop is checked by `check_rk4` once the trial is built
     let rk4 = match parts.observer_feedback() {
-        Some(of) => paper_rk4(cx, index, &label, nominal, op, dt, meal_model, of)?,
+        Some(of) => paper_rk4(cx, index, &label, nominal, op, dt.0, meal_model, of)?,
         None => stability::Rk4Limit::unchecked(),
     };
     Ok(Cohort {
@@ -373,6 +415,7 @@ fn resolve_cohort(
         target_mg_dl: target,
         u_max_u_per_h,
         u_max_uu_per_min: u_max,
+        metrics_on,
         parts,
         operating_point: op,
         initial,
@@ -429,11 +472,11 @@ fn paper_rk4(
 /// The cohort's parts: `model = "…"`, `[cohorts.sensor]`, `[cohorts.pump]`, `[cohorts.controller]`
 /// (each absent: the slot's default kind); the controller keys of the cohort table itself, as
 /// trial files wrote them before parts, are an `observer_feedback` controller's table.
-fn resolve_parts(cx: &Ctx, index: usize, c: &CohortFile) -> Result<Parts, TrialError> {
+fn resolve_parts(cx: &Ctx, index: usize, c: &CohortFile, env: PartEnv) -> Result<Parts, TrialError> {
     let table = |name: &str| format!("cohorts[{index}].{name}");
-    let pcx = |t: String| PartCx { check: cx, table: t };
+    let pcx = |t: String| PartCx { check: cx, table: t, env };
     let model = c.model.clone().map(|k| toml::Table::from_iter([("kind".to_string(), toml::Value::String(k))]));
-    let model = ModelSpec::resolve(&PartCx { check: cx, table: format!("cohorts[{index}]") }, model)
+    let model = ModelSpec::resolve(&PartCx { check: cx, table: format!("cohorts[{index}]"), env }, model)
         .map_err(|e| rename_field(e, &table("kind"), &table("model")))?;
     let sensor = SensorSpec::resolve(&pcx(table("sensor")), c.sensor.clone())?;
     let pump = PumpSpec::resolve(&pcx(table("pump")), c.pump.clone())?;

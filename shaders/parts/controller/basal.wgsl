@@ -14,3 +14,8 @@ fn controller_step(n: ControllerNominal, g: Grid, s: ControllerState, u: R, y: R
 fn controller_in_box(s: ControllerState) -> bool {
     return true;
 }
+
+// Twin: Controller::bolus's default (no boluses).
+fn controller_bolus(n: ControllerNominal, p: ControllerLane, s: ControllerState, y: R, grams: R) -> R {
+    return R(0.0);
+}

@@ -41,6 +41,13 @@ fn model_add_meal(p: ModelLane, s: ModelState, grams: R, alive: bool) -> ModelSt
     return o;
 }
 
+// Twin: Ivp::add_bolus.
+fn model_add_bolus(p: ModelLane, s: ModelState, uu: R, alive: bool) -> ModelState {
+    var o = s;
+    o.x4 = select(s.x4, fma(uu, p.p6, s.x4), alive);
+    return o;
+}
+
 // Twin: Ivp::in_box.
 fn model_in_box(s: ModelState) -> bool {
     let b = STATE_BOUND;

@@ -14,3 +14,8 @@ fn sensor_step(n: SensorNominal, gr: Grid, p: SensorLane, s: SensorState, g: R) 
 fn sensor_in_box(s: SensorState) -> bool {
     return true;
 }
+
+// Twin: Sensor::read's default (an ideal sensor takes no readings).
+fn sensor_read(n: SensorNominal, p: SensorLane, s: SensorState, z: R) -> SensorState {
+    return s;
+}

@@ -15,10 +15,13 @@ use std::fmt::Write;
 /// sample period in steps (so every sample instant is the first step of a body); 1 always does.
 pub const BODY_STEPS: [u32; 5] = [5, 4, 3, 2, 1];
 
-/// The body length for a sample period of `sample_every` steps: the longest of at most `max`
-/// steps that divides it.
-pub fn body_steps(sample_every: usize, max: u32) -> u32 {
-    BODY_STEPS.into_iter().find(|&u| u <= max && sample_every.is_multiple_of(u as usize)).unwrap_or(1)
+/// The body length for a sample period of `sample_every` steps and readings every
+/// `read_every` (0: none): the longest of at most `max` steps that divides both.
+pub fn body_steps(sample_every: usize, read_every: usize, max: u32) -> u32 {
+    BODY_STEPS
+        .into_iter()
+        .find(|&u| u <= max && sample_every.is_multiple_of(u as usize) && read_every.is_multiple_of(u as usize))
+        .unwrap_or(1)
 }
 
 /// What a run records at the sample instants besides the accumulators.
@@ -65,8 +68,9 @@ impl Variant {
 
     /// The calls at a sample instant that record it.
     fn records(self) -> &'static [&'static str] {
-        const BANDS: &str = "record_bands(x.hist, (*c).bin, x.nom, (*l).s, (*l).u, alive);";
-        const TRACE: &str = "record_trace(x.slot, (*c).k, (*l).s, (*l).u);";
+        const BANDS: &str = "record_bands(x.hist, (*c).bin, x.nom, g, (*l).u, alive);";
+        const TRACE: &str = "record_trace(x.slot, (*c).k, (*l).s, (*l).u, g, \
+                             sensor_measure(x.nom.sensor, x.p.s, (*l).s.s, model_glucose((*l).s.m)));";
         match self.record {
             Record::Nothing => &[],
             Record::Bands => &[BANDS],
@@ -103,11 +107,12 @@ pub fn body_fn(u: u32, v: Variant) -> String {
     let sfx = v.suffix();
     let control = v.control();
     let _ = writeln!(o, "fn body_{u}{sfx}(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {{");
-    // a sample instant can only be the first step (u divides the sample period)
+    // a sample or reading instant can only be the first step (u divides both periods)
+    let _ = writeln!(o, "    if SENSOR_READS {{\n        sensor_read_due(l, c, x, {u}u);\n    }}");
     let _ = writeln!(o, "    let due = (*c).to_sample == 0u;");
     let _ = writeln!(o, "    {control}");
     let _ = writeln!(o, "    let alive = check_box(l, (*c).n, due);");
-    let _ = writeln!(o, "    let g = model_glucose((*l).s.m);");
+    let _ = writeln!(o, "    let g = metric_glucose(x, (*l).s);");
     if !v.records().is_empty() {
         let _ = writeln!(o, "    if due {{");
         for r in v.records() {
@@ -187,19 +192,23 @@ mod tests {
 
     #[test]
     fn body_lengths_divide_the_sample_period() {
-        assert_eq!(body_steps(5, 5), 5);
-        assert_eq!(body_steps(10, 5), 5);
-        assert_eq!(body_steps(12, 5), 4);
-        assert_eq!(body_steps(9, 5), 3);
-        assert_eq!(body_steps(14, 5), 2);
-        assert_eq!(body_steps(7, 5), 1);
-        assert_eq!(body_steps(1, 5), 1);
-        assert_eq!(body_steps(10, 4), 2);
-        assert_eq!(body_steps(5, 4), 1);
+        assert_eq!(body_steps(5, 0, 5), 5);
+        assert_eq!(body_steps(10, 0, 5), 5);
+        assert_eq!(body_steps(12, 0, 5), 4);
+        assert_eq!(body_steps(9, 0, 5), 3);
+        assert_eq!(body_steps(14, 0, 5), 2);
+        assert_eq!(body_steps(7, 0, 5), 1);
+        assert_eq!(body_steps(1, 0, 5), 1);
+        assert_eq!(body_steps(10, 0, 4), 2);
+        assert_eq!(body_steps(5, 0, 4), 1);
+        assert_eq!(body_steps(10, 15, 5), 5);
+        assert_eq!(body_steps(10, 4, 5), 2);
         for se in 1..100 {
             for max in 0..7 {
-                let u = body_steps(se, max);
+                let u = body_steps(se, 0, max);
                 assert_eq!(se % u as usize, 0);
+                let r = body_steps(se, 3, max);
+                assert_eq!((se % r as usize, 3 % r), (0, 0));
                 assert!(u <= max.max(1));
             }
         }

@@ -563,7 +563,9 @@ impl Context {
 
         // trial-wide inputs and outputs
         let sched = Schedule::new(trial);
-        let mut meals: Vec<T> = sched.meals.iter().flat_map(|&(s, g)| [T::c(s as f64), T::c(g)]).collect();
+        let seed_key = crate::sim::random::key(trial.seed);
+        let mut meals: Vec<T> =
+            sched.meals.iter().flat_map(|&(s, g, a)| [T::c(s as f64), T::c(g), T::c(a)]).collect();
         // a binding may not be empty; the kernel never reads past meal_end
         meals.extend([T::ZERO; MEAL_FIELDS]);
         // trace slots: the first rec.traces lanes of each cohort, in trial order
@@ -632,7 +634,6 @@ impl Context {
             .collect();
         let target_ms = chunking.target_dispatch_ms.unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 4000.0 });
         let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).max(1);
-        let body = bodies::body_steps(sched.sample_every, chunking.max_body_steps.unwrap_or(u32::MAX));
         let record = match (slots > 0, rec.bands) {
             (true, _) => Record::Traces,
             (false, true) => Record::Bands,
@@ -648,6 +649,9 @@ impl Context {
             let n = end - first;
             let specs = cohorts[ci].1;
             let lp = &loops[ci];
+            // every sample and reading instant is the first step of a body
+            let body =
+                bodies::body_steps(sched.sample_every, lp.read_every, chunking.max_body_steps.unwrap_or(u32::MAX));
             let pipeline = self.pipeline(&lp.lay, body, variant)?;
             let key: PipelineKey = (lp.lay.key.clone(), body, variant);
             let pi = match pacers.iter().position(|(k, _)| *k == key) {
@@ -685,7 +689,7 @@ impl Context {
             while step < sched.steps {
                 // a dispatch's time scales with its lanes: the pacer's model is per lane
                 let end = (step + pacer.next(n, sched.steps - step)).min(sched.steps);
-                let meal_at = |s: usize| sched.meals.partition_point(|&(m, _)| m < s) as u32;
+                let meal_at = |s: usize| sched.meals.partition_point(|&(m, _, _)| m < s) as u32;
                 let mut d = Dispatch {
                     lane_count: n as u32,
                     stride: cap as u32,
@@ -704,6 +708,12 @@ impl Context {
                     trace_lanes: traced[ci].saturating_sub(first).min(n) as u32,
                     trace_slot: (slot_base[ci] + first) as u32,
                     trace_stride: trace_stride as u32,
+                    lane_begin: first as u32,
+                    key_lo: seed_key[0],
+                    key_hi: seed_key[1],
+                    rng_cohort: cohorts[ci].0.index as u32,
+                    read_every: lp.read_every as u32,
+                    metrics_on_sensor: u32::from(cohorts[ci].0.metrics_on == crate::trial::MetricsOn::Sensor),
                     ..Dispatch::default()
                 };
                 d.set_clock();
@@ -811,6 +821,8 @@ struct GpuLoop<'a, T> {
     nominal: Vec<T>,
     /// The number of state values (the `lane_state` buffer less u and y).
     states: usize,
+    /// The sensor's steps between readings (0: none).
+    read_every: usize,
     /// Writes one lane's per-lane values (`LaneBuffer::Plant`) and initial states.
     lane: Box<LaneFill<'a, T>>,
     state_names: Vec<String>,
@@ -840,17 +852,19 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
         let lay = layout::loop_layout::<L>();
         let nominal = layout::pack_nominal::<T, L>(&Nominals::new(trial, c, cfg), &EngineNominal::new(trial, c), &lay);
         let controller = cfg.controller.clone();
+        let sensor = cfg.sensor.clone();
+        let read_every = L::S::read_every(trial, cfg.sensor);
         let lane = move |spec: &LaneSpec, plant: &mut [T], state: &mut [T]| {
             let mut at = 0;
             fill(plant, &mut at, &L::M::lane(trial, c, spec));
-            fill(plant, &mut at, &L::S::lane(trial, c, spec));
+            fill(plant, &mut at, &L::S::lane(trial, c, &sensor, spec));
             fill(plant, &mut at, &L::P::lane(trial, c, spec));
             fill(plant, &mut at, &L::C::lane(trial, c, spec));
             let ms = L::M::initial(c, spec);
             let g0 = L::M::glucose(&ms);
             let mut at = 0;
             fill(state, &mut at, &ms);
-            fill(state, &mut at, &L::S::initial(c, spec, g0));
+            fill(state, &mut at, &L::S::initial(trial, c, &sensor, spec, g0));
             fill(state, &mut at, &L::P::initial(c, spec));
             fill(state, &mut at, &L::C::initial(c, &controller, spec, g0));
         };
@@ -859,6 +873,7 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
             lay,
             nominal,
             states,
+            read_every,
             lane: Box::new(lane),
             state_names: crate::sim::state_names::<L>(),
             trace_names: crate::sim::trace_names::<L>(),

@@ -84,7 +84,7 @@ pub const BAND_COPIES_BYTES: usize = 64 << 20;
 
 /// Values per meal in the `meals` buffer: the step (exact in R up to `trial::MAX_STEPS`) and the
 /// grams.
-pub const MEAL_FIELDS: usize = 2;
+pub const MEAL_FIELDS: usize = 3;
 
 /// Per-dispatch parameters (uniform buffer, binding 0). WGSL twin: `struct Dispatch`, generated
 /// from [`Dispatch::FIELDS`] by [`shader_source`].
@@ -131,11 +131,24 @@ pub struct Dispatch {
     pub to_control: u32,
     pub bin: u32,
     pub to_bin: u32,
+    /// The chunk's first lane's index in its cohort, the trial seed's key and the cohort's index
+    /// (the counter and key of the lanes' random draws, `random::draw`).
+    pub lane_begin: u32,
+    pub key_lo: u32,
+    pub key_hi: u32,
+    pub rng_cohort: u32,
+    /// The sensor's steps between readings (0: it takes none), the next reading's index and the
+    /// steps to it (set by [`Dispatch::set_clock`]).
+    pub read_every: u32,
+    pub next_read: u32,
+    pub to_read: u32,
+    /// 1 when the metrics count the sensor's measurement (`metrics_on = "sensor"`).
+    pub metrics_on_sensor: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 22] = [
+    pub const FIELDS: [&str; 30] = [
         "lane_count",
         "stride",
         "step_begin",
@@ -158,6 +171,14 @@ impl Dispatch {
         "to_control",
         "bin",
         "to_bin",
+        "lane_begin",
+        "key_lo",
+        "key_hi",
+        "rng_cohort",
+        "read_every",
+        "next_read",
+        "to_read",
+        "metrics_on_sensor",
     ];
 
     /// Sets the clock fields from step_begin, sample_every, control_every and band_every (both
@@ -173,6 +194,11 @@ impl Dispatch {
         self.to_control = (ce - n % ce) % ce;
         self.bin = k / be;
         self.to_bin = be - k % be;
+        if self.read_every > 0 {
+            let re = self.read_every;
+            self.next_read = n.div_ceil(re);
+            self.to_read = (re - n % re) % re;
+        }
     }
 }
 
@@ -195,8 +221,13 @@ pub struct LoopLayout {
     pub plant: Vec<String>,
     pub state: Vec<String>,
     pub acc: Vec<String>,
-    /// The controller state's scalar fields (traced after glucose and the infusion).
+    /// The controller state's scalar fields (traced after glucose, the infusion and the
+    /// sensor's measurement).
     pub traced: Vec<String>,
+    /// The sensor takes readings (`Sensor::READS`: WGSL `SENSOR_READS`); the controller gives
+    /// boluses (`Controller::BOLUS`: `CONTROLLER_BOLUS`).
+    pub reads: bool,
+    pub bolus: bool,
 }
 
 impl LoopLayout {
@@ -208,7 +239,7 @@ impl LoopLayout {
 
     /// Values a trace holds per sample.
     pub fn trace_fields(&self) -> usize {
-        2 + self.traced.len()
+        crate::sim::TRACE_ENGINE + self.traced.len()
     }
 }
 
@@ -331,6 +362,8 @@ pub fn loop_layout<L: Loop>() -> LoopLayout {
         state,
         acc,
         traced: fields::scalar_names::<St<L::C>>().into_iter().map(String::from).collect(),
+        reads: <L::S as crate::parts::Sensor>::READS,
+        bolus: <L::C as crate::parts::Controller>::BOLUS,
     }
 }
 
@@ -500,6 +533,8 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     let _ = writeln!(o, "}}");
     let _ = writeln!(o, "struct Grid {{\n    dt: R,\n    half_dt: R,\n    dt_6: R,\n}}");
     o += &lay.structs;
+    let _ = writeln!(o, "struct PumpBolus {{\n    given: R,\n    s: PumpState,\n}}");
+    let _ = writeln!(o, "const SENSOR_READS: bool = {};\nconst CONTROLLER_BOLUS: bool = {};", lay.reads, lay.bolus);
     let _ = writeln!(o, "struct Nominal {{");
     for (slot, name) in SLOTS.iter().map(|(_, n)| n).zip(["model", "sensor", "pump", "controller"]) {
         let _ = writeln!(o, "    {name}: {slot}Nominal,");
@@ -529,6 +564,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("PHILOX_W0", crate::sim::random::PHILOX_W0),
         ("PHILOX_W1", crate::sim::random::PHILOX_W1),
         ("PHILOX_ROUNDS", crate::sim::random::PHILOX_ROUNDS as u32),
+        ("SENSOR_NOISE", crate::sim::random::SENSOR_NOISE),
         ("NO_TRACE", NO_TRACE),
         ("MEAL_FIELDS", MEAL_FIELDS as u32),
         ("GLUCOSE_BUCKETS", GLUCOSE_BUCKETS as u32),
@@ -603,11 +639,12 @@ fn lane_buffer_fns(lay: &LoopLayout) -> String {
 /// glucose, the infusion, the controller's states (twin: the trace half of backend::cpu's
 /// BlockRecorder).
 fn record_trace_fn(lay: &LoopLayout) -> String {
-    let mut o = String::from("fn record_trace(slot: u32, k: u32, s: State, u: R) {\n    if slot != NO_TRACE {\n");
+    let mut o =
+        String::from("fn record_trace(slot: u32, k: u32, s: State, u: R, g: R, y: R) {\n    if slot != NO_TRACE {\n");
     o += "        let at = (slot * dispatch.samples + k) * dispatch.trace_stride;\n";
-    o += "        traces[at] = model_glucose(s.m);\n        traces[at + 1u] = u;\n";
+    o += "        traces[at] = g;\n        traces[at + 1u] = u;\n        traces[at + 2u] = y;\n";
     for (j, f) in lay.traced.iter().enumerate() {
-        let _ = writeln!(o, "        traces[at + {}u] = s.c.{f};", j + 2);
+        let _ = writeln!(o, "        traces[at + {}u] = s.c.{f};", j + crate::sim::TRACE_ENGINE);
     }
     o += "    }\n}\n";
     o

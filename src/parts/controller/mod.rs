@@ -3,3 +3,5 @@
 
 pub mod basal;
 pub mod observer_feedback;
+pub mod basal_bolus;
+pub mod pid;

@@ -164,6 +164,13 @@ impl Model for Ivp {
         s.d1 = crate::sim::real::select(alive, grams.fma(p.meal_gain, s.d1), s.d1);
     }
 
+    /// x4 (the subcutaneous depot, µU/mL) rises by p6 · uu: the infusion's term of x4' integrated
+    /// over an impulse. WGSL twin: `model_add_bolus`.
+    #[inline(always)]
+    fn add_bolus<T: Real>(p: &IvpLane<T>, s: &mut IvpState<T>, uu: T, alive: bool) {
+        s.x4 = crate::sim::real::select(alive, uu.fma(p.p6, s.x4), s.x4);
+    }
+
     /// Glucose in (0, 10 000] mg/dL, insulin states not below −INSULIN_NEG_TOL, every state
     /// within ±STATE_BOUND. NaN fails every comparison. WGSL twin: `ivp_in_box`.
     #[inline(always)]

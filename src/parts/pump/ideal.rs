@@ -49,6 +49,11 @@ impl Pump for IdealPump {
         let u = command.max(T::ZERO).min(n.u_max);
         u
     }
+    /// The request, if positive, at once. WGSL twin: `pump_bolus`.
+    #[inline(always)]
+    fn bolus<T: Real>(_: &IdealPumpNominal<T>, s: &Empty<T>, uu: T) -> (T, Empty<T>) {
+        (uu.max(T::ZERO), *s)
+    }
     #[inline(always)]
     fn step<T: Real>(_: &IdealPumpNominal<T>, _: &Grid<T>, _: &Empty<T>, s: &Empty<T>, _: T) -> Empty<T> {
         *s

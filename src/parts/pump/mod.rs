@@ -2,3 +2,4 @@
 //! in `parts::registry`.
 
 pub mod ideal;
+pub mod quantized;

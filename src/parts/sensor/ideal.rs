@@ -30,10 +30,10 @@ impl Sensor for IdealSensor {
     fn nominal(_: &Trial, _: &Cohort, _: &NoParams) -> Empty<f64> {
         Empty::new()
     }
-    fn lane(_: &Trial, _: &Cohort, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Trial, _: &Cohort, _: &NoParams, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
-    fn initial(_: &Cohort, _: &LaneSpec, _: f64) -> Empty<f64> {
+    fn initial(_: &Trial, _: &Cohort, _: &NoParams, _: &LaneSpec, _: f64) -> Empty<f64> {
         Empty::new()
     }
     /// WGSL twin: `sensor_measure`.

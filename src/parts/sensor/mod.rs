@@ -2,3 +2,4 @@
 //! line in `parts::registry`.
 
 pub mod ideal;
+pub mod cgm;

@@ -1,0 +1,30 @@
+// The `quantized` pump: the twin of src/parts/pump/quantized.rs (deliver, account, bolus, step,
+// in_box), the same operation order.
+
+// Twin: QuantizedPump::deliver.
+fn pump_deliver(n: PumpNominal, p: PumpLane, s: PumpState, command: R) -> R {
+    let want = fma(s.owed, n.inv_period, min(max(command, n.min), n.max));
+    return min(max(floor(want * n.inv_inc) * n.inc, n.min), n.max);
+}
+
+// Twin: QuantizedPump::account.
+fn pump_account(n: PumpNominal, s: PumpState, command: R, u: R) -> PumpState {
+    return PumpState(fma(min(max(command, n.min), n.max) - u, n.period, s.owed), s.bolus_owed, s.total_uu);
+}
+
+// Twin: QuantizedPump::bolus (the bolus given, and the state after it).
+fn pump_bolus(n: PumpNominal, s: PumpState, uu: R) -> PumpBolus {
+    let want = max(uu, R(0.0)) + s.bolus_owed;
+    let given = floor(want * n.inv_bolus_inc) * n.bolus_inc;
+    return PumpBolus(given, PumpState(s.owed, want - given, s.total_uu + given));
+}
+
+// Twin: QuantizedPump::step.
+fn pump_step(n: PumpNominal, g: Grid, p: PumpLane, s: PumpState, u: R) -> PumpState {
+    return PumpState(s.owed, s.bolus_owed, fma(g.dt, u, s.total_uu));
+}
+
+// Twin: QuantizedPump::in_box.
+fn pump_in_box(s: PumpState) -> bool {
+    return PumpState_bounded(s);
+}

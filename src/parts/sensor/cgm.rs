@@ -1,0 +1,236 @@
+//! `cgm`: a continuous glucose monitor after Breton & Kovatchev 2008 ("Analysis, modeling, and
+//! simulation of the accuracy of continuous glucose sensors", J Diabetes Sci Technol 2:853), the
+//! sensor model simglucose uses (its `sensor_params.csv`, `noise_gen.py`). Interstitial glucose
+//! follows plasma glucose through a first-order delay, IG' = (G − IG)/τ (τ per lane, optionally
+//! varied); every `sample_period_min` the sensor reads: its error state follows the AR(1)
+//! e ← PACF (e + z), z a standard normal deviate of the lane's counter-based stream, the error is
+//! the Johnson SU transform ε = ξ + λ sinh((e − γ)/δ), and the reading IG + ε is rounded to whole
+//! mg/dL and clamped to the reading range. Between readings the last one is held.
+//! simglucose runs the AR(1) at 15 min and interpolates to the sample period; here it runs at the
+//! sample period itself (so its lag-1 autocorrelation is PACF's at that period; docs/MODEL.md).
+//! WGSL twin: shaders/parts/sensor/cgm.wgsl.
+
+use crate::error::TrialError;
+use crate::parts::fields::Elem;
+use crate::parts::{Grid, Part, PartCx, Sensor, bounded};
+use crate::sim::random::{SENSOR_LANE, normal_f64, uniform_f64};
+use crate::sim::real::Real;
+use crate::sim::sampling::LaneSpec;
+use crate::trial::{Cohort, Trial};
+use serde::{Deserialize, Serialize};
+
+pub struct Cgm;
+
+crate::fields! {
+    /// The error model's PACF, ξ, λ, 1/δ and γ (mg/dL where they have a unit), the reading range.
+    pub struct CgmNominal { pacf, xi, lambda, inv_delta, gamma, lo, hi }
+}
+
+crate::fields! {
+    /// 1/τ of the lane's interstitial delay, /min.
+    pub struct CgmLane { inv_tau }
+}
+
+crate::fields! {
+    /// Interstitial glucose (mg/dL), the error's AR(1) state, the held reading (mg/dL).
+    pub struct CgmState { ig, e, reading }
+}
+
+/// Breton & Kovatchev 2008's error model as simglucose ships it (all three of its sensors share
+/// these; Breton & Kovatchev print ξ = −5.471).
+pub const PACF: f64 = 0.7;
+pub const XI_MG_DL: f64 = -5.47;
+pub const LAMBDA_MG_DL: f64 = 15.9574;
+pub const DELTA: f64 = 1.6898;
+pub const GAMMA: f64 = -0.5444;
+/// The interstitial delay (Breton & Kovatchev's diffusion model; about 10 min, Rebrin et al. 1999).
+pub const TAU_MIN: f64 = 10.0;
+pub const SAMPLE_PERIOD_MIN: f64 = 5.0;
+pub const RANGE_MG_DL: [f64; 2] = [40.0, 400.0];
+
+/// `[cohorts.sensor]` with `kind = "cgm"`.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CgmFile {
+    pub tau_min: Option<f64>,
+    /// Relative half-width of the per-lane uniform factor on τ.
+    pub tau_variability: Option<f64>,
+    pub sample_period_min: Option<f64>,
+    pub pacf: Option<f64>,
+    pub xi_mg_dl: Option<f64>,
+    pub lambda_mg_dl: Option<f64>,
+    pub delta: Option<f64>,
+    pub gamma: Option<f64>,
+    #[serde(default, deserialize_with = "crate::trial::exact_opt")]
+    pub range_mg_dl: Option<[f64; 2]>,
+}
+
+/// The checked parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CgmConfig {
+    pub tau_min: f64,
+    pub tau_variability: f64,
+    pub sample_period_min: f64,
+    pub pacf: f64,
+    pub xi_mg_dl: f64,
+    pub lambda_mg_dl: f64,
+    pub delta: f64,
+    pub gamma: f64,
+    pub range_mg_dl: [f64; 2],
+}
+
+impl CgmConfig {
+    /// The AR(1) state's stationary standard deviation, PACF / sqrt(1 − PACF²) (e ← PACF (e + z)).
+    pub fn e_sd(&self) -> f64 {
+        self.pacf / (1.0 - self.pacf * self.pacf).sqrt()
+    }
+
+    /// The error ε's stationary mean, variance and lag-1 autocorrelation (between two readings),
+    /// in closed form: e is normal with variance s² = e_sd², lag-1 correlation ρ = PACF, and with
+    /// a = 1/δ, E sinh(a(e − γ)) = −sinh(aγ) exp(a²s²/2), E sinh² = (cosh(2aγ) exp(2a²s²) − 1)/2,
+    /// E sinh(a(e₁ − γ)) sinh(a(e₂ − γ)) = (cosh(2aγ) exp(a²s²(1 + ρ)) − exp(a²s²(1 − ρ)))/2.
+    pub fn error_moments(&self) -> (f64, f64, f64) {
+        let (a, s2, rho) = (1.0 / self.delta, self.e_sd().powi(2), self.pacf);
+        let ag = a * self.gamma;
+        let m = -ag.sinh() * (a * a * s2 / 2.0).exp();
+        let second = ((2.0 * ag).cosh() * (2.0 * a * a * s2).exp() - 1.0) / 2.0;
+        let cross = ((2.0 * ag).cosh() * (a * a * s2 * (1.0 + rho)).exp() - (a * a * s2 * (1.0 - rho)).exp()) / 2.0;
+        let l2 = self.lambda_mg_dl * self.lambda_mg_dl;
+        let var = l2 * (second - m * m);
+        (self.xi_mg_dl + self.lambda_mg_dl * m, var, l2 * (cross - m * m) / var)
+    }
+}
+
+impl Part for Cgm {
+    const KIND: &'static str = "cgm";
+    const ABOUT: &'static str =
+        "a CGM: interstitial delay, Breton-Kovatchev AR(1) Johnson-SU error, whole mg/dL in a range, every sample_period_min";
+    const FIELDS: &'static [&'static str] = &[
+        "tau_min",
+        "tau_variability",
+        "sample_period_min",
+        "pacf",
+        "xi_mg_dl",
+        "lambda_mg_dl",
+        "delta",
+        "gamma",
+        "range_mg_dl",
+    ];
+    const WGSL: &'static str = include_str!("../../../shaders/parts/sensor/cgm.wgsl");
+    type File = CgmFile;
+    type Config = CgmConfig;
+    type Nominal<T: Elem> = CgmNominal<T>;
+    type Lane<T: Elem> = CgmLane<T>;
+    type State<T: Elem> = CgmState<T>;
+
+    fn resolve(cx: &PartCx, f: CgmFile) -> Result<CgmConfig, TrialError> {
+        let dt = cx.env.dt_min;
+        let var = cx.within("tau_variability", f.tau_variability.unwrap_or(0.0), (0.0, 0.9), "")?;
+        let tau = cx.within("tau_min", f.tau_min.unwrap_or(TAU_MIN), (0.0, 120.0), " min")?;
+        // RK4 of IG' = (G − IG)/τ is stable and accurate for dt/τ up to 1 (the bound is 2.78)
+        if tau * (1.0 - var) < dt {
+            return Err(cx.err(
+                "tau_min",
+                format!(
+                    "expected a delay of at least dt_min = {dt} min for every lane (tau_min × (1 − tau_variability) = {} min)",
+                    tau * (1.0 - var)
+                ),
+            ));
+        }
+        let period = cx.within("sample_period_min", f.sample_period_min.unwrap_or(SAMPLE_PERIOD_MIN), (dt, 60.0), " min")?;
+        cx.check.on_grid(&cx.field("sample_period_min"), period, dt)?;
+        let range = f.range_mg_dl.unwrap_or(RANGE_MG_DL);
+        let lo = cx.within("range_mg_dl", range[0], (0.0, 1000.0), " mg/dL")?;
+        let hi = cx.within("range_mg_dl", range[1], (0.0, 1000.0), " mg/dL")?;
+        if lo >= hi {
+            return Err(cx.err("range_mg_dl", format!("expected [low, high] with low < high, found [{lo}, {hi}]")));
+        }
+        let pacf = f.pacf.unwrap_or(PACF);
+        if !(pacf.is_finite() && (0.0..1.0).contains(&pacf)) {
+            return Err(cx.err("pacf", format!("expected a number in [0, 1), found {pacf}")));
+        }
+        Ok(CgmConfig {
+            tau_min: tau,
+            tau_variability: var,
+            sample_period_min: period,
+            pacf,
+            xi_mg_dl: cx.finite_abs("xi_mg_dl", f.xi_mg_dl.unwrap_or(XI_MG_DL), 100.0)?,
+            lambda_mg_dl: cx.within("lambda_mg_dl", f.lambda_mg_dl.unwrap_or(LAMBDA_MG_DL), (0.0, 100.0), " mg/dL")?,
+            delta: cx.within("delta", f.delta.unwrap_or(DELTA), (0.1, 100.0), "")?,
+            gamma: cx.finite_abs("gamma", f.gamma.unwrap_or(GAMMA), 10.0)?,
+            range_mg_dl: [lo, hi],
+        })
+    }
+}
+
+impl Sensor for Cgm {
+    const READS: bool = true;
+
+    fn nominal(_: &Trial, _: &Cohort, cfg: &CgmConfig) -> CgmNominal<f64> {
+        CgmNominal {
+            pacf: cfg.pacf,
+            xi: cfg.xi_mg_dl,
+            lambda: cfg.lambda_mg_dl,
+            inv_delta: 1.0 / cfg.delta,
+            gamma: cfg.gamma,
+            lo: cfg.range_mg_dl[0],
+            hi: cfg.range_mg_dl[1],
+        }
+    }
+
+    /// τ (1 + v (2u − 1)), u the lane's draw 1 of stream `random::SENSOR_LANE`.
+    fn lane(trial: &Trial, c: &Cohort, cfg: &CgmConfig, spec: &LaneSpec) -> CgmLane<f64> {
+        let u = uniform_f64(trial.seed, c.index, spec.index, SENSOR_LANE, 1);
+        CgmLane { inv_tau: 1.0 / (cfg.tau_min * (1.0 + cfg.tau_variability * (2.0 * u - 1.0))) }
+    }
+
+    /// IG = G; the error state drawn from its stationary distribution (draw 0 of stream
+    /// `random::SENSOR_LANE`), so the first reading's error has the stationary law too.
+    fn initial(trial: &Trial, c: &Cohort, cfg: &CgmConfig, spec: &LaneSpec, g: f64) -> CgmState<f64> {
+        let z = normal_f64(trial.seed, c.index, spec.index, SENSOR_LANE, 0);
+        let reading = (g + 0.5).floor().max(cfg.range_mg_dl[0]).min(cfg.range_mg_dl[1]);
+        CgmState { ig: g, e: cfg.e_sd() * z, reading }
+    }
+
+    fn read_every(trial: &Trial, cfg: &CgmConfig) -> usize {
+        (cfg.sample_period_min / trial.dt_min).round() as usize
+    }
+
+    /// WGSL twin: `sensor_read`.
+    #[inline(always)]
+    fn read<T: Real>(n: &CgmNominal<T>, _: &CgmLane<T>, s: &CgmState<T>, z: T) -> CgmState<T> {
+        let e = n.pacf * (s.e + z);
+        let t = ((e - n.gamma) * n.inv_delta).exp();
+        let eps = n.lambda.fma(T::c(0.5) * (t - T::ONE / t), n.xi);
+        let reading = (s.ig + eps + T::c(0.5)).floor().max(n.lo).min(n.hi);
+        CgmState { ig: s.ig, e, reading }
+    }
+
+    /// The held reading. WGSL twin: `sensor_measure`.
+    #[inline(always)]
+    fn measure<T: Real>(_: &CgmNominal<T>, _: &CgmLane<T>, s: &CgmState<T>, _: T) -> T {
+        s.reading
+    }
+
+    /// RK4 of IG' = (G − IG)/τ with G held at the step's start (`parts::rk4`'s order written
+    /// out for the one state). WGSL twin: `sensor_step`.
+    #[inline(always)]
+    fn step<T: Real>(_: &CgmNominal<T>, gr: &Grid<T>, p: &CgmLane<T>, s: &CgmState<T>, g: T) -> CgmState<T> {
+        let f = |ig: T| (g - ig) * p.inv_tau;
+        let two = T::c(2.0);
+        let k1 = f(s.ig);
+        let k2 = f(gr.half_dt.fma(k1, s.ig));
+        let sum = two.fma(k2, k1);
+        let k3 = f(gr.half_dt.fma(k2, s.ig));
+        let sum = two.fma(k3, sum);
+        let k4 = f(gr.dt.fma(k3, s.ig));
+        let sum = T::ONE.fma(k4, sum);
+        CgmState { ig: gr.dt_6.fma(sum, s.ig), e: s.e, reading: s.reading }
+    }
+
+    /// WGSL twin: `sensor_in_box` (the generated `SensorState_bounded`).
+    #[inline(always)]
+    fn in_box<T: Real>(s: &CgmState<T>) -> bool {
+        bounded(s)
+    }
+}
