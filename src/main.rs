@@ -325,6 +325,9 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
     let RunArgs { trial, backend, precision, out, lanes, seed, threads, no_plots, traces, report, json, quiet, gpu } =
         args;
     let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
+    for w in &t.warnings {
+        eprintln!("warning: {w}");
+    }
     let chunking = gpu.chunking()?;
     let recording = Recording { bands: !no_plots, traces };
     let opts = RunOptions { threads, chunking, recording, ..RunOptions::new(backend, precision) };

@@ -160,7 +160,8 @@ impl WithLoop for CohortRk4<'_> {
         let mut z0 = fields::to_vec(&ms);
         z0.extend(fields::to_vec(&L::C::operating_state(c, cfg.controller)));
         let n = Nominals::<f64, L>::new(trial, c, cfg);
-        let j = loop_jacobian::<L>(&n, &L::M::lane(trial, c, &spec), &L::S::lane(trial, c, cfg.sensor, &spec), &ss, &z0);
+        let j =
+            loop_jacobian::<L>(&n, &L::M::lane(trial, c, &spec), &L::S::lane(trial, c, cfg.sensor, &spec), &ss, &z0);
         let scale: Vec<f64> = z0.iter().map(|v| if v.abs() > 0.0 { v.abs() } else { 1.0 }).collect();
         Some(limit_of(&modes_of(j, &scale)?))
     }

@@ -10,7 +10,9 @@ use crate::sim::kernel::{ACC_FIELDS, Acc, accumulate, band_buckets, flush_value}
 use crate::sim::random::{self, Uniform};
 use crate::sim::real::{Real, select};
 use crate::sim::sampling::LaneSpec;
-use crate::sim::{ALIVE, CohortRun, TRACE_ENGINE, EngineNominal, LaneOutcome, LaneTrace, Progress, Recording, Schedule, band_grid};
+use crate::sim::{
+    ALIVE, CohortRun, EngineNominal, LaneOutcome, LaneTrace, Progress, Recording, Schedule, TRACE_ENGINE, band_grid,
+};
 use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
 use std::marker::PhantomData;
@@ -110,7 +112,12 @@ impl<T: Real + Uniform> Block<T> {
             put::<T, PL<L, T>>(r, Rows::<L>::PL, i, &fields::convert(&L::P::lane(trial, c, spec), t));
             put::<T, CL<L, T>>(r, Rows::<L>::CL, i, &fields::convert(&L::C::lane(trial, c, spec), t));
             put::<T, MS<L, T>>(r, Rows::<L>::MS, i, &fields::convert(&ms, t));
-            put::<T, SS<L, T>>(r, Rows::<L>::SS, i, &fields::convert(&L::S::initial(trial, c, cfg.sensor, spec, g0), t));
+            put::<T, SS<L, T>>(
+                r,
+                Rows::<L>::SS,
+                i,
+                &fields::convert(&L::S::initial(trial, c, cfg.sensor, spec, g0), t),
+            );
             put::<T, PS<L, T>>(r, Rows::<L>::PS, i, &fields::convert(&L::P::initial(c, spec), t));
             let cs = L::C::initial(c, cfg.controller, spec, g0);
             put::<T, CS<L, T>>(r, Rows::<L>::CS, i, &fields::convert(&cs, t));
@@ -356,7 +363,12 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
 /// points of shaders/lanes.wgsl, which run the same steps in segments between meals and in
 /// bodies of several steps.
 #[inline(always)]
-fn run_block_impl<T: Real + Uniform, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block_impl<T: Real + Uniform, L: Loop>(
+    sched: &Schedule,
+    nom: &Noms<T, L>,
+    b: &mut Block<T>,
+    rec: &mut BlockRecorder<T>,
+) {
     let recording = rec.active();
     let mut meals = sched.meals.iter().peekable();
     for n in 0..sched.steps {
@@ -402,13 +414,23 @@ fn run_block_avx512<T: Real + Uniform, L: Loop>(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn run_block_avx2<T: Real + Uniform, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block_avx2<T: Real + Uniform, L: Loop>(
+    sched: &Schedule,
+    nom: &Noms<T, L>,
+    b: &mut Block<T>,
+    rec: &mut BlockRecorder<T>,
+) {
     run_block_impl(sched, nom, b, rec)
 }
 
 /// Runs one block with the widest vector instructions this CPU has. Every version computes the
 /// same bits: the kernel uses only IEEE operations and fused multiply-adds.
-fn run_block<T: Real + Uniform, L: Loop>(sched: &Schedule, nom: &Noms<T, L>, b: &mut Block<T>, rec: &mut BlockRecorder<T>) {
+fn run_block<T: Real + Uniform, L: Loop>(
+    sched: &Schedule,
+    nom: &Noms<T, L>,
+    b: &mut Block<T>,
+    rec: &mut BlockRecorder<T>,
+) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f")

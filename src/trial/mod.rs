@@ -8,8 +8,8 @@ pub mod limits;
 mod resolve;
 pub mod subjects;
 
-pub(crate) use file::{exact, exact_opt};
 pub use file::{CertificateFile, InitialValue, TrialFile};
+pub(crate) use file::{exact, exact_opt};
 pub use limits::MAX_STEPS;
 
 use crate::analysis::stability::Rk4Limit;
@@ -142,7 +142,9 @@ impl CarbCount {
         use crate::sim::random::{CARB_COUNT, normal_f64, uniform_f64};
         let e = match *self {
             CarbCount::Exact => 0.0,
-            CarbCount::Uniform { half_width } => half_width * (2.0 * uniform_f64(seed, cohort, lane, CARB_COUNT, 0) - 1.0),
+            CarbCount::Uniform { half_width } => {
+                half_width * (2.0 * uniform_f64(seed, cohort, lane, CARB_COUNT, 0) - 1.0)
+            }
             CarbCount::Normal { sd } => sd * normal_f64(seed, cohort, lane, CARB_COUNT, 0),
         };
         (1.0 + e).max(0.0)

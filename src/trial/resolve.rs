@@ -6,7 +6,8 @@ use super::file::ReferenceFile;
 use super::file::{CohortFile, InitialValue, TrialFile};
 use super::limits::*;
 use super::{
-    CarbCount, Cohort, Dist, Meal, MealModel, MetricsOn, Overrides, Reference, Trial, Variability, default_reference_note,
+    CarbCount, Cohort, Dist, Meal, MealModel, MetricsOn, Overrides, Reference, Trial, Variability,
+    default_reference_note,
 };
 use crate::analysis::stability;
 use crate::error::{TrialError, num};
@@ -239,10 +240,9 @@ fn resolve_reference(cx: &Ctx, r: ReferenceFile, cohorts: usize, certified: bool
 fn carb_count(cx: &Ctx, error: Option<f64>, dist: Option<&str>) -> Result<CarbCount, TrialError> {
     let Some(e) = error else {
         return match dist {
-            Some(_) => Err(cx.err(
-                "variability.carb_count_distribution",
-                "expected `carb_count_error` with it (the error's size)",
-            )),
+            Some(_) => Err(
+                cx.err("variability.carb_count_distribution", "expected `carb_count_error` with it (the error's size)")
+            ),
             None => Ok(CarbCount::Exact),
         };
     };

@@ -5,6 +5,7 @@
 mod common;
 
 mod bands;
+mod baselines;
 mod cli;
 mod contraction;
 mod engine;

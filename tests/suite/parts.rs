@@ -224,9 +224,9 @@ fn rejected(text: &str) -> String {
 fn part_tables_reject_unknown_kinds_misplaced_and_missing_parameters() {
     let parts = with_parts();
     // an unknown kind names the field and the kinds that exist
-    let e = rejected(&parts.replace("kind = \"observer_feedback\"", "kind = \"pid\""));
+    let e = rejected(&parts.replace("kind = \"observer_feedback\"", "kind = \"mpc\""));
     assert!(
-        e.contains("cohorts[0].controller.kind") && e.contains("\"observer_feedback\"") && e.contains("\"pid\""),
+        e.contains("cohorts[0].controller.kind") && e.contains("\"observer_feedback\"") && e.contains("\"mpc\""),
         "{e}"
     );
     let e = rejected(&parts.replace("model = \"ivp\"", "model = \"hovorka\""));
@@ -294,7 +294,7 @@ fn each_loop_has_its_own_kernel_source() {
     {
         assert_eq!(src.matches(f).count(), 1, "{f}");
     }
-    assert_eq!(lay.trace_fields(), 6);
+    assert_eq!(lay.trace_fields(), 7);
     assert_eq!(lay.traced, ["h1", "h2", "h3", "h4"]);
 }
 
@@ -336,7 +336,7 @@ fn a_new_controller_is_its_module_and_one_registry_line() {
     for o in &r.cohorts[0].outcomes {
         assert!((o.acc.min - target).abs() < 1e-9 && (o.acc.max - target).abs() < 1e-9, "{:?}", o.acc);
     }
-    assert_eq!(r.cohorts[0].trace_names, ["glucose_mg_dl", "u_uU_per_min"]);
+    assert_eq!(r.cohorts[0].trace_names, ["glucose_mg_dl", "u_uU_per_min", "sensor_mg_dl"]);
     assert_eq!(r.cohorts[0].state_names, ["x1", "x2", "x3", "x4", "d1", "d2"]);
 }
 

@@ -12,10 +12,14 @@
 use aptrial::analysis::stability::PaperLoop;
 use aptrial::backend::gpu::layout::loop_layout;
 use aptrial::backend::gpu::probe::{self, Probe, Ty};
+use aptrial::parts::controller::basal_bolus::{BasalBolus, BasalBolusLane, BasalBolusNominal};
 use aptrial::parts::controller::observer_feedback::{ObserverFeedback, ObserverNominal, ObserverState};
+use aptrial::parts::controller::pid::{Pid, PidNominal, PidState};
 use aptrial::parts::model::ivp::{Core, Ivp, IvpLane, IvpNominal, IvpState, core_rhs};
 use aptrial::parts::pump::ideal::{IdealPump, IdealPumpNominal};
-use aptrial::parts::{Controller, Empty, Fields, Grid, Model, Pump};
+use aptrial::parts::pump::quantized::{QuantizedNominal, QuantizedPump, QuantizedState};
+use aptrial::parts::sensor::cgm::{Cgm, CgmLane, CgmNominal, CgmState};
+use aptrial::parts::{Controller, Empty, Fields, Grid, Model, Pump, Sensor};
 use aptrial::run::Engine;
 use aptrial::sim::Precision;
 use aptrial::sim::kernel::{
@@ -251,6 +255,16 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
                 vec![IdealPump::deliver(&n, &Empty::new(), &Empty::new(), x[1])]
             }),
         ),
+        // after the first probes, whose seeds (their positions) the allowances were measured with
+        (
+            Probe::new("model_add_bolus", &[ml, ms, r, Ty::Bool], ms),
+            Box::new(move |x: &[T]| {
+                let p: IvpLane<T> = get(x, 0);
+                let mut s: IvpState<T> = get(x, nl);
+                Ivp::add_bolus(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
+                flat(&s)
+            }),
+        ),
     ]
 }
 
@@ -263,28 +277,165 @@ pub(crate) fn fused<T: Float>(ctx: &aptrial::backend::gpu::Context, p: Precision
     got[0].to_f64() != 0.0
 }
 
+/// The CGM sensor's, the quantized pump's and the PID controller's functions (one loop of them).
+fn cgm_quantized_pid_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
+    let r = Ty::R;
+    let sn = st::<CgmNominal<T>>("SensorNominal");
+    let sl = st::<CgmLane<T>>("SensorLane");
+    let ss = st::<CgmState<T>>("SensorState");
+    let pn = st::<QuantizedNominal<T>>("PumpNominal");
+    let ps = st::<QuantizedState<T>>("PumpState");
+    let cn = st::<PidNominal<T>>("ControllerNominal");
+    let cs = st::<PidState<T>>("ControllerState");
+    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
+    let (nsn, nsl, nss) = (CgmNominal::<T>::LEN, CgmLane::<T>::LEN, CgmState::<T>::LEN);
+    let (npn, nps) = (QuantizedNominal::<T>::LEN, QuantizedState::<T>::LEN);
+    let (ncn, ncs) = (PidNominal::<T>::LEN, PidState::<T>::LEN);
+    vec![
+        (
+            Probe::new("sensor_read", &[sn, sl, ss, r], ss),
+            Box::new(move |x: &[T]| {
+                let (n, p, s) = (get(x, 0), get(x, nsn), get(x, nsn + nsl));
+                flat(&Cgm::read(&n, &p, &s, x[nsn + nsl + nss]))
+            }),
+        ),
+        (
+            Probe::new("sensor_step", &[sn, GRID, sl, ss, r], ss),
+            Box::new(move |x: &[T]| {
+                let (n, g) = (get(x, 0), grid(x, nsn));
+                let (p, s) = (get(x, nsn + 3), get(x, nsn + 3 + nsl));
+                flat(&Cgm::step(&n, &g, &p, &s, x[nsn + 3 + nsl + nss]))
+            }),
+        ),
+        (
+            Probe::new("sensor_measure", &[sn, sl, ss, r], r),
+            Box::new(move |x: &[T]| {
+                let (n, p, s) = (get(x, 0), get(x, nsn), get(x, nsn + nsl));
+                vec![Cgm::measure(&n, &p, &s, x[nsn + nsl + nss])]
+            }),
+        ),
+        (
+            Probe::new("sensor_in_box", &[ss], Ty::Bool),
+            Box::new(|x: &[T]| vec![b(Cgm::in_box(&get::<T, CgmState<T>>(x, 0)))]),
+        ),
+        (
+            Probe::new("pump_deliver", &[pn, st::<Empty<T>>("PumpLane"), ps, r], r),
+            Box::new(move |x: &[T]| {
+                vec![QuantizedPump::deliver(&get(x, 0), &Empty::new(), &get(x, npn), x[npn + nps])]
+            }),
+        ),
+        (
+            Probe::new("pump_account", &[pn, ps, r, r], ps),
+            Box::new(move |x: &[T]| {
+                flat(&QuantizedPump::account(&get(x, 0), &get(x, npn), x[npn + nps], x[npn + nps + 1]))
+            }),
+        ),
+        (
+            Probe::new("bolus_flat", &[pn, ps, r], BOLUS_FLAT),
+            Box::new(move |x: &[T]| {
+                let (given, s) = QuantizedPump::bolus(&get(x, 0), &get(x, npn), x[npn + nps]);
+                vec![given, s.owed, s.bolus_owed, s.total_uu]
+            }),
+        ),
+        (
+            Probe::new("pump_step", &[pn, GRID, st::<Empty<T>>("PumpLane"), ps, r], ps),
+            Box::new(move |x: &[T]| {
+                let (n, g) = (get(x, 0), grid(x, npn));
+                flat(&QuantizedPump::step(&n, &g, &Empty::new(), &get(x, npn + 3), x[npn + 3 + nps]))
+            }),
+        ),
+        (
+            Probe::new("controller_command", &[cn, cs, r], r),
+            Box::new(move |x: &[T]| vec![Pid::command(&get(x, 0), &get(x, ncn), x[ncn + ncs])]),
+        ),
+        (
+            Probe::new("pid_rhs", &[cn, cs, r], cs),
+            Box::new(move |x: &[T]| flat(&Pid::rhs(&get(x, 0), &get(x, ncn), T::ZERO, x[ncn + ncs]))),
+        ),
+        (
+            Probe::new("controller_step", &[cn, GRID, cs, r, r], cs),
+            Box::new(move |x: &[T]| {
+                let (n, g) = (get(x, 0), grid(x, ncn));
+                flat(&Pid::step(&n, &g, &get(x, ncn + 3), x[ncn + 3 + ncs], x[ncn + 4 + ncs]))
+            }),
+        ),
+        (
+            Probe::new("controller_in_box", &[cs], Ty::Bool),
+            Box::new(|x: &[T]| vec![b(Pid::in_box(&get::<T, PidState<T>>(x, 0)))]),
+        ),
+    ]
+}
+
+/// `basal_bolus`'s functions.
+fn basal_bolus_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
+    let r = Ty::R;
+    let cn = st::<BasalBolusNominal<T>>("ControllerNominal");
+    let cl = st::<BasalBolusLane<T>>("ControllerLane");
+    let cs = st::<Empty<T>>("ControllerState");
+    let (ncn, ncl) = (BasalBolusNominal::<T>::LEN, BasalBolusLane::<T>::LEN);
+    vec![
+        (
+            Probe::new("controller_command", &[cn, cs, r], r),
+            Box::new(move |x: &[T]| vec![BasalBolus::command(&get(x, 0), &Empty::new(), x[ncn])]),
+        ),
+        (
+            Probe::new("controller_bolus", &[cn, cl, cs, r, r], r),
+            Box::new(move |x: &[T]| {
+                vec![BasalBolus::bolus(&get(x, 0), &get(x, ncn), &Empty::new(), x[ncn + ncl], x[ncn + ncl + 1])]
+            }),
+        ),
+    ]
+}
+
+/// The quantized pump's bolus and state, flattened (`pump_bolus` returns a nested struct).
+const BOLUS_FLAT: Ty = Ty::Struct("BolusFlat", &[("given", 0), ("owed", 0), ("bolus_owed", 0), ("total_uu", 0)]);
+const BOLUS_FLAT_WGSL: &str = "struct BolusFlat {\n    given: R,\n    owed: R,\n    bolus_owed: R,\n    total_uu: R,\n}\n\
+    fn bolus_flat(n: PumpNominal, s: PumpState, uu: R) -> BolusFlat {\n    let b = pump_bolus(n, s, uu);\n    \
+    return BolusFlat(b.given, b.s.owed, b.s.bolus_owed, b.s.total_uu);\n}\n";
+
 fn check<T: Float>(p: Precision) {
     let Some(engine) = crate::gpu::gpu_engine(p) else { return };
     let Engine::Gpu(ctx) = &engine else { unreachable!() };
     if fused::<T>(ctx, p) {
         eprintln!("{}: fma is fused", ctx.adapter.label());
-        compare::<T, T>(ctx, p);
+        compare_all::<T, T>(ctx, p);
     } else {
         eprintln!("{}: fma rounds twice; the twins run with real::unfused::Unfused", ctx.adapter.label());
-        compare::<T, T::Unfused>(ctx, p);
+        compare_all::<T, T::Unfused>(ctx, p);
     }
 }
 
-/// Every probe on the adapter against its twin computed in U.
-fn compare<T: Float, U: Real>(ctx: &aptrial::backend::gpu::Context, p: Precision) {
-    let all = twins::<U>();
-    let probes: Vec<Probe> = all.iter().map(|(p, _)| p.clone()).collect();
-    let src = probe::source(p, &loop_layout::<PaperLoop>(), &probes);
+/// Every loop's probes against their twins computed in U.
+fn compare_all<T: Float, U: Real>(ctx: &aptrial::backend::gpu::Context, p: Precision) {
     let mut report = String::new();
     let mut failed = false;
+    compare::<T, U>(ctx, p, &loop_layout::<PaperLoop>(), twins::<U>(), "", 0, &mut report, &mut failed);
+    let lay = loop_layout::<(Ivp, Cgm, QuantizedPump, Pid)>();
+    compare::<T, U>(ctx, p, &lay, cgm_quantized_pid_twins::<U>(), BOLUS_FLAT_WGSL, 100, &mut report, &mut failed);
+    let lay = loop_layout::<(Ivp, Cgm, QuantizedPump, BasalBolus)>();
+    compare::<T, U>(ctx, p, &lay, basal_bolus_twins::<U>(), "", 200, &mut report, &mut failed);
+    eprintln!("{report}");
+    assert!(!failed, "{report}");
+}
+
+/// Loop `lay`'s probes (its module with `extra` WGSL appended) against their twins computed in U.
+#[allow(clippy::too_many_arguments)]
+fn compare<T: Float, U: Real>(
+    ctx: &aptrial::backend::gpu::Context,
+    p: Precision,
+    lay: &aptrial::backend::gpu::layout::LoopLayout,
+    all: Vec<(Probe, Twin<U>)>,
+    extra: &str,
+    seed0: u64,
+    report: &mut String,
+    failed: &mut bool,
+) {
+    let probes: Vec<Probe> = all.iter().map(|(p, _)| p.clone()).collect();
+    let src = probe::source(p, lay, &probes) + extra;
     for (seed, (pr, twin)) in all.iter().enumerate() {
+        let seed = seed as u64 + seed0;
         let n_in = pr.inputs();
-        let mut input = records::<T>(n_in, RECORDS, seed as u64);
+        let mut input = records::<T>(n_in, RECORDS, seed);
         if pr.call == "real_ln" {
             // ln's domain in the kernel: 1e-30 (risk_ln_ln's floor) and up; the f64 shader's
             // exponent split holds over f32's normal range (shaders/split_f64.wgsl)
@@ -306,11 +457,9 @@ fn compare<T: Float, U: Real>(ctx: &aptrial::backend::gpu::Context, p: Precision
             }
         }
         let allowed = allowed(p, &pr.call);
-        report += &format!("{p:?} {}: {} ulp (allowed {allowed}) {}\n", pr.call, worst.0, worst.1);
-        failed |= worst.0 > allowed;
+        *report += &format!("{p:?} {} {}: {} ulp (allowed {allowed}) {}\n", lay.key, pr.call, worst.0, worst.1);
+        *failed |= worst.0 > allowed;
     }
-    eprintln!("{report}");
-    assert!(!failed, "{report}");
 }
 
 #[test]

@@ -564,8 +564,7 @@ impl Context {
         // trial-wide inputs and outputs
         let sched = Schedule::new(trial);
         let seed_key = crate::sim::random::key(trial.seed);
-        let mut meals: Vec<T> =
-            sched.meals.iter().flat_map(|&(s, g, a)| [T::c(s as f64), T::c(g), T::c(a)]).collect();
+        let mut meals: Vec<T> = sched.meals.iter().flat_map(|&(s, g, a)| [T::c(s as f64), T::c(g), T::c(a)]).collect();
         // a binding may not be empty; the kernel never reads past meal_end
         meals.extend([T::ZERO; MEAL_FIELDS]);
         // trace slots: the first rec.traces lanes of each cohort, in trial order

@@ -2,6 +2,6 @@
 //! line in `parts::registry`.
 
 pub mod basal;
-pub mod observer_feedback;
 pub mod basal_bolus;
+pub mod observer_feedback;
 pub mod pid;

@@ -57,7 +57,8 @@ pub struct PidConfig {
 
 impl Part for Pid {
     const KIND: &'static str = "pid";
-    const ABOUT: &'static str = "PID on the reading about the target, basal feed-forward, anti-windup, filtered derivative";
+    const ABOUT: &'static str =
+        "PID on the reading about the target, basal feed-forward, anti-windup, filtered derivative";
     const FIELDS: &'static [&'static str] = &["kp", "ki", "kd", "derivative_filter_min", "basal_u_per_h"];
     const WGSL: &'static str = include_str!("../../../shaders/parts/controller/pid.wgsl");
     type File = PidFile;

@@ -77,7 +77,8 @@ impl Part for QuantizedPump {
             Some(m) => cx.check.positive_max(&cx.field("max_u_per_h"), m, MAX_PUMP_U_PER_H, " U/h")?,
             None => cx.env.u_max_u_per_h,
         };
-        let inc = cx.check.positive_max(&cx.field("increment_u_per_h"), f.increment_u_per_h.unwrap_or(0.05), 10.0, " U/h")?;
+        let inc =
+            cx.check.positive_max(&cx.field("increment_u_per_h"), f.increment_u_per_h.unwrap_or(0.05), 10.0, " U/h")?;
         if inc > max {
             return Err(cx.err(
                 "increment_u_per_h",
@@ -93,9 +94,16 @@ impl Part for QuantizedPump {
         }
         let min = cx.within("min_u_per_h", f.min_u_per_h.unwrap_or(0.0), (0.0, max), " U/h")?;
         if !whole(min, inc) {
-            return Err(cx.err("min_u_per_h", format!("expected a whole number of increments of {inc} U/h, found {min}")));
+            return Err(
+                cx.err("min_u_per_h", format!("expected a whole number of increments of {inc} U/h, found {min}"))
+            );
         }
-        let bolus = cx.check.positive_max(&cx.field("bolus_increment_u"), f.bolus_increment_u.unwrap_or(0.05), MAX_BOLUS_U, " U")?;
+        let bolus = cx.check.positive_max(
+            &cx.field("bolus_increment_u"),
+            f.bolus_increment_u.unwrap_or(0.05),
+            MAX_BOLUS_U,
+            " U",
+        )?;
         Ok(QuantizedConfig {
             increment_u_per_h: inc,
             bolus_increment_u: bolus,
@@ -157,7 +165,13 @@ impl Pump for QuantizedPump {
 
     /// The delivered total grows by u dt (u is held over the step). WGSL twin: `pump_step`.
     #[inline(always)]
-    fn step<T: Real>(_: &QuantizedNominal<T>, g: &Grid<T>, _: &Empty<T>, s: &QuantizedState<T>, u: T) -> QuantizedState<T> {
+    fn step<T: Real>(
+        _: &QuantizedNominal<T>,
+        g: &Grid<T>,
+        _: &Empty<T>,
+        s: &QuantizedState<T>,
+        u: T,
+    ) -> QuantizedState<T> {
         QuantizedState { owed: s.owed, bolus_owed: s.bolus_owed, total_uu: g.dt.fma(u, s.total_uu) }
     }
 

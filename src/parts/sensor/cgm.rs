@@ -103,8 +103,7 @@ impl CgmConfig {
 
 impl Part for Cgm {
     const KIND: &'static str = "cgm";
-    const ABOUT: &'static str =
-        "a CGM: interstitial delay, Breton-Kovatchev AR(1) Johnson-SU error, whole mg/dL in a range, every sample_period_min";
+    const ABOUT: &'static str = "a CGM: interstitial delay, Breton-Kovatchev AR(1) Johnson-SU error, whole mg/dL in a range, every sample_period_min";
     const FIELDS: &'static [&'static str] = &[
         "tau_min",
         "tau_variability",
@@ -137,7 +136,8 @@ impl Part for Cgm {
                 ),
             ));
         }
-        let period = cx.within("sample_period_min", f.sample_period_min.unwrap_or(SAMPLE_PERIOD_MIN), (dt, 60.0), " min")?;
+        let period =
+            cx.within("sample_period_min", f.sample_period_min.unwrap_or(SAMPLE_PERIOD_MIN), (dt, 60.0), " min")?;
         cx.check.on_grid(&cx.field("sample_period_min"), period, dt)?;
         let range = f.range_mg_dl.unwrap_or(RANGE_MG_DL);
         let lo = cx.within("range_mg_dl", range[0], (0.0, 1000.0), " mg/dL")?;

@@ -1,5 +1,5 @@
 //! Glucose sensors. A new one is a module here, its WGSL twin in `shaders/parts/sensor/`, and one
 //! line in `parts::registry`.
 
-pub mod ideal;
 pub mod cgm;
+pub mod ideal;
