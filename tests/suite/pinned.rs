@@ -1,4 +1,5 @@
-//! The shipped trials' results, pinned: lanes.csv and bands.csv of every trial in `trials/`, f64
+//! The shipped trials' results, pinned: lanes.csv and bands.csv of every trial in `trials/` and
+//! `trials/compare/`, f64
 //! and f32, on the CPU and on lavapipe, hashed and compared with the values the code gave when
 //! they were pinned. A change that moves any number of a shipped trial fails here; update a pin
 //! only when an issue says that trial's results should change, and say so in the commit. (The
@@ -16,7 +17,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 }
 
 /// (trial file, precision, FNV-1a of lanes.csv, of bands.csv).
-const PINS: [(&str, &str, u64, u64); 12] = [
+const PINS: [(&str, &str, u64, u64); 28] = [
     ("observer.toml", "f64", 0x9e21c735bfbf0d6e, 0x63f6e63613b94b2b),
     ("observer.toml", "f32", 0xc2898e0c8020aee0, 0x63f6e63613b94b2b),
     ("scenario1.toml", "f64", 0x676df0bb5cbe15fd, 0x0e4c172d60eb1126),
@@ -29,11 +30,27 @@ const PINS: [(&str, &str, u64, u64); 12] = [
     ("scenario2c.toml", "f32", 0x74a5830b63bdec1f, 0xc539460ba31d4ac8),
     ("scenario2d.toml", "f64", 0xc36eedf7a278ed97, 0xf256328920c7f6f8),
     ("scenario2d.toml", "f32", 0x6a0ff1e1558770e8, 0x836a0ade5a8e8834),
+    ("compare/basal_bolus_cgm.toml", "f64", 0xc0400ffa349e091f, 0x93feb8c5fd61ab23),
+    ("compare/basal_bolus_cgm.toml", "f32", 0x77f5203d50612835, 0x04db72e437427168),
+    ("compare/basal_bolus_ideal.toml", "f64", 0x5eb2d71c6ee80c66, 0x313ae37cba033835),
+    ("compare/basal_bolus_ideal.toml", "f32", 0x4a84b0632ebad32d, 0x313ae37cba033835),
+    ("compare/basal_cgm.toml", "f64", 0x0d509df837b502e7, 0xfc369702031142a0),
+    ("compare/basal_cgm.toml", "f32", 0x6f1c2dec6ab4d669, 0xc523600b1983ed8c),
+    ("compare/basal_ideal.toml", "f64", 0xe6b691d61bef4372, 0x0048b2bb6add3482),
+    ("compare/basal_ideal.toml", "f32", 0xff4752547aa5599e, 0x0fd732691e88a0a8),
+    ("compare/observer_feedback_cgm.toml", "f64", 0xf46019ee54a01557, 0x91120441f23bbaa6),
+    ("compare/observer_feedback_cgm.toml", "f32", 0xc1f939ef60b0024d, 0x89696a824a8a775d),
+    ("compare/observer_feedback_ideal.toml", "f64", 0xe4ae0fff2397d684, 0x7b48405f4b111763),
+    ("compare/observer_feedback_ideal.toml", "f32", 0x74a5830b63bdec1f, 0xc539460ba31d4ac8),
+    ("compare/pid_cgm.toml", "f64", 0x48ceba3e94e13f9a, 0x288bdbe0577b33a5),
+    ("compare/pid_cgm.toml", "f32", 0x4ce5ee4a8620d7dd, 0x59bab68753c83d20),
+    ("compare/pid_ideal.toml", "f64", 0x7faea3f0d03e60d3, 0x0a3c6d19e848b282),
+    ("compare/pid_ideal.toml", "f32", 0x3553c286e7a4107b, 0x127c4bddad5e042e),
 ];
 
 /// (trial file, precision, FNV-1a of lanes.csv, of bands.csv) on lavapipe, pinned from the code
-/// before the loop was made of parts (c56184c).
-const GPU_PINS: [(&str, &str, u64, u64); 12] = [
+/// before the loop was made of parts (c56184c); trials/compare/ when it was written.
+const GPU_PINS: [(&str, &str, u64, u64); 28] = [
     ("observer.toml", "f64", 0xf758d17b093486b5, 0x63f6e63613b94b2b),
     ("observer.toml", "f32", 0xf408c1719bd5d701, 0x63f6e63613b94b2b),
     ("scenario1.toml", "f64", 0x42ffe7559a721229, 0x0e4c172d60eb1126),
@@ -46,6 +63,22 @@ const GPU_PINS: [(&str, &str, u64, u64); 12] = [
     ("scenario2c.toml", "f32", 0x98fb1126640fbc84, 0x170a5819ff76b441),
     ("scenario2d.toml", "f64", 0x956814ef45c64821, 0xf256328920c7f6f8),
     ("scenario2d.toml", "f32", 0x2e0348a7111cd53b, 0x1a60a13646ee97da),
+    ("compare/basal_bolus_cgm.toml", "f64", 0x09f12cafa03e2ae3, 0x93feb8c5fd61ab23),
+    ("compare/basal_bolus_cgm.toml", "f32", 0xe1e308264dba50a3, 0x04db72e437427168),
+    ("compare/basal_bolus_ideal.toml", "f64", 0xaafe7870d2b08e39, 0x313ae37cba033835),
+    ("compare/basal_bolus_ideal.toml", "f32", 0xa2b3709a71d41d9f, 0x313ae37cba033835),
+    ("compare/basal_cgm.toml", "f64", 0x85cedd30af16e492, 0xfc369702031142a0),
+    ("compare/basal_cgm.toml", "f32", 0x6262566280e8a7cb, 0xc523600b1983ed8c),
+    ("compare/basal_ideal.toml", "f64", 0x010960e430e3ffdc, 0x0048b2bb6add3482),
+    ("compare/basal_ideal.toml", "f32", 0xb6d9d7466ad9fa61, 0x0fd732691e88a0a8),
+    ("compare/observer_feedback_cgm.toml", "f64", 0x8d977bfdba0ae5b9, 0x91120441f23bbaa6),
+    ("compare/observer_feedback_cgm.toml", "f32", 0x5a7f08ec1dae82f4, 0xc32de4ef8e03c4bf),
+    ("compare/observer_feedback_ideal.toml", "f64", 0xdee01b39a2ab4f2f, 0x7b48405f4b111763),
+    ("compare/observer_feedback_ideal.toml", "f32", 0x98fb1126640fbc84, 0x170a5819ff76b441),
+    ("compare/pid_cgm.toml", "f64", 0x114d8feee424883f, 0x288bdbe0577b33a5),
+    ("compare/pid_cgm.toml", "f32", 0x87fdc13150fd053a, 0xf5ab6b4777595daf),
+    ("compare/pid_ideal.toml", "f64", 0xe75a22ae2e2fe02f, 0x0a3c6d19e848b282),
+    ("compare/pid_ideal.toml", "f32", 0xdc43feaa833d3a0e, 0xcee7697ab7725fec),
 ];
 
 /// lanes.csv and bands.csv of a run, hashed.
@@ -90,13 +123,18 @@ fn shipped_trials_give_the_pinned_bytes_on_lavapipe() {
 #[test]
 fn shipped_trials_give_the_pinned_bytes() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials");
-    let mut shipped: Vec<String> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".toml"))
-        .collect();
+    let mut shipped: Vec<String> = Vec::new();
+    for sub in ["", "compare/"] {
+        shipped.extend(
+            std::fs::read_dir(dir.join(sub))
+                .unwrap()
+                .map(|e| format!("{sub}{}", e.unwrap().file_name().to_string_lossy()))
+                .filter(|n| n.ends_with(".toml")),
+        );
+    }
     shipped.sort();
     let mut pinned: Vec<&str> = PINS.iter().map(|p| p.0).collect();
+    pinned.sort();
     pinned.dedup();
     assert_eq!(shipped, pinned, "every shipped trial must be pinned");
     let mut got = Vec::new();
