@@ -13,6 +13,12 @@
 //!   states decayed into subnormal numbers and the 40-day run went 4x slower per step; the two
 //!   rates should now be within noise of each other.
 //!
+//! - `devices`: the paper's loop with the ideal sensor and pump against the CGM sensor and the
+//!   quantized pump (trials/compare/observer_feedback_{ideal,cgm}.toml, subject 1, 10^5 lanes):
+//!   the CPU kernel (f64 and f32, 2 threads) and the GPU's (upload, dispatches, readback; with
+//!   and without the histograms), each pair in the same run so their ratio is the cost of the
+//!   realistic devices.
+//!
 //! `cargo bench --bench engine`; `-- 'whole_run/gpu'` filters. `APTRIAL_BENCH_QUICK=1` runs only
 //! 10^4 and 10^5 lanes.
 
@@ -159,5 +165,46 @@ fn long_trial(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench, whole_run, long_trial);
+fn devices(c: &mut Criterion) {
+    const IDEAL: &str = include_str!("../trials/compare/observer_feedback_ideal.toml");
+    const CGM: &str = include_str!("../trials/compare/observer_feedback_cgm.toml");
+    let mut g = c.benchmark_group("devices");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(5));
+    let lanes = 100_000;
+    let pool = match rayon::ThreadPoolBuilder::new().num_threads(2).build() {
+        Ok(p) => p,
+        Err(e) => panic!("{e}"),
+    };
+    let engines: Vec<(Precision, Option<Engine>)> =
+        [Precision::F32, Precision::F64].into_iter().map(|p| (p, gpu_engine(p))).collect();
+    for (label, text) in [("ideal", IDEAL), ("cgm-quantized", CGM)] {
+        let ov = Overrides { lanes: Some(lanes), seed: None };
+        let mut trial = match Trial::from_toml(Path::new(label), text, &ov) {
+            Ok(t) => t,
+            Err(e) => panic!("{e}"),
+        };
+        trial.cohorts.truncate(1);
+        let cohort = &trial.cohorts[0];
+        let specs = sampling::cohort(&trial, cohort);
+        g.throughput(Throughput::Elements((lanes * trial.steps) as u64));
+        g.bench_with_input(BenchmarkId::new("cpu-f64-2t", label), &lanes, |b, _| {
+            b.iter(|| pool.install(|| run_cohort::<f64>(&trial, cohort, &specs, &BARE, &|_| {})))
+        });
+        g.bench_with_input(BenchmarkId::new("cpu-f32-2t", label), &lanes, |b, _| {
+            b.iter(|| pool.install(|| run_cohort::<f32>(&trial, cohort, &specs, &BARE, &|_| {})))
+        });
+        for (p, engine) in &engines {
+            let Some(Engine::Gpu(ctx)) = engine else { continue };
+            let input = [(cohort, specs.as_slice())];
+            for (what, rec) in [("gpu-kernel", &BANDS), ("gpu-kernel-nobands", &BARE)] {
+                g.bench_with_input(BenchmarkId::new(format!("{what}-{}", p.name()), label), &lanes, |b, _| {
+                    b.iter(|| ctx.run(&trial, &input, &Chunking::default(), rec, &|_| {}).map(|r| r.0.len()))
+                });
+            }
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench, whole_run, long_trial, devices);
 criterion_main!(benches);

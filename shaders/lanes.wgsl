@@ -106,9 +106,11 @@ struct Clock {
     n: u32,
     m: u32,
     k: u32,
-    // the next reading's index and the steps to it (when the sensor reads)
-    kr: u32,
+    // the steps to the next reading, the next draw's index and the readings to it (when the
+    // sensor reads)
     to_read: u32,
+    kd: u32,
+    to_draw: u32,
     // steps until the next sample and control instants (0: step n is one); counters, because
     // integer division is scalar code on a software adapter and slow on every GPU
     to_sample: u32,
@@ -156,8 +158,8 @@ fn lane_ctx(i: u32) -> Ctx {
 // The clock at step_begin, which the host works out (layout::Dispatch::set_clock).
 fn start_clock() -> Clock {
     let d = dispatch;
-    return Clock(d.step_begin, d.meal_begin, d.next_sample, d.next_read, d.to_read, d.to_sample, d.to_control, d.bin,
-        d.to_bin);
+    return Clock(d.step_begin, d.meal_begin, d.next_sample, d.to_read, d.next_draw, d.to_draw, d.to_sample, d.to_control,
+        d.bin, d.to_bin);
 }
 
 // After sample instant k (when `due`): the next sample's index and band time bin.
@@ -192,16 +194,22 @@ fn add_meal(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {
 }
 
 // Twin: backend::cpu's read: at a reading instant (`due`, the first step of a body), the
-// sensor's reading with the lane's normal deviate of draw c.kr of stream SENSOR_NOISE; then the
-// reading clock advances by the body's `steps`.
+// sensor's reading, at a draw instant with the lane's normal deviate of draw c.kd of stream
+// SENSOR_NOISE; then the reading clock advances by the body's `steps`.
 fn sensor_read_due(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx, steps: u32) {
     let due = (*c).to_read == 0u;
     if due {
-        let w = philox(vec4<u32>(x.lane, SENSOR_NOISE, (*c).kr, dispatch.rng_cohort),
-            vec2<u32>(dispatch.key_lo, dispatch.key_hi));
-        (*l).s.s = sensor_read(x.nom.sensor, x.p.s, (*l).s.s, normal01(uniform01(w.x, w.y)));
+        let draw = (*c).to_draw == 0u;
+        var z = R(0.0);
+        if draw {
+            let w = philox(vec4<u32>(x.lane, SENSOR_NOISE, (*c).kd, dispatch.rng_cohort),
+                vec2<u32>(dispatch.key_lo, dispatch.key_hi));
+            z = normal01(uniform01(w.x, w.y));
+        }
+        (*l).s.s = sensor_read(x.nom.sensor, x.p.s, (*l).s.s, z, draw);
+        (*c).kd += select(0u, 1u, draw);
+        (*c).to_draw = select((*c).to_draw, dispatch.draw_every, draw) - 1u;
     }
-    (*c).kr += select(0u, 1u, due);
     (*c).to_read = select((*c).to_read, dispatch.read_every, due) - steps;
 }
 

@@ -31,14 +31,17 @@ fn philox(counter: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
     return c;
 }
 
-// Twin: random::normal (Acklam's quantile; every region computed, one selected).
+// Twin: random::normal (Acklam's quantile; both regions computed, one selected before the one
+// division).
 fn normal01(u: R) -> R {
     let q = u - 0.5;
     let r = q * q;
-    let central = normal_a(r) * q / normal_b(r);
     let low = u < 0.5;
     let t = select(R(1.0) - u, u, low);
     let s = sqrt(R(-2.0) * real_ln(t));
-    let tail = normal_c(s) / normal_d(s);
-    return select(central, select(-tail, tail, low), t < NORMAL_TAIL);
+    let c = normal_c(s);
+    let tail = t < NORMAL_TAIL;
+    let num = select(normal_a(r) * q, select(-c, c, low), tail);
+    let den = select(normal_b(r), normal_d(s), tail);
+    return num / den;
 }

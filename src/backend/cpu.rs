@@ -88,8 +88,9 @@ fn put<T: Real + Uniform, F: Fields<Elem = T>>(rows: &mut [[T; B]; MAX_ROWS], at
 struct Noms<T: Elem, L: Loop> {
     parts: Nominals<T, L>,
     engine: EngineNominal<T>,
-    /// The sensor's steps between readings (0: it does not read).
+    /// The sensor's steps between readings (0: it does not read) and readings between draws.
     read_every: usize,
+    draw_every: u32,
     /// The random draws' key (the trial's seed) and the cohort's index.
     key: [u32; 2],
     cohort: u32,
@@ -185,20 +186,25 @@ fn add_meal<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, gram
     }
 }
 
-/// Reading `k` of the sensor of every lane (`Sensor::read`), each with its lane's normal
-/// deviate of draw k of stream `random::SENSOR_NOISE`. WGSL twin: `sensor_read_due` in
-/// shaders/lanes.wgsl (at the first step of a body).
+/// Reading `k` of the sensor of every lane (`Sensor::read`); at a draw instant (every
+/// `draw_every` readings) each with its lane's normal deviate of draw k / draw_every of stream
+/// `random::SENSOR_NOISE`. WGSL twin: `sensor_read_due` in shaders/lanes.wgsl (at the first step
+/// of a body).
 #[inline(always)]
 fn read<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, k: u32) {
     let mut z = [T::ZERO; B];
-    for (i, z) in z.iter_mut().enumerate() {
-        let w = random::philox([b.first + i as u32, random::SENSOR_NOISE, k, nom.cohort], nom.key);
-        *z = random::normal(T::uniform(w[0], w[1]));
+    let draw = k.is_multiple_of(nom.draw_every);
+    if draw {
+        let n = k / nom.draw_every;
+        for (i, z) in z.iter_mut().enumerate() {
+            let w = random::philox([b.first + i as u32, random::SENSOR_NOISE, n, nom.cohort], nom.key);
+            *z = random::normal(T::uniform(w[0], w[1]));
+        }
     }
     for (i, &z) in z.iter().enumerate() {
         let sl: SL<L, T> = get(&b.rows, Rows::<L>::SL, i);
         let ss: SS<L, T> = get(&b.rows, Rows::<L>::SS, i);
-        put(&mut b.rows, Rows::<L>::SS, i, &L::S::read(&nom.parts.sensor, &sl, &ss, z));
+        put(&mut b.rows, Rows::<L>::SS, i, &L::S::read(&nom.parts.sensor, &sl, &ss, z, draw));
     }
 }
 
@@ -378,7 +384,7 @@ fn run_block_impl<T: Real + Uniform, L: Loop>(
             add_meal::<T, L>(nom, b, T::c(grams), T::c(announced));
             meals.next();
         }
-        if L::S::READS && nom.read_every > 0 && n % nom.read_every == 0 {
+        if L::S::READS && nom.read_every > 0 && n.is_multiple_of(nom.read_every) {
             read::<T, L>(nom, b, (n / nom.read_every) as u32);
         }
         let sample = n % sched.sample_every == 0;
@@ -519,6 +525,7 @@ fn run_loop<T: Real + Uniform, L: Loop>(
         parts: Nominals::new(trial, c, cfg).cast(),
         engine: EngineNominal::new(trial, c).cast(),
         read_every: L::S::read_every(trial, cfg.sensor),
+        draw_every: L::S::draw_every(trial, cfg.sensor).max(1) as u32,
         key: random::key(trial.seed),
         cohort: c.index as u32,
     };

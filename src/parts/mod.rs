@@ -144,10 +144,21 @@ pub trait Sensor: Part {
     fn read_every(_trial: &Trial, _cfg: &Self::Config) -> usize {
         0
     }
-    /// A reading, at a reading instant (before that step's sample and control): `z` is the lane's
-    /// standard normal deviate for this reading (`random::draw`, stream `random::SENSOR_NOISE`).
+    /// Readings between two random draws (a draw at reading 0, `draw_every`, …).
+    fn draw_every(_trial: &Trial, _cfg: &Self::Config) -> usize {
+        1
+    }
+    /// A reading, at a reading instant (before that step's sample and control). At a draw instant
+    /// (`draw`) `z` is the lane's standard normal deviate of draw k / draw_every of stream
+    /// `random::SENSOR_NOISE` (`random::draw`); between them it is 0.
     #[inline(always)]
-    fn read<T: Real>(_n: &Self::Nominal<T>, _p: &Self::Lane<T>, s: &Self::State<T>, _z: T) -> Self::State<T> {
+    fn read<T: Real>(
+        _n: &Self::Nominal<T>,
+        _p: &Self::Lane<T>,
+        s: &Self::State<T>,
+        _z: T,
+        _draw: bool,
+    ) -> Self::State<T> {
         *s
     }
     /// The measurement of plasma glucose `g`, mg/dL.

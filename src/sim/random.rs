@@ -32,7 +32,16 @@ pub fn mulhilo(a: u32, b: u32) -> (u32, u32) {
     (hi, lo)
 }
 
-/// Philox4x32-10 of `counter` under `key`. WGSL twin: `philox`.
+/// The high and low 32 bits of a × b through one 64-bit product: the same bits as [`mulhilo`]
+/// (tests/suite/random.rs), and one vector multiply on a CPU, where the 16-bit form takes four.
+#[inline(always)]
+pub fn mulhilo64(a: u32, b: u32) -> (u32, u32) {
+    let p = u64::from(a) * u64::from(b);
+    ((p >> 32) as u32, p as u32)
+}
+
+/// Philox4x32-10 of `counter` under `key`. WGSL twin: `philox` (which multiplies in 16-bit
+/// halves, [`mulhilo`]; the bits are the same).
 #[inline(always)]
 pub fn philox(counter: [u32; 4], key: [u32; 2]) -> [u32; 4] {
     let mut c = counter;
@@ -41,8 +50,8 @@ pub fn philox(counter: [u32; 4], key: [u32; 2]) -> [u32; 4] {
         if r > 0 {
             k = [k[0].wrapping_add(PHILOX_W0), k[1].wrapping_add(PHILOX_W1)];
         }
-        let (h0, l0) = mulhilo(PHILOX_M0, c[0]);
-        let (h1, l1) = mulhilo(PHILOX_M1, c[2]);
+        let (h0, l0) = mulhilo64(PHILOX_M0, c[0]);
+        let (h1, l1) = mulhilo64(PHILOX_M1, c[2]);
         c = [h1 ^ c[1] ^ k[0], l1, h0 ^ c[3] ^ k[1], l0];
     }
     c
@@ -153,20 +162,23 @@ fn horner<T: Real>(coef: &[f64], x: T) -> T {
     p
 }
 
-/// The standard normal quantile of u in (0, 1) (Acklam): a normal deviate from a uniform. All
-/// three regions are computed and one selected (no branch, so a loop of them vectorizes).
+/// The standard normal quantile of u in (0, 1) (Acklam): a normal deviate from a uniform. Both
+/// regions' numerators and denominators are computed and one pair selected before the one
+/// division (no branch, so a loop of them vectorizes; −(c/d) and (−c)/d are the same number).
 /// WGSL twin: `normal01` in shaders/random.wgsl.
 #[inline(always)]
 pub fn normal<T: Real>(u: T) -> T {
+    use crate::sim::real::select;
     let half = T::c(0.5);
     let q = u - half;
     let r = q * q;
-    let central = horner(&NORMAL_A, r) * q / horner(&NORMAL_B, r);
     // the tail nearer to u: its distance from 0 or 1
     let low = u < half;
-    let t = crate::sim::real::select(low, u, T::ONE - u);
+    let t = select(low, u, T::ONE - u);
     let s = (T::c(-2.0) * t.ln()).sqrt();
-    let tail = horner(&NORMAL_C, s) / horner(&NORMAL_D, s);
-    let tail = crate::sim::real::select(low, tail, -tail);
-    crate::sim::real::select(t < T::c(NORMAL_TAIL), tail, central)
+    let c = horner(&NORMAL_C, s);
+    let tail = t < T::c(NORMAL_TAIL);
+    let num = select(tail, select(low, c, -c), horner(&NORMAL_A, r) * q);
+    let den = select(tail, horner(&NORMAL_D, s), horner(&NORMAL_B, r));
+    num / den
 }

@@ -42,38 +42,52 @@ fn column(r: &RunResult, cohort: usize, name: &str) -> Vec<Vec<f64>> {
     c.traces.iter().map(|t| t.samples().map(|s| s[j]).collect()).collect()
 }
 
-/// The CGM's error at the steady state (interstitial glucose = plasma = the target, an integer)
-/// over 1000 lanes × 288 readings: the mean, variance and lag-1 autocorrelation of Breton and
-/// Kovatchev's AR(1) Johnson SU model in closed form (`CgmConfig::error_moments`), with the
-/// rounding to whole mg/dL adding 1/12 to the variance (Sheppard). Tolerances: four standard
-/// errors of the correlated samples.
-#[test]
-fn the_cgm_error_has_the_models_mean_variance_and_autocorrelation() {
-    let lanes = 1000;
-    let t = trial(&steady("[cohorts.sensor]\nkind = \"cgm\"\n[cohorts.controller]\nkind = \"basal\"\n", lanes));
+/// The errors (reading − target) of a steady-state CGM cohort: lanes × readings, and the
+/// sensor's parameters.
+fn cgm_errors(sensor: &str, lanes: usize) -> (Vec<Vec<f64>>, CgmConfig) {
+    let t = trial(&steady(
+        &format!("[cohorts.sensor]\nkind = \"cgm\"\n{sensor}[cohorts.controller]\nkind = \"basal\"\n"),
+        lanes,
+    ));
     let r = on(&t, Backend::Cpu, Precision::F64, lanes);
     let target = t.cohorts[0].target_mg_dl;
     let readings = column(&r, 0, "sensor_mg_dl");
     assert_eq!(readings.len(), lanes);
-    let err: Vec<Vec<f64>> = readings.iter().map(|l| l.iter().map(|y| y - target).collect()).collect();
     for y in readings.iter().flatten() {
         assert!(y.fract() == 0.0 && (40.0..=400.0).contains(y), "a reading {y}");
     }
-    let n = err.iter().map(Vec::len).sum::<usize>() as f64;
-    let mean = err.iter().flatten().sum::<f64>() / n;
-    let var = err.iter().flatten().map(|e| (e - mean).powi(2)).sum::<f64>() / n;
-    let (mut cov, mut pairs) = (0.0, 0.0);
-    for l in &err {
-        for w in l.windows(2) {
-            cov += (w[0] - mean) * (w[1] - mean);
-            pairs += 1.0;
-        }
-    }
-    let rho = cov / pairs / var;
     let cfg = match &t.cohorts[0].parts.sensor {
         aptrial::parts::registry::SensorSpec::Cgm(c) => c.clone(),
         other => panic!("{other:?}"),
     };
+    (readings.iter().map(|l| l.iter().map(|y| y - target).collect()).collect(), cfg)
+}
+
+/// Mean, variance and lag-`lag` autocorrelation of the readings `at` (offset, stride) of every lane.
+fn moments(err: &[Vec<f64>], offset: usize, stride: usize, lag: usize) -> (f64, f64, f64, f64) {
+    let pick: Vec<Vec<f64>> = err.iter().map(|l| l.iter().skip(offset).step_by(stride).copied().collect()).collect();
+    let n = pick.iter().map(Vec::len).sum::<usize>() as f64;
+    let mean = pick.iter().flatten().sum::<f64>() / n;
+    let var = pick.iter().flatten().map(|e| (e - mean).powi(2)).sum::<f64>() / n;
+    let (mut cov, mut pairs) = (0.0, 0.0);
+    for l in &pick {
+        for w in l.windows(lag + 1) {
+            cov += (w[0] - mean) * (w[lag] - mean);
+            pairs += 1.0;
+        }
+    }
+    (mean, var, cov / pairs / var, n)
+}
+
+/// The CGM's error at the steady state (interstitial glucose = plasma = the target, an integer)
+/// over 1000 lanes × 288 readings, with the AR(1) at the sample period: the mean, variance and
+/// lag-1 autocorrelation of Breton and Kovatchev's AR(1) Johnson SU model in closed form
+/// (`CgmConfig::error_moments`), with the rounding to whole mg/dL adding 1/12 to the variance
+/// (Sheppard). Tolerances: four standard errors of the correlated samples.
+#[test]
+fn the_cgm_error_has_the_models_mean_variance_and_autocorrelation() {
+    let (err, cfg) = cgm_errors("noise_period_min = 5.0\n", 1000);
+    let (mean, var, rho, n) = moments(&err, 0, 1, 1);
     let (m, v, r1) = cfg.error_moments();
     // the published defaults give about +0.72 mg/dL, 11.7 mg/dL sd, 0.69
     assert!(
@@ -90,6 +104,30 @@ fn the_cgm_error_has_the_models_mean_variance_and_autocorrelation() {
     assert!(rho > 0.6 && mean > 0.4);
 }
 
+/// The default: the AR(1) at 15 min (three readings), interpolated linearly. At the nodes
+/// (every third reading) the error has the closed-form moments with one node's lag; a reading a
+/// third of the way to the next node is (2 ε_a + ε_b)/3, of variance v (5 + 4ρ)/9.
+#[test]
+fn the_default_cgm_error_is_the_15_minute_model_interpolated() {
+    let (err, cfg) = cgm_errors("", 1000);
+    assert_eq!(cfg.readings_per_node(), 3);
+    let (m, v, r1) = cfg.error_moments();
+    let sheppard = 1.0 / 12.0;
+    let (mean, var, rho, n) = moments(&err, 0, 3, 1);
+    let se_mean = (v * (1.0 + r1) / (1.0 - r1) / n).sqrt();
+    eprintln!("nodes: mean {mean} ({m}), var {var} ({}), lag-1 {rho} ({r1})", v + sheppard);
+    assert!((mean - m).abs() < 4.0 * se_mean, "mean {mean} vs {m}");
+    assert!((var / (v + sheppard) - 1.0).abs() < 0.05, "variance {var} vs {}", v + sheppard);
+    assert!((rho - r1 * v / (v + sheppard)).abs() < 0.015, "lag-1 (15 min) {rho} vs {r1}");
+    let (mean1, var1, _, _) = moments(&err, 1, 3, 1);
+    let want = v * (5.0 + 4.0 * r1) / 9.0 + sheppard;
+    eprintln!("a third of the way: mean {mean1}, var {var1} ({want})");
+    assert!((mean1 - m).abs() < 4.0 * se_mean && (var1 / want - 1.0).abs() < 0.05, "{mean1} {var1} vs {want}");
+    // consecutive readings, 5 min apart, are more alike than nodes 15 min apart
+    let (_, _, rho5, _) = moments(&err, 0, 1, 1);
+    assert!(rho5 > rho + 0.1, "{rho5} vs {rho}");
+}
+
 fn cgm(c: CgmConfig) -> CgmConfig {
     c
 }
@@ -102,6 +140,7 @@ fn the_cgm_moments_are_the_closed_forms_limits() {
         tau_min: 10.0,
         tau_variability: 0.0,
         sample_period_min: 5.0,
+        noise_period_min: 5.0,
         pacf: 0.01,
         xi_mg_dl: 2.0,
         lambda_mg_dl: 10.0,
@@ -158,7 +197,7 @@ fn the_quantized_pump_delivers_what_was_commanded_to_within_one_increment() {
         assert!((commanded - delivered - s.owed).abs() < 1e-6 * commanded, "rates: {commanded} {delivered} {}", s.owed);
         assert!((commanded - delivered).abs() < n.inc * period);
         assert!((asked - given - s.bolus_owed).abs() < 1e-3 && (asked - given) < n.bolus_inc);
-        assert!((s.total_uu - given).abs() < 1e-3, "the total counts the boluses");
+        assert!((s.total_uu - given - delivered).abs() < 1e-9 * s.total_uu, "the total counts rates and boluses");
     }
 }
 
@@ -422,8 +461,9 @@ fn bad_sensor_pump_and_controller_parameters_are_named() {
             "low < high",
         ),
         ("[cohorts.sensor]\nkind = \"cgm\"\nrange_mg_dl = [40.0]", "cohorts[0].sensor.range_mg_dl", "exactly 2"),
-        ("[cohorts.sensor]\nkind = \"cgm\"\ntau_min = 0.5", "cohorts[0].sensor.tau_min", "at least dt_min"),
-        ("[cohorts.sensor]\nkind = \"cgm\"\ntau_min = -3.0", "cohorts[0].sensor.tau_min", "[0, 120]"),
+        ("[cohorts.sensor]\nkind = \"cgm\"\ntau_min = 0.0", "cohorts[0].sensor.tau_min", "(0, 120]"),
+        ("[cohorts.sensor]\nkind = \"cgm\"\ntau_min = -3.0", "cohorts[0].sensor.tau_min", "(0, 120]"),
+        ("[cohorts.sensor]\nkind = \"cgm\"\ntau_min = 500.0", "cohorts[0].sensor.tau_min", "(0, 120]"),
         (
             "[cohorts.sensor]\nkind = \"cgm\"\nsample_period_min = 2.5",
             "cohorts[0].sensor.sample_period_min",

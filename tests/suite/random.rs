@@ -7,7 +7,7 @@ use aptrial::backend::gpu::layout::loop_layout;
 use aptrial::backend::gpu::probe::{self, Probe, Ty};
 use aptrial::run::Engine;
 use aptrial::sim::Precision;
-use aptrial::sim::random::{Uniform, key, mulhilo, philox};
+use aptrial::sim::random::{Uniform, key, mulhilo, mulhilo64, philox};
 use aptrial::sim::real::unfused::Unfused;
 
 #[test]
@@ -26,6 +26,7 @@ fn mulhilo_is_the_64_bit_product() {
     for (a, b) in [(0u32, 0u32), (1, u32::MAX), (u32::MAX, u32::MAX), (0xD2511F53, 0x12345678), (65535, 65537)] {
         let p = u64::from(a) * u64::from(b);
         assert_eq!(mulhilo(a, b), ((p >> 32) as u32, p as u32), "{a} {b}");
+        assert_eq!(mulhilo64(a, b), mulhilo(a, b));
     }
 }
 

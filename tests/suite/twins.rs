@@ -293,10 +293,10 @@ fn cgm_quantized_pid_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
     let (ncn, ncs) = (PidNominal::<T>::LEN, PidState::<T>::LEN);
     vec![
         (
-            Probe::new("sensor_read", &[sn, sl, ss, r], ss),
+            Probe::new("sensor_read", &[sn, sl, ss, r, Ty::Bool], ss),
             Box::new(move |x: &[T]| {
                 let (n, p, s) = (get(x, 0), get(x, nsn), get(x, nsn + nsl));
-                flat(&Cgm::read(&n, &p, &s, x[nsn + nsl + nss]))
+                flat(&Cgm::read(&n, &p, &s, x[nsn + nsl + nss], bool_of(x[nsn + nsl + nss + 1])))
             }),
         ),
         (

@@ -9,7 +9,7 @@ fn pump_deliver(n: PumpNominal, p: PumpLane, s: PumpState, command: R) -> R {
 
 // Twin: QuantizedPump::account.
 fn pump_account(n: PumpNominal, s: PumpState, command: R, u: R) -> PumpState {
-    return PumpState(fma(min(max(command, n.min), n.max) - u, n.period, s.owed), s.bolus_owed, s.total_uu);
+    return PumpState(fma(min(max(command, n.min), n.max) - u, n.period, s.owed), s.bolus_owed, fma(u, n.period, s.total_uu));
 }
 
 // Twin: QuantizedPump::bolus (the bolus given, and the state after it).
@@ -21,7 +21,7 @@ fn pump_bolus(n: PumpNominal, s: PumpState, uu: R) -> PumpBolus {
 
 // Twin: QuantizedPump::step.
 fn pump_step(n: PumpNominal, g: Grid, p: PumpLane, s: PumpState, u: R) -> PumpState {
-    return PumpState(s.owed, s.bolus_owed, fma(g.dt, u, s.total_uu));
+    return s;
 }
 
 // Twin: QuantizedPump::in_box.

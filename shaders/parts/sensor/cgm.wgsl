@@ -1,13 +1,24 @@
 // The `cgm` sensor: the twin of src/parts/sensor/cgm.rs (read, measure, step, in_box), the same
 // operation order.
 
-// Twin: Cgm::read (sinh through one exp).
-fn sensor_read(n: SensorNominal, p: SensorLane, s: SensorState, z: R) -> SensorState {
-    let e = n.pacf * (s.e + z);
+// Twin: cgm::johnson_su (sinh through one exp).
+fn johnson_su(n: SensorNominal, e: R) -> R {
     let t = real_exp((e - n.gamma) * n.inv_delta);
-    let eps = fma(n.lambda, R(0.5) * (t - R(1.0) / t), n.xi);
+    return fma(n.lambda, R(0.5) * (t - R(1.0) / t), n.xi);
+}
+
+// Twin: Cgm::read (a node when `draw`).
+fn sensor_read(n: SensorNominal, p: SensorLane, s: SensorState, z: R, draw: bool) -> SensorState {
+    var e = s.e;
+    var eps = s.eps + s.slope;
+    var slope = s.slope;
+    if draw {
+        eps = johnson_su(n, s.e);
+        e = n.pacf * (s.e + z);
+        slope = (johnson_su(n, e) - eps) * n.inv_nodes;
+    }
     let reading = min(max(floor(s.ig + eps + R(0.5)), n.lo), n.hi);
-    return SensorState(s.ig, e, reading);
+    return SensorState(s.ig, e, eps, slope, reading);
 }
 
 // Twin: Cgm::measure (the held reading).
@@ -15,16 +26,11 @@ fn sensor_measure(n: SensorNominal, p: SensorLane, s: SensorState, g: R) -> R {
     return s.reading;
 }
 
-// Twin: Cgm::step (RK4 of the interstitial delay with g held).
+// Twin: Cgm::step (the interstitial delay over the step, exactly, with g held).
 fn sensor_step(n: SensorNominal, gr: Grid, p: SensorLane, s: SensorState, g: R) -> SensorState {
-    let k1 = (g - s.ig) * p.inv_tau;
-    let k2 = (g - fma(gr.half_dt, k1, s.ig)) * p.inv_tau;
-    var sum = fma(R(2.0), k2, k1);
-    let k3 = (g - fma(gr.half_dt, k2, s.ig)) * p.inv_tau;
-    sum = fma(R(2.0), k3, sum);
-    let k4 = (g - fma(gr.dt, k3, s.ig)) * p.inv_tau;
-    sum = fma(R(1.0), k4, sum);
-    return SensorState(fma(gr.dt_6, sum, s.ig), s.e, s.reading);
+    var o = s;
+    o.ig = fma(s.ig - g, p.decay, g);
+    return o;
 }
 
 // Twin: Cgm::in_box.

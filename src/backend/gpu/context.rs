@@ -712,6 +712,7 @@ impl Context {
                     key_hi: seed_key[1],
                     rng_cohort: cohorts[ci].0.index as u32,
                     read_every: lp.read_every as u32,
+                    draw_every: lp.draw_every as u32,
                     metrics_on_sensor: u32::from(cohorts[ci].0.metrics_on == crate::trial::MetricsOn::Sensor),
                     ..Dispatch::default()
                 };
@@ -820,8 +821,9 @@ struct GpuLoop<'a, T> {
     nominal: Vec<T>,
     /// The number of state values (the `lane_state` buffer less u and y).
     states: usize,
-    /// The sensor's steps between readings (0: none).
+    /// The sensor's steps between readings (0: none) and readings between its draws.
     read_every: usize,
+    draw_every: usize,
     /// Writes one lane's per-lane values (`LaneBuffer::Plant`) and initial states.
     lane: Box<LaneFill<'a, T>>,
     state_names: Vec<String>,
@@ -853,6 +855,7 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
         let controller = cfg.controller.clone();
         let sensor = cfg.sensor.clone();
         let read_every = L::S::read_every(trial, cfg.sensor);
+        let draw_every = L::S::draw_every(trial, cfg.sensor).max(1);
         let lane = move |spec: &LaneSpec, plant: &mut [T], state: &mut [T]| {
             let mut at = 0;
             fill(plant, &mut at, &L::M::lane(trial, c, spec));
@@ -873,6 +876,7 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
             nominal,
             states,
             read_every,
+            draw_every,
             lane: Box::new(lane),
             state_names: crate::sim::state_names::<L>(),
             trace_names: crate::sim::trace_names::<L>(),

@@ -137,18 +137,21 @@ pub struct Dispatch {
     pub key_lo: u32,
     pub key_hi: u32,
     pub rng_cohort: u32,
-    /// The sensor's steps between readings (0: it takes none), the next reading's index and the
-    /// steps to it (set by [`Dispatch::set_clock`]).
+    /// The sensor's steps between readings (0: it takes none) and readings between its random
+    /// draws; the steps to the next reading, the next draw's index and the readings to it (set by
+    /// [`Dispatch::set_clock`]).
     pub read_every: u32,
-    pub next_read: u32,
+    pub draw_every: u32,
     pub to_read: u32,
+    pub next_draw: u32,
+    pub to_draw: u32,
     /// 1 when the metrics count the sensor's measurement (`metrics_on = "sensor"`).
     pub metrics_on_sensor: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 30] = [
+    pub const FIELDS: [&str; 32] = [
         "lane_count",
         "stride",
         "step_begin",
@@ -176,8 +179,10 @@ impl Dispatch {
         "key_hi",
         "rng_cohort",
         "read_every",
-        "next_read",
+        "draw_every",
         "to_read",
+        "next_draw",
+        "to_draw",
         "metrics_on_sensor",
     ];
 
@@ -195,9 +200,12 @@ impl Dispatch {
         self.bin = k / be;
         self.to_bin = be - k % be;
         if self.read_every > 0 {
-            let re = self.read_every;
-            self.next_read = n.div_ceil(re);
+            let (re, de) = (self.read_every, self.draw_every.max(1));
+            // reading r falls on step r * re, draw d on reading d * de
+            let r = n.div_ceil(re);
             self.to_read = (re - n % re) % re;
+            self.next_draw = r.div_ceil(de);
+            self.to_draw = (de - r % de) % de;
         }
     }
 }

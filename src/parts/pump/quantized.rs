@@ -4,7 +4,7 @@
 //! not above the command (clamped to [min, max]) plus the carried insulin spread over the control
 //! period, and the carry is what remains; a bolus's remainder is carried to the next bolus. Over a
 //! trial the insulin delivered equals the insulin commanded to within one increment of each kind
-//! (`total_uU` counts what was delivered). WGSL twin: shaders/parts/pump/quantized.wgsl.
+//! (`total_uu` counts what was delivered). WGSL twin: shaders/parts/pump/quantized.wgsl.
 
 use crate::error::TrialError;
 use crate::model::UU_PER_MIN_PER_U_PER_H;
@@ -147,11 +147,12 @@ impl Pump for QuantizedPump {
         ((want * n.inv_inc).floor() * n.inc).max(n.min).min(n.max)
     }
 
-    /// The carry after delivering `u` for `command` over the period. WGSL twin: `pump_account`.
+    /// The carry after delivering `u` for `command` over the period, and the total with the
+    /// period's delivery u × period (u is held over it). WGSL twin: `pump_account`.
     #[inline(always)]
     fn account<T: Real>(n: &QuantizedNominal<T>, s: &QuantizedState<T>, command: T, u: T) -> QuantizedState<T> {
         let owed = (command.max(n.min).min(n.max) - u).fma(n.period, s.owed);
-        QuantizedState { owed, bolus_owed: s.bolus_owed, total_uu: s.total_uu }
+        QuantizedState { owed, bolus_owed: s.bolus_owed, total_uu: u.fma(n.period, s.total_uu) }
     }
 
     /// Whole bolus increments of the request (if positive) plus the carried remainder. WGSL
@@ -163,16 +164,17 @@ impl Pump for QuantizedPump {
         (given, QuantizedState { owed: s.owed, bolus_owed: want - given, total_uu: s.total_uu + given })
     }
 
-    /// The delivered total grows by u dt (u is held over the step). WGSL twin: `pump_step`.
+    /// Nothing changes between control instants (the total counts each period's delivery at its
+    /// start, `account`). WGSL twin: `pump_step`.
     #[inline(always)]
     fn step<T: Real>(
         _: &QuantizedNominal<T>,
-        g: &Grid<T>,
+        _: &Grid<T>,
         _: &Empty<T>,
         s: &QuantizedState<T>,
-        u: T,
+        _: T,
     ) -> QuantizedState<T> {
-        QuantizedState { owed: s.owed, bolus_owed: s.bolus_owed, total_uu: g.dt.fma(u, s.total_uu) }
+        *s
     }
 
     #[inline(always)]

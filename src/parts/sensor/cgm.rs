@@ -2,12 +2,15 @@
 //! simulation of the accuracy of continuous glucose sensors", J Diabetes Sci Technol 2:853), the
 //! sensor model simglucose uses (its `sensor_params.csv`, `noise_gen.py`). Interstitial glucose
 //! follows plasma glucose through a first-order delay, IG' = (G − IG)/τ (τ per lane, optionally
-//! varied); every `sample_period_min` the sensor reads: its error state follows the AR(1)
-//! e ← PACF (e + z), z a standard normal deviate of the lane's counter-based stream, the error is
-//! the Johnson SU transform ε = ξ + λ sinh((e − γ)/δ), and the reading IG + ε is rounded to whole
-//! mg/dL and clamped to the reading range. Between readings the last one is held.
-//! simglucose runs the AR(1) at 15 min and interpolates to the sample period; here it runs at the
-//! sample period itself (so its lag-1 autocorrelation is PACF's at that period; docs/MODEL.md).
+//! varied), integrated exactly over each step with G held at the step's start (as every part
+//! holds its inputs over a step): IG ← G + (IG − G) e^(−dt/τ). The error follows the AR(1)
+//! e ← PACF (e + z) every `noise_period_min` (15 min by default, the period Breton and Kovatchev
+//! fitted PACF at and simglucose runs it at; z a standard normal deviate of the lane's
+//! counter-based stream), transformed by Johnson SU, ε = ξ + λ sinh((e − γ)/δ), and interpolated
+//! linearly between those nodes (simglucose interpolates a cubic through them). Every
+//! `sample_period_min` the sensor reads IG + ε, rounded to whole mg/dL and clamped to the
+//! reading range; between readings the last one is held. With `noise_period_min =
+//! sample_period_min` the AR(1) runs at the sample period itself.
 //! WGSL twin: shaders/parts/sensor/cgm.wgsl.
 
 use crate::error::TrialError;
@@ -22,18 +25,21 @@ use serde::{Deserialize, Serialize};
 pub struct Cgm;
 
 crate::fields! {
-    /// The error model's PACF, ξ, λ, 1/δ and γ (mg/dL where they have a unit), the reading range.
-    pub struct CgmNominal { pacf, xi, lambda, inv_delta, gamma, lo, hi }
+    /// The error model's PACF, ξ, λ, 1/δ and γ (mg/dL where they have a unit), the reading range,
+    /// 1 / (readings per noise node).
+    pub struct CgmNominal { pacf, xi, lambda, inv_delta, gamma, lo, hi, inv_nodes }
 }
 
 crate::fields! {
-    /// 1/τ of the lane's interstitial delay, /min.
-    pub struct CgmLane { inv_tau }
+    /// e^(−dt/τ) of the lane's interstitial delay τ over one step.
+    pub struct CgmLane { decay }
 }
 
 crate::fields! {
-    /// Interstitial glucose (mg/dL), the error's AR(1) state, the held reading (mg/dL).
-    pub struct CgmState { ig, e, reading }
+    /// Interstitial glucose (mg/dL); the error's AR(1) state at the next noise node; the error of
+    /// the last reading and its change per reading until the next node (mg/dL); the held reading
+    /// (mg/dL).
+    pub struct CgmState { ig, e, eps, slope, reading }
 }
 
 /// Breton & Kovatchev 2008's error model as simglucose ships it (all three of its sensors share
@@ -46,6 +52,8 @@ pub const GAMMA: f64 = -0.5444;
 /// The interstitial delay (Breton & Kovatchev's diffusion model; about 10 min, Rebrin et al. 1999).
 pub const TAU_MIN: f64 = 10.0;
 pub const SAMPLE_PERIOD_MIN: f64 = 5.0;
+/// simglucose's `MDL_SAMPLE_TIME`.
+pub const NOISE_PERIOD_MIN: f64 = 15.0;
 pub const RANGE_MG_DL: [f64; 2] = [40.0, 400.0];
 
 /// `[cohorts.sensor]` with `kind = "cgm"`.
@@ -56,6 +64,7 @@ pub struct CgmFile {
     /// Relative half-width of the per-lane uniform factor on τ.
     pub tau_variability: Option<f64>,
     pub sample_period_min: Option<f64>,
+    pub noise_period_min: Option<f64>,
     pub pacf: Option<f64>,
     pub xi_mg_dl: Option<f64>,
     pub lambda_mg_dl: Option<f64>,
@@ -71,6 +80,7 @@ pub struct CgmConfig {
     pub tau_min: f64,
     pub tau_variability: f64,
     pub sample_period_min: f64,
+    pub noise_period_min: f64,
     pub pacf: f64,
     pub xi_mg_dl: f64,
     pub lambda_mg_dl: f64,
@@ -85,8 +95,18 @@ impl CgmConfig {
         self.pacf / (1.0 - self.pacf * self.pacf).sqrt()
     }
 
-    /// The error ε's stationary mean, variance and lag-1 autocorrelation (between two readings),
-    /// in closed form: e is normal with variance s² = e_sd², lag-1 correlation ρ = PACF, and with
+    /// Readings per noise node.
+    pub fn readings_per_node(&self) -> usize {
+        (self.noise_period_min / self.sample_period_min).round() as usize
+    }
+
+    /// The Johnson SU transform of an AR(1) state.
+    pub fn transform(&self, e: f64) -> f64 {
+        self.xi_mg_dl + self.lambda_mg_dl * ((e - self.gamma) / self.delta).sinh()
+    }
+
+    /// The error ε's stationary mean, variance and lag-1 autocorrelation at the noise nodes
+    /// (one noise period apart), in closed form: e is normal with variance s² = e_sd², lag-1 correlation ρ = PACF, and with
     /// a = 1/δ, E sinh(a(e − γ)) = −sinh(aγ) exp(a²s²/2), E sinh² = (cosh(2aγ) exp(2a²s²) − 1)/2,
     /// E sinh(a(e₁ − γ)) sinh(a(e₂ − γ)) = (cosh(2aγ) exp(a²s²(1 + ρ)) − exp(a²s²(1 − ρ)))/2.
     pub fn error_moments(&self) -> (f64, f64, f64) {
@@ -108,6 +128,7 @@ impl Part for Cgm {
         "tau_min",
         "tau_variability",
         "sample_period_min",
+        "noise_period_min",
         "pacf",
         "xi_mg_dl",
         "lambda_mg_dl",
@@ -125,20 +146,20 @@ impl Part for Cgm {
     fn resolve(cx: &PartCx, f: CgmFile) -> Result<CgmConfig, TrialError> {
         let dt = cx.env.dt_min;
         let var = cx.within("tau_variability", f.tau_variability.unwrap_or(0.0), (0.0, 0.9), "")?;
-        let tau = cx.within("tau_min", f.tau_min.unwrap_or(TAU_MIN), (0.0, 120.0), " min")?;
-        // RK4 of IG' = (G − IG)/τ is stable and accurate for dt/τ up to 1 (the bound is 2.78)
-        if tau * (1.0 - var) < dt {
-            return Err(cx.err(
-                "tau_min",
-                format!(
-                    "expected a delay of at least dt_min = {dt} min for every lane (tau_min × (1 − tau_variability) = {} min)",
-                    tau * (1.0 - var)
-                ),
-            ));
+        let tau = f.tau_min.unwrap_or(TAU_MIN);
+        if !(tau.is_finite() && tau > 0.0 && tau <= 120.0) {
+            return Err(
+                cx.err("tau_min", format!("expected a delay in (0, 120] min, found {}", crate::error::num(tau)))
+            );
         }
         let period =
             cx.within("sample_period_min", f.sample_period_min.unwrap_or(SAMPLE_PERIOD_MIN), (dt, 60.0), " min")?;
         cx.check.on_grid(&cx.field("sample_period_min"), period, dt)?;
+        let noise = f.noise_period_min.unwrap_or(NOISE_PERIOD_MIN.max(period));
+        let noise = cx.within("noise_period_min", noise, (period, 240.0), " min")?;
+        cx.check.on_grid(&cx.field("noise_period_min"), noise, period).map_err(|_| {
+            cx.err("noise_period_min", format!("expected a multiple of sample_period_min = {period}, found {noise}"))
+        })?;
         let range = f.range_mg_dl.unwrap_or(RANGE_MG_DL);
         let lo = cx.within("range_mg_dl", range[0], (0.0, 1000.0), " mg/dL")?;
         let hi = cx.within("range_mg_dl", range[1], (0.0, 1000.0), " mg/dL")?;
@@ -153,6 +174,7 @@ impl Part for Cgm {
             tau_min: tau,
             tau_variability: var,
             sample_period_min: period,
+            noise_period_min: noise,
             pacf,
             xi_mg_dl: cx.finite_abs("xi_mg_dl", f.xi_mg_dl.unwrap_or(XI_MG_DL), 100.0)?,
             lambda_mg_dl: cx.within("lambda_mg_dl", f.lambda_mg_dl.unwrap_or(LAMBDA_MG_DL), (0.0, 100.0), " mg/dL")?,
@@ -175,35 +197,47 @@ impl Sensor for Cgm {
             gamma: cfg.gamma,
             lo: cfg.range_mg_dl[0],
             hi: cfg.range_mg_dl[1],
+            inv_nodes: 1.0 / cfg.readings_per_node() as f64,
         }
     }
 
-    /// τ (1 + v (2u − 1)), u the lane's draw 1 of stream `random::SENSOR_LANE`.
+    /// τ = tau_min (1 + v (2u − 1)), u the lane's draw 1 of stream `random::SENSOR_LANE`.
     fn lane(trial: &Trial, c: &Cohort, cfg: &CgmConfig, spec: &LaneSpec) -> CgmLane<f64> {
         let u = uniform_f64(trial.seed, c.index, spec.index, SENSOR_LANE, 1);
-        CgmLane { inv_tau: 1.0 / (cfg.tau_min * (1.0 + cfg.tau_variability * (2.0 * u - 1.0))) }
+        let tau = cfg.tau_min * (1.0 + cfg.tau_variability * (2.0 * u - 1.0));
+        CgmLane { decay: (-trial.dt_min / tau).exp() }
     }
 
-    /// IG = G; the error state drawn from its stationary distribution (draw 0 of stream
-    /// `random::SENSOR_LANE`), so the first reading's error has the stationary law too.
+    /// IG = G; the error state at node 0 drawn from its stationary distribution (draw 0 of
+    /// stream `random::SENSOR_LANE`), so every node's error has the stationary law.
     fn initial(trial: &Trial, c: &Cohort, cfg: &CgmConfig, spec: &LaneSpec, g: f64) -> CgmState<f64> {
         let z = normal_f64(trial.seed, c.index, spec.index, SENSOR_LANE, 0);
         let reading = (g + 0.5).floor().max(cfg.range_mg_dl[0]).min(cfg.range_mg_dl[1]);
-        CgmState { ig: g, e: cfg.e_sd() * z, reading }
+        CgmState { ig: g, e: cfg.e_sd() * z, eps: 0.0, slope: 0.0, reading }
     }
 
     fn read_every(trial: &Trial, cfg: &CgmConfig) -> usize {
         (cfg.sample_period_min / trial.dt_min).round() as usize
     }
 
-    /// WGSL twin: `sensor_read`.
+    fn draw_every(_: &Trial, cfg: &CgmConfig) -> usize {
+        cfg.readings_per_node()
+    }
+
+    /// At a node (`draw`): the node's error from the AR state, the next node's state
+    /// PACF (e + z) and the slope to its error; between nodes the error moves by the slope. The
+    /// reading is IG + ε rounded, clamped. WGSL twin: `sensor_read`.
     #[inline(always)]
-    fn read<T: Real>(n: &CgmNominal<T>, _: &CgmLane<T>, s: &CgmState<T>, z: T) -> CgmState<T> {
-        let e = n.pacf * (s.e + z);
-        let t = ((e - n.gamma) * n.inv_delta).exp();
-        let eps = n.lambda.fma(T::c(0.5) * (t - T::ONE / t), n.xi);
+    fn read<T: Real>(n: &CgmNominal<T>, _: &CgmLane<T>, s: &CgmState<T>, z: T, draw: bool) -> CgmState<T> {
+        let (e, eps, slope) = if draw {
+            let here = johnson_su(n, s.e);
+            let e = n.pacf * (s.e + z);
+            (e, here, (johnson_su(n, e) - here) * n.inv_nodes)
+        } else {
+            (s.e, s.eps + s.slope, s.slope)
+        };
         let reading = (s.ig + eps + T::c(0.5)).floor().max(n.lo).min(n.hi);
-        CgmState { ig: s.ig, e, reading }
+        CgmState { ig: s.ig, e, eps, slope, reading }
     }
 
     /// The held reading. WGSL twin: `sensor_measure`.
@@ -212,20 +246,10 @@ impl Sensor for Cgm {
         s.reading
     }
 
-    /// RK4 of IG' = (G − IG)/τ with G held at the step's start (`parts::rk4`'s order written
-    /// out for the one state). WGSL twin: `sensor_step`.
+    /// IG' = (G − IG)/τ over the step with G held at its start, exactly. WGSL twin: `sensor_step`.
     #[inline(always)]
-    fn step<T: Real>(_: &CgmNominal<T>, gr: &Grid<T>, p: &CgmLane<T>, s: &CgmState<T>, g: T) -> CgmState<T> {
-        let f = |ig: T| (g - ig) * p.inv_tau;
-        let two = T::c(2.0);
-        let k1 = f(s.ig);
-        let k2 = f(gr.half_dt.fma(k1, s.ig));
-        let sum = two.fma(k2, k1);
-        let k3 = f(gr.half_dt.fma(k2, s.ig));
-        let sum = two.fma(k3, sum);
-        let k4 = f(gr.dt.fma(k3, s.ig));
-        let sum = T::ONE.fma(k4, sum);
-        CgmState { ig: gr.dt_6.fma(sum, s.ig), e: s.e, reading: s.reading }
+    fn step<T: Real>(_: &CgmNominal<T>, _: &Grid<T>, p: &CgmLane<T>, s: &CgmState<T>, g: T) -> CgmState<T> {
+        CgmState { ig: (s.ig - g).fma(p.decay, g), ..*s }
     }
 
     /// WGSL twin: `sensor_in_box` (the generated `SensorState_bounded`).
@@ -233,4 +257,11 @@ impl Sensor for Cgm {
     fn in_box<T: Real>(s: &CgmState<T>) -> bool {
         bounded(s)
     }
+}
+
+/// ξ + λ sinh((e − γ)/δ), sinh through one exp. WGSL twin: `johnson_su`.
+#[inline(always)]
+pub fn johnson_su<T: Real>(n: &CgmNominal<T>, e: T) -> T {
+    let t = ((e - n.gamma) * n.inv_delta).exp();
+    n.lambda.fma(T::c(0.5) * (t - T::ONE / t), n.xi)
 }
