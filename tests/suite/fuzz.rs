@@ -129,8 +129,9 @@ fn check_resolved(t: &Trial, text: &str) {
     assert!(t.total_lanes() <= aptrial::trial::limits::MAX_TOTAL_LANES, "{text}");
     for c in &t.cohorts {
         assert!(c.nominal.to_array().iter().all(|v| ok(*v) && *v > 0.0), "{text}");
-        let of = c.parts.observer_feedback().unwrap();
-        assert!(of.observer_gains.iter().chain(&of.controller_gains).all(|v| ok(*v)), "{text}");
+        if let Some(of) = c.parts.observer_feedback() {
+            assert!(of.observer_gains.iter().chain(&of.controller_gains).all(|v| ok(*v)), "{text}");
+        }
         assert!(ok(c.u_max_uu_per_min) && c.u_max_uu_per_min > 0.0 && ok(c.operating_point.u_b), "{text}");
         assert!(c.operating_point.x.iter().all(|v| ok(*v)), "{text}");
         assert!(c.label.chars().all(|ch| !ch.is_control()) && !t.name.contains('/'), "{text}");
@@ -150,7 +151,21 @@ fn mutated_trial_files_never_panic_hang_or_give_non_finite_results() {
         + legacy
         + "\ncertificate = { glucose_range_mg_dl = [40.0, 400.0], observer_rate_per_min = 0.01, \
            controller_rate_per_min = 0.003, designed_by = \"me\" }\n";
-    let mut seeds: Vec<String> = vec![common::BASE.to_string(), parts];
+    // issue 13's parts, every parameter written, an announced meal and a carb-count error
+    let devices = common::BASE
+        .replace(legacy, "metrics_on = \"sensor\"")
+        .replace("carbs_g = 75.0", "carbs_g = 75.0\nannounced = true")
+        .replace("p5 = 0.3", "p5 = 0.3\ncarb_count_error = 0.2\ncarb_count_distribution = \"normal\"")
+        + "[cohorts.sensor]\nkind = \"cgm\"\ntau_min = 10.0\ntau_variability = 0.2\nsample_period_min = 5.0\n\
+           noise_period_min = 15.0\npacf = 0.7\nxi_mg_dl = -5.47\nlambda_mg_dl = 15.9574\ndelta = 1.6898\n\
+           gamma = -0.5444\nrange_mg_dl = [40.0, 400.0]\n[cohorts.pump]\nkind = \"quantized\"\n\
+           increment_u_per_h = 0.05\nbolus_increment_u = 0.05\nmin_u_per_h = 0.0\nmax_u_per_h = 10.0\n\
+           [cohorts.controller]\nkind = \"basal_bolus\"\nrate_u_per_h = 1.2\ncr_g_per_u = 10.0\n\
+           cf_mg_dl_per_u = 40.0\ncorrection_above_mg_dl = 150.0\nmax_bolus_u = 20.0\n"
+        + &format!("[[cohorts]]{}", common::BASE.split("[[cohorts]]").nth(1).unwrap()).replace(legacy, "")
+        + "[cohorts.sensor]\nkind = \"cgm\"\n[cohorts.controller]\nkind = \"pid\"\nkp = 300.0\nki = 1.0\n\
+           kd = 3000.0\nderivative_filter_min = 10.0\nbasal_u_per_h = 1.3\n";
+    let mut seeds: Vec<String> = vec![common::BASE.to_string(), parts, devices];
     let mut files: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
