@@ -34,8 +34,6 @@ pub const MAX_ROWS: usize = 64;
 #[repr(C, align(64))]
 struct Block<T> {
     rows: [[T; B]; MAX_ROWS],
-    /// The cohort index of lane 0 (the counter of the lanes' random draws).
-    first: u32,
 }
 
 type ML<L, T> = <<L as Loop>::M as Part>::Lane<T>;
@@ -97,10 +95,10 @@ struct Noms<T: Elem, L: Loop> {
 }
 
 impl<T: Real + Uniform> Block<T> {
-    fn new<L: Loop>(trial: &Trial, c: &Cohort, cfg: Configs<'_, L>, first: usize, specs: &[LaneSpec]) -> Box<Self> {
+    fn new<L: Loop>(trial: &Trial, c: &Cohort, cfg: Configs<'_, L>, specs: &[LaneSpec]) -> Box<Self> {
         #[allow(clippy::let_unit_value)]
         let () = Rows::<L>::FITS;
-        let mut b = Box::new(Block { rows: [[T::ZERO; B]; MAX_ROWS], first: first as u32 });
+        let mut b = Box::new(Block { rows: [[T::ZERO; B]; MAX_ROWS] });
         let empty = Acc::<T>::empty();
         let t = T::c;
         for i in 0..B {
@@ -191,13 +189,13 @@ fn add_meal<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, gram
 /// `random::SENSOR_NOISE`. WGSL twin: `sensor_read_due` in shaders/lanes.wgsl (at the first step
 /// of a body).
 #[inline(always)]
-fn read<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, k: u32) {
+fn read<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, first: u32, k: u32) {
     let mut z = [T::ZERO; B];
     let draw = k.is_multiple_of(nom.draw_every);
     if draw {
         let n = k / nom.draw_every;
         for (i, z) in z.iter_mut().enumerate() {
-            let w = random::philox([b.first + i as u32, random::SENSOR_NOISE, n, nom.cohort], nom.key);
+            let w = random::philox([first + i as u32, random::SENSOR_NOISE, n, nom.cohort], nom.key);
             *z = random::normal(T::uniform(w[0], w[1]));
         }
     }
@@ -373,6 +371,7 @@ fn run_block_impl<T: Real + Uniform, L: Loop>(
     sched: &Schedule,
     nom: &Noms<T, L>,
     b: &mut Block<T>,
+    first: u32,
     rec: &mut BlockRecorder<T>,
 ) {
     let recording = rec.active();
@@ -385,7 +384,7 @@ fn run_block_impl<T: Real + Uniform, L: Loop>(
             meals.next();
         }
         if L::S::READS && nom.read_every > 0 && n.is_multiple_of(nom.read_every) {
-            read::<T, L>(nom, b, (n / nom.read_every) as u32);
+            read::<T, L>(nom, b, first, (n / nom.read_every) as u32);
         }
         let sample = n % sched.sample_every == 0;
         if sample {
@@ -413,9 +412,10 @@ fn run_block_avx512<T: Real + Uniform, L: Loop>(
     sched: &Schedule,
     nom: &Noms<T, L>,
     b: &mut Block<T>,
+    first: u32,
     rec: &mut BlockRecorder<T>,
 ) {
-    run_block_impl(sched, nom, b, rec)
+    run_block_impl(sched, nom, b, first, rec)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -424,17 +424,20 @@ fn run_block_avx2<T: Real + Uniform, L: Loop>(
     sched: &Schedule,
     nom: &Noms<T, L>,
     b: &mut Block<T>,
+    first: u32,
     rec: &mut BlockRecorder<T>,
 ) {
-    run_block_impl(sched, nom, b, rec)
+    run_block_impl(sched, nom, b, first, rec)
 }
 
-/// Runs one block with the widest vector instructions this CPU has. Every version computes the
+/// Runs one block (its lane 0 is lane `first` of the cohort) with the widest vector instructions
+/// this CPU has. Every version computes the
 /// same bits: the kernel uses only IEEE operations and fused multiply-adds.
 fn run_block<T: Real + Uniform, L: Loop>(
     sched: &Schedule,
     nom: &Noms<T, L>,
     b: &mut Block<T>,
+    first: u32,
     rec: &mut BlockRecorder<T>,
 ) {
     #[cfg(target_arch = "x86_64")]
@@ -445,14 +448,14 @@ fn run_block<T: Real + Uniform, L: Loop>(
             && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the features the function is compiled for were detected on this CPU.
-            return unsafe { run_block_avx512(sched, nom, b, rec) };
+            return unsafe { run_block_avx512(sched, nom, b, first, rec) };
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: as above.
-            return unsafe { run_block_avx2(sched, nom, b, rec) };
+            return unsafe { run_block_avx2(sched, nom, b, first, rec) };
         }
     }
-    run_block_impl(sched, nom, b, rec)
+    run_block_impl(sched, nom, b, first, rec)
 }
 
 /// What one rayon fold of blocks produced, in lane order.
@@ -540,14 +543,14 @@ fn run_loop<T: Real + Uniform, L: Loop>(
             if rec.bands && part.bands.is_none() {
                 part.bands = Some(CohortBands::new(grid));
             }
-            let mut b = Block::<T>::new::<L>(trial, c, cfg, first, chunk);
+            let mut b = Block::<T>::new::<L>(trial, c, cfg, chunk);
             let mut r = BlockRecorder::new::<L>(
                 part.bands.as_mut(),
                 chunk.len(),
                 traced.saturating_sub(first).min(chunk.len()),
                 grid.samples,
             );
-            run_block(&sched, &nom, &mut b, &mut r);
+            run_block(&sched, &nom, &mut b, first as u32, &mut r);
             part.traces.extend(r.traces.into_iter().enumerate().map(|(i, t)| LaneTrace {
                 lane: first + i,
                 fields: per_trace,
