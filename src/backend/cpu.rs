@@ -72,13 +72,13 @@ impl<L: Loop> Rows<L> {
 
 /// Lane i's values at rows `at..` as `F`.
 #[inline(always)]
-fn get<T: Real + Uniform, F: Fields<Elem = T>>(rows: &[[T; B]; MAX_ROWS], at: usize, i: usize) -> F {
+fn get<T: Real, F: Fields<Elem = T>>(rows: &[[T; B]; MAX_ROWS], at: usize, i: usize) -> F {
     F::from_fn(|k| rows[at + k][i])
 }
 
 /// Stores `v` as lane i's values at rows `at..`.
 #[inline(always)]
-fn put<T: Real + Uniform, F: Fields<Elem = T>>(rows: &mut [[T; B]; MAX_ROWS], at: usize, i: usize, v: &F) {
+fn put<T: Real, F: Fields<Elem = T>>(rows: &mut [[T; B]; MAX_ROWS], at: usize, i: usize, v: &F) {
     v.for_each(|k, e| rows[at + k][i] = e);
 }
 
@@ -94,7 +94,7 @@ struct Noms<T: Elem, L: Loop> {
     cohort: u32,
 }
 
-impl<T: Real + Uniform> Block<T> {
+impl<T: Real> Block<T> {
     fn new<L: Loop>(trial: &Trial, c: &Cohort, cfg: Configs<'_, L>, specs: &[LaneSpec]) -> Box<Self> {
         #[allow(clippy::let_unit_value)]
         let () = Rows::<L>::FITS;
@@ -195,8 +195,7 @@ fn read<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, first: u
     if draw {
         let n = k / nom.draw_every;
         for (i, z) in z.iter_mut().enumerate() {
-            let w = random::philox([first + i as u32, random::SENSOR_NOISE, n, nom.cohort], nom.key);
-            *z = random::normal(T::uniform(w[0], w[1]));
+            *z = random::normal_at(nom.key, nom.cohort, first + i as u32, random::SENSOR_NOISE, n);
         }
     }
     for (i, &z) in z.iter().enumerate() {
@@ -215,7 +214,7 @@ fn metric_glucose<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, sl: &SL<L, T>, s
 
 /// Whether every part's state of lane i is inside its box.
 #[inline(always)]
-fn in_box<T: Real + Uniform, L: Loop>(b: &Block<T>, i: usize) -> bool {
+fn in_box<T: Real, L: Loop>(b: &Block<T>, i: usize) -> bool {
     let r = &b.rows;
     L::M::in_box::<T>(&get(r, Rows::<L>::MS, i))
         & L::S::in_box::<T>(&get(r, Rows::<L>::SS, i))
@@ -227,7 +226,7 @@ fn in_box<T: Real + Uniform, L: Loop>(b: &Block<T>, i: usize) -> bool {
 /// outside the box as diverged at step `now`, then flushes its tiny states to 0 (`flush_value`).
 /// WGSL twin: `check_box` in shaders/lanes.wgsl.
 #[inline(always)]
-fn check_box<T: Real + Uniform, L: Loop>(b: &mut Block<T>, now: T) {
+fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
     for i in 0..B {
         let out = b.alive::<L>(i) & !in_box::<T, L>(b, i);
         let st = &mut b.rows[Rows::<L>::STATUS][i];
@@ -326,7 +325,7 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
             let g = L::M::glucose::<T>(&get(&b.rows, Rows::<L>::MS, i));
             let (sl, ss): (SL<L, T>, SS<L, T>) = (get(&b.rows, Rows::<L>::SL, i), get(&b.rows, Rows::<L>::SS, i));
             self.y[i] = L::S::measure(&nom.parts.sensor, &sl, &ss, g);
-            self.g[i] = if nom.engine.on_sensor { self.y[i] } else { g };
+            self.g[i] = metric_glucose(nom, &sl, &ss, g);
             self.alive[i] = b.alive::<L>(i);
         }
         for (j, row) in self.c.iter_mut().enumerate() {

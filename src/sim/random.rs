@@ -71,19 +71,31 @@ pub const SENSOR_LANE: u32 = 2;
 /// The per-lane carbohydrate-counting error of announced meals.
 pub const CARB_COUNT: u32 = 3;
 
-/// Draw `n` of stream `stream` of lane `lane` of cohort `cohort`: Philox of the counter
-/// (lane, stream, n, cohort) under the seed's key. WGSL twin: the counter `sensor_read_due` in
+/// Draw `n` of stream `stream` of lane `lane` of cohort `cohort` under `key`: Philox of the
+/// counter (lane, stream, n, cohort). WGSL twin: the counter `sensor_read_due` in
 /// shaders/lanes.wgsl builds.
 #[inline(always)]
-pub fn draw(seed: u64, cohort: usize, lane: usize, stream: u32, n: u32) -> [u32; 4] {
-    philox([lane as u32, stream, n, cohort as u32], key(seed))
+pub fn draw_at(key: [u32; 2], cohort: u32, lane: u32, stream: u32, n: u32) -> [u32; 4] {
+    philox([lane, stream, n, cohort], key)
 }
 
-/// A standard normal deviate in f64 from draw `n` (its first two words), for values the host
-/// computes once per lane.
+/// [`draw_at`] under the key of a trial's seed.
+#[inline(always)]
+pub fn draw(seed: u64, cohort: usize, lane: usize, stream: u32, n: u32) -> [u32; 4] {
+    draw_at(key(seed), cohort as u32, lane as u32, stream, n)
+}
+
+/// The standard normal deviate of draw `n` in precision T (its first two words): the engines'
+/// per-reading noise.
+#[inline(always)]
+pub fn normal_at<T: Real + Uniform>(key: [u32; 2], cohort: u32, lane: u32, stream: u32, n: u32) -> T {
+    let w = draw_at(key, cohort, lane, stream, n);
+    normal(T::uniform(w[0], w[1]))
+}
+
+/// [`normal_at`] in f64 for a trial's seed, for values the host computes once per lane.
 pub fn normal_f64(seed: u64, cohort: usize, lane: usize, stream: u32, n: u32) -> f64 {
-    let w = draw(seed, cohort, lane, stream, n);
-    normal(f64::uniform(w[0], w[1]))
+    normal_at(key(seed), cohort as u32, lane as u32, stream, n)
 }
 
 /// A uniform number in (0, 1) in f64 from draw `n` (its last two words).
