@@ -8,6 +8,7 @@ use crate::error::Result;
 use crate::metrics::METRIC_NAMES;
 use crate::metrics::bands::{BAND_PERCENTILES, insulin_bucket_u_per_h};
 use crate::model::UU_PER_MIN_PER_U_PER_H;
+use crate::report::text;
 use crate::run::RunResult;
 use crate::trial::Trial;
 use std::io::Write;
@@ -23,37 +24,59 @@ pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
     crate::report::summary::Summary::of(trial, res).to_json()
 }
 
-/// Writes lanes.csv to `w`.
-pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::io::Result<()> {
-    let mut out = csv::Writer::from_writer(w);
+/// Writes lanes.csv to `w`: the bytes the `csv` crate writes with every number in Rust's `{}`
+/// text (no field needs quoting), formatted in parallel on the run's threads
+/// (`report::text::write_rows`) and written in lane order.
+pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> std::io::Result<()> {
     let header: Vec<&str> =
         LANE_COLUMNS.iter().chain(METRIC_NAMES.iter()).copied().chain(["cvga_zone", "status"]).collect();
-    out.write_record(&header)?;
-    let mut row: Vec<String> = Vec::with_capacity(header.len());
-    for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
-        let subject = subject_name(c);
-        for (k, spec) in r.specs.iter().enumerate() {
-            row.clear();
-            row.push(c.index.to_string());
-            row.push(subject.clone());
-            row.push(k.to_string());
-            row.extend(spec.params.to_array().iter().map(|v| v.to_string()));
-            row.extend(spec.x0.iter().map(|v| v.to_string()));
-            match (&r.metrics[k], r.outcomes[k].diverged_at_min) {
-                (Some(m), None) => {
-                    row.extend(m.values.iter().map(|v| v.to_string()));
-                    row.push(m.zone.name().to_string());
-                    row.push("ok".to_string());
+    w.write_all(header.join(",").as_bytes())?;
+    w.write_all(b"\n")?;
+    let cohorts: Vec<_> = trial.cohorts.iter().zip(&res.cohorts).collect();
+    let names: Vec<String> = trial.cohorts.iter().map(subject_name).collect();
+    // the first row of each cohort, and the end
+    let mut starts = vec![0usize];
+    for (_, r) in &cohorts {
+        starts.push(starts[starts.len() - 1] + r.specs.len());
+    }
+    let rows = starts[starts.len() - 1];
+    text::write_rows(&mut w, rows, res.threads, |i, out| {
+        let j = starts.partition_point(|&s| s <= i) - 1;
+        let ((c, r), k) = (cohorts[j], i - starts[j]);
+        let spec = &r.specs[k];
+        text::push_usize(out, c.index);
+        out.push(b',');
+        out.extend_from_slice(names[j].as_bytes());
+        out.push(b',');
+        text::push_usize(out, k);
+        for v in spec.params.to_array().iter().chain(spec.x0.iter()) {
+            out.push(b',');
+            text::push_f64(out, *v);
+        }
+        match (&r.metrics[k], r.outcomes[k].diverged_at_min) {
+            (Some(m), None) => {
+                for v in m.values.iter() {
+                    out.push(b',');
+                    text::push_f64(out, *v);
                 }
-                (_, t) => {
-                    row.extend(std::iter::repeat_n(String::new(), METRIC_NAMES.len() + 1));
-                    row.push(t.map_or_else(|| "no-samples".to_string(), |t| format!("diverged@{t}")));
+                out.push(b',');
+                out.extend_from_slice(m.zone.name().as_bytes());
+                out.extend_from_slice(b",ok");
+            }
+            (_, t) => {
+                out.extend(std::iter::repeat_n(b',', METRIC_NAMES.len() + 1));
+                match t {
+                    Some(t) => {
+                        out.extend_from_slice(b",diverged@");
+                        text::push_f64(out, t);
+                    }
+                    None => out.extend_from_slice(b",no-samples"),
                 }
             }
-            out.write_record(&row)?;
         }
-    }
-    out.flush()
+        out.push(b'\n');
+    })?;
+    w.flush()
 }
 
 /// The header of bands.csv: per cohort and time bin, the living-lane sample count and the band

@@ -123,6 +123,54 @@ fn runaway_lanes_are_flagged_and_excluded() {
     assert_eq!(flagged, flagged32);
 }
 
+/// lanes.csv as the `csv` crate writes it with every number in `{}` text: the reference for
+/// `write_lanes_csv`'s own formatting (report::text).
+fn csv_reference(t: &Trial, r: &RunResult) -> String {
+    let mut out = csv::Writer::from_writer(Vec::new());
+    let header: Vec<&str> = aptrial::report::output::LANE_COLUMNS
+        .iter()
+        .chain(aptrial::metrics::METRIC_NAMES.iter())
+        .copied()
+        .chain(["cvga_zone", "status"])
+        .collect();
+    out.write_record(&header).unwrap();
+    for (c, cr) in t.cohorts.iter().zip(&r.cohorts) {
+        for (k, spec) in cr.specs.iter().enumerate() {
+            let mut row =
+                vec![c.index.to_string(), c.subject.map_or("inline".into(), |s| s.to_string()), k.to_string()];
+            row.extend(spec.params.to_array().iter().chain(spec.x0.iter()).map(|v| v.to_string()));
+            match (&cr.metrics[k], cr.outcomes[k].diverged_at_min) {
+                (Some(m), None) => {
+                    row.extend(m.values.iter().map(|v| v.to_string()));
+                    row.extend([m.zone.name().to_string(), "ok".to_string()]);
+                }
+                (_, d) => {
+                    row.extend(std::iter::repeat_n(String::new(), aptrial::metrics::METRIC_NAMES.len() + 1));
+                    row.push(d.map_or("no-samples".into(), |d| format!("diverged@{d}")));
+                }
+            }
+            out.write_record(&row).unwrap();
+        }
+    }
+    String::from_utf8(out.into_inner().unwrap()).unwrap()
+}
+
+#[test]
+fn lanes_csv_is_the_csv_crates_text_on_any_thread_count() {
+    // diverged lanes (empty metrics, `diverged@t`), f64 and f32 values, two cohorts; the text does
+    // not depend on the threads that formatted it
+    let text = common::runaway(20).replace("lanes = 20", "lanes = 3000");
+    let t = trial(&format!("{text}\n{}", &text[text.find("[[cohorts]]").unwrap()..]));
+    for p in [Precision::F64, Precision::F32] {
+        let r = go(&t, p, 2);
+        assert!(r.cohorts[0].outcomes.iter().any(|o| o.diverged_at_min.is_some()));
+        let want = csv_reference(&t, &r);
+        for threads in [1, 2, 3] {
+            assert_eq!(csv(&t, &RunResult { threads, ..go(&t, p, 2) }), want, "{p:?}, {threads} threads");
+        }
+    }
+}
+
 #[test]
 fn every_shipped_trial_runs() {
     for entry in std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/trials")).unwrap() {
