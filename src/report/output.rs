@@ -108,9 +108,13 @@ pub fn write_bands_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::i
 /// The columns of traces.csv before the controllers' own ([`write_traces_csv`]).
 pub const TRACE_COLUMNS: [&str; 5] = ["cohort", "lane", "t_min", "glucose_mg_dl", "insulin_u_per_h"];
 
-/// Writes traces.csv: long form, one row per traced lane and sample, up to the lane's divergence.
-pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::io::Result<()> {
-    let mut out = csv::Writer::from_writer(w);
+/// Samples of one traced lane that one task of [`write_traces_csv`] formats.
+const TRACE_ROWS_PER_TASK: usize = 256;
+
+/// Writes traces.csv: long form, one row per traced lane and sample, up to the lane's divergence;
+/// the `csv` crate's text with every number in Rust's `{}` text, formatted in parallel in runs of
+/// [`TRACE_ROWS_PER_TASK`] samples of one lane (`report::text::write_rows`), in order.
+pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> std::io::Result<()> {
     // the controllers' columns (`Controller::TRACE`), in order of first appearance over the
     // cohorts; a cohort whose controller lacks one leaves it empty
     let mut extra: Vec<&str> = Vec::new();
@@ -121,30 +125,47 @@ pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::
             }
         }
     }
-    out.write_record(TRACE_COLUMNS.iter().copied().chain(extra.iter().copied()))?;
-    for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
-        let at: Vec<Option<usize>> = extra.iter().map(|e| r.trace_names.iter().position(|n| n == e)).collect();
-        for tr in &r.traces {
+    let header: Vec<&str> = TRACE_COLUMNS.iter().copied().chain(extra.iter().copied()).collect();
+    w.write_all(header.join(",").as_bytes())?;
+    w.write_all(b"\n")?;
+    let at: Vec<Vec<Option<usize>>> =
+        res.cohorts.iter().map(|r| extra.iter().map(|e| r.trace_names.iter().position(|n| n == e)).collect()).collect();
+    // (cohort, trace, first sample, end): the samples before the lane's divergence, in runs
+    let minute = |k: usize| (k * trial.sample_every) as f64 * trial.dt_min;
+    let mut runs: Vec<(usize, usize, usize, usize)> = Vec::new();
+    for (j, r) in res.cohorts.iter().enumerate() {
+        for (i, tr) in r.traces.iter().enumerate() {
             let died = r.outcomes[tr.lane].diverged_at_min.unwrap_or(f64::INFINITY);
-            for (k, v) in tr.samples().enumerate() {
-                let t = (k * trial.sample_every) as f64 * trial.dt_min;
-                if t >= died {
-                    break;
-                }
-                let (g, u) = (v.first().copied().unwrap_or(f64::NAN), v.get(1).copied().unwrap_or(f64::NAN));
-                let mut rec = vec![
-                    c.index.to_string(),
-                    tr.lane.to_string(),
-                    t.to_string(),
-                    g.to_string(),
-                    (u / UU_PER_MIN_PER_U_PER_H).to_string(),
-                ];
-                rec.extend(at.iter().map(|j| j.and_then(|j| v.get(j)).map_or_else(String::new, |x| x.to_string())));
-                out.write_record(rec)?;
-            }
+            let n = tr.samples().count();
+            let alive = (0..n).position(|k| minute(k) >= died).unwrap_or(n);
+            runs.extend(
+                (0..alive).step_by(TRACE_ROWS_PER_TASK).map(|a| (j, i, a, (a + TRACE_ROWS_PER_TASK).min(alive))),
+            );
         }
     }
-    out.flush()
+    text::write_rows_per_task(&mut w, runs.len(), res.threads, 1, |i, out| {
+        let (j, t, a, b) = runs[i];
+        let (c, r) = (&trial.cohorts[j], &res.cohorts[j]);
+        let tr = &r.traces[t];
+        for (k, v) in tr.samples().enumerate().take(b).skip(a) {
+            let (g, u) = (v.first().copied().unwrap_or(f64::NAN), v.get(1).copied().unwrap_or(f64::NAN));
+            text::push_usize(out, c.index);
+            out.push(b',');
+            text::push_usize(out, tr.lane);
+            for x in [minute(k), g, u / UU_PER_MIN_PER_U_PER_H] {
+                out.push(b',');
+                text::push_f64(out, x);
+            }
+            for col in &at[j] {
+                out.push(b',');
+                if let Some(x) = col.and_then(|col| v.get(col)) {
+                    text::push_f64(out, *x);
+                }
+            }
+            out.push(b'\n');
+        }
+    })?;
+    w.flush()
 }
 
 fn subject_name(c: &crate::trial::Cohort) -> String {

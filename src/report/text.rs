@@ -139,17 +139,30 @@ where
     W: Write + ?Sized,
     F: Fn(usize, &mut Vec<u8>) + Sync,
 {
+    write_rows_per_task(w, rows, threads, TASK_ROWS, row)
+}
+
+/// [`write_rows`] with `task_rows` rows a task (a batch is `BATCH_ROWS / TASK_ROWS` tasks), for
+/// rows of many lines.
+pub fn write_rows_per_task<W, F>(w: &mut W, rows: usize, threads: usize, task_rows: usize, row: F) -> io::Result<()>
+where
+    W: Write + ?Sized,
+    F: Fn(usize, &mut Vec<u8>) + Sync,
+{
+    const TASKS: usize = BATCH_ROWS / TASK_ROWS;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build().map_err(io::Error::other)?;
-    let mut bufs: Vec<Vec<u8>> = vec![Vec::new(); BATCH_ROWS.min(rows).div_ceil(TASK_ROWS)];
+    let task_rows = task_rows.max(1);
+    let batch = TASKS * task_rows;
+    let mut bufs: Vec<Vec<u8>> = vec![Vec::new(); batch.min(rows).div_ceil(task_rows)];
     let mut start = 0;
     while start < rows {
-        let end = (start + BATCH_ROWS).min(rows);
-        let used = (end - start).div_ceil(TASK_ROWS);
+        let end = (start + batch).min(rows);
+        let used = (end - start).div_ceil(task_rows);
         pool.install(|| {
             bufs[..used].par_iter_mut().enumerate().for_each(|(t, buf)| {
                 buf.clear();
-                let a = start + t * TASK_ROWS;
-                for i in a..(a + TASK_ROWS).min(end) {
+                let a = start + t * task_rows;
+                for i in a..(a + task_rows).min(end) {
                     row(i, buf);
                 }
             })

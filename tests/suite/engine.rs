@@ -171,6 +171,54 @@ fn lanes_csv_is_the_csv_crates_text_on_any_thread_count() {
     }
 }
 
+/// traces.csv as the `csv` crate writes it with every number in `{}` text: the reference for
+/// `write_traces_csv`.
+fn traces_reference(t: &Trial, r: &RunResult) -> String {
+    let mut out = csv::Writer::from_writer(Vec::new());
+    let extra: Vec<&str> = r.cohorts[0].trace_names.iter().skip(2).map(|s| s.as_str()).collect();
+    out.write_record(aptrial::report::output::TRACE_COLUMNS.iter().copied().chain(extra.iter().copied())).unwrap();
+    for (c, cr) in t.cohorts.iter().zip(&r.cohorts) {
+        for tr in &cr.traces {
+            let died = cr.outcomes[tr.lane].diverged_at_min.unwrap_or(f64::INFINITY);
+            for (k, v) in tr.samples().enumerate() {
+                let tm = (k * t.sample_every) as f64 * t.dt_min;
+                if tm >= died {
+                    break;
+                }
+                let mut rec = vec![c.index.to_string(), tr.lane.to_string(), tm.to_string(), v[0].to_string()];
+                rec.push((v[1] / aptrial::model::UU_PER_MIN_PER_U_PER_H).to_string());
+                rec.extend(v[2..].iter().map(|x| x.to_string()));
+                out.write_record(rec).unwrap();
+            }
+        }
+    }
+    String::from_utf8(out.into_inner().unwrap()).unwrap()
+}
+
+#[test]
+fn traces_csv_is_the_csv_crates_text_on_any_thread_count() {
+    // traced lanes that diverge (cut at their divergence) and lanes that do not, two cohorts
+    let text = common::runaway(40);
+    let t = trial(&format!("{text}\n{}", &text[text.find("[[cohorts]]").unwrap()..]));
+    let opts = RunOptions {
+        threads: Some(2),
+        recording: aptrial::sim::Recording { bands: true, traces: 30 },
+        ..RunOptions::new(Backend::Cpu, Precision::F64)
+    };
+    let r = run(&t, &opts).unwrap();
+    let traced_diverged =
+        r.cohorts[0].traces.iter().filter(|tr| r.cohorts[0].outcomes[tr.lane].diverged_at_min.is_some());
+    assert!(traced_diverged.count() > 0, "expected a traced lane that diverges");
+    let want = traces_reference(&t, &r);
+    assert!(want.lines().count() > 2 * 30 * 100);
+    for threads in [1, 2, 3] {
+        let mut buf = Vec::new();
+        aptrial::report::output::write_traces_csv(&t, &RunResult { threads, ..run(&t, &opts).unwrap() }, &mut buf)
+            .unwrap();
+        assert_eq!(String::from_utf8(buf).unwrap(), want, "{threads} threads");
+    }
+}
+
 #[test]
 fn every_shipped_trial_runs() {
     for entry in std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/trials")).unwrap() {
