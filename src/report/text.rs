@@ -21,6 +21,10 @@ pub fn push_f64(out: &mut Vec<u8>, v: f64) {
     }
     let mut buf = ryu::Buffer::new();
     let s = buf.format_finite(v).as_bytes();
+    if let Some(fast) = positional(v, s) {
+        out.extend_from_slice(fast);
+        return;
+    }
     let (neg, s) = match s.split_first() {
         Some((b'-', rest)) => (true, rest),
         _ => (false, s),
@@ -91,6 +95,31 @@ pub fn push_f64(out: &mut Vec<u8>, v: f64) {
         out.push(b'.');
         out.extend_from_slice(&digits[point as usize..]);
     }
+}
+
+/// ryu's text when it already is `Display`'s (the common case, no re-layout): positional (no
+/// exponent), its `.0` dropped, and no tie to break (fewer than 16 significant digits, or the
+/// powers of two of [`is_upper_tie`] disagree).
+fn positional(v: f64, s: &[u8]) -> Option<&[u8]> {
+    if s.contains(&b'e') {
+        return None;
+    }
+    let s = s.strip_suffix(b".0").unwrap_or(s);
+    let unsigned = s.strip_prefix(b"-").unwrap_or(s);
+    let frac = unsigned.iter().position(|&b| b == b'.').map_or(0, |i| unsigned.len() - i - 1);
+    let digits = unsigned.len() - usize::from(frac > 0);
+    let lead = unsigned.iter().take_while(|&&b| b == b'0' || b == b'.').filter(|&&b| b == b'0').count();
+    if digits - lead < 16 {
+        return Some(s);
+    }
+    // 16 or 17 digits: a tie is possible only where v = odd·2^(p − 1), p = −frac (with a fraction)
+    let bits = v.to_bits();
+    let (m, q) = match (bits >> 52) as i32 & 0x7ff {
+        0 => (bits & ((1u64 << 52) - 1), -1074),
+        b => ((bits & ((1u64 << 52) - 1)) | (1u64 << 52), b - 1075),
+    };
+    let q = q + m.trailing_zeros() as i32;
+    (frac > 0 && q != -(frac as i32) - 1).then_some(s)
 }
 
 /// Whether `v` (finite, positive) lies exactly halfway between the decimal `digits` × 10^`p` and
