@@ -30,8 +30,7 @@ pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
 pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> std::io::Result<()> {
     let header: Vec<&str> =
         LANE_COLUMNS.iter().chain(METRIC_NAMES.iter()).copied().chain(["cvga_zone", "status"]).collect();
-    w.write_all(header.join(",").as_bytes())?;
-    w.write_all(b"\n")?;
+    text::write_header(&mut w, &header)?;
     let cohorts: Vec<_> = trial.cohorts.iter().zip(&res.cohorts).collect();
     let names: Vec<String> = trial.cohorts.iter().map(subject_name).collect();
     // the first row of each cohort, and the end
@@ -126,8 +125,7 @@ pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> s
         }
     }
     let header: Vec<&str> = TRACE_COLUMNS.iter().copied().chain(extra.iter().copied()).collect();
-    w.write_all(header.join(",").as_bytes())?;
-    w.write_all(b"\n")?;
+    text::write_header(&mut w, &header)?;
     let at: Vec<Vec<Option<usize>>> =
         res.cohorts.iter().map(|r| extra.iter().map(|e| r.trace_names.iter().position(|n| n == e)).collect()).collect();
     // (cohort, trace, first sample, end): the samples before the lane's divergence, in runs
@@ -147,7 +145,7 @@ pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> s
         let (j, t, a, b) = runs[i];
         let (c, r) = (&trial.cohorts[j], &res.cohorts[j]);
         let tr = &r.traces[t];
-        for (k, v) in tr.samples().enumerate().take(b).skip(a) {
+        for (k, v) in tr.samples().enumerate().skip(a).take(b - a) {
             let (g, u) = (v.first().copied().unwrap_or(f64::NAN), v.get(1).copied().unwrap_or(f64::NAN));
             text::push_usize(out, c.index);
             out.push(b',');

@@ -35,29 +35,23 @@ pub fn push_f64(out: &mut Vec<u8>, v: f64) {
         None => (s, 0),
     };
     let point_at = mant.iter().position(|&b| b == b'.').unwrap_or(mant.len());
-    let mut digits = [0u8; 32];
-    let mut n = 0;
+    // the significant digits (leading zeros skipped, trailing ones cut): v = 0.d1d2d3… × 10^point
+    let mut digits = [b'0'; 32];
+    let (mut len, mut lead) = (0, 0);
     for &b in mant.iter().filter(|b| b.is_ascii_digit()) {
-        if n < digits.len() {
-            digits[n] = b;
-            n += 1;
+        if len == 0 && b == b'0' {
+            lead += 1;
+        } else if len < digits.len() {
+            digits[len] = b;
+            len += 1;
         }
     }
-    // the value is 0.d1d2d3… × 10^point
-    let mut point = point_at as i32 + exp;
-    let lead = digits[..n].iter().take_while(|&&b| b == b'0').count();
-    let digits = &digits[lead..n];
-    point -= lead as i32;
-    let mut len = digits.len() - digits.iter().rev().take_while(|&&b| b == b'0').count();
-    let mut digits = {
-        let mut d = [b'0'; 32];
-        d[..digits.len()].copy_from_slice(digits);
-        d
-    };
+    let mut point = point_at as i32 + exp - lead;
+    len -= digits[..len].iter().rev().take_while(|&&b| b == b'0').count();
     // ryu breaks an exact tie between two shortest candidates to the even one, the standard
     // library to the larger: then take the larger. Two candidates 10^p apart both read back as v
     // only if 10^p is within an ulp of v, so only with 16 or 17 digits.
-    if len >= 16 && is_upper_tie(v.abs(), &digits[..len], point - len as i32) {
+    if len >= 16 && is_upper_tie(v, &digits[..len], point - len as i32) {
         let mut i = len;
         loop {
             if i == 0 {
@@ -113,26 +107,22 @@ fn positional(v: f64, s: &[u8]) -> Option<&[u8]> {
         return Some(s);
     }
     // 16 or 17 digits: a tie is possible only where v = odd·2^(p − 1), p = −frac (with a fraction)
-    let bits = v.to_bits();
-    let (m, q) = match (bits >> 52) as i32 & 0x7ff {
-        0 => (bits & ((1u64 << 52) - 1), -1074),
-        b => ((bits & ((1u64 << 52) - 1)) | (1u64 << 52), b - 1075),
-    };
-    let q = q + m.trailing_zeros() as i32;
-    (frac > 0 && q != -(frac as i32) - 1).then_some(s)
+    (frac > 0 && binary(v).is_some_and(|(_, q)| q != -(frac as i32) - 1)).then_some(s)
 }
 
-/// Whether `v` (finite, positive) lies exactly halfway between the decimal `digits` × 10^`p` and
+/// |v| = m·2^q with m odd (finite, non-zero v).
+fn binary(v: f64) -> Option<(u64, i32)> {
+    let bits = v.to_bits();
+    let (frac, biased) = (bits & ((1u64 << 52) - 1), (bits >> 52) as i32 & 0x7ff);
+    let (m, q) = if biased == 0 { (frac, -1074) } else { (frac | (1u64 << 52), biased - 1075) };
+    (m != 0).then(|| (m >> m.trailing_zeros(), q + m.trailing_zeros() as i32))
+}
+
+/// Whether |v| (finite) lies exactly halfway between the decimal `digits` × 10^`p` and
 /// the next one up, (2·digits + 1) × 10^p / 2: with v = m·2^q (m odd), whether the powers of two
 /// agree (q = p − 1) and the odd parts do (m = (2·digits + 1)·5^p, or m·5^−p = 2·digits + 1).
 fn is_upper_tie(v: f64, digits: &[u8], p: i32) -> bool {
-    let bits = v.to_bits();
-    let (frac, biased) = (bits & ((1u64 << 52) - 1), (bits >> 52) as i32);
-    let (m, q) = if biased == 0 { (frac, -1074) } else { (frac | (1u64 << 52), biased - 1075) };
-    if m == 0 {
-        return false;
-    }
-    let (m, q) = (m >> m.trailing_zeros(), q + m.trailing_zeros() as i32);
+    let Some((m, q)) = binary(v) else { return false };
     if q != p - 1 {
         return false;
     }
@@ -152,6 +142,12 @@ fn parse_exp(s: &[u8]) -> i32 {
         _ => (1, s),
     };
     sign * digits.iter().fold(0i32, |e, &b| e * 10 + i32::from(b - b'0'))
+}
+
+/// Writes a CSV header line: the names (which need no quoting) joined by commas.
+pub fn write_header<W: Write + ?Sized>(w: &mut W, names: &[&str]) -> io::Result<()> {
+    w.write_all(names.join(",").as_bytes())?;
+    w.write_all(b"\n")
 }
 
 /// Appends an unsigned integer in decimal.
