@@ -15,11 +15,13 @@ pub mod bench;
 pub mod design;
 pub mod error;
 pub mod interrupt;
+pub mod merge;
 pub mod metrics;
 pub mod model;
 pub mod parts;
 pub mod report;
 pub mod run;
+pub mod shard;
 pub mod sim;
 pub mod trial;
 

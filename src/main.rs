@@ -1,4 +1,4 @@
-//! The `aptrial` command line: run, report, validate, subjects, adapters, bench. `anyhow` lives only here; the exit code
+//! The `aptrial` command line: run, merge, report, validate, subjects, adapters, bench. `anyhow` lives only here; the exit code
 //! comes from the library's typed error (2 bad input, 1 run-time failure).
 
 use aptrial::Error;
@@ -6,6 +6,7 @@ use aptrial::backend::gpu::Chunking;
 use aptrial::report::plots::{self, PlotData};
 use aptrial::report::{html, output, terminal as report};
 use aptrial::run::{Backend, RunOptions};
+use aptrial::shard::Shard;
 use aptrial::sim::{Precision, Recording};
 use aptrial::trial::subjects;
 use aptrial::trial::{Overrides, Trial, limits};
@@ -48,7 +49,7 @@ struct RunArgs {
     #[arg(long, value_name = "N", default_value_t = 0)]
     traces: usize,
     /// Also write report.html (as `aptrial report` does).
-    #[arg(long, conflicts_with = "no_plots")]
+    #[arg(long, conflicts_with_all = ["no_plots", "shard"])]
     report: bool,
     /// Print summary.json to stdout instead of the tables.
     #[arg(long)]
@@ -56,6 +57,11 @@ struct RunArgs {
     /// No progress bar and no notes on stderr.
     #[arg(long, short)]
     quiet: bool,
+    /// Run only slice I of N of every cohort's lanes (I from 0), for `aptrial merge`: the
+    /// folder gets the histograms' counts (histograms.bin) instead of the plots, which the merge
+    /// draws [default: results/<trial name>/shard-I-of-N/].
+    #[arg(long, value_name = "I/N", value_parser = Shard::parse)]
+    shard: Option<Shard>,
     #[command(flatten)]
     gpu: GpuArgs,
 }
@@ -65,6 +71,21 @@ enum Command {
     /// Run a trial: print the per-cohort tables; write summary.json, lanes.csv, bands.csv and the
     /// plots (and traces.csv, report.html when asked).
     Run(RunArgs),
+    /// Merge the shards of one trial (`run --shard I/N`, every I once) into OUT: the same
+    /// summary.json statistics, lanes.csv, bands.csv, traces.csv and plots as the unsharded run.
+    Merge {
+        /// The merged result's folder.
+        out: PathBuf,
+        /// The shard folders, in any order.
+        #[arg(required = true, value_name = "SHARD_DIR")]
+        shards: Vec<PathBuf>,
+        /// Also write report.html.
+        #[arg(long)]
+        report: bool,
+        /// Print summary.json to stdout instead of the tables.
+        #[arg(long)]
+        json: bool,
+    },
     /// Write DIR/report.html from the results `aptrial run` wrote into DIR: one self-contained
     /// page with the settings, the tables beside the paper's numbers, the plots and the provenance.
     Report { dir: PathBuf },
@@ -307,6 +328,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Run(args) => cmd_run(args),
         Command::Report { dir } => cmd_report(dir),
+        Command::Merge { out, shards, report, json } => cmd_merge(out, shards, report, json),
         Command::Certify { trial, glucose_range, out } => cmd_certify(trial, glucose_range, out),
         Command::Design { trial, out, glucose_range, tuning_lanes, min_controller_rate } => {
             cmd_design(trial, out, glucose_range, tuning_lanes, min_controller_rate)
@@ -322,21 +344,40 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 /// `aptrial run`.
 fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
-    let RunArgs { trial, backend, precision, out, lanes, seed, threads, no_plots, traces, report, json, quiet, gpu } =
-        args;
+    let RunArgs {
+        trial,
+        backend,
+        precision,
+        out,
+        lanes,
+        seed,
+        threads,
+        no_plots,
+        traces,
+        report,
+        json,
+        quiet,
+        shard,
+        gpu,
+    } = args;
+    let shard = shard.unwrap_or(Shard::WHOLE);
     let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
     for w in &t.warnings {
         eprintln!("warning: {w}");
     }
     let chunking = gpu.chunking()?;
     let recording = Recording { bands: !no_plots, traces };
-    let opts = RunOptions { threads, chunking, recording, ..RunOptions::new(backend, precision) };
-    let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
+    let opts = RunOptions { threads, chunking, recording, shard, ..RunOptions::new(backend, precision) };
+    let dir = out.unwrap_or_else(|| {
+        let base = PathBuf::from("results").join(&t.name);
+        if shard.is_whole() { base } else { base.join(format!("shard-{}-of-{}", shard.index, shard.count)) }
+    });
     // an output path that can't be a folder fails before the simulation, not after it
     if dir.exists() && !dir.is_dir() {
         return Err(Error::NotAFolder { path: dir }.into());
     }
-    let bar = progress::Bar::new((t.total_lanes() * t.steps) as u64, quiet);
+    let lanes: usize = shard.ranges(&t).iter().map(|r| r.len()).sum();
+    let bar = progress::Bar::new((lanes * t.steps) as u64, quiet);
     let res = aptrial::run::run_with_progress(&t, &opts, &|n| bar.inc(n));
     bar.finish();
     let res = res?;
@@ -346,7 +387,8 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
         eprintln!("{note}");
     }
     let mut files = output::result_files(&t, &res)?;
-    if !no_plots {
+    // a shard records the histograms (histograms.bin) but leaves the plots to `aptrial merge`
+    if !no_plots && shard.is_whole() {
         let figures = plots::draw_all(&PlotData::from_run(&t, &res))?;
         if report {
             let doc = aptrial::report::summary::Summary::of(&t, &res);
@@ -364,6 +406,55 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
         println!("\nwrote {} into {}", names.join(", "), dir.display());
     }
 
+    Ok(())
+}
+
+/// `aptrial merge OUT SHARD_DIR...`.
+fn cmd_merge(out: PathBuf, shards: Vec<PathBuf>, report: bool, json: bool) -> anyhow::Result<()> {
+    if out.exists() && !out.is_dir() {
+        return Err(Error::NotAFolder { path: out }.into());
+    }
+    // the merged files are copied from the shards' and replace OUT's: OUT can't be a shard
+    let same = |a: &std::path::Path, b: &std::path::Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if let Some(s) = shards.iter().find(|s| same(s, &out)) {
+        return Err(Error::Usage {
+            option: "OUT".into(),
+            message: format!("{} is one of the shards; merge into another folder", s.display()),
+        }
+        .into());
+    }
+    let merged = aptrial::merge::merge(&shards)?;
+    if report && !merged.has_bands() {
+        return Err(Error::Usage {
+            option: "--report".into(),
+            message: "the shards recorded no histograms (run with --no-plots), so there are no plots for a report"
+                .into(),
+        }
+        .into());
+    }
+    let mut files = merged.files()?;
+    if merged.has_bands() {
+        let figures = plots::draw_all(&merged.plot_data())?;
+        if report {
+            let cert = certificate_in(&out)?;
+            files.push(output::bytes_file(
+                "report.html",
+                html::page(&merged.summary, &figures, cert.as_ref()).into_bytes(),
+            ));
+        }
+        files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
+    }
+    let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+    output::write_run_files(&out, files)?;
+    if json {
+        println!("{}", merged.summary.to_json()?);
+    } else {
+        print!("{}", report::tables_of(&merged.summary));
+        println!("\nmerged {} shards: wrote {} into {}", merged.shard_dirs().len(), names.join(", "), out.display());
+    }
     Ok(())
 }
 

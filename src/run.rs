@@ -9,6 +9,7 @@ use crate::error::{Error, Result};
 use crate::metrics::LaneMetrics;
 use crate::metrics::bands::CohortBands;
 use crate::metrics::stats::CohortStats;
+use crate::shard::Shard;
 use crate::sim::sampling::{self, LaneSpec};
 use crate::sim::{LaneOutcome, LaneTrace, Precision, Progress, Recording};
 use crate::trial::Trial;
@@ -55,6 +56,8 @@ pub struct RunOptions {
     /// Check each cohort's recorded certificate against its gains before running [default: on;
     /// `bench` turns it off].
     pub check_certificates: bool,
+    /// The slice of every cohort's lanes to run (`--shard`) [default: the whole trial].
+    pub shard: Shard,
 }
 
 impl RunOptions {
@@ -66,13 +69,17 @@ impl RunOptions {
             chunking: Chunking::default(),
             recording: Recording { bands: true, traces: 0 },
             check_certificates: true,
+            shard: Shard::WHOLE,
         }
     }
 }
 
-/// One cohort's lanes and results, all in lane order.
+/// One cohort's lanes and results, all in lane order: the lanes `first_lane..` of the cohort (all
+/// of them, unless the run is a shard).
 #[derive(Clone, Debug)]
 pub struct CohortResult {
+    /// The cohort index of the first lane (of `specs[0]`); 0 for a whole run.
+    pub first_lane: usize,
     pub specs: Vec<LaneSpec>,
     pub outcomes: Vec<LaneOutcome>,
     /// None for a diverged lane.
@@ -93,14 +100,23 @@ pub struct CohortResult {
 }
 
 impl CohortResult {
-    /// Lane `lane`'s final state, in `state_names` order.
+    /// Lane `lane`'s final state, in `state_names` order (`lane` counts from `first_lane`).
     pub fn final_state(&self, lane: usize) -> &[f64] {
         crate::sim::final_state(&self.final_states, &self.state_names, lane)
     }
 
-    /// The final value of state `name` (`x1`, `h4`, …) of lane `lane`.
+    /// The final value of state `name` (`x1`, `h4`, …) of lane `lane` (counted from `first_lane`).
     pub fn final_value(&self, lane: usize, name: &str) -> Option<f64> {
         crate::sim::final_value(&self.final_states, &self.state_names, lane, name)
+    }
+
+    /// (cohort lane index, minute) of every diverged lane, in lane order.
+    pub fn diverged_lanes(&self) -> Vec<(usize, f64)> {
+        self.outcomes
+            .iter()
+            .enumerate()
+            .filter_map(|(k, o)| o.diverged_at_min.map(|t| (self.first_lane + k, t)))
+            .collect()
     }
 }
 
@@ -111,6 +127,10 @@ pub struct RunResult {
     /// The backend that ran (never `Auto`).
     pub backend: Backend,
     pub precision: Precision,
+    /// The slice of the trial that ran (`Shard::WHOLE` unless `--shard`).
+    pub shard: Shard,
+    /// What was recorded besides the lanes' metrics.
+    pub recording: Recording,
     /// Why `--backend auto` chose what it chose.
     pub backend_note: Option<String>,
     pub adapter: Option<AdapterSummary>,
@@ -231,7 +251,9 @@ pub fn run_on_with_progress(
     };
     let (cohorts, gpu_stats, sampling_time_s, aggregation_time_s) = pool.install(|| -> Result<_> {
         let t_sample = Instant::now();
-        let specs: Vec<Vec<LaneSpec>> = trial.cohorts.iter().map(|c| sampling::cohort(trial, c)).collect();
+        let ranges = opts.shard.ranges(trial);
+        let specs: Vec<Vec<LaneSpec>> =
+            trial.cohorts.iter().zip(&ranges).map(|(c, r)| sampling::lanes(trial, c, r.clone())).collect();
         let sampling_s = t_sample.elapsed().as_secs_f64();
         let (outcomes, gpu_stats) = match engine {
             Engine::Cpu => {
@@ -259,7 +281,8 @@ pub fn run_on_with_progress(
             .zip(specs)
             .zip(outcomes)
             .zip(checks)
-            .map(|(((c, specs), run), certificate)| {
+            .zip(&ranges)
+            .map(|((((c, specs), run), certificate), range)| {
                 let metrics: Vec<Option<LaneMetrics>> = run
                     .outcomes
                     .par_iter()
@@ -270,6 +293,7 @@ pub fn run_on_with_progress(
                     .collect();
                 let stats = CohortStats::of(&metrics);
                 CohortResult {
+                    first_lane: range.start,
                     specs,
                     outcomes: run.outcomes,
                     metrics,
@@ -295,6 +319,8 @@ pub fn run_on_with_progress(
             Engine::Gpu(_) => Backend::Gpu,
         },
         precision,
+        shard: opts.shard,
+        recording: opts.recording,
         backend_note: None,
         adapter: match engine {
             Engine::Cpu => None,

@@ -532,7 +532,10 @@ fn run_loop<T: Real + Uniform, L: Loop>(
         cohort: c.index as u32,
     };
     let grid = band_grid(trial);
-    let traced = rec.traces.min(specs.len());
+    // a run of consecutive lanes (a shard's slice): its first lane's index counts the draws, and
+    // the cohort's first rec.traces lanes are traced
+    let lane0 = specs.first().map_or(0, |s| s.index);
+    let traced = rec.traces.saturating_sub(lane0).min(specs.len());
     let per_trace = TRACE_ENGINE + <CS<L, f64> as Fields>::LEN;
     let part = specs
         .par_chunks(B)
@@ -549,9 +552,9 @@ fn run_loop<T: Real + Uniform, L: Loop>(
                 traced.saturating_sub(first).min(chunk.len()),
                 grid.samples,
             );
-            run_block(&sched, &nom, &mut b, first as u32, &mut r);
+            run_block(&sched, &nom, &mut b, (lane0 + first) as u32, &mut r);
             part.traces.extend(r.traces.into_iter().enumerate().map(|(i, t)| LaneTrace {
-                lane: first + i,
+                lane: lane0 + first + i,
                 fields: per_trace,
                 values: t.into_iter().map(T::to_f64).collect(),
             }));

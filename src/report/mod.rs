@@ -4,6 +4,7 @@
 //! them, rows formatted in parallel).
 
 pub mod files;
+pub mod histograms;
 pub mod html;
 pub mod output;
 pub mod plots;

@@ -6,7 +6,7 @@
 
 use crate::error::Result;
 use crate::metrics::METRIC_NAMES;
-use crate::metrics::bands::{BAND_PERCENTILES, insulin_bucket_u_per_h};
+use crate::metrics::bands::{BAND_PERCENTILES, CohortBands, insulin_bucket_u_per_h};
 use crate::model::UU_PER_MIN_PER_U_PER_H;
 use crate::report::text;
 use crate::run::RunResult;
@@ -18,6 +18,11 @@ use std::path::Path;
 pub const LANE_COLUMNS: [&str; 15] =
     ["cohort", "subject", "lane", "p1", "p2", "p3", "p4", "p5", "egp", "p6", "vg_dl", "x1_0", "x2_0", "x3_0", "x4_0"];
 
+/// The columns of lanes.csv: [`LANE_COLUMNS`], the metrics, `cvga_zone`, `status`.
+pub fn lanes_header() -> Vec<&'static str> {
+    LANE_COLUMNS.iter().chain(METRIC_NAMES.iter()).copied().chain(["cvga_zone", "status"]).collect()
+}
+
 /// The summary.json document (`report::summary::Summary`, the one schema `aptrial report`
 /// reads back).
 pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
@@ -28,9 +33,7 @@ pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
 /// text (no field needs quoting), formatted in parallel on the run's threads
 /// (`report::text::write_rows`) and written in lane order.
 pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> std::io::Result<()> {
-    let header: Vec<&str> =
-        LANE_COLUMNS.iter().chain(METRIC_NAMES.iter()).copied().chain(["cvga_zone", "status"]).collect();
-    text::write_header(&mut w, &header)?;
+    text::write_header(&mut w, &lanes_header())?;
     let cohorts: Vec<_> = trial.cohorts.iter().zip(&res.cohorts).collect();
     let names: Vec<String> = trial.cohorts.iter().map(subject_name).collect();
     // the first row of each cohort, and the end
@@ -47,7 +50,7 @@ pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> st
         out.push(b',');
         out.extend_from_slice(names[j].as_bytes());
         out.push(b',');
-        text::push_usize(out, k);
+        text::push_usize(out, spec.index);
         for v in spec.params.to_array().iter().chain(spec.x0.iter()) {
             out.push(b',');
             text::push_f64(out, *v);
@@ -90,10 +93,20 @@ pub fn bands_header() -> Vec<String> {
 
 /// Writes bands.csv (cohorts without histograms are left out).
 pub fn write_bands_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::io::Result<()> {
+    write_bands(trial, &cohort_bands(res), w)
+}
+
+/// Each cohort's histograms, when recorded.
+pub fn cohort_bands(res: &RunResult) -> Vec<Option<&CohortBands>> {
+    res.cohorts.iter().map(|r| r.bands.as_ref()).collect()
+}
+
+/// Writes bands.csv from each cohort's histograms (None: left out).
+pub fn write_bands<W: Write>(trial: &Trial, bands: &[Option<&CohortBands>], w: W) -> std::io::Result<()> {
     let mut out = csv::Writer::from_writer(w);
     out.write_record(bands_header())?;
-    for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
-        let Some(b) = &r.bands else { continue };
+    for (c, b) in trial.cohorts.iter().zip(bands) {
+        let Some(b) = b else { continue };
         let subject = subject_name(c);
         for row in b.rows(trial.sample_period_min, insulin_bucket_u_per_h(c.u_max_u_per_h)) {
             let mut rec = vec![c.index.to_string(), subject.clone(), row.t_min.to_string(), row.n.to_string()];
@@ -107,15 +120,10 @@ pub fn write_bands_csv<W: Write>(trial: &Trial, res: &RunResult, w: W) -> std::i
 /// The columns of traces.csv before the controllers' own ([`write_traces_csv`]).
 pub const TRACE_COLUMNS: [&str; 5] = ["cohort", "lane", "t_min", "glucose_mg_dl", "insulin_u_per_h"];
 
-/// Samples of one traced lane that one task of [`write_traces_csv`] formats.
-const TRACE_ROWS_PER_TASK: usize = 256;
-
-/// Writes traces.csv: long form, one row per traced lane and sample, up to the lane's divergence;
-/// the `csv` crate's text with every number in Rust's `{}` text, formatted in parallel in runs of
-/// [`TRACE_ROWS_PER_TASK`] samples of one lane (`report::text::write_rows`), in order.
-pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> std::io::Result<()> {
-    // the controllers' columns (`Controller::TRACE`), in order of first appearance over the
-    // cohorts; a cohort whose controller lacks one leaves it empty
+/// The columns of traces.csv after [`TRACE_COLUMNS`]: the controllers' (`Controller::TRACE`),
+/// in order of first appearance over the cohorts; a cohort whose controller lacks one leaves it
+/// empty.
+fn trace_extra(res: &RunResult) -> Vec<&str> {
     let mut extra: Vec<&str> = Vec::new();
     for r in &res.cohorts {
         for n in r.trace_names.iter().skip(2) {
@@ -124,8 +132,23 @@ pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> s
             }
         }
     }
-    let header: Vec<&str> = TRACE_COLUMNS.iter().copied().chain(extra.iter().copied()).collect();
-    text::write_header(&mut w, &header)?;
+    extra
+}
+
+/// The columns of traces.csv.
+pub fn traces_header(res: &RunResult) -> Vec<&str> {
+    TRACE_COLUMNS.iter().copied().chain(trace_extra(res)).collect()
+}
+
+/// Samples of one traced lane that one task of [`write_traces_csv`] formats.
+const TRACE_ROWS_PER_TASK: usize = 256;
+
+/// Writes traces.csv: long form, one row per traced lane and sample, up to the lane's divergence;
+/// the `csv` crate's text with every number in Rust's `{}` text, formatted in parallel in runs of
+/// [`TRACE_ROWS_PER_TASK`] samples of one lane (`report::text::write_rows`), in order.
+pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> std::io::Result<()> {
+    let extra = trace_extra(res);
+    text::write_header(&mut w, &traces_header(res))?;
     let at: Vec<Vec<Option<usize>>> =
         res.cohorts.iter().map(|r| extra.iter().map(|e| r.trace_names.iter().position(|n| n == e)).collect()).collect();
     // (cohort, trace, first sample, end): the samples before the lane's divergence, in runs
@@ -133,7 +156,7 @@ pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> s
     let mut runs: Vec<(usize, usize, usize, usize)> = Vec::new();
     for (j, r) in res.cohorts.iter().enumerate() {
         for (i, tr) in r.traces.iter().enumerate() {
-            let died = r.outcomes[tr.lane].diverged_at_min.unwrap_or(f64::INFINITY);
+            let died = r.outcomes[tr.lane - r.first_lane].diverged_at_min.unwrap_or(f64::INFINITY);
             let n = tr.samples().count();
             let alive = (0..n).position(|k| minute(k) >= died).unwrap_or(n);
             runs.extend(
@@ -181,10 +204,11 @@ pub fn bytes_file<'a>(name: &str, bytes: Vec<u8>) -> (String, FileWriter<'a>) {
 /// write this time (traces.csv without `--traces`, the plots with `--no-plots`, report.html
 /// without `--report`) are removed with the swap, so no earlier run's file stays beside the new
 /// summary. Other files (certificate.json from `aptrial certify`, a user's notes) are left alone.
-pub const RUN_FILES: [&str; 13] = [
+pub const RUN_FILES: [&str; 14] = [
     "summary.json",
     "lanes.csv",
     "bands.csv",
+    "histograms.bin",
     "traces.csv",
     "report.html",
     "cvga.svg",
@@ -211,7 +235,8 @@ pub fn write_run_files(dir: &Path, files: Vec<(String, FileWriter)>) -> Result<(
 }
 
 /// The result files of a run: summary.json, lanes.csv, bands.csv (when histograms were
-/// recorded), traces.csv (when lanes were traced).
+/// recorded; a shard also writes their counts, histograms.bin, for `aptrial merge`), traces.csv
+/// (when lanes were traced).
 pub fn result_files<'a>(trial: &'a Trial, res: &'a RunResult) -> Result<Vec<(String, FileWriter<'a>)>> {
     let json = summary_json(trial, res)?;
     let mut files = vec![
@@ -220,6 +245,13 @@ pub fn result_files<'a>(trial: &'a Trial, res: &'a RunResult) -> Result<Vec<(Str
     ];
     if res.cohorts.iter().any(|c| c.bands.is_some()) {
         files.push(("bands.csv".to_string(), Box::new(move |w: &mut dyn Write| write_bands_csv(trial, res, w))));
+        if !res.shard.is_whole() {
+            let bands = cohort_bands(res);
+            files.push((
+                "histograms.bin".to_string(),
+                Box::new(move |w: &mut dyn Write| crate::report::histograms::write(&bands, w)),
+            ));
+        }
     }
     if res.cohorts.iter().any(|c| !c.traces.is_empty()) {
         files.push(("traces.csv".to_string(), Box::new(move |w: &mut dyn Write| write_traces_csv(trial, res, w))));

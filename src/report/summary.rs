@@ -29,9 +29,33 @@ pub struct Summary {
     pub threads: usize,
     pub setup_time_s: f64,
     pub wall_time_s: f64,
+    /// [`Trial::hash`] of the resolved trial: shards of one trial have the same (absent in
+    /// summaries written before shards existed).
+    #[serde(default)]
+    pub trial_hash: String,
+    /// The slice this run was, when it was a shard (`--shard`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardRecord>,
+    /// How many shards `aptrial merge` merged into this result; its times are their sums.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub merged_shards: Option<usize>,
     /// The resolved trial.
     pub trial: Trial,
     pub cohorts: Vec<CohortSummary>,
+}
+
+/// What a shard's summary records for `aptrial merge`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShardRecord {
+    pub index: usize,
+    pub count: usize,
+    /// Per cohort, the lanes [start, end) the shard ran.
+    pub lanes: Vec<[usize; 2]>,
+    /// Whether it recorded the histograms (histograms.bin) and how many lanes of each cohort
+    /// were traced (`--traces`): every shard of a merge must have recorded the same.
+    pub bands: bool,
+    pub traces: usize,
 }
 
 /// One cohort's results.
@@ -50,6 +74,27 @@ pub struct CohortSummary {
     /// The trial's published numbers next to the cohort means, when it has a `[reference]`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub reference: Vec<Comparison>,
+}
+
+impl CohortSummary {
+    /// Cohort `c`'s summary from its statistics.
+    pub fn new(
+        trial: &Trial,
+        c: &crate::trial::Cohort,
+        stats: CohortStats,
+        diverged_lanes: Vec<(usize, f64)>,
+        certificate_check: Option<CertificateCheck>,
+    ) -> CohortSummary {
+        CohortSummary {
+            index: c.index,
+            label: c.label.clone(),
+            subject: c.subject,
+            reference: comparisons(trial, c.index, &stats),
+            stats,
+            diverged_lanes,
+            certificate_check,
+        }
+    }
 }
 
 /// A published cohort mean beside aptrial's.
@@ -90,25 +135,21 @@ impl Summary {
             threads: res.threads,
             setup_time_s: res.setup_time_s,
             wall_time_s: res.wall_time_s,
+            trial_hash: trial.hash(),
+            shard: (!res.shard.is_whole()).then(|| ShardRecord {
+                index: res.shard.index,
+                count: res.shard.count,
+                lanes: res.cohorts.iter().map(|r| [r.first_lane, r.first_lane + r.specs.len()]).collect(),
+                bands: res.recording.bands,
+                traces: res.recording.traces,
+            }),
+            merged_shards: None,
             trial: trial.clone(),
             cohorts: trial
                 .cohorts
                 .iter()
                 .zip(&res.cohorts)
-                .map(|(c, r)| CohortSummary {
-                    index: c.index,
-                    label: c.label.clone(),
-                    subject: c.subject,
-                    stats: r.stats.clone(),
-                    diverged_lanes: r
-                        .outcomes
-                        .iter()
-                        .enumerate()
-                        .filter_map(|(k, o)| o.diverged_at_min.map(|t| (k, t)))
-                        .collect(),
-                    certificate_check: r.certificate.clone(),
-                    reference: comparisons(trial, c.index, &r.stats),
-                })
+                .map(|(c, r)| CohortSummary::new(trial, c, r.stats.clone(), r.diverged_lanes(), r.certificate.clone()))
                 .collect(),
         }
     }

@@ -2,9 +2,11 @@
 //! 70, mean glucose, CoV, eA1c) plus the other metrics, LBGI, HBGI and the CVGA zone shares; the
 //! trial's published numbers beside them when it has a `[reference]`.
 
+use crate::backend::gpu::AdapterSummary;
 use crate::metrics::stats::Summary;
 use crate::metrics::{METRIC_NAMES, idx};
 use crate::run::{Backend, RunResult};
+use crate::sim::Precision;
 use crate::trial::Trial;
 use std::fmt::Write;
 
@@ -38,10 +40,14 @@ fn num(v: f64) -> String {
 
 /// Where a run ran: "cpu f64 on 2 threads" or "gpu f32 on <adapter>".
 pub fn provenance(res: &RunResult) -> String {
-    let p = res.precision.name();
-    match (&res.backend, &res.adapter) {
+    provenance_of(res.backend, res.precision, res.adapter.as_ref(), res.threads)
+}
+
+fn provenance_of(backend: Backend, precision: Precision, adapter: Option<&AdapterSummary>, threads: usize) -> String {
+    let p = precision.name();
+    match (backend, adapter) {
         (Backend::Gpu, Some(a)) => format!("gpu {p} on {}", a.label()),
-        _ => format!("{} {p} on {} threads", res.backend.name(), res.threads),
+        _ => format!("{} {p} on {threads} threads", backend.name()),
     }
 }
 
@@ -64,19 +70,31 @@ pub fn certificate_line(
 
 /// The tables of a finished run.
 pub fn tables(trial: &Trial, res: &RunResult) -> String {
+    tables_of(&crate::report::summary::Summary::of(trial, res))
+}
+
+/// The tables of a result's summary (a run's, a shard's, a merge's).
+pub fn tables_of(doc: &crate::report::summary::Summary) -> String {
+    let trial = &doc.trial;
+    let lanes: usize = doc.cohorts.iter().map(|c| c.stats.lanes).sum();
     let mut s = String::new();
+    let slice = match (&doc.shard, doc.merged_shards) {
+        (Some(sh), _) => format!(" (shard {}/{} of {} lanes)", sh.index, sh.count, trial.total_lanes()),
+        (None, Some(n)) => format!(" (merged from {n} shards; times summed)"),
+        (None, None) => String::new(),
+    };
     let _ = writeln!(
         s,
-        "{}: {} lanes, {} steps of {} min, {}, {} ({:.3e} lane-steps/s)",
+        "{}: {} lanes{slice}, {} steps of {} min, {}, {} ({:.3e} lane-steps/s)",
         trial.name,
-        trial.total_lanes(),
+        lanes,
         trial.steps,
         trial.dt_min,
-        provenance(res),
-        seconds(res.wall_time_s),
-        (trial.total_lanes() * trial.steps) as f64 / res.wall_time_s.max(1e-9),
+        provenance_of(doc.backend, doc.precision, doc.adapter.as_ref(), doc.threads),
+        seconds(doc.wall_time_s),
+        (lanes * trial.steps) as f64 / doc.wall_time_s.max(1e-9),
     );
-    for (c, r) in trial.cohorts.iter().zip(&res.cohorts) {
+    for (c, r) in trial.cohorts.iter().zip(&doc.cohorts) {
         let st = &r.stats;
         let _ = writeln!(
             s,
@@ -89,7 +107,7 @@ pub fn tables(trial: &Trial, res: &RunResult) -> String {
             c.operating_point.basal_u_per_h(),
             c.u_max_u_per_h
         );
-        if let Some(line) = certificate_line(c, r.certificate.as_ref()) {
+        if let Some(line) = certificate_line(c, r.certificate_check.as_ref()) {
             let _ = writeln!(s, "  {line}");
         }
         let reference = trial.reference.as_ref();

@@ -56,5 +56,11 @@ pub fn lane(trial: &Trial, c: &Cohort, lane: usize) -> LaneSpec {
 
 /// Every lane of cohort `c`, in lane order (in parallel).
 pub fn cohort(trial: &Trial, c: &Cohort) -> Vec<LaneSpec> {
-    (0..c.lanes).into_par_iter().map(|k| lane(trial, c, k)).collect()
+    lanes(trial, c, 0..c.lanes)
+}
+
+/// Lanes `range` of cohort `c` (a shard's slice), in lane order (in parallel). The engines take
+/// such a run of consecutive lanes: its first spec's index is the slice's first lane.
+pub fn lanes(trial: &Trial, c: &Cohort, range: std::ops::Range<usize>) -> Vec<LaneSpec> {
+    range.into_par_iter().map(|k| lane(trial, c, k)).collect()
 }

@@ -22,6 +22,9 @@ pub const MAX_THREADS: usize = 1024;
 pub const MAX_TRACED_SAMPLES: usize = 20_000_000;
 /// Lanes of `aptrial design`'s tuning cohort per candidate (15 candidates per cohort).
 pub const MAX_TUNING_LANES: usize = 100_000;
+/// Shards of one trial (`--shard I/N`, `aptrial merge`): 10^3 shards are the documented scale,
+/// and each shard folder is opened once by a merge.
+pub const MAX_SHARDS: usize = 100_000;
 /// Runs of one configuration in `aptrial bench`.
 pub const MAX_BENCH_REPEAT: usize = 100;
 /// The largest seed: a TOML integer is a signed 64-bit number, so `--seed` takes what the file can.

@@ -55,6 +55,26 @@ pub struct Trial {
     pub warnings: Vec<String>,
 }
 
+impl Trial {
+    /// The resolved trial's identity: SHA-256 of its JSON without `source` (where the file was
+    /// read from), as `sha256:<hex>`. Two runs with the same hash ran the same lanes with the
+    /// same parts, seed and grid; `aptrial merge` takes only shards whose hashes agree.
+    pub fn hash(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let mut t = self.clone();
+        t.source.clear();
+        // serializing a Trial (plain data) does not fail; an empty text would still hash
+        let text = serde_json::to_vec(&t).unwrap_or_default();
+        let digest = Sha256::digest(&text);
+        let mut hex = String::with_capacity(7 + 64);
+        hex.push_str("sha256:");
+        for b in digest {
+            hex.push_str(&format!("{b:02x}"));
+        }
+        hex
+    }
+}
+
 /// Published results for the trial (`[reference]`): per cohort, the cohort means of some metrics.
 #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Reference {

@@ -21,4 +21,6 @@ mod reliability;
 mod report;
 mod rk4;
 mod shader;
+mod shards;
+mod slurm;
 mod twins;

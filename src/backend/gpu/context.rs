@@ -567,8 +567,11 @@ impl Context {
         let mut meals: Vec<T> = sched.meals.iter().flat_map(|&(s, g, a)| [T::c(s as f64), T::c(g), T::c(a)]).collect();
         // a binding may not be empty; the kernel never reads past meal_end
         meals.extend([T::ZERO; MEAL_FIELDS]);
-        // trace slots: the first rec.traces lanes of each cohort, in trial order
-        let traced: Vec<usize> = cohorts.iter().map(|(_, s)| rec.traces.min(s.len())).collect();
+        // each cohort's lanes are a run of consecutive lanes (a shard's slice): its first lane's
+        // index counts the draws; trace slots: the cohort's first rec.traces lanes, in trial order
+        let lane0: Vec<usize> = cohorts.iter().map(|(_, s)| s.first().map_or(0, |l| l.index)).collect();
+        let traced: Vec<usize> =
+            cohorts.iter().zip(&lane0).map(|((_, s), &l0)| rec.traces.saturating_sub(l0).min(s.len())).collect();
         let slot_base: Vec<usize> = traced.iter().scan(0, |acc, &n| Some(std::mem::replace(acc, *acc + n))).collect();
         let slots: usize = traced.iter().sum();
         let trace_stride = loops.iter().map(|lp| lp.lay.trace_fields()).max().unwrap_or(2);
@@ -707,7 +710,7 @@ impl Context {
                     trace_lanes: traced[ci].saturating_sub(first).min(n) as u32,
                     trace_slot: (slot_base[ci] + first) as u32,
                     trace_stride: trace_stride as u32,
-                    lane_begin: first as u32,
+                    lane_begin: (lane0[ci] + first) as u32,
                     key_lo: seed_key[0],
                     key_hi: seed_key[1],
                     rng_cohort: cohorts[ci].0.index as u32,
@@ -795,7 +798,7 @@ impl Context {
                         let at = (slot_base[ci] + k) * per;
                         let v = &values[0][at..at + per];
                         LaneTrace {
-                            lane: k,
+                            lane: lane0[ci] + k,
                             fields,
                             values: v
                                 .chunks_exact(trace_stride)

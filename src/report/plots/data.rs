@@ -132,6 +132,12 @@ impl PlotData {
                 Ok(())
             })?;
         }
+        Ok(PlotData::of(summary, extremes, bands))
+    }
+
+    /// From a result's summary and, per cohort, the (min, max) glucose of every lane with
+    /// metrics and the band rows (`aptrial report`, `aptrial merge`).
+    pub fn of(summary: summary::Summary, extremes: Vec<Vec<(f64, f64)>>, bands: Vec<Vec<BandRow>>) -> PlotData {
         let cohorts = summary
             .cohorts
             .into_iter()
@@ -150,12 +156,12 @@ impl PlotData {
                 }
             })
             .collect();
-        Ok(PlotData {
+        PlotData {
             title: summary.trial.name,
             duration_min: summary.trial.duration_min,
             meals: summary.trial.meals.iter().map(|m| (m.time_min, m.carbs_g)).collect(),
             cohorts,
-        })
+        }
     }
 }
 
