@@ -13,7 +13,7 @@ use crate::shard::Shard;
 use crate::sim::sampling::{self, LaneSpec};
 use crate::sim::{LaneOutcome, LaneTrace, Precision, Progress, Recording};
 use crate::trial::Trial;
-use crate::trial::limits::{MAX_THREADS, MAX_TRACED_SAMPLES};
+use crate::trial::limits::{MAX_RUN_LANES, MAX_THREADS, MAX_TRACED_SAMPLES};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -213,6 +213,18 @@ pub fn run_on_with_progress(
             });
         }
         builder = builder.num_threads(n);
+    }
+    let held: usize = opts.shard.ranges(trial).iter().map(|r| r.len()).sum();
+    if held > MAX_RUN_LANES {
+        let at_least = trial.total_lanes().div_ceil(MAX_RUN_LANES);
+        return Err(Error::Usage {
+            option: "--shard".into(),
+            message: format!(
+                "this run would hold {held} lanes ({} in the trial, from the cohorts' lanes or --lanes); one run holds at most {MAX_RUN_LANES} (about 600 bytes each on the host): run the trial as shards, --shard I/N with N >= {}, and join them with `aptrial merge`",
+                trial.total_lanes(),
+                at_least.max(opts.shard.count + 1)
+            ),
+        });
     }
     let traced = opts.recording.traces.min(trial.cohorts.iter().map(|c| c.lanes).max().unwrap_or(0));
     if traced.saturating_mul(trial.cohorts.len()).saturating_mul(trial.samples_per_lane) > MAX_TRACED_SAMPLES {

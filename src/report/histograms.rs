@@ -3,9 +3,10 @@
 //!
 //! Layout, little-endian: the 16-byte [`MAGIC`] (its last byte the format version); the cohort
 //! count (u64); per cohort a u64 that is 1 when it has histograms, 0 when not, and when it has
-//! them its grid (samples, samples per time bin, time bins: u64 each) and its counts (u32 each,
-//! time bins × `BAND_BUCKETS`); then the SHA-256 of everything before it. A truncated or damaged
-//! file is rejected, never merged.
+//! them its grid (samples, samples per time bin, time bins: u64 each), the number of nonzero
+//! counts (u64) and, for each in order, the zeros before it and the count (LEB128 varints: most
+//! buckets of a time bin are empty, and a small shard's are nearly all); then the SHA-256 of
+//! everything before it. A truncated or damaged file is rejected, never merged.
 
 use crate::metrics::bands::{BAND_BUCKETS, BandGrid, CohortBands};
 use sha2::{Digest, Sha256};
@@ -16,19 +17,26 @@ pub const MAGIC: &[u8; 16] = b"aptrial-hist\0\0\0\x01";
 
 /// The histograms file's bytes for one run's cohorts (None: a cohort without histograms).
 pub fn encode(cohorts: &[Option<&CohortBands>]) -> Vec<u8> {
-    let counts: usize = cohorts.iter().flatten().map(|b| b.counts.len()).sum();
-    let mut out = Vec::with_capacity(MAGIC.len() + 8 + cohorts.len() * 32 + counts * 4 + 32);
+    let mut out = Vec::with_capacity(1 << 16);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&(cohorts.len() as u64).to_le_bytes());
     for c in cohorts {
         match c {
             None => out.extend_from_slice(&0u64.to_le_bytes()),
             Some(b) => {
-                for v in [1, b.grid.samples, b.grid.band_every, b.grid.times] {
+                let nonzero = b.counts.iter().filter(|&&c| c != 0).count();
+                for v in [1, b.grid.samples, b.grid.band_every, b.grid.times, nonzero] {
                     out.extend_from_slice(&(v as u64).to_le_bytes());
                 }
-                for c in &b.counts {
-                    out.extend_from_slice(&c.to_le_bytes());
+                let mut zeros = 0u64;
+                for &c in &b.counts {
+                    if c == 0 {
+                        zeros += 1;
+                    } else {
+                        varint(&mut out, zeros);
+                        varint(&mut out, u64::from(c));
+                        zeros = 0;
+                    }
                 }
             }
         }
@@ -36,6 +44,15 @@ pub fn encode(cohorts: &[Option<&CohortBands>]) -> Vec<u8> {
     let digest = Sha256::digest(&out);
     out.extend_from_slice(&digest);
     out
+}
+
+/// Appends `v` as an unsigned LEB128 varint.
+fn varint(out: &mut Vec<u8>, mut v: u64) {
+    while v >= 0x80 {
+        out.push((v as u8) | 0x80);
+        v >>= 7;
+    }
+    out.push(v as u8);
 }
 
 /// Writes [`encode`]'s bytes.
@@ -59,6 +76,18 @@ impl Cursor<'_> {
     fn u64(&mut self) -> Result<u64, String> {
         let b = self.take(8)?;
         Ok(u64::from_le_bytes(std::array::from_fn(|i| b[i])))
+    }
+
+    fn varint(&mut self) -> Result<u64, String> {
+        let mut v = 0u64;
+        for shift in (0..64).step_by(7) {
+            let b = self.take(1)?[0];
+            v |= u64::from(b & 0x7f) << shift;
+            if b < 0x80 {
+                return Ok(v);
+            }
+        }
+        Err("a varint longer than 64 bits".into())
     }
 }
 
@@ -95,8 +124,20 @@ pub fn decode(bytes: &[u8], cohorts: usize, grid: BandGrid) -> Result<Vec<Option
                     ));
                 }
                 let len = grid.times * BAND_BUCKETS;
-                let raw = r.take(len * 4)?;
-                let counts = raw.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+                let nonzero = r.u64()?;
+                if nonzero > len as u64 {
+                    return Err(format!("cohort {i}: {nonzero} nonzero counts in {len} buckets"));
+                }
+                let mut counts = vec![0u32; len];
+                let mut at = 0u64;
+                for _ in 0..nonzero {
+                    at = at.saturating_add(r.varint()?);
+                    let c = u32::try_from(r.varint()?).map_err(|_| format!("cohort {i}: a count beyond 32 bits"))?;
+                    let slot =
+                        counts.get_mut(at as usize).ok_or_else(|| format!("cohort {i}: a count past its buckets"))?;
+                    *slot = c;
+                    at += 1;
+                }
                 out.push(Some(CohortBands { grid, counts, inconsistent: false }));
             }
             k => return Err(format!("cohort {i}: expected 0 or 1 before its histograms, found {k}")),
@@ -115,7 +156,15 @@ mod tests {
     fn bands(grid: BandGrid, salt: u32) -> CohortBands {
         let mut b = CohortBands::new(grid);
         for (i, c) in b.counts.iter_mut().enumerate() {
-            *c = (i as u32).wrapping_mul(2_654_435_761).wrapping_add(salt) % 1000;
+            let h = (i as u32).wrapping_mul(2_654_435_761).wrapping_add(salt);
+            // mostly empty, some large
+            *c = if h % 3 == 0 {
+                h % 1000
+            } else if h % 17 == 1 {
+                u32::MAX - h % 7
+            } else {
+                0
+            };
         }
         b
     }

@@ -129,10 +129,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         let field = if ov.lanes.is_some() { "--lanes".to_string() } else { "cohorts[*].lanes".to_string() };
         return Err(cx.err(
             field,
-            format!(
-                "expected at most {MAX_TOTAL_LANES} lanes in all (a run holds about 600 bytes per lane in memory), found {total} in {} cohorts",
-                cohorts.len()
-            ),
+            format!("expected at most {MAX_TOTAL_LANES} lanes in all, found {total} in {} cohorts", cohorts.len()),
         ));
     }
     let certified = cohorts.iter().all(|c| c.certificate().is_some());

@@ -61,14 +61,22 @@ fn sizes_and_magnitudes_are_bounded_before_anything_runs() {
     // lanes: a count that can't be held, from the file and from the command line
     rejected(&set("lanes = 20", "lanes = 1000000000000"), &[], "cohorts[0].lanes");
     rejected(BASE, &["--lanes", "18446744073709551615"], "--lanes");
-    rejected(BASE, &["--lanes", "10000001"], "--lanes");
-    // two cohorts of 6e6 pass one by one but not together
-    let two = format!(
-        "{}\n{}",
-        set("lanes = 20", "lanes = 6000000"),
-        &BASE[BASE.find("[[cohorts]]").unwrap()..].replace("lanes = 20", "lanes = 6000000")
-    );
-    rejected(&two, &[], "lanes in all");
+    rejected(BASE, &["--lanes", "1000000001"], "--lanes");
+    // more lanes than one run holds: a trial of them runs as shards
+    let err = rejected(BASE, &["--lanes", "10000001"], "--shard");
+    assert!(err.contains("at most 10000000") && err.contains("N >= 2") && err.contains("aptrial merge"), "{err}");
+    // two cohorts of 6e6 pass one by one but not together in one run; and 6e8 each not in a trial
+    let two = |n: &str| {
+        format!(
+            "{}\n{}",
+            set("lanes = 20", &format!("lanes = {n}")),
+            &BASE[BASE.find("[[cohorts]]").unwrap()..].replace("lanes = 20", &format!("lanes = {n}"))
+        )
+    };
+    rejected(&two("6000000"), &[], "12000000 lanes");
+    rejected(&two("600000000"), &[], "lanes in all");
+    let err = rejected(&two("600000000"), &["--shard", "0/2"], "lanes in all");
+    assert!(err.contains("cohorts[*].lanes"), "{err}");
     // threads, traces, seed
     rejected(BASE, &["--threads", "40000"], "--threads");
     rejected(BASE, &["--lanes", "100000", "--traces", "100000"], "--traces");
