@@ -23,6 +23,7 @@ pub mod report;
 pub mod run;
 pub mod shard;
 pub mod sim;
+pub mod stream;
 pub mod trial;
 
 pub use error::{Error, GpuError, Result, TrialError};

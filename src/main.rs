@@ -57,6 +57,10 @@ struct RunArgs {
     /// No progress bar and no notes on stderr.
     #[arg(long, short)]
     quiet: bool,
+    /// Lanes of a cohort sampled, integrated and written at a time (memory grows with this, not
+    /// with the lane count; results never depend on it).
+    #[arg(long, value_name = "N", default_value_t = aptrial::stream::CHUNK_LANES)]
+    chunk_lanes: usize,
     /// Run only slice I of N of every cohort's lanes (I from 0), for `aptrial merge`: the
     /// folder gets the histograms' counts (histograms.bin) instead of the plots, which the merge
     /// draws [default: results/<trial name>/shard-I-of-N/].
@@ -357,10 +361,10 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
         report,
         json,
         quiet,
+        chunk_lanes,
         shard,
         gpu,
     } = args;
-    let shard = shard.unwrap_or(Shard::WHOLE);
     let t = Trial::load(&trial, &Overrides { lanes, seed }).map_err(Error::from)?;
     for w in &t.warnings {
         eprintln!("warning: {w}");
@@ -370,39 +374,69 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
     let opts = RunOptions { threads, chunking, recording, shard, ..RunOptions::new(backend, precision) };
     let dir = out.unwrap_or_else(|| {
         let base = PathBuf::from("results").join(&t.name);
-        if shard.is_whole() { base } else { base.join(format!("shard-{}-of-{}", shard.index, shard.count)) }
+        match shard {
+            Some(sh) => base.join(format!("shard-{}-of-{}", sh.index, sh.count)),
+            None => base,
+        }
     });
     // an output path that can't be a folder fails before the simulation, not after it
     if dir.exists() && !dir.is_dir() {
         return Err(Error::NotAFolder { path: dir }.into());
     }
-    let lanes: usize = shard.ranges(&t).iter().map(|r| r.len()).sum();
+    if !(1..=limits::MAX_RUN_LANES).contains(&chunk_lanes) {
+        return Err(Error::Usage {
+            option: "--chunk-lanes".into(),
+            message: format!("expected 1 to {} lanes, found {chunk_lanes}", limits::MAX_RUN_LANES),
+        }
+        .into());
+    }
+    let lanes: usize = shard.unwrap_or(Shard::WHOLE).ranges(&t).iter().map(|r| r.len()).sum();
+    let setup = std::time::Instant::now();
+    let (engine, note) = aptrial::run::open(opts.backend, opts.precision)?;
+    let setup_time_s = setup.elapsed().as_secs_f64();
+    let created = !dir.exists();
     let bar = progress::Bar::new((lanes * t.steps) as u64, quiet);
-    let res = aptrial::run::run_with_progress(&t, &opts, &|n| bar.inc(n));
+    let res = aptrial::stream::run_into(&t, &engine, &opts, &dir, chunk_lanes, &|n| bar.inc(n));
     bar.finish();
-    let res = res?;
-    if let Some(note) = &res.backend_note
+    let (mut res, staged) = match res {
+        Ok(r) => r,
+        Err(e) => {
+            // a folder this run created and left empty goes too
+            if created {
+                let _ = std::fs::remove_dir(&dir);
+            }
+            return Err(e.into());
+        }
+    };
+    res.summary.backend_note = note;
+    res.summary.setup_time_s = setup_time_s;
+    if let Some(note) = &res.summary.backend_note
         && !quiet
     {
         eprintln!("{note}");
     }
-    let mut files = output::result_files(&t, &res)?;
+    let mut files = res.files()?;
     // a shard records the histograms (histograms.bin) but leaves the plots to `aptrial merge`
-    if !no_plots && shard.is_whole() {
-        let figures = plots::draw_all(&PlotData::from_run(&t, &res))?;
+    if !no_plots && shard.is_none() {
+        let figures = plots::draw_all(&res.plot_data())?;
         if report {
-            let doc = aptrial::report::summary::Summary::of(&t, &res);
             let cert = certificate_in(&dir)?;
-            files.push(output::bytes_file("report.html", html::page(&doc, &figures, cert.as_ref()).into_bytes()));
+            files.push(output::bytes_file(
+                "report.html",
+                html::page(&res.summary, &figures, cert.as_ref()).into_bytes(),
+            ));
         }
         files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
     }
-    let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-    output::write_run_files(&dir, files)?;
+    let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+    names.insert(1, "lanes.csv".to_string());
+    let json_text = res.summary.to_json()?;
+    let tables = report::tables_of(&res.summary);
+    output::write_run_files_staged(&dir, files, vec![("lanes.csv".to_string(), staged)])?;
     if json {
-        println!("{}", output::summary_json(&t, &res)?);
+        println!("{json_text}");
     } else {
-        print!("{}", report::tables(&t, &res));
+        print!("{tables}");
         println!("\nwrote {} into {}", names.join(", "), dir.display());
     }
 
@@ -426,7 +460,20 @@ fn cmd_merge(out: PathBuf, shards: Vec<PathBuf>, report: bool, json: bool) -> an
         }
         .into());
     }
-    let merged = aptrial::merge::merge(&shards)?;
+    // the merge's scratch files (the metric columns) go into OUT; a folder made for them and
+    // left empty by a failure goes too
+    let created = !out.exists();
+    aptrial::report::files::ensure_folder(&out)?;
+    let done = merge_into(&out, &shards, report, json);
+    if done.is_err() && created {
+        let _ = std::fs::remove_dir(&out);
+    }
+    done
+}
+
+/// [`cmd_merge`] once OUT exists.
+fn merge_into(out: &std::path::Path, shards: &[PathBuf], report: bool, json: bool) -> anyhow::Result<()> {
+    let merged = aptrial::merge::merge(shards, out)?;
     if report && !merged.has_bands() {
         return Err(Error::Usage {
             option: "--report".into(),
@@ -439,7 +486,7 @@ fn cmd_merge(out: PathBuf, shards: Vec<PathBuf>, report: bool, json: bool) -> an
     if merged.has_bands() {
         let figures = plots::draw_all(&merged.plot_data())?;
         if report {
-            let cert = certificate_in(&out)?;
+            let cert = certificate_in(out)?;
             files.push(output::bytes_file(
                 "report.html",
                 html::page(&merged.summary, &figures, cert.as_ref()).into_bytes(),
@@ -448,7 +495,7 @@ fn cmd_merge(out: PathBuf, shards: Vec<PathBuf>, report: bool, json: bool) -> an
         files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
     }
     let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-    output::write_run_files(&out, files)?;
+    output::write_run_files(out, files)?;
     if json {
         println!("{}", merged.summary.to_json()?);
     } else {

@@ -7,7 +7,7 @@
 
 use crate::error::{Error, Result};
 use crate::metrics::bands::CohortBands;
-use crate::metrics::stats::CohortStats;
+use crate::metrics::columns::Columns;
 use crate::metrics::{CvgaZone, LaneMetrics, METRIC_NAMES, idx};
 use crate::report::files::FileWriter;
 use crate::report::histograms;
@@ -34,7 +34,8 @@ struct ShardIn {
 struct ShardLanes {
     /// The byte range of the cohort's rows in the file.
     rows: Vec<Range<u64>>,
-    /// Each lane's metrics (None: diverged or too few samples), in lane order.
+    /// Each lane's metrics (None: diverged or too few samples), in lane order (taken into the
+    /// columns once read).
     metrics: Vec<Vec<Option<LaneMetrics>>>,
     /// (lane, minute) of each diverged lane.
     diverged: Vec<Vec<(usize, f64)>>,
@@ -62,8 +63,12 @@ fn bad(dir: &Path, message: impl Into<String>) -> Error {
 }
 
 /// Reads and checks the shard folders `dirs` (in any order) and everything the merged result
-/// needs. Every problem is bad input (exit code 2) naming the shard folder; nothing is written.
-pub fn merge(dirs: &[PathBuf]) -> Result<Merged> {
+/// needs. Every problem is bad input (exit code 2) naming the shard folder; nothing is written
+/// but the metric columns' scratch files in `scratch` (an existing folder: the merged result's),
+/// removed before this returns. A few shards' lanes are held at a time, the columns read back
+/// one at a time: the merge's memory grows with the shards' size, not their number (the CVGA's
+/// 16 bytes a lane aside).
+pub fn merge(dirs: &[PathBuf], scratch: &Path) -> Result<Merged> {
     if dirs.is_empty() || dirs.len() > MAX_SHARDS {
         return Err(Error::Usage {
             option: "SHARD_DIR".into(),
@@ -74,19 +79,31 @@ pub fn merge(dirs: &[PathBuf]) -> Result<Merged> {
     let shards = order(shards)?;
     let first = &shards[0];
     let trial = &first.summary.trial;
-    let lanes: Vec<ShardLanes> = shards.par_iter().map(|s| read_lanes(s, trial)).collect::<Result<_>>()?;
-    let bands = if first.record.bands { add_histograms(&shards, trial)? } else { vec![None; trial.cohorts.len()] };
+    let n = trial.cohorts.len();
+    let mut columns: Vec<Columns> = (0..n).map(|j| Columns::new(scratch, j)).collect::<Result<_>>()?;
+    let mut extremes: Vec<Vec<(f64, f64)>> = vec![Vec::new(); n];
+    let mut diverged: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+    // as many shards read at once as there are threads, their metrics pushed in shard order
+    let mut lanes: Vec<ShardLanes> = Vec::with_capacity(shards.len());
+    for batch in shards.chunks(rayon::current_num_threads().max(1)) {
+        let read: Vec<ShardLanes> = batch.par_iter().map(|s| read_lanes(s, trial)).collect::<Result<_>>()?;
+        for mut l in read {
+            for j in 0..n {
+                let m = std::mem::take(&mut l.metrics[j]);
+                columns[j].push(&m)?;
+                extremes[j].extend(m.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])));
+                diverged[j].extend(l.diverged[j].iter().copied());
+            }
+            lanes.push(l);
+        }
+    }
+    let bands = if first.record.bands { add_histograms(&shards, trial)? } else { vec![None; n] };
     let (traces_header, trace_rows) = read_traces(&shards, &lanes, trial)?;
 
-    let n = trial.cohorts.len();
     let mut cohorts = Vec::with_capacity(n);
-    let mut extremes = Vec::with_capacity(n);
-    for (j, c) in trial.cohorts.iter().enumerate() {
-        let metrics: Vec<Option<LaneMetrics>> = lanes.iter().flat_map(|l| l.metrics[j].iter().copied()).collect();
-        let diverged: Vec<(usize, f64)> = lanes.iter().flat_map(|l| l.diverged[j].iter().copied()).collect();
-        extremes.push(metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])).collect());
+    for ((j, c), (cols, diverged)) in trial.cohorts.iter().enumerate().zip(columns.into_iter().zip(diverged)) {
         let certificate = first.summary.cohorts.get(j).and_then(|s| s.certificate_check.clone());
-        cohorts.push(CohortSummary::new(trial, c, CohortStats::of(&metrics), diverged, certificate));
+        cohorts.push(CohortSummary::new(trial, c, cols.stats()?, diverged, certificate));
     }
     let sum = |f: fn(&Summary) -> f64| shards.iter().map(|s| f(&s.summary)).sum::<f64>();
     let summary = Summary {
@@ -173,6 +190,9 @@ fn order(shards: Vec<ShardIn>) -> Result<Vec<ShardIn>> {
         }
     }
     let count = r0.count;
+    if count == 0 || count > MAX_SHARDS {
+        return Err(bad(&first.dir, format!("its shard count {count} is not in [1, {MAX_SHARDS}]")));
+    }
     let mut at: Vec<Option<usize>> = vec![None; count];
     for (i, s) in shards.iter().enumerate() {
         let k = s.record.index;
@@ -520,18 +540,7 @@ impl Merged {
 
     /// What the plots draw.
     pub fn plot_data(&self) -> PlotData {
-        let trial = &self.summary.trial;
-        let bands = trial
-            .cohorts
-            .iter()
-            .zip(&self.bands)
-            .map(|(c, b)| {
-                b.as_ref().map_or_else(Vec::new, |b| {
-                    b.rows(trial.sample_period_min, crate::metrics::bands::insulin_bucket_u_per_h(c.u_max_u_per_h))
-                })
-            })
-            .collect();
-        PlotData::of(self.summary.clone(), self.extremes.clone(), bands)
+        PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &self.bands)
     }
 
     /// Whether the shards recorded histograms (the plots need them).

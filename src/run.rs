@@ -11,9 +11,9 @@ use crate::metrics::bands::CohortBands;
 use crate::metrics::stats::CohortStats;
 use crate::shard::Shard;
 use crate::sim::sampling::{self, LaneSpec};
-use crate::sim::{LaneOutcome, LaneTrace, Precision, Progress, Recording};
-use crate::trial::Trial;
+use crate::sim::{CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording};
 use crate::trial::limits::{MAX_RUN_LANES, MAX_THREADS, MAX_TRACED_SAMPLES};
+use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -56,8 +56,9 @@ pub struct RunOptions {
     /// Check each cohort's recorded certificate against its gains before running [default: on;
     /// `bench` turns it off].
     pub check_certificates: bool,
-    /// The slice of every cohort's lanes to run (`--shard`) [default: the whole trial].
-    pub shard: Shard,
+    /// The slice of every cohort's lanes to run (`--shard`; `0/1` is the whole trial, recorded
+    /// as a shard) [default: None, the whole trial].
+    pub shard: Option<Shard>,
 }
 
 impl RunOptions {
@@ -69,7 +70,7 @@ impl RunOptions {
             chunking: Chunking::default(),
             recording: Recording { bands: true, traces: 0 },
             check_certificates: true,
-            shard: Shard::WHOLE,
+            shard: None,
         }
     }
 }
@@ -127,8 +128,8 @@ pub struct RunResult {
     /// The backend that ran (never `Auto`).
     pub backend: Backend,
     pub precision: Precision,
-    /// The slice of the trial that ran (`Shard::WHOLE` unless `--shard`).
-    pub shard: Shard,
+    /// The slice of the trial that ran, when it was a shard (`--shard`).
+    pub shard: Option<Shard>,
     /// What was recorded besides the lanes' metrics.
     pub recording: Recording,
     /// Why `--backend auto` chose what it chose.
@@ -197,13 +198,17 @@ pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunRe
     run_on_with_progress(trial, engine, opts, &|_| {})
 }
 
-/// [`run_on`] with progress reports.
-pub fn run_on_with_progress(
-    trial: &Trial,
-    engine: &Engine,
-    opts: &RunOptions,
-    progress: &Progress<'_>,
-) -> Result<RunResult> {
+/// What a run sets up before it samples a lane: the options checked against the trial, the
+/// worker pool, each cohort's certificate check, the slice and the precision that run.
+pub(crate) struct Prepared {
+    pub pool: rayon::ThreadPool,
+    pub checks: Vec<Option<CertificateCheck>>,
+    pub slice: Shard,
+    pub precision: Precision,
+}
+
+/// Checks `opts` against `trial` (nothing is sampled or written before) and sets up the run.
+pub(crate) fn prepare(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<Prepared> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(n) = opts.threads {
         if !(1..=MAX_THREADS).contains(&n) {
@@ -214,15 +219,16 @@ pub fn run_on_with_progress(
         }
         builder = builder.num_threads(n);
     }
-    let held: usize = opts.shard.ranges(trial).iter().map(|r| r.len()).sum();
+    let slice = opts.shard.unwrap_or(Shard::WHOLE);
+    let held: usize = slice.ranges(trial).iter().map(|r| r.len()).sum();
     if held > MAX_RUN_LANES {
         let at_least = trial.total_lanes().div_ceil(MAX_RUN_LANES);
         return Err(Error::Usage {
             option: "--shard".into(),
             message: format!(
-                "this run would hold {held} lanes ({} in the trial, from the cohorts' lanes or --lanes); one run holds at most {MAX_RUN_LANES} (about 600 bytes each on the host): run the trial as shards, --shard I/N with N >= {}, and join them with `aptrial merge`",
+                "this run would hold {held} lanes ({} in the trial, from the cohorts' lanes or --lanes); one run holds at most {MAX_RUN_LANES}: run the trial as shards, --shard I/N with N >= {}, and join them with `aptrial merge`",
                 trial.total_lanes(),
-                at_least.max(opts.shard.count + 1)
+                at_least.max(slice.count + 1)
             ),
         });
     }
@@ -256,36 +262,70 @@ pub fn run_on_with_progress(
     if opts.check_certificates {
         checks = pool.install(|| trial.cohorts.par_iter().map(certify::check).collect());
     }
-    let start = Instant::now();
     let precision = match engine {
         Engine::Cpu => opts.precision,
         Engine::Gpu(ctx) => ctx.precision,
     };
+    Ok(Prepared { pool, checks, slice, precision })
+}
+
+/// Each lane's metrics from its accumulators (None for a diverged lane, or one with too few
+/// samples), in parallel.
+pub(crate) fn lane_metrics(c: &Cohort, outcomes: &[LaneOutcome]) -> Vec<Option<LaneMetrics>> {
+    outcomes
+        .par_iter()
+        .map(|o| match o.diverged_at_min {
+            Some(_) => None,
+            None => LaneMetrics::from_acc(&o.acc, c.target_mg_dl),
+        })
+        .collect()
+}
+
+/// Integrates each (cohort, a run of its consecutive lanes) on the engine, in the pool of the
+/// caller; the GPU's statistics when it ran.
+pub(crate) fn integrate(
+    trial: &Trial,
+    engine: &Engine,
+    precision: Precision,
+    input: &[(&Cohort, &[LaneSpec])],
+    opts: &RunOptions,
+    progress: &Progress<'_>,
+) -> Result<(Vec<CohortRun>, Option<GpuStats>)> {
+    match engine {
+        Engine::Cpu => {
+            let o = input
+                .iter()
+                .map(|&(c, s)| match precision {
+                    Precision::F64 => cpu::run_cohort::<f64>(trial, c, s, &opts.recording, progress),
+                    Precision::F32 => cpu::run_cohort::<f32>(trial, c, s, &opts.recording, progress),
+                })
+                .collect::<Vec<_>>();
+            Ok((o, None))
+        }
+        Engine::Gpu(ctx) => {
+            let (o, st) = ctx.run(trial, input, &opts.chunking, &opts.recording, progress)?;
+            Ok((o, Some(st)))
+        }
+    }
+}
+
+/// [`run_on`] with progress reports.
+pub fn run_on_with_progress(
+    trial: &Trial,
+    engine: &Engine,
+    opts: &RunOptions,
+    progress: &Progress<'_>,
+) -> Result<RunResult> {
+    let Prepared { pool, checks, slice, precision } = prepare(trial, engine, opts)?;
+    let start = Instant::now();
     let (cohorts, gpu_stats, sampling_time_s, aggregation_time_s) = pool.install(|| -> Result<_> {
         let t_sample = Instant::now();
-        let ranges = opts.shard.ranges(trial);
+        let ranges = slice.ranges(trial);
         let specs: Vec<Vec<LaneSpec>> =
             trial.cohorts.iter().zip(&ranges).map(|(c, r)| sampling::lanes(trial, c, r.clone())).collect();
         let sampling_s = t_sample.elapsed().as_secs_f64();
-        let (outcomes, gpu_stats) = match engine {
-            Engine::Cpu => {
-                let o = trial
-                    .cohorts
-                    .iter()
-                    .zip(&specs)
-                    .map(|(c, s)| match precision {
-                        Precision::F64 => cpu::run_cohort::<f64>(trial, c, s, &opts.recording, progress),
-                        Precision::F32 => cpu::run_cohort::<f32>(trial, c, s, &opts.recording, progress),
-                    })
-                    .collect::<Vec<_>>();
-                (o, None)
-            }
-            Engine::Gpu(ctx) => {
-                let input: Vec<_> = trial.cohorts.iter().zip(&specs).map(|(c, s)| (c, s.as_slice())).collect();
-                let (o, st) = ctx.run(trial, &input, &opts.chunking, &opts.recording, progress)?;
-                (o, Some(st))
-            }
-        };
+        let input: Vec<_> = trial.cohorts.iter().zip(&specs).map(|(c, s)| (c, s.as_slice())).collect();
+        let (outcomes, gpu_stats) = integrate(trial, engine, precision, &input, opts, progress)?;
         let t_aggregate = Instant::now();
         let cohorts: Vec<CohortResult> = trial
             .cohorts
@@ -295,14 +335,7 @@ pub fn run_on_with_progress(
             .zip(checks)
             .zip(&ranges)
             .map(|((((c, specs), run), certificate), range)| {
-                let metrics: Vec<Option<LaneMetrics>> = run
-                    .outcomes
-                    .par_iter()
-                    .map(|o| match o.diverged_at_min {
-                        Some(_) => None,
-                        None => LaneMetrics::from_acc(&o.acc, c.target_mg_dl),
-                    })
-                    .collect();
+                let metrics = lane_metrics(c, &run.outcomes);
                 let stats = CohortStats::of(&metrics);
                 CohortResult {
                     first_lane: range.start,

@@ -48,10 +48,6 @@ impl Shard {
     pub fn ranges(self, trial: &Trial) -> Vec<Range<usize>> {
         trial.cohorts.iter().map(|c| self.range(c.lanes)).collect()
     }
-
-    pub fn is_whole(self) -> bool {
-        self.count == 1
-    }
 }
 
 impl std::fmt::Display for Shard {

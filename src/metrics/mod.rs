@@ -2,6 +2,7 @@
 //! and directly from a stored trace (the independent reference the tests compare against).
 
 pub mod bands;
+pub mod columns;
 pub mod stats;
 
 use crate::sim::kernel::{

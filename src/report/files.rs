@@ -79,15 +79,86 @@ pub fn ensure_folder(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|source| Error::Write { path: dir.to_path_buf(), source })
 }
 
+/// A file this process is writing in a folder under a temporary name (`.NAME.tmp-PID`): the
+/// interrupt handler removes it, and so does dropping it unless a [`write_set_staged`] swap has
+/// put it in place. For a result file written while the run goes (lanes.csv, a chunk at a time)
+/// and for scratch files (the metric columns a run's statistics are read back from).
+pub struct Temporary {
+    path: PathBuf,
+    file: Option<BufWriter<File>>,
+}
+
+impl Temporary {
+    /// Creates `dir/.NAME.tmp-PID` (`dir` must exist).
+    pub fn create(dir: &Path, name: &str) -> Result<Temporary> {
+        let path = temporary(dir, name, "tmp");
+        let mut p = pending();
+        let f = File::create(&path).map_err(|source| Error::Write { path: path.clone(), source })?;
+        p.push(path.clone());
+        Ok(Temporary { path, file: Some(BufWriter::with_capacity(1 << 20, f)) })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The file to append to (an error once [`Temporary::finish`] has closed it).
+    pub fn writer(&mut self) -> std::io::Result<&mut BufWriter<File>> {
+        self.file.as_mut().ok_or_else(|| std::io::Error::other("the file is already closed"))
+    }
+
+    /// Flushes and closes the file, synced to disk.
+    pub fn finish(&mut self) -> Result<()> {
+        let wrap = |source| Error::Write { path: self.path.clone(), source };
+        if let Some(w) = self.file.take() {
+            w.into_inner().map_err(|e| wrap(e.into_error()))?.sync_all().map_err(wrap)?;
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Temporary {
+    fn drop(&mut self) {
+        self.file = None;
+        let mut p = pending();
+        if let Some(i) = p.iter().position(|t| *t == self.path) {
+            p.swap_remove(i);
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
 /// Writes `files` into `dir` and, in the same swap, removes the files named in `replaces` that the
 /// set does not hold (a run owns its result files: an earlier run's traces or report must not
 /// stay beside the new summary). All or nothing: on any failure the folder is as it was.
 pub fn write_set(dir: &Path, files: Vec<(String, FileWriter)>, replaces: &[&str]) -> Result<()> {
+    write_set_staged(dir, files, Vec::new(), replaces)
+}
+
+/// [`write_set`] with files already written under their temporary names (`staged`, each
+/// [`Temporary::create`]d in `dir` with its result name and finished): they take part in the swap
+/// like the others.
+pub fn write_set_staged(
+    dir: &Path,
+    files: Vec<(String, FileWriter)>,
+    mut staged: Vec<(String, Temporary)>,
+    replaces: &[&str],
+) -> Result<()> {
     ensure_folder(dir)?;
     remove_stale(dir);
-    let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-    let ours: Vec<PathBuf> = names.iter().map(|n| temporary(dir, n, "tmp")).collect();
-    let result = write_temporaries(files, &ours).and_then(|()| swap(dir, &names, &ours, replaces));
+    for (name, t) in &mut staged {
+        t.finish()?;
+        if t.path != temporary(dir, name, "tmp") {
+            return Err(Error::Internal { what: format!("{name} was staged outside {}", dir.display()) });
+        }
+    }
+    let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+    let mut ours: Vec<PathBuf> = names.iter().map(|n| temporary(dir, n, "tmp")).collect();
+    let result = write_temporaries(files, &ours).and_then(|()| {
+        names.extend(staged.iter().map(|(n, _)| n.clone()));
+        ours.extend(staged.iter().map(|(_, t)| t.path.clone()));
+        swap(dir, &names, &ours, replaces)
+    });
     // this call's temporaries only: another thread may be writing its own set
     let mut p = pending();
     p.retain(|t| !ours.contains(t));

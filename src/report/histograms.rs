@@ -158,7 +158,7 @@ mod tests {
         for (i, c) in b.counts.iter_mut().enumerate() {
             let h = (i as u32).wrapping_mul(2_654_435_761).wrapping_add(salt);
             // mostly empty, some large
-            *c = if h % 3 == 0 {
+            *c = if h.is_multiple_of(3) {
                 h % 1000
             } else if h % 17 == 1 {
                 u32::MAX - h % 7

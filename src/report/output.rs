@@ -9,7 +9,7 @@ use crate::metrics::METRIC_NAMES;
 use crate::metrics::bands::{BAND_PERCENTILES, CohortBands, insulin_bucket_u_per_h};
 use crate::model::UU_PER_MIN_PER_U_PER_H;
 use crate::report::text;
-use crate::run::RunResult;
+use crate::run::{CohortResult, RunResult};
 use crate::trial::Trial;
 use std::io::Write;
 use std::path::Path;
@@ -34,15 +34,28 @@ pub fn summary_json(trial: &Trial, res: &RunResult) -> Result<String> {
 /// (`report::text::write_rows`) and written in lane order.
 pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> std::io::Result<()> {
     text::write_header(&mut w, &lanes_header())?;
-    let cohorts: Vec<_> = trial.cohorts.iter().zip(&res.cohorts).collect();
-    let names: Vec<String> = trial.cohorts.iter().map(subject_name).collect();
+    let parts: Vec<(usize, &CohortResult)> = res.cohorts.iter().enumerate().collect();
+    write_lane_rows(trial, &parts, res.threads, &mut w)?;
+    w.flush()
+}
+
+/// Writes the lanes.csv rows of `parts`, each (cohort position, its lanes' results: all of the
+/// cohort's, or a chunk of them), in order, formatted in parallel on `threads` threads.
+pub fn write_lane_rows<W: Write + ?Sized>(
+    trial: &Trial,
+    parts: &[(usize, &CohortResult)],
+    threads: usize,
+    w: &mut W,
+) -> std::io::Result<()> {
+    let cohorts: Vec<_> = parts.iter().map(|&(j, r)| (&trial.cohorts[j], r)).collect();
+    let names: Vec<String> = cohorts.iter().map(|(c, _)| subject_name(c)).collect();
     // the first row of each cohort, and the end
     let mut starts = vec![0usize];
     for (_, r) in &cohorts {
         starts.push(starts[starts.len() - 1] + r.specs.len());
     }
     let rows = starts[starts.len() - 1];
-    text::write_rows(&mut w, rows, res.threads, |i, out| {
+    text::write_rows(w, rows, threads, |i, out| {
         let j = starts.partition_point(|&s| s <= i) - 1;
         let ((c, r), k) = (cohorts[j], i - starts[j]);
         let spec = &r.specs[k];
@@ -77,8 +90,7 @@ pub fn write_lanes_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> st
             }
         }
         out.push(b'\n');
-    })?;
-    w.flush()
+    })
 }
 
 /// The header of bands.csv: per cohort and time bin, the living-lane sample count and the band
@@ -234,6 +246,15 @@ pub fn write_run_files(dir: &Path, files: Vec<(String, FileWriter)>) -> Result<(
     crate::report::files::write_set(dir, files, &RUN_FILES)
 }
 
+/// [`write_run_files`] with files already written under their temporary names (`staged`).
+pub fn write_run_files_staged(
+    dir: &Path,
+    files: Vec<(String, FileWriter)>,
+    staged: Vec<(String, crate::report::files::Temporary)>,
+) -> Result<()> {
+    crate::report::files::write_set_staged(dir, files, staged, &RUN_FILES)
+}
+
 /// The result files of a run: summary.json, lanes.csv, bands.csv (when histograms were
 /// recorded; a shard also writes their counts, histograms.bin, for `aptrial merge`), traces.csv
 /// (when lanes were traced).
@@ -245,7 +266,7 @@ pub fn result_files<'a>(trial: &'a Trial, res: &'a RunResult) -> Result<Vec<(Str
     ];
     if res.cohorts.iter().any(|c| c.bands.is_some()) {
         files.push(("bands.csv".to_string(), Box::new(move |w: &mut dyn Write| write_bands_csv(trial, res, w))));
-        if !res.shard.is_whole() {
+        if res.shard.is_some() {
             let bands = cohort_bands(res);
             files.push((
                 "histograms.bin".to_string(),

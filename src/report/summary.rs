@@ -136,9 +136,9 @@ impl Summary {
             setup_time_s: res.setup_time_s,
             wall_time_s: res.wall_time_s,
             trial_hash: trial.hash(),
-            shard: (!res.shard.is_whole()).then(|| ShardRecord {
-                index: res.shard.index,
-                count: res.shard.count,
+            shard: res.shard.map(|sh| ShardRecord {
+                index: sh.index,
+                count: sh.count,
                 lanes: res.cohorts.iter().map(|r| [r.first_lane, r.first_lane + r.specs.len()]).collect(),
                 bands: res.recording.bands,
                 traces: res.recording.traces,

@@ -8,8 +8,9 @@ pub const MAX_STEPS: usize = 1 << 24;
 /// Lanes of one trial, all cohorts together (a cohort's lane index is a 32-bit counter of its
 /// random draws on both backends). A trial of more than [`MAX_RUN_LANES`] runs as shards.
 pub const MAX_TOTAL_LANES: usize = 1_000_000_000;
-/// Lanes one run (a whole trial, or one shard of it) holds, all cohorts together: about 600
-/// bytes per lane on the host (sampled parameters, outcomes, metrics), some 6 GB at this bound.
+/// Lanes of one run (a whole trial, or one shard of it), all cohorts together: `aptrial run`
+/// streams them (about 600 MB at this bound), but an in-memory run (`run::run_on`) holds about
+/// 600 bytes per lane, some 6 GB at this bound.
 pub const MAX_RUN_LANES: usize = 10_000_000;
 /// Cohorts in one trial: each holds its histograms (up to 8 MB) for the plots.
 pub const MAX_COHORTS: usize = 100;

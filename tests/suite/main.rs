@@ -23,4 +23,5 @@ mod rk4;
 mod shader;
 mod shards;
 mod slurm;
+mod stream;
 mod twins;

@@ -186,6 +186,15 @@ fn shards_of_other_runs_missing_duplicated_or_damaged_are_refused() {
     refused(&out, &[a.clone(), root.join("nowhere"), c.clone()], &["nowhere", "not a folder"]);
     // OUT may not be one of the shards
     refused(&a, &[a.clone(), b.clone(), c.clone()], &["one of the shards"]);
+    // a report needs the plots, which need histograms
+    let plain: Vec<PathBuf> =
+        (0..3).map(|i| shard(&format!("plain{i}"), &["--shard", &format!("{i}/3"), "--no-plots"])).collect();
+    let o = aptrial(&["merge", s(&out), s(&plain[0]), s(&plain[1]), s(&plain[2]), "--report"]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!out.exists(), "nothing may be written");
+    ok(merge(&out, &plain));
+    assert!(out.join("lanes.csv").exists() && !out.join("bands.csv").exists() && !out.join("cvga.svg").exists());
+    std::fs::remove_dir_all(&out).unwrap();
 
     // damaged files: a copy of shard 1 with one file broken
     let broken = |name: &str, damage: &dyn Fn(&Path)| {
@@ -251,9 +260,10 @@ fn each_shard_runs_the_whole_runs_lanes_on_either_backend() {
             shard,
             ..RunOptions::new(Backend::Cpu, *p)
         };
-        let whole = run_on(&t, engine, &opts(Shard::WHOLE)).unwrap();
+        let whole = run_on(&t, engine, &opts(None)).unwrap();
         let n = 3;
-        let parts: Vec<_> = (0..n).map(|index| run_on(&t, engine, &opts(Shard { index, count: n })).unwrap()).collect();
+        let parts: Vec<_> =
+            (0..n).map(|index| run_on(&t, engine, &opts(Some(Shard { index, count: n }))).unwrap()).collect();
         for (j, w) in whole.cohorts.iter().enumerate() {
             let mut counts = vec![0u64; w.bands.as_ref().unwrap().counts.len()];
             let mut traces = Vec::new();
@@ -262,8 +272,13 @@ fn each_shard_runs_the_whole_runs_lanes_on_either_backend() {
                 let range = Shard { index: i, count: n }.range(300);
                 assert_eq!(r.first_lane, range.start);
                 assert_eq!(r.outcomes[..], w.outcomes[range.clone()], "{p:?} cohort {j} shard {i}");
+                // on the CPU the final states too; on the GPU a dispatch split other than the
+                // whole run's may round the quantized pump's running total (total_uu, f32) one
+                // ulp apart: a state no result reads, while the outcomes above are exact
                 let k = w.state_names.len();
-                assert_eq!(r.final_states[..], w.final_states[range.start * k..range.end * k], "{p:?} shard {i}");
+                if matches!(engine, Engine::Cpu) {
+                    assert_eq!(r.final_states[..], w.final_states[range.start * k..range.end * k], "shard {i}");
+                }
                 assert_eq!(r.specs[..], w.specs[range.clone()]);
                 for (c, v) in counts.iter_mut().zip(&r.bands.as_ref().unwrap().counts) {
                     *c += u64::from(*v);
@@ -276,4 +291,26 @@ fn each_shard_runs_the_whole_runs_lanes_on_either_backend() {
             assert_eq!(w.traces.len(), 150);
         }
     }
+}
+
+/// `--shard 0/1` is a shard too (a Slurm array of one task), merged into the whole run; the
+/// trial hash ignores where the file was read from and sees the seed and the lane counts.
+#[test]
+fn one_shard_of_one_merges_and_the_trial_hash_is_the_trials() {
+    let dir = tempfile::tempdir().unwrap();
+    let trial = dir.path().join("t.toml");
+    std::fs::write(&trial, common::BASE).unwrap();
+    let shards = whole_and_shards(&trial, dir.path(), 1, &["--traces", "2"], &[]);
+    assert!(shards[0].join("histograms.bin").exists());
+    let out = dir.path().join("merged");
+    ok(merge(&out, &shards));
+    same_result(&dir.path().join("whole"), &out);
+
+    use aptrial::trial::{Overrides, Trial};
+    let load = |path: &str, ov: Overrides| Trial::from_toml(Path::new(path), common::BASE, &ov).unwrap().hash();
+    let h = load("a.toml", Overrides::default());
+    assert!(h.starts_with("sha256:") && h.len() == 7 + 64, "{h}");
+    assert_eq!(h, load("elsewhere/b.toml", Overrides::default()));
+    assert_ne!(h, load("a.toml", Overrides { seed: Some(8), lanes: None }));
+    assert_ne!(h, load("a.toml", Overrides { seed: None, lanes: Some(21) }));
 }

@@ -135,6 +135,26 @@ impl PlotData {
         Ok(PlotData::of(summary, extremes, bands))
     }
 
+    /// From a result's summary, per cohort the (min, max) glucose of every lane with metrics,
+    /// and its histograms when recorded (a streamed run, a merge).
+    pub fn with_bands(
+        summary: summary::Summary,
+        extremes: Vec<Vec<(f64, f64)>>,
+        bands: &[Option<crate::metrics::bands::CohortBands>],
+    ) -> PlotData {
+        let trial = &summary.trial;
+        let rows = trial
+            .cohorts
+            .iter()
+            .zip(bands)
+            .map(|(c, b)| {
+                b.as_ref()
+                    .map_or_else(Vec::new, |b| b.rows(trial.sample_period_min, insulin_bucket_u_per_h(c.u_max_u_per_h)))
+            })
+            .collect();
+        PlotData::of(summary, extremes, rows)
+    }
+
     /// From a result's summary and, per cohort, the (min, max) glucose of every lane with
     /// metrics and the band rows (`aptrial report`, `aptrial merge`).
     pub fn of(summary: summary::Summary, extremes: Vec<Vec<(f64, f64)>>, bands: Vec<Vec<BandRow>>) -> PlotData {

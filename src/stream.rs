@@ -1,0 +1,234 @@
+//! A run written as it goes (`aptrial run`): each cohort's lanes are sampled, integrated,
+//! summarized and appended to lanes.csv a chunk at a time, their metrics spilled to one scratch
+//! file per metric and read back a column at a time for the exact statistics, so a run's memory
+//! does not grow with its lanes (the (min, max) per lane for the CVGA aside: 16 bytes). The files
+//! and statistics are those of [`crate::run::run_on`] on the same trial, bit for bit.
+
+use crate::backend::gpu::GpuStats;
+use crate::error::{Error, Result};
+use crate::metrics::bands::CohortBands;
+use crate::metrics::columns::Columns;
+use crate::metrics::stats::CohortStats;
+use crate::metrics::idx;
+use crate::report::files::{FileWriter, Temporary, ensure_folder};
+use crate::report::output;
+use crate::report::plots::PlotData;
+use crate::report::summary::{CohortSummary, ShardRecord, Summary};
+use crate::run::{Backend, CohortResult, Engine, Prepared, RunOptions, RunResult, integrate, lane_metrics, prepare};
+use crate::sim::{Progress, sampling};
+use crate::trial::Trial;
+use std::io::Write;
+use std::path::Path;
+use std::sync::Mutex;
+use std::time::Instant;
+
+/// Lanes integrated at once: some 600 bytes each on the host while a chunk is in flight
+/// (about 160 MB), and enough for a GPU's chunk of buffers.
+pub const CHUNK_LANES: usize = 1 << 18;
+
+/// What a streamed run leaves besides lanes.csv: everything the other files are made from.
+pub struct Streamed {
+    pub summary: Summary,
+    /// Per cohort, the (min, max) glucose of every lane with metrics.
+    pub extremes: Vec<Vec<(f64, f64)>>,
+    pub bands: Vec<Option<CohortBands>>,
+    /// The traced lanes only (the first `--traces` of each cohort, with their outcomes), for
+    /// traces.csv; empty cohorts when none were traced.
+    pub traced: RunResult,
+}
+
+/// Runs the trial's slice into `dir` chunk by chunk (`chunk_lanes` lanes of a cohort at a time;
+/// [`CHUNK_LANES`] by default): lanes.csv is written under its temporary name as the chunks
+/// finish (returned with the rest, to be staged in the result set's swap), the metric columns go
+/// to scratch files removed at the end. Nothing is created before the options are checked; the
+/// folder is created if missing.
+pub fn run_into(
+    trial: &Trial,
+    engine: &Engine,
+    opts: &RunOptions,
+    dir: &Path,
+    chunk_lanes: usize,
+    progress: &Progress<'_>,
+) -> Result<(Streamed, Temporary)> {
+    let Prepared { pool, checks, slice, precision } = prepare(trial, engine, opts)?;
+    ensure_folder(dir)?;
+    let start = Instant::now();
+    let threads = pool.current_num_threads();
+    let mut lanes = Temporary::create(dir, "lanes.csv")?;
+    let lanes_path = lanes.path().to_path_buf();
+    let wrap = |source| Error::Write { path: lanes_path.clone(), source };
+    crate::report::text::write_header(lanes.writer().map_err(wrap)?, &output::lanes_header()).map_err(wrap)?;
+    let mut cohorts = Vec::with_capacity(trial.cohorts.len());
+    let mut extremes = Vec::with_capacity(trial.cohorts.len());
+    let mut bands = Vec::with_capacity(trial.cohorts.len());
+    let mut traced = Vec::with_capacity(trial.cohorts.len());
+    let mut gpu: Option<GpuStats> = None;
+    // time spent writing lanes.csv and the columns: not the run's (`wall_time_s` is sampling,
+    // integration and statistics, as for an in-memory run)
+    let writing = Mutex::new(0.0f64);
+    let timed = |t: Instant| {
+        if let Ok(mut w) = writing.lock() {
+            *w += t.elapsed().as_secs_f64();
+        }
+    };
+    let chunk = chunk_lanes.max(1);
+    for (j, (c, range)) in trial.cohorts.iter().zip(slice.ranges(trial)).enumerate() {
+        let mut cols = Columns::new(dir, j)?;
+        let mut ext: Vec<(f64, f64)> = Vec::new();
+        let mut diverged: Vec<(usize, f64)> = Vec::new();
+        let mut band: Option<CohortBands> = None;
+        let mut first: Option<CohortResult> = None;
+        let mut at = range.start;
+        // a cohort with no lanes in the slice still runs once (its empty histograms)
+        while at < range.end || (at == range.start && range.is_empty()) {
+            let end = (at + chunk).min(range.end);
+            let part = pool.install(|| -> Result<(CohortResult, Option<GpuStats>)> {
+                let specs = sampling::lanes(trial, c, at..end);
+                let (mut runs, st) = integrate(trial, engine, precision, &[(c, &specs)], opts, progress)?;
+                let run = runs.pop().ok_or_else(|| Error::Internal { what: "the engine returned no cohort".into() })?;
+                let metrics = lane_metrics(c, &run.outcomes);
+                let r = CohortResult {
+                    first_lane: at,
+                    specs,
+                    outcomes: run.outcomes,
+                    metrics,
+                    stats: CohortStats::of(&[]),
+                    bands: run.bands,
+                    traces: run.traces,
+                    trace_names: run.trace_names,
+                    final_states: Vec::new(),
+                    state_names: run.state_names,
+                    certificate: None,
+                };
+                let t = Instant::now();
+                output::write_lane_rows(trial, &[(j, &r)], threads, lanes.writer().map_err(wrap)?).map_err(wrap)?;
+                timed(t);
+                Ok((r, st))
+            })?;
+            let (mut r, st) = part;
+            if let Some(st) = st {
+                let g = gpu.get_or_insert_with(GpuStats::default);
+                g.chunks += st.chunks;
+                g.dispatches += st.dispatches;
+                g.lanes_per_chunk = g.lanes_per_chunk.max(st.lanes_per_chunk);
+                g.upload_s += st.upload_s;
+                g.kernel_s += st.kernel_s;
+                g.readback_s += st.readback_s;
+            }
+            let t = Instant::now();
+            cols.push(&r.metrics)?;
+            timed(t);
+            ext.extend(r.metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])));
+            diverged.extend(r.diverged_lanes());
+            match (&mut band, r.bands.take()) {
+                (Some(b), Some(more)) => b.add(&more),
+                (b @ None, more) => *b = more,
+                (Some(_), None) => {}
+            }
+            if first.is_none() || !r.traces.is_empty() {
+                // the traced lanes are the cohort's first: keep their outcomes only
+                let n = r.traces.len();
+                r.outcomes.truncate(n);
+                let keep = CohortResult { specs: Vec::new(), metrics: Vec::new(), ..r };
+                match &mut first {
+                    None => first = Some(keep),
+                    Some(f) => {
+                        f.outcomes.extend(keep.outcomes);
+                        f.traces.extend(keep.traces);
+                    }
+                }
+            }
+            if end == range.end {
+                break;
+            }
+            at = end;
+        }
+        if band.as_ref().is_some_and(|b| b.inconsistent) {
+            return Err(Error::Internal { what: format!("cohort {j}'s histogram counts overflowed or do not add up") });
+        }
+        let stats = cols.stats()?;
+        cohorts.push(CohortSummary::new(trial, c, stats, diverged, checks[j].clone()));
+        extremes.push(ext);
+        bands.push(band);
+        traced.push(first.ok_or_else(|| Error::Internal { what: format!("cohort {j} ran no chunk") })?);
+    }
+    let t = Instant::now();
+    lanes.finish()?;
+    timed(t);
+    let wall_time_s = start.elapsed().as_secs_f64() - writing.lock().map_or(0.0, |w| *w);
+    let (backend, adapter) = match engine {
+        Engine::Cpu => (Backend::Cpu, None),
+        Engine::Gpu(ctx) => (Backend::Gpu, Some(ctx.adapter.clone())),
+    };
+    let summary = Summary {
+        aptrial_version: env!("CARGO_PKG_VERSION").to_string(),
+        backend,
+        backend_note: None,
+        precision,
+        adapter: adapter.clone(),
+        gpu: gpu.clone(),
+        threads,
+        setup_time_s: 0.0,
+        wall_time_s,
+        trial_hash: trial.hash(),
+        shard: opts.shard.map(|sh| ShardRecord {
+            index: sh.index,
+            count: sh.count,
+            lanes: slice.ranges(trial).iter().map(|r| [r.start, r.end]).collect(),
+            bands: opts.recording.bands,
+            traces: opts.recording.traces,
+        }),
+        merged_shards: None,
+        trial: trial.clone(),
+        cohorts,
+    };
+    let traced = RunResult {
+        cohorts: traced,
+        backend,
+        precision,
+        shard: opts.shard,
+        recording: opts.recording,
+        backend_note: None,
+        adapter,
+        gpu,
+        threads,
+        setup_time_s: 0.0,
+        wall_time_s,
+        sampling_time_s: 0.0,
+        aggregation_time_s: 0.0,
+    };
+    Ok((Streamed { summary, extremes, bands, traced }, lanes))
+}
+
+impl Streamed {
+    /// The result files besides lanes.csv (staged): summary.json, bands.csv, histograms.bin (a
+    /// shard's), traces.csv, as [`output::result_files`] writes them for an in-memory run.
+    pub fn files(&self) -> Result<Vec<(String, FileWriter<'_>)>> {
+        let trial = &self.summary.trial;
+        let mut files = vec![output::bytes_file("summary.json", self.summary.to_json()?.into_bytes())];
+        let bands: Vec<Option<&CohortBands>> = self.bands.iter().map(Option::as_ref).collect();
+        if bands.iter().any(Option::is_some) {
+            let b = bands.clone();
+            files.push(("bands.csv".to_string(), Box::new(move |w: &mut dyn Write| output::write_bands(trial, &b, w))));
+            if self.summary.shard.is_some() {
+                files.push((
+                    "histograms.bin".to_string(),
+                    Box::new(move |w: &mut dyn Write| crate::report::histograms::write(&bands, w)),
+                ));
+            }
+        }
+        if self.traced.cohorts.iter().any(|c| !c.traces.is_empty()) {
+            let t = &self.traced;
+            files.push((
+                "traces.csv".to_string(),
+                Box::new(move |w: &mut dyn Write| output::write_traces_csv(trial, t, w)),
+            ));
+        }
+        Ok(files)
+    }
+
+    /// What the plots draw.
+    pub fn plot_data(&self) -> PlotData {
+        PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &self.bands)
+    }
+}
