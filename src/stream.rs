@@ -8,9 +8,9 @@ use crate::backend::gpu::GpuStats;
 use crate::error::{Error, Result};
 use crate::metrics::bands::CohortBands;
 use crate::metrics::columns::Columns;
-use crate::metrics::stats::CohortStats;
 use crate::metrics::idx;
-use crate::report::files::{FileWriter, Temporary, ensure_folder};
+use crate::metrics::stats::CohortStats;
+use crate::report::files::{FileWriter, Temporary, ensure_folder, remove_stale};
 use crate::report::output;
 use crate::report::plots::PlotData;
 use crate::report::summary::{CohortSummary, ShardRecord, Summary};
@@ -52,6 +52,8 @@ pub fn run_into(
 ) -> Result<(Streamed, Temporary)> {
     let Prepared { pool, checks, slice, precision } = prepare(trial, engine, opts)?;
     ensure_folder(dir)?;
+    // a killed run's temporaries (its lanes.csv, its columns) go before this one adds its own
+    remove_stale(dir);
     let start = Instant::now();
     let threads = pool.current_num_threads();
     let mut lanes = Temporary::create(dir, "lanes.csv")?;
