@@ -5,21 +5,23 @@
 //! the lanes' metrics read back (Rust's shortest round-trip text gives the same f64) in the same
 //! order; the histograms are the shards' counts added up.
 
+mod shard_files;
+
+use shard_files::{ShardLanes, add_histograms, header_line, read_lanes, read_traces};
+
 use crate::error::{Error, Result};
 use crate::metrics::bands::CohortBands;
 use crate::metrics::columns::Columns;
-use crate::metrics::{CvgaZone, LaneMetrics, METRIC_NAMES, idx};
+use crate::metrics::idx;
 use crate::report::files::FileWriter;
-use crate::report::histograms;
-use crate::report::output::{self, LANE_COLUMNS, TRACE_COLUMNS};
+use crate::report::output;
 use crate::report::plots::PlotData;
 use crate::report::summary::{CohortSummary, ShardRecord, Summary};
 use crate::shard::Shard;
-use crate::trial::Trial;
 use crate::trial::limits::MAX_SHARDS;
 use rayon::prelude::*;
 use std::fs::File;
-use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
+use std::io::{Read, Seek, SeekFrom, Write};
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
@@ -28,17 +30,6 @@ struct ShardIn {
     dir: PathBuf,
     summary: Summary,
     record: ShardRecord,
-}
-
-/// What one shard's lanes.csv holds, per cohort.
-struct ShardLanes {
-    /// The byte range of the cohort's rows in the file.
-    rows: Vec<Range<u64>>,
-    /// Each lane's metrics (None: diverged or too few samples), in lane order (taken into the
-    /// columns once read).
-    metrics: Vec<Vec<Option<LaneMetrics>>>,
-    /// (lane, minute) of each diverged lane.
-    diverged: Vec<Vec<(usize, f64)>>,
 }
 
 /// The shards of one trial, checked and read: ready to write the merged result.
@@ -235,250 +226,6 @@ fn order(shards: Vec<ShardIn>) -> Result<Vec<ShardIn>> {
         }
     }
     Ok(ordered)
-}
-
-/// Calls `row` with each line of `path` after its header (without the newline) and the line's
-/// byte range; checks the header is `header` (when given) and returns it, and that the file ends
-/// with a whole line.
-fn scan(
-    path: &Path,
-    header: Option<&[u8]>,
-    mut row: impl FnMut(&str, Range<u64>) -> std::result::Result<(), String>,
-) -> Result<Vec<u8>> {
-    let f = File::open(path).map_err(|e| bad(path, format!("can't read it: {e}")))?;
-    let mut r = BufReader::with_capacity(1 << 20, f);
-    let mut line = Vec::new();
-    let mut at = 0u64;
-    let mut first = Vec::new();
-    let mut number = 0usize;
-    loop {
-        line.clear();
-        let n = r.read_until(b'\n', &mut line).map_err(|e| bad(path, format!("can't read it: {e}")))?;
-        if n == 0 {
-            break;
-        }
-        number += 1;
-        if line.last() != Some(&b'\n') {
-            return Err(bad(path, format!("line {number} is cut short (truncated file?)")));
-        }
-        let range = at..at + n as u64;
-        at += n as u64;
-        if number == 1 {
-            if let Some(h) = header
-                && line != h
-            {
-                return Err(bad(
-                    path,
-                    format!("its header is not this version's: expected `{}`", String::from_utf8_lossy(h).trim_end()),
-                ));
-            }
-            first = line.clone();
-            continue;
-        }
-        let text = std::str::from_utf8(&line[..n - 1]).map_err(|_| bad(path, format!("line {number}: not UTF-8")))?;
-        row(text, range).map_err(|m| bad(path, format!("line {number}: {m}")))?;
-    }
-    if number == 0 {
-        return Err(bad(path, "it is empty (truncated file?)"));
-    }
-    Ok(first)
-}
-
-/// The header line of a CSV file that `names` heads.
-fn header_line(names: &[&str]) -> Vec<u8> {
-    let mut h = names.join(",").into_bytes();
-    h.push(b'\n');
-    h
-}
-
-/// A shard's lanes.csv: every row of its slice, cohort by cohort, in lane order.
-fn read_lanes(s: &ShardIn, trial: &Trial) -> Result<ShardLanes> {
-    let path = s.dir.join("lanes.csv");
-    let header = header_line(&output::lanes_header());
-    let n = trial.cohorts.len();
-    let ranges: Vec<Range<usize>> = s.record.lanes.iter().map(|&[a, b]| a..b).collect();
-    let mut out = ShardLanes {
-        rows: vec![0..0; n],
-        metrics: ranges.iter().map(|r| Vec::with_capacity(r.len())).collect(),
-        diverged: vec![Vec::new(); n],
-    };
-    // the next row's (cohort, lane)
-    let mut next = (0usize, ranges.first().map_or(0, |r| r.start));
-    let skip_done = |next: &mut (usize, usize)| {
-        while next.0 < n && next.1 >= ranges[next.0].end {
-            next.0 += 1;
-            next.1 = ranges.get(next.0).map_or(0, |r| r.start);
-        }
-    };
-    skip_done(&mut next);
-    let metric_at = LANE_COLUMNS.len();
-    let fields = output::lanes_header().len();
-    scan(&path, Some(&header), |line, bytes| {
-        let cells: Vec<&str> = line.split(',').collect();
-        if cells.len() != fields {
-            return Err(format!("expected {fields} fields, found {}", cells.len()));
-        }
-        let (j, k) = next;
-        if j >= n {
-            return Err(format!("more rows than the shard's {} lanes", ranges.iter().map(|r| r.len()).sum::<usize>()));
-        }
-        if cells[0] != j.to_string() || cells[2] != k.to_string() {
-            return Err(format!("expected cohort {j} lane {k}, found cohort `{}` lane `{}`", cells[0], cells[2]));
-        }
-        let status = cells[fields - 1];
-        let m = if status == "ok" {
-            let mut values = [0.0; METRIC_NAMES.len()];
-            for (v, (name, cell)) in values.iter_mut().zip(METRIC_NAMES.iter().zip(&cells[metric_at..])) {
-                *v = cell.parse().map_err(|_| format!("{name}: `{cell}` is not a number"))?;
-            }
-            let zone_cell = cells[fields - 2];
-            let zone = CvgaZone::ALL
-                .into_iter()
-                .find(|z| z.name() == zone_cell)
-                .ok_or_else(|| format!("cvga_zone: `{zone_cell}` is not a zone"))?;
-            Some(LaneMetrics { values, zone })
-        } else if let Some(t) = status.strip_prefix("diverged@") {
-            let t: f64 = t.parse().map_err(|_| format!("status: `{status}`: not a minute after diverged@"))?;
-            out.diverged[j].push((k, t));
-            None
-        } else if status == "no-samples" {
-            None
-        } else {
-            return Err(format!("status: expected ok, diverged@<minute> or no-samples, found `{status}`"));
-        };
-        out.metrics[j].push(m);
-        let r = &mut out.rows[j];
-        if r.start == r.end {
-            *r = bytes.clone();
-        }
-        r.end = bytes.end;
-        next.1 += 1;
-        skip_done(&mut next);
-        Ok(())
-    })?;
-    if next.0 < n {
-        let got: usize = out.metrics.iter().map(Vec::len).sum();
-        let want: usize = ranges.iter().map(|r| r.len()).sum();
-        return Err(bad(&path, format!("{got} rows; the shard ran {want} lanes (truncated file?)")));
-    }
-    Ok(out)
-}
-
-/// The shards' histograms added up, per cohort.
-fn add_histograms(shards: &[ShardIn], trial: &Trial) -> Result<Vec<Option<CohortBands>>> {
-    let grid = crate::sim::band_grid(trial);
-    let n = trial.cohorts.len();
-    let mut total: Vec<Option<CohortBands>> = vec![None; n];
-    for s in shards {
-        let path = s.dir.join("histograms.bin");
-        let bytes = std::fs::read(&path).map_err(|e| {
-            bad(&path, format!("can't read it ({e}): a shard that recorded histograms writes histograms.bin"))
-        })?;
-        let part = histograms::decode(&bytes, n, grid).map_err(|m| bad(&path, m))?;
-        for (t, p) in total.iter_mut().zip(part) {
-            match (t.as_mut(), p) {
-                (None, p) => *t = p,
-                (Some(t), Some(p)) => t.add(&p),
-                (Some(_), None) => return Err(bad(&path, "a cohort without histograms that other shards have")),
-            }
-        }
-    }
-    if let Some(j) = total.iter().position(|b| b.as_ref().is_some_and(|b| b.inconsistent)) {
-        return Err(Error::Usage {
-            option: "SHARD_DIR".into(),
-            message: format!("cohort {j}'s histograms overflow their 32-bit counters when added up"),
-        });
-    }
-    Ok(total)
-}
-
-/// The shards' traces.csv: its header and, per shard and cohort, the byte range of the rows.
-/// Each traced lane must have one row per sample up to its divergence.
-#[allow(clippy::type_complexity)]
-fn read_traces(
-    shards: &[ShardIn],
-    lanes: &[ShardLanes],
-    trial: &Trial,
-) -> Result<(Option<Vec<u8>>, Vec<Vec<Range<u64>>>)> {
-    let n = trial.cohorts.len();
-    let traces = shards[0].record.traces;
-    let mut header: Option<(Vec<u8>, PathBuf)> = None;
-    let mut rows = vec![vec![0..0; n]; shards.len()];
-    let minute = |k: usize| (k * trial.sample_every) as f64 * trial.dt_min;
-    for ((s, l), rows) in shards.iter().zip(lanes).zip(rows.iter_mut()) {
-        // the traced lanes of this shard, per cohort, and the rows each must have
-        let want: Vec<Vec<(usize, usize)>> = (0..n)
-            .map(|j| {
-                let [a, b] = s.record.lanes[j];
-                (a..b.min(traces).max(a))
-                    .map(|k| {
-                        let died = l.diverged[j].iter().find(|d| d.0 == k).map_or(f64::INFINITY, |d| d.1);
-                        (
-                            k,
-                            (0..trial.samples_per_lane)
-                                .position(|i| minute(i) >= died)
-                                .unwrap_or(trial.samples_per_lane),
-                        )
-                    })
-                    .collect()
-            })
-            .collect();
-        let path = s.dir.join("traces.csv");
-        if want.iter().all(|w| w.iter().all(|&(_, r)| r == 0)) {
-            continue;
-        }
-        let expect = header.as_ref().map(|(h, _)| h.clone());
-        // (cohort, position in want[cohort], rows of that lane so far)
-        let mut at = (0usize, 0usize, 0usize);
-        let skip = |at: &mut (usize, usize, usize)| {
-            while at.0 < n && (at.1 >= want[at.0].len() || at.2 >= want[at.0][at.1].1) {
-                if at.1 < want[at.0].len() {
-                    at.1 += 1;
-                    at.2 = 0;
-                } else {
-                    *at = (at.0 + 1, 0, 0);
-                }
-            }
-        };
-        skip(&mut at);
-        let got = scan(&path, expect.as_deref(), |line, bytes| {
-            let mut cells = line.splitn(3, ',');
-            let (c, k) = (cells.next().unwrap_or(""), cells.next().unwrap_or(""));
-            if at.0 >= n {
-                return Err("more rows than the traced lanes' samples".into());
-            }
-            let lane = want[at.0][at.1].0;
-            if c != at.0.to_string() || k != lane.to_string() {
-                return Err(format!("expected cohort {} lane {lane}, found cohort `{c}` lane `{k}`", at.0));
-            }
-            let r = &mut rows[at.0];
-            if r.start == r.end {
-                *r = bytes.clone();
-            }
-            r.end = bytes.end;
-            at.2 += 1;
-            skip(&mut at);
-            Ok(())
-        })
-        .map_err(|e| match e {
-            Error::Results { path, message } if message.starts_with("can't read") => Error::Results {
-                path,
-                message: format!("{message}: the shard traced lanes (--traces {traces}), so it writes traces.csv"),
-            },
-            e => e,
-        })?;
-        if at.0 < n {
-            return Err(bad(&path, "fewer rows than the traced lanes' samples (truncated file?)"));
-        }
-        let prefix = header_line(&TRACE_COLUMNS);
-        if !got.starts_with(&prefix[..prefix.len() - 1]) {
-            return Err(bad(&path, format!("its header does not start with `{}`", TRACE_COLUMNS.join(","))));
-        }
-        if header.is_none() {
-            header = Some((got, path));
-        }
-    }
-    Ok((header.map(|(h, _)| h), rows))
 }
 
 /// Copies the byte range `r` of `path` to `w`.
