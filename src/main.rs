@@ -418,15 +418,7 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
     let mut files = res.files()?;
     // a shard records the histograms (histograms.bin) but leaves the plots to `aptrial merge`
     if !no_plots && shard.is_none() {
-        let figures = plots::draw_all(&res.plot_data())?;
-        if report {
-            let cert = certificate_in(&dir)?;
-            files.push(output::bytes_file(
-                "report.html",
-                html::page(&res.summary, &figures, cert.as_ref()).into_bytes(),
-            ));
-        }
-        files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
+        add_figures(&mut files, &res.plot_data(), &res.summary, &dir, report)?;
     }
     let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
     names.insert(1, "lanes.csv".to_string());
@@ -440,6 +432,24 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
         println!("\nwrote {} into {}", names.join(", "), dir.display());
     }
 
+    Ok(())
+}
+
+/// Adds the plots drawn from `data` to `files`, and report.html (the page of `doc`, with DIR's
+/// certificate.json when there is one) when asked.
+fn add_figures(
+    files: &mut Vec<(String, output::FileWriter<'_>)>,
+    data: &PlotData,
+    doc: &aptrial::report::summary::Summary,
+    dir: &std::path::Path,
+    report: bool,
+) -> anyhow::Result<()> {
+    let figures = plots::draw_all(data)?;
+    if report {
+        let cert = certificate_in(dir)?;
+        files.push(output::bytes_file("report.html", html::page(doc, &figures, cert.as_ref()).into_bytes()));
+    }
+    files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
     Ok(())
 }
 
@@ -484,15 +494,7 @@ fn merge_into(out: &std::path::Path, shards: &[PathBuf], report: bool, json: boo
     }
     let mut files = merged.files()?;
     if merged.has_bands() {
-        let figures = plots::draw_all(&merged.plot_data())?;
-        if report {
-            let cert = certificate_in(out)?;
-            files.push(output::bytes_file(
-                "report.html",
-                html::page(&merged.summary, &figures, cert.as_ref()).into_bytes(),
-            ));
-        }
-        files.extend(plots::plot_files(&figures)?.into_iter().map(|(n, b)| output::bytes_file(&n, b)));
+        add_figures(&mut files, &merged.plot_data(), &merged.summary, out, report)?;
     }
     let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
     output::write_run_files(out, files)?;

@@ -13,7 +13,7 @@ use crate::metrics::stats::CohortStats;
 use crate::report::files::{FileWriter, Temporary, ensure_folder, remove_stale};
 use crate::report::output;
 use crate::report::plots::PlotData;
-use crate::report::summary::{CohortSummary, ShardRecord, Summary};
+use crate::report::summary::{CohortSummary, Summary};
 use crate::run::{Backend, CohortResult, Engine, Prepared, RunOptions, RunResult, integrate, lane_metrics, prepare};
 use crate::sim::{Progress, sampling};
 use crate::trial::Trial;
@@ -109,13 +109,7 @@ pub fn run_into(
             })?;
             let (mut r, st) = part;
             if let Some(st) = st {
-                let g = gpu.get_or_insert_with(GpuStats::default);
-                g.chunks += st.chunks;
-                g.dispatches += st.dispatches;
-                g.lanes_per_chunk = g.lanes_per_chunk.max(st.lanes_per_chunk);
-                g.upload_s += st.upload_s;
-                g.kernel_s += st.kernel_s;
-                g.readback_s += st.readback_s;
+                gpu.get_or_insert_with(GpuStats::default).add(&st);
             }
             let t = Instant::now();
             cols.push(&r.metrics)?;
@@ -162,28 +156,6 @@ pub fn run_into(
         Engine::Cpu => (Backend::Cpu, None),
         Engine::Gpu(ctx) => (Backend::Gpu, Some(ctx.adapter.clone())),
     };
-    let summary = Summary {
-        aptrial_version: env!("CARGO_PKG_VERSION").to_string(),
-        backend,
-        backend_note: None,
-        precision,
-        adapter: adapter.clone(),
-        gpu: gpu.clone(),
-        threads,
-        setup_time_s: 0.0,
-        wall_time_s,
-        trial_hash: trial.hash(),
-        shard: opts.shard.map(|sh| ShardRecord {
-            index: sh.index,
-            count: sh.count,
-            lanes: slice.ranges(trial).iter().map(|r| [r.start, r.end]).collect(),
-            bands: opts.recording.bands,
-            traces: opts.recording.traces,
-        }),
-        merged_shards: None,
-        trial: trial.clone(),
-        cohorts,
-    };
     let traced = RunResult {
         cohorts: traced,
         backend,
@@ -199,6 +171,7 @@ pub fn run_into(
         sampling_time_s: 0.0,
         aggregation_time_s: 0.0,
     };
+    let summary = Summary::with_cohorts(trial, &traced, cohorts);
     Ok((Streamed { summary, extremes, bands, traced }, lanes))
 }
 
@@ -209,16 +182,7 @@ impl Streamed {
         let trial = &self.summary.trial;
         let mut files = vec![output::bytes_file("summary.json", self.summary.to_json()?.into_bytes())];
         let bands: Vec<Option<&CohortBands>> = self.bands.iter().map(Option::as_ref).collect();
-        if bands.iter().any(Option::is_some) {
-            let b = bands.clone();
-            files.push(("bands.csv".to_string(), Box::new(move |w: &mut dyn Write| output::write_bands(trial, &b, w))));
-            if self.summary.shard.is_some() {
-                files.push((
-                    "histograms.bin".to_string(),
-                    Box::new(move |w: &mut dyn Write| crate::report::histograms::write(&bands, w)),
-                ));
-            }
-        }
+        files.extend(output::band_files(trial, bands, self.summary.shard.is_some()));
         if self.traced.cohorts.iter().any(|c| !c.traces.is_empty()) {
             let t = &self.traced;
             files.push((
@@ -231,6 +195,7 @@ impl Streamed {
 
     /// What the plots draw.
     pub fn plot_data(&self) -> PlotData {
-        PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &self.bands)
+        let bands: Vec<Option<&CohortBands>> = self.bands.iter().map(Option::as_ref).collect();
+        PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &bands)
     }
 }

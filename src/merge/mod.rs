@@ -255,13 +255,7 @@ impl Merged {
                 self.copy_rows("lanes.csv", &self.lane_rows, w)
             }),
         ));
-        if self.bands.iter().any(Option::is_some) {
-            let bands: Vec<Option<&CohortBands>> = self.bands.iter().map(Option::as_ref).collect();
-            files.push((
-                "bands.csv".to_string(),
-                Box::new(move |w: &mut dyn Write| output::write_bands(trial, &bands, w)),
-            ));
-        }
+        files.extend(output::band_files(trial, self.bands.iter().map(Option::as_ref).collect(), false));
         if let Some(h) = &self.traces_header {
             files.push((
                 "traces.csv".to_string(),
@@ -287,7 +281,8 @@ impl Merged {
 
     /// What the plots draw.
     pub fn plot_data(&self) -> PlotData {
-        PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &self.bands)
+        let bands: Vec<Option<&CohortBands>> = self.bands.iter().map(Option::as_ref).collect();
+        PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &bands)
     }
 
     /// Whether the shards recorded histograms (the plots need them).

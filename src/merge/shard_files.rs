@@ -12,7 +12,7 @@ use crate::trial::Trial;
 use std::fs::File;
 use std::io::{BufRead, BufReader};
 use std::ops::Range;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Per cohort, the byte range of its rows in one shard's file.
 pub(super) type ByteRanges = Vec<Range<u64>>;
@@ -113,7 +113,8 @@ pub(super) fn read_lanes(s: &ShardIn, trial: &Trial) -> Result<ShardLanes> {
         if j >= n {
             return Err(format!("more rows than the shard's {} lanes", ranges.iter().map(|r| r.len()).sum::<usize>()));
         }
-        if cells[0] != j.to_string() || cells[2] != k.to_string() {
+        // the text a shard writes, so the rows copied are the unsharded run's
+        if cells[0] != itoa::Buffer::new().format(j) || cells[2] != itoa::Buffer::new().format(k) {
             return Err(format!("expected cohort {j} lane {k}, found cohort `{}` lane `{}`", cells[0], cells[2]));
         }
         let status = cells[fields - 1];
@@ -192,7 +193,7 @@ pub(super) fn read_traces(
 ) -> Result<(Option<Vec<u8>>, Vec<ByteRanges>)> {
     let n = trial.cohorts.len();
     let traces = shards[0].record.traces;
-    let mut header: Option<(Vec<u8>, PathBuf)> = None;
+    let mut header: Option<Vec<u8>> = None;
     let mut rows = vec![vec![0..0; n]; shards.len()];
     let minute = |k: usize| (k * trial.sample_every) as f64 * trial.dt_min;
     for ((s, l), rows) in shards.iter().zip(lanes).zip(rows.iter_mut()) {
@@ -202,7 +203,9 @@ pub(super) fn read_traces(
                 let [a, b] = s.record.lanes[j];
                 (a..b.min(traces).max(a))
                     .map(|k| {
-                        let died = l.diverged[j].iter().find(|d| d.0 == k).map_or(f64::INFINITY, |d| d.1);
+                        // diverged lanes are in lane order
+                        let d = &l.diverged[j];
+                        let died = d.binary_search_by_key(&k, |x| x.0).map_or(f64::INFINITY, |i| d[i].1);
                         (
                             k,
                             (0..trial.samples_per_lane)
@@ -217,7 +220,7 @@ pub(super) fn read_traces(
         if want.iter().all(|w| w.iter().all(|&(_, r)| r == 0)) {
             continue;
         }
-        let expect = header.as_ref().map(|(h, _)| h.clone());
+        let expect = header.clone();
         // (cohort, position in want[cohort], rows of that lane so far)
         let mut at = (0usize, 0usize, 0usize);
         let skip = |at: &mut (usize, usize, usize)| {
@@ -238,7 +241,7 @@ pub(super) fn read_traces(
                 return Err("more rows than the traced lanes' samples".into());
             }
             let lane = want[at.0][at.1].0;
-            if c != at.0.to_string() || k != lane.to_string() {
+            if c != itoa::Buffer::new().format(at.0) || k != itoa::Buffer::new().format(lane) {
                 return Err(format!("expected cohort {} lane {lane}, found cohort `{c}` lane `{k}`", at.0));
             }
             let r = &mut rows[at.0];
@@ -265,8 +268,8 @@ pub(super) fn read_traces(
             return Err(bad(&path, format!("its header does not start with `{}`", TRACE_COLUMNS.join(","))));
         }
         if header.is_none() {
-            header = Some((got, path));
+            header = Some(got);
         }
     }
-    Ok((header.map(|(h, _)| h), rows))
+    Ok((header, rows))
 }

@@ -174,8 +174,7 @@ mod tests {
         let grid = BandGrid::new(300);
         let (a, b) = (bands(grid, 1), bands(grid, 2));
         let bytes = encode(&[Some(&a), None, Some(&b)]);
-        let back = decode(&bytes, 3, grid).unwrap();
-        assert_eq!(back, vec![Some(a.clone()), None, Some(b.clone())]);
+        assert_eq!(decode(&bytes, 3, grid), Ok(vec![Some(a.clone()), None, Some(b.clone())]));
         // truncated, damaged, another grid, another cohort count
         assert!(decode(&bytes[..bytes.len() - 1], 3, grid).unwrap_err().contains("checksum"));
         assert!(decode(&bytes[..20], 3, grid).unwrap_err().contains("too short"));

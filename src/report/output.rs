@@ -255,6 +255,28 @@ pub fn write_run_files_staged(
     crate::report::files::write_set_staged(dir, files, staged, &RUN_FILES)
 }
 
+/// bands.csv from each cohort's histograms, and for a shard histograms.bin (their counts, for
+/// `aptrial merge`); nothing when no cohort has histograms.
+pub fn band_files<'a>(
+    trial: &'a Trial,
+    bands: Vec<Option<&'a CohortBands>>,
+    shard: bool,
+) -> Vec<(String, FileWriter<'a>)> {
+    if bands.iter().all(Option::is_none) {
+        return Vec::new();
+    }
+    let counts = bands.clone();
+    let mut files: Vec<(String, FileWriter<'a>)> =
+        vec![("bands.csv".to_string(), Box::new(move |w: &mut dyn Write| write_bands(trial, &bands, w)))];
+    if shard {
+        files.push((
+            "histograms.bin".to_string(),
+            Box::new(move |w: &mut dyn Write| crate::report::histograms::write(&counts, w)),
+        ));
+    }
+    files
+}
+
 /// The result files of a run: summary.json, lanes.csv, bands.csv (when histograms were
 /// recorded; a shard also writes their counts, histograms.bin, for `aptrial merge`), traces.csv
 /// (when lanes were traced).
@@ -264,16 +286,7 @@ pub fn result_files<'a>(trial: &'a Trial, res: &'a RunResult) -> Result<Vec<(Str
         bytes_file("summary.json", json.into_bytes()),
         ("lanes.csv".to_string(), Box::new(move |w: &mut dyn Write| write_lanes_csv(trial, res, w)) as FileWriter),
     ];
-    if res.cohorts.iter().any(|c| c.bands.is_some()) {
-        files.push(("bands.csv".to_string(), Box::new(move |w: &mut dyn Write| write_bands_csv(trial, res, w))));
-        if res.shard.is_some() {
-            let bands = cohort_bands(res);
-            files.push((
-                "histograms.bin".to_string(),
-                Box::new(move |w: &mut dyn Write| crate::report::histograms::write(&bands, w)),
-            ));
-        }
-    }
+    files.extend(band_files(trial, cohort_bands(res), res.shard.is_some()));
     if res.cohorts.iter().any(|c| !c.traces.is_empty()) {
         files.push(("traces.csv".to_string(), Box::new(move |w: &mut dyn Write| write_traces_csv(trial, res, w))));
     }

@@ -125,6 +125,18 @@ const MAX_RISK: f64 = 1000.0;
 impl Summary {
     /// The summary of a finished run of `trial`.
     pub fn of(trial: &Trial, res: &RunResult) -> Summary {
+        let cohorts = trial
+            .cohorts
+            .iter()
+            .zip(&res.cohorts)
+            .map(|(c, r)| CohortSummary::new(trial, c, r.stats.clone(), r.diverged_lanes(), r.certificate.clone()))
+            .collect();
+        Summary::with_cohorts(trial, res, cohorts)
+    }
+
+    /// The summary of a run of `trial` with `res`'s provenance and times and the cohorts'
+    /// summaries `cohorts` (a streamed run's come from its columns, not from `res`).
+    pub fn with_cohorts(trial: &Trial, res: &RunResult, cohorts: Vec<CohortSummary>) -> Summary {
         Summary {
             aptrial_version: env!("CARGO_PKG_VERSION").to_string(),
             backend: res.backend,
@@ -139,18 +151,13 @@ impl Summary {
             shard: res.shard.map(|sh| ShardRecord {
                 index: sh.index,
                 count: sh.count,
-                lanes: res.cohorts.iter().map(|r| [r.first_lane, r.first_lane + r.specs.len()]).collect(),
+                lanes: sh.ranges(trial).iter().map(|r| [r.start, r.end]).collect(),
                 bands: res.recording.bands,
                 traces: res.recording.traces,
             }),
             merged_shards: None,
             trial: trial.clone(),
-            cohorts: trial
-                .cohorts
-                .iter()
-                .zip(&res.cohorts)
-                .map(|(c, r)| CohortSummary::new(trial, c, r.stats.clone(), r.diverged_lanes(), r.certificate.clone()))
-                .collect(),
+            cohorts,
         }
     }
 

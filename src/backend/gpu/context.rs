@@ -55,6 +55,18 @@ pub struct GpuStats {
     pub readback_s: f64,
 }
 
+impl GpuStats {
+    /// Adds another run's (a later chunk of lanes): counts and times summed, the largest chunk.
+    pub fn add(&mut self, o: &GpuStats) {
+        self.chunks += o.chunks;
+        self.dispatches += o.dispatches;
+        self.lanes_per_chunk = self.lanes_per_chunk.max(o.lanes_per_chunk);
+        self.upload_s += o.upload_s;
+        self.kernel_s += o.kernel_s;
+        self.readback_s += o.readback_s;
+    }
+}
+
 /// Errors the device reported through its callbacks, collected until checked.
 #[derive(Default)]
 struct Sink {

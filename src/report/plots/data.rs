@@ -65,34 +65,12 @@ pub fn letter(z: CvgaZone) -> usize {
 impl PlotData {
     /// From a finished run.
     pub fn from_run(trial: &Trial, res: &RunResult) -> PlotData {
-        let cohorts = trial
+        let extremes = res
             .cohorts
             .iter()
-            .zip(&res.cohorts)
-            .map(|(c, r)| {
-                let mut zones = [0usize; 9];
-                for (i, (_, n)) in r.stats.cvga.iter().enumerate() {
-                    zones[i] = *n;
-                }
-                PlotCohort {
-                    label: c.label.clone(),
-                    extremes: r.metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])).collect(),
-                    zones,
-                    lbgi: r.stats.metrics[idx::LBGI].1,
-                    hbgi: r.stats.metrics[idx::HBGI].1,
-                    bands: r.bands.as_ref().map_or_else(Vec::new, |b| {
-                        b.rows(trial.sample_period_min, insulin_bucket_u_per_h(c.u_max_u_per_h))
-                    }),
-                    diverged: r.stats.diverged,
-                }
-            })
+            .map(|r| r.metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])).collect())
             .collect();
-        PlotData {
-            title: trial.name.clone(),
-            duration_min: trial.duration_min,
-            meals: trial.meals.iter().map(|m| (m.time_min, m.carbs_g)).collect(),
-            cohorts,
-        }
+        PlotData::with_bands(summary::Summary::of(trial, res), extremes, &crate::report::output::cohort_bands(res))
     }
 
     /// From the files `aptrial run` wrote into `dir`; bands.csv is optional (a run with
@@ -140,7 +118,7 @@ impl PlotData {
     pub fn with_bands(
         summary: summary::Summary,
         extremes: Vec<Vec<(f64, f64)>>,
-        bands: &[Option<crate::metrics::bands::CohortBands>],
+        bands: &[Option<&crate::metrics::bands::CohortBands>],
     ) -> PlotData {
         let trial = &summary.trial;
         let rows = trial
