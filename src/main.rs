@@ -3,6 +3,7 @@
 
 use aptrial::Error;
 use aptrial::backend::gpu::Chunking;
+use aptrial::report::output::LanesFormat;
 use aptrial::report::plots::{self, PlotData};
 use aptrial::report::{html, output, terminal as report};
 use aptrial::run::{Backend, RunOptions};
@@ -61,6 +62,11 @@ struct RunArgs {
     /// with the lane count; results never depend on it).
     #[arg(long, value_name = "N", default_value_t = aptrial::stream::CHUNK_LANES)]
     chunk_lanes: usize,
+    /// The lane files: lanes.csv, lanes.parquet (typed columns, zstd: for pandas, polars, DuckDB,
+    /// R's arrow), both or none; auto writes lanes.csv for trials of up to 100 000 lanes (all
+    /// cohorts) and lanes.parquet above.
+    #[arg(long, value_enum, value_name = "FORMAT", default_value = "auto")]
+    lanes_format: LanesFormat,
     /// Run only slice I of N of every cohort's lanes (I from 0), for `aptrial merge`: the
     /// folder gets the histograms' counts (histograms.bin) instead of the plots, which the merge
     /// draws [default: results/<trial name>/shard-I-of-N/].
@@ -362,6 +368,7 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
         json,
         quiet,
         chunk_lanes,
+        lanes_format,
         shard,
         gpu,
     } = args;
@@ -390,13 +397,21 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
         }
         .into());
     }
+    if shard.is_some() && lanes_format == LanesFormat::None {
+        return Err(Error::Usage {
+            option: "--lanes-format".into(),
+            message: "a shard needs its lane file: `aptrial merge` computes the statistics from every lane's metrics"
+                .into(),
+        }
+        .into());
+    }
     let lanes: usize = shard.unwrap_or(Shard::WHOLE).ranges(&t).iter().map(|r| r.len()).sum();
     let setup = std::time::Instant::now();
     let (engine, note) = aptrial::run::open(opts.backend, opts.precision)?;
     let setup_time_s = setup.elapsed().as_secs_f64();
     let created = !dir.exists();
     let bar = progress::Bar::new((lanes * t.steps) as u64, quiet);
-    let res = aptrial::stream::run_into(&t, &engine, &opts, &dir, chunk_lanes, &|n| bar.inc(n));
+    let res = aptrial::stream::run_into(&t, &engine, &opts, &dir, chunk_lanes, lanes_format, &|n| bar.inc(n));
     bar.finish();
     let (mut res, staged) = match res {
         Ok(r) => r,
@@ -421,10 +436,12 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
         add_figures(&mut files, &res.plot_data(), &res.summary, &dir, report)?;
     }
     let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-    names.insert(1, "lanes.csv".to_string());
+    for (k, (n, _)) in staged.iter().enumerate() {
+        names.insert(1 + k, n.clone());
+    }
     let json_text = res.summary.to_json()?;
     let tables = report::tables_of(&res.summary);
-    output::write_run_files_staged(&dir, files, vec![("lanes.csv".to_string(), staged)])?;
+    output::write_run_files_staged(&dir, files, staged)?;
     if json {
         println!("{json_text}");
     } else {
@@ -496,8 +513,12 @@ fn merge_into(out: &std::path::Path, shards: &[PathBuf], report: bool, json: boo
     if merged.has_bands() {
         add_figures(&mut files, &merged.plot_data(), &merged.summary, out, report)?;
     }
-    let names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-    output::write_run_files(out, files)?;
+    let staged = merged.staged(out)?;
+    let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+    for (k, (n, _)) in staged.iter().enumerate() {
+        names.insert(1 + k, n.clone());
+    }
+    output::write_run_files_staged(out, files, staged)?;
     if json {
         println!("{}", merged.summary.to_json()?);
     } else {

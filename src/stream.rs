@@ -1,5 +1,5 @@
 //! A run written as it goes (`aptrial run`): each cohort's lanes are sampled, integrated,
-//! summarized and appended to lanes.csv a chunk at a time, their metrics spilled to one scratch
+//! summarized and appended to the lane files (lanes.csv, lanes.parquet) a chunk at a time, their metrics spilled to one scratch
 //! file per metric and read back a column at a time for the exact statistics, so a run's memory
 //! does not grow with its lanes (the (min, max) per lane for the CVGA aside: 16 bytes). The files
 //! and statistics are those of [`crate::run::run_on`] on the same trial, bit for bit.
@@ -11,7 +11,8 @@ use crate::metrics::columns::Columns;
 use crate::metrics::idx;
 use crate::metrics::stats::CohortStats;
 use crate::report::files::{FileWriter, Temporary, ensure_folder, remove_stale};
-use crate::report::output;
+use crate::report::lanes_parquet::{LaneRows, LanesWriter};
+use crate::report::output::{self, LANES_CSV, LANES_PARQUET, LanesFormat};
 use crate::report::plots::PlotData;
 use crate::report::summary::{CohortSummary, Summary};
 use crate::run::{Backend, CohortResult, Engine, Prepared, RunOptions, RunResult, integrate, lane_metrics, prepare};
@@ -26,7 +27,7 @@ use std::time::Instant;
 /// (about 160 MB), and enough for a GPU's chunk of buffers.
 pub const CHUNK_LANES: usize = 1 << 18;
 
-/// What a streamed run leaves besides lanes.csv: everything the other files are made from.
+/// What a streamed run leaves besides the lane files: everything the other files are made from.
 pub struct Streamed {
     pub summary: Summary,
     /// Per cohort, the (min, max) glucose of every lane with metrics.
@@ -38,8 +39,9 @@ pub struct Streamed {
 }
 
 /// Runs the trial's slice into `dir` chunk by chunk (`chunk_lanes` lanes of a cohort at a time;
-/// [`CHUNK_LANES`] by default): lanes.csv is written under its temporary name as the chunks
-/// finish (returned with the rest, to be staged in the result set's swap), the metric columns go
+/// [`CHUNK_LANES`] by default): the lane files `lanes_format` asks for are written under their
+/// temporary names as the chunks finish (returned, with their names, to be staged in the result
+/// set's swap), the metric columns go
 /// to scratch files removed at the end. Nothing is created before the options are checked; the
 /// folder is created if missing.
 pub fn run_into(
@@ -48,24 +50,36 @@ pub fn run_into(
     opts: &RunOptions,
     dir: &Path,
     chunk_lanes: usize,
+    lanes_format: LanesFormat,
     progress: &Progress<'_>,
-) -> Result<(Streamed, Temporary)> {
+) -> Result<(Streamed, Vec<(String, Temporary)>)> {
     let Prepared { pool, checks, slice, precision } = prepare(trial, engine, opts)?;
     ensure_folder(dir)?;
-    // a killed run's temporaries (its lanes.csv, its columns) go before this one adds its own
+    // a killed run's temporaries (its lane files, its columns) go before this one adds its own
     remove_stale(dir);
     let start = Instant::now();
     let threads = pool.current_num_threads();
-    let mut lanes = Temporary::create(dir, "lanes.csv")?;
-    let lanes_path = lanes.path().to_path_buf();
-    let wrap = |source| Error::Write { path: lanes_path.clone(), source };
-    crate::report::text::write_header(lanes.writer().map_err(wrap)?, &output::lanes_header()).map_err(wrap)?;
+    let lane_files = lanes_format.files(trial.cohorts.iter().map(|c| c.lanes).sum());
+    let mut csv = LaneFile::create(dir, &lane_files, LANES_CSV)?;
+    if let Some(f) = &mut csv {
+        let at = f.tmp.path().to_path_buf();
+        let w = f.tmp.writer().map_err(|source| Error::Write { path: at.clone(), source })?;
+        crate::report::text::write_header(w, &output::lanes_header())
+            .map_err(|source| Error::Write { path: at, source })?;
+    }
+    let mut parquet = match LaneFile::create(dir, &lane_files, LANES_PARQUET)? {
+        Some(mut f) => {
+            let w = LanesWriter::new(f.tmp.take_file()?).map_err(|e| f.error(e))?;
+            Some((f, w))
+        }
+        None => None,
+    };
     let mut cohorts = Vec::with_capacity(trial.cohorts.len());
     let mut extremes = Vec::with_capacity(trial.cohorts.len());
     let mut bands = Vec::with_capacity(trial.cohorts.len());
     let mut traced = Vec::with_capacity(trial.cohorts.len());
     let mut gpu: Option<GpuStats> = None;
-    // time spent writing lanes.csv and the columns: not the run's (`wall_time_s` is sampling,
+    // time spent writing the lane files and the columns: not the run's (`wall_time_s` is sampling,
     // integration and statistics, as for an in-memory run)
     let writing = Mutex::new(0.0f64);
     let timed = |t: Instant| {
@@ -103,7 +117,14 @@ pub fn run_into(
                     certificate: None,
                 };
                 let t = Instant::now();
-                output::write_lane_rows(trial, &[(j, &r)], threads, lanes.writer().map_err(wrap)?).map_err(wrap)?;
+                if let Some(f) = &mut csv {
+                    let written = f.tmp.writer().and_then(|w| output::write_lane_rows(trial, &[(j, &r)], threads, w));
+                    written.map_err(|e| f.error(e))?;
+                }
+                if let Some((f, w)) = &mut parquet {
+                    let rows = LaneRows::of(trial, j, &r);
+                    w.push(rows).map_err(|e| f.error(e))?;
+                }
                 timed(t);
                 Ok((r, st))
             })?;
@@ -149,7 +170,18 @@ pub fn run_into(
         traced.push(first.ok_or_else(|| Error::Internal { what: format!("cohort {j} ran no chunk") })?);
     }
     let t = Instant::now();
-    lanes.finish()?;
+    let mut staged = Vec::new();
+    if let Some((mut f, w)) = parquet {
+        let file = w.finish().map_err(|e| f.error(e))?;
+        f.tmp.restore_file(file);
+        staged.push(f);
+    }
+    staged.extend(csv);
+    let mut staged: Vec<(String, Temporary)> = staged.into_iter().map(|f| (f.name.to_string(), f.tmp)).collect();
+    staged.sort_by_key(|(n, _)| lane_files.iter().position(|x| x == n));
+    for (_, t) in &mut staged {
+        t.finish()?;
+    }
     timed(t);
     let wall_time_s = start.elapsed().as_secs_f64() - writing.lock().map_or(0.0, |w| *w);
     let (backend, adapter) = match engine {
@@ -171,12 +203,30 @@ pub fn run_into(
         sampling_time_s: 0.0,
         aggregation_time_s: 0.0,
     };
-    let summary = Summary::with_cohorts(trial, &traced, cohorts);
-    Ok((Streamed { summary, extremes, bands, traced }, lanes))
+    let mut summary = Summary::with_cohorts(trial, &traced, cohorts);
+    summary.lane_files = lane_files.iter().map(|n| n.to_string()).collect();
+    Ok((Streamed { summary, extremes, bands, traced }, staged))
+}
+
+/// A lane file being written under its temporary name.
+struct LaneFile {
+    name: &'static str,
+    tmp: Temporary,
+}
+
+impl LaneFile {
+    /// `name`'s temporary in `dir` when `files` has it.
+    fn create(dir: &Path, files: &[&'static str], name: &'static str) -> Result<Option<LaneFile>> {
+        files.contains(&name).then(|| Ok(LaneFile { name, tmp: Temporary::create(dir, name)? })).transpose()
+    }
+
+    fn error(&self, source: std::io::Error) -> Error {
+        Error::Write { path: self.tmp.path().to_path_buf(), source }
+    }
 }
 
 impl Streamed {
-    /// The result files besides lanes.csv (staged): summary.json, bands.csv, histograms.bin (a
+    /// The result files besides the lane files (staged): summary.json, bands.csv, histograms.bin (a
     /// shard's), traces.csv, as [`output::result_files`] writes them for an in-memory run.
     pub fn files(&self) -> Result<Vec<(String, FileWriter<'_>)>> {
         let trial = &self.summary.trial;

@@ -1,20 +1,22 @@
 //! `aptrial merge`: the shards of one trial (`aptrial run --shard I/N`) checked to be that trial
 //! exactly once (same resolved-trial hash, version, backend and precision; every index 0..N once;
 //! complete files), and merged into the files the unsharded run writes, bit for bit: lanes.csv and
-//! traces.csv are the shards' rows in lane order, byte for byte; the statistics are computed from
+//! traces.csv are the shards' rows in lane order, byte for byte; lanes.parquet their row groups
+//! re-encoded by the run's writer (the file depends on the rows alone); the statistics are computed from
 //! the lanes' metrics read back (Rust's shortest round-trip text gives the same f64) in the same
 //! order; the histograms are the shards' counts added up.
 
 mod shard_files;
 
-use shard_files::{ShardLanes, add_histograms, header_line, read_lanes, read_traces};
+use shard_files::{ShardLanes, add_histograms, header_line, read_lanes, read_lanes_parquet, read_traces};
 
 use crate::error::{Error, Result};
 use crate::metrics::bands::CohortBands;
 use crate::metrics::columns::Columns;
 use crate::metrics::idx;
-use crate::report::files::FileWriter;
-use crate::report::output;
+use crate::report::files::{FileWriter, Temporary};
+use crate::report::lanes_parquet::{LanesReader, LanesWriter};
+use crate::report::output::{self, LANES_CSV, LANES_PARQUET};
 use crate::report::plots::PlotData;
 use crate::report::summary::{CohortSummary, ShardRecord, Summary};
 use crate::shard::Shard;
@@ -38,8 +40,10 @@ pub struct Merged {
     pub summary: Summary,
     /// Shard folders in index order.
     dirs: Vec<PathBuf>,
-    /// Per shard, per cohort: the byte ranges of the cohort's rows in lanes.csv and traces.csv.
+    /// Per shard, per cohort: the byte ranges of the cohort's rows in lanes.csv and traces.csv,
+    /// and its row groups in lanes.parquet.
     lane_rows: Vec<Vec<Range<u64>>>,
+    lane_groups: Vec<Vec<Range<usize>>>,
     trace_rows: Vec<Vec<Range<u64>>>,
     /// traces.csv's header line (with its newline), when lanes were traced.
     traces_header: Option<Vec<u8>>,
@@ -77,7 +81,7 @@ pub fn merge(dirs: &[PathBuf], scratch: &Path) -> Result<Merged> {
     // as many shards read at once as there are threads, their metrics pushed in shard order
     let mut lanes: Vec<ShardLanes> = Vec::with_capacity(shards.len());
     for batch in shards.chunks(rayon::current_num_threads().max(1)) {
-        let read: Vec<ShardLanes> = batch.par_iter().map(|s| read_lanes(s, trial)).collect::<Result<_>>()?;
+        let read: Vec<ShardLanes> = batch.par_iter().map(read_lane_files).collect::<Result<_>>()?;
         for mut l in read {
             for j in 0..n {
                 let m = std::mem::take(&mut l.metrics[j]);
@@ -110,18 +114,39 @@ pub fn merge(dirs: &[PathBuf], scratch: &Path) -> Result<Merged> {
         trial_hash: first.summary.trial_hash.clone(),
         shard: None,
         merged_shards: Some(shards.len()),
+        lane_files: first.summary.lane_files.clone(),
         trial: trial.clone(),
         cohorts,
     };
     Ok(Merged {
         summary,
         dirs: shards.iter().map(|s| s.dir.clone()).collect(),
+        lane_groups: lanes.iter().map(|l| l.groups.clone()).collect(),
         lane_rows: lanes.into_iter().map(|l| l.rows).collect(),
         trace_rows,
         traces_header,
         bands,
         extremes,
     })
+}
+
+/// A shard's lane files, read and checked: lanes.csv when it has one (its rows are copied),
+/// and lanes.parquet (its row groups re-encoded into the merged file).
+fn read_lane_files(s: &ShardIn) -> Result<ShardLanes> {
+    let files = &s.summary.lane_files;
+    let (csv, parquet) = (files.iter().any(|f| f == LANES_CSV), files.iter().any(|f| f == LANES_PARQUET));
+    match (csv, parquet) {
+        (true, false) => read_lanes(s),
+        (false, true) => read_lanes_parquet(s),
+        (true, true) => {
+            let groups = read_lanes_parquet(s)?.groups;
+            Ok(shard_files::ShardLanes { groups, ..read_lanes(s)? })
+        }
+        (false, false) => Err(bad(
+            &s.dir,
+            format!("its summary.json lists no lane file ({files:?}): the merge needs lanes.csv or lanes.parquet"),
+        )),
+    }
 }
 
 /// A shard folder's summary and shard record.
@@ -174,6 +199,9 @@ fn order(shards: Vec<ShardIn>) -> Result<Vec<ShardIn>> {
         }
         if ri.count != r0.count {
             return Err(differs("its shard count", ri.count.to_string(), r0.count.to_string()));
+        }
+        if si.lane_files != s0.lane_files {
+            return Err(differs("its lane files", format!("{:?}", si.lane_files), format!("{:?}", s0.lane_files)));
         }
         if (ri.bands, ri.traces) != (r0.bands, r0.traces) {
             let rec = |r: &ShardRecord| format!("(histograms {}, --traces {})", r.bands, r.traces);
@@ -248,13 +276,15 @@ impl Merged {
     pub fn files(&self) -> Result<Vec<(String, FileWriter<'_>)>> {
         let trial = &self.summary.trial;
         let mut files = vec![output::bytes_file("summary.json", self.summary.to_json()?.into_bytes())];
-        files.push((
-            "lanes.csv".to_string(),
-            Box::new(move |w: &mut dyn Write| {
-                w.write_all(&header_line(&output::lanes_header()))?;
-                self.copy_rows("lanes.csv", &self.lane_rows, w)
-            }),
-        ));
+        if self.summary.lane_files.iter().any(|f| f == LANES_CSV) {
+            files.push((
+                LANES_CSV.to_string(),
+                Box::new(move |w: &mut dyn Write| {
+                    w.write_all(&header_line(&output::lanes_header()))?;
+                    self.copy_rows(LANES_CSV, &self.lane_rows, w)
+                }),
+            ));
+        }
         files.extend(output::band_files(trial, self.bands.iter().map(Option::as_ref).collect(), false));
         if let Some(h) = &self.traces_header {
             files.push((
@@ -266,6 +296,31 @@ impl Merged {
             ));
         }
         Ok(files)
+    }
+
+    /// lanes.parquet, when the shards wrote it, under its temporary name in `out` (to be staged
+    /// in the swap with [`Merged::files`]): cohort by cohort, each shard's row groups of the
+    /// cohort read and pushed through the writer a run uses, so the row groups fall where the
+    /// unsharded run's do and the bytes are its bytes.
+    pub fn staged(&self, out: &Path) -> Result<Vec<(String, Temporary)>> {
+        if !self.summary.lane_files.iter().any(|f| f == LANES_PARQUET) {
+            return Ok(Vec::new());
+        }
+        let mut tmp = Temporary::create(out, LANES_PARQUET)?;
+        let wrap = |path: &Path, source| Error::Write { path: path.to_path_buf(), source };
+        let mut w = LanesWriter::new(tmp.take_file()?).map_err(|e| wrap(tmp.path(), e))?;
+        for j in 0..self.summary.trial.cohorts.len() {
+            for (dir, groups) in self.dirs.iter().zip(&self.lane_groups) {
+                let path = dir.join(LANES_PARQUET);
+                let reader = LanesReader::open(&path).map_err(|m| bad(&path, m))?;
+                for g in groups[j].clone() {
+                    w.push(reader.read(g).map_err(|m| bad(&path, m))?).map_err(|e| wrap(tmp.path(), e))?;
+                }
+            }
+        }
+        let file = w.finish().map_err(|e| wrap(tmp.path(), e))?;
+        tmp.restore_file(file);
+        Ok(vec![(LANES_PARQUET.to_string(), tmp)])
     }
 
     /// Cohort by cohort, each shard's rows of the cohort.

@@ -1,5 +1,6 @@
 //! A shard's files read and checked for `aptrial merge`: lanes.csv (every row of its slice in
-//! order, whole lines, each lane's metrics parsed back), traces.csv (every traced sample up to the
+//! order, whole lines, each lane's metrics parsed back) or lanes.parquet (the same, row group by
+//! row group), traces.csv (every traced sample up to the
 //! lane's divergence) and histograms.bin (its checksum and grid), each problem named with the file.
 
 use super::{ShardIn, bad};
@@ -7,7 +8,8 @@ use crate::error::{Error, Result};
 use crate::metrics::bands::CohortBands;
 use crate::metrics::{CvgaZone, LaneMetrics, METRIC_NAMES};
 use crate::report::histograms;
-use crate::report::output::{self, LANE_COLUMNS, TRACE_COLUMNS};
+use crate::report::lanes_parquet::{LaneStatus, LanesReader};
+use crate::report::output::{self, LANE_COLUMNS, LANES_CSV, LANES_PARQUET, TRACE_COLUMNS};
 use crate::trial::Trial;
 use std::fs::File;
 use std::io::{BufRead, BufReader};
@@ -17,15 +19,71 @@ use std::path::Path;
 /// Per cohort, the byte range of its rows in one shard's file.
 pub(super) type ByteRanges = Vec<Range<u64>>;
 
-/// What one shard's lanes.csv holds, per cohort.
+/// What one shard's lane file holds, per cohort.
 pub(super) struct ShardLanes {
-    /// The byte range of the cohort's rows in the file.
+    /// The byte range of the cohort's rows in lanes.csv (empty when read from lanes.parquet).
     pub rows: Vec<Range<u64>>,
+    /// The cohort's row groups in lanes.parquet (empty when read from lanes.csv).
+    pub groups: Vec<Range<usize>>,
     /// Each lane's metrics (None: diverged or too few samples), in lane order (taken into the
     /// columns once read).
     pub metrics: Vec<Vec<Option<LaneMetrics>>>,
     /// (lane, minute) of each diverged lane.
     pub diverged: Vec<Vec<(usize, f64)>>,
+}
+
+impl ShardLanes {
+    fn new(ranges: &[Range<usize>]) -> ShardLanes {
+        let n = ranges.len();
+        ShardLanes {
+            rows: vec![0..0; n],
+            groups: vec![0..0; n],
+            metrics: ranges.iter().map(|r| Vec::with_capacity(r.len())).collect(),
+            diverged: vec![Vec::new(); n],
+        }
+    }
+}
+
+/// The (cohort, lane) that each next row of a shard's lane file must be: its slice of every
+/// cohort in order.
+struct Expected<'a> {
+    ranges: &'a [Range<usize>],
+    at: (usize, usize),
+}
+
+impl Expected<'_> {
+    fn new(ranges: &[Range<usize>]) -> Expected<'_> {
+        let mut e = Expected { ranges, at: (0, ranges.first().map_or(0, |r| r.start)) };
+        e.skip_done();
+        e
+    }
+
+    fn skip_done(&mut self) {
+        while self.at.0 < self.ranges.len() && self.at.1 >= self.ranges[self.at.0].end {
+            self.at.0 += 1;
+            self.at.1 = self.ranges.get(self.at.0).map_or(0, |r| r.start);
+        }
+    }
+
+    /// The next row's (cohort, lane), or an error when the slice has no more.
+    fn peek(&self) -> std::result::Result<(usize, usize), String> {
+        if self.at.0 >= self.ranges.len() {
+            return Err(format!(
+                "more rows than the shard's {} lanes",
+                self.ranges.iter().map(|r| r.len()).sum::<usize>()
+            ));
+        }
+        Ok(self.at)
+    }
+
+    fn advance(&mut self) {
+        self.at.1 += 1;
+        self.skip_done();
+    }
+
+    fn done(&self) -> bool {
+        self.at.0 >= self.ranges.len()
+    }
 }
 
 /// Calls `row` with each line of `path` after its header (without the newline) and the line's
@@ -83,25 +141,12 @@ pub(super) fn header_line(names: &[&str]) -> Vec<u8> {
 }
 
 /// A shard's lanes.csv: every row of its slice, cohort by cohort, in lane order.
-pub(super) fn read_lanes(s: &ShardIn, trial: &Trial) -> Result<ShardLanes> {
-    let path = s.dir.join("lanes.csv");
+pub(super) fn read_lanes(s: &ShardIn) -> Result<ShardLanes> {
+    let path = s.dir.join(LANES_CSV);
     let header = header_line(&output::lanes_header());
-    let n = trial.cohorts.len();
     let ranges: Vec<Range<usize>> = s.record.lanes.iter().map(|&[a, b]| a..b).collect();
-    let mut out = ShardLanes {
-        rows: vec![0..0; n],
-        metrics: ranges.iter().map(|r| Vec::with_capacity(r.len())).collect(),
-        diverged: vec![Vec::new(); n],
-    };
-    // the next row's (cohort, lane)
-    let mut next = (0usize, ranges.first().map_or(0, |r| r.start));
-    let skip_done = |next: &mut (usize, usize)| {
-        while next.0 < n && next.1 >= ranges[next.0].end {
-            next.0 += 1;
-            next.1 = ranges.get(next.0).map_or(0, |r| r.start);
-        }
-    };
-    skip_done(&mut next);
+    let mut out = ShardLanes::new(&ranges);
+    let mut next = Expected::new(&ranges);
     let metric_at = LANE_COLUMNS.len();
     let fields = output::lanes_header().len();
     scan(&path, Some(&header), |line, bytes| {
@@ -109,34 +154,29 @@ pub(super) fn read_lanes(s: &ShardIn, trial: &Trial) -> Result<ShardLanes> {
         if cells.len() != fields {
             return Err(format!("expected {fields} fields, found {}", cells.len()));
         }
-        let (j, k) = next;
-        if j >= n {
-            return Err(format!("more rows than the shard's {} lanes", ranges.iter().map(|r| r.len()).sum::<usize>()));
-        }
+        let (j, k) = next.peek()?;
         // the text a shard writes, so the rows copied are the unsharded run's
         if cells[0] != itoa::Buffer::new().format(j) || cells[2] != itoa::Buffer::new().format(k) {
             return Err(format!("expected cohort {j} lane {k}, found cohort `{}` lane `{}`", cells[0], cells[2]));
         }
-        let status = cells[fields - 1];
-        let m = if status == "ok" {
-            let mut values = [0.0; METRIC_NAMES.len()];
-            for (v, (name, cell)) in values.iter_mut().zip(METRIC_NAMES.iter().zip(&cells[metric_at..])) {
-                *v = cell.parse().map_err(|_| format!("{name}: `{cell}` is not a number"))?;
+        let m = match LaneStatus::parse(cells[fields - 1])? {
+            LaneStatus::Ok => {
+                let mut values = [0.0; METRIC_NAMES.len()];
+                for (v, (name, cell)) in values.iter_mut().zip(METRIC_NAMES.iter().zip(&cells[metric_at..])) {
+                    *v = cell.parse().map_err(|_| format!("{name}: `{cell}` is not a number"))?;
+                }
+                let zone_cell = cells[fields - 2];
+                let zone = CvgaZone::ALL
+                    .into_iter()
+                    .find(|z| z.name() == zone_cell)
+                    .ok_or_else(|| format!("cvga_zone: `{zone_cell}` is not a zone"))?;
+                Some(LaneMetrics { values, zone })
             }
-            let zone_cell = cells[fields - 2];
-            let zone = CvgaZone::ALL
-                .into_iter()
-                .find(|z| z.name() == zone_cell)
-                .ok_or_else(|| format!("cvga_zone: `{zone_cell}` is not a zone"))?;
-            Some(LaneMetrics { values, zone })
-        } else if let Some(t) = status.strip_prefix("diverged@") {
-            let t: f64 = t.parse().map_err(|_| format!("status: `{status}`: not a minute after diverged@"))?;
-            out.diverged[j].push((k, t));
-            None
-        } else if status == "no-samples" {
-            None
-        } else {
-            return Err(format!("status: expected ok, diverged@<minute> or no-samples, found `{status}`"));
+            LaneStatus::Diverged(t) => {
+                out.diverged[j].push((k, t));
+                None
+            }
+            LaneStatus::NoSamples => None,
         };
         out.metrics[j].push(m);
         let r = &mut out.rows[j];
@@ -144,14 +184,57 @@ pub(super) fn read_lanes(s: &ShardIn, trial: &Trial) -> Result<ShardLanes> {
             *r = bytes.clone();
         }
         r.end = bytes.end;
-        next.1 += 1;
-        skip_done(&mut next);
+        next.advance();
         Ok(())
     })?;
-    if next.0 < n {
-        let got: usize = out.metrics.iter().map(Vec::len).sum();
-        let want: usize = ranges.iter().map(|r| r.len()).sum();
-        return Err(bad(&path, format!("{got} rows; the shard ran {want} lanes (truncated file?)")));
+    if !next.done() {
+        return Err(short(&path, &out, &ranges, "rows"));
+    }
+    Ok(out)
+}
+
+/// The error for a lane file that ends before the shard's last lane.
+fn short(path: &Path, out: &ShardLanes, ranges: &[Range<usize>], what: &str) -> Error {
+    let got: usize = out.metrics.iter().map(Vec::len).sum();
+    let want: usize = ranges.iter().map(|r| r.len()).sum();
+    bad(path, format!("{got} {what}; the shard ran {want} lanes (truncated file?)"))
+}
+
+/// A shard's lanes.parquet: every row of its slice, cohort by cohort, in lane order, each row
+/// group one cohort's.
+pub(super) fn read_lanes_parquet(s: &ShardIn) -> Result<ShardLanes> {
+    let path = s.dir.join(LANES_PARQUET);
+    let file = LanesReader::open(&path).map_err(|m| bad(&path, m))?;
+    let ranges: Vec<Range<usize>> = s.record.lanes.iter().map(|&[a, b]| a..b).collect();
+    let mut out = ShardLanes::new(&ranges);
+    let mut next = Expected::new(&ranges);
+    for g in 0..file.row_groups() {
+        let rows = file.read(g).map_err(|m| bad(&path, m))?;
+        let j = next.peek().map_err(|m| bad(&path, format!("row group {g}: {m}")))?.0;
+        for &lane in &rows.lane {
+            let (jj, k) = next.peek().map_err(|m| bad(&path, format!("row group {g}: {m}")))?;
+            if rows.cohort != jj || lane != k as i64 {
+                return Err(bad(
+                    &path,
+                    format!("row group {g}: expected cohort {jj} lane {k}, found cohort {} lane {lane}", rows.cohort),
+                ));
+            }
+            next.advance();
+        }
+        for (k, st) in rows.lane.iter().zip(&rows.status) {
+            if let LaneStatus::Diverged(t) = st {
+                out.diverged[j].push((*k as usize, *t));
+            }
+        }
+        out.metrics[j].extend(rows.lane_metrics());
+        let r = &mut out.groups[j];
+        if r.start == r.end {
+            *r = g..g;
+        }
+        r.end = g + 1;
+    }
+    if !next.done() {
+        return Err(short(&path, &out, &ranges, "rows"));
     }
     Ok(out)
 }

@@ -107,6 +107,16 @@ impl Temporary {
         self.file.as_mut().ok_or_else(|| std::io::Error::other("the file is already closed"))
     }
 
+    /// Takes the open file out (for a writer that owns what it writes to: lanes.parquet's), to be
+    /// given back with [`Temporary::restore_file`] before [`Temporary::finish`].
+    pub fn take_file(&mut self) -> Result<BufWriter<File>> {
+        self.file.take().ok_or_else(|| Error::Internal { what: format!("{} is already closed", self.path.display()) })
+    }
+
+    pub fn restore_file(&mut self, file: BufWriter<File>) {
+        self.file = Some(file);
+    }
+
     /// Flushes and closes the file, synced to disk.
     pub fn finish(&mut self) -> Result<()> {
         let wrap = |source| Error::Write { path: self.path.clone(), source };

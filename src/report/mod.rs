@@ -6,6 +6,7 @@
 pub mod files;
 pub mod histograms;
 pub mod html;
+pub mod lanes_parquet;
 pub mod output;
 pub mod plots;
 pub mod summary;

@@ -201,11 +201,44 @@ pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> s
     w.flush()
 }
 
-fn subject_name(c: &crate::trial::Cohort) -> String {
+pub fn subject_name(c: &crate::trial::Cohort) -> String {
     c.subject.map_or_else(|| "inline".to_string(), |s| s.to_string())
 }
 
 pub use crate::report::files::FileWriter;
+
+/// The lane files' names.
+pub const LANES_CSV: &str = "lanes.csv";
+pub const LANES_PARQUET: &str = "lanes.parquet";
+
+/// Above this many lanes in a trial (all cohorts; a shard counts its whole trial's, so its
+/// shards and the unsharded run write the same files), `--lanes-format auto` writes
+/// lanes.parquet instead of lanes.csv: some 38 MB of CSV, which a spreadsheet still opens.
+pub const AUTO_PARQUET_ABOVE_LANES: usize = 100_000;
+
+/// Which lane files `aptrial run` writes (`--lanes-format`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LanesFormat {
+    /// lanes.csv up to [`AUTO_PARQUET_ABOVE_LANES`] lanes in the trial, lanes.parquet above.
+    Auto,
+    Csv,
+    Parquet,
+    Both,
+    None,
+}
+
+impl LanesFormat {
+    /// The lane files a trial of `trial_lanes` lanes (all cohorts) gets, in the order written.
+    pub fn files(self, trial_lanes: usize) -> Vec<&'static str> {
+        match self {
+            LanesFormat::Auto if trial_lanes > AUTO_PARQUET_ABOVE_LANES => vec![LANES_PARQUET],
+            LanesFormat::Auto | LanesFormat::Csv => vec![LANES_CSV],
+            LanesFormat::Parquet => vec![LANES_PARQUET],
+            LanesFormat::Both => vec![LANES_CSV, LANES_PARQUET],
+            LanesFormat::None => Vec::new(),
+        }
+    }
+}
 
 /// A file of a result set whose bytes are ready.
 pub fn bytes_file<'a>(name: &str, bytes: Vec<u8>) -> (String, FileWriter<'a>) {
@@ -216,9 +249,10 @@ pub fn bytes_file<'a>(name: &str, bytes: Vec<u8>) -> (String, FileWriter<'a>) {
 /// write this time (traces.csv without `--traces`, the plots with `--no-plots`, report.html
 /// without `--report`) are removed with the swap, so no earlier run's file stays beside the new
 /// summary. Other files (certificate.json from `aptrial certify`, a user's notes) are left alone.
-pub const RUN_FILES: [&str; 14] = [
+pub const RUN_FILES: [&str; 15] = [
     "summary.json",
-    "lanes.csv",
+    LANES_CSV,
+    LANES_PARQUET,
     "bands.csv",
     "histograms.bin",
     "traces.csv",

@@ -39,9 +39,17 @@ pub struct Summary {
     /// How many shards `aptrial merge` merged into this result; its times are their sums.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub merged_shards: Option<usize>,
+    /// The lane files written (lanes.csv, lanes.parquet or both; none with `--lanes-format none`).
+    #[serde(default = "lanes_csv_only")]
+    pub lane_files: Vec<String>,
     /// The resolved trial.
     pub trial: Trial,
     pub cohorts: Vec<CohortSummary>,
+}
+
+/// What a run wrote before it could write anything else (and what an in-memory run writes).
+fn lanes_csv_only() -> Vec<String> {
+    vec![crate::report::output::LANES_CSV.to_string()]
 }
 
 /// What a shard's summary records for `aptrial merge`.
@@ -156,6 +164,7 @@ impl Summary {
                 traces: res.recording.traces,
             }),
             merged_shards: None,
+            lane_files: lanes_csv_only(),
             trial: trial.clone(),
             cohorts,
         }

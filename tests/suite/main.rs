@@ -13,6 +13,7 @@ mod fuzz;
 mod gpu;
 mod metrics;
 mod model;
+mod parquet;
 mod parts;
 mod pinned;
 mod random;

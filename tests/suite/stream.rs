@@ -4,7 +4,7 @@
 //! statistics and plot data, for any chunk size, on the CPU and the GPU.
 
 use crate::common;
-use aptrial::report::output;
+use aptrial::report::output::{self, LanesFormat};
 use aptrial::report::plots::PlotData;
 use aptrial::report::summary::Summary;
 use aptrial::run::{Backend, Engine, RunOptions, run_on};
@@ -34,11 +34,18 @@ fn check(t: &Trial, engine: &Engine, p: Precision, chunks: &[usize], what: &str)
     output::write_traces_csv(t, &mem, &mut want_traces).unwrap();
     let want_summary = serde_json::to_value(&Summary::of(t, &mem).cohorts).unwrap();
     let want_plots = PlotData::from_run(t, &mem);
+    // lanes.parquet depends on the rows alone: the same bytes for every chunk size
+    let mut parquet: Option<Vec<u8>> = None;
     for &chunk in chunks {
         let dir = tempfile::tempdir().unwrap();
-        let (s, lanes) = stream::run_into(t, engine, &opts, dir.path(), chunk, &|_| {}).unwrap();
+        let (s, lanes) = stream::run_into(t, engine, &opts, dir.path(), chunk, LanesFormat::Both, &|_| {}).unwrap();
         let at = format!("{what}, {p:?}, chunks of {chunk}");
-        assert!(std::fs::read(lanes.path()).unwrap() == want_lanes, "{at}: lanes.csv");
+        let names: Vec<&str> = lanes.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["lanes.csv", "lanes.parquet"], "{at}");
+        assert_eq!(s.summary.lane_files, names, "{at}");
+        assert!(std::fs::read(lanes[0].1.path()).unwrap() == want_lanes, "{at}: lanes.csv");
+        let pq = std::fs::read(lanes[1].1.path()).unwrap();
+        assert!(parquet.get_or_insert_with(|| pq.clone()) == &pq, "{at}: lanes.parquet");
         let files: Vec<(String, Vec<u8>)> = s.files().unwrap().into_iter().map(|(n, f)| (n, bytes(f))).collect();
         let file = |name: &str| files.iter().find(|(n, _)| n == name).map(|(_, b)| b.clone());
         assert!(file("bands.csv") == Some(want_bands.clone()), "{at}: bands.csv");

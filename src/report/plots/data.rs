@@ -7,7 +7,8 @@ use crate::metrics::bands::{BAND_PERCENTILES, BandRow, insulin_bucket_u_per_h};
 use crate::metrics::stats::Summary;
 use crate::metrics::{CvgaZone, idx};
 use crate::model::GLUCOSE_MAX_MG_DL;
-use crate::report::output::bands_header;
+use crate::report::lanes_parquet::LanesReader;
+use crate::report::output::{LANES_CSV, LANES_PARQUET, bands_header};
 use crate::report::summary::{self, within};
 use crate::run::RunResult;
 use crate::trial::Trial;
@@ -73,21 +74,45 @@ impl PlotData {
         PlotData::with_bands(summary::Summary::of(trial, res), extremes, &crate::report::output::cohort_bands(res))
     }
 
-    /// From the files `aptrial run` wrote into `dir`; bands.csv is optional (a run with
-    /// `--no-plots` records no histograms).
+    /// From the files `aptrial run` wrote into `dir` (lanes.csv, or lanes.parquet when the run
+    /// wrote no lanes.csv); bands.csv is optional (a run with `--no-plots` records no histograms).
     pub fn load(dir: &Path) -> Result<PlotData> {
         let summary = summary::Summary::read(&dir.join("summary.json"))?;
         let duration = summary.trial.duration_min;
         let n = summary.cohorts.len();
         let mut extremes: Vec<Vec<(f64, f64)>> = vec![Vec::new(); n];
-        read_csv(&dir.join("lanes.csv"), &["cohort", "min_mg_dl", "max_mg_dl", "status"], |v| {
-            let c: usize = v[0].parse().map_err(|_| format!("cohort `{}` is not an index", v[0]))?;
-            if v[3] == "ok" {
-                let e = extremes.get_mut(c).ok_or_else(|| format!("cohort {c} is not in summary.json"))?;
-                e.push((glucose(v[1])?, glucose(v[2])?));
+        let has = |f: &str| summary.lane_files.iter().any(|x| x == f);
+        if has(LANES_CSV) {
+            read_csv(&dir.join(LANES_CSV), &["cohort", "min_mg_dl", "max_mg_dl", "status"], |v| {
+                let c: usize = v[0].parse().map_err(|_| format!("cohort `{}` is not an index", v[0]))?;
+                if v[3] == "ok" {
+                    let e = extremes.get_mut(c).ok_or_else(|| format!("cohort {c} is not in summary.json"))?;
+                    e.push((glucose(v[1])?, glucose(v[2])?));
+                }
+                Ok(())
+            })?;
+        } else if has(LANES_PARQUET) {
+            let path = dir.join(LANES_PARQUET);
+            let file = LanesReader::open(&path).map_err(|m| results_err(&path, m))?;
+            for g in 0..file.row_groups() {
+                let rows = file.read(g).map_err(|m| results_err(&path, m))?;
+                let e = extremes
+                    .get_mut(rows.cohort)
+                    .ok_or_else(|| results_err(&path, format!("cohort {} is not in summary.json", rows.cohort)))?;
+                for (lo, hi) in rows.metrics[idx::MIN].iter().zip(&rows.metrics[idx::MAX]) {
+                    let ok = |v: f64| {
+                        within("value", v, 0.0, GLUCOSE_MAX_MG_DL)
+                            .map_err(|m| results_err(&path, format!("row group {g}: {m}")))
+                    };
+                    e.push((ok(*lo)?, ok(*hi)?));
+                }
             }
-            Ok(())
-        })?;
+        } else {
+            return Err(results_err(
+                &dir.join("summary.json"),
+                "the run wrote no lane file (--lanes-format none): the CVGA needs each lane's min and max glucose",
+            ));
+        }
         let mut bands: Vec<Vec<BandRow>> = vec![Vec::new(); n];
         let bands_path = dir.join("bands.csv");
         if bands_path.exists() {
