@@ -78,11 +78,11 @@ struct RunArgs {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run a trial: print the per-cohort tables; write summary.json, lanes.csv, bands.csv and the
-    /// plots (and traces.csv, report.html when asked).
+    /// Run a trial: print the per-cohort tables; write summary.json, lanes.csv or lanes.parquet
+    /// (--lanes-format), bands.csv and the plots (and traces.csv, report.html when asked).
     Run(RunArgs),
     /// Merge the shards of one trial (`run --shard I/N`, every I once) into OUT: the same
-    /// summary.json statistics, lanes.csv, bands.csv, traces.csv and plots as the unsharded run.
+    /// summary.json statistics, lane files, bands.csv, traces.csv and plots as the unsharded run.
     Merge {
         /// The merged result's folder.
         out: PathBuf,

@@ -6,6 +6,7 @@
 
 use crate::backend::gpu::GpuStats;
 use crate::error::{Error, Result};
+use crate::metrics::LaneMetrics;
 use crate::metrics::bands::CohortBands;
 use crate::metrics::columns::Columns;
 use crate::metrics::idx;
@@ -16,11 +17,16 @@ use crate::report::output::{self, LANES_CSV, LANES_PARQUET, LanesFormat};
 use crate::report::plots::PlotData;
 use crate::report::summary::{CohortSummary, Summary};
 use crate::run::{Backend, CohortResult, Engine, Prepared, RunOptions, RunResult, integrate, lane_metrics, prepare};
-use crate::sim::{Progress, sampling};
+use crate::sim::sampling::LaneSpec;
+use crate::sim::{LaneOutcome, Progress, sampling};
 use crate::trial::Trial;
+use std::fs::File;
+use std::io::BufWriter;
 use std::io::Write;
 use std::path::Path;
 use std::sync::Mutex;
+use std::sync::mpsc::{SyncSender, sync_channel};
+use std::thread::JoinHandle;
 use std::time::Instant;
 
 /// Lanes integrated at once: some 600 bytes each on the host while a chunk is in flight
@@ -67,13 +73,11 @@ pub fn run_into(
         crate::report::text::write_header(w, &output::lanes_header())
             .map_err(|source| Error::Write { path: at, source })?;
     }
-    let mut parquet = match LaneFile::create(dir, &lane_files, LANES_PARQUET)? {
-        Some(mut f) => {
-            let w = LanesWriter::new(f.tmp.take_file()?).map_err(|e| f.error(e))?;
-            Some((f, w))
-        }
-        None => None,
-    };
+    // on the CPU the writer encodes on its own thread only; with a GPU integrating, the cores
+    // are free to encode a row group's columns in parallel
+    let parallel = matches!(engine, Engine::Gpu(_));
+    let mut parquet =
+        LaneFile::create(dir, &lane_files, LANES_PARQUET)?.map(|f| ParquetSink::start(f, parallel)).transpose()?;
     let mut cohorts = Vec::with_capacity(trial.cohorts.len());
     let mut extremes = Vec::with_capacity(trial.cohorts.len());
     let mut bands = Vec::with_capacity(trial.cohorts.len());
@@ -121,10 +125,6 @@ pub fn run_into(
                     let written = f.tmp.writer().and_then(|w| output::write_lane_rows(trial, &[(j, &r)], threads, w));
                     written.map_err(|e| f.error(e))?;
                 }
-                if let Some((f, w)) = &mut parquet {
-                    let rows = LaneRows::of(trial, j, &r);
-                    w.push(rows).map_err(|e| f.error(e))?;
-                }
                 timed(t);
                 Ok((r, st))
             })?;
@@ -142,9 +142,18 @@ pub fn run_into(
                 (b @ None, more) => *b = more,
                 (Some(_), None) => {}
             }
+            // the traced lanes are the cohort's first: keep their outcomes only
+            let n = r.traces.len();
+            if let Some(p) = &mut parquet {
+                // the writer's thread takes the chunk's lanes and makes their rows
+                let t = Instant::now();
+                let outcomes = std::mem::take(&mut r.outcomes);
+                r.outcomes = outcomes[..n.min(outcomes.len())].to_vec();
+                let (specs, metrics) = (std::mem::take(&mut r.specs), std::mem::take(&mut r.metrics));
+                p.send(Lanes { cohort: c.index, subject: output::subject_name(c), specs, outcomes, metrics })?;
+                timed(t);
+            }
             if first.is_none() || !r.traces.is_empty() {
-                // the traced lanes are the cohort's first: keep their outcomes only
-                let n = r.traces.len();
                 r.outcomes.truncate(n);
                 let keep = CohortResult { specs: Vec::new(), metrics: Vec::new(), ..r };
                 match &mut first {
@@ -171,10 +180,8 @@ pub fn run_into(
     }
     let t = Instant::now();
     let mut staged = Vec::new();
-    if let Some((mut f, w)) = parquet {
-        let file = w.finish().map_err(|e| f.error(e))?;
-        f.tmp.restore_file(file);
-        staged.push(f);
+    if let Some(p) = parquet {
+        staged.push(p.finish()?);
     }
     staged.extend(csv);
     let mut staged: Vec<(String, Temporary)> = staged.into_iter().map(|f| (f.name.to_string(), f.tmp)).collect();
@@ -206,6 +213,81 @@ pub fn run_into(
     let mut summary = Summary::with_cohorts(trial, &traced, cohorts);
     summary.lane_files = lane_files.iter().map(|n| n.to_string()).collect();
     Ok((Streamed { summary, extremes, bands, traced }, staged))
+}
+
+/// A chunk's lanes handed to the lanes.parquet writer.
+struct Lanes {
+    cohort: usize,
+    subject: String,
+    specs: Vec<LaneSpec>,
+    outcomes: Vec<LaneOutcome>,
+    metrics: Vec<Option<LaneMetrics>>,
+}
+
+/// lanes.parquet written on a thread of its own while the next chunks run: a chunk's lanes go
+/// to it through a channel of one (a chunk encoded, one waiting: memory stays bounded), and a
+/// run waits for it only when it falls behind (that wait is time spent writing, not simulating).
+struct ParquetSink {
+    file: Option<LaneFile>,
+    lanes: Option<SyncSender<Lanes>>,
+    thread: Option<JoinHandle<std::io::Result<BufWriter<File>>>>,
+}
+
+impl ParquetSink {
+    fn start(mut f: LaneFile, parallel: bool) -> Result<ParquetSink> {
+        let mut w = LanesWriter::new(f.tmp.take_file()?, parallel).map_err(|e| f.error(e))?;
+        let (tx, rx) = sync_channel::<Lanes>(1);
+        let thread = std::thread::Builder::new()
+            .name("lanes.parquet".into())
+            .spawn(move || {
+                for l in rx {
+                    w.push(LaneRows::of_lanes(l.cohort, l.subject, &l.specs, &l.outcomes, &l.metrics))?;
+                }
+                w.finish()
+            })
+            .map_err(|e| f.error(e))?;
+        Ok(ParquetSink { file: Some(f), lanes: Some(tx), thread: Some(thread) })
+    }
+
+    /// Hands a chunk's lanes to the writer (waiting while it is a chunk behind).
+    fn send(&mut self, lanes: Lanes) -> Result<()> {
+        match &self.lanes {
+            Some(tx) if tx.send(lanes).is_err() => {
+                // the writer stopped on an error: its result says which
+                self.stop().map(|_| ())
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Waits for the writer to write the rest and the footer.
+    fn stop(&mut self) -> Result<Option<BufWriter<File>>> {
+        self.lanes = None;
+        let Some(thread) = self.thread.take() else { return Ok(None) };
+        let f = self.file.as_ref().ok_or_else(|| Error::Internal { what: "lanes.parquet has no file".into() })?;
+        match thread.join() {
+            Ok(Ok(file)) => Ok(Some(file)),
+            Ok(Err(e)) => Err(f.error(e)),
+            Err(_) => Err(Error::Internal { what: "the lanes.parquet writer panicked".into() }),
+        }
+    }
+
+    /// The written file, to be staged.
+    fn finish(mut self) -> Result<LaneFile> {
+        let file = self.stop()?;
+        let mut f = self.file.take().ok_or_else(|| Error::Internal { what: "lanes.parquet has no file".into() })?;
+        if let Some(file) = file {
+            f.tmp.restore_file(file);
+        }
+        Ok(f)
+    }
+}
+
+impl Drop for ParquetSink {
+    /// A run that failed stops the writer before its temporary is removed.
+    fn drop(&mut self) {
+        let _ = self.stop();
+    }
 }
 
 /// A lane file being written under its temporary name.

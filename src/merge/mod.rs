@@ -308,7 +308,7 @@ impl Merged {
         }
         let mut tmp = Temporary::create(out, LANES_PARQUET)?;
         let wrap = |path: &Path, source| Error::Write { path: path.to_path_buf(), source };
-        let mut w = LanesWriter::new(tmp.take_file()?).map_err(|e| wrap(tmp.path(), e))?;
+        let mut w = LanesWriter::new(tmp.take_file()?, true).map_err(|e| wrap(tmp.path(), e))?;
         for j in 0..self.summary.trial.cohorts.len() {
             for (dir, groups) in self.dirs.iter().zip(&self.lane_groups) {
                 let path = dir.join(LANES_PARQUET);

@@ -31,13 +31,17 @@ impl Columns {
     /// Appends the lanes' metrics (None: a lane without metrics), in lane order.
     pub fn push(&mut self, metrics: &[Option<LaneMetrics>]) -> Result<()> {
         self.lanes += metrics.len();
-        for (j, f) in self.files.iter_mut().enumerate() {
-            let path = f.path().to_path_buf();
-            let w = f.writer().map_err(|source| Error::Write { path: path.clone(), source })?;
-            for m in metrics.iter().flatten() {
-                w.write_all(&m.values[j].to_le_bytes())
-                    .map_err(|source| Error::Write { path: path.clone(), source })?;
+        // one pass over the lanes into a buffer per column, then a write per column
+        let with = metrics.iter().flatten().count();
+        let mut bytes: Vec<Vec<u8>> = (0..METRIC_NAMES.len()).map(|_| Vec::with_capacity(8 * with)).collect();
+        for m in metrics.iter().flatten() {
+            for (b, v) in bytes.iter_mut().zip(m.values) {
+                b.extend_from_slice(&v.to_le_bytes());
             }
+        }
+        for (f, b) in self.files.iter_mut().zip(&bytes) {
+            let path = f.path().to_path_buf();
+            f.writer().and_then(|w| w.write_all(b)).map_err(|source| Error::Write { path, source })?;
         }
         for m in metrics.iter().flatten() {
             self.evaluated += 1;

@@ -3,14 +3,16 @@
 //! `lane` INT64; the parameters, initial states and metrics DOUBLE (the metrics null where
 //! lanes.csv leaves them empty); `subject`, `cvga_zone` (null likewise) and `status` dictionary
 //! strings. zstd; one row group per [`ROW_GROUP_LANES`] lanes of a cohort (lane l in group
-//! ⌊l / ROW_GROUP_LANES⌋, a cohort's groups apart from the next's), its columns encoded in
-//! parallel, so the file depends on the rows alone: a run's, whatever its chunks, and a merge of
+//! ⌊l / ROW_GROUP_LANES⌋, a cohort's groups apart from the next's), so the file depends on the
+//! rows alone: a run's, whatever its chunks, and a merge of
 //! its shards' are the same bytes.
 
 use crate::metrics::{CvgaZone, LaneMetrics, METRIC_NAMES};
 use crate::report::output::{LANE_COLUMNS, lanes_header, subject_name};
 use crate::report::text;
 use crate::run::CohortResult;
+use crate::sim::LaneOutcome;
+use crate::sim::sampling::LaneSpec;
 use crate::trial::Trial;
 use bytes::Bytes;
 use parquet::basic::{Compression, Type as Physical, ZstdLevel};
@@ -111,19 +113,31 @@ impl LaneRows {
     /// The rows of a cohort's (chunk of) results; `j` is the cohort's position in the trial.
     pub fn of(trial: &Trial, j: usize, r: &CohortResult) -> LaneRows {
         let c = &trial.cohorts[j];
-        let mut rows = LaneRows::empty(c.index, subject_name(c));
-        let n = r.specs.len();
+        LaneRows::of_lanes(c.index, subject_name(c), &r.specs, &r.outcomes, &r.metrics)
+    }
+
+    /// The rows of lanes `specs` of cohort `cohort` (the trial's index) with their outcomes and
+    /// metrics.
+    pub fn of_lanes(
+        cohort: usize,
+        subject: String,
+        specs: &[LaneSpec],
+        outcomes: &[LaneOutcome],
+        metrics: &[Option<LaneMetrics>],
+    ) -> LaneRows {
+        let mut rows = LaneRows::empty(cohort, subject);
+        let n = specs.len();
         rows.lane.reserve_exact(n);
         rows.status.reserve_exact(n);
         for col in &mut rows.inputs {
             col.reserve_exact(n);
         }
-        for (k, spec) in r.specs.iter().enumerate() {
+        for (k, spec) in specs.iter().enumerate() {
             rows.lane.push(spec.index as i64);
             for (col, v) in rows.inputs.iter_mut().zip(spec.params.to_array().iter().chain(spec.x0.iter())) {
                 col.push(*v);
             }
-            match (&r.metrics[k], r.outcomes[k].diverged_at_min) {
+            match (&metrics[k], outcomes[k].diverged_at_min) {
                 (Some(m), None) => {
                     rows.status.push(LaneStatus::Ok);
                     for (col, v) in rows.metrics.iter_mut().zip(m.values) {
@@ -225,17 +239,21 @@ pub struct LanesWriter<W: Write + Send> {
     props: WriterPropertiesPtr,
     /// The row group being filled.
     pending: Option<LaneRows>,
+    /// Whether a row group's columns are encoded in parallel (on the current rayon pool).
+    parallel: bool,
 }
 
 impl<W: Write + Send> LanesWriter<W> {
-    pub fn new(w: W) -> std::io::Result<LanesWriter<W>> {
+    /// A writer to `w` that encodes a row group's columns in parallel on the current rayon pool
+    /// (`parallel`), or one after another on the calling thread.
+    pub fn new(w: W, parallel: bool) -> std::io::Result<LanesWriter<W>> {
         let (schema, props) = (schema().map_err(io)?, properties().map_err(io)?);
         let file = SerializedFileWriter::new(w, schema.root_schema_ptr(), props.clone()).map_err(io)?;
-        Ok(LanesWriter { file, schema, props, pending: None })
+        Ok(LanesWriter { file, schema, props, pending: None, parallel })
     }
 
     /// Appends rows (after every row pushed before, in lane order within a cohort); full row
-    /// groups are encoded (on the current rayon pool's threads) and written.
+    /// groups are encoded and written.
     pub fn push(&mut self, rows: LaneRows) -> std::io::Result<()> {
         let group = |lane: i64| lane as usize / ROW_GROUP_LANES;
         let mut from = 0;
@@ -278,11 +296,14 @@ impl<W: Write + Send> LanesWriter<W> {
     /// Writes the pending rows as a row group.
     fn flush(&mut self) -> std::io::Result<()> {
         let Some(rows) = self.pending.take() else { return Ok(()) };
-        let encoded: Vec<(Vec<u8>, ColumnCloseResult)> = (0..self.schema.num_columns())
-            .into_par_iter()
-            .map(|i| encode(&rows, i, &self.schema, &self.props))
-            .collect::<std::result::Result<_, _>>()
-            .map_err(io)?;
+        let columns = 0..self.schema.num_columns();
+        let one = |i| encode(&rows, i, &self.schema, &self.props);
+        let encoded: Vec<(Vec<u8>, ColumnCloseResult)> = if self.parallel {
+            columns.into_par_iter().map(one).collect::<std::result::Result<_, _>>()
+        } else {
+            columns.map(one).collect::<std::result::Result<_, _>>()
+        }
+        .map_err(io)?;
         let mut group = self.file.next_row_group().map_err(io)?;
         for (bytes, close) in encoded {
             group.append_column(&Bytes::from(bytes), close).map_err(io)?;

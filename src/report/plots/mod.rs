@@ -86,10 +86,14 @@ pub fn rasterize(name: &str, svg: &str) -> Result<Vec<u8>> {
 
 /// The plot files of `data`: NAME.svg and NAME.png of every figure, as (file name, bytes).
 pub fn plot_files(figures: &[Figure]) -> Result<Vec<(String, Vec<u8>)>> {
+    // the figures rasterized in parallel: a tenth of a second of a big run's time outside the
+    // simulation
+    use rayon::prelude::*;
+    let pngs = figures.par_iter().map(|f| rasterize(f.name, &f.svg)).collect::<Result<Vec<_>>>()?;
     let mut files = Vec::with_capacity(2 * figures.len());
-    for f in figures {
+    for (f, png) in figures.iter().zip(pngs) {
         files.push((format!("{}.svg", f.name), f.svg.clone().into_bytes()));
-        files.push((format!("{}.png", f.name), rasterize(f.name, &f.svg)?));
+        files.push((format!("{}.png", f.name), png));
     }
     Ok(files)
 }
