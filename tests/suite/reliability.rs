@@ -257,15 +257,17 @@ fn stale_temporaries_of_dead_processes_are_removed() {
     }
 }
 
-/// SIGTERM and SIGINT while the result files are being written: exit 143 / 130, and no temporary
-/// left behind. The run is big enough (lanes.csv of some 20 MB) that the signal arrives while a
+/// SIGTERM and SIGINT while the result files are being written (lanes.csv or lanes.parquet):
+/// exit 143 / 130, and no temporary left behind. The run is big enough (lanes.csv of some 20 MB) that the signal arrives while a
 /// temporary exists; the test waits for one to appear.
 #[test]
 fn an_interrupted_run_leaves_no_temporaries() {
     if !Path::new("/proc/self").exists() {
         return;
     }
-    for (sig, code) in [("-TERM", 143), ("-INT", 130)] {
+    // lanes.csv written on the run's threads, lanes.parquet on a writer thread of its own
+    let cases = [("-TERM", 143, "csv"), ("-INT", 130, "csv"), ("-TERM", 143, "parquet"), ("-INT", 130, "parquet")];
+    for (sig, code, format) in cases {
         let dir = tempfile::tempdir().unwrap();
         let trial = write(
             dir.path(),
@@ -275,6 +277,7 @@ fn an_interrupted_run_leaves_no_temporaries() {
         let out = dir.path().join("out");
         let mut child = Command::new(env!("CARGO_BIN_EXE_aptrial"))
             .args(["run", trial.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q", "--no-plots"])
+            .args(["--lanes-format", format])
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
@@ -295,13 +298,13 @@ fn an_interrupted_run_leaves_no_temporaries() {
         }
         let o = child.wait_with_output().unwrap();
         if !signalled {
-            eprintln!("{sig}: the run finished before a temporary was seen; nothing to check");
+            eprintln!("{sig} ({format}): the run finished before a temporary was seen; nothing to check");
             continue;
         }
         assert_eq!(o.status.code(), Some(code), "{}", String::from_utf8_lossy(&o.stderr));
         let left = names(&out);
-        assert!(!left.iter().any(|n| n.starts_with('.')), "{sig}: {left:?}");
-        assert!(!left.contains(&"summary.json".to_string()), "{sig}: {left:?}");
+        assert!(!left.iter().any(|n| n.starts_with('.')), "{sig} ({format}): {left:?}");
+        assert!(!left.contains(&"summary.json".to_string()), "{sig} ({format}): {left:?}");
     }
 }
 

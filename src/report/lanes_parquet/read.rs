@@ -2,12 +2,12 @@
 //! read back into [`LaneRows`], every inconsistency an error saying what.
 
 use super::{FIRST_INPUT, FIRST_METRIC, LaneRows, LaneStatus, STATUS, ZONE, schema};
-use crate::metrics::CvgaZone;
+use crate::metrics::{CvgaZone, idx};
 use crate::report::output::lanes_header;
 use parquet::basic::Type as Physical;
 use parquet::column::reader::ColumnReader;
 use parquet::errors::ParquetError;
-use parquet::file::reader::FileReader;
+use parquet::file::reader::{FileReader, RowGroupReader};
 use parquet::file::serialized_reader::SerializedFileReader;
 use parquet::schema::types::SchemaDescriptor;
 use std::fs::File;
@@ -51,80 +51,147 @@ impl LanesReader {
 
     /// Row group `g`'s rows (one cohort's; an error if it holds more than one).
     pub fn read(&self, g: usize) -> std::result::Result<LaneRows, String> {
-        let here = |m: String| format!("row group {g}: {m}");
-        let group = self.file.get_row_group(g).map_err(|e| here(e.to_string()))?;
-        let n = usize::try_from(group.metadata().num_rows()).map_err(|_| here("a negative row count".into()))?;
-        let names = lanes_header();
-        let column = |i: usize| group.get_column_reader(i).map_err(|e| here(format!("{}: {e}", names[i])));
-        let mut def = Vec::new();
-        let longs = |i: usize| -> std::result::Result<Vec<i64>, String> {
-            match column(i)? {
-                ColumnReader::Int64ColumnReader(mut r) => {
-                    read_all(n, |k, v| r.read_records(k, None, None, v)).map_err(|e| here(format!("{}: {e}", names[i])))
-                }
-                _ => Err(here(format!("{}: not INT64", names[i]))),
-            }
-        };
-        let cohort = longs(0)?;
-        let lane = longs(2)?;
-        let strings = |i: usize, def: Option<&mut Vec<i16>>| -> std::result::Result<Vec<String>, String> {
-            let values = match column(i)? {
-                ColumnReader::ByteArrayColumnReader(mut r) => {
-                    let mut d = def;
-                    read_all(n, |k, v| r.read_records(k, d.as_deref_mut(), None, v))
-                }
-                _ => return Err(here(format!("{}: not a string", names[i]))),
-            }
-            .map_err(|e| here(format!("{}: {e}", names[i])))?;
-            values
-                .into_iter()
-                .map(|b| String::from_utf8(b.data().to_vec()).map_err(|_| here(format!("{}: not UTF-8", names[i]))))
-                .collect()
-        };
-        let subjects = strings(1, None)?;
-        let status_text = strings(STATUS, None)?;
-        let status: Vec<LaneStatus> =
-            status_text.iter().map(|s| LaneStatus::parse(s)).collect::<std::result::Result<_, _>>().map_err(here)?;
+        let group = Group::open(self, g)?;
+        let lane = group.longs(2)?;
+        let subjects = group.strings(1, None)?;
+        let status: Vec<LaneStatus> = group
+            .strings(STATUS, None)?
+            .iter()
+            .map(|s| LaneStatus::parse(s))
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|m| group.here(m))?;
         let ok: Vec<i16> = status.iter().map(|s| i16::from(*s == LaneStatus::Ok)).collect();
-        let zone_text = strings(ZONE, Some(&mut def))?;
+        let mut def = Vec::new();
+        let zone = group.strings(ZONE, Some(&mut def))?;
         if def != ok {
-            return Err(here("cvga_zone is not set exactly where status is ok".into()));
+            return Err(group.here("cvga_zone is not set exactly where status is ok".into()));
         }
-        let zone: Vec<CvgaZone> = zone_text
+        let zone: Vec<CvgaZone> = zone
             .iter()
             .map(|z| {
                 CvgaZone::ALL
                     .into_iter()
                     .find(|x| x.name() == z)
-                    .ok_or_else(|| here(format!("cvga_zone: `{z}` is not a zone")))
+                    .ok_or_else(|| group.here(format!("cvga_zone: `{z}` is not a zone")))
             })
             .collect::<std::result::Result<_, _>>()?;
-        let mut doubles = |i: usize, optional: bool| -> std::result::Result<Vec<f64>, String> {
-            def.clear();
-            let v = match column(i)? {
-                ColumnReader::DoubleColumnReader(mut r) => {
-                    let d = optional.then_some(&mut def);
-                    let mut d = d;
-                    read_all(n, |k, v| r.read_records(k, d.as_deref_mut(), None, v))
+        let inputs =
+            (FIRST_INPUT..FIRST_METRIC).map(|i| group.doubles(i, None)).collect::<std::result::Result<_, _>>()?;
+        let metrics = (FIRST_METRIC..ZONE)
+            .map(|i| {
+                let v = group.doubles(i, Some(&mut def))?;
+                if def != ok {
+                    return Err(group.here(format!("{}: not set exactly where status is ok", group.names[i])));
                 }
-                _ => return Err(here(format!("{}: not DOUBLE", names[i]))),
-            }
-            .map_err(|e| here(format!("{}: {e}", names[i])))?;
-            if optional && def != ok {
-                return Err(here(format!("{}: not set exactly where status is ok", names[i])));
-            }
-            Ok(v)
-        };
-        let inputs = (FIRST_INPUT..FIRST_METRIC).map(|i| doubles(i, false)).collect::<std::result::Result<_, _>>()?;
-        let metrics = (FIRST_METRIC..ZONE).map(|i| doubles(i, true)).collect::<std::result::Result<_, _>>()?;
-        let (Some(&c), Some(s)) = (cohort.first(), subjects.first()) else {
-            return Err(here("no rows".into()));
-        };
-        if cohort.iter().any(|&x| x != c) || subjects.iter().any(|x| x != s) {
-            return Err(here("rows of more than one cohort".into()));
+                Ok(v)
+            })
+            .collect::<std::result::Result<_, _>>()?;
+        let cohort = group.cohort()?;
+        if subjects.iter().any(|x| *x != subjects[0]) {
+            return Err(group.here("rows of more than one cohort".into()));
         }
-        let c = usize::try_from(c).map_err(|_| here(format!("cohort {c} is not an index")))?;
-        Ok(LaneRows { cohort: c, subject: s.clone(), lane, inputs, status, metrics, zone })
+        Ok(LaneRows { cohort, subject: subjects[0].clone(), lane, inputs, status, metrics, zone })
+    }
+
+    /// Row group `g`'s cohort and the (min, max) glucose of each of its lanes with metrics (the
+    /// CVGA's points): those two columns read only.
+    pub fn extremes(&self, g: usize) -> std::result::Result<(usize, Vec<(f64, f64)>), String> {
+        let group = Group::open(self, g)?;
+        let (mut lo_def, mut hi_def) = (Vec::new(), Vec::new());
+        let lo = group.doubles(FIRST_METRIC + idx::MIN, Some(&mut lo_def))?;
+        let hi = group.doubles(FIRST_METRIC + idx::MAX, Some(&mut hi_def))?;
+        if lo_def != hi_def {
+            return Err(group.here("min_mg_dl and max_mg_dl are not set on the same lanes".into()));
+        }
+        Ok((group.cohort()?, lo.into_iter().zip(hi).collect()))
+    }
+}
+
+/// One row group being read, column by column.
+struct Group<'a> {
+    g: usize,
+    rows: usize,
+    reader: Box<dyn RowGroupReader + 'a>,
+    names: Vec<&'static str>,
+}
+
+impl<'a> Group<'a> {
+    fn open(file: &'a LanesReader, g: usize) -> std::result::Result<Group<'a>, String> {
+        let reader = file.file.get_row_group(g).map_err(|e| format!("row group {g}: {e}"))?;
+        let rows = usize::try_from(reader.metadata().num_rows())
+            .map_err(|_| format!("row group {g}: a negative row count"))?;
+        if rows == 0 {
+            return Err(format!("row group {g}: no rows"));
+        }
+        Ok(Group { g, rows, reader, names: lanes_header() })
+    }
+
+    fn here(&self, m: String) -> String {
+        format!("row group {}: {m}", self.g)
+    }
+
+    fn column(&self, i: usize) -> std::result::Result<ColumnReader, String> {
+        self.reader.get_column_reader(i).map_err(|e| self.here(format!("{}: {e}", self.names[i])))
+    }
+
+    /// `r` with column `i`'s name in its error.
+    fn fail<T>(&self, i: usize, r: std::result::Result<T, String>) -> std::result::Result<T, String> {
+        r.map_err(|e| self.here(format!("{}: {e}", self.names[i])))
+    }
+
+    fn longs(&self, i: usize) -> std::result::Result<Vec<i64>, String> {
+        let n = self.rows;
+        match self.column(i)? {
+            ColumnReader::Int64ColumnReader(mut r) => {
+                self.fail(i, read_all(n, |k, v| r.read_records(k, None, None, v)))
+            }
+            _ => Err(self.here(format!("{}: not INT64", self.names[i]))),
+        }
+    }
+
+    /// A string column's values (of the rows where it is set, whose definition levels go to
+    /// `def` when it is optional).
+    fn strings(&self, i: usize, mut def: Option<&mut Vec<i16>>) -> std::result::Result<Vec<String>, String> {
+        let n = self.rows;
+        if let Some(d) = def.as_deref_mut() {
+            d.clear();
+        }
+        let values = match self.column(i)? {
+            ColumnReader::ByteArrayColumnReader(mut r) => {
+                self.fail(i, read_all(n, |k, v| r.read_records(k, def.as_deref_mut(), None, v)))?
+            }
+            _ => return Err(self.here(format!("{}: not a string", self.names[i]))),
+        };
+        values
+            .into_iter()
+            .map(|b| {
+                String::from_utf8(b.data().to_vec()).map_err(|_| self.here(format!("{}: not UTF-8", self.names[i])))
+            })
+            .collect()
+    }
+
+    /// A DOUBLE column's values, as [`Group::strings`].
+    fn doubles(&self, i: usize, mut def: Option<&mut Vec<i16>>) -> std::result::Result<Vec<f64>, String> {
+        let n = self.rows;
+        if let Some(d) = def.as_deref_mut() {
+            d.clear();
+        }
+        match self.column(i)? {
+            ColumnReader::DoubleColumnReader(mut r) => {
+                self.fail(i, read_all(n, |k, v| r.read_records(k, def.as_deref_mut(), None, v)))
+            }
+            _ => Err(self.here(format!("{}: not DOUBLE", self.names[i]))),
+        }
+    }
+
+    /// The group's one cohort (an error if it holds more than one).
+    fn cohort(&self) -> std::result::Result<usize, String> {
+        let cohort = self.longs(0)?;
+        let c = cohort[0];
+        if cohort.iter().any(|&x| x != c) {
+            return Err(self.here("rows of more than one cohort".into()));
+        }
+        usize::try_from(c).map_err(|_| self.here(format!("cohort {c} is not an index")))
     }
 }
 

@@ -95,16 +95,16 @@ impl PlotData {
             let path = dir.join(LANES_PARQUET);
             let file = LanesReader::open(&path).map_err(|m| results_err(&path, m))?;
             for g in 0..file.row_groups() {
-                let rows = file.read(g).map_err(|m| results_err(&path, m))?;
+                let (c, points) = file.extremes(g).map_err(|m| results_err(&path, m))?;
                 let e = extremes
-                    .get_mut(rows.cohort)
-                    .ok_or_else(|| results_err(&path, format!("cohort {} is not in summary.json", rows.cohort)))?;
-                for (lo, hi) in rows.metrics[idx::MIN].iter().zip(&rows.metrics[idx::MAX]) {
+                    .get_mut(c)
+                    .ok_or_else(|| results_err(&path, format!("cohort {c} is not in summary.json")))?;
+                for (lo, hi) in points {
                     let ok = |v: f64| {
                         within("value", v, 0.0, GLUCOSE_MAX_MG_DL)
                             .map_err(|m| results_err(&path, format!("row group {g}: {m}")))
                     };
-                    e.push((ok(*lo)?, ok(*hi)?));
+                    e.push((ok(lo)?, ok(hi)?));
                 }
             }
         } else {
