@@ -40,7 +40,8 @@ struct RunArgs {
     /// Random seed, overriding the file's `seed`.
     #[arg(long)]
     seed: Option<u64>,
-    /// Worker threads [default: one per core].
+    /// Worker threads [default: one per core] (lanes.parquet's writer runs beside them, on a
+    /// thread of its own).
     #[arg(long)]
     threads: Option<usize>,
     /// Don't record the glucose and insulin histograms or draw the plots.

@@ -24,8 +24,8 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::io::Write;
 use std::path::Path;
-use std::sync::Mutex;
 use std::sync::mpsc::{SyncSender, sync_channel};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
@@ -60,6 +60,7 @@ pub fn run_into(
     progress: &Progress<'_>,
 ) -> Result<(Streamed, Vec<(String, Temporary)>)> {
     let Prepared { pool, checks, slice, precision } = prepare(trial, engine, opts)?;
+    let pool = Arc::new(pool);
     ensure_folder(dir)?;
     // a killed run's temporaries (its lane files, its columns) go before this one adds its own
     remove_stale(dir);
@@ -73,11 +74,11 @@ pub fn run_into(
         crate::report::text::write_header(w, &output::lanes_header())
             .map_err(|source| Error::Write { path: at, source })?;
     }
-    // on the CPU the writer encodes on its own thread only; with a GPU integrating, the cores
-    // are free to encode a row group's columns in parallel
-    let parallel = matches!(engine, Engine::Gpu(_));
+    // on the CPU the writer encodes on its own thread only; with a GPU integrating, the run's
+    // threads are free to encode a row group's columns in parallel
+    let helpers = matches!(engine, Engine::Gpu(_)).then(|| Arc::clone(&pool));
     let mut parquet =
-        LaneFile::create(dir, &lane_files, LANES_PARQUET)?.map(|f| ParquetSink::start(f, parallel)).transpose()?;
+        LaneFile::create(dir, &lane_files, LANES_PARQUET)?.map(|f| ParquetSink::start(f, helpers)).transpose()?;
     let mut cohorts = Vec::with_capacity(trial.cohorts.len());
     let mut extremes = Vec::with_capacity(trial.cohorts.len());
     let mut bands = Vec::with_capacity(trial.cohorts.len());
@@ -234,14 +235,20 @@ struct ParquetSink {
 }
 
 impl ParquetSink {
-    fn start(mut f: LaneFile, parallel: bool) -> Result<ParquetSink> {
-        let mut w = LanesWriter::new(f.tmp.take_file()?, parallel).map_err(|e| f.error(e))?;
+    /// The writer's thread; with `helpers` (the run's pool), a row group's columns are encoded
+    /// on its threads in parallel, else one after another on the writer's own.
+    fn start(mut f: LaneFile, helpers: Option<Arc<rayon::ThreadPool>>) -> Result<ParquetSink> {
+        let mut w = LanesWriter::new(f.tmp.take_file()?, helpers.is_some()).map_err(|e| f.error(e))?;
         let (tx, rx) = sync_channel::<Lanes>(1);
         let thread = std::thread::Builder::new()
             .name("lanes.parquet".into())
             .spawn(move || {
                 for l in rx {
-                    w.push(LaneRows::of_lanes(l.cohort, l.subject, &l.specs, &l.outcomes, &l.metrics))?;
+                    let rows = LaneRows::of_lanes(l.cohort, l.subject, &l.specs, &l.outcomes, &l.metrics);
+                    match &helpers {
+                        Some(pool) => pool.install(|| w.push(rows))?,
+                        None => w.push(rows)?,
+                    }
                 }
                 w.finish()
             })
