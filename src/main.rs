@@ -436,10 +436,7 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
     if !no_plots && shard.is_none() {
         add_figures(&mut files, &res.plot_data(), &res.summary, &dir, report)?;
     }
-    let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-    for (k, (n, _)) in staged.iter().enumerate() {
-        names.insert(1 + k, n.clone());
-    }
+    let names = written(&files, &staged);
     let json_text = res.summary.to_json()?;
     let tables = report::tables_of(&res.summary);
     output::write_run_files_staged(&dir, files, staged)?;
@@ -451,6 +448,19 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
     }
 
     Ok(())
+}
+
+/// The names of a result set's files for the "wrote …" line: the first of `files` (summary.json),
+/// the staged lane files, the rest.
+fn written(
+    files: &[(String, output::FileWriter<'_>)],
+    staged: &[(String, aptrial::report::files::Temporary)],
+) -> Vec<String> {
+    let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+    for (k, (n, _)) in staged.iter().enumerate() {
+        names.insert((1 + k).min(names.len()), n.clone());
+    }
+    names
 }
 
 /// Adds the plots drawn from `data` to `files`, and report.html (the page of `doc`, with DIR's
@@ -515,10 +525,7 @@ fn merge_into(out: &std::path::Path, shards: &[PathBuf], report: bool, json: boo
         add_figures(&mut files, &merged.plot_data(), &merged.summary, out, report)?;
     }
     let staged = merged.staged(out)?;
-    let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
-    for (k, (n, _)) in staged.iter().enumerate() {
-        names.insert(1 + k, n.clone());
-    }
+    let names = written(&files, &staged);
     output::write_run_files_staged(out, files, staged)?;
     if json {
         println!("{}", merged.summary.to_json()?);

@@ -69,10 +69,8 @@ pub fn run_into(
     let lane_files = lanes_format.files(trial.cohorts.iter().map(|c| c.lanes).sum());
     let mut csv = LaneFile::create(dir, &lane_files, LANES_CSV)?;
     if let Some(f) = &mut csv {
-        let at = f.tmp.path().to_path_buf();
-        let w = f.tmp.writer().map_err(|source| Error::Write { path: at.clone(), source })?;
-        crate::report::text::write_header(w, &output::lanes_header())
-            .map_err(|source| Error::Write { path: at, source })?;
+        let written = f.tmp.writer().and_then(|w| crate::report::text::write_header(w, &output::lanes_header()));
+        written.map_err(|e| f.error(e))?;
     }
     // on the CPU the writer encodes on its own thread only; with a GPU integrating, the run's
     // threads are free to encode a row group's columns in parallel
@@ -180,13 +178,12 @@ pub fn run_into(
         traced.push(first.ok_or_else(|| Error::Internal { what: format!("cohort {j} ran no chunk") })?);
     }
     let t = Instant::now();
-    let mut staged = Vec::new();
+    // in `lane_files`' order: lanes.csv, lanes.parquet
+    let mut staged: Vec<(String, Temporary)> = csv.into_iter().map(|f| (f.name.to_string(), f.tmp)).collect();
     if let Some(p) = parquet {
-        staged.push(p.finish()?);
+        let f = p.finish()?;
+        staged.push((f.name.to_string(), f.tmp));
     }
-    staged.extend(csv);
-    let mut staged: Vec<(String, Temporary)> = staged.into_iter().map(|f| (f.name.to_string(), f.tmp)).collect();
-    staged.sort_by_key(|(n, _)| lane_files.iter().position(|x| x == n));
     for (_, t) in &mut staged {
         t.finish()?;
     }

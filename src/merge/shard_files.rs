@@ -166,10 +166,8 @@ pub(super) fn read_lanes(s: &ShardIn) -> Result<ShardLanes> {
                     *v = cell.parse().map_err(|_| format!("{name}: `{cell}` is not a number"))?;
                 }
                 let zone_cell = cells[fields - 2];
-                let zone = CvgaZone::ALL
-                    .into_iter()
-                    .find(|z| z.name() == zone_cell)
-                    .ok_or_else(|| format!("cvga_zone: `{zone_cell}` is not a zone"))?;
+                let zone =
+                    CvgaZone::from_name(zone_cell).ok_or_else(|| format!("cvga_zone: `{zone_cell}` is not a zone"))?;
                 Some(LaneMetrics { values, zone })
             }
             LaneStatus::Diverged(t) => {

@@ -107,6 +107,11 @@ impl CvgaZone {
         }
     }
 
+    /// The zone `name` names ([`CvgaZone::name`]'s text).
+    pub fn from_name(name: &str) -> Option<CvgaZone> {
+        CvgaZone::ALL.into_iter().find(|z| z.name() == name)
+    }
+
     /// Position in `ALL`.
     pub fn index(self) -> usize {
         CvgaZone::ALL.iter().position(|z| *z == self).unwrap_or(0)

@@ -5,11 +5,12 @@
 //! a partial result.
 
 use crate::error::Result;
-use crate::metrics::METRIC_NAMES;
 use crate::metrics::bands::{BAND_PERCENTILES, CohortBands, insulin_bucket_u_per_h};
+use crate::metrics::{LaneMetrics, METRIC_NAMES};
 use crate::model::UU_PER_MIN_PER_U_PER_H;
 use crate::report::text;
 use crate::run::{CohortResult, RunResult};
+use crate::sim::LaneOutcome;
 use crate::trial::Trial;
 use std::io::Write;
 use std::path::Path;
@@ -17,6 +18,53 @@ use std::path::Path;
 /// The fixed leading columns of lanes.csv; the metrics and `status` follow.
 pub const LANE_COLUMNS: [&str; 15] =
     ["cohort", "subject", "lane", "p1", "p2", "p3", "p4", "p5", "egp", "p6", "vg_dl", "x1_0", "x2_0", "x3_0", "x4_0"];
+
+/// A lane's status, as lanes.csv's `status` column writes it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LaneStatus {
+    /// `ok`: the lane has metrics.
+    Ok,
+    /// `diverged@MINUTE`.
+    Diverged(f64),
+    /// `no-samples`: too few samples for metrics.
+    NoSamples,
+}
+
+impl LaneStatus {
+    /// A lane's status from its metrics and outcome, and its metrics when it has them.
+    pub fn of<'a>(metrics: &'a Option<LaneMetrics>, outcome: &LaneOutcome) -> (LaneStatus, Option<&'a LaneMetrics>) {
+        match (metrics, outcome.diverged_at_min) {
+            (Some(m), None) => (LaneStatus::Ok, Some(m)),
+            (_, Some(t)) => (LaneStatus::Diverged(t), None),
+            (None, None) => (LaneStatus::NoSamples, None),
+        }
+    }
+
+    /// Appends the status's text.
+    pub fn push_text(&self, out: &mut Vec<u8>) {
+        match self {
+            LaneStatus::Ok => out.extend_from_slice(b"ok"),
+            LaneStatus::Diverged(t) => {
+                out.extend_from_slice(b"diverged@");
+                text::push_f64(out, *t);
+            }
+            LaneStatus::NoSamples => out.extend_from_slice(b"no-samples"),
+        }
+    }
+
+    /// Reads the status's text.
+    pub fn parse(s: &str) -> std::result::Result<LaneStatus, String> {
+        match s {
+            "ok" => Ok(LaneStatus::Ok),
+            "no-samples" => Ok(LaneStatus::NoSamples),
+            _ => match s.strip_prefix("diverged@").map(str::parse::<f64>) {
+                Some(Ok(t)) if t.is_finite() => Ok(LaneStatus::Diverged(t)),
+                Some(_) => Err(format!("status: `{s}`: not a minute after diverged@")),
+                None => Err(format!("status: expected ok, diverged@<minute> or no-samples, found `{s}`")),
+            },
+        }
+    }
+}
 
 /// The columns of lanes.csv: [`LANE_COLUMNS`], the metrics, `cvga_zone`, `status`.
 pub fn lanes_header() -> Vec<&'static str> {
@@ -68,27 +116,20 @@ pub fn write_lane_rows<W: Write + ?Sized>(
             out.push(b',');
             text::push_f64(out, *v);
         }
-        match (&r.metrics[k], r.outcomes[k].diverged_at_min) {
-            (Some(m), None) => {
+        let (status, with) = LaneStatus::of(&r.metrics[k], &r.outcomes[k]);
+        match with {
+            Some(m) => {
                 for v in m.values.iter() {
                     out.push(b',');
                     text::push_f64(out, *v);
                 }
                 out.push(b',');
                 out.extend_from_slice(m.zone.name().as_bytes());
-                out.extend_from_slice(b",ok");
             }
-            (_, t) => {
-                out.extend(std::iter::repeat_n(b',', METRIC_NAMES.len() + 1));
-                match t {
-                    Some(t) => {
-                        out.extend_from_slice(b",diverged@");
-                        text::push_f64(out, t);
-                    }
-                    None => out.extend_from_slice(b",no-samples"),
-                }
-            }
+            None => out.extend(std::iter::repeat_n(b',', METRIC_NAMES.len() + 1)),
         }
+        out.push(b',');
+        status.push_text(out);
         out.push(b'\n');
     })
 }

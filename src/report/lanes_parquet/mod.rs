@@ -14,8 +14,8 @@ pub use read::LanesReader;
 pub use write::LanesWriter;
 
 use crate::metrics::{CvgaZone, LaneMetrics, METRIC_NAMES};
+pub use crate::report::output::LaneStatus;
 use crate::report::output::{LANE_COLUMNS, lanes_header, subject_name};
-use crate::report::text;
 use crate::run::CohortResult;
 use crate::sim::LaneOutcome;
 use crate::sim::sampling::LaneSpec;
@@ -38,44 +38,6 @@ const FIRST_INPUT: usize = 3;
 const FIRST_METRIC: usize = FIRST_INPUT + INPUTS;
 const ZONE: usize = FIRST_METRIC + METRIC_NAMES.len();
 const STATUS: usize = ZONE + 1;
-
-/// A lane's status, as lanes.csv's `status` column writes it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum LaneStatus {
-    /// `ok`: the lane has metrics.
-    Ok,
-    /// `diverged@MINUTE`.
-    Diverged(f64),
-    /// `no-samples`: too few samples for metrics.
-    NoSamples,
-}
-
-impl LaneStatus {
-    /// Appends the status's text.
-    pub fn push_text(&self, out: &mut Vec<u8>) {
-        match self {
-            LaneStatus::Ok => out.extend_from_slice(b"ok"),
-            LaneStatus::Diverged(t) => {
-                out.extend_from_slice(b"diverged@");
-                text::push_f64(out, *t);
-            }
-            LaneStatus::NoSamples => out.extend_from_slice(b"no-samples"),
-        }
-    }
-
-    /// Reads the status's text.
-    pub fn parse(s: &str) -> std::result::Result<LaneStatus, String> {
-        match s {
-            "ok" => Ok(LaneStatus::Ok),
-            "no-samples" => Ok(LaneStatus::NoSamples),
-            _ => match s.strip_prefix("diverged@").map(str::parse::<f64>) {
-                Some(Ok(t)) if t.is_finite() => Ok(LaneStatus::Diverged(t)),
-                Some(_) => Err(format!("status: `{s}`: not a minute after diverged@")),
-                None => Err(format!("status: expected ok, diverged@<minute> or no-samples, found `{s}`")),
-            },
-        }
-    }
-}
 
 /// Consecutive rows of one cohort's lanes, column by column.
 #[derive(Clone, Debug, PartialEq)]
@@ -132,16 +94,13 @@ impl LaneRows {
             for (col, v) in rows.inputs.iter_mut().zip(spec.params.to_array().iter().chain(spec.x0.iter())) {
                 col.push(*v);
             }
-            match (&metrics[k], outcomes[k].diverged_at_min) {
-                (Some(m), None) => {
-                    rows.status.push(LaneStatus::Ok);
-                    for (col, v) in rows.metrics.iter_mut().zip(m.values) {
-                        col.push(v);
-                    }
-                    rows.zone.push(m.zone);
+            let (status, with) = LaneStatus::of(&metrics[k], &outcomes[k]);
+            rows.status.push(status);
+            if let Some(m) = with {
+                for (col, v) in rows.metrics.iter_mut().zip(m.values) {
+                    col.push(v);
                 }
-                (_, Some(t)) => rows.status.push(LaneStatus::Diverged(t)),
-                (None, None) => rows.status.push(LaneStatus::NoSamples),
+                rows.zone.push(m.zone);
             }
         }
         rows

@@ -44,11 +44,6 @@ impl LanesReader {
         self.file.metadata().num_row_groups()
     }
 
-    /// Rows in all.
-    pub fn rows(&self) -> i64 {
-        self.file.metadata().file_metadata().num_rows()
-    }
-
     /// Row group `g`'s rows (one cohort's; an error if it holds more than one).
     pub fn read(&self, g: usize) -> std::result::Result<LaneRows, String> {
         let group = Group::open(self, g)?;
@@ -68,12 +63,7 @@ impl LanesReader {
         }
         let zone: Vec<CvgaZone> = zone
             .iter()
-            .map(|z| {
-                CvgaZone::ALL
-                    .into_iter()
-                    .find(|x| x.name() == z)
-                    .ok_or_else(|| group.here(format!("cvga_zone: `{z}` is not a zone")))
-            })
+            .map(|z| CvgaZone::from_name(z).ok_or_else(|| group.here(format!("cvga_zone: `{z}` is not a zone"))))
             .collect::<std::result::Result<_, _>>()?;
         let inputs =
             (FIRST_INPUT..FIRST_METRIC).map(|i| group.doubles(i, None)).collect::<std::result::Result<_, _>>()?;

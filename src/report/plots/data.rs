@@ -100,10 +100,7 @@ impl PlotData {
                     .get_mut(c)
                     .ok_or_else(|| results_err(&path, format!("cohort {c} is not in summary.json")))?;
                 for (lo, hi) in points {
-                    let ok = |v: f64| {
-                        within("value", v, 0.0, GLUCOSE_MAX_MG_DL)
-                            .map_err(|m| results_err(&path, format!("row group {g}: {m}")))
-                    };
+                    let ok = |v: f64| glucose_mg_dl(v).map_err(|m| results_err(&path, format!("row group {g}: {m}")));
                     e.push((ok(lo)?, ok(hi)?));
                 }
             }
@@ -223,6 +220,11 @@ fn in_range(s: &str, lo: f64, hi: f64) -> std::result::Result<f64, String> {
 /// A glucose in mg/dL: [0, GLUCOSE_MAX_MG_DL].
 fn glucose(s: &str) -> std::result::Result<f64, String> {
     in_range(s, 0.0, GLUCOSE_MAX_MG_DL)
+}
+
+/// A glucose value read as a number (lanes.parquet's), checked as [`glucose`] checks text.
+fn glucose_mg_dl(v: f64) -> std::result::Result<f64, String> {
+    within("value", v, 0.0, GLUCOSE_MAX_MG_DL)
 }
 
 /// Calls `row` with the named columns of every record of a CSV file.
