@@ -23,6 +23,11 @@ fi
 # whole runs: sampling, upload, kernel, readback, metrics (scenario 2C, three cohorts)
 "$bin" bench --backend gpu --lanes 333334 --repeat 3       # 10^6 lanes, histograms on (as run)
 "$bin" bench --backend gpu --lanes 333334 --repeat 3 --no-plots --precision f32   # and off
+# the histograms' cost on this GPU, f32: with plots (the bin pass, shared workgroup counters, the
+# default on a GPU), with the atomic-free private rows, and counted by the host
+"$bin" bench --backend gpu --lanes 333334 --repeat 3 --precision f32
+"$bin" bench --backend gpu --lanes 333334 --repeat 3 --precision f32 --gpu-binning private
+"$bin" bench --backend gpu --lanes 333334 --repeat 3 --precision f32 --gpu-binning host
 "$bin" bench --backend gpu --lanes 3333334 --repeat 2 --precision f32   # 10^7 lanes
 "$bin" bench --backend cpu --lanes 333334 --repeat 1       # the host's CPUs, same run
 # the GPU result equals the CPU's on the shipped trials (time in range to 0.01 points)

@@ -74,19 +74,15 @@ fn band_buckets(u_bucket_scale: R, g: R, u: R) -> vec2<u32> {
     return vec2<u32>(u32(gb), u32(ub));
 }
 
-// Twin: the histogram half of backend::cpu's BlockRecorder (before and after): a living lane's
-// sample of glucose g (the metrics') in band time bin `bin` into its copy `hist` of its cohort's
-// histograms, when bands are on; but for insulin bucket 0.
-fn record_bands(hist: u32, bin: u32, nom: Nominal, g: R, u: R, alive: bool) {
-    if alive && dispatch.band_every != 0u {
+// Twin: the histogram half of backend::cpu's BlockRecorder (before and after), split in two: the
+// sample k of lane i of glucose g (the metrics') as its two buckets, packed (layout::NO_SAMPLE
+// when the lane is not alive), into its slot of band_samples, when bands are on; the bin pass
+// after the dispatch (shaders/bands.wgsl) counts them. A plain store: counting here took one or
+// two global atomic adds per lane and sample.
+fn record_bands(i: u32, k: u32, nom: Nominal, g: R, u: R, alive: bool) {
+    if dispatch.band_every != 0u {
         let b = band_buckets(nom.u_bucket_scale, g, u);
-        let base = (hist * dispatch.band_times + bin) * BAND_BUCKETS;
-        atomicAdd(&bands[base + b.x], 1u);
-        // insulin bucket 0 (a third of the samples: the control law clamped at 0) is left to the
-        // host, which derives it from the glucose total (gpu::context's insulin_bucket_zero)
-        if b.y != 0u {
-            atomicAdd(&bands[base + GLUCOSE_BUCKETS + b.y], 1u);
-        }
+        band_samples[(k - dispatch.next_sample) * dispatch.stride + i] = select(NO_SAMPLE, b.x | (b.y << 16u), alive);
     }
 }
 
@@ -115,20 +111,16 @@ struct Clock {
     // integer division is scalar code on a software adapter and slow on every GPU
     to_sample: u32,
     to_control: u32,
-    // sample k's band time bin (k / band_every) and the samples left in it
-    bin: u32,
-    to_bin: u32,
 }
 
 // What the steps of one lane read.
 struct Ctx {
     nom: Nominal,
     p: Lanes,
-    // the lane's index in its cohort (the counter of its random draws)
+    // the lane's index in the chunk, and in its cohort (the counter of its random draws)
+    i: u32,
     lane: u32,
     slot: u32,
-    // the copy of the cohort's histograms the lane counts into (layout::Dispatch::band_copies)
-    hist: u32,
 }
 
 // The lane at the start of a dispatch: before the trial's first step only its ten states come
@@ -150,24 +142,19 @@ fn lane_ctx(i: u32) -> Ctx {
     load_plant(i, &x);
     x.lane = dispatch.lane_begin + i;
     x.slot = select(NO_TRACE, dispatch.trace_slot + i, i < dispatch.trace_lanes);
-    let copies = max(dispatch.band_copies, 1u);
-    x.hist = dispatch.cohort * copies + (i / WORKGROUP_SIZE) % copies;
+    x.i = i;
     return x;
 }
 
 // The clock at step_begin, which the host works out (layout::Dispatch::set_clock).
 fn start_clock() -> Clock {
     let d = dispatch;
-    return Clock(d.step_begin, d.meal_begin, d.next_sample, d.to_read, d.next_draw, d.to_draw, d.to_sample, d.to_control,
-        d.bin, d.to_bin);
+    return Clock(d.step_begin, d.meal_begin, d.next_sample, d.to_read, d.next_draw, d.to_draw, d.to_sample, d.to_control);
 }
 
-// After sample instant k (when `due`): the next sample's index and band time bin.
+// After sample instant k (when `due`): the next sample's index.
 fn next_sample(c: ptr<function, Clock>, due: bool) {
-    let last = (*c).to_bin == 1u;
     (*c).k += select(0u, 1u, due);
-    (*c).bin += select(0u, 1u, due & last);
-    (*c).to_bin = select((*c).to_bin, select((*c).to_bin - 1u, max(dispatch.band_every, 1u), last), due);
 }
 
 // The end of the segment that starts at step c.n: the next meal's step or the dispatch's end.

@@ -56,11 +56,13 @@ pub struct BenchOptions<'a> {
     pub threads: Option<usize>,
     /// Record the glucose and insulin histograms, as `aptrial run` does unless `--no-plots`.
     pub bands: bool,
+    /// How the GPU backend splits and counts its work (`aptrial bench --gpu-*`).
+    pub chunking: crate::backend::gpu::Chunking,
 }
 
 /// Runs the benchmark.
 pub fn run(o: &BenchOptions) -> Result<Bench> {
-    let BenchOptions { backend, precision, lanes, trial, repeat, threads, bands } = *o;
+    let BenchOptions { backend, precision, lanes, trial, repeat, threads, bands, chunking } = *o;
     let ov = Overrides { lanes: Some(lanes), seed: None };
     let t = match trial {
         Some(p) => Trial::load(p, &ov)?,
@@ -87,7 +89,7 @@ pub fn run(o: &BenchOptions) -> Result<Bench> {
             if let Some(n) = note {
                 out.notes.push(format!("{} {}: {n}", b.name(), p.name()));
             }
-            let mut opts = RunOptions { threads, check_certificates: false, ..RunOptions::new(b, p) };
+            let mut opts = RunOptions { threads, check_certificates: false, chunking, ..RunOptions::new(b, p) };
             opts.recording.bands = bands;
             let mut fastest: Option<run::RunResult> = None;
             for _ in 0..repeat.max(1) {

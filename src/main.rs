@@ -162,6 +162,8 @@ enum Command {
         /// Measure without the glucose and insulin histograms (as `run --no-plots`).
         #[arg(long)]
         no_plots: bool,
+        #[command(flatten)]
+        gpu: GpuArgs,
     },
 }
 
@@ -182,6 +184,19 @@ struct GpuArgs {
     /// that divides the sample period is used).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=i64::from(limits::MAX_BODY_STEPS)))]
     gpu_max_body_steps: Option<u32>,
+    /// Who counts the histograms' samples after each dispatch: the bin pass with atomic counters
+    /// in workgroup memory (shared), with a row of counters per invocation (private), or the
+    /// host from the samples read back (host) [default: shared on a GPU, host on a software
+    /// adapter].
+    #[arg(long, value_enum)]
+    gpu_binning: Option<BinningArg>,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum BinningArg {
+    Shared,
+    Private,
+    Host,
 }
 
 impl GpuArgs {
@@ -213,6 +228,12 @@ impl GpuArgs {
             max_steps_per_dispatch: self.gpu_max_steps_per_dispatch,
             target_dispatch_ms: self.gpu_dispatch_ms,
             max_body_steps: self.gpu_max_body_steps,
+            binning: self.gpu_binning.map(|b| match b {
+                BinningArg::Private => aptrial::backend::gpu::binning::Binning::PrivateRows,
+                BinningArg::Shared => aptrial::backend::gpu::binning::Binning::Shared,
+                BinningArg::Host => aptrial::backend::gpu::binning::Binning::Host,
+            }),
+            bin_lanes: None,
         })
     }
 }
@@ -347,8 +368,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Validate { trial } => cmd_validate(trial),
         Command::Subjects => cmd_subjects(),
         Command::Adapters { json } => adapters(json),
-        Command::Bench { backend, precision, lanes, trial, repeat, threads, no_plots } => {
-            cmd_bench(backend, precision, lanes, trial, repeat, threads, no_plots)
+        Command::Bench { backend, precision, lanes, trial, repeat, threads, no_plots, gpu } => {
+            cmd_bench(&aptrial::bench::BenchOptions {
+                backend,
+                precision,
+                lanes,
+                trial: trial.as_deref(),
+                repeat: repeat as usize,
+                threads,
+                bands: !no_plots,
+                chunking: gpu.chunking()?,
+            })
         }
     }
 }
@@ -704,24 +734,8 @@ fn cmd_subjects() -> anyhow::Result<()> {
 }
 
 /// `aptrial bench`.
-fn cmd_bench(
-    backend: Option<Backend>,
-    precision: Option<Precision>,
-    lanes: usize,
-    trial: Option<PathBuf>,
-    repeat: u64,
-    threads: Option<usize>,
-    no_plots: bool,
-) -> anyhow::Result<()> {
-    let b = aptrial::bench::run(&aptrial::bench::BenchOptions {
-        backend,
-        precision,
-        lanes,
-        trial: trial.as_deref(),
-        repeat: repeat as usize,
-        threads,
-        bands: !no_plots,
-    })?;
+fn cmd_bench(o: &aptrial::bench::BenchOptions) -> anyhow::Result<()> {
+    let b = aptrial::bench::run(o)?;
     print!("{}", aptrial::bench::table(&b));
 
     Ok(())

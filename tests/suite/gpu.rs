@@ -184,16 +184,8 @@ fn chunking_is_invisible() {
     let Some(e) = gpu_engine(Precision::F32) else { return };
     let t = trial_with(&shipped("scenario2d.toml"), Overrides { lanes: Some(700), seed: None });
     let whole = on(&t, &e, Chunking { target_dispatch_ms: Some(1e6), ..Default::default() });
-    let split = on(
-        &t,
-        &e,
-        Chunking {
-            max_lanes_per_chunk: Some(300),
-            max_steps_per_dispatch: Some(7),
-            target_dispatch_ms: None,
-            max_body_steps: None,
-        },
-    );
+    let split =
+        on(&t, &e, Chunking { max_lanes_per_chunk: Some(300), max_steps_per_dispatch: Some(7), ..Default::default() });
     let (ws, ss) = (whole.gpu.clone().unwrap(), split.gpu.clone().unwrap());
     // a chunk holds one cohort: 3 unsplit, 3 x 3 of at most 256 lanes split
     assert!(ws.chunks == 3 && ss.chunks == 9 && ss.lanes_per_chunk == 256, "{ws:?} {ss:?}");
@@ -208,12 +200,7 @@ fn chunking_is_invisible() {
 fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
     let t = trial_with(&shipped("scenario2d.toml"), Overrides { lanes: Some(700), seed: None });
     let rec = Recording { bands: true, traces: 40 };
-    let split = Chunking {
-        max_lanes_per_chunk: Some(256),
-        max_steps_per_dispatch: Some(101),
-        target_dispatch_ms: None,
-        max_body_steps: None,
-    };
+    let split = Chunking { max_lanes_per_chunk: Some(256), max_steps_per_dispatch: Some(101), ..Default::default() };
     for (p, tol) in [(Precision::F32, 1e-5), (Precision::F64, 1e-10)] {
         let Some(e) = gpu_engine(p) else { return };
         let g = run_on(&t, &e, &RunOptions { recording: rec, chunking: split, ..RunOptions::new(Backend::Gpu, p) })
@@ -252,7 +239,7 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
                 assert_eq!(n(ba.glucose(tb)), n(bb.glucose(tb)), "{p:?} bin {tb}");
                 assert_eq!(n(ba.insulin(tb)), n(bb.insulin(tb)), "{p:?} bin {tb}");
                 moved += ba.glucose(tb).iter().zip(bb.glucose(tb)).map(|(x, y)| x.abs_diff(*y) as u64).sum::<u64>();
-                // insulin bucket 0, which the GPU host derives instead of counting, included
+                // insulin bucket 0 (a third of the samples, on one counter) included
                 moved_u += ba.insulin(tb).iter().zip(bb.insulin(tb)).map(|(x, y)| x.abs_diff(*y) as u64).sum::<u64>();
                 zero_u += bb.insulin(tb)[0] as u64;
                 for q in BAND_PERCENTILES {
@@ -270,7 +257,7 @@ fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
             eprintln!("{p:?} cohort {}: {moved} bucket moves in {total} glucose samples", co.index);
             assert!(moved as f64 <= 1e-3 * total as f64, "{p:?}: {moved} of {total}");
             assert!(moved_u as f64 <= 1e-3 * total as f64, "{p:?}: insulin {moved_u} of {total}");
-            assert!(zero_u > 0, "{p:?}: no sample in insulin bucket 0 to derive");
+            assert!(zero_u > 0, "{p:?}: no sample in insulin bucket 0");
         }
         // the context keeps its buffers and pacing for the next run: a second run of the same
         // shape (reusing every buffer, the histograms cleared) and one of another shape after
@@ -409,4 +396,77 @@ fn body_lengths_and_variants_give_the_same_lanes() {
         assert!(d.state_abs[j] <= 1e-10, "{name}: {d:?}");
     }
     assert!(d.mean <= 1e-10 && d.risk <= 1e-10 && d.count_max == 0.0, "{d:?}");
+}
+
+/// The histograms a run would have if each lane's samples were counted one by one on the host:
+/// each traced sample's buckets (`band_buckets` in f32, as the kernel computes them) at every
+/// sample instant the lane was alive.
+fn counted_from_traces(t: &Trial, r: &CohortResult, c: &aptrial::trial::Cohort) -> Vec<u32> {
+    use aptrial::metrics::bands::{BAND_BUCKETS, GLUCOSE_BUCKETS};
+    let grid = r.bands.as_ref().unwrap().grid;
+    let scale = aptrial::sim::EngineNominal::new(t, c).cast::<f32>().u_bucket_scale;
+    let mut counts = vec![0u32; grid.times * BAND_BUCKETS];
+    assert_eq!(r.traces.len(), c.lanes, "every lane traced");
+    for tr in &r.traces {
+        let died = r.outcomes[tr.lane].diverged_at_min.unwrap_or(f64::INFINITY);
+        for (k, s) in tr.samples().enumerate() {
+            if ((k * t.sample_every) as f64 * t.dt_min) < died {
+                let (gb, ub) = aptrial::sim::kernel::band_buckets(scale, s[0] as f32, s[1] as f32);
+                let base = (k / grid.band_every) * BAND_BUCKETS;
+                counts[base + gb as usize] += 1;
+                counts[base + GLUCOSE_BUCKETS + ub as usize] += 1;
+            }
+        }
+    }
+    counts
+}
+
+/// The bin pass counts exactly what the lanes sampled, both ways of counting (private rows,
+/// shared atomics), with a bin workgroup of the default, 64 or 7 lanes (so a chunk's lanes span
+/// several, the last one partial), over dispatches of 0 to many samples, in chunks, with lanes
+/// that leave the box (their later samples count nowhere) and time bins of two samples.
+#[test]
+fn the_bin_pass_counts_every_living_sample_once() {
+    let Some(e) = gpu_engine(Precision::F32) else { return };
+    let long = runaway(150).replace("duration_min = 1440.0", "duration_min = 17280.0");
+    for (text, lanes) in [(long, None), (shipped("scenario2d.toml"), Some(300))] {
+        let t = trial_with(&text, Overrides { lanes, seed: None });
+        let rec = Recording { bands: true, traces: usize::MAX };
+        let mut reference: Option<RunResult> = None;
+        for binning in gpu::binning::Binning::ALL {
+            for bin_lanes in [None, Some(64), Some(7)] {
+                let chunking = Chunking {
+                    max_lanes_per_chunk: Some(128),
+                    max_steps_per_dispatch: Some(13),
+                    binning: Some(binning),
+                    bin_lanes,
+                    ..Default::default()
+                };
+                let r = run_on(
+                    &t,
+                    &e,
+                    &RunOptions { recording: rec, chunking, ..RunOptions::new(Backend::Gpu, Precision::F32) },
+                )
+                .unwrap();
+                for (co, c) in r.cohorts.iter().zip(&t.cohorts) {
+                    let h = co.bands.as_ref().unwrap();
+                    assert!(h.counts == counted_from_traces(&t, co, c), "{binning:?} {bin_lanes:?} cohort {}", c.index);
+                }
+                match &reference {
+                    None => reference = Some(r),
+                    Some(a) => {
+                        for (x, y) in a.cohorts.iter().zip(&r.cohorts) {
+                            assert_eq!(x.outcomes, y.outcomes);
+                        }
+                    }
+                }
+            }
+        }
+        let r = reference.unwrap();
+        let h = r.cohorts[0].bands.as_ref().unwrap();
+        if lanes.is_none() {
+            assert_eq!(h.grid.band_every, 2);
+            assert!(r.cohorts[0].stats.diverged > 0, "no lane left the box");
+        }
+    }
 }

@@ -181,10 +181,9 @@ fn lane_buffers_place_every_value_once() {
 /// The clock the host works out for a dispatch is where the time grid is at its first step.
 #[test]
 fn the_dispatch_clock_is_the_grid_at_step_begin() {
-    for (se, ce, be) in [(5u32, 1u32, 1u32), (5, 5, 1), (3, 2, 4), (1, 1, 0), (7, 3, 2)] {
+    for (se, ce) in [(5u32, 1u32), (5, 5), (3, 2), (1, 1), (7, 3)] {
         for n in 0..60u32 {
-            let mut d =
-                Dispatch { step_begin: n, sample_every: se, control_every: ce, band_every: be, ..Dispatch::default() };
+            let mut d = Dispatch { step_begin: n, sample_every: se, control_every: ce, ..Dispatch::default() };
             d.set_clock();
             // the first sample instant at or after n, counted by brute force
             let k = (0..).find(|k| k * se >= n).unwrap_or(0);
@@ -192,10 +191,6 @@ fn the_dispatch_clock_is_the_grid_at_step_begin() {
             assert_eq!(d.to_sample, k * se - n);
             let c = (0..).find(|c| c * ce >= n).unwrap_or(0);
             assert_eq!(d.to_control, c * ce - n);
-            let be = be.max(1);
-            assert_eq!(d.bin, k / be);
-            // samples left in bin k / be, k's own included
-            assert_eq!(d.to_bin, (0..).find(|j| (k + j) % be == be - 1).unwrap_or(0) + 1);
         }
     }
 }

@@ -35,9 +35,9 @@ pub enum Record {
 }
 
 /// What an entry point does besides the steps, each choice a separate entry point because a
-/// software adapter runs code it could skip: recording (its per-lane atomics and stores cost a
-/// third of a body on lavapipe, even when no lane is recorded; traces are rare, so the histograms
-/// alone are a variant of their own); with
+/// software adapter runs code it could skip: recording (its per-lane stores cost lavapipe even
+/// when no lane is recorded; traces are rare, so the histograms alone are a variant of their
+/// own); with
 /// `held`, the control law runs only at the control instants (`control_held`, a fifth slower
 /// than `control_every_step`, for control_every > 1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -68,7 +68,7 @@ impl Variant {
 
     /// The calls at a sample instant that record it.
     fn records(self) -> &'static [&'static str] {
-        const BANDS: &str = "record_bands(x.hist, (*c).bin, x.nom, g, (*l).u, alive);";
+        const BANDS: &str = "record_bands(x.i, (*c).k, x.nom, g, (*l).u, alive);";
         const TRACE: &str = "record_trace(x.slot, (*c).k, (*l).s, (*l).u, g, \
                              sensor_measure(x.nom.sensor, x.p.s, (*l).s.s, model_glucose((*l).s.m)));";
         match self.record {

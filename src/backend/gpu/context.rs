@@ -4,13 +4,14 @@
 //! measured duration; each chunk goes upload → dispatches → copy → map → read.
 
 use super::adapter::AdapterSummary;
+use super::binning::{self, Binning};
 use super::bodies::{self, Record, Variant};
 use super::layout::{
     self, ACC_AT, Access, BINDINGS, Dispatch, LaneBuffer, LoopLayout, MEAL_FIELDS, STATUS_AT, WORKGROUP_SIZE, block_at,
 };
 use super::pacing::{self, Pacer};
 use crate::error::GpuError;
-use crate::metrics::bands::{BAND_BUCKETS, CohortBands, GLUCOSE_BUCKETS};
+use crate::metrics::bands::{BAND_BUCKETS, CohortBands};
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Pump, Sensor};
 use crate::sim::kernel::{ACC_FIELDS, Acc};
@@ -40,6 +41,10 @@ pub struct Chunking {
     /// Bodies of at most this many steps (`bodies::BODY_STEPS`) [default: the longest that
     /// divides the sample period].
     pub max_body_steps: Option<u32>,
+    /// How the bin pass counts the histograms [default: `Binning::for_adapter`].
+    pub binning: Option<Binning>,
+    /// Lanes of a sample per bin workgroup [default: `layout::BIN_LANES`].
+    pub bin_lanes: Option<u32>,
 }
 
 /// What a run on the GPU did, for the user and the benchmark.
@@ -48,8 +53,9 @@ pub struct GpuStats {
     pub chunks: usize,
     pub dispatches: usize,
     pub lanes_per_chunk: usize,
-    /// Wall time (s) packing and uploading the lanes, in the kernel's dispatches, and reading
-    /// the lanes back into outcomes (the histograms and traces are not included).
+    /// Wall time (s) packing and uploading the lanes, in the kernel's dispatches (with the bin
+    /// pass, or the host's count of their samples), and reading the lanes back into outcomes
+    /// (the whole run's histograms and traces are not included).
     pub upload_s: f64,
     pub kernel_s: f64,
     pub readback_s: f64,
@@ -74,8 +80,10 @@ struct Sink {
     lost: Option<String>,
 }
 
-/// A pipeline's key: the loop (`LoopLayout::key`), the body length and the variant.
-type PipelineKey = (String, u32, Variant);
+/// A pipeline's key: the loop (`LoopLayout::key`) and the entry point.
+type PipelineKey = (String, String);
+/// An entry point's dispatch timing model's key: the loop, the body length and the variant.
+type PaceKey = (String, u32, Variant);
 
 /// An open device for one precision; the kernel's module for each loop (combination of parts)
 /// and its entry points (one per body length and variant) are compiled when a run first needs
@@ -89,13 +97,15 @@ pub struct Context {
     pipeline_layout: wgpu::PipelineLayout,
     pipelines: Mutex<Vec<(PipelineKey, wgpu::ComputePipeline)>>,
     /// Each entry point's dispatch timing model, as the last run that used it left it.
-    paces: Mutex<Vec<(PipelineKey, pacing::Model)>>,
+    paces: Mutex<Vec<(PaceKey, pacing::Model)>>,
     /// The buffers of the last run, one per label, handed to the next run that needs the same
     /// size and usage (`take`, `recycle`): allocating them afresh, some 300 MB at 10^6 lanes,
     /// cost lavapipe page faults on every run.
     pool: Mutex<Vec<(String, wgpu::Buffer)>>,
     bind_layout: wgpu::BindGroupLayout,
     limits: wgpu::Limits,
+    /// Storage buffers can be mapped (a software adapter with `MAPPABLE_PRIMARY_BUFFERS`).
+    direct_map: bool,
     sink: Arc<Mutex<Sink>>,
 }
 
@@ -122,24 +132,6 @@ fn pack_blocks<'v, T: Real + Send + Sync>(
     out
 }
 
-/// Fills in insulin bucket 0 of every time bin, which the kernel does not count (`record_bands`
-/// in lanes.wgsl: a third of all samples, the control law clamped at 0, all adding to one
-/// counter): every counted sample has one glucose and one insulin bucket, so it is the bin's
-/// glucose total less its other insulin buckets.
-fn insulin_bucket_zero(h: &mut CohortBands) {
-    let mut inconsistent = false;
-    for bin in h.counts.chunks_exact_mut(BAND_BUCKETS) {
-        let (glucose, insulin) = bin.split_at_mut(GLUCOSE_BUCKETS);
-        let total: u64 = glucose.iter().map(|&c| u64::from(c)).sum();
-        let others: u64 = insulin[1..].iter().map(|&c| u64::from(c)).sum();
-        match total.checked_sub(others).and_then(|z| u32::try_from(z).ok()) {
-            Some(zero) => insulin[0] = zero,
-            None => inconsistent = true,
-        }
-    }
-    h.inconsistent |= inconsistent;
-}
-
 impl Context {
     /// Opens `adapter` and compiles the kernel for `precision`.
     pub fn new(adapter: &wgpu::Adapter, precision: Precision) -> Result<Self, GpuError> {
@@ -148,10 +140,17 @@ impl Context {
         if precision == Precision::F64 && !summary.shader_f64 {
             return Err(GpuError::NoF64 { adapter: label });
         }
-        let features = match precision {
+        let mut features = match precision {
             Precision::F64 => wgpu::Features::SHADER_F64,
             Precision::F32 => wgpu::Features::empty(),
         };
+        // a software adapter's buffers are host memory: the histograms' samples are mapped
+        // where the kernel wrote them, not copied out first
+        let direct_map =
+            !summary.is_hardware() && adapter.features().contains(wgpu::Features::MAPPABLE_PRIMARY_BUFFERS);
+        if direct_map {
+            features |= wgpu::Features::MAPPABLE_PRIMARY_BUFFERS;
+        }
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("aptrial"),
@@ -212,6 +211,7 @@ impl Context {
             pool: Mutex::new(Vec::new()),
             bind_layout,
             limits,
+            direct_map,
             sink,
         };
         ctx.check("opening the device")?;
@@ -234,11 +234,10 @@ impl Context {
         Ok(module)
     }
 
-    /// The pipeline of loop `lay`'s entry point with bodies of `u` steps in variant `v`,
-    /// compiled on first use.
-    fn pipeline(&self, lay: &LoopLayout, u: u32, v: Variant) -> Result<wgpu::ComputePipeline, GpuError> {
+    /// The pipeline of loop `lay`'s entry point `entry`, compiled on first use.
+    fn pipeline(&self, lay: &LoopLayout, entry: &str) -> Result<wgpu::ComputePipeline, GpuError> {
         let what = "compiling the kernel";
-        let key = (lay.key.clone(), u, v);
+        let key = (lay.key.clone(), entry.to_string());
         if let Some((_, p)) = self
             .pipelines
             .lock()
@@ -249,12 +248,11 @@ impl Context {
             return Ok(p.clone());
         }
         let module = self.module(lay)?;
-        let entry = bodies::entry_point(u, v);
         let p = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(&format!("{entry} ({})", lay.key)),
             layout: Some(&self.pipeline_layout),
             module: &module,
-            entry_point: Some(&entry),
+            entry_point: Some(entry),
             compilation_options: Default::default(),
             cache: None,
         });
@@ -488,23 +486,55 @@ impl Context {
             })
             .collect();
         self.queue.submit([enc.finish()]);
+        let mapped: Vec<(&wgpu::Buffer, usize)> = staging.iter().zip(bufs).map(|(s, &(_, bytes))| (s, bytes)).collect();
+        let r = self.mapped(what, &mapped, f);
+        self.recycle(labels.into_iter().zip(staging));
+        r
+    }
+
+    /// Maps the first `bytes` of each (MAP_READ) buffer once the queue is idle and hands `f` the
+    /// values, one slice per buffer; unmaps them after.
+    fn mapped<T: bytemuck::Pod, R>(
+        &self,
+        what: &str,
+        bufs: &[(&wgpu::Buffer, usize)],
+        f: impl FnOnce(&[&[T]]) -> R,
+    ) -> Result<R, GpuError> {
         let (tx, rx) = std::sync::mpsc::channel();
-        for (s, &(_, bytes)) in staging.iter().zip(bufs) {
+        for &(s, bytes) in bufs {
             let tx = tx.clone();
             s.slice(..bytes as u64).map_async(wgpu::MapMode::Read, move |r| {
                 let _ = tx.send(r);
             });
         }
         self.wait(what)?;
+        let mut r = Err(self.internal(what, "no buffer was mapped".into()));
+        let mut ok = true;
         for _ in bufs {
             match rx.try_recv() {
                 Ok(Ok(())) => {}
-                Ok(Err(e)) => return Err(self.internal(what, e.to_string())),
-                Err(e) => return Err(self.internal(what, e.to_string())),
+                Ok(Err(e)) => (ok, r) = (false, Err(self.internal(what, e.to_string()))),
+                Err(e) => (ok, r) = (false, Err(self.internal(what, e.to_string()))),
             }
         }
+        if ok {
+            r = self.view(what, bufs, f);
+        }
+        for &(s, _) in bufs {
+            s.unmap();
+        }
+        r
+    }
+
+    /// `f` over the mapped ranges of `bufs`, typed.
+    fn view<T: bytemuck::Pod, R>(
+        &self,
+        what: &str,
+        bufs: &[(&wgpu::Buffer, usize)],
+        f: impl FnOnce(&[&[T]]) -> R,
+    ) -> Result<R, GpuError> {
         let mut views = Vec::with_capacity(bufs.len());
-        for (s, &(_, bytes)) in staging.iter().zip(bufs) {
+        for &(s, bytes) in bufs {
             views.push(s.slice(..bytes as u64).get_mapped_range().map_err(|e| self.internal(what, e.to_string()))?);
         }
         // mapped ranges are aligned to wgpu::MAP_ALIGNMENT (8 bytes): the casts hold
@@ -512,14 +542,7 @@ impl Context {
             .iter()
             .map(|v| bytemuck::try_cast_slice::<u8, T>(v).map_err(|e| self.internal(what, e.to_string())))
             .collect::<Result<_, _>>()?;
-        let r = f(&typed);
-        drop(typed);
-        drop(views);
-        for s in &staging {
-            s.unmap();
-        }
-        self.recycle(labels.into_iter().zip(staging));
-        Ok(r)
+        Ok(f(&typed))
     }
 
     fn run_typed<T: Real + bytemuck::Pod>(
@@ -562,6 +585,11 @@ impl Context {
         if let Some(m) = chunking.max_lanes_per_chunk {
             cap = cap.min(m.max(wg) / wg * wg);
         }
+        if rec.bands && !self.adapter.is_hardware() {
+            // a software adapter pays for every extra dispatch (about 35 steps of its lanes'
+            // work): chunks small enough that one dispatch can record the whole trial's samples
+            cap = cap.min(binning::software_chunk_lanes(grid.samples, self.binding_limit(), wg));
+        }
         cap = cap.min(total.div_ceil(wg) * wg);
         if cap == 0 {
             return Err(GpuError::TooSmall {
@@ -587,11 +615,27 @@ impl Context {
         let slot_base: Vec<usize> = traced.iter().scan(0, |acc, &n| Some(std::mem::replace(acc, *acc + n))).collect();
         let slots: usize = traced.iter().sum();
         let trace_stride = loops.iter().map(|lp| lp.lay.trace_fields()).max().unwrap_or(2);
-        // the histograms: as many copies per cohort as fit (layout::MAX_BAND_COPIES)
-        let per_copy = grid.times * BAND_BUCKETS * 4;
-        let band_limit = (self.binding_limit() as usize).min(layout::BAND_COPIES_BYTES);
-        let copies = (band_limit / (cohorts.len() * per_copy).max(1)).clamp(1, layout::MAX_BAND_COPIES);
-        let band_bytes = if rec.bands { cohorts.len() * copies * per_copy } else { 0 };
+        // the histograms, and the samples of a dispatch for the bin pass (binning)
+        let max_groups = self.limits.max_compute_workgroups_per_dimension;
+        let dispatch_samples = binning::max_dispatch_samples(cap, self.binding_limit(), max_groups, grid.samples);
+        let samples_bytes = if rec.bands { dispatch_samples * cap * 4 } else { 0 };
+        let binning = chunking.binning.unwrap_or_else(|| Binning::for_adapter(self.adapter.is_hardware()));
+        let bin_lanes = binning::bin_lanes(chunking.bin_lanes, cap, max_groups);
+        let on_device = rec.bands && binning != Binning::Host;
+        let band_bytes = if on_device { cohorts.len() * grid.times * BAND_BUCKETS * 4 } else { 0 };
+        let wg_bytes = self.limits.max_compute_workgroup_storage_size;
+        if rec.bands && binning.workgroup_bytes() > wg_bytes {
+            return Err(GpuError::TooSmall {
+                adapter: self.adapter.label(),
+                message: format!(
+                    "the bin pass's {} needs {} bytes of workgroup memory; the adapter has {wg_bytes} \
+                     (--gpu-binning shared needs {})",
+                    binning.entry_point().unwrap_or("host"),
+                    binning.workgroup_bytes(),
+                    Binning::Shared.workgroup_bytes()
+                ),
+            });
+        }
         let trace_len = slots * grid.samples * trace_stride;
         let nominal_vec4 = loops.iter().map(|lp| lp.lay.nominal_vec4()).max().unwrap_or(1);
 
@@ -608,6 +652,9 @@ impl Context {
         let b_bands =
             self.run_buffer("bands", band_bytes, "the glucose and insulin histograms (turn them off with --no-plots)")?;
         let b_traces = self.run_buffer("traces", trace_len * size, "the traces (--traces)")?;
+        // every slot the bin pass reads, the dispatch before it wrote: not zeroed
+        let map = if self.direct_map && binning == Binning::Host { U::MAP_READ } else { U::empty() };
+        let b_samples = self.buffer("band_samples", samples_bytes, U::STORAGE | U::COPY_SRC | map);
         self.check("allocating buffers")?;
         self.queue.write_buffer(&b_meals, 0, bytemuck::cast_slice(&meals));
         let buffers = [
@@ -619,6 +666,7 @@ impl Context {
             ("acc", &b_acc),
             ("bands", &b_bands),
             ("traces", &b_traces),
+            ("band_samples", &b_samples),
         ];
         let entries: Vec<wgpu::BindGroupEntry> = buffers
             .iter()
@@ -647,7 +695,13 @@ impl Context {
             .flat_map(|(ci, (_, s))| (0..s.len()).step_by(cap).map(move |a| (ci, a, (a + cap).min(s.len()))))
             .collect();
         let target_ms = chunking.target_dispatch_ms.unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 4000.0 });
-        let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).max(1);
+        // a dispatch records at most dispatch_samples samples: at most that many sample periods
+        let band_steps = if rec.bands { dispatch_samples * sched.sample_every.max(1) } else { usize::MAX };
+        let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).min(band_steps).max(1);
+        let bin_pipelines: Vec<Option<wgpu::ComputePipeline>> = loops
+            .iter()
+            .map(|lp| binning.entry_point().filter(|_| rec.bands).map(|e| self.pipeline(&lp.lay, e)).transpose())
+            .collect::<Result<_, _>>()?;
         let record = match (slots > 0, rec.bands) {
             (true, _) => Record::Traces,
             (false, true) => Record::Bands,
@@ -655,7 +709,7 @@ impl Context {
         };
         let variant = Variant { record, held: sched.control_every > 1 };
         // one pacer per loop: its entry point's timing model
-        let mut pacers: Vec<(PipelineKey, Pacer)> = Vec::new();
+        let mut pacers: Vec<(PaceKey, Pacer)> = Vec::new();
         let mut stats = GpuStats { lanes_per_chunk: cap, ..GpuStats::default() };
 
         for &(ci, first, end) in &chunks {
@@ -666,8 +720,8 @@ impl Context {
             // every sample and reading instant is the first step of a body
             let body =
                 bodies::body_steps(sched.sample_every, lp.read_every, chunking.max_body_steps.unwrap_or(u32::MAX));
-            let pipeline = self.pipeline(&lp.lay, body, variant)?;
-            let key: PipelineKey = (lp.lay.key.clone(), body, variant);
+            let pipeline = self.pipeline(&lp.lay, &bodies::entry_point(body, variant))?;
+            let key: PaceKey = (lp.lay.key.clone(), body, variant);
             let pi = match pacers.iter().position(|(k, _)| *k == key) {
                 Some(i) => i,
                 None => {
@@ -717,7 +771,7 @@ impl Context {
                     band_every: if rec.bands { grid.band_every as u32 } else { 0 },
                     band_times: grid.times as u32,
                     cohort: ci as u32,
-                    band_copies: copies as u32,
+                    bin_lanes,
                     final_check: u32::from(end == sched.steps),
                     trace_lanes: traced[ci].saturating_sub(first).min(n) as u32,
                     trace_slot: (slot_base[ci] + first) as u32,
@@ -732,6 +786,8 @@ impl Context {
                     ..Dispatch::default()
                 };
                 d.set_clock();
+                let recorded =
+                    if rec.bands { binning::samples_between(step, end, sched.sample_every, grid.samples) } else { 0 };
                 let t0 = Instant::now();
                 self.queue.write_buffer(&b_dispatch, 0, bytemuck::bytes_of(&d));
                 let mut enc =
@@ -744,9 +800,30 @@ impl Context {
                     pass.set_pipeline(&pipeline);
                     pass.set_bind_group(0, &bind_group, &[]);
                     pass.dispatch_workgroups(n.div_ceil(wg) as u32, 1, 1);
+                    // the bin pass over the samples the dispatch wrote (a barrier between them)
+                    if let (Some(bin), true) = (&bin_pipelines[ci], recorded > 0) {
+                        pass.set_pipeline(bin);
+                        pass.dispatch_workgroups(n.div_ceil(bin_lanes as usize) as u32, recorded as u32, 1);
+                    }
                 }
                 self.queue.submit([enc.finish()]);
                 self.wait("running the kernel")?;
+                if binning == Binning::Host && recorded > 0 {
+                    let what = "counting the histograms";
+                    let h = out[ci].bands.as_mut().ok_or_else(|| self.internal(what, "no histograms".into()))?;
+                    let first = d.next_sample as usize;
+                    let bufs = [(&b_samples, recorded * cap * 4)];
+                    let count = |v: &[&[u32]]| {
+                        v.first().map_or(Err("no buffer read back".into()), |s| binning::count(h, s, cap, n, first))
+                    };
+                    // mapped where it lives when the adapter's memory is the host's, else copied
+                    let counted = if self.direct_map {
+                        self.mapped(what, &bufs, count)?
+                    } else {
+                        self.read_back_with(what, &bufs, count)?
+                    };
+                    counted.map_err(|e| self.internal(what, e))?;
+                }
                 stats.dispatches += 1;
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
                 stats.kernel_s += ms / 1e3;
@@ -788,16 +865,14 @@ impl Context {
         }
 
         // the whole run's histograms and traces
-        if rec.bands {
+        // (the host's counts, when it counted, are in `out` already)
+        if rec.bands && binning != Binning::Host {
             let counts = self.read_back::<u32>("reading the histograms", &[(&b_bands, band_bytes)])?;
             let per = grid.times * BAND_BUCKETS;
-            for (r, part) in out.iter_mut().zip(counts[0].chunks_exact(copies * per)) {
-                let mut sum = CohortBands::new(grid);
-                for copy in part.chunks_exact(per) {
-                    sum.add_counts(copy);
-                }
-                insulin_bucket_zero(&mut sum);
-                r.bands = Some(sum);
+            for (r, part) in out.iter_mut().zip(counts[0].chunks_exact(per)) {
+                let mut h = CohortBands::new(grid);
+                h.counts.copy_from_slice(part);
+                r.bands = Some(h);
             }
         }
         if slots > 0 {

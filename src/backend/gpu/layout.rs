@@ -74,13 +74,29 @@ pub const fn block_at(v: usize, i: usize, cap: usize) -> usize {
     ((v / 4) * cap + i) * 4 + v % 4
 }
 
-/// At most this many copies of a cohort's histograms (`Dispatch::band_copies`): with one, the
-/// two atomic adds per lane and sample were half of a default run on lavapipe, whose two threads
-/// hit the same counters; eight took a fifth of that off. On a GPU, where thousands of lanes
-/// add to the same insulin bucket at once, copies cut the serialization of those adds.
-pub const MAX_BAND_COPIES: usize = 8;
-/// The histograms' share of a binding: copies are added only while they fit in this.
-pub const BAND_COPIES_BYTES: usize = 64 << 20;
+/// A lane's sample in `band_samples` when it counts in no histogram (the lane is not alive).
+/// Otherwise the word is its two buckets (`kernel::band_buckets`): glucose in the low 16 bits,
+/// insulin in the high 16.
+pub const NO_SAMPLE: u32 = u32::MAX;
+/// `band_samples` holds at most this many bytes: a dispatch records at most
+/// BAND_SAMPLES_BYTES / (4 · chunk lanes) samples (`binning::max_dispatch_samples`), which bounds
+/// its steps.
+pub const BAND_SAMPLES_BYTES: usize = 256 << 20;
+/// Lanes of one sample that one workgroup of the bin pass counts [default]. Its global adds are
+/// one per bucket its lanes met, so per lane and sample at most BAND_BUCKETS / BIN_LANES (0.06).
+pub const BIN_LANES: u32 = 16384;
+/// The most lanes one bin workgroup may count: the private rows' 16-bit counters, summed over
+/// the rows of the workgroup, stay below 2^16.
+pub const MAX_BIN_LANES: u32 = 65535;
+/// Invocations of a private-rows bin workgroup (`bands_private` in shaders/bands.wgsl), each
+/// counting into a row of its own in workgroup memory, without atomics.
+pub const BIN_ROWS: u32 = 8;
+/// Words of one private row: two 16-bit bucket counters per word.
+pub const ROW_WORDS: u32 = (BAND_BUCKETS as u32).div_ceil(2);
+// a bucket's count in a private-rows workgroup fits its 16 bits, and every bucket has one
+const _: () = assert!(MAX_BIN_LANES < 1 << 16 && 2 * ROW_WORDS as usize >= BAND_BUCKETS);
+/// Invocations of a shared-counters bin workgroup (`bands_shared`: workgroup-memory atomics).
+pub const BIN_SHARED_WG: u32 = 256;
 
 /// Values per meal in the `meals` buffer: the step (exact in R up to `trial::MAX_STEPS`) and the
 /// grams.
@@ -111,9 +127,8 @@ pub struct Dispatch {
     pub band_times: u32,
     /// The chunk's cohort (its histograms in `bands`; its nominal values are in `nominal`).
     pub cohort: u32,
-    /// Copies of each cohort's histograms in `bands` ([`MAX_BAND_COPIES`] at most): workgroup w
-    /// counts into copy w % band_copies, so fewer lanes share a counter, and the host adds them.
-    pub band_copies: u32,
+    /// Lanes of one sample each workgroup of the bin pass counts (`binning`).
+    pub bin_lanes: u32,
     /// 1 when step_end is the trial's last step: the box is checked once more after it.
     pub final_check: u32,
     /// The chunk's first `trace_lanes` lanes are traced, lane i in slot `trace_slot + i` of
@@ -122,15 +137,13 @@ pub struct Dispatch {
     pub trace_slot: u32,
     /// Values per sample of a trace slot (the run's widest loop's `LoopLayout::trace_fields`).
     pub trace_stride: u32,
-    /// Where step_begin is on the sample, control and band grids ([`Dispatch::set_clock`]): the
-    /// next sample's index, the steps to it and to the next control instant, its band time bin
-    /// and the samples left in that bin. The same for every lane, so the host works them out:
-    /// integer division is scalar code on a software adapter.
+    /// Where step_begin is on the sample and control grids ([`Dispatch::set_clock`]): the next
+    /// sample's index (the dispatch's first: its slot 0 in `band_samples`), the steps to it and
+    /// to the next control instant. The same for every lane, so the host works them out: integer
+    /// division is scalar code on a software adapter.
     pub next_sample: u32,
     pub to_sample: u32,
     pub to_control: u32,
-    pub bin: u32,
-    pub to_bin: u32,
     /// The chunk's first lane's index in its cohort, the trial seed's key and the cohort's index
     /// (the counter and key of the lanes' random draws, `random::draw`).
     pub lane_begin: u32,
@@ -151,7 +164,7 @@ pub struct Dispatch {
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 32] = [
+    pub const FIELDS: [&str; 30] = [
         "lane_count",
         "stride",
         "step_begin",
@@ -164,7 +177,7 @@ impl Dispatch {
         "band_every",
         "band_times",
         "cohort",
-        "band_copies",
+        "bin_lanes",
         "final_check",
         "trace_lanes",
         "trace_slot",
@@ -172,8 +185,6 @@ impl Dispatch {
         "next_sample",
         "to_sample",
         "to_control",
-        "bin",
-        "to_bin",
         "lane_begin",
         "key_lo",
         "key_hi",
@@ -186,19 +197,16 @@ impl Dispatch {
         "metrics_on_sensor",
     ];
 
-    /// Sets the clock fields from step_begin, sample_every, control_every and band_every (both
-    /// periods at least 1). Twin: `start_clock` in shaders/lanes.wgsl, which copies them.
+    /// Sets the clock fields from step_begin, sample_every and control_every (both periods at
+    /// least 1). Twin: `start_clock` in shaders/lanes.wgsl, which copies them.
     pub fn set_clock(&mut self) {
         let n = self.step_begin;
         let (se, ce) = (self.sample_every.max(1), self.control_every.max(1));
         // sample k falls on step k * se
         let k = n.div_ceil(se);
-        let be = self.band_every.max(1);
         self.next_sample = k;
         self.to_sample = (se - n % se) % se;
         self.to_control = (ce - n % ce) % ce;
-        self.bin = k / be;
-        self.to_bin = be - k % be;
         if self.read_every > 0 {
             let (re, de) = (self.read_every, self.draw_every.max(1));
             // reading r falls on step r * re, draw d on reading d * de
@@ -398,8 +406,9 @@ pub enum Access {
 }
 
 /// The kernel's bindings (group 0, binding = index): name, access, WGSL type.
-/// Eight storage buffers at most: wgpu's default limit per shader stage (GL adapters have no more).
-pub const BINDINGS: [(&str, Access, &str); 8] = [
+/// Eight storage buffers at most: wgpu's default limit per shader stage (GL adapters have no more);
+/// seven are used.
+pub const BINDINGS: [(&str, Access, &str); 9] = [
     ("dispatch", Access::Uniform, "Dispatch"),
     // the chunk's cohort's nominal values, uniform: a software adapter loads them once per
     // invocation group, not once per lane (38 per-lane loads per dispatch were a third of its
@@ -412,6 +421,8 @@ pub const BINDINGS: [(&str, Access, &str); 8] = [
     ("acc", Access::ReadWrite, "array<vec4<R>>"),
     // (cohort, time bin, bucket) counts: crate::metrics::bands
     ("bands", Access::ReadWrite, "array<atomic<u32>>"),
+    // (sample of the dispatch, lane) packed buckets, for the bin pass (binning)
+    ("band_samples", Access::ReadWrite, "array<u32>"),
     // (slot, sample, field) values: engine::TRACE_NAMES
     ("traces", Access::ReadWrite, "array<R>"),
 ];
@@ -427,6 +438,7 @@ const SPLIT_F32_WGSL: &str = include_str!("../../../shaders/split_f32.wgsl");
 const SPLIT_F64_WGSL: &str = include_str!("../../../shaders/split_f64.wgsl");
 const LANES_WGSL: &str = include_str!("../../../shaders/lanes.wgsl");
 const RANDOM_WGSL: &str = include_str!("../../../shaders/random.wgsl");
+const BANDS_WGSL: &str = include_str!("../../../shaders/bands.wgsl");
 
 /// A float as a WGSL abstract literal that converts exactly to `R`: Rust prints the shortest
 /// decimal that reads back as the same f64 (an f32 value widened to f64 reads back exactly), and
@@ -578,6 +590,10 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("GLUCOSE_BUCKETS", GLUCOSE_BUCKETS as u32),
         ("INSULIN_BUCKETS", INSULIN_BUCKETS as u32),
         ("BAND_BUCKETS", BAND_BUCKETS as u32),
+        ("NO_SAMPLE", NO_SAMPLE),
+        ("BIN_ROWS", BIN_ROWS),
+        ("ROW_WORDS", ROW_WORDS),
+        ("BIN_SHARED_WG", BIN_SHARED_WG),
     ] {
         let _ = writeln!(o, "const {name}: u32 = {v}u;");
     }
@@ -678,7 +694,7 @@ fn load_nominal_fn(lay: &LoopLayout) -> String {
 
 /// The complete WGSL module for precision `p` and loop layout `lay`: generated declarations,
 /// the exponent split for `p`, `real.wgsl`, the four parts' modules, `lanes.wgsl` (the loop
-/// skeleton), the generated bodies and entry points (`bodies`).
+/// skeleton), the generated bodies and entry points (`bodies`), `bands.wgsl` (the bin pass).
 pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
     let split = match p {
         Precision::F64 => SPLIT_F64_WGSL,
@@ -686,7 +702,7 @@ pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
     };
     let parts = lay.modules.join("\n");
     format!(
-        "{}\n{split}\n{REAL_WGSL}\n{RANDOM_WGSL}\n{parts}\n{LANES_WGSL}\n{}",
+        "{}\n{split}\n{REAL_WGSL}\n{RANDOM_WGSL}\n{parts}\n{LANES_WGSL}\n{}\n{BANDS_WGSL}",
         prelude(p, lay),
         super::bodies::generated()
     )

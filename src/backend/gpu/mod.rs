@@ -2,9 +2,11 @@
 //! host keeping the sampling and the aggregation. `layout` holds what host and shader share,
 //! `bodies` generates the kernel's unrolled bodies and entry points, `adapter` finds and picks
 //! adapters, `context` owns the device and runs chunks of lanes, `pacing` sizes its dispatches,
-//! `probe` runs the kernel's functions one by one for the twin tests.
+//! `binning` sets up the bin pass that counts the histograms, `probe` runs the kernel's functions
+//! one by one for the twin tests.
 
 pub mod adapter;
+pub mod binning;
 pub mod bodies;
 pub mod context;
 pub mod layout;
