@@ -23,6 +23,15 @@ fn bin_base(w: vec3<u32>) -> u32 {
     return (dispatch.cohort * dispatch.band_times + bin) * BAND_BUCKETS;
 }
 
+// Lane `first + k` of workgroup w's sample, NO_SAMPLE past its lanes (or the chunk's).
+fn bin_sample(w: vec3<u32>, k: u32) -> u32 {
+    let first = w.x * dispatch.bin_lanes;
+    if k >= dispatch.bin_lanes || first + k >= dispatch.lane_count {
+        return NO_SAMPLE;
+    }
+    return band_samples[w.y * dispatch.stride + first + k];
+}
+
 // Adds one to bucket b (glucose, or GLUCOSE_BUCKETS + the insulin bucket) of private row `row`.
 fn count_private(row: u32, b: u32) {
     bin_rows[row + b / 2u] += 1u << ((b & 1u) * 16u);
@@ -30,19 +39,12 @@ fn count_private(row: u32, b: u32) {
 
 @compute @workgroup_size(BIN_ROWS)
 fn bands_private(@builtin(local_invocation_index) j: u32, @builtin(workgroup_id) w: vec3<u32>) {
-    let first = w.x * dispatch.bin_lanes;
-    let end = min(first + dispatch.bin_lanes, dispatch.lane_count);
-    let at = w.y * dispatch.stride;
     let row = j * ROW_WORDS;
-    let rounds = (dispatch.bin_lanes + BIN_ROWS - 1u) / BIN_ROWS;
-    for (var t = 0u; t < rounds; t++) {
-        let i = first + t * BIN_ROWS + j;
-        if i < end {
-            let v = band_samples[at + i];
-            if v != NO_SAMPLE {
-                count_private(row, v & 0xffffu);
-                count_private(row, GLUCOSE_BUCKETS + (v >> 16u));
-            }
+    for (var t = 0u; t < (dispatch.bin_lanes + BIN_ROWS - 1u) / BIN_ROWS; t++) {
+        let v = bin_sample(w, t * BIN_ROWS + j);
+        if v != NO_SAMPLE {
+            count_private(row, v & 0xffffu);
+            count_private(row, GLUCOSE_BUCKETS + (v >> 16u));
         }
     }
     workgroupBarrier();
@@ -68,18 +70,11 @@ fn bands_private(@builtin(local_invocation_index) j: u32, @builtin(workgroup_id)
 
 @compute @workgroup_size(BIN_SHARED_WG)
 fn bands_shared(@builtin(local_invocation_index) j: u32, @builtin(workgroup_id) w: vec3<u32>) {
-    let first = w.x * dispatch.bin_lanes;
-    let end = min(first + dispatch.bin_lanes, dispatch.lane_count);
-    let at = w.y * dispatch.stride;
-    let rounds = (dispatch.bin_lanes + BIN_SHARED_WG - 1u) / BIN_SHARED_WG;
-    for (var t = 0u; t < rounds; t++) {
-        let i = first + t * BIN_SHARED_WG + j;
-        if i < end {
-            let v = band_samples[at + i];
-            if v != NO_SAMPLE {
-                atomicAdd(&bin_counts[v & 0xffffu], 1u);
-                atomicAdd(&bin_counts[GLUCOSE_BUCKETS + (v >> 16u)], 1u);
-            }
+    for (var t = 0u; t < (dispatch.bin_lanes + BIN_SHARED_WG - 1u) / BIN_SHARED_WG; t++) {
+        let v = bin_sample(w, t * BIN_SHARED_WG + j);
+        if v != NO_SAMPLE {
+            atomicAdd(&bin_counts[v & 0xffffu], 1u);
+            atomicAdd(&bin_counts[GLUCOSE_BUCKETS + (v >> 16u)], 1u);
         }
     }
     workgroupBarrier();

@@ -189,14 +189,7 @@ struct GpuArgs {
     /// host from the samples read back (host) [default: shared on a GPU, host on a software
     /// adapter].
     #[arg(long, value_enum)]
-    gpu_binning: Option<BinningArg>,
-}
-
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-enum BinningArg {
-    Shared,
-    Private,
-    Host,
+    gpu_binning: Option<aptrial::backend::gpu::binning::Binning>,
 }
 
 impl GpuArgs {
@@ -228,11 +221,7 @@ impl GpuArgs {
             max_steps_per_dispatch: self.gpu_max_steps_per_dispatch,
             target_dispatch_ms: self.gpu_dispatch_ms,
             max_body_steps: self.gpu_max_body_steps,
-            binning: self.gpu_binning.map(|b| match b {
-                BinningArg::Private => aptrial::backend::gpu::binning::Binning::PrivateRows,
-                BinningArg::Shared => aptrial::backend::gpu::binning::Binning::Shared,
-                BinningArg::Host => aptrial::backend::gpu::binning::Binning::Host,
-            }),
+            binning: self.gpu_binning,
             bin_lanes: None,
         })
     }

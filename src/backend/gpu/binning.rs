@@ -11,13 +11,14 @@ use rayon::prelude::*;
 /// of a software adapter.
 pub const MIN_SOFTWARE_CHUNK_LANES: usize = 16384;
 
-/// Who counts the samples a dispatch wrote.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Who counts the samples a dispatch wrote (`--gpu-binning`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Binning {
     /// Workgroups of atomic counters in workgroup memory (`bands_shared`), then one global add
     /// per bucket met: native on a GPU.
     Shared,
     /// Workgroups of a row of 16-bit counters per invocation, no atomics (`bands_private`).
+    #[value(name = "private")]
     PrivateRows,
     /// The host, from the samples read back after the dispatch ([`count`]): on a software
     /// adapter every shader memory access of a lane's own address is a scalar loop over the
@@ -185,7 +186,7 @@ mod tests {
         // samples 1 and 2 of 3 lanes in a buffer of stride 4 (the 4th slot is past the chunk)
         let pack = |g: u32, u: u32| g | (u << 16);
         let s = [pack(100, 0), NO_SAMPLE, pack(600, 399), 7, pack(100, 5), pack(101, 5), pack(100, 0), 7];
-        count(&mut h, &s, 4, 3, 1).unwrap();
+        assert_eq!(count(&mut h, &s, 4, 3, 1), Ok(()));
         let at = |t: usize, b: usize| h.counts[t * BAND_BUCKETS + b];
         // sample 1 is in bin 0, sample 2 in bin 1
         assert_eq!((at(0, 100), at(0, 600), at(0, GLUCOSE_BUCKETS), at(0, GLUCOSE_BUCKETS + 399)), (1, 1, 1, 1));

@@ -508,18 +508,15 @@ impl Context {
             });
         }
         self.wait(what)?;
-        let mut r = Err(self.internal(what, "no buffer was mapped".into()));
-        let mut ok = true;
-        for _ in bufs {
-            match rx.try_recv() {
-                Ok(Ok(())) => {}
-                Ok(Err(e)) => (ok, r) = (false, Err(self.internal(what, e.to_string()))),
-                Err(e) => (ok, r) = (false, Err(self.internal(what, e.to_string()))),
-            }
-        }
-        if ok {
-            r = self.view(what, bufs, f);
-        }
+        let failed = bufs.iter().find_map(|_| match rx.try_recv() {
+            Ok(Ok(())) => None,
+            Ok(Err(e)) => Some(e.to_string()),
+            Err(e) => Some(e.to_string()),
+        });
+        let r = match failed {
+            None => self.view(what, bufs, f),
+            Some(m) => Err(self.internal(what, m)),
+        };
         for &(s, _) in bufs {
             s.unmap();
         }
