@@ -20,10 +20,10 @@ pub enum Binning {
     /// Workgroups of a row of 16-bit counters per invocation, no atomics (`bands_private`).
     #[value(name = "private")]
     PrivateRows,
-    /// The host, from the samples read back after the dispatch ([`count`]): on a software
-    /// adapter every shader memory access of a lane's own address is a scalar loop over the
-    /// invocations (either entry point costs about 15 ns per lane and sample on lavapipe, as
-    /// the global atomics did); the host counts them in a few.
+    /// The host, from the samples read back after each dispatch (binning::count): on a software
+    /// adapter every shader access to a lane's own address is a scalar loop over the
+    /// invocations, so either entry point costs about 15 ns per lane and sample on lavapipe, as
+    /// the global atomics did; the host counts one in about 1 ns.
     Host,
 }
 
