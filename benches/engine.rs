@@ -19,6 +19,10 @@
 //!   and without the histograms), each pair in the same run so their ratio is the cost of the
 //!   realistic devices.
 //!
+//! - `tune_generation`: one generation of `aptrial tune` simulated (`tune::evaluate`): 64 gain
+//!   sets × 100 patients × 1 day of scenario 2C subject 1 as one `observer_feedback_sets` cohort,
+//!   sampling and per-set statistics included, on the CPU (2 threads, f64 and f32) and the GPU.
+//!
 //! `cargo bench --bench engine`; `-- 'whole_run/gpu'` filters. `APTRIAL_BENCH_QUICK=1` runs only
 //! 10^4 and 10^5 lanes.
 
@@ -206,5 +210,41 @@ fn devices(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench, whole_run, long_trial, devices);
+fn tune_generation(c: &mut Criterion) {
+    use aptrial::parts::controller::observer_feedback_sets::GainSet;
+    let mut g = c.benchmark_group("tune_generation");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(5));
+    let mut trial = match Trial::from_toml(Path::new("scenario2c.toml"), TRIAL, &Overrides::default()) {
+        Ok(t) => t,
+        Err(e) => panic!("{e}"),
+    };
+    trial.cohorts.truncate(1);
+    let cohort = trial.cohorts[0].clone();
+    let Some(of) = cohort.parts.observer_feedback() else { panic!("scenario 2C's controller") };
+    let sets: Vec<GainSet> = (0..64)
+        .map(|i| GainSet {
+            observer_gains: of.observer_gains,
+            controller_gains: of.controller_gains.map(|k| k * (0.7 + 0.01 * i as f64)),
+        })
+        .collect();
+    let patients = 100;
+    g.throughput(Throughput::Elements((sets.len() * patients * trial.steps) as u64));
+    let mut engines: Vec<(String, Engine, Precision)> =
+        vec![("cpu-f64-2t".into(), Engine::Cpu, Precision::F64), ("cpu-f32-2t".into(), Engine::Cpu, Precision::F32)];
+    for p in [Precision::F32, Precision::F64] {
+        if let Some(e) = gpu_engine(p) {
+            engines.push((format!("gpu-{}", p.name()), e, p));
+        }
+    }
+    for (label, engine, p) in &engines {
+        let run = RunOptions { threads: Some(2), ..RunOptions::new(Backend::Cpu, *p) };
+        let o = aptrial::tune::Options::new(run);
+        g.bench_function(label.as_str(), |b| {
+            b.iter(|| aptrial::tune::evaluate(&trial, &cohort, &sets, patients, 881_001, engine, &o).map(|r| r.len()))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench, whole_run, long_trial, devices, tune_generation);
 criterion_main!(benches);

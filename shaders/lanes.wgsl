@@ -117,7 +117,7 @@ struct Clock {
 struct Ctx {
     nom: Nominal,
     p: Lanes,
-    // the lane's index in the chunk, and in its cohort (the counter of its random draws)
+    // the lane's index in the chunk, and its patient's in its cohort (the counter of its random draws)
     i: u32,
     lane: u32,
     slot: u32,
@@ -140,7 +140,7 @@ fn lane_ctx(i: u32) -> Ctx {
     var x: Ctx;
     x.nom = load_nominal();
     load_plant(i, &x);
-    x.lane = dispatch.lane_begin + i;
+    x.lane = (dispatch.lane_begin + i) % dispatch.rng_patients;
     x.slot = select(NO_TRACE, dispatch.trace_slot + i, i < dispatch.trace_lanes);
     x.i = i;
     return x;
@@ -216,7 +216,7 @@ struct Control {
 // Twin: the control branch of backend::cpu's step: measure, command, deliver, account.
 fn control(x: Ctx, s: State) -> Control {
     let y = sensor_measure(x.nom.sensor, x.p.s, s.s, model_glucose(s.m));
-    let command = controller_command(x.nom.controller, s.c, y);
+    let command = controller_command(x.nom.controller, x.p.c, s.c, y);
     let u = pump_deliver(x.nom.pump, x.p.p, s.p, command);
     return Control(u, y, pump_account(x.nom.pump, s.p, command, u));
 }
@@ -262,7 +262,7 @@ fn advance(l: ptr<function, Lane>, x: Ctx) {
         model_step(x.nom.model, g, x.p.m, s.m, u),
         sensor_step(x.nom.sensor, g, x.p.s, s.s, model_glucose(s.m)),
         pump_step(x.nom.pump, g, x.p.p, s.p, u),
-        controller_step(x.nom.controller, g, s.c, u, (*l).y),
+        controller_step(x.nom.controller, g, x.p.c, s.c, u, (*l).y),
     );
 }
 

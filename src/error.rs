@@ -67,6 +67,9 @@ pub enum Error {
     /// `aptrial design` found no certified gains that pass the tuning cohort's safety constraints.
     #[error("{cohort}: {message}")]
     Design { cohort: String, message: String },
+    /// `aptrial tune` found no certified candidate that meets the constraints.
+    #[error("{cohort}: {message}")]
+    Tune { cohort: String, message: String },
     /// A results folder (`aptrial report DIR`) that is missing a file or holds one that can't be
     /// read: bad input, exit code 2.
     #[error("{path}: {message}")]
@@ -84,7 +87,8 @@ impl Error {
             | Error::Threads { .. }
             | Error::Gpu(_)
             | Error::Plot { .. }
-            | Error::Design { .. } => 1,
+            | Error::Design { .. }
+            | Error::Tune { .. } => 1,
         }
     }
 }

@@ -25,5 +25,6 @@ pub mod shard;
 pub mod sim;
 pub mod stream;
 pub mod trial;
+pub mod tune;
 
 pub use error::{Error, GpuError, Result, TrialError};

@@ -129,6 +129,11 @@ enum Command {
         #[arg(long)]
         min_controller_rate: Option<f64>,
     },
+    /// Optimize each cohort's controller gains by CMA-ES over a tuning cohort (each generation
+    /// one batch, every kept candidate certified), validate them on the trial's own cohort and a
+    /// held-out one, and write the trial with the tuned gains and their certificates; tune.json
+    /// and tune.svg go to --report-dir.
+    Tune(TuneArgs),
     /// Resolve and check a trial file and print the resolved trial (JSON).
     Validate { trial: PathBuf },
     /// List the built-in subjects with their parameters.
@@ -165,6 +170,58 @@ enum Command {
         #[command(flatten)]
         gpu: GpuArgs,
     },
+}
+
+/// `aptrial tune`'s arguments.
+#[derive(clap::Args)]
+struct TuneArgs {
+    trial: PathBuf,
+    /// The tuned trial file to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Where tune.json and tune.svg go [default: results/<trial name>/].
+    #[arg(long)]
+    report_dir: Option<PathBuf>,
+    /// Candidates per generation (2 to 4096).
+    #[arg(long, default_value_t = 64)]
+    population: usize,
+    /// Generations (1 to 1000).
+    #[arg(long, default_value_t = 30)]
+    generations: usize,
+    /// Patients of the tuning cohort; every candidate runs on all of them.
+    #[arg(long, default_value_t = 100)]
+    tuning_lanes: usize,
+    /// Patients of the held-out validation cohort (1 to 100000).
+    #[arg(long, default_value_t = 1000)]
+    holdout_lanes: usize,
+    /// Search each controller gain k_i within k0_i ± BOUND |k0_i| (k0: the trial's gains).
+    #[arg(long, default_value_t = 1.0)]
+    bound: f64,
+    /// Constraint: no tuning lane below this glucose (mg/dL).
+    #[arg(long, default_value_t = aptrial::design::MIN_GLUCOSE_MG_DL)]
+    min_glucose: f64,
+    /// Constraint: the tuning cohort's mean time below 70 mg/dL under this (%).
+    #[arg(long, default_value_t = aptrial::design::MAX_TBR70_PCT)]
+    max_tbr70: f64,
+    /// The glucose range LO,HI (mg/dL) the certificate holds over.
+    #[arg(long, value_parser = parse_range, default_value = "40,400")]
+    glucose_range: (f64, f64),
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    backend: Backend,
+    #[arg(long, value_enum, default_value_t = Precision::F64)]
+    precision: Precision,
+    /// Worker threads for the CPU backend [default: one per core].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Analysis only: keep candidates whether or not a metric certifies them, to see what the
+    /// certificate costs; writes tune.json, tune.svg and tune.png, never the trial file.
+    #[arg(long)]
+    uncertified: bool,
+    /// Print only the result.
+    #[arg(long, short)]
+    quiet: bool,
+    #[command(flatten)]
+    gpu: GpuArgs,
 }
 
 /// How the GPU backend splits work (defaults come from the adapter's limits and timing).
@@ -354,6 +411,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Design { trial, out, glucose_range, tuning_lanes, min_controller_rate } => {
             cmd_design(trial, out, glucose_range, tuning_lanes, min_controller_rate)
         }
+        Command::Tune(args) => cmd_tune(args),
         Command::Validate { trial } => cmd_validate(trial),
         Command::Subjects => cmd_subjects(),
         Command::Adapters { json } => adapters(json),
@@ -673,6 +731,156 @@ fn cmd_design(
     )?;
     println!("wrote {}", out.display());
 
+    Ok(())
+}
+
+/// `aptrial tune`.
+fn cmd_tune(a: TuneArgs) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(&a.trial)
+        .map_err(|source| Error::Trial(aptrial::error::TrialError::Read { path: a.trial.clone(), source }))?;
+    let t = Trial::from_toml(&a.trial, &text, &Overrides::default()).map_err(Error::from)?;
+    let run = RunOptions { threads: a.threads, chunking: a.gpu.chunking()?, ..RunOptions::new(a.backend, a.precision) };
+    let o = aptrial::tune::Options {
+        population: a.population,
+        generations: a.generations,
+        tuning_lanes: a.tuning_lanes,
+        holdout_lanes: a.holdout_lanes,
+        bound: a.bound,
+        min_glucose_mg_dl: a.min_glucose,
+        max_tbr70_pct: a.max_tbr70,
+        glucose: a.glucose_range,
+        require_certificate: !a.uncertified,
+        run,
+    };
+    aptrial::tune::check(&t, &o)?;
+    let dir = a.report_dir.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::NotAFolder { path: dir }.into());
+    }
+    let (engine, note) = aptrial::run::open(o.run.backend, o.run.precision)?;
+    if let Some(n) = note {
+        eprintln!("{n}");
+    }
+    let quiet = a.quiet;
+    let tunes = aptrial::tune::trial(&t, &engine, &o, &mut |c, g| {
+        if !quiet {
+            println!(
+                "{} gen {:>3}/{}: best feasible TIR {}, best rank {:.2}, median rank {:.2}, certified {}/{}, feasible {}, sigma {:.3}, {:.2} s",
+                c.label,
+                g.generation,
+                o.generations,
+                g.best_tir_pct.map_or_else(|| "none".to_string(), |v| format!("{v:.2} %")),
+                g.best_fitness,
+                g.median_fitness,
+                g.certified,
+                g.candidates,
+                g.feasible,
+                g.sigma,
+                g.seconds
+            );
+        }
+    })?;
+    for tu in &tunes {
+        let best = tu.best.as_ref().map_or([f64::NAN; 4], |b| b.controller_gains);
+        println!(
+            "{} (cohort {}): controller gains {:?} -> {:?}; certified controller rate {:.3e}/min, observer {:.3e}/min; {:.1} s",
+            tu.label,
+            tu.index,
+            tu.start_controller_gains,
+            best,
+            tu.controller_rate_per_min,
+            tu.observer_rate_per_min,
+            tu.seconds
+        );
+        println!(
+            "  {:<9} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>4}",
+            "cohort", "lanes", "gains", "TIR %", "TBR70 %", "TBR54 %", "TAR180 %", "mean", "CV %  min", "div"
+        );
+        for v in &tu.validation {
+            for (which, r) in [("start", &v.start), ("tuned", &v.tuned)] {
+                println!(
+                    "  {:<9} {:>6} {:>8} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.1} {:>5.1} {:>5.1} {:>4}",
+                    v.cohort,
+                    v.lanes,
+                    which,
+                    r.tir_pct,
+                    r.tbr70_pct,
+                    r.tbr54_pct,
+                    r.tar180_pct,
+                    r.mean_mg_dl,
+                    r.cv_pct,
+                    r.min_mg_dl,
+                    r.diverged
+                );
+            }
+        }
+    }
+    let gains: Vec<Option<aptrial::design::NewGains>> = tunes
+        .iter()
+        .map(|tu| {
+            tu.best.as_ref().map(|b| aptrial::design::NewGains {
+                observer_gains: tu.observer_gains,
+                controller_gains: b.controller_gains,
+                glucose_range_mg_dl: o.glucose,
+                observer_rate_per_min: tu.observer_rate_per_min,
+                controller_rate_per_min: tu.controller_rate_per_min,
+                by: format!(
+                    "aptrial tune on {} (tuning seed {}, {} lanes, {} generations of {})",
+                    t.name, tu.tuning_seed, tu.tuning_lanes, o.generations, o.population
+                ),
+            })
+        })
+        .collect();
+    let json = serde_json::to_vec_pretty(&serde_json::json!({
+        "trial": t.name,
+        "source": t.source,
+        "certified": !a.uncertified,
+        "cohorts": tunes
+    }))
+    .map_err(|e| Error::Internal { what: format!("tune.json: {e}") })?;
+    let svg = aptrial::tune::plot::svg(&tunes, &t.name)?;
+    let png = aptrial::report::plots::rasterize("tune", &svg)?;
+    let report = vec![
+        output::bytes_file("tune.json", json),
+        output::bytes_file("tune.svg", svg.into_bytes()),
+        output::bytes_file("tune.png", png),
+    ];
+    if a.uncertified {
+        output::write_files(&dir, report)?;
+        println!(
+            "analysis only (--uncertified): wrote {}/tune.json, tune.svg, tune.png; not {}",
+            dir.display(),
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let written = aptrial::design::rewrite_gains(&text, &gains);
+    // the written file must resolve, with the tuned gains, and its certificates must hold
+    let check = Trial::from_toml(&a.out, &written, &Overrides::default()).map_err(Error::from)?;
+    for (c, g) in check.cohorts.iter().zip(&gains) {
+        let Some(g) = g else { continue };
+        anyhow::ensure!(
+            c.parts.observer_feedback().is_some_and(|of| of.controller_gains == g.controller_gains),
+            "the rewritten file lost cohort {}'s gains",
+            c.index
+        );
+        let held = aptrial::analysis::contraction::certify::check(c);
+        anyhow::ensure!(
+            held.as_ref().is_some_and(|h| h.holds()),
+            "cohort {}'s recorded certificate does not hold for the tuned gains: {:?}",
+            c.index,
+            held.map(|h| h.status)
+        );
+    }
+    output::write_files(&dir, report)?;
+    output::write_files(
+        a.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new(".")),
+        vec![output::bytes_file(
+            &a.out.file_name().map_or_else(|| "tuned.toml".into(), |n| n.to_string_lossy().into_owned()),
+            written.into_bytes(),
+        )],
+    )?;
+    println!("wrote {}, {}/tune.json, tune.svg, tune.png", a.out.display(), dir.display());
     Ok(())
 }
 

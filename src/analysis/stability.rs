@@ -86,7 +86,7 @@ impl Linearization {
         };
         let lane = IvpLane { p1: p.p1, p2: p.p2, p3: p.p3, p4: p.p4, p5: p.p5, egp: p.egp, p6: p.p6, meal_gain: 0.0 };
         let z0 = [g, x2, x3, x4, 0.0, 0.0, g, x2, x3, x4];
-        let j = loop_jacobian::<PaperLoop>(&nom, &lane, &Empty::new(), &Empty::new(), &z0);
+        let j = loop_jacobian::<PaperLoop>(&nom, &lane, &Empty::new(), &Empty::new(), &Empty::new(), &z0);
         Jacobian::from_fn(|r, c| j[(r, c)])
     }
 
@@ -154,14 +154,20 @@ impl WithLoop for CohortRk4<'_> {
     type Out = Option<Rk4Limit>;
     fn call<L: Loop>(self, cfg: Configs<'_, L>) -> Option<Rk4Limit> {
         let (trial, c) = (self.trial, self.c);
-        let spec = LaneSpec { index: 0, params: c.nominal, x0: c.operating_point.x };
+        let spec = LaneSpec { index: 0, patient: 0, params: c.nominal, x0: c.operating_point.x };
         let ms = L::M::operating_state(c);
         let ss = L::S::initial(trial, c, cfg.sensor, &spec, L::M::glucose(&ms));
         let mut z0 = fields::to_vec(&ms);
         z0.extend(fields::to_vec(&L::C::operating_state(c, cfg.controller)));
         let n = Nominals::<f64, L>::new(trial, c, cfg);
-        let j =
-            loop_jacobian::<L>(&n, &L::M::lane(trial, c, &spec), &L::S::lane(trial, c, cfg.sensor, &spec), &ss, &z0);
+        let j = loop_jacobian::<L>(
+            &n,
+            &L::M::lane(trial, c, &spec),
+            &L::S::lane(trial, c, cfg.sensor, &spec),
+            &ss,
+            &L::C::lane(trial, c, cfg.controller, &spec),
+            &z0,
+        );
         let scale: Vec<f64> = z0.iter().map(|v| if v.abs() > 0.0 { v.abs() } else { 1.0 }).collect();
         Some(limit_of(&modes_of(j, &scale)?))
     }
@@ -187,6 +193,7 @@ pub fn loop_jacobian<L: Loop>(
     model_lane: &<L::M as Part>::Lane<f64>,
     sensor_lane: &<L::S as Part>::Lane<f64>,
     sensor_state: &<L::S as Part>::State<f64>,
+    controller_lane: &<L::C as Part>::Lane<f64>,
     z0: &[f64],
 ) -> DMatrix<f64> {
     let nm = <<L::M as Part>::State<f64> as Fields>::LEN;
@@ -196,14 +203,15 @@ pub fn loop_jacobian<L: Loop>(
     let ml: <L::M as Part>::Lane<Dual> = dual::constants(model_lane);
     let sl: <L::S as Part>::Lane<Dual> = dual::constants(sensor_lane);
     let ss: <L::S as Part>::State<Dual> = dual::constants(sensor_state);
+    let cl: <L::C as Part>::Lane<Dual> = dual::constants(controller_lane);
     dual::jacobian(z0, z0.len(), |z| {
         let ms: <L::M as Part>::State<Dual> = dual::slice(z, 0);
         let cs: <L::C as Part>::State<Dual> = dual::slice(z, nm);
         let y = L::S::measure(&sn, &sl, &ss, L::M::glucose(&ms));
-        let u = L::C::command(&cn, &cs, y);
+        let u = L::C::command(&cn, &cl, &cs, y);
         let mut out = Vec::with_capacity(z.len());
         dual::extend(&mut out, &L::M::rhs(&mn, &ml, &ms, u));
-        dual::extend(&mut out, &L::C::rhs(&cn, &cs, u, y));
+        dual::extend(&mut out, &L::C::rhs(&cn, &cl, &cs, u, y));
         out
     })
 }

@@ -92,6 +92,8 @@ struct Noms<T: Elem, L: Loop> {
     /// The random draws' key (the trial's seed) and the cohort's index.
     key: [u32; 2],
     cohort: u32,
+    /// The cohort's virtual patients (`Cohort::patient_count`): lane k draws as patient k mod patients.
+    patients: u32,
 }
 
 impl<T: Real> Block<T> {
@@ -109,7 +111,7 @@ impl<T: Real> Block<T> {
             put::<T, ML<L, T>>(r, Rows::<L>::ML, i, &fields::convert(&L::M::lane(trial, c, spec), t));
             put::<T, SL<L, T>>(r, Rows::<L>::SL, i, &fields::convert(&L::S::lane(trial, c, cfg.sensor, spec), t));
             put::<T, PL<L, T>>(r, Rows::<L>::PL, i, &fields::convert(&L::P::lane(trial, c, spec), t));
-            put::<T, CL<L, T>>(r, Rows::<L>::CL, i, &fields::convert(&L::C::lane(trial, c, spec), t));
+            put::<T, CL<L, T>>(r, Rows::<L>::CL, i, &fields::convert(&L::C::lane(trial, c, cfg.controller, spec), t));
             put::<T, MS<L, T>>(r, Rows::<L>::MS, i, &fields::convert(&ms, t));
             put::<T, SS<L, T>>(
                 r,
@@ -195,7 +197,7 @@ fn read<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, first: u
     if draw {
         let n = k / nom.draw_every;
         for (i, z) in z.iter_mut().enumerate() {
-            *z = random::normal_at(nom.key, nom.cohort, first + i as u32, random::SENSOR_NOISE, n);
+            *z = random::normal_at(nom.key, nom.cohort, (first + i as u32) % nom.patients, random::SENSOR_NOISE, n);
         }
     }
     for (i, &z) in z.iter().enumerate() {
@@ -254,6 +256,7 @@ fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom
         let ms: MS<L, T> = get(r, Rows::<L>::MS, i);
         let ss: SS<L, T> = get(r, Rows::<L>::SS, i);
         let ps: PS<L, T> = get(r, Rows::<L>::PS, i);
+        let cl: CL<L, T> = get(r, Rows::<L>::CL, i);
         let cs: CS<L, T> = get(r, Rows::<L>::CS, i);
         let alive = b.alive::<L>(i);
         let g = L::M::glucose(&ms);
@@ -264,7 +267,7 @@ fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom
         }
         let (u, y, ps) = if CONTROL {
             let y = L::S::measure(&n.sensor, &sl, &ss, g);
-            let command = L::C::command(&n.controller, &cs, y);
+            let command = L::C::command(&n.controller, &cl, &cs, y);
             let u = L::P::deliver(&n.pump, &pl, &ps, command);
             b.rows[Rows::<L>::U][i] = u;
             b.rows[Rows::<L>::Y][i] = y;
@@ -279,7 +282,7 @@ fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom
         put(r, Rows::<L>::MS, i, &L::M::step(&n.model, gr, &ml, &ms, u));
         put(r, Rows::<L>::SS, i, &L::S::step(&n.sensor, gr, &sl, &ss, g));
         put(r, Rows::<L>::PS, i, &L::P::step(&n.pump, gr, &pl, &ps, u));
-        put(r, Rows::<L>::CS, i, &L::C::step(&n.controller, gr, &cs, u, y));
+        put(r, Rows::<L>::CS, i, &L::C::step(&n.controller, gr, &cl, &cs, u, y));
     }
 }
 
@@ -530,6 +533,7 @@ fn run_loop<T: Real + Uniform, L: Loop>(
         draw_every: L::S::draw_every(trial, cfg.sensor).max(1) as u32,
         key: random::key(trial.seed),
         cohort: c.index as u32,
+        patients: c.patient_count().max(1) as u32,
     };
     let grid = band_grid(trial);
     // a run of consecutive lanes (a shard's slice): its first lane's index counts the draws, and

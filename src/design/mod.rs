@@ -304,10 +304,48 @@ pub fn trial(
     Ok(out)
 }
 
+/// New gains for one cohort and the certificate recorded with them.
+#[derive(Clone, Debug)]
+pub struct NewGains {
+    pub observer_gains: [f64; 4],
+    pub controller_gains: [f64; 4],
+    pub glucose_range_mg_dl: (f64, f64),
+    pub observer_rate_per_min: f64,
+    pub controller_rate_per_min: f64,
+    /// Who found them (`designed_by`).
+    pub by: String,
+}
+
 /// `text` (a trial file) with each designed cohort's gains replaced and its certificate recorded
 /// (`certificate = { … }` in its `[[cohorts]]` table); cohorts without a winner are left as they
 /// are. Comments and layout are kept.
 pub fn rewrite(text: &str, designs: &[CohortDesign]) -> String {
+    let gains: Vec<Option<NewGains>> = designs
+        .iter()
+        .map(|d| {
+            d.winner.map(|w| {
+                let c = &d.candidates[w];
+                NewGains {
+                    observer_gains: c.observer_gains,
+                    controller_gains: c.controller_gains,
+                    glucose_range_mg_dl: d.glucose_range_mg_dl,
+                    observer_rate_per_min: c.observer_rate_per_min,
+                    controller_rate_per_min: c.controller_rate_per_min,
+                    by: format!(
+                        "aptrial design on {} (tuning seed {}, {} lanes)",
+                        d.trial, d.tuning_seed, d.tuning_lanes
+                    ),
+                }
+            })
+        })
+        .collect();
+    rewrite_gains(text, &gains)
+}
+
+/// `text` (a trial file) with cohort i's gains replaced by `gains[i]` and their certificate
+/// recorded (`certificate = { … }` in its `[[cohorts]]` table); cohorts with None are left as
+/// they are. Comments and layout are kept.
+pub fn rewrite_gains(text: &str, gains: &[Option<NewGains>]) -> String {
     let fmt = |v: &[f64; 4]| format!("[{}]", v.iter().map(|x| format!("{x:e}")).collect::<Vec<_>>().join(", "));
     let mut out = String::with_capacity(text.len() + 512);
     let mut cohort: Option<usize> = None;
@@ -323,8 +361,7 @@ pub fn rewrite(text: &str, designs: &[CohortDesign]) -> String {
             flush(&mut out, &mut pending);
             cohort = if t.starts_with("[[cohorts]]") { Some(cohort.map_or(0, |c| c + 1)) } else { None };
         }
-        let chosen = cohort.and_then(|ci| designs.get(ci)).and_then(|d| d.winner.map(|w| (d, &d.candidates[w])));
-        if let Some((d, c)) = chosen {
+        if let Some(c) = cohort.and_then(|ci| gains.get(ci)).and_then(Option::as_ref) {
             if t.starts_with("observer_gains") {
                 out.push_str(&format!("observer_gains = {}\n", fmt(&c.observer_gains)));
                 continue;
@@ -332,14 +369,12 @@ pub fn rewrite(text: &str, designs: &[CohortDesign]) -> String {
             if t.starts_with("controller_gains") {
                 out.push_str(&format!("controller_gains = {}\n", fmt(&c.controller_gains)));
                 pending = Some(format!(
-                    "certificate = {{ glucose_range_mg_dl = [{:?}, {:?}], observer_rate_per_min = {:e}, controller_rate_per_min = {:e}, designed_by = \"aptrial design on {} (tuning seed {}, {} lanes)\" }}\n",
-                    d.glucose_range_mg_dl.0,
-                    d.glucose_range_mg_dl.1,
+                    "certificate = {{ glucose_range_mg_dl = [{:?}, {:?}], observer_rate_per_min = {:e}, controller_rate_per_min = {:e}, designed_by = {:?} }}\n",
+                    c.glucose_range_mg_dl.0,
+                    c.glucose_range_mg_dl.1,
                     c.observer_rate_per_min,
                     c.controller_rate_per_min,
-                    d.trial,
-                    d.tuning_seed,
-                    d.tuning_lanes
+                    c.by
                 ));
                 continue;
             }

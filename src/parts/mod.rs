@@ -194,7 +194,7 @@ pub trait Controller: Part {
     /// The traces.csv column of each of its states (name and unit), in `State` order.
     const TRACE: &'static [&'static str];
     fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
-    fn lane(trial: &Trial, c: &Cohort, spec: &LaneSpec) -> Self::Lane<f64>;
+    fn lane(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec) -> Self::Lane<f64>;
     /// The state at t = 0 given the first measurement `y0`.
     fn initial(c: &Cohort, cfg: &Self::Config, spec: &LaneSpec, y0: f64) -> Self::State<f64>;
     /// Its steady state with the model at the operating point: where the loop is linearized.
@@ -202,7 +202,7 @@ pub trait Controller: Part {
     /// Whether it gives boluses at announced meals ([`Controller::bolus`]).
     const BOLUS: bool = false;
     /// The command (µU/min) at a control instant with measurement `y` (mg/dL).
-    fn command<T: Real>(n: &Self::Nominal<T>, s: &Self::State<T>, y: T) -> T;
+    fn command<T: Real>(n: &Self::Nominal<T>, p: &Self::Lane<T>, s: &Self::State<T>, y: T) -> T;
     /// The bolus (µU) it asks for at a meal announced as `grams` of carbohydrate, with the
     /// sensor's current measurement `y`.
     #[inline(always)]
@@ -210,9 +210,16 @@ pub trait Controller: Part {
         T::ZERO
     }
     /// The state's right-hand side with infusion `u` and measurement `y` held.
-    fn rhs<T: Real>(n: &Self::Nominal<T>, s: &Self::State<T>, u: T, y: T) -> Self::State<T>;
+    fn rhs<T: Real>(n: &Self::Nominal<T>, p: &Self::Lane<T>, s: &Self::State<T>, u: T, y: T) -> Self::State<T>;
     /// One RK4 step with `u` and `y` held.
-    fn step<T: Real>(n: &Self::Nominal<T>, g: &Grid<T>, s: &Self::State<T>, u: T, y: T) -> Self::State<T>;
+    fn step<T: Real>(
+        n: &Self::Nominal<T>,
+        g: &Grid<T>,
+        p: &Self::Lane<T>,
+        s: &Self::State<T>,
+        u: T,
+        y: T,
+    ) -> Self::State<T>;
     fn in_box<T: Real>(s: &Self::State<T>) -> bool;
 }
 

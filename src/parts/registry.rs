@@ -31,6 +31,14 @@ impl Parts {
         format!("{}/{}/{}/{}", self.model.kind(), self.sensor.kind(), self.pump.kind(), self.controller.kind())
     }
 
+    /// The paper's controller with a gain set per group of lanes, when the cohort uses it.
+    pub fn observer_sets(&self) -> Option<&super::controller::observer_feedback_sets::SetsConfig> {
+        match &self.controller {
+            ControllerSpec::ObserverFeedbackSets(c) => Some(c),
+            _ => None,
+        }
+    }
+
     /// The paper's controller's parameters, when the cohort uses it (certificates and design
     /// exist only for it).
     pub fn observer_feedback(&self) -> Option<&ObserverFeedbackConfig> {
@@ -194,6 +202,7 @@ registry! {
         Basal => super::controller::basal::Basal,
         Pid => super::controller::pid::Pid,
         BasalBolus => super::controller::basal_bolus::BasalBolus,
+        ObserverFeedbackSets => super::controller::observer_feedback_sets::ObserverFeedbackSets,
     ];
 }
 

@@ -1,5 +1,6 @@
 //! Per-lane parameters and initial states from a counter-based random stream keyed by
-//! (seed, cohort index, lane index): lane k is the same whatever the lane or thread count.
+//! (seed, cohort index, lane index): lane k is the same whatever the lane or thread count. (The
+//! lane index is its patient's, `Cohort::patient`, where a cohort's lanes repeat its patients.)
 
 use crate::model::Params;
 use crate::trial::{Cohort, Trial};
@@ -10,8 +11,11 @@ use rayon::prelude::*;
 /// One lane's perturbed plant and initial plant state [x1, x2, x3, x4].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LaneSpec {
-    /// The lane's index in its cohort (the counter of its random draws, `random::draw`).
+    /// The lane's index in its cohort.
     pub index: usize,
+    /// Its virtual patient (`Cohort::patient`: the index itself unless the cohort's lanes repeat
+    /// its patients): the counter of its random draws (`random::draw`).
+    pub patient: usize,
     pub params: Params,
     pub x0: [f64; 4],
 }
@@ -39,7 +43,8 @@ fn uniform01(rng: &mut ChaCha8Rng) -> f64 {
 /// `model::PARAM_NAMES` and x1..x4 order, whether or not they vary, so adding variability to one
 /// parameter does not reshuffle the others.
 pub fn lane(trial: &Trial, c: &Cohort, lane: usize) -> LaneSpec {
-    let mut rng = stream(trial.seed, c.index, lane);
+    let patient = c.patient(lane);
+    let mut rng = stream(trial.seed, c.index, patient);
     let nominal = c.nominal.to_array();
     let half = trial.variability.to_array();
     let mut p = [0.0; 8];
@@ -51,7 +56,7 @@ pub fn lane(trial: &Trial, c: &Cohort, lane: usize) -> LaneSpec {
     for (j, x) in x0.iter_mut().enumerate() {
         *x = c.initial[j].at(uniform01(&mut rng));
     }
-    LaneSpec { index: lane, params: Params::from_array(p), x0 }
+    LaneSpec { index: lane, patient, params: Params::from_array(p), x0 }
 }
 
 /// Every lane of cohort `c`, in lane order (in parallel).

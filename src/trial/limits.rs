@@ -26,6 +26,8 @@ pub const MAX_THREADS: usize = 1024;
 pub const MAX_TRACED_SAMPLES: usize = 20_000_000;
 /// Lanes of `aptrial design`'s tuning cohort per candidate (15 candidates per cohort).
 pub const MAX_TUNING_LANES: usize = 100_000;
+/// Gain sets of one `observer_feedback_sets` cohort (a generation of `aptrial tune`).
+pub const MAX_GAIN_SETS: usize = 4096;
 /// Shards of one trial (`--shard I/N`, `aptrial merge`): 10^3 shards are the documented scale,
 /// and each shard folder is opened once by a merge.
 pub const MAX_SHARDS: usize = 100_000;

@@ -219,6 +219,11 @@ pub struct Cohort {
     /// The subject's nominal parameters (the observer's and controller's model).
     pub nominal: Params,
     pub lanes: usize,
+    /// Lanes repeat the first `patients` virtual patients (lane k is patient k mod patients, the
+    /// same parameters and random draws): a cohort whose controller runs several gain sets on
+    /// the same patients (`observer_feedback_sets`). None: every lane is its own patient.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub patients: Option<usize>,
     pub target_mg_dl: f64,
     pub u_max_u_per_h: f64,
     pub u_max_uu_per_min: f64,
@@ -235,6 +240,16 @@ pub struct Cohort {
 }
 
 impl Cohort {
+    /// The virtual patient of lane `lane` (`patients`).
+    pub fn patient(&self, lane: usize) -> usize {
+        self.patients.map_or(lane, |p| lane % p.max(1))
+    }
+
+    /// How many different virtual patients the cohort's lanes are.
+    pub fn patient_count(&self) -> usize {
+        self.patients.unwrap_or(self.lanes).min(self.lanes)
+    }
+
     /// The certified rates recorded with the gains (`aptrial design`), if any.
     pub fn certificate(&self) -> Option<&CertificateFile> {
         self.parts.observer_feedback()?.certificate.as_ref()

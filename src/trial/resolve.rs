@@ -171,7 +171,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
 fn check_rk4(cx: &Ctx, trial: &mut Trial) -> Result<(), TrialError> {
     for i in 0..trial.cohorts.len() {
         let c = &trial.cohorts[i];
-        if c.parts.observer_feedback().is_some() {
+        if c.parts.observer_feedback().is_some() || c.parts.observer_sets().is_some() {
             continue;
         }
         let rk4 = stability::cohort_rk4(trial, c).ok_or_else(|| {
@@ -399,9 +399,46 @@ fn resolve_cohort(
     }
     // the paper's controller: its linearization names the gain that sets the limit; any other
     // loop is checked by `check_rk4` once the trial is built
-    let rk4 = match parts.observer_feedback() {
-        Some(of) => paper_rk4(cx, index, &label, nominal, op, dt.0, meal_model, of)?,
-        None => stability::Rk4Limit::unchecked(),
+    let mut patients = None;
+    let rk4 = match (parts.observer_feedback(), parts.observer_sets()) {
+        (Some(of), _) => paper_rk4(cx, index, &label, nominal, op, dt.0, meal_model, of)?,
+        (None, Some(sets)) => {
+            // lanes = sets × patients, and every set within RK4's limit (the tightest is kept)
+            let n = sets.sets.len();
+            if !lanes.is_multiple_of(n) {
+                let field = if ov.lanes.is_some() { "--lanes".to_string() } else { f("lanes") };
+                return Err(cx.err(
+                    field,
+                    format!(
+                        "expected a multiple of the controller's {n} gain sets (each set runs on the same lanes / {n}                          patients), found {lanes}"
+                    ),
+                ));
+            }
+            patients = Some(lanes / n);
+            let mut tightest: Option<stability::Rk4Limit> = None;
+            for (s, set) in sets.sets.iter().enumerate() {
+                let rk4 =
+                    paper_rk4(cx, index, &label, nominal, op, dt.0, meal_model, &set.config()).map_err(
+                        |e| match e {
+                            TrialError::Invalid { path, field, message } => TrialError::Invalid {
+                                path,
+                                field: if field == "dt_min" {
+                                    field
+                                } else {
+                                    f(&format!("controller.controller_gains[{s}]"))
+                                },
+                                message: format!("gain set {s}: {message}"),
+                            },
+                            other => other,
+                        },
+                    )?;
+                if tightest.as_ref().is_none_or(|t| rk4.max_dt_min < t.max_dt_min) {
+                    tightest = Some(rk4);
+                }
+            }
+            tightest.unwrap_or_else(stability::Rk4Limit::unchecked)
+        }
+        (None, None) => stability::Rk4Limit::unchecked(),
     };
     Ok(Cohort {
         index,
@@ -409,6 +446,7 @@ fn resolve_cohort(
         subject,
         nominal,
         lanes,
+        patients,
         target_mg_dl: target,
         u_max_u_per_h,
         u_max_uu_per_min: u_max,

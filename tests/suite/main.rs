@@ -25,4 +25,5 @@ mod shader;
 mod shards;
 mod slurm;
 mod stream;
+mod tune;
 mod twins;

@@ -2,7 +2,7 @@
 
 use crate::common;
 
-use aptrial::parts::Controller;
+use aptrial::parts::{Controller, Empty};
 use aptrial::sim::sampling;
 use aptrial::trial::subjects;
 use common::{BASE, trial};
@@ -99,9 +99,9 @@ fn linearization_matches_finite_differences_of_the_kernel() {
     let field = |z: &[f64; 10]| -> [f64; 10] {
         let x = IvpState { x1: z[0], x2: z[1], x3: z[2], x4: z[3], d1: z[4], d2: z[5] };
         let h = ObserverState { h1: z[6], h2: z[7], h3: z[8], h4: z[9] };
-        let u = ObserverFeedback::command(&nom.controller, &h, z[0]);
+        let u = ObserverFeedback::command(&nom.controller, &Empty::new(), &h, z[0]);
         let dx = Ivp::rhs(&gut, &lane, &x, u);
-        let dh = ObserverFeedback::rhs(&nom.controller, &h, u, z[0]);
+        let dh = ObserverFeedback::rhs(&nom.controller, &Empty::new(), &h, u, z[0]);
         [dx.x1, dx.x2, dx.x3, dx.x4, dx.d1, dx.d2, dh.h1, dh.h2, dh.h3, dh.h4]
     };
     let x = c.operating_point.x;

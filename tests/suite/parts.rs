@@ -433,7 +433,7 @@ fn basal_checks_its_rate_and_is_not_certified() {
     let e = rejected(&parts.replace("kind = \"observer_feedback\"", "kind = \"basal\""));
     assert!(
         e.contains("cohorts[0].controller.")
-            && e.contains("controller kind `observer_feedback`, not of controller kind `basal`"),
+            && e.contains("a parameter of controller kind `observer_feedback` and controller kind `observer_feedback_sets`, not of controller kind `basal`"),
         "{e}"
     );
     let e = rejected(&basal(BASE).replace("kind = \"basal\"", "kind = \"basal\"\nrate_u_per_h = -1.0"));

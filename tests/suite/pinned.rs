@@ -1,7 +1,6 @@
-//! The shipped trials' results, pinned: lanes.csv and bands.csv of every trial in `trials/` and
-//! `trials/compare/`, f64
-//! and f32, on the CPU and on lavapipe, hashed and compared with the values the code gave when
-//! they were pinned. A change that moves any number of a shipped trial fails here; update a pin
+//! The shipped trials' results, pinned: lanes.csv and bands.csv of every trial in `trials/`,
+//! `trials/compare/` and `trials/tuned/`, f64 and f32, on the CPU and on lavapipe, hashed and
+//! compared with the values the code gave when they were pinned. A change that moves any number of a shipped trial fails here; update a pin
 //! only when an issue says that trial's results should change, and say so in the commit. (The
 //! GPU pins are of lavapipe's arithmetic: on another adapter they are skipped.)
 
@@ -17,7 +16,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 }
 
 /// (trial file, precision, FNV-1a of lanes.csv, of bands.csv).
-const PINS: [(&str, &str, u64, u64); 28] = [
+const PINS: [(&str, &str, u64, u64); 30] = [
     ("observer.toml", "f64", 0x9e21c735bfbf0d6e, 0x63f6e63613b94b2b),
     ("observer.toml", "f32", 0xc2898e0c8020aee0, 0x63f6e63613b94b2b),
     ("scenario1.toml", "f64", 0x676df0bb5cbe15fd, 0x0e4c172d60eb1126),
@@ -46,11 +45,14 @@ const PINS: [(&str, &str, u64, u64); 28] = [
     ("compare/pid_cgm.toml", "f32", 0xb1e21b4685fdf9cf, 0x7fbc9d92e9427913),
     ("compare/pid_ideal.toml", "f64", 0x7faea3f0d03e60d3, 0x0a3c6d19e848b282),
     ("compare/pid_ideal.toml", "f32", 0x3553c286e7a4107b, 0x127c4bddad5e042e),
+    ("tuned/scenario2c.toml", "f64", 0x066493e48d0148ad, 0x2383b65d6308156d),
+    ("tuned/scenario2c.toml", "f32", 0x7a05979bbd37c8e8, 0xe8331e920c999115),
 ];
 
 /// (trial file, precision, FNV-1a of lanes.csv, of bands.csv) on lavapipe, pinned from the code
-/// before the loop was made of parts (c56184c); trials/compare/ when it was written.
-const GPU_PINS: [(&str, &str, u64, u64); 28] = [
+/// before the loop was made of parts (c56184c); trials/compare/ and trials/tuned/ when each was
+/// written.
+const GPU_PINS: [(&str, &str, u64, u64); 30] = [
     ("observer.toml", "f64", 0xf758d17b093486b5, 0x63f6e63613b94b2b),
     ("observer.toml", "f32", 0xf408c1719bd5d701, 0x63f6e63613b94b2b),
     ("scenario1.toml", "f64", 0x42ffe7559a721229, 0x0e4c172d60eb1126),
@@ -79,6 +81,8 @@ const GPU_PINS: [(&str, &str, u64, u64); 28] = [
     ("compare/pid_cgm.toml", "f32", 0x1a3cb94c74dbd573, 0xfaa781af928811d8),
     ("compare/pid_ideal.toml", "f64", 0xe75a22ae2e2fe02f, 0x0a3c6d19e848b282),
     ("compare/pid_ideal.toml", "f32", 0xdc43feaa833d3a0e, 0xcee7697ab7725fec),
+    ("tuned/scenario2c.toml", "f64", 0xbfdf9f62a424c3f8, 0x2383b65d6308156d),
+    ("tuned/scenario2c.toml", "f32", 0xf4d2bd701567b5a5, 0x55f14dec121a8205),
 ];
 
 /// lanes.csv and bands.csv of a run, hashed.
@@ -124,7 +128,7 @@ fn shipped_trials_give_the_pinned_bytes_on_lavapipe() {
 fn shipped_trials_give_the_pinned_bytes() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials");
     let mut shipped: Vec<String> = Vec::new();
-    for sub in ["", "compare/"] {
+    for sub in ["", "compare/", "tuned/"] {
         shipped.extend(
             std::fs::read_dir(dir.join(sub))
                 .unwrap()

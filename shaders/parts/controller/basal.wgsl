@@ -1,12 +1,12 @@
 // The `basal` controller: the twin of src/parts/controller/basal.rs.
 
 // Twin: Basal::command.
-fn controller_command(n: ControllerNominal, s: ControllerState, y: R) -> R {
+fn controller_command(n: ControllerNominal, p: ControllerLane, s: ControllerState, y: R) -> R {
     return n.u;
 }
 
 // Twin: Basal::step.
-fn controller_step(n: ControllerNominal, g: Grid, s: ControllerState, u: R, y: R) -> ControllerState {
+fn controller_step(n: ControllerNominal, g: Grid, p: ControllerLane, s: ControllerState, u: R, y: R) -> ControllerState {
     return s;
 }
 

@@ -2,7 +2,7 @@
 // the same operation order.
 
 // Twin: BasalBolus::command.
-fn controller_command(n: ControllerNominal, s: ControllerState, y: R) -> R {
+fn controller_command(n: ControllerNominal, p: ControllerLane, s: ControllerState, y: R) -> R {
     return n.u;
 }
 
@@ -13,7 +13,7 @@ fn controller_bolus(n: ControllerNominal, p: ControllerLane, s: ControllerState,
 }
 
 // Twin: BasalBolus::step.
-fn controller_step(n: ControllerNominal, g: Grid, s: ControllerState, u: R, y: R) -> ControllerState {
+fn controller_step(n: ControllerNominal, g: Grid, p: ControllerLane, s: ControllerState, u: R, y: R) -> ControllerState {
     return s;
 }
 

@@ -1,44 +1,8 @@
-// The `observer_feedback` controller: the twin of src/parts/controller/observer_feedback.rs
-// (command, rhs, step, in_box), the same operation order.
+// The `observer_feedback` controller: the twin of src/parts/controller/observer_feedback.rs. Its
+// functions are observer_core.wgsl's (prepended to this file); the gains are in the nominal
+// uniform.
 
-// Twin: ObserverFeedback::command.
-fn controller_command(n: ControllerNominal, s: ControllerState, y: R) -> R {
-    let d4 = n.k[3] * (s.h4 - n.xs[3]);
-    let d3 = fma(n.k[2], s.h3 - n.xs[2], d4);
-    let d2 = fma(n.k[1], s.h2 - n.xs[1], d3);
-    let du = fma(n.k[0], s.h1 - n.xs[0], d2);
-    return n.u_b + du;
-}
-
-// Twin: ObserverFeedback::rhs.
-fn observer_rhs(n: ControllerNominal, s: ControllerState, u: R, y: R) -> ControllerState {
-    let e = s.h1 - y;
-    return ControllerState(
-        fma(n.l[0], e, fma(-n.p1, s.h1, fma(-s.h2, y, n.egp))),
-        fma(n.l[1], e, fma(n.p3, s.h3, -(n.p2 * s.h2))),
-        fma(n.l[2], e, n.p4 * (s.h4 - s.h3)),
-        fma(n.l[3], e, fma(n.p6, u, -(n.p5 * s.h4))),
-    );
-}
-
-// Twin: ObserverFeedback::step (parts::rk4).
-fn controller_step(n: ControllerNominal, g: Grid, s: ControllerState, u: R, y: R) -> ControllerState {
-    let k1 = observer_rhs(n, s, u, y);
-    let k2 = observer_rhs(n, ControllerState_axpy(g.half_dt, k1, s), u, y);
-    var sum = ControllerState_axpy(R(2.0), k2, k1);
-    let k3 = observer_rhs(n, ControllerState_axpy(g.half_dt, k2, s), u, y);
-    sum = ControllerState_axpy(R(2.0), k3, sum);
-    let k4 = observer_rhs(n, ControllerState_axpy(g.dt, k3, s), u, y);
-    sum = ControllerState_axpy(R(1.0), k4, sum);
-    return ControllerState_axpy(g.dt_6, sum, s);
-}
-
-// Twin: ObserverFeedback::in_box (parts::bounded).
-fn controller_in_box(s: ControllerState) -> bool {
-    return ControllerState_bounded(s);
-}
-
-// Twin: Controller::bolus's default (no boluses).
-fn controller_bolus(n: ControllerNominal, p: ControllerLane, s: ControllerState, y: R, grams: R) -> R {
-    return R(0.0);
+// Twin: ObserverFeedback's nominal as the core (the same values).
+fn observer_core(n: ControllerNominal, p: ControllerLane) -> ObserverCore {
+    return ObserverCore(n.p1, n.p2, n.p3, n.p4, n.p5, n.egp, n.p6, n.l, n.k, n.xs, n.u_b);
 }

@@ -2,28 +2,28 @@
 // same operation order.
 
 // Twin: Pid::command.
-fn controller_command(n: ControllerNominal, s: ControllerState, y: R) -> R {
+fn controller_command(n: ControllerNominal, p: ControllerLane, s: ControllerState, y: R) -> R {
     let e = y - n.setpoint;
     let d = (y - s.filtered) * n.inv_tf;
     return fma(n.kd, d, fma(n.ki, s.integral, fma(n.kp, e, n.u_b)));
 }
 
 // Twin: Pid::rhs (conditional integration).
-fn pid_rhs(n: ControllerNominal, s: ControllerState, y: R) -> ControllerState {
+fn pid_rhs(n: ControllerNominal, p: ControllerLane, s: ControllerState, y: R) -> ControllerState {
     let e = y - n.setpoint;
-    let c = controller_command(n, s, y);
+    let c = controller_command(n, p, s, y);
     let wound = ((c >= n.u_max) & (e > 0.0)) | ((c <= 0.0) & (e < 0.0));
     return ControllerState(select(e, R(0.0), wound), (y - s.filtered) * n.inv_tf);
 }
 
 // Twin: Pid::step (parts::rk4).
-fn controller_step(n: ControllerNominal, g: Grid, s: ControllerState, u: R, y: R) -> ControllerState {
-    let k1 = pid_rhs(n, s, y);
-    let k2 = pid_rhs(n, ControllerState_axpy(g.half_dt, k1, s), y);
+fn controller_step(n: ControllerNominal, g: Grid, p: ControllerLane, s: ControllerState, u: R, y: R) -> ControllerState {
+    let k1 = pid_rhs(n, p, s, y);
+    let k2 = pid_rhs(n, p, ControllerState_axpy(g.half_dt, k1, s), y);
     var sum = ControllerState_axpy(R(2.0), k2, k1);
-    let k3 = pid_rhs(n, ControllerState_axpy(g.half_dt, k2, s), y);
+    let k3 = pid_rhs(n, p, ControllerState_axpy(g.half_dt, k2, s), y);
     sum = ControllerState_axpy(R(2.0), k3, sum);
-    let k4 = pid_rhs(n, ControllerState_axpy(g.dt, k3, s), y);
+    let k4 = pid_rhs(n, p, ControllerState_axpy(g.dt, k3, s), y);
     sum = ControllerState_axpy(R(1.0), k4, sum);
     return ControllerState_axpy(g.dt_6, sum, s);
 }

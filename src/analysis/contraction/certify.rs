@@ -421,3 +421,46 @@ pub fn text(t: &TrialCertificate) -> String {
     }
     s
 }
+
+/// J_c of the controller gains `k` at the vertices of the glucose × x2 box (model units).
+pub fn controller_jacobians(
+    p: &crate::model::Params,
+    u_max_u_per_h: f64,
+    glucose: (f64, f64),
+    k: &[f64; 4],
+) -> Vec<M4> {
+    vertices(glucose, x2_range(p, u_max_u_per_h)).iter().map(|v| j_controller(p, k, v, 1.0)).collect()
+}
+
+/// The best constant metric for the controller gains `k` over the box (the semidefinite program
+/// bisected, as `aptrial certify` does) and the rate it certifies, recomputed from it.
+pub fn controller_metric(
+    p: &crate::model::Params,
+    u_max_u_per_h: f64,
+    glucose: (f64, f64),
+    k: &[f64; 4],
+) -> Option<(M4, f64)> {
+    let js = controller_jacobians(p, u_max_u_per_h, glucose, k);
+    let m = metric(&js.iter().map(scaled).collect::<Vec<_>>())?;
+    let mat = M4::from_fn(|i, j| m.metric[i][j]);
+    let rate = metric_rate(&mat, &js)?;
+    Some((mat, rate))
+}
+
+/// The best rate any of `metrics` (model units) certifies for the controller gains `k` over the
+/// box, with that metric's index: a certificate for k when positive (each check is one
+/// eigenvalue problem per vertex, no semidefinite program).
+pub fn controller_rate_under(
+    p: &crate::model::Params,
+    u_max_u_per_h: f64,
+    glucose: (f64, f64),
+    k: &[f64; 4],
+    metrics: &[M4],
+) -> Option<(f64, usize)> {
+    let js = controller_jacobians(p, u_max_u_per_h, glucose, k);
+    metrics
+        .iter()
+        .enumerate()
+        .filter_map(|(i, m)| metric_rate(m, &js).map(|r| (r, i)))
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+}

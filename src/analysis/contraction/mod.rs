@@ -12,7 +12,7 @@ use crate::parts::controller::observer_feedback::{
     ObserverFeedback, ObserverFeedbackConfig, ObserverNominal, ObserverState,
 };
 use crate::parts::model::ivp::{Ivp, IvpLane, IvpNominal, IvpState};
-use crate::parts::{Controller, Model, Part, fields};
+use crate::parts::{Controller, Empty, Model, Part, fields};
 use crate::sim::dual::{self, Dual};
 use crate::sim::real::Real;
 use crate::trial::{Cohort, Trial};
@@ -69,7 +69,7 @@ pub fn j_observer(p: &Params, l: &[f64; 4], x1: f64) -> M4 {
     let n: ObserverNominal<Dual> = dual::constants(&observer_nominal(p, l, &[0.0; 4]));
     let j = dual::jacobian(&[x1, 0.0, 0.0, 0.0], 4, |z| {
         let h: ObserverState<Dual> = dual::slice(z, 0);
-        fields::to_vec(&ObserverFeedback::rhs(&n, &h, Dual::ZERO, Dual::constant(x1)))
+        fields::to_vec(&ObserverFeedback::rhs(&n, &Empty::new(), &h, Dual::ZERO, Dual::constant(x1)))
     });
     M4::from_fn(|i, k| j[(i, k)])
 }
@@ -90,7 +90,12 @@ pub fn j_controller(p: &Params, k: &[f64; 4], v: &Vertex, sigma: f64) -> M4 {
     let gut: IvpNominal<Dual> = dual::constants(&IvpNominal::default());
     let j = dual::jacobian(&[v.x1_mg_dl, v.x2_per_min, 0.0, 0.0], 4, |z| {
         let x = IvpState { x1: z[0], x2: z[1], x3: z[2], x4: z[3], d1: Dual::ZERO, d2: Dual::ZERO };
-        let c = ObserverFeedback::command(&n, &ObserverState { h1: z[0], h2: z[1], h3: z[2], h4: z[3] }, z[0]);
+        let c = ObserverFeedback::command(
+            &n,
+            &Empty::new(),
+            &ObserverState { h1: z[0], h2: z[1], h3: z[2], h4: z[3] },
+            z[0],
+        );
         let u = Dual { v: c.v, d: sigma * c.d };
         fields::to_vec(&Ivp::rhs(&gut, &lane, &x, u))
     });

@@ -777,6 +777,7 @@ impl Context {
                     key_lo: seed_key[0],
                     key_hi: seed_key[1],
                     rng_cohort: cohorts[ci].0.index as u32,
+                    rng_patients: cohorts[ci].0.patient_count().max(1) as u32,
                     read_every: lp.read_every as u32,
                     draw_every: lp.draw_every as u32,
                     metrics_on_sensor: u32::from(cohorts[ci].0.metrics_on == crate::trial::MetricsOn::Sensor),
@@ -948,7 +949,7 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
             fill(plant, &mut at, &L::M::lane(trial, c, spec));
             fill(plant, &mut at, &L::S::lane(trial, c, &sensor, spec));
             fill(plant, &mut at, &L::P::lane(trial, c, spec));
-            fill(plant, &mut at, &L::C::lane(trial, c, spec));
+            fill(plant, &mut at, &L::C::lane(trial, c, &controller, spec));
             let ms = L::M::initial(c, spec);
             let g0 = L::M::glucose(&ms);
             let mut at = 0;

@@ -150,6 +150,9 @@ pub struct Dispatch {
     pub key_lo: u32,
     pub key_hi: u32,
     pub rng_cohort: u32,
+    /// The cohort's virtual patients (`Cohort::patient_count`): a lane's draws are its
+    /// patient's, lane mod rng_patients.
+    pub rng_patients: u32,
     /// The sensor's steps between readings (0: it takes none) and readings between its random
     /// draws; the steps to the next reading, the next draw's index and the readings to it (set by
     /// [`Dispatch::set_clock`]).
@@ -164,7 +167,7 @@ pub struct Dispatch {
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 30] = [
+    pub const FIELDS: [&str; 31] = [
         "lane_count",
         "stride",
         "step_begin",
@@ -189,6 +192,7 @@ impl Dispatch {
         "key_lo",
         "key_hi",
         "rng_cohort",
+        "rng_patients",
         "read_every",
         "draw_every",
         "to_read",

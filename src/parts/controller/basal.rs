@@ -59,7 +59,7 @@ impl Controller for Basal {
         BasalNominal { u: cfg.rate_u_per_h.map_or(c.operating_point.u_b, |r| r * UU_PER_MIN_PER_U_PER_H) }
     }
 
-    fn lane(_: &Trial, _: &Cohort, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Trial, _: &Cohort, _: &Self::Config, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
 
@@ -73,17 +73,17 @@ impl Controller for Basal {
 
     /// The rate, whatever the reading. WGSL twin: `controller_command`.
     #[inline(always)]
-    fn command<T: Real>(n: &BasalNominal<T>, _: &Empty<T>, _: T) -> T {
+    fn command<T: Real>(n: &BasalNominal<T>, _: &Empty<T>, _: &Empty<T>, _: T) -> T {
         n.u
     }
 
     #[inline(always)]
-    fn rhs<T: Real>(_: &BasalNominal<T>, s: &Empty<T>, _: T, _: T) -> Empty<T> {
+    fn rhs<T: Real>(_: &BasalNominal<T>, _: &Empty<T>, s: &Empty<T>, _: T, _: T) -> Empty<T> {
         *s
     }
 
     #[inline(always)]
-    fn step<T: Real>(_: &BasalNominal<T>, _: &Grid<T>, s: &Empty<T>, _: T, _: T) -> Empty<T> {
+    fn step<T: Real>(_: &BasalNominal<T>, _: &Grid<T>, _: &Empty<T>, s: &Empty<T>, _: T, _: T) -> Empty<T> {
         *s
     }
 

@@ -135,8 +135,8 @@ impl Controller for BasalBolus {
         }
     }
 
-    fn lane(trial: &Trial, c: &Cohort, spec: &LaneSpec) -> BasalBolusLane<f64> {
-        BasalBolusLane { carb_factor: trial.variability.carb_count.factor(trial.seed, c.index, spec.index) }
+    fn lane(trial: &Trial, c: &Cohort, _: &Self::Config, spec: &LaneSpec) -> BasalBolusLane<f64> {
+        BasalBolusLane { carb_factor: trial.variability.carb_count.factor(trial.seed, c.index, spec.patient) }
     }
 
     fn initial(_: &Cohort, _: &BasalBolusConfig, _: &LaneSpec, _: f64) -> Empty<f64> {
@@ -149,7 +149,7 @@ impl Controller for BasalBolus {
 
     /// The basal rate. WGSL twin: `controller_command`.
     #[inline(always)]
-    fn command<T: Real>(n: &BasalBolusNominal<T>, _: &Empty<T>, _: T) -> T {
+    fn command<T: Real>(n: &BasalBolusNominal<T>, _: &BasalBolusLane<T>, _: &Empty<T>, _: T) -> T {
         n.u
     }
 
@@ -161,12 +161,19 @@ impl Controller for BasalBolus {
     }
 
     #[inline(always)]
-    fn rhs<T: Real>(_: &BasalBolusNominal<T>, s: &Empty<T>, _: T, _: T) -> Empty<T> {
+    fn rhs<T: Real>(_: &BasalBolusNominal<T>, _: &BasalBolusLane<T>, s: &Empty<T>, _: T, _: T) -> Empty<T> {
         *s
     }
 
     #[inline(always)]
-    fn step<T: Real>(_: &BasalBolusNominal<T>, _: &Grid<T>, s: &Empty<T>, _: T, _: T) -> Empty<T> {
+    fn step<T: Real>(
+        _: &BasalBolusNominal<T>,
+        _: &Grid<T>,
+        _: &BasalBolusLane<T>,
+        s: &Empty<T>,
+        _: T,
+        _: T,
+    ) -> Empty<T> {
         *s
     }
 

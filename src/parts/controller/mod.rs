@@ -4,4 +4,5 @@
 pub mod basal;
 pub mod basal_bolus;
 pub mod observer_feedback;
+pub mod observer_feedback_sets;
 pub mod pid;

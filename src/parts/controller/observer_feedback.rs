@@ -1,7 +1,7 @@
 //! `observer_feedback`: the paper's extended-Luenberger observer on the nominal model,
 //! ĥ' = f(ĥ, u, y) + L (ĥ1 − y), and the state feedback u = u_b + K (ĥ − x*) around the operating
 //! point (docs/MODEL.md, "Observer" and "Controller"); the pump clamps it.
-//! WGSL twin: shaders/parts/controller/observer_feedback.wgsl.
+//! WGSL twin: shaders/parts/controller/observer_core.wgsl (with observer_feedback.wgsl).
 
 use crate::error::TrialError;
 use crate::model::{GLUCOSE_MAX_MG_DL, OperatingPoint, Params};
@@ -59,12 +59,20 @@ impl Part for ObserverFeedback {
     const KIND: &'static str = "observer_feedback";
     const ABOUT: &'static str = "the paper's extended-Luenberger observer and state feedback around x*";
     const FIELDS: &'static [&'static str] = &["observer_gains", "controller_gains", "certificate"];
-    const WGSL: &'static str = include_str!("../../../shaders/parts/controller/observer_feedback.wgsl");
+    const WGSL: &'static str = concat!(
+        include_str!("../../../shaders/parts/controller/observer_core.wgsl"),
+        include_str!("../../../shaders/parts/controller/observer_feedback.wgsl")
+    );
     type File = ObserverFeedbackFile;
     type Config = ObserverFeedbackConfig;
     type Nominal<T: Elem> = ObserverNominal<T>;
     type Lane<T: Elem> = Empty<T>;
     type State<T: Elem> = ObserverState<T>;
+
+    /// `ObserverCore`, the struct observer_core.wgsl's functions take (`ObserverNominal`'s fields).
+    fn wgsl_types() -> String {
+        crate::parts::fields::wgsl_struct::<ObserverNominal<f64>>("ObserverCore")
+    }
 
     fn resolve(cx: &PartCx, f: ObserverFeedbackFile) -> Result<ObserverFeedbackConfig, TrialError> {
         for (k, v) in f.observer_gains.iter().enumerate() {
@@ -104,7 +112,7 @@ impl Controller for ObserverFeedback {
         ObserverNominal::of(&c.nominal, cfg.observer_gains, cfg.controller_gains, &c.operating_point)
     }
 
-    fn lane(_: &Trial, _: &Cohort, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Trial, _: &Cohort, _: &ObserverFeedbackConfig, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
 
@@ -121,7 +129,7 @@ impl Controller for ObserverFeedback {
 
     /// u_b + K (ĥ − x*), µU/min, the pump's clamp left to the pump. WGSL twin: `controller_command`.
     #[inline(always)]
-    fn command<T: Real>(n: &ObserverNominal<T>, s: &ObserverState<T>, _: T) -> T {
+    fn command<T: Real>(n: &ObserverNominal<T>, _: &Empty<T>, s: &ObserverState<T>, _: T) -> T {
         let d4 = n.k[3] * (s.h4 - n.xs[3]);
         let d3 = n.k[2].fma(s.h3 - n.xs[2], d4);
         let d2 = n.k[1].fma(s.h2 - n.xs[1], d3);
@@ -132,7 +140,7 @@ impl Controller for ObserverFeedback {
     /// The nominal model driven by u and the measurement y (no meal), corrected by L (ĥ1 − y).
     /// WGSL twin: `observer_rhs`.
     #[inline(always)]
-    fn rhs<T: Real>(n: &ObserverNominal<T>, s: &ObserverState<T>, u: T, y: T) -> ObserverState<T> {
+    fn rhs<T: Real>(n: &ObserverNominal<T>, _: &Empty<T>, s: &ObserverState<T>, u: T, y: T) -> ObserverState<T> {
         let e = s.h1 - y;
         ObserverState {
             h1: n.l[0].fma(e, (-n.p1).fma(s.h1, (-s.h2).fma(y, n.egp))),
@@ -144,8 +152,15 @@ impl Controller for ObserverFeedback {
 
     /// WGSL twin: `controller_step`.
     #[inline(always)]
-    fn step<T: Real>(n: &ObserverNominal<T>, g: &Grid<T>, s: &ObserverState<T>, u: T, y: T) -> ObserverState<T> {
-        rk4(g, s, |h| Self::rhs(n, h, u, y))
+    fn step<T: Real>(
+        n: &ObserverNominal<T>,
+        g: &Grid<T>,
+        p: &Empty<T>,
+        s: &ObserverState<T>,
+        u: T,
+        y: T,
+    ) -> ObserverState<T> {
+        rk4(g, s, |h| Self::rhs(n, p, h, u, y))
     }
 
     #[inline(always)]

@@ -99,7 +99,7 @@ impl Controller for Pid {
         }
     }
 
-    fn lane(_: &Trial, _: &Cohort, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Trial, _: &Cohort, _: &PidConfig, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
 
@@ -114,7 +114,7 @@ impl Controller for Pid {
 
     /// u_b + kp e + ki I + kd (y − y_f)/T_f, unclamped. WGSL twin: `controller_command`.
     #[inline(always)]
-    fn command<T: Real>(n: &PidNominal<T>, s: &PidState<T>, y: T) -> T {
+    fn command<T: Real>(n: &PidNominal<T>, _: &Empty<T>, s: &PidState<T>, y: T) -> T {
         let e = y - n.setpoint;
         let d = (y - s.filtered) * n.inv_tf;
         n.kd.fma(d, n.ki.fma(s.integral, n.kp.fma(e, n.u_b)))
@@ -123,17 +123,17 @@ impl Controller for Pid {
     /// I' = e but 0 while the command is beyond [0, u_max] in e's direction; y_f' = (y − y_f)/T_f.
     /// WGSL twin: `pid_rhs`.
     #[inline(always)]
-    fn rhs<T: Real>(n: &PidNominal<T>, s: &PidState<T>, _: T, y: T) -> PidState<T> {
+    fn rhs<T: Real>(n: &PidNominal<T>, p: &Empty<T>, s: &PidState<T>, _: T, y: T) -> PidState<T> {
         let e = y - n.setpoint;
-        let c = Self::command(n, s, y);
+        let c = Self::command(n, p, s, y);
         let wound = ((c >= n.u_max) & (e > T::ZERO)) | ((c <= T::ZERO) & (e < T::ZERO));
         PidState { integral: crate::sim::real::select(wound, T::ZERO, e), filtered: (y - s.filtered) * n.inv_tf }
     }
 
     /// WGSL twin: `controller_step`.
     #[inline(always)]
-    fn step<T: Real>(n: &PidNominal<T>, g: &Grid<T>, s: &PidState<T>, u: T, y: T) -> PidState<T> {
-        rk4(g, s, |h| Self::rhs(n, h, u, y))
+    fn step<T: Real>(n: &PidNominal<T>, g: &Grid<T>, p: &Empty<T>, s: &PidState<T>, u: T, y: T) -> PidState<T> {
+        rk4(g, s, |h| Self::rhs(n, p, h, u, y))
     }
 
     #[inline(always)]

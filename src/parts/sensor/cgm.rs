@@ -203,7 +203,7 @@ impl Sensor for Cgm {
 
     /// τ = tau_min (1 + v (2u − 1)), u the lane's draw 1 of stream `random::SENSOR_LANE`.
     fn lane(trial: &Trial, c: &Cohort, cfg: &CgmConfig, spec: &LaneSpec) -> CgmLane<f64> {
-        let u = uniform_f64(trial.seed, c.index, spec.index, SENSOR_LANE, 1);
+        let u = uniform_f64(trial.seed, c.index, spec.patient, SENSOR_LANE, 1);
         let tau = cfg.tau_min * (1.0 + cfg.tau_variability * (2.0 * u - 1.0));
         CgmLane { decay: (-trial.dt_min / tau).exp() }
     }
@@ -211,7 +211,7 @@ impl Sensor for Cgm {
     /// IG = G; the error state at node 0 drawn from its stationary distribution (draw 0 of
     /// stream `random::SENSOR_LANE`), so every node's error has the stationary law.
     fn initial(trial: &Trial, c: &Cohort, cfg: &CgmConfig, spec: &LaneSpec, g: f64) -> CgmState<f64> {
-        let z = normal_f64(trial.seed, c.index, spec.index, SENSOR_LANE, 0);
+        let z = normal_f64(trial.seed, c.index, spec.patient, SENSOR_LANE, 0);
         let reading = (g + 0.5).floor().max(cfg.range_mg_dl[0]).min(cfg.range_mg_dl[1]);
         CgmState { ig: g, e: cfg.e_sd() * z, eps: 0.0, slope: 0.0, reading }
     }

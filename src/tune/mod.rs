@@ -1,0 +1,574 @@
+//! `aptrial tune`: the paper's controller gains optimized per cohort over a whole virtual
+//! tuning cohort by CMA-ES ([`cmaes`]), each generation one batch (an `observer_feedback_sets`
+//! cohort: every candidate on the same patients), every candidate kept only if a constant metric
+//! certifies it, then validated on the trial's own cohort and on a held-out one ([`search`],
+//! [`validate`]). docs/MODEL.md, "Tuning".
+
+pub mod cmaes;
+pub mod plot;
+
+use crate::analysis::contraction::certify::{self, controller_metric, controller_rate_under};
+use crate::analysis::contraction::{DEFAULT_GLUCOSE_RANGE, M4, STATE_SCALE, j_observer};
+use crate::analysis::stability;
+use crate::error::{Error, Result, TrialError};
+use crate::metrics::idx;
+use crate::parts::controller::observer_feedback_sets::{GainSet, SetsConfig};
+use crate::parts::registry::ControllerSpec;
+use crate::run::{self, CohortResult, Engine, RunOptions};
+use crate::trial::{Cohort, Trial};
+use nalgebra::DVector;
+use serde::Serialize;
+use std::time::Instant;
+
+/// The tuning cohort's seed and the held-out cohort's (never a trial's: the next free one is
+/// taken if a trial uses one).
+pub const TUNING_SEED: u64 = 881_001;
+pub const HOLDOUT_SEED: u64 = 881_002;
+/// Candidates per generation whose certificate the semidefinite program is asked for when no
+/// metric found so far certifies them (the best of the generation first).
+pub const SDP_PER_GENERATION: usize = 2;
+/// Metrics kept for the cheap check (the most recent).
+pub const MAX_METRICS: usize = 16;
+/// CMA-ES's initial step, in the scaled gains (a gain's own magnitude is 1).
+pub const INITIAL_SIGMA: f64 = 0.3;
+
+/// What a tune does.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Candidates per generation (CMA-ES's λ).
+    pub population: usize,
+    pub generations: usize,
+    /// Patients of the tuning cohort (each candidate runs on all of them).
+    pub tuning_lanes: usize,
+    pub holdout_lanes: usize,
+    /// Each gain k_i is searched in k0_i ± bound |k0_i| (k0: the trial's gains).
+    pub bound: f64,
+    /// Constraints: no glucose below this, mean time below 70 mg/dL under this.
+    pub min_glucose_mg_dl: f64,
+    pub max_tbr70_pct: f64,
+    /// The glucose range the certificate holds over.
+    pub glucose: (f64, f64),
+    /// Keep only certified candidates (the default). Without it (`--uncertified`, analysis
+    /// only) the search shows what the certificate costs; nothing is written but tune.json.
+    pub require_certificate: bool,
+    pub run: RunOptions,
+}
+
+impl Options {
+    pub fn new(run: RunOptions) -> Self {
+        Options {
+            population: 64,
+            generations: 30,
+            tuning_lanes: 100,
+            holdout_lanes: 1000,
+            bound: 1.0,
+            min_glucose_mg_dl: crate::design::MIN_GLUCOSE_MG_DL,
+            max_tbr70_pct: crate::design::MAX_TBR70_PCT,
+            glucose: DEFAULT_GLUCOSE_RANGE,
+            require_certificate: true,
+            run,
+        }
+    }
+}
+
+/// A gain set's numbers on a cohort: lane means, the lowest glucose, diverged lanes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Outcome {
+    pub lanes: usize,
+    pub tir_pct: f64,
+    pub tbr70_pct: f64,
+    pub tbr54_pct: f64,
+    pub tar180_pct: f64,
+    pub mean_mg_dl: f64,
+    pub cv_pct: f64,
+    pub min_mg_dl: f64,
+    pub diverged: usize,
+}
+
+impl Outcome {
+    /// Lanes `range` of a run.
+    fn of(r: &CohortResult, range: std::ops::Range<usize>) -> Outcome {
+        let ms: Vec<_> = r.metrics[range.clone()].iter().flatten().collect();
+        let n = ms.len().max(1) as f64;
+        let mean = |i: usize| ms.iter().map(|m| m.values[i]).sum::<f64>() / n;
+        Outcome {
+            lanes: range.len(),
+            tir_pct: mean(idx::TIR),
+            tbr70_pct: mean(idx::TBR70),
+            tbr54_pct: mean(idx::TBR54),
+            tar180_pct: mean(idx::TAR180),
+            mean_mg_dl: mean(idx::MEAN),
+            cv_pct: mean(idx::CV),
+            min_mg_dl: ms.iter().map(|m| m.values[idx::MIN]).fold(f64::INFINITY, f64::min),
+            diverged: range.len() - ms.len(),
+        }
+    }
+}
+
+/// Runs `sets` on `per_set` patients each of cohort `c` drawn with `seed` (one
+/// `observer_feedback_sets` cohort), the outcome of each set.
+pub fn evaluate(
+    trial: &Trial,
+    c: &Cohort,
+    sets: &[GainSet],
+    per_set: usize,
+    seed: u64,
+    engine: &Engine,
+    o: &Options,
+) -> Result<Vec<Outcome>> {
+    if sets.is_empty() {
+        return Ok(Vec::new());
+    }
+    let mut t = trial.clone();
+    let mut c = c.clone();
+    c.parts.controller = ControllerSpec::ObserverFeedbackSets(SetsConfig { sets: sets.to_vec() });
+    c.lanes = sets.len() * per_set;
+    c.patients = Some(per_set);
+    t.cohorts = vec![c];
+    t.seed = seed;
+    t.reference = None;
+    t.warnings.clear();
+    let mut opts = o.run;
+    opts.recording.bands = false;
+    opts.recording.traces = 0;
+    opts.check_certificates = false;
+    let r = run::run_on(&t, engine, &opts)?;
+    let cr = &r.cohorts[0];
+    Ok((0..sets.len()).map(|s| Outcome::of(cr, s * per_set..(s + 1) * per_set)).collect())
+}
+
+/// A seed no trial cohort uses.
+fn free_seed(want: u64, trial: &Trial, taken: &[u64]) -> u64 {
+    let mut s = want;
+    while s == trial.seed || taken.contains(&s) {
+        s += 1;
+    }
+    s
+}
+
+/// One candidate of a generation.
+#[derive(Clone, Debug, Serialize)]
+pub struct Candidate {
+    pub controller_gains: [f64; 4],
+    /// RK4's largest stable dt with these gains (min); candidates beyond the trial's dt are not run.
+    pub rk4_max_dt_min: f64,
+    /// The best constant-metric controller rate found for them (1/min; None: none found).
+    pub certified_rate_per_min: Option<f64>,
+    pub outcome: Option<Outcome>,
+    /// Certified, within RK4's limit and meeting the constraints.
+    pub feasible: bool,
+    /// What CMA-ES ranked (lower is better).
+    pub fitness: f64,
+}
+
+/// One generation's summary (tune.json, the progress line, the plot).
+#[derive(Clone, Debug, Serialize)]
+pub struct Generation {
+    pub generation: usize,
+    pub best_fitness: f64,
+    pub median_fitness: f64,
+    /// The best feasible TIR so far (%).
+    pub best_tir_pct: Option<f64>,
+    pub certified: usize,
+    pub feasible: usize,
+    pub candidates: usize,
+    pub sigma: f64,
+    pub seconds: f64,
+}
+
+/// A cohort's tune.
+#[derive(Clone, Debug, Serialize)]
+pub struct CohortTune {
+    pub index: usize,
+    pub label: String,
+    pub tuning_seed: u64,
+    pub holdout_seed: u64,
+    pub tuning_lanes: usize,
+    pub holdout_lanes: usize,
+    pub start_controller_gains: [f64; 4],
+    pub observer_gains: [f64; 4],
+    pub start: Candidate,
+    pub generations: Vec<Generation>,
+    /// The last generation's candidates.
+    pub last: Vec<Candidate>,
+    /// Every candidate run: (TBR70 %, TIR %, feasible), the TIR/TBR trade-off the search saw.
+    pub evaluated: Vec<(f64, f64, bool)>,
+    /// The best feasible candidate found (None: none).
+    pub best: Option<Candidate>,
+    /// The final gains' certificate: the metric SDP's rates, recomputed.
+    pub observer_rate_per_min: f64,
+    pub controller_rate_per_min: f64,
+    /// Start and tuned gains on the tuning cohort, the trial's own cohort and the held-out one.
+    pub validation: Vec<Validation>,
+    pub seconds: f64,
+}
+
+/// The start and tuned gains on one cohort.
+#[derive(Clone, Debug, Serialize)]
+pub struct Validation {
+    pub cohort: String,
+    pub seed: u64,
+    pub lanes: usize,
+    pub start: Outcome,
+    pub tuned: Outcome,
+}
+
+/// The search's parameterization: k_i = k0_i + s_i θ_i with s_i = |k0_i| (or, for a zero gain,
+/// a thousandth of the largest gain in the contraction analysis's scaled units).
+struct Scale {
+    k0: [f64; 4],
+    s: [f64; 4],
+    bound: f64,
+}
+
+impl Scale {
+    fn new(k0: [f64; 4], bound: f64) -> Self {
+        let top = (0..4).map(|i| (k0[i] * STATE_SCALE[i]).abs()).fold(0.0, f64::max).max(f64::MIN_POSITIVE);
+        let s = std::array::from_fn(|i| if k0[i] != 0.0 { k0[i].abs() } else { 1e-3 * top / STATE_SCALE[i] });
+        Scale { k0, s, bound }
+    }
+
+    /// θ clipped to the box, and its squared distance from it.
+    fn clip(&self, th: &DVector<f64>) -> ([f64; 4], f64) {
+        let mut out = [0.0; 4];
+        let mut d2 = 0.0;
+        for i in 0..4 {
+            let c = th[i].clamp(-self.bound, self.bound);
+            d2 += (th[i] - c).powi(2);
+            out[i] = c;
+        }
+        (out, d2)
+    }
+
+    fn gains(&self, th: &[f64; 4]) -> [f64; 4] {
+        std::array::from_fn(|i| self.k0[i] + self.s[i] * th[i])
+    }
+}
+
+/// What a cohort's search knows about certificates: metrics found so far (model units).
+struct Certifier<'a> {
+    c: &'a Cohort,
+    glucose: (f64, f64),
+    metrics: Vec<M4>,
+}
+
+impl Certifier<'_> {
+    /// The best rate a known metric certifies for k.
+    fn cheap(&self, k: &[f64; 4]) -> Option<f64> {
+        controller_rate_under(&self.c.nominal, self.c.u_max_u_per_h, self.glucose, k, &self.metrics)
+            .map(|(r, _)| r)
+            .filter(|r| *r > 0.0)
+    }
+
+    /// The metric SDP for k; a metric with a positive rate is kept for the cheap checks.
+    fn full(&mut self, k: &[f64; 4]) -> Option<f64> {
+        let (m, rate) = controller_metric(&self.c.nominal, self.c.u_max_u_per_h, self.glucose, k)?;
+        if rate <= 0.0 {
+            return None;
+        }
+        if self.metrics.len() == MAX_METRICS {
+            self.metrics.remove(0);
+        }
+        self.metrics.push(m);
+        Some(rate)
+    }
+}
+
+/// The observer's best constant-metric rate over `glucose` (1/min) for observer gains `l`.
+fn observer_rate(c: &Cohort, l: &[f64; 4], glucose: (f64, f64)) -> f64 {
+    let jo: Vec<M4> = [glucose.0, glucose.1].iter().map(|&x1| j_observer(&c.nominal, l, x1)).collect();
+    certify::analyse(&jo).metric.map_or(f64::NEG_INFINITY, |m| m.rate_per_min)
+}
+
+/// RK4's largest stable dt for the cohort's loop with observer gains l and controller gains k.
+fn rk4_max_dt(trial: &Trial, c: &Cohort, l: [f64; 4], k: [f64; 4]) -> f64 {
+    let lin = stability::Linearization {
+        nominal: c.nominal,
+        op: c.operating_point,
+        inv_tmax: 1.0 / trial.meal_model.tmax_min,
+        l,
+        k,
+    };
+    lin.rk4_limit().map_or(0.0, |r| r.max_dt_min)
+}
+
+/// The rank CMA-ES sees (lower is better; the constraints by ranking): a feasible candidate is
+/// −TIR (−100 … 0); any other 1000 plus its violation (mg/dL below the minimum glucose, ten per
+/// point of TBR70 over the limit, 100 per diverged share, 50 uncertified, 500 beyond RK4's limit),
+/// so every feasible one ranks first and the others towards feasibility.
+fn fitness(o: &Options, cert: Option<f64>, rk4_ok: bool, out: Option<&Outcome>) -> (bool, f64) {
+    let Some(r) = out.filter(|_| rk4_ok) else { return (false, 1500.0) };
+    let v = (o.min_glucose_mg_dl - r.min_mg_dl).max(0.0)
+        + 10.0 * (r.tbr70_pct - o.max_tbr70_pct).max(0.0)
+        + 100.0 * r.diverged as f64 / r.lanes.max(1) as f64
+        + if cert.is_some() || !o.require_certificate { 0.0 } else { 50.0 };
+    let feasible = (cert.is_some() || !o.require_certificate)
+        && r.diverged == 0
+        && r.min_mg_dl >= o.min_glucose_mg_dl
+        && r.tbr70_pct < o.max_tbr70_pct;
+    if feasible { (true, -r.tir_pct) } else { (false, 1000.0 + v) }
+}
+
+/// Tunes cohort `ci` of `trial`; `progress` gets each generation as it ends.
+pub fn cohort(
+    trial: &Trial,
+    ci: usize,
+    engine: &Engine,
+    o: &Options,
+    progress: &mut dyn FnMut(&Generation),
+) -> Result<CohortTune> {
+    let t0 = Instant::now();
+    let c = &trial.cohorts[ci];
+    let of = crate::analysis::contraction::gains(trial, c)?;
+    let (l, k0) = (of.observer_gains, of.controller_gains);
+    let tuning_seed = free_seed(TUNING_SEED, trial, &[]);
+    let holdout_seed = free_seed(HOLDOUT_SEED, trial, &[tuning_seed]);
+    let observer_rate = observer_rate(c, &l, o.glucose);
+    let scale = Scale::new(k0, o.bound);
+    let mut cert = Certifier { c, glucose: o.glucose, metrics: Vec::new() };
+    let field = |f: &str| format!("cohorts[{ci}].{f}");
+    // the start: its certificate, or one somewhere in the box (else the box holds none we can find)
+    let start_rate = cert.full(&k0);
+    if start_rate.is_none() && o.require_certificate {
+        let corners = (0..16).map(|m| std::array::from_fn(|i| if m >> i & 1 == 1 { o.bound } else { -o.bound }));
+        let found = corners.into_iter().any(|th: [f64; 4]| cert.full(&scale.gains(&th)).is_some());
+        if !found {
+            return Err(Error::Usage {
+                option: "--bound".into(),
+                message: format!(
+                    "no constant metric certifies {}'s controller gains {:?} or any corner of the box k0 ± {} |k0| over {}–{} mg/dL; expected a box that holds certified gains ({} of {})",
+                    c.label,
+                    k0,
+                    o.bound,
+                    o.glucose.0,
+                    o.glucose.1,
+                    field("controller_gains"),
+                    trial.source
+                ),
+            });
+        }
+    }
+    let run_candidates = |cands: &mut Vec<Candidate>| -> Result<()> {
+        let idx: Vec<usize> = (0..cands.len()).filter(|&j| cands[j].rk4_max_dt_min >= trial.dt_min).collect();
+        let sets: Vec<GainSet> =
+            idx.iter().map(|&j| GainSet { observer_gains: l, controller_gains: cands[j].controller_gains }).collect();
+        let outs = evaluate(trial, c, &sets, o.tuning_lanes, tuning_seed, engine, o)?;
+        for (j, out) in idx.into_iter().zip(outs) {
+            cands[j].outcome = Some(out);
+        }
+        Ok(())
+    };
+    let new_candidate = |k: [f64; 4], rate: Option<f64>| Candidate {
+        controller_gains: k,
+        rk4_max_dt_min: rk4_max_dt(trial, c, l, k),
+        certified_rate_per_min: rate,
+        outcome: None,
+        feasible: false,
+        fitness: f64::INFINITY,
+    };
+    let mut start = vec![new_candidate(k0, start_rate)];
+    run_candidates(&mut start)?;
+    let mut start = start.remove(0);
+    (start.feasible, start.fitness) =
+        fitness(o, start.certified_rate_per_min, start.rk4_max_dt_min >= trial.dt_min, start.outcome.as_ref());
+    let mut best: Option<Candidate> = start.feasible.then(|| start.clone());
+    let mut es = cmaes::Cmaes::new(DVector::zeros(4), INITIAL_SIGMA, o.population, tuning_seed ^ ci as u64);
+    let mut generations = Vec::new();
+    let mut last = Vec::new();
+    let mut evaluated = Vec::new();
+    for g in 0..o.generations {
+        let tg = Instant::now();
+        let thetas = es.ask();
+        let clipped: Vec<([f64; 4], f64)> = thetas.iter().map(|th| scale.clip(th)).collect();
+        let mut cands: Vec<Candidate> = clipped
+            .iter()
+            .map(|(th, _)| {
+                let k = scale.gains(th);
+                new_candidate(k, cert.cheap(&k))
+            })
+            .collect();
+        run_candidates(&mut cands)?;
+        // the semidefinite program for the best uncertified candidates that meet the constraints
+        let mut order: Vec<usize> = (0..cands.len())
+            .filter(|&j| {
+                cands[j].certified_rate_per_min.is_none()
+                    && fitness(o, Some(1.0), cands[j].rk4_max_dt_min >= trial.dt_min, cands[j].outcome.as_ref()).0
+            })
+            .collect();
+        order.sort_by(|&a, &b| {
+            let tir = |j: usize| cands[j].outcome.map_or(0.0, |r| r.tir_pct);
+            tir(b).total_cmp(&tir(a))
+        });
+        for &j in order.iter().take(if o.require_certificate { SDP_PER_GENERATION } else { 0 }) {
+            let k = cands[j].controller_gains;
+            cands[j].certified_rate_per_min = cert.full(&k);
+        }
+        let mut fits = Vec::with_capacity(cands.len());
+        for (cand, (_, d2)) in cands.iter_mut().zip(&clipped) {
+            let (feasible, f) =
+                fitness(o, cand.certified_rate_per_min, cand.rk4_max_dt_min >= trial.dt_min, cand.outcome.as_ref());
+            cand.feasible = feasible;
+            cand.fitness = f + 1e3 * d2;
+            fits.push(cand.fitness);
+            // the best by its own rank (it was run at its clipped gains)
+            if feasible && best.as_ref().is_none_or(|b| f < b.fitness) {
+                best = Some(Candidate { fitness: f, ..cand.clone() });
+            }
+        }
+        es.tell(&fits);
+        let mut sorted = fits.clone();
+        sorted.sort_by(f64::total_cmp);
+        let summary = Generation {
+            generation: g + 1,
+            best_fitness: sorted[0],
+            median_fitness: sorted[sorted.len() / 2],
+            best_tir_pct: best.as_ref().and_then(|b| b.outcome.map(|r| r.tir_pct)),
+            certified: cands.iter().filter(|c| c.certified_rate_per_min.is_some()).count(),
+            feasible: cands.iter().filter(|c| c.feasible).count(),
+            candidates: cands.len(),
+            sigma: es.sigma,
+            seconds: tg.elapsed().as_secs_f64(),
+        };
+        evaluated.extend(cands.iter().filter_map(|c| c.outcome.map(|r| (r.tbr70_pct, r.tir_pct, c.feasible))));
+        progress(&summary);
+        generations.push(summary);
+        last = cands;
+    }
+    let Some(mut best) = best else {
+        return Err(Error::Tune {
+            cohort: format!("{} (cohort {})", c.label, c.index),
+            message: format!(
+                "no certified candidate met the constraints (no glucose below {} mg/dL, under {} % below 70, no divergence) in {} generations of {}; nothing written",
+                o.min_glucose_mg_dl, o.max_tbr70_pct, o.generations, o.population
+            ),
+        });
+    };
+    // the final certificate by the metric SDP, as `aptrial certify` computes it
+    let sdp = controller_metric(&c.nominal, c.u_max_u_per_h, o.glucose, &best.controller_gains).map(|(_, r)| r);
+    let controller_rate = if o.require_certificate {
+        sdp.filter(|r| *r > 0.0)
+            .or(best.certified_rate_per_min)
+            .ok_or_else(|| Error::Internal { what: "the tuned gains lost their certificate".into() })?
+    } else {
+        sdp.unwrap_or(f64::NEG_INFINITY).max(best.certified_rate_per_min.unwrap_or(f64::NEG_INFINITY))
+    };
+    best.certified_rate_per_min = (controller_rate > 0.0).then_some(controller_rate);
+    // validation: start and tuned gains on the tuning, the trial's and the held-out cohorts
+    let pair = [
+        GainSet { observer_gains: l, controller_gains: k0 },
+        GainSet { observer_gains: l, controller_gains: best.controller_gains },
+    ];
+    let mut validation = Vec::new();
+    for (name, seed, lanes) in [
+        ("tuning", tuning_seed, o.tuning_lanes),
+        ("trial", trial.seed, c.lanes),
+        ("held-out", holdout_seed, o.holdout_lanes),
+    ] {
+        let r = evaluate(trial, c, &pair, lanes, seed, engine, o)?;
+        validation.push(Validation { cohort: name.into(), seed, lanes, start: r[0], tuned: r[1] });
+    }
+    Ok(CohortTune {
+        index: c.index,
+        label: c.label.clone(),
+        tuning_seed,
+        holdout_seed,
+        tuning_lanes: o.tuning_lanes,
+        holdout_lanes: o.holdout_lanes,
+        start_controller_gains: k0,
+        observer_gains: l,
+        start,
+        generations,
+        last,
+        evaluated,
+        best: Some(best),
+        observer_rate_per_min: observer_rate,
+        controller_rate_per_min: controller_rate,
+        validation,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Checks the options (exit 2 naming the flag) and that every cohort is tunable.
+pub fn check(trial: &Trial, o: &Options) -> Result<()> {
+    let usage = |option: &str, message: String| Err(Error::Usage { option: option.into(), message });
+    if o.population < 2 || o.population > crate::trial::limits::MAX_GAIN_SETS {
+        return usage(
+            "--population",
+            format!("expected 2 to {} candidates, found {}", crate::trial::limits::MAX_GAIN_SETS, o.population),
+        );
+    }
+    if o.generations == 0 || o.generations > MAX_GENERATIONS {
+        return usage("--generations", format!("expected 1 to {MAX_GENERATIONS}, found {}", o.generations));
+    }
+    let max = crate::trial::limits::MAX_TUNING_LANES;
+    if o.tuning_lanes == 0 || o.population * o.tuning_lanes > crate::trial::limits::MAX_RUN_LANES {
+        return usage(
+            "--tuning-lanes",
+            format!(
+                "expected 1 or more, with population × tuning lanes at most {}, found {} × {}",
+                crate::trial::limits::MAX_RUN_LANES,
+                o.population,
+                o.tuning_lanes
+            ),
+        );
+    }
+    if o.holdout_lanes == 0 || o.holdout_lanes > max {
+        return usage("--holdout-lanes", format!("expected 1 to {max}, found {}", o.holdout_lanes));
+    }
+    if !(o.bound.is_finite() && o.bound > 0.0 && o.bound <= MAX_BOUND) {
+        return usage("--bound", format!("expected a relative bound in (0, {MAX_BOUND}], found {}", o.bound));
+    }
+    if !(o.min_glucose_mg_dl.is_finite() && (0.0..=200.0).contains(&o.min_glucose_mg_dl)) {
+        return usage("--min-glucose", format!("expected 0 to 200 mg/dL, found {}", o.min_glucose_mg_dl));
+    }
+    if !(o.max_tbr70_pct.is_finite() && o.max_tbr70_pct > 0.0 && o.max_tbr70_pct <= 100.0) {
+        return usage("--max-tbr70", format!("expected a share in (0, 100] %, found {}", o.max_tbr70_pct));
+    }
+    let invalid = |field: String, message: String| {
+        Err(Error::Trial(TrialError::Invalid { path: trial.source.clone().into(), field, message }))
+    };
+    for (ci, c) in trial.cohorts.iter().enumerate() {
+        let Some(of) = c.parts.observer_feedback() else {
+            return invalid(
+                format!("cohorts[{ci}].controller"),
+                format!(
+                    "aptrial tune tunes the paper's controller (kind \"observer_feedback\"); cohort {ci} ({}) uses \"{}\"",
+                    c.label,
+                    c.parts.controller.kind()
+                ),
+            );
+        };
+        // the observer is kept: it must be certified itself
+        let rate = observer_rate(c, &of.observer_gains, o.glucose);
+        if rate <= 0.0 {
+            return invalid(
+                format!("cohorts[{ci}].observer_gains"),
+                format!(
+                    "no constant metric certifies {}'s observer over {}–{} mg/dL (best rate {rate:.3e}/min); aptrial tune keeps the observer and tunes the controller: expected certified observer gains (aptrial design gives them)",
+                    c.label, o.glucose.0, o.glucose.1
+                ),
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The most generations a tune runs.
+pub const MAX_GENERATIONS: usize = 1000;
+/// The widest relative search box.
+pub const MAX_BOUND: f64 = 10.0;
+
+/// Every cohort of `trial`, one after the other; `progress` gets (cohort, generation).
+pub fn trial(
+    trial: &Trial,
+    engine: &Engine,
+    o: &Options,
+    progress: &mut dyn FnMut(&Cohort, &Generation),
+) -> Result<Vec<CohortTune>> {
+    check(trial, o)?;
+    let mut out = Vec::new();
+    for (ci, c) in trial.cohorts.iter().enumerate() {
+        out.push(cohort(trial, ci, engine, o, &mut |g| progress(c, g))?);
+    }
+    Ok(out)
+}
