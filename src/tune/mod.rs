@@ -169,6 +169,8 @@ pub struct Generation {
     pub median_fitness: f64,
     /// The best feasible TIR so far (%).
     pub best_tir_pct: Option<f64>,
+    /// The median TIR of this generation's feasible candidates (%).
+    pub median_feasible_tir_pct: Option<f64>,
     pub certified: usize,
     pub feasible: usize,
     pub candidates: usize,
@@ -418,11 +420,15 @@ pub fn cohort(
         es.tell(&fits);
         let mut sorted = fits.clone();
         sorted.sort_by(f64::total_cmp);
+        let mut ok: Vec<f64> =
+            cands.iter().filter(|c| c.feasible).filter_map(|c| c.outcome.map(|r| r.tir_pct)).collect();
+        ok.sort_by(f64::total_cmp);
         let summary = Generation {
             generation: g + 1,
             best_fitness: sorted[0],
             median_fitness: sorted[sorted.len() / 2],
             best_tir_pct: best.as_ref().and_then(|b| b.outcome.map(|r| r.tir_pct)),
+            median_feasible_tir_pct: ok.get(ok.len() / 2).copied(),
             certified: cands.iter().filter(|c| c.certified_rate_per_min.is_some()).count(),
             feasible: cands.iter().filter(|c| c.feasible).count(),
             candidates: cands.len(),

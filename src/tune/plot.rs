@@ -1,4 +1,5 @@
-//! tune.svg: per cohort, the best certified, feasible TIR by generation, and every candidate's
+//! tune.svg: per cohort, the best certified, feasible TIR so far and the generation's median
+//! feasible TIR by generation (the objective), and every candidate's
 //! TIR against its time below 70 mg/dL (the trade-off the search met; feasible ones in colour,
 //! the last generation darker), the start and the tuned gains marked.
 
@@ -27,12 +28,21 @@ fn draw(tunes: &[CohortTune], title: &str, svg: &mut String) -> DrawResult {
         // the best feasible TIR so far, by generation
         let pts: Vec<(f64, f64)> =
             t.generations.iter().filter_map(|g| g.best_tir_pct.map(|v| (g.generation as f64, v))).collect();
+        let median: Vec<(f64, f64)> =
+            t.generations.iter().filter_map(|g| g.median_feasible_tir_pct.map(|v| (g.generation as f64, v))).collect();
         let start_tir = t.start.outcome.map_or(0.0, |o| o.tir_pct);
-        let (lo, hi) =
-            pts.iter().map(|p| p.1).chain([start_tir]).fold((100.0f64, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
+        let (lo, hi) = pts
+            .iter()
+            .chain(&median)
+            .map(|p| p.1)
+            .chain([start_tir])
+            .fold((100.0f64, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
         let n = t.generations.len().max(1) as f64;
         let mut chart = ChartBuilder::on(&left)
-            .caption(format!("{}: best certified, feasible TIR by generation", t.label), ("sans-serif", 15))
+            .caption(
+                format!("{}: TIR by generation (best so far; dashed: the median feasible)", t.label),
+                ("sans-serif", 15),
+            )
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(50)
@@ -40,6 +50,7 @@ fn draw(tunes: &[CohortTune], title: &str, svg: &mut String) -> DrawResult {
         chart.configure_mesh().x_desc("generation").y_desc("TIR 70–180 %").draw()?;
         chart.draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))?;
         chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))?;
+        chart.draw_series(DashedLineSeries::new(median.iter().copied(), 4, 3, color.mix(0.6).stroke_width(1)))?;
         chart.draw_series(std::iter::once(PathElement::new(
             vec![(0.0, start_tir), (n, start_tir)],
             BLACK.stroke_width(1),

@@ -212,6 +212,32 @@ fn tune_refuses_bad_input_and_writes_nothing_when_it_finds_nothing() {
         assert_eq!(o.status.code(), Some(2), "{trial} {extra:?}: {err}");
         assert!(err.contains(want), "{trial} {extra:?}: {err}");
     }
+    // an observer no metric certifies (BASE's); a box around uncertified controller gains (2C's
+    // subject 1 with its gains' signs flipped) that holds no certified gain at its corners
+    let base = dir.path().join("base.toml");
+    std::fs::write(&base, BASE).unwrap();
+    let flipped = dir.path().join("flipped.toml");
+    let designed =
+        "controller_gains = [2.752917344751354e3, -5.746954143706892e7, -1.4462594950011757e4, -5.133390455346053e3]";
+    assert!(shipped("scenario2c.toml").contains(designed));
+    std::fs::write(
+        &flipped,
+        shipped("scenario2c.toml").replace(
+            designed,
+            "controller_gains = [-2.752917344751354e3, 5.746954143706892e7, 1.4462594950011757e4, 5.133390455346053e3]",
+        ),
+    )
+    .unwrap();
+    let small = ["--bound", "0.01", "--population", "4", "--generations", "1", "--tuning-lanes", "4"];
+    for (trial, extra, want) in [
+        (base.to_str().unwrap(), &[][..], "cohorts[0].observer_gains: no constant metric certifies"),
+        (flipped.to_str().unwrap(), &small[..], "--bound: no constant metric certifies subject 1's controller gains"),
+    ] {
+        let o = tune(trial, extra);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{trial}: {err}");
+        assert!(err.contains(want), "{trial}: {err}");
+    }
     // a constraint no gain meets: a run-time failure, nothing written
     let o = tune(
         "trials/scenario2c.toml",
