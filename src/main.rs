@@ -752,7 +752,7 @@ fn cmd_tune(a: TuneArgs) -> anyhow::Result<()> {
         require_certificate: !a.uncertified,
         run,
     };
-    aptrial::tune::check(&t, &o)?;
+    aptrial::tune::check_options(&o)?;
     let dir = a.report_dir.unwrap_or_else(|| PathBuf::from("results").join(&t.name));
     if dir.exists() && !dir.is_dir() {
         return Err(Error::NotAFolder { path: dir }.into());

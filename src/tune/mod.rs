@@ -282,6 +282,34 @@ fn observer_rate(c: &Cohort, l: &[f64; 4], glucose: (f64, f64)) -> f64 {
     certify::analyse(&jo).metric.map_or(f64::NEG_INFINITY, |m| m.rate_per_min)
 }
 
+/// The start gains' certified rate (the SDP); when they have none, whether a corner of the
+/// search box is certified, else bad input (`--bound`): the box holds no certified gain the
+/// search can start from.
+fn start_certificate(
+    trial: &Trial,
+    ci: usize,
+    scale: &Scale,
+    o: &Options,
+    cert: &mut Certifier,
+) -> Result<Option<f64>> {
+    let c = &trial.cohorts[ci];
+    let start = cert.full(&scale.k0);
+    if start.is_some() || !o.require_certificate {
+        return Ok(start);
+    }
+    let corners = (0..16).map(|m| std::array::from_fn(|i| if m >> i & 1 == 1 { o.bound } else { -o.bound }));
+    if corners.into_iter().any(|th: [f64; 4]| cert.full(&scale.gains(&th)).is_some()) {
+        return Ok(None);
+    }
+    Err(Error::Usage {
+        option: "--bound".into(),
+        message: format!(
+            "no constant metric certifies {}'s controller gains {:?} or any corner of the box k0 ± {} |k0| over {}–{} mg/dL; expected a box that holds certified gains (cohorts[{ci}].controller_gains of {})",
+            c.label, scale.k0, o.bound, o.glucose.0, o.glucose.1, trial.source
+        ),
+    })
+}
+
 /// RK4's largest stable dt for the cohort's loop with observer gains l and controller gains k.
 fn rk4_max_dt(trial: &Trial, c: &Cohort, l: [f64; 4], k: [f64; 4]) -> f64 {
     let lin = stability::Linearization {
@@ -328,28 +356,7 @@ pub fn cohort(
     let observer_rate = observer_rate(c, &l, o.glucose);
     let scale = Scale::new(k0, o.bound);
     let mut cert = Certifier { c, glucose: o.glucose, metrics: Vec::new() };
-    let field = |f: &str| format!("cohorts[{ci}].{f}");
-    // the start: its certificate, or one somewhere in the box (else the box holds none we can find)
-    let start_rate = cert.full(&k0);
-    if start_rate.is_none() && o.require_certificate {
-        let corners = (0..16).map(|m| std::array::from_fn(|i| if m >> i & 1 == 1 { o.bound } else { -o.bound }));
-        let found = corners.into_iter().any(|th: [f64; 4]| cert.full(&scale.gains(&th)).is_some());
-        if !found {
-            return Err(Error::Usage {
-                option: "--bound".into(),
-                message: format!(
-                    "no constant metric certifies {}'s controller gains {:?} or any corner of the box k0 ± {} |k0| over {}–{} mg/dL; expected a box that holds certified gains ({} of {})",
-                    c.label,
-                    k0,
-                    o.bound,
-                    o.glucose.0,
-                    o.glucose.1,
-                    field("controller_gains"),
-                    trial.source
-                ),
-            });
-        }
-    }
+    let start_rate = start_certificate(trial, ci, &scale, o, &mut cert)?;
     let run_candidates = |cands: &mut Vec<Candidate>| -> Result<()> {
         let idx: Vec<usize> = (0..cands.len()).filter(|&j| cands[j].rk4_max_dt_min >= trial.dt_min).collect();
         let sets: Vec<GainSet> =
@@ -494,8 +501,8 @@ pub fn cohort(
     })
 }
 
-/// Checks the options (exit 2 naming the flag) and that every cohort is tunable.
-pub fn check(trial: &Trial, o: &Options) -> Result<()> {
+/// Checks the options alone (exit 2 naming the flag): no semidefinite program.
+pub fn check_options(o: &Options) -> Result<()> {
     let usage = |option: &str, message: String| Err(Error::Usage { option: option.into(), message });
     if o.population < 2 || o.population > crate::trial::limits::MAX_GAIN_SETS {
         return usage(
@@ -530,6 +537,13 @@ pub fn check(trial: &Trial, o: &Options) -> Result<()> {
     if !(o.max_tbr70_pct.is_finite() && o.max_tbr70_pct > 0.0 && o.max_tbr70_pct <= 100.0) {
         return usage("--max-tbr70", format!("expected a share in (0, 100] %, found {}", o.max_tbr70_pct));
     }
+    Ok(())
+}
+
+/// Checks the options and that every cohort is tunable: the paper's controller, a certified
+/// observer, a search box that holds a certified controller gain (exit 2 naming the field).
+pub fn check(trial: &Trial, o: &Options) -> Result<()> {
+    check_options(o)?;
     let invalid = |field: String, message: String| {
         Err(Error::Trial(TrialError::Invalid { path: trial.source.clone().into(), field, message }))
     };
@@ -555,6 +569,9 @@ pub fn check(trial: &Trial, o: &Options) -> Result<()> {
                 ),
             );
         }
+        // a box that holds a certified gain, before any cohort is tuned
+        let mut cert = Certifier { c, glucose: o.glucose, metrics: Vec::new() };
+        start_certificate(trial, ci, &Scale::new(of.controller_gains, o.bound), o, &mut cert)?;
     }
     Ok(())
 }
