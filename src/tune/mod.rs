@@ -279,7 +279,7 @@ impl Certifier<'_> {
 /// The observer's best constant-metric rate over `glucose` (1/min) for observer gains `l`.
 fn observer_rate(c: &Cohort, l: &[f64; 4], glucose: (f64, f64)) -> f64 {
     let jo: Vec<M4> = [glucose.0, glucose.1].iter().map(|&x1| j_observer(&c.nominal, l, x1)).collect();
-    certify::analyse(&jo).metric.map_or(f64::NEG_INFINITY, |m| m.rate_per_min)
+    certify::best_metric(&jo).map_or(f64::NEG_INFINITY, |(_, rate)| rate)
 }
 
 /// The start gains' certified rate (the SDP); when they have none, whether a corner of the
@@ -328,15 +328,55 @@ fn rk4_max_dt(trial: &Trial, c: &Cohort, l: [f64; 4], k: [f64; 4]) -> f64 {
 /// so every feasible one ranks first and the others towards feasibility.
 fn fitness(o: &Options, cert: Option<f64>, rk4_ok: bool, out: Option<&Outcome>) -> (bool, f64) {
     let Some(r) = out.filter(|_| rk4_ok) else { return (false, 1500.0) };
+    let certified = cert.is_some() || !o.require_certificate;
     let v = (o.min_glucose_mg_dl - r.min_mg_dl).max(0.0)
         + 10.0 * (r.tbr70_pct - o.max_tbr70_pct).max(0.0)
         + 100.0 * r.diverged as f64 / r.lanes.max(1) as f64
-        + if cert.is_some() || !o.require_certificate { 0.0 } else { 50.0 };
-    let feasible = (cert.is_some() || !o.require_certificate)
-        && r.diverged == 0
-        && r.min_mg_dl >= o.min_glucose_mg_dl
-        && r.tbr70_pct < o.max_tbr70_pct;
+        + if certified { 0.0 } else { 50.0 };
+    let feasible = certified && r.diverged == 0 && r.min_mg_dl >= o.min_glucose_mg_dl && r.tbr70_pct < o.max_tbr70_pct;
     if feasible { (true, -r.tir_pct) } else { (false, 1000.0 + v) }
+}
+
+/// What a cohort's search starts from, checked: the paper's controller, its observer certified,
+/// a search box that holds a certified controller gain (else exit 2 naming the field).
+struct Start<'a> {
+    l: [f64; 4],
+    observer_rate: f64,
+    scale: Scale,
+    cert: Certifier<'a>,
+    start_rate: Option<f64>,
+}
+
+fn prepare<'a>(trial: &'a Trial, ci: usize, o: &Options) -> Result<Start<'a>> {
+    let c = &trial.cohorts[ci];
+    let invalid = |field: String, message: String| {
+        Err(Error::Trial(TrialError::Invalid { path: trial.source.clone().into(), field, message }))
+    };
+    let Some(of) = c.parts.observer_feedback() else {
+        return invalid(
+            format!("cohorts[{ci}].controller"),
+            format!(
+                "aptrial tune tunes the paper's controller (kind \"observer_feedback\"); cohort {ci} ({}) uses \"{}\"",
+                c.label,
+                c.parts.controller.kind()
+            ),
+        );
+    };
+    // the observer is kept: it must be certified itself
+    let observer_rate = observer_rate(c, &of.observer_gains, o.glucose);
+    if observer_rate <= 0.0 {
+        return invalid(
+            format!("cohorts[{ci}].observer_gains"),
+            format!(
+                "no constant metric certifies {}'s observer over {}–{} mg/dL (best rate {observer_rate:.3e}/min); aptrial tune keeps the observer and tunes the controller: expected certified observer gains (aptrial design gives them)",
+                c.label, o.glucose.0, o.glucose.1
+            ),
+        );
+    }
+    let scale = Scale::new(of.controller_gains, o.bound);
+    let mut cert = Certifier { c, glucose: o.glucose, metrics: Vec::new() };
+    let start_rate = start_certificate(trial, ci, &scale, o, &mut cert)?;
+    Ok(Start { l: of.observer_gains, observer_rate, scale, cert, start_rate })
 }
 
 /// Tunes cohort `ci` of `trial`; `progress` gets each generation as it ends.
@@ -347,16 +387,25 @@ pub fn cohort(
     o: &Options,
     progress: &mut dyn FnMut(&Generation),
 ) -> Result<CohortTune> {
+    check_options(o)?;
+    search(trial, ci, prepare(trial, ci, o)?, engine, o, progress)
+}
+
+/// The search from a checked start.
+fn search(
+    trial: &Trial,
+    ci: usize,
+    start: Start<'_>,
+    engine: &Engine,
+    o: &Options,
+    progress: &mut dyn FnMut(&Generation),
+) -> Result<CohortTune> {
     let t0 = Instant::now();
     let c = &trial.cohorts[ci];
-    let of = crate::analysis::contraction::gains(trial, c)?;
-    let (l, k0) = (of.observer_gains, of.controller_gains);
+    let Start { l, observer_rate, scale, mut cert, start_rate } = start;
+    let k0 = scale.k0;
     let tuning_seed = free_seed(TUNING_SEED, trial, &[]);
     let holdout_seed = free_seed(HOLDOUT_SEED, trial, &[tuning_seed]);
-    let observer_rate = observer_rate(c, &l, o.glucose);
-    let scale = Scale::new(k0, o.bound);
-    let mut cert = Certifier { c, glucose: o.glucose, metrics: Vec::new() };
-    let start_rate = start_certificate(trial, ci, &scale, o, &mut cert)?;
     let run_candidates = |cands: &mut Vec<Candidate>| -> Result<()> {
         let idx: Vec<usize> = (0..cands.len()).filter(|&j| cands[j].rk4_max_dt_min >= trial.dt_min).collect();
         let sets: Vec<GainSet> =
@@ -540,42 +589,6 @@ pub fn check_options(o: &Options) -> Result<()> {
     Ok(())
 }
 
-/// Checks the options and that every cohort is tunable: the paper's controller, a certified
-/// observer, a search box that holds a certified controller gain (exit 2 naming the field).
-pub fn check(trial: &Trial, o: &Options) -> Result<()> {
-    check_options(o)?;
-    let invalid = |field: String, message: String| {
-        Err(Error::Trial(TrialError::Invalid { path: trial.source.clone().into(), field, message }))
-    };
-    for (ci, c) in trial.cohorts.iter().enumerate() {
-        let Some(of) = c.parts.observer_feedback() else {
-            return invalid(
-                format!("cohorts[{ci}].controller"),
-                format!(
-                    "aptrial tune tunes the paper's controller (kind \"observer_feedback\"); cohort {ci} ({}) uses \"{}\"",
-                    c.label,
-                    c.parts.controller.kind()
-                ),
-            );
-        };
-        // the observer is kept: it must be certified itself
-        let rate = observer_rate(c, &of.observer_gains, o.glucose);
-        if rate <= 0.0 {
-            return invalid(
-                format!("cohorts[{ci}].observer_gains"),
-                format!(
-                    "no constant metric certifies {}'s observer over {}–{} mg/dL (best rate {rate:.3e}/min); aptrial tune keeps the observer and tunes the controller: expected certified observer gains (aptrial design gives them)",
-                    c.label, o.glucose.0, o.glucose.1
-                ),
-            );
-        }
-        // a box that holds a certified gain, before any cohort is tuned
-        let mut cert = Certifier { c, glucose: o.glucose, metrics: Vec::new() };
-        start_certificate(trial, ci, &Scale::new(of.controller_gains, o.bound), o, &mut cert)?;
-    }
-    Ok(())
-}
-
 /// The most generations a tune runs.
 pub const MAX_GENERATIONS: usize = 1000;
 /// The widest relative search box.
@@ -588,10 +601,12 @@ pub fn trial(
     o: &Options,
     progress: &mut dyn FnMut(&Cohort, &Generation),
 ) -> Result<Vec<CohortTune>> {
-    check(trial, o)?;
+    check_options(o)?;
+    // every cohort checked before any is tuned
+    let starts = (0..trial.cohorts.len()).map(|ci| prepare(trial, ci, o)).collect::<Result<Vec<_>>>()?;
     let mut out = Vec::new();
-    for (ci, c) in trial.cohorts.iter().enumerate() {
-        out.push(cohort(trial, ci, engine, o, &mut |g| progress(c, g))?);
+    for (ci, (c, start)) in trial.cohorts.iter().zip(starts).enumerate() {
+        out.push(search(trial, ci, start, engine, o, &mut |g| progress(c, g))?);
     }
     Ok(out)
 }

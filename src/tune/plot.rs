@@ -5,10 +5,8 @@
 
 use super::CohortTune;
 use crate::error::{Error, Result};
-use crate::report::plots::cohort_color;
+use crate::report::plots::{DrawResult, cohort_color};
 use plotters::prelude::*;
-
-type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
 
 /// The figure's SVG text.
 pub fn svg(tunes: &[CohortTune], title: &str) -> Result<String> {

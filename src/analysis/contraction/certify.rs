@@ -432,19 +432,22 @@ pub fn controller_jacobians(
     vertices(glucose, x2_range(p, u_max_u_per_h)).iter().map(|v| j_controller(p, k, v, 1.0)).collect()
 }
 
-/// The best constant metric for the controller gains `k` over the box (the semidefinite program
-/// bisected, as `aptrial certify` does) and the rate it certifies, recomputed from it.
+/// The best constant metric for matrices `js` (model units; the semidefinite program bisected, as
+/// `aptrial certify` does) and the rate it certifies, recomputed from it.
+pub fn best_metric(js: &[M4]) -> Option<(M4, f64)> {
+    let m = metric(&js.iter().map(scaled).collect::<Vec<_>>())?;
+    let mat = M4::from_fn(|i, j| m.metric[i][j]);
+    Some((mat, metric_rate(&mat, js)?))
+}
+
+/// [`best_metric`] for the controller gains `k` over the box.
 pub fn controller_metric(
     p: &crate::model::Params,
     u_max_u_per_h: f64,
     glucose: (f64, f64),
     k: &[f64; 4],
 ) -> Option<(M4, f64)> {
-    let js = controller_jacobians(p, u_max_u_per_h, glucose, k);
-    let m = metric(&js.iter().map(scaled).collect::<Vec<_>>())?;
-    let mat = M4::from_fn(|i, j| m.metric[i][j]);
-    let rate = metric_rate(&mat, &js)?;
-    Some((mat, rate))
+    best_metric(&controller_jacobians(p, u_max_u_per_h, glucose, k))
 }
 
 /// The best rate any of `metrics` (model units) certifies for the controller gains `k` over the

@@ -47,6 +47,20 @@ pub struct ObserverFeedbackConfig {
     pub certificate: Option<CertificateFile>,
 }
 
+impl ObserverState<f64> {
+    /// The estimates at t = 0: h1 = y(0); h2..h4 the nominal initial x2..x4 (the midpoint of a
+    /// uniform range).
+    pub fn initial(c: &Cohort, y0: f64) -> Self {
+        ObserverState { h1: y0, h2: c.initial[1].nominal(), h3: c.initial[2].nominal(), h4: c.initial[3].nominal() }
+    }
+
+    /// ĥ = x*: the estimates equal the plant at the operating point.
+    pub fn operating(c: &Cohort) -> Self {
+        let [h1, h2, h3, h4] = c.operating_point.x;
+        ObserverState { h1, h2, h3, h4 }
+    }
+}
+
 impl ObserverNominal<f64> {
     /// The nominal model `p`, gains `l` and `k`, operating point `op`.
     pub fn of(p: &Params, l: [f64; 4], k: [f64; 4], op: &OperatingPoint) -> Self {
@@ -116,15 +130,12 @@ impl Controller for ObserverFeedback {
         Empty::new()
     }
 
-    /// h1 = y(0); h2..h4 the nominal initial x2..x4 (the midpoint of a uniform range).
     fn initial(c: &Cohort, _: &ObserverFeedbackConfig, _: &LaneSpec, y0: f64) -> ObserverState<f64> {
-        ObserverState { h1: y0, h2: c.initial[1].nominal(), h3: c.initial[2].nominal(), h4: c.initial[3].nominal() }
+        ObserverState::initial(c, y0)
     }
 
-    /// ĥ = x*: the estimates equal the plant at the operating point.
     fn operating_state(c: &Cohort, _: &ObserverFeedbackConfig) -> ObserverState<f64> {
-        let [h1, h2, h3, h4] = c.operating_point.x;
-        ObserverState { h1, h2, h3, h4 }
+        ObserverState::operating(c)
     }
 
     /// u_b + K (ĥ − x*), µU/min, the pump's clamp left to the pump. WGSL twin: `controller_command`.

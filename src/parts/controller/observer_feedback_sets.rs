@@ -156,18 +156,12 @@ impl Controller for ObserverFeedbackSets {
         SetsLane { l1, l2, l3, l4, k1, k2, k3, k4 }
     }
 
-    fn initial(c: &Cohort, _: &SetsConfig, spec: &LaneSpec, y0: f64) -> ObserverState<f64> {
-        ObserverFeedback::initial(
-            c,
-            &GainSet { observer_gains: [0.0; 4], controller_gains: [0.0; 4] }.config(),
-            spec,
-            y0,
-        )
+    fn initial(c: &Cohort, _: &SetsConfig, _: &LaneSpec, y0: f64) -> ObserverState<f64> {
+        ObserverState::initial(c, y0)
     }
 
     fn operating_state(c: &Cohort, _: &SetsConfig) -> ObserverState<f64> {
-        let [h1, h2, h3, h4] = c.operating_point.x;
-        ObserverState { h1, h2, h3, h4 }
+        ObserverState::operating(c)
     }
 
     /// `ObserverFeedback::command` with the lane's gains. WGSL twin: `controller_command`.

@@ -31,7 +31,8 @@ pub const FIGURES: [(&str, &str); 4] = [
     ("risk", "Low and high blood glucose risk"),
 ];
 
-type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
+/// What a figure's drawing returns (plotters' errors boxed).
+pub(crate) type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
 
 /// One colour per cohort (Tableau 10, repeating).
 pub fn cohort_color(i: usize) -> RGBColor {
