@@ -45,8 +45,26 @@ fn add_if(alive: bool, acc: R, inc: R) -> R {
     return select(acc, acc + inc, alive);
 }
 
-// Twin: kernel::accumulate_risk (returns the updated accumulators; f = risk_f(g)).
-fn accumulate_risk(a: Acc, g: R, f: R, shift: R, alive: bool) -> Acc {
+// Twin: kernel::episode_step (the episode tracker after a sample beyond its threshold or not).
+fn episode_step(e: Episode, hit: bool, k: R, alive: bool) -> Episode {
+    let one = R(1.0);
+    let zero = R(0.0);
+    let on = e.on > R(0.5);
+    let r1 = select(zero, e.run + one, hit != on);
+    let toggle = r1 >= k;
+    let start = toggle & !on;
+    let samples = e.samples + select(zero, r1, start) + select(zero, e.run + one, on & hit);
+    return Episode(
+        select(e.run, select(r1, zero, toggle), alive),
+        select(e.on, select(zero, one, toggle != on), alive),
+        select(e.count, e.count + select(zero, one, start), alive),
+        select(e.samples, samples, alive),
+    );
+}
+
+// Twin: kernel::accumulate_risk (returns the updated accumulators; f = risk_f(g); k consecutive
+// samples start and end an episode).
+fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool) -> Acc {
     let one = R(1.0);
     let zero = R(0.0);
     let r = RISK_WEIGHT * f * f;
@@ -56,6 +74,7 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, alive: bool) -> Acc {
     o.below70 = add_if(alive, a.below70, select(zero, one, g < BELOW_70_MG_DL));
     o.below54 = add_if(alive, a.below54, select(zero, one, g < BELOW_54_MG_DL));
     o.below50 = add_if(alive, a.below50, select(zero, one, g < BELOW_50_MG_DL));
+    o.above140 = add_if(alive, a.above140, select(zero, one, g > ABOVE_140_MG_DL));
     o.above180 = add_if(alive, a.above180, select(zero, one, g > ABOVE_180_MG_DL));
     o.above250 = add_if(alive, a.above250, select(zero, one, g > ABOVE_250_MG_DL));
     o.s1 = add_if(alive, a.s1, dg);
@@ -64,6 +83,28 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, alive: bool) -> Acc {
     o.risk_hi = add_if(alive, a.risk_hi, select(zero, r, f > zero));
     o.min = select(a.min, min(a.min, g), alive);
     o.max = select(a.max, max(a.max, g), alive);
+    let e54 = episode_step(Episode(a.hypo54_run, a.hypo54_on, a.hypo54_count, a.hypo54_samples), g < BELOW_54_MG_DL, k, alive);
+    o.hypo54_run = e54.run;
+    o.hypo54_on = e54.on;
+    o.hypo54_count = e54.count;
+    o.hypo54_samples = e54.samples;
+    let e70 = episode_step(Episode(a.hypo70_run, a.hypo70_on, a.hypo70_count, a.hypo70_samples), g < BELOW_70_MG_DL, k, alive);
+    o.hypo70_run = e70.run;
+    o.hypo70_on = e70.on;
+    o.hypo70_count = e70.count;
+    o.hypo70_samples = e70.samples;
+    let e250 = episode_step(
+        Episode(a.hyper250_run, a.hyper250_on, a.hyper250_count, a.hyper250_samples), g > ABOVE_250_MG_DL, k, alive);
+    o.hyper250_run = e250.run;
+    o.hyper250_on = e250.on;
+    o.hyper250_count = e250.count;
+    o.hyper250_samples = e250.samples;
+    let e180 = episode_step(
+        Episode(a.hyper180_run, a.hyper180_on, a.hyper180_count, a.hyper180_samples), g > ABOVE_180_MG_DL, k, alive);
+    o.hyper180_run = e180.run;
+    o.hyper180_on = e180.on;
+    o.hyper180_count = e180.count;
+    o.hyper180_samples = e180.samples;
     return o;
 }
 

@@ -74,13 +74,16 @@ pub enum Error {
     /// read: bad input, exit code 2.
     #[error("{path}: {message}")]
     Results { path: PathBuf, message: String },
+    /// A study file (`aptrial study`) with a bad field or entry: bad input, exit code 2.
+    #[error("{path}: {field}: {message}")]
+    Study { path: PathBuf, field: String, message: String },
 }
 
 impl Error {
     /// The process exit code for this error: 2 for bad input, 1 for a run-time failure.
     pub fn exit_code(&self) -> i32 {
         match self {
-            Error::Trial(_) | Error::Usage { .. } | Error::Results { .. } => 2,
+            Error::Trial(_) | Error::Usage { .. } | Error::Results { .. } | Error::Study { .. } => 2,
             Error::Write { .. }
             | Error::NotAFolder { .. }
             | Error::Internal { .. }

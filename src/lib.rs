@@ -24,6 +24,7 @@ pub mod run;
 pub mod shard;
 pub mod sim;
 pub mod stream;
+pub mod study;
 pub mod trial;
 pub mod tune;
 

@@ -47,9 +47,10 @@ struct RunArgs {
     /// Don't record the glucose and insulin histograms or draw the plots.
     #[arg(long)]
     no_plots: bool,
-    /// Write traces.csv with every sample of the first N lanes of each cohort.
-    #[arg(long, value_name = "N", default_value_t = 0)]
-    traces: usize,
+    /// Write traces.csv with every sample of the first N lanes of each cohort [default: the
+    /// trial's `traced_lanes`, else 0].
+    #[arg(long, value_name = "N")]
+    traces: Option<usize>,
     /// Also write report.html (as `aptrial report` does).
     #[arg(long, conflicts_with_all = ["no_plots", "shard"])]
     report: bool,
@@ -134,6 +135,23 @@ enum Command {
     /// held-out one, and write the trial with the tuned gains and their certificates; tune.json
     /// and tune.svg go to --report-dir.
     Tune(TuneArgs),
+    /// Report several trials together: run each entry of STUDY.toml that has no result of its
+    /// resolved trial yet (results reused otherwise), then write study.json, the paper's tables
+    /// (CSV), the comparisons (paired across lanes), the figures and study.html into --out.
+    Study {
+        /// The study file (TOML; see trials/README.md).
+        study: PathBuf,
+        /// Output folder [default: results/<study name>/]; the entries' runs go to its runs/.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: Backend,
+        #[arg(long, value_enum, default_value = "f64")]
+        precision: Precision,
+        /// Worker threads [default: one per core].
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Resolve and check a trial file and print the resolved trial (JSON).
     Validate { trial: PathBuf },
     /// List the built-in subjects with their parameters.
@@ -412,6 +430,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             cmd_design(trial, out, glucose_range, tuning_lanes, min_controller_rate)
         }
         Command::Tune(args) => cmd_tune(args),
+        Command::Study { study, out, backend, precision, threads } => {
+            cmd_study(study, out, backend, precision, threads)
+        }
         Command::Validate { trial } => cmd_validate(trial),
         Command::Subjects => cmd_subjects(),
         Command::Adapters { json } => adapters(json),
@@ -455,7 +476,7 @@ fn cmd_run(args: RunArgs) -> anyhow::Result<()> {
         eprintln!("warning: {w}");
     }
     let chunking = gpu.chunking()?;
-    let recording = Recording { bands: !no_plots, traces };
+    let recording = Recording { bands: !no_plots, traces: traces.unwrap_or(t.traced_lanes) };
     let opts = RunOptions { threads, chunking, recording, shard, ..RunOptions::new(backend, precision) };
     let dir = out.unwrap_or_else(|| {
         let base = PathBuf::from("results").join(&t.name);
@@ -599,7 +620,7 @@ fn merge_into(out: &std::path::Path, shards: &[PathBuf], report: bool, json: boo
     }
     let mut files = merged.files()?;
     if merged.has_bands() {
-        add_figures(&mut files, &merged.plot_data(), &merged.summary, out, report)?;
+        add_figures(&mut files, &merged.plot_data()?, &merged.summary, out, report)?;
     }
     let staged = merged.staged(out)?;
     let names = written(&files, &staged);
@@ -881,6 +902,46 @@ fn cmd_tune(a: TuneArgs) -> anyhow::Result<()> {
         )],
     )?;
     println!("wrote {}, {}/tune.json, tune.svg, tune.png", a.out.display(), dir.display());
+    Ok(())
+}
+
+/// `aptrial study`.
+fn cmd_study(
+    path: PathBuf,
+    out: Option<PathBuf>,
+    backend: Backend,
+    precision: Precision,
+    threads: Option<usize>,
+) -> anyhow::Result<()> {
+    use aptrial::study::{self, Study};
+    // the study's name decides the default folder: read it once for that, then check it all
+    let out = match out {
+        Some(o) => o,
+        None => {
+            let probe = Study::load(&path, std::path::Path::new("results"))?;
+            PathBuf::from("results").join(study::folder_name(&probe.name))
+        }
+    };
+    if out.exists() && !out.is_dir() {
+        return Err(Error::NotAFolder { path: out }.into());
+    }
+    let s = Study::load(&path, &out)?;
+    let opts = RunOptions { threads, ..RunOptions::new(backend, precision) };
+    let mut open = || aptrial::run::open(backend, precision).map(|(e, _)| e);
+    let mut progress = |label: &str, runs: bool| {
+        eprintln!("{label}: {}", if runs { "running" } else { "reusing its results" });
+    };
+    let loaded = study::gather(&s, &opts, &mut open, &mut progress)?;
+    let doc = study::write(&s, &loaded, &out)?;
+    for c in &doc.comparisons {
+        if !c.paired {
+            eprintln!("note: {} against {} is an unpaired comparison (not the same virtual patients)", c.b, c.a);
+        }
+    }
+    println!(
+        "wrote study.json, time_in_ranges.csv, statistics.csv, cohorts.csv, comparisons.csv, the figures and study.html into {}",
+        out.display()
+    );
     Ok(())
 }
 

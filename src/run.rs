@@ -271,12 +271,12 @@ pub(crate) fn prepare(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Resu
 
 /// Each lane's metrics from its accumulators (None for a diverged lane, or one with too few
 /// samples), in parallel.
-pub(crate) fn lane_metrics(c: &Cohort, outcomes: &[LaneOutcome]) -> Vec<Option<LaneMetrics>> {
+pub(crate) fn lane_metrics(trial: &Trial, c: &Cohort, outcomes: &[LaneOutcome]) -> Vec<Option<LaneMetrics>> {
     outcomes
         .par_iter()
         .map(|o| match o.diverged_at_min {
             Some(_) => None,
-            None => LaneMetrics::from_acc(&o.acc, c.target_mg_dl),
+            None => LaneMetrics::from_acc(&o.acc, c.target_mg_dl, trial.sample_period_min),
         })
         .collect()
 }
@@ -335,7 +335,7 @@ pub fn run_on_with_progress(
             .zip(checks)
             .zip(&ranges)
             .map(|((((c, specs), run), certificate), range)| {
-                let metrics = lane_metrics(c, &run.outcomes);
+                let metrics = lane_metrics(trial, c, &run.outcomes);
                 let stats = CohortStats::of(&metrics);
                 CohortResult {
                     first_lane: range.start,

@@ -105,7 +105,7 @@ pub fn run_into(
                 let specs = sampling::lanes(trial, c, at..end);
                 let (mut runs, st) = integrate(trial, engine, precision, &[(c, &specs)], opts, progress)?;
                 let run = runs.pop().ok_or_else(|| Error::Internal { what: "the engine returned no cohort".into() })?;
-                let metrics = lane_metrics(c, &run.outcomes);
+                let metrics = lane_metrics(trial, c, &run.outcomes);
                 let r = CohortResult {
                     first_lane: at,
                     specs,
@@ -332,6 +332,8 @@ impl Streamed {
     /// What the plots draw.
     pub fn plot_data(&self) -> PlotData {
         let bands: Vec<Option<&CohortBands>> = self.bands.iter().map(Option::as_ref).collect();
-        PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &bands)
+        let mut d = PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &bands);
+        d.observer = crate::report::plots::observer::from_cohorts(&self.summary.trial, &self.traced.cohorts);
+        d
     }
 }

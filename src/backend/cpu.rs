@@ -26,7 +26,7 @@ const B: usize = LANES_PER_BLOCK;
 /// Rows in a block's slab: enough for any loop's per-lane values, states, held values and
 /// accumulators ([`Rows::END`] is checked against it when a loop is compiled). Rows a loop does
 /// not use are never touched after the block is made.
-pub const MAX_ROWS: usize = 64;
+pub const MAX_ROWS: usize = 96;
 
 /// One block of lanes, struct-of-arrays in one slab: `rows[r][i]` is value r of lane i, the rows
 /// laid out by [`Rows`]. Lanes past the real count are copies of the first one and are dropped
@@ -262,7 +262,7 @@ fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom
         let g = L::M::glucose(&ms);
         if SAMPLE {
             let mut a = b.acc::<L>(i);
-            accumulate(&mut a, metric_glucose(nom, &sl, &ss, g), e.g_shift, alive);
+            accumulate(&mut a, metric_glucose(nom, &sl, &ss, g), e.g_shift, e.episode_samples, alive);
             b.set_acc::<L>(i, &a);
         }
         let (u, y, ps) = if CONTROL {
@@ -299,19 +299,22 @@ struct BlockRecorder<'a, T> {
     /// the current sample instant (before its step).
     g: [T; B],
     y: [T; B],
+    /// The model's and the controller's states at the instant, per traced value.
+    m: Vec<[T; B]>,
     c: Vec<[T; B]>,
     alive: [bool; B],
 }
 
 impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
     fn new<L: Loop>(bands: Option<&'a mut CohortBands>, lanes: usize, traced: usize, samples: usize) -> Self {
-        let per = TRACE_ENGINE + <CS<L, f64> as Fields>::LEN;
+        let per = TRACE_ENGINE + <MS<L, f64> as Fields>::LEN + <CS<L, f64> as Fields>::LEN;
         BlockRecorder {
             bands,
             lanes,
             traces: (0..traced).map(|_| Vec::with_capacity(samples * per)).collect(),
             g: [T::ZERO; B],
             y: [T::ZERO; B],
+            m: vec![[T::ZERO; B]; if traced > 0 { <MS<L, f64> as Fields>::LEN } else { 0 }],
             c: vec![[T::ZERO; B]; if traced > 0 { <CS<L, f64> as Fields>::LEN } else { 0 }],
             alive: [false; B],
         }
@@ -330,6 +333,9 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
             self.y[i] = L::S::measure(&nom.parts.sensor, &sl, &ss, g);
             self.g[i] = metric_glucose(nom, &sl, &ss, g);
             self.alive[i] = b.alive::<L>(i);
+        }
+        for (j, row) in self.m.iter_mut().enumerate() {
+            *row = b.rows[Rows::<L>::MS + j];
         }
         for (j, row) in self.c.iter_mut().enumerate() {
             *row = b.rows[Rows::<L>::CS + j];
@@ -359,6 +365,7 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
             t.push(self.g[i]);
             t.push(u[i]);
             t.push(self.y[i]);
+            t.extend(self.m.iter().map(|row| row[i]));
             t.extend(self.c.iter().map(|row| row[i]));
         }
     }
@@ -540,7 +547,7 @@ fn run_loop<T: Real + Uniform, L: Loop>(
     // the cohort's first rec.traces lanes are traced
     let lane0 = specs.first().map_or(0, |s| s.index);
     let traced = rec.traces.saturating_sub(lane0).min(specs.len());
-    let per_trace = TRACE_ENGINE + <CS<L, f64> as Fields>::LEN;
+    let per_trace = TRACE_ENGINE + <MS<L, f64> as Fields>::LEN + <CS<L, f64> as Fields>::LEN;
     let part = specs
         .par_chunks(B)
         .enumerate()

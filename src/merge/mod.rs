@@ -18,6 +18,8 @@ use crate::report::files::{FileWriter, Temporary};
 use crate::report::lanes_parquet::{LanesReader, LanesWriter};
 use crate::report::output::{self, LANES_CSV, LANES_PARQUET};
 use crate::report::plots::PlotData;
+use crate::report::plots::observer::ObserverTrace;
+use crate::report::plots::read_observer;
 use crate::report::summary::{CohortSummary, ShardRecord, Summary};
 use crate::shard::Shard;
 use crate::trial::limits::MAX_SHARDS;
@@ -334,10 +336,25 @@ impl Merged {
         Ok(())
     }
 
-    /// What the plots draw.
-    pub fn plot_data(&self) -> PlotData {
+    /// What the plots draw (the observer figure's traces: each cohort's lowest traced lane over
+    /// the shards' traces.csv, the unsharded run's first).
+    pub fn plot_data(&self) -> Result<PlotData> {
         let bands: Vec<Option<&CohortBands>> = self.bands.iter().map(Option::as_ref).collect();
-        PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &bands)
+        let mut d = PlotData::with_bands(self.summary.clone(), self.extremes.clone(), &bands);
+        if self.traces_header.is_some() {
+            let mut first: Vec<Option<ObserverTrace>> = vec![None; self.summary.cohorts.len()];
+            // a shard without traced lanes wrote no traces.csv
+            for dir in self.dirs.iter().filter(|d| d.join("traces.csv").is_file()) {
+                for o in read_observer(&dir.join("traces.csv"), &self.summary)? {
+                    let j = o.cohort;
+                    if first[j].as_ref().is_none_or(|f| o.lane < f.lane) {
+                        first[j] = Some(o);
+                    }
+                }
+            }
+            d.observer = first.into_iter().flatten().collect();
+        }
+        Ok(d)
     }
 
     /// Whether the shards recorded histograms (the plots need them).

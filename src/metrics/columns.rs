@@ -3,7 +3,7 @@
 //! from the same lanes held in memory, bit for bit, in 8 bytes a lane for the one column read.
 
 use crate::error::{Error, Result};
-use crate::metrics::stats::{CohortStats, Summary as Distribution};
+use crate::metrics::stats::{CohortStats, Summary as Distribution, gri_zone_counts, gri_zone_index};
 use crate::metrics::{CvgaZone, LaneMetrics, METRIC_NAMES};
 use crate::report::files::Temporary;
 use std::io::{Read, Write};
@@ -16,6 +16,7 @@ pub struct Columns {
     lanes: usize,
     evaluated: usize,
     zones: [usize; 9],
+    gri_zones: [usize; 5],
 }
 
 impl Columns {
@@ -25,7 +26,7 @@ impl Columns {
             .iter()
             .map(|m| Temporary::create(dir, &format!("cohort{cohort}-{m}.f64")))
             .collect::<Result<_>>()?;
-        Ok(Columns { files, lanes: 0, evaluated: 0, zones: [0; 9] })
+        Ok(Columns { files, lanes: 0, evaluated: 0, zones: [0; 9], gri_zones: [0; 5] })
     }
 
     /// Appends the lanes' metrics (None: a lane without metrics), in lane order.
@@ -46,6 +47,7 @@ impl Columns {
         for m in metrics.iter().flatten() {
             self.evaluated += 1;
             self.zones[m.zone.index()] += 1;
+            self.gri_zones[gri_zone_index(m.gri_zone())] += 1;
         }
         Ok(())
     }
@@ -73,6 +75,7 @@ impl Columns {
             evaluated: self.evaluated,
             metrics,
             cvga: CvgaZone::ALL.iter().map(|z| (z.name().to_string(), self.zones[z.index()])).collect(),
+            gri_zones: gri_zone_counts(&self.gri_zones),
         })
     }
 }

@@ -6,13 +6,13 @@ pub mod columns;
 pub mod stats;
 
 use crate::sim::kernel::{
-    ABOVE_180_MG_DL, ABOVE_250_MG_DL, Acc, BELOW_50_MG_DL, BELOW_54_MG_DL, BELOW_70_MG_DL, RISK_EXPONENT,
-    RISK_FLOOR_MG_DL, RISK_OFFSET, RISK_SCALE,
+    ABOVE_140_MG_DL, ABOVE_180_MG_DL, ABOVE_250_MG_DL, Acc, BELOW_50_MG_DL, BELOW_54_MG_DL, BELOW_70_MG_DL,
+    EPISODE_KINDS, EPISODES, RISK_EXPONENT, RISK_FLOOR_MG_DL, RISK_OFFSET, RISK_SCALE, episode_samples,
 };
 use serde::Serialize;
 
 /// The per-lane metrics, in output order (lanes.csv columns and summary.json keys).
-pub const METRIC_NAMES: [&str; 15] = [
+pub const METRIC_NAMES: [&str; METRICS] = [
     "tir_pct",
     "tbr70_pct",
     "tbr54_pct",
@@ -28,7 +28,29 @@ pub const METRIC_NAMES: [&str; 15] = [
     "hbgi",
     "min_mg_dl",
     "max_mg_dl",
+    "titr_pct",
+    "tbr54_69_pct",
+    "tar181_250_pct",
+    "gri",
+    "gri_hypo",
+    "gri_hyper",
+    "j_index",
+    "hypo54_episodes",
+    "hypo70_episodes",
+    "hyper250_episodes",
+    "hyper180_episodes",
+    "hypo54_episodes_per_day",
+    "hypo70_episodes_per_day",
+    "hyper250_episodes_per_day",
+    "hyper180_episodes_per_day",
+    "hypo54_episode_min",
+    "hypo70_episode_min",
+    "hyper250_episode_min",
+    "hyper180_episode_min",
 ];
+
+/// Number of per-lane metrics.
+pub const METRICS: usize = 34;
 
 /// Index of a metric in `METRIC_NAMES`.
 pub mod idx {
@@ -47,6 +69,48 @@ pub mod idx {
     pub const HBGI: usize = 12;
     pub const MIN: usize = 13;
     pub const MAX: usize = 14;
+    /// Time in tight range 70-140 mg/dL (inclusive), %.
+    pub const TITR: usize = 15;
+    /// The consensus's level-1 bands: 54-69 (54 <= g < 70) and 181-250 (180 < g <= 250), %.
+    pub const TBR54_69: usize = 16;
+    pub const TAR181_250: usize = 17;
+    pub const GRI: usize = 18;
+    pub const GRI_HYPO: usize = 19;
+    pub const GRI_HYPER: usize = 20;
+    pub const J_INDEX: usize = 21;
+    /// Episodes of each kind (`kernel::EPISODE_KINDS` order): counts, per day, total minutes.
+    pub const EPISODES: usize = 22;
+    pub const EPISODES_PER_DAY: usize = 26;
+    pub const EPISODE_MIN: usize = 30;
+}
+
+/// The glycaemia risk index (Klonoff et al. 2023) from the percentages of time very low (< 54),
+/// low (54-69), very high (> 250) and high (181-250): (GRI capped at 100, its hypoglycaemia
+/// component VLow + 0.8 Low, its hyperglycaemia component VHigh + 0.5 High).
+pub fn gri(vlow: f64, low: f64, vhigh: f64, high: f64) -> (f64, f64, f64) {
+    let hypo = vlow + 0.8 * low;
+    let hyper = vhigh + 0.5 * high;
+    ((3.0 * hypo + 1.6 * hyper).min(100.0), hypo, hyper)
+}
+
+/// The GRI's zone (Klonoff et al. 2023, the quintiles of its validation set): A up to 20, B up
+/// to 40, C up to 60, D up to 80, E above.
+pub fn gri_zone(gri: f64) -> char {
+    match gri {
+        g if g <= 20.0 => 'A',
+        g if g <= 40.0 => 'B',
+        g if g <= 60.0 => 'C',
+        g if g <= 80.0 => 'D',
+        _ => 'E',
+    }
+}
+
+/// The GRI zones, in order.
+pub const GRI_ZONES: [char; 5] = ['A', 'B', 'C', 'D', 'E'];
+
+/// Wojcicki's J-index, 0.001 (mean + SD)² with glucose in mg/dL.
+pub fn j_index(mean_mg_dl: f64, sd_mg_dl: f64) -> f64 {
+    0.001 * (mean_mg_dl + sd_mg_dl).powi(2)
 }
 
 /// eA1c (ADAG, Nathan 2008), %.
@@ -150,14 +214,28 @@ impl CvgaZone {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LaneMetrics {
     /// In `METRIC_NAMES` order.
-    pub values: [f64; 15],
+    pub values: [f64; METRICS],
     pub zone: CvgaZone,
 }
 
+/// The metrics every lane's others follow from: the level-1 bands, the GRI and the J-index from the
+/// percentages, the mean and the SD (`v`'s first 15 and its episode counts and minutes set);
+/// episodes per day over `days`.
+fn derive(v: &mut [f64; METRICS], days: f64) {
+    v[idx::TBR54_69] = v[idx::TBR70] - v[idx::TBR54];
+    v[idx::TAR181_250] = v[idx::TAR180] - v[idx::TAR250];
+    (v[idx::GRI], v[idx::GRI_HYPO], v[idx::GRI_HYPER]) =
+        gri(v[idx::TBR54], v[idx::TBR54_69], v[idx::TAR250], v[idx::TAR181_250]);
+    v[idx::J_INDEX] = j_index(v[idx::MEAN], v[idx::SD]);
+    for e in 0..EPISODES {
+        v[idx::EPISODES_PER_DAY + e] = v[idx::EPISODES + e] / days;
+    }
+}
+
 impl LaneMetrics {
-    /// From the accumulators (`shift` is the offset the kernel subtracted before summing).
-    /// None with fewer than 2 samples (the SD is undefined).
-    pub fn from_acc(a: &Acc<f64>, shift: f64) -> Option<LaneMetrics> {
+    /// From the accumulators (`shift` is the offset the kernel subtracted before summing; one
+    /// sample every `sample_min` minutes). None with fewer than 2 samples (the SD is undefined).
+    pub fn from_acc(a: &Acc<f64>, shift: f64, sample_min: f64) -> Option<LaneMetrics> {
         let n = a.n;
         if n < 2.0 {
             return None;
@@ -167,8 +245,9 @@ impl LaneMetrics {
         let var = ((a.s2 - a.s1 * mean_dev) / (n - 1.0)).max(0.0);
         let mean = shift + mean_dev;
         let sd = var.sqrt();
-        let mut v = [0.0; 15];
+        let mut v = [0.0; METRICS];
         v[idx::TIR] = pct(n - a.below70 - a.above180);
+        v[idx::TITR] = pct(n - a.below70 - a.above140);
         v[idx::TBR70] = pct(a.below70);
         v[idx::TBR54] = pct(a.below54);
         v[idx::TBR50] = pct(a.below50);
@@ -183,11 +262,17 @@ impl LaneMetrics {
         v[idx::HBGI] = a.risk_hi / n;
         v[idx::MIN] = a.min;
         v[idx::MAX] = a.max;
+        for (e, ep) in a.ep.iter().enumerate() {
+            v[idx::EPISODES + e] = ep.count;
+            v[idx::EPISODE_MIN + e] = ep.samples * sample_min;
+        }
+        derive(&mut v, n * sample_min / MIN_PER_DAY);
         Some(LaneMetrics { values: v, zone: CvgaZone::of(a.min, a.max) })
     }
 
-    /// Directly from a glucose trace, two-pass, with the standard library's functions.
-    pub fn from_trace(g: &[f64]) -> Option<LaneMetrics> {
+    /// Directly from a glucose trace sampled every `sample_min` minutes, two-pass, with the
+    /// standard library's functions; the episodes from the trace's runs ([`episodes_of_runs`]).
+    pub fn from_trace(g: &[f64], sample_min: f64) -> Option<LaneMetrics> {
         let n = g.len() as f64;
         if g.len() < 2 {
             return None;
@@ -197,8 +282,9 @@ impl LaneMetrics {
         let sd = (g.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
         let lo = g.iter().cloned().fold(f64::INFINITY, f64::min);
         let hi = g.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-        let mut v = [0.0; 15];
+        let mut v = [0.0; METRICS];
         v[idx::TIR] = frac(&|x| (BELOW_70_MG_DL..=ABOVE_180_MG_DL).contains(&x));
+        v[idx::TITR] = frac(&|x| (BELOW_70_MG_DL..=ABOVE_140_MG_DL).contains(&x));
         v[idx::TBR70] = frac(&|x| x < BELOW_70_MG_DL);
         v[idx::TBR54] = frac(&|x| x < BELOW_54_MG_DL);
         v[idx::TBR50] = frac(&|x| x < BELOW_50_MG_DL);
@@ -213,6 +299,54 @@ impl LaneMetrics {
         v[idx::HBGI] = g.iter().map(|&x| risk_signed(x).max(0.0)).sum::<f64>() / n;
         v[idx::MIN] = lo;
         v[idx::MAX] = hi;
+        let k = episode_samples(sample_min) as usize;
+        for (e, &(_, threshold, below)) in EPISODE_KINDS.iter().enumerate() {
+            let hits: Vec<bool> = g.iter().map(|&x| if below { x < threshold } else { x > threshold }).collect();
+            let (count, samples) = episodes_of_runs(&hits, k);
+            v[idx::EPISODES + e] = count as f64;
+            v[idx::EPISODE_MIN + e] = samples as f64 * sample_min;
+        }
+        derive(&mut v, n * sample_min / MIN_PER_DAY);
         Some(LaneMetrics { values: v, zone: CvgaZone::of(lo, hi) })
     }
+
+    /// The lane's GRI zone.
+    pub fn gri_zone(&self) -> char {
+        gri_zone(self.values[idx::GRI])
+    }
+}
+
+/// Minutes in a day (the per-day episode rates).
+pub const MIN_PER_DAY: f64 = 1440.0;
+
+/// The consensus episodes of a series of samples beyond a threshold (`hits`) with `k` consecutive
+/// samples to start or end one, from the series' runs (not sample by sample, as the kernel's
+/// `episode_step`): (episodes, samples from each one's first sample beyond to its last).
+pub fn episodes_of_runs(hits: &[bool], k: usize) -> (usize, usize) {
+    let mut runs: Vec<(bool, usize)> = Vec::new();
+    for &h in hits {
+        match runs.last_mut() {
+            Some((v, n)) if *v == h => *n += 1,
+            _ => runs.push((h, 1)),
+        }
+    }
+    let (mut count, mut samples, mut inside, mut returned) = (0, 0, false, 0);
+    for (hit, len) in runs {
+        match (inside, hit) {
+            (false, true) if len >= k => {
+                count += 1;
+                samples += len;
+                inside = true;
+                returned = 0;
+            }
+            (true, true) => {
+                samples += returned + len;
+                returned = 0;
+            }
+            (true, false) if len >= k => inside = false,
+            (true, false) => returned = len,
+            _ => {}
+        }
+    }
+    (count, samples)
 }

@@ -1,7 +1,7 @@
 //! Cohort statistics: each metric's distribution over the cohort's non-diverged lanes, the CVGA
 //! zone counts and the diverged count.
 
-use crate::metrics::{CvgaZone, LaneMetrics, METRIC_NAMES};
+use crate::metrics::{CvgaZone, GRI_ZONES, LaneMetrics, METRIC_NAMES};
 use rayon::prelude::*;
 use serde::{Serialize, Serializer};
 
@@ -83,6 +83,19 @@ pub struct CohortStats {
     /// Lanes per CVGA zone, `CvgaZone::ALL` order.
     #[serde(serialize_with = "as_map", deserialize_with = "from_map")]
     pub cvga: Vec<(String, usize)>,
+    /// Lanes per GRI zone (`metrics::GRI_ZONES` order; empty in a summary.json from before it).
+    #[serde(default, serialize_with = "as_map", deserialize_with = "from_map")]
+    pub gri_zones: Vec<(String, usize)>,
+}
+
+/// (zone, lanes) for the GRI zones from counts in `GRI_ZONES` order.
+pub fn gri_zone_counts(counts: &[usize; 5]) -> Vec<(String, usize)> {
+    GRI_ZONES.iter().zip(counts).map(|(z, &n)| (z.to_string(), n)).collect()
+}
+
+/// Position of a GRI zone in `GRI_ZONES`.
+pub fn gri_zone_index(zone: char) -> usize {
+    GRI_ZONES.iter().position(|&z| z == zone).unwrap_or(GRI_ZONES.len() - 1)
 }
 
 impl CohortStats {
@@ -99,8 +112,10 @@ impl CohortStats {
             })
             .collect();
         let mut counts = [0usize; 9];
+        let mut gri = [0usize; 5];
         for m in &ok {
             counts[m.zone.index()] += 1;
+            gri[gri_zone_index(m.gri_zone())] += 1;
         }
         CohortStats {
             lanes: lanes.len(),
@@ -108,6 +123,7 @@ impl CohortStats {
             evaluated: ok.len(),
             metrics,
             cvga: CvgaZone::ALL.iter().map(|z| (z.name().to_string(), counts[z.index()])).collect(),
+            gri_zones: gri_zone_counts(&gri),
         }
     }
 

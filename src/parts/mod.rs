@@ -110,6 +110,9 @@ pub trait Part: 'static + Send + Sync {
 
 /// A patient model: its states, its per-lane parameters, meals and the physiological box.
 pub trait Model: Part {
+    /// The trace columns of its state's values, in their order (traces.csv, after the sensor's
+    /// reading): every state is traced, so the true states stand beside a controller's estimates.
+    const TRACE: &'static [&'static str];
     fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
     fn lane(trial: &Trial, c: &Cohort, spec: &LaneSpec) -> Self::Lane<f64>;
     fn initial(c: &Cohort, spec: &LaneSpec) -> Self::State<f64>;

@@ -45,7 +45,7 @@ fn list(v: &[f64]) -> String {
     v.iter().map(|x| num(*x)).collect::<Vec<_>>().join(", ")
 }
 
-const STYLE: &str = "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}\
+pub const STYLE: &str = "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}\
 table{border-collapse:collapse;margin:0.5em 0 1.5em}th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}\
 th:first-child,td:first-child{text-align:left}thead th{background:#f0f0f0}td.paper{background:#fff8e1}\
 figure{margin:1.5em 0}figure svg{max-width:100%;height:auto;border:1px solid #ddd}\
@@ -53,7 +53,7 @@ figure{margin:1.5em 0}figure svg{max-width:100%;height:auto;border:1px solid #dd
 
 /// The checks the page runs on itself once loaded, for a reader's console and for the headless
 /// browser test: every figure present with a size, no script errors.
-const SCRIPT: &str = "window.__errors=[];window.addEventListener('error',e=>window.__errors.push(String(e.message)));\
+pub const SCRIPT: &str = "window.__errors=[];window.addEventListener('error',e=>window.__errors.push(String(e.message)));\
 window.addEventListener('load',()=>{const figs=[...document.querySelectorAll('figure.plot')];\
 const drawn=figs.filter(f=>{const s=f.querySelector('svg');if(!s)return false;const r=s.getBoundingClientRect();return r.width>0&&r.height>0;});\
 const b=document.body;b.dataset.figures=String(figs.length);b.dataset.drawn=String(drawn.length);\
@@ -126,7 +126,7 @@ fn certificates(h: &mut String, doc: &Summary, cert: &Value) {
     h.push_str("</tbody></table>\n");
 }
 
-fn strip_xml_decl(svg: &str) -> &str {
+pub fn strip_xml_decl(svg: &str) -> &str {
     match svg.find("<svg") {
         Some(i) => &svg[i..],
         None => svg,
@@ -302,7 +302,13 @@ fn results(h: &mut String, doc: &Summary) {
             .map(|k| format!("{} {:.1} %", k.name(), 100.0 * count(k.name()) as f64 / n.max(1) as f64))
             .collect::<Vec<_>>()
             .join(", ");
-        let _ = writeln!(h, "</tbody></table><p>CVGA zones: {zones}</p>");
+        let gri = st
+            .gri_zones
+            .iter()
+            .map(|(z, c)| format!("{z} {:.1} %", 100.0 * *c as f64 / n.max(1) as f64))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let _ = writeln!(h, "</tbody></table><p>CVGA zones: {zones}</p><p>GRI zones: {gri}</p>");
     }
     if let Some(r) = reference {
         let _ = writeln!(h, "<p class=\"note\"><b>Paper:</b> {}. {}</p>", esc(&r.source), esc(&r.note));

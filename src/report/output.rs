@@ -290,7 +290,7 @@ pub fn bytes_file<'a>(name: &str, bytes: Vec<u8>) -> (String, FileWriter<'a>) {
 /// write this time (traces.csv without `--traces`, the plots with `--no-plots`, report.html
 /// without `--report`) are removed with the swap, so no earlier run's file stays beside the new
 /// summary. Other files (certificate.json from `aptrial certify`, a user's notes) are left alone.
-pub const RUN_FILES: [&str; 15] = [
+pub const RUN_FILES: [&str; 17] = [
     "summary.json",
     LANES_CSV,
     LANES_PARQUET,
@@ -306,6 +306,8 @@ pub const RUN_FILES: [&str; 15] = [
     "insulin.png",
     "risk.svg",
     "risk.png",
+    "observer.svg",
+    "observer.png",
 ];
 
 /// Writes every file into `dir` (created if needed) under a temporary name and renames them into

@@ -1,5 +1,6 @@
 //! Text tables for the terminal: per cohort, the paper's rows (time in range / above 180 / below
-//! 70, mean glucose, CoV, eA1c) plus the other metrics, LBGI, HBGI and the CVGA zone shares; the
+//! 70, mean glucose, CoV, eA1c) plus the other metrics, LBGI, HBGI, the consensus metrics and the
+//! CVGA and GRI zone shares; the
 //! trial's published numbers beside them when it has a `[reference]`.
 
 use crate::backend::gpu::AdapterSummary;
@@ -10,8 +11,8 @@ use crate::sim::Precision;
 use crate::trial::Trial;
 use std::fmt::Write;
 
-/// Table rows: (label, metric index), in the paper's order first.
-pub const ROWS: [(&str, usize); 14] = [
+/// Table rows: (label, metric index), in the paper's order first, the consensus metrics last.
+pub const ROWS: [(&str, usize); 25] = [
     ("Time in range 70-180 (%)", idx::TIR),
     ("Time above 180 (%)", idx::TAR180),
     ("Time below 70 (%)", idx::TBR70),
@@ -26,6 +27,17 @@ pub const ROWS: [(&str, usize); 14] = [
     ("GMI (%)", idx::GMI),
     ("Min glucose (mg/dL)", idx::MIN),
     ("Max glucose (mg/dL)", idx::MAX),
+    ("Time in tight range 70-140 (%)", idx::TITR),
+    ("Time 54-69 (%)", idx::TBR54_69),
+    ("Time 181-250 (%)", idx::TAR181_250),
+    ("GRI", idx::GRI),
+    ("GRI hypo component", idx::GRI_HYPO),
+    ("GRI hyper component", idx::GRI_HYPER),
+    ("J-index", idx::J_INDEX),
+    ("Episodes <54 per day", idx::EPISODES_PER_DAY),
+    ("Episodes <70 per day", idx::EPISODES_PER_DAY + 1),
+    ("Episodes >250 per day", idx::EPISODES_PER_DAY + 2),
+    ("Episodes >180 per day", idx::EPISODES_PER_DAY + 3),
 ];
 
 /// Seconds with at least three significant digits: "0.00412 s", "0.52 s", "12.31 s".
@@ -159,6 +171,16 @@ pub fn tables_of(doc: &crate::report::summary::Summary) -> String {
             })
             .collect();
         let _ = writeln!(s, "  CVGA: {}", shares.join(", "));
+        if !st.gri_zones.is_empty() {
+            let gri: Vec<String> = st
+                .gri_zones
+                .iter()
+                .map(|(z, n)| {
+                    format!("{z} {:.1}%", if st.evaluated > 0 { 100.0 * *n as f64 / st.evaluated as f64 } else { 0.0 })
+                })
+                .collect();
+            let _ = writeln!(s, "  GRI zones: {}", gri.join(", "));
+        }
     }
     if let Some(r) = &trial.reference {
         let _ = writeln!(s, "\npaper: {}. {}", r.source, r.note);

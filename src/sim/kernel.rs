@@ -13,10 +13,11 @@ use crate::sim::real::{Real, select};
 pub struct Acc<T> {
     /// Samples taken.
     pub n: T,
-    /// Samples below 70, below 54, below 50, above 180, above 250 mg/dL.
+    /// Samples below 70, below 54, below 50, above 140, above 180, above 250 mg/dL.
     pub below70: T,
     pub below54: T,
     pub below50: T,
+    pub above140: T,
     pub above180: T,
     pub above250: T,
     /// Sum of (g − shift) and of (g − shift)².
@@ -27,6 +28,69 @@ pub struct Acc<T> {
     pub risk_hi: T,
     pub min: T,
     pub max: T,
+    /// The consensus episodes ([`EPISODES`] order: below 54, below 70, above 250, above 180).
+    pub ep: [Episode<T>; EPISODES],
+}
+
+/// One kind of glycaemic episode, tracked at each sample (the international consensus, Battelino
+/// et al. 2023, after Danne et al. 2017): an episode begins with at least 15 minutes
+/// (`episode_samples`, [`episode_samples`]) of consecutive samples beyond its threshold and ends
+/// with at least 15 minutes of consecutive samples back within it. Its duration runs from its
+/// first sample beyond the threshold to its last one (the shorter returns in between included, the
+/// ending 15 minutes not). WGSL twin: the `Episode` struct (generated) and `episode_step`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Episode<T> {
+    /// Outside an episode: the consecutive samples beyond the threshold so far; inside one: the
+    /// consecutive samples back within it so far.
+    pub run: T,
+    /// 1 inside an episode, 0 outside.
+    pub on: T,
+    /// Episodes begun.
+    pub count: T,
+    /// Samples from each episode's first sample beyond the threshold to its last.
+    pub samples: T,
+}
+
+/// The episode kinds, in `Acc::ep` order: (name in the metrics, threshold mg/dL, a sample below the
+/// threshold is beyond it).
+pub const EPISODES: usize = 4;
+pub const EPISODE_KINDS: [(&str, f64, bool); EPISODES] = [
+    ("hypo54", BELOW_54_MG_DL, true),
+    ("hypo70", BELOW_70_MG_DL, true),
+    ("hyper250", ABOVE_250_MG_DL, false),
+    ("hyper180", ABOVE_180_MG_DL, false),
+];
+/// The fields of [`Episode`], in order.
+pub const EPISODE_NAMES: [&str; 4] = ["run", "on", "count", "samples"];
+/// The consensus's minimum duration of an episode's start and of its end, minutes.
+pub const EPISODE_MIN: f64 = 15.0;
+
+/// Consecutive samples that make [`EPISODE_MIN`] at a sample period of `sample_min`: each sample
+/// stands for `sample_min` minutes (3 at 5 min, 15 at 1 min; at least 1).
+pub fn episode_samples(sample_min: f64) -> f64 {
+    (EPISODE_MIN / sample_min - 1e-9).ceil().max(1.0)
+}
+
+/// The episode tracker `e` after a sample that is beyond its threshold (`hit`) or not, with `k`
+/// consecutive samples starting and ending an episode; unchanged unless `alive`.
+/// WGSL twin: `episode_step` in shaders/lanes.wgsl.
+#[inline(always)]
+pub fn episode_step<T: Real>(e: Episode<T>, hit: bool, k: T, alive: bool) -> Episode<T> {
+    let one = T::ONE;
+    let zero = T::ZERO;
+    let on = e.on > T::c(0.5);
+    // outside: the run of samples beyond; inside: the run of samples back within
+    let r1 = select(hit != on, e.run + one, zero);
+    let toggle = r1 >= k;
+    let start = toggle & !on;
+    // a start counts its run; inside, a sample beyond counts itself and the returns before it
+    let samples = e.samples + select(start, r1, zero) + select(on & hit, e.run + one, zero);
+    Episode {
+        run: select(alive, select(toggle, zero, r1), e.run),
+        on: select(alive, select(toggle != on, one, zero), e.on),
+        count: select(alive, e.count + select(start, one, zero), e.count),
+        samples: select(alive, samples, e.samples),
+    }
 }
 
 /// [`ACC_NAMES`] as a `fields!` layout (every field a scalar): the WGSL `Acc` struct's.
@@ -41,11 +105,42 @@ pub const ACC_LAYOUT: [(&str, usize); ACC_FIELDS] = {
 };
 
 /// Number of fields of [`Acc`], in declaration order (the engine stores them in that order).
-pub const ACC_FIELDS: usize = 12;
-/// The fields of [`Acc`] in declaration order: the order of `Acc::to_array` and of the GPU's
-/// accumulator buffer.
-pub const ACC_NAMES: [&str; ACC_FIELDS] =
-    ["n", "below70", "below54", "below50", "above180", "above250", "s1", "s2", "risk_lo", "risk_hi", "min", "max"];
+pub const ACC_FIELDS: usize = ACC_SCALARS + EPISODES * 4;
+/// The scalar fields of [`Acc`] before its episodes.
+pub const ACC_SCALARS: usize = 13;
+/// The fields of [`Acc`] in declaration order, each episode's as `<kind>_<field>`: the order of
+/// `Acc::to_array` and of the GPU's accumulator buffer.
+pub const ACC_NAMES: [&str; ACC_FIELDS] = [
+    "n",
+    "below70",
+    "below54",
+    "below50",
+    "above140",
+    "above180",
+    "above250",
+    "s1",
+    "s2",
+    "risk_lo",
+    "risk_hi",
+    "min",
+    "max",
+    "hypo54_run",
+    "hypo54_on",
+    "hypo54_count",
+    "hypo54_samples",
+    "hypo70_run",
+    "hypo70_on",
+    "hypo70_count",
+    "hypo70_samples",
+    "hyper250_run",
+    "hyper250_on",
+    "hyper250_count",
+    "hyper250_samples",
+    "hyper180_run",
+    "hyper180_on",
+    "hyper180_count",
+    "hyper180_samples",
+];
 /// States smaller than this in magnitude are set to 0 at each sample instant, on both backends:
 /// a gut emptying after the last meal would otherwise decay into subnormal numbers, which the CPU
 /// computes some hundred times slower (and a GPU flushes to zero on its own). Far below anything
@@ -107,19 +202,21 @@ pub const BELOW_70_MG_DL: f64 = 70.0;
 pub const BELOW_54_MG_DL: f64 = 54.0;
 pub const BELOW_50_MG_DL: f64 = 50.0;
 pub const ABOVE_180_MG_DL: f64 = 180.0;
+/// The top of the consensus's tight range 70-140 mg/dL.
+pub const ABOVE_140_MG_DL: f64 = 140.0;
 pub const ABOVE_250_MG_DL: f64 = 250.0;
 
-/// Adds the sample `g` (mg/dL) to the accumulators when `alive`.
+/// Adds the sample `g` (mg/dL) to the accumulators when `alive`; `k` is [`episode_samples`].
 /// WGSL twin: the sample stages of `body_U` (src/backend/gpu/bodies.rs), which end in `accumulate_risk`.
 #[inline(always)]
-pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, alive: bool) {
-    accumulate_risk(a, g, risk_f(g), shift, alive)
+pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, k: T, alive: bool) {
+    accumulate_risk(a, g, risk_f(g), shift, k, alive)
 }
 
 /// [`accumulate`] with the sample's risk `f = risk_f(g)` already computed.
 /// WGSL twin: `accumulate_risk` (and `add_if`) in shaders/lanes.wgsl.
 #[inline(always)]
-pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, alive: bool) {
+pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, alive: bool) {
     let one = T::ONE;
     let zero = T::ZERO;
     let r = T::c(RISK_WEIGHT) * f * f;
@@ -129,6 +226,7 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, alive: boo
     a.below70 = add(a.below70, select(g < T::c(BELOW_70_MG_DL), one, zero));
     a.below54 = add(a.below54, select(g < T::c(BELOW_54_MG_DL), one, zero));
     a.below50 = add(a.below50, select(g < T::c(BELOW_50_MG_DL), one, zero));
+    a.above140 = add(a.above140, select(g > T::c(ABOVE_140_MG_DL), one, zero));
     a.above180 = add(a.above180, select(g > T::c(ABOVE_180_MG_DL), one, zero));
     a.above250 = add(a.above250, select(g > T::c(ABOVE_250_MG_DL), one, zero));
     a.s1 = add(a.s1, dg);
@@ -137,6 +235,10 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, alive: boo
     a.risk_hi = add(a.risk_hi, select(f > zero, r, zero));
     a.min = select(alive, a.min.min(g), a.min);
     a.max = select(alive, a.max.max(g), a.max);
+    a.ep[0] = episode_step(a.ep[0], g < T::c(BELOW_54_MG_DL), k, alive);
+    a.ep[1] = episode_step(a.ep[1], g < T::c(BELOW_70_MG_DL), k, alive);
+    a.ep[2] = episode_step(a.ep[2], g > T::c(ABOVE_250_MG_DL), k, alive);
+    a.ep[3] = episode_step(a.ep[3], g > T::c(ABOVE_180_MG_DL), k, alive);
 }
 
 /// The glucose and insulin histogram buckets (`crate::metrics::bands`) of a sample of glucose `g` (mg/dL)
@@ -154,11 +256,15 @@ impl<T: Copy> Acc<T> {
     /// The accumulators in [`ACC_NAMES`] order.
     #[inline(always)]
     pub fn to_array(&self) -> [T; ACC_FIELDS] {
+        // written out (no index arithmetic), so the engine's per-lane loads and stores stay
+        // register moves in its vectorized loop
+        let [e0, e1, e2, e3] = self.ep;
         [
             self.n,
             self.below70,
             self.below54,
             self.below50,
+            self.above140,
             self.above180,
             self.above250,
             self.s1,
@@ -167,14 +273,62 @@ impl<T: Copy> Acc<T> {
             self.risk_hi,
             self.min,
             self.max,
+            e0.run,
+            e0.on,
+            e0.count,
+            e0.samples,
+            e1.run,
+            e1.on,
+            e1.count,
+            e1.samples,
+            e2.run,
+            e2.on,
+            e2.count,
+            e2.samples,
+            e3.run,
+            e3.on,
+            e3.count,
+            e3.samples,
         ]
     }
 
     /// The inverse of [`Acc::to_array`].
     #[inline(always)]
     pub fn from_array(v: [T; ACC_FIELDS]) -> Self {
-        let [n, below70, below54, below50, above180, above250, s1, s2, risk_lo, risk_hi, min, max] = v;
-        Acc { n, below70, below54, below50, above180, above250, s1, s2, risk_lo, risk_hi, min, max }
+        let [
+            n,
+            below70,
+            below54,
+            below50,
+            above140,
+            above180,
+            above250,
+            s1,
+            s2,
+            risk_lo,
+            risk_hi,
+            min,
+            max,
+            r0,
+            o0,
+            c0,
+            m0,
+            r1,
+            o1,
+            c1,
+            m1,
+            r2,
+            o2,
+            c2,
+            m2,
+            r3,
+            o3,
+            c3,
+            m3,
+        ] = v;
+        let e = |run, on, count, samples| Episode { run, on, count, samples };
+        let ep = [e(r0, o0, c0, m0), e(r1, o1, c1, m1), e(r2, o2, c2, m2), e(r3, o3, c3, m3)];
+        Acc { n, below70, below54, below50, above140, above180, above250, s1, s2, risk_lo, risk_hi, min, max, ep }
     }
 
     /// Applies `f` to every accumulator (precision conversions).

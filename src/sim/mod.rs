@@ -166,14 +166,15 @@ pub fn state_names<L: Loop>() -> Vec<String> {
     v
 }
 
-/// The values a trace holds at each sample before the controller's states: glucose (the
-/// metrics': plasma, or the sensor's with `metrics_on = "sensor"`), the infusion, the sensor's
-/// measurement.
+/// The values a trace holds at each sample before the model's and the controller's states:
+/// glucose (the metrics': plasma, or the sensor's with `metrics_on = "sensor"`), the infusion, the
+/// sensor's measurement.
 pub const TRACE_ENGINE: usize = 3;
 
 /// The names of a trace's values (see [`CohortRun::trace_names`]).
 pub fn trace_names<L: Loop>() -> Vec<String> {
     let mut v = vec!["glucose_mg_dl".to_string(), "u_uU_per_min".to_string(), "sensor_mg_dl".to_string()];
+    v.extend(<L::M as crate::parts::Model>::TRACE.iter().map(|s| s.to_string()));
     v.extend(<L::C as crate::parts::Controller>::TRACE.iter().map(|s| s.to_string()));
     v
 }
@@ -189,6 +190,8 @@ pub struct EngineNominal<T> {
     pub u_bucket_scale: T,
     /// The metrics count the sensor's measurement, not plasma glucose (`metrics_on`).
     pub on_sensor: bool,
+    /// Consecutive samples that start or end a consensus episode (`kernel::episode_samples`).
+    pub episode_samples: T,
 }
 
 impl EngineNominal<f64> {
@@ -198,6 +201,7 @@ impl EngineNominal<f64> {
             g_shift: c.target_mg_dl,
             u_bucket_scale: INSULIN_BUCKETS as f64 / c.u_max_uu_per_min,
             on_sensor: c.metrics_on == MetricsOn::Sensor,
+            episode_samples: crate::sim::kernel::episode_samples(trial.sample_period_min),
         }
     }
 
@@ -207,6 +211,7 @@ impl EngineNominal<f64> {
             g_shift: T::c(self.g_shift),
             u_bucket_scale: T::c(self.u_bucket_scale),
             on_sensor: self.on_sensor,
+            episode_samples: T::c(self.episode_samples),
         }
     }
 }

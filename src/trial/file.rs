@@ -27,6 +27,9 @@ pub struct TrialFile {
     pub variability: VariabilityFile,
     pub cohorts: Vec<CohortFile>,
     pub reference: Option<ReferenceFile>,
+    /// Lanes of each cohort whose every sample traces.csv records, unless `--traces` says
+    /// otherwise [default: 0].
+    pub traced_lanes: Option<usize>,
 }
 
 /// Published numbers to show next to aptrial's: one table of metric name → value per cohort.

@@ -24,6 +24,9 @@ pub const MAX_TEXT_CHARS: usize = 10_000;
 pub const MAX_THREADS: usize = 1024;
 /// Samples kept for traces (`--traces`), all traced lanes together (48 bytes each in memory).
 pub const MAX_TRACED_SAMPLES: usize = 20_000_000;
+/// Lanes per cohort a trial file may ask to trace (`traced_lanes`; `--traces` is bounded by
+/// [`MAX_TRACED_SAMPLES`] alone).
+pub const MAX_TRACED_LANES: usize = 1000;
 /// Lanes of `aptrial design`'s tuning cohort per candidate (15 candidates per cohort).
 pub const MAX_TUNING_LANES: usize = 100_000;
 /// Gain sets of one `observer_feedback_sets` cohort (a generation of `aptrial tune`).

@@ -53,6 +53,14 @@ pub struct Trial {
     /// What is legal but probably not meant (printed by the CLI before the run).
     #[serde(default)]
     pub warnings: Vec<String>,
+    /// Lanes of each cohort `aptrial run` traces unless `--traces` is given (absent when 0, so
+    /// the hash of a trial without it is what it was before the field existed).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub traced_lanes: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 impl Trial {

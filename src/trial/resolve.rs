@@ -154,6 +154,13 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         cohorts,
         reference,
         warnings: Vec::new(),
+        traced_lanes: match raw.traced_lanes {
+            None => 0,
+            Some(n) if n <= MAX_TRACED_LANES => n,
+            Some(n) => {
+                return Err(cx.err("traced_lanes", format!("expected 0 to {} lanes, found {n}", MAX_TRACED_LANES)));
+            }
+        },
     };
     let announced = trial.meals.iter().any(|m| m.announced);
     if announced && !trial.cohorts.iter().any(|c| c.parts.controller.uses_announcements()) {

@@ -162,7 +162,10 @@ fn run_writes_summary_and_lanes() {
     let mut rows = lanes.lines();
     let header = rows.next().unwrap();
     assert!(header.starts_with("cohort,subject,lane,p1,p2,p3,p4,p5,egp,p6,vg_dl,x1_0,x2_0,x3_0,x4_0,tir_pct,"));
-    assert!(header.ends_with("min_mg_dl,max_mg_dl,cvga_zone,status"));
+    assert!(
+        header.contains(",min_mg_dl,max_mg_dl,titr_pct,tbr54_69_pct,tar181_250_pct,gri,gri_hypo,gri_hyper,j_index,")
+    );
+    assert!(header.ends_with(",hyper250_episode_min,hyper180_episode_min,cvga_zone,status"));
     assert_eq!(rows.clone().count(), 7);
     assert!(rows.all(|r| r.ends_with(",ok")));
     assert!(std::fs::read_dir(&out).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().starts_with('.')));

@@ -223,7 +223,8 @@ fn traces_csv_is_the_csv_crates_text_on_any_thread_count() {
 fn every_shipped_trial_runs() {
     for entry in std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/trials")).unwrap() {
         let path = entry.unwrap().path();
-        if path.extension().and_then(|e| e.to_str()) != Some("toml") {
+        let study = path.file_name().is_some_and(|n| crate::pinned::STUDIES.iter().any(|s| n == *s));
+        if path.extension().and_then(|e| e.to_str()) != Some("toml") || study {
             continue;
         }
         let t = Trial::load(&path, &Overrides::default()).unwrap_or_else(|e| panic!("{e}"));

@@ -170,6 +170,7 @@ fn mutated_trial_files_never_panic_hang_or_give_non_finite_results() {
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .filter(|p| p.file_name().is_some_and(|n| !crate::pinned::STUDIES.iter().any(|s| n == *s)))
         .collect();
     files.sort();
     seeds.extend(files.iter().map(|p| std::fs::read_to_string(p).unwrap()));

@@ -84,6 +84,8 @@ struct Diff {
     lanes_with_count_diff: usize,
     lanes: usize,
     tir_points: f64,
+    /// The most any lane's episode samples (durations) differ.
+    episode_samples_max: f64,
 }
 
 fn diff(a: &RunResult, b: &RunResult) -> Diff {
@@ -110,9 +112,16 @@ fn diff(a: &RunResult, b: &RunResult) -> Diff {
                 (xa.below70, xb.below70),
                 (xa.below54, xb.below54),
                 (xa.below50, xb.below50),
+                (xa.above140, xb.above140),
                 (xa.above180, xb.above180),
                 (xa.above250, xb.above250),
+                (xa.ep[0].count, xb.ep[0].count),
+                (xa.ep[1].count, xb.ep[1].count),
+                (xa.ep[2].count, xb.ep[2].count),
+                (xa.ep[3].count, xb.ep[3].count),
             ];
+            let minutes = xa.ep.iter().zip(&xb.ep).map(|(x, y)| (x.samples - y.samples).abs()).fold(0.0, f64::max);
+            d.episode_samples_max = d.episode_samples_max.max(minutes);
             let worst = counts.iter().map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
             d.count_max = d.count_max.max(worst);
             d.lanes_with_count_diff += usize::from(worst > 0.0);
@@ -176,6 +185,7 @@ fn f64_shader_matches_the_f64_cpu_path_on_scenario_2d() {
     assert!(d.mean <= 1e-10, "mean glucose {}", d.mean);
     assert!(d.risk <= 1e-10, "LBGI/HBGI {}", d.risk);
     assert_eq!(d.count_max, 0.0);
+    assert_eq!(d.episode_samples_max, 0.0);
     assert!(d.tir_points <= 1e-9);
 }
 

@@ -25,5 +25,6 @@ mod shader;
 mod shards;
 mod slurm;
 mod stream;
+mod study;
 mod tune;
 mod twins;

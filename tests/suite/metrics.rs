@@ -1,19 +1,28 @@
 //! docs/MODEL.md's metric check values, computed three ways: the reference formulas, the kernel's
-//! accumulators in f64 (the engine's path) and in f32; and every CVGA boundary.
+//! accumulators in f64 (the engine's path) and in f32; the consensus metrics' check values and
+//! an independent computation of the episodes; and every CVGA and GRI zone boundary.
 
-use aptrial::metrics::{CvgaZone, LaneMetrics, idx, risk_signed};
-use aptrial::sim::kernel::{Acc, accumulate, risk_f};
+use aptrial::metrics::{CvgaZone, LaneMetrics, METRICS, episodes_of_runs, gri, gri_zone, idx, risk_signed};
+use aptrial::sim::kernel::{Acc, EPISODE_KINDS, Episode, accumulate, episode_samples, episode_step, risk_f};
 use aptrial::sim::real::Real;
 
 const TRACE: [f64; 8] = [60.0, 80.0, 100.0, 120.0, 150.0, 200.0, 250.0, 300.0];
 
+/// The sample period of the check traces, minutes (an episode starts and ends with 3 samples).
+const SAMPLE_MIN: f64 = 5.0;
+
 fn via_acc<T: Real>(trace: &[f64], shift: f64) -> LaneMetrics {
+    via_acc_every::<T>(trace, shift, SAMPLE_MIN)
+}
+
+fn via_acc_every<T: Real>(trace: &[f64], shift: f64, sample_min: f64) -> LaneMetrics {
     let mut a = Acc::<T>::empty();
+    let k = T::c(episode_samples(sample_min));
     for &g in trace {
-        accumulate(&mut a, T::c(g), T::c(shift), true);
+        accumulate(&mut a, T::c(g), T::c(shift), k, true);
     }
     let a64 = a.map(T::to_f64);
-    LaneMetrics::from_acc(&a64, shift).unwrap()
+    LaneMetrics::from_acc(&a64, shift, sample_min).unwrap()
 }
 
 #[test]
@@ -29,7 +38,11 @@ fn risk_check_values() {
 #[test]
 fn trace_check_values() {
     let expect = [(idx::LBGI, 2.258501), (idx::HBGI, 8.877840), (idx::EA1C, 7.114983), (idx::GMI, 7.077400)];
-    for m in [LaneMetrics::from_trace(&TRACE).unwrap(), via_acc::<f64>(&TRACE, 120.0), via_acc::<f64>(&TRACE, 0.0)] {
+    for m in [
+        LaneMetrics::from_trace(&TRACE, SAMPLE_MIN).unwrap(),
+        via_acc::<f64>(&TRACE, 120.0),
+        via_acc::<f64>(&TRACE, 0.0),
+    ] {
         for (j, v) in expect {
             assert!((m.values[j] - v).abs() < 1e-6, "metric {j}: {} vs {v}", m.values[j]);
         }
@@ -44,15 +57,113 @@ fn trace_check_values() {
     }
     // the engine's f64 path against the two-pass reference, every metric
     let a = via_acc::<f64>(&TRACE, 120.0);
-    let r = LaneMetrics::from_trace(&TRACE).unwrap();
-    for j in 0..15 {
+    let r = LaneMetrics::from_trace(&TRACE, SAMPLE_MIN).unwrap();
+    for j in 0..METRICS {
         assert!((a.values[j] - r.values[j]).abs() <= 1e-9 * r.values[j].abs().max(1.0), "metric {j}");
     }
     // f32 accumulation stays within f32 accuracy of the reference
     let f = via_acc::<f32>(&TRACE, 120.0);
-    for j in 0..15 {
+    for j in 0..METRICS {
         assert!((f.values[j] - r.values[j]).abs() <= 2e-5 * r.values[j].abs().max(1.0), "f32 metric {j}");
     }
+    // the consensus metrics of the same trace (docs/MODEL.md, "Consensus metrics")
+    for m in [r, a] {
+        assert_eq!(m.values[idx::TITR], 37.5);
+        assert_eq!(m.values[idx::TBR54_69], 12.5);
+        assert_eq!(m.values[idx::TAR181_250], 25.0);
+        assert_eq!((m.values[idx::GRI], m.values[idx::GRI_HYPO], m.values[idx::GRI_HYPER]), (70.0, 10.0, 25.0));
+        assert_eq!(m.gri_zone(), 'D');
+        assert!((m.values[idx::J_INDEX] - 58.958903).abs() < 1e-6, "J {}", m.values[idx::J_INDEX]);
+        // one run of 3 samples beyond a threshold (200, 250, 300 above 180): one episode of 15 min
+        for (e, (n, minutes)) in [(0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (1.0, 15.0)].into_iter().enumerate() {
+            assert_eq!((m.values[idx::EPISODES + e], m.values[idx::EPISODE_MIN + e]), (n, minutes));
+        }
+    }
+}
+
+/// docs/MODEL.md's episode trace, every 5 minutes.
+const EPISODE_TRACE: [f64; 28] = [
+    150.0, 50.0, 50.0, 50.0, 60.0, 100.0, 50.0, 100.0, 100.0, 100.0, 65.0, 65.0, 200.0, 260.0, 260.0, 260.0, 200.0,
+    260.0, 190.0, 190.0, 190.0, 120.0, 120.0, 120.0, 65.0, 65.0, 65.0, 100.0,
+];
+
+#[test]
+fn consensus_check_values() {
+    let days = 28.0 * 5.0 / 1440.0;
+    let r = LaneMetrics::from_trace(&EPISODE_TRACE, SAMPLE_MIN).unwrap();
+    for m in [r, via_acc::<f64>(&EPISODE_TRACE, 120.0), via_acc::<f32>(&EPISODE_TRACE, 120.0)] {
+        let v = &m.values;
+        let close = |j: usize, want: f64| assert!((v[j] - want).abs() < 1e-4, "metric {j}: {} vs {want}", v[j]);
+        close(idx::TIR, 100.0 * 9.0 / 28.0);
+        close(idx::TITR, 100.0 * 8.0 / 28.0);
+        close(idx::TBR54_69, 100.0 * 6.0 / 28.0);
+        close(idx::TAR181_250, 100.0 * 5.0 / 28.0);
+        // 3 (14.29 + 0.8 21.43) + 1.6 (14.29 + 0.5 17.86) = 131.4: capped
+        close(idx::GRI, 100.0);
+        close(idx::GRI_HYPO, 100.0 * (4.0 + 0.8 * 6.0) / 28.0);
+        close(idx::GRI_HYPER, 100.0 * (4.0 + 0.5 * 5.0) / 28.0);
+        assert_eq!(m.gri_zone(), 'E');
+        close(idx::J_INDEX, 40.815342);
+        // (episodes, minutes): below 54 one of 30 min (a return of 10 min inside it), below 70
+        // two (30 + 15 min; a run of 10 min is none), above 250 one of 25 min (inside the one
+        // above 180), above 180 one of 45 min
+        for (e, (n, minutes)) in [(1.0, 30.0), (2.0, 45.0), (1.0, 25.0), (1.0, 45.0)].into_iter().enumerate() {
+            assert_eq!(v[idx::EPISODES + e], n, "{}", EPISODE_KINDS[e].0);
+            assert_eq!(v[idx::EPISODE_MIN + e], minutes, "{}", EPISODE_KINDS[e].0);
+            close(idx::EPISODES_PER_DAY + e, n / days);
+        }
+    }
+}
+
+/// The kernel's sample-by-sample tracker against the run-length count, on random series of
+/// hits at several episode lengths, and a lane that stops being alive freezes it.
+#[test]
+fn episode_tracker_matches_the_run_length_count() {
+    let mut x = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    for case in 0..400 {
+        let k = 1 + case % 5;
+        let len = (next() % 200) as usize;
+        // long runs, so that episodes start, pause and end
+        let p = 1 + next() % 8;
+        let mut hit = false;
+        let hits: Vec<bool> = (0..len)
+            .map(|_| {
+                if next() % p == 0 {
+                    hit = !hit;
+                }
+                hit
+            })
+            .collect();
+        let mut e = Episode::<f64>::default();
+        for &h in &hits {
+            e = episode_step(e, h, k as f64, true);
+        }
+        let (count, samples) = episodes_of_runs(&hits, k);
+        assert_eq!((e.count, e.samples), (count as f64, samples as f64), "k {k} {hits:?}");
+        let frozen = episode_step(e, !hits.last().copied().unwrap_or(false), k as f64, false);
+        assert_eq!(frozen, e);
+    }
+    // samples per 15 minutes
+    assert_eq!([1.0, 5.0, 15.0, 20.0].map(episode_samples), [15.0, 3.0, 1.0, 1.0]);
+    assert_eq!(episode_samples(4.0), 4.0);
+}
+
+#[test]
+fn gri_zones_at_every_boundary() {
+    for (g, z) in
+        [(0.0, 'A'), (20.0, 'A'), (20.01, 'B'), (40.0, 'B'), (60.0, 'C'), (60.5, 'D'), (80.0, 'D'), (80.1, 'E')]
+    {
+        assert_eq!(gri_zone(g), z, "{g}");
+    }
+    assert_eq!(gri(0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0));
+    assert_eq!(gri(40.0, 0.0, 0.0, 0.0).0, 100.0);
+    assert_eq!(gri(1.0, 5.0, 2.0, 10.0), (3.0 * 5.0 + 1.6 * 7.0, 5.0, 7.0));
 }
 
 #[test]

@@ -294,8 +294,9 @@ fn each_loop_has_its_own_kernel_source() {
     {
         assert_eq!(src.matches(f).count(), 1, "{f}");
     }
-    assert_eq!(lay.trace_fields(), 7);
-    assert_eq!(lay.traced, ["h1", "h2", "h3", "h4"]);
+    // the engine's three, the model's six states, the observer's four
+    assert_eq!(lay.trace_fields(), 13);
+    assert_eq!(lay.traced, ["m.x1", "m.x2", "m.x3", "m.x4", "m.d1", "m.d2", "c.h1", "c.h2", "c.h3", "c.h4"]);
 }
 
 /// The RK4 check of a loop of any parts (`stability::cohort_rk4`, used for controllers other than
@@ -336,7 +337,9 @@ fn a_new_controller_is_its_module_and_one_registry_line() {
     for o in &r.cohorts[0].outcomes {
         assert!((o.acc.min - target).abs() < 1e-9 && (o.acc.max - target).abs() < 1e-9, "{:?}", o.acc);
     }
-    assert_eq!(r.cohorts[0].trace_names, ["glucose_mg_dl", "u_uU_per_min", "sensor_mg_dl"]);
+    let model = ["x1_mg_dl", "x2_per_min", "x3_uU_ml", "x4_uU_ml", "d1_mg_dl", "d2_mg_dl"];
+    let engine = ["glucose_mg_dl", "u_uU_per_min", "sensor_mg_dl"];
+    assert_eq!(r.cohorts[0].trace_names, [&engine[..], &model[..]].concat());
     assert_eq!(r.cohorts[0].state_names, ["x1", "x2", "x3", "x4", "d1", "d2"]);
 }
 

@@ -331,11 +331,11 @@ fn result_files_with_non_finite_or_out_of_range_values_are_rejected() {
         ("bands.csv", edit_last(&bands, "1e300")),
         ("bands.csv", bands.replacen("\n0,1,0,", "\n0,1,-1e300,", 1)),
         ("lanes.csv", {
-            // max_mg_dl of the first lane (three fields before the end: max, zone, status)
+            // max_mg_dl of the first lane
             let mut rows: Vec<String> = lanes.lines().map(String::from).collect();
+            let at = rows[0].split(',').position(|c| c == "max_mg_dl").unwrap();
             let mut f: Vec<&str> = rows[1].split(',').collect();
-            let n = f.len();
-            f[n - 3] = "inf";
+            f[at] = "inf";
             rows[1] = f.join(",");
             rows.join("\n") + "\n"
         }),

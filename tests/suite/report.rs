@@ -70,6 +70,7 @@ fn synthetic(lanes: usize) -> PlotData {
             bands: Vec::new(),
             diverged: 0,
         }],
+        observer: Vec::new(),
     }
 }
 
@@ -118,7 +119,9 @@ fn run_writes_plots_traces_and_json_and_report_rebuilds_the_page() {
     assert!(traces.starts_with("cohort,lane,t_min,glucose_mg_dl,insulin_u_per_h,"));
     // the page: self-contained, every figure inline; `aptrial report` rebuilds it byte for byte
     let page = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert_eq!(page.matches("<figure class=\"plot\"").count(), FIGURES.len());
+    // the figures, and the observer's: the traced lanes are of observer_feedback's cohorts
+    assert_eq!(page.matches("<figure class=\"plot\"").count(), FIGURES.len() + 1);
+    assert!(page.contains("id=\"fig-observer\""));
     for bad in ["<link", "<img", "src=", "url(http", "@import"] {
         assert!(!page.contains(bad), "the page references {bad}");
     }
@@ -157,7 +160,7 @@ fn no_plots_records_no_bands_and_report_of_a_missing_folder_is_bad_input() {
 }
 
 /// Debian's chromium, or None (skip) when there is none.
-fn browser() -> Option<PathBuf> {
+pub(crate) fn browser() -> Option<PathBuf> {
     let found = ["chromium", "chromium-browser", "google-chrome"].iter().find_map(|b| {
         std::env::var_os("PATH")?.to_str()?.split(':').map(|d| Path::new(d).join(b)).find(|p| p.is_file())
     });
@@ -171,7 +174,7 @@ fn browser() -> Option<PathBuf> {
     found
 }
 
-fn headless(chromium: &Path, profile: &Path, args: &[&str]) -> Output {
+pub(crate) fn headless(chromium: &Path, profile: &Path, args: &[&str]) -> Output {
     Command::new(chromium)
         .args([
             "--headless",
@@ -209,7 +212,7 @@ fn the_report_loads_in_a_headless_browser_with_every_figure_drawn() {
     let o = headless(
         &chromium,
         &dir.path().join("p2"),
-        &["--window-size=1200,3000", &format!("--screenshot={}", shot.display()), &url],
+        &["--window-size=1200,6000", &format!("--screenshot={}", shot.display()), &url],
     );
     assert!(shot.exists(), "no screenshot: {}", String::from_utf8_lossy(&o.stderr));
     let px = resvg::tiny_skia::Pixmap::load_png(&shot).unwrap();
@@ -252,4 +255,70 @@ fn summary_json_reads_back_through_its_one_schema() {
         let r = aptrial(&["report", out.to_str().unwrap()]);
         assert_eq!(r.status.code(), Some(2), "{}", String::from_utf8_lossy(&r.stderr));
     }
+}
+
+/// The observer figure: observer.toml traces a lane per cohort by default; observer.svg draws
+/// the true x1 and x3 and the observer's estimates, the values traces.csv holds; `aptrial report`
+/// reads them back from traces.csv and draws the same figure; `--traces 0` draws none.
+#[test]
+fn the_observer_figure_draws_the_traced_states_and_estimates() {
+    use aptrial::report::plots::observer::{COLUMNS, from_cohorts};
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("o");
+    let o = aptrial(&[
+        "run",
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("trials/observer.toml").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--report",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let svg = std::fs::read_to_string(out.join("observer.svg")).unwrap();
+    assert!(out.join("observer.png").is_file());
+    assert!(std::fs::read_to_string(out.join("report.html")).unwrap().contains("id=\"fig-observer\""));
+    // the figure's data: the run's traces of the true states and the estimates
+    let t = trial_with(&shipped("observer.toml"), Default::default());
+    assert_eq!(t.traced_lanes, 1);
+    let opts =
+        RunOptions { recording: Recording { bands: true, traces: 1 }, ..RunOptions::new(Backend::Cpu, Precision::F64) };
+    let res = run(&t, &opts).unwrap();
+    let traces = from_cohorts(&t, &res.cohorts);
+    assert_eq!(traces.len(), 3);
+    for (c, tr) in res.cohorts.iter().zip(&traces) {
+        assert_eq!(tr.t_min.len(), t.samples_per_lane);
+        let names = &c.trace_names;
+        // the model's states after the engine's three values, the controller's after them
+        assert_eq!(names.len(), aptrial::sim::TRACE_ENGINE + 6 + 4);
+        assert_eq!(&names[3..5], ["x1_mg_dl", "x2_per_min"]);
+        for (j, col) in COLUMNS.iter().enumerate() {
+            let at = names.iter().position(|n| n == col).unwrap();
+            for (k, s) in c.traces[0].samples().enumerate() {
+                assert_eq!(tr.series[j][k], s[at]);
+            }
+        }
+        // the true glucose is the plasma glucose the metrics sample, and x1(0) the initial state
+        let g = names.iter().position(|n| n == "glucose_mg_dl").unwrap();
+        assert!(c.traces[0].samples().all(|s| s[g] == s[3]));
+        assert_eq!(tr.series[0][0], 120.0);
+    }
+    // read back from traces.csv by `aptrial report`: the same figure
+    std::fs::remove_file(out.join("observer.svg")).unwrap();
+    let o = aptrial(&["report", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let back = PlotData::load(&out).unwrap();
+    assert_eq!(back.observer, traces);
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains(&svg[svg.find("<svg").unwrap()..]));
+    // no traces, no figure
+    let none = dir.path().join("n");
+    let o = aptrial(&[
+        "run",
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("trials/observer.toml").to_str().unwrap(),
+        "--out",
+        none.to_str().unwrap(),
+        "--traces",
+        "0",
+    ]);
+    assert!(o.status.success());
+    assert!(!none.join("observer.svg").exists() && !none.join("traces.csv").exists());
 }

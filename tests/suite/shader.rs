@@ -72,7 +72,8 @@ fn shared_structs_have_the_hosts_layout() {
             ("ControllerState", 4),
             ("ControllerNominal", 20),
             ("PumpNominal", 1),
-            ("Acc", 12),
+            ("Acc", aptrial::sim::kernel::ACC_FIELDS),
+            ("Episode", 4),
         ] {
             let (members, span) = struct_members(&m, name);
             assert_eq!(span as usize, n * size, "{p:?} {name}");
@@ -85,8 +86,11 @@ fn shared_structs_have_the_hosts_layout() {
         // Nominal: the four parts' then the engine's, and the uniform that carries it packed
         let (members, _) = struct_members(&m, "Nominal");
         let names: Vec<&str> = members.iter().map(|(n, _)| n.as_str()).collect();
-        assert_eq!(names, ["model", "sensor", "pump", "controller", "grid", "g_shift", "u_bucket_scale"]);
-        assert_eq!(lay.nominal.len(), 12 + 1 + 20 + 5);
+        assert_eq!(
+            names,
+            ["model", "sensor", "pump", "controller", "grid", "g_shift", "u_bucket_scale", "episode_samples"]
+        );
+        assert_eq!(lay.nominal.len(), 12 + 1 + 20 + 6);
         let (members, span) = struct_members(&m, "NominalU");
         assert_eq!(members.len(), 1);
         assert_eq!(span as usize, lay.nominal_vec4() * 4 * size);
@@ -124,7 +128,9 @@ fn packed_nominal_follows_the_layout() {
     assert_eq!(packed[at("grid.dt")], t.dt_min);
     assert_eq!(packed[at("g_shift")], c.target_mg_dl);
     assert_eq!(packed[at("u_bucket_scale")], e.u_bucket_scale);
-    assert_eq!(at("u_bucket_scale"), lay.nominal.len() - 1);
+    // 2D samples every 5 minutes: 3 samples start and end an episode
+    assert_eq!(packed[at("episode_samples")], 3.0);
+    assert_eq!(at("episode_samples"), lay.nominal.len() - 1);
     // and the shader reads element e at nominal.v[e / 4]: the last one's place is in load_nominal
     let src = layout::shader_source(Precision::F32, &lay);
     let last = lay.nominal.len() - 1;

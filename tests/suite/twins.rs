@@ -25,7 +25,8 @@ use aptrial::parts::{Controller, Empty, Fields, Grid, Model, Pump, Sensor};
 use aptrial::run::Engine;
 use aptrial::sim::Precision;
 use aptrial::sim::kernel::{
-    ACC_LAYOUT, Acc, accumulate_risk, band_buckets, flush_value, risk_f, risk_ln, risk_ln_ln, risk_of,
+    ACC_FIELDS, ACC_LAYOUT, Acc, Episode, accumulate_risk, band_buckets, episode_step, flush_value, risk_f, risk_ln,
+    risk_ln_ln, risk_of,
 };
 use aptrial::sim::real::Real;
 use aptrial::sim::real::unfused::Unfused;
@@ -42,7 +43,8 @@ fn allowed(p: Precision, call: &str) -> u64 {
         // four right-hand sides and their combination
         "model_step" if f64 => 8,
         "model_step" => 24,
-        "controller_step" if f64 => 4,
+        // 5 seen once the module held the consensus episodes (lavapipe contracts differently)
+        "controller_step" if f64 => 10,
         // observer_feedback_sets' records (seeds 300 on) reached 7 in f32 where the stages cancel
         "controller_step" => 16,
         _ => 0,
@@ -53,6 +55,7 @@ fn allowed(p: Precision, call: &str) -> u64 {
 const RECORDS: usize = 600;
 
 const GRID: Ty = Ty::Struct("Grid", &[("dt", 0), ("half_dt", 0), ("dt_6", 0)]);
+const EPISODE: Ty = Ty::Struct("Episode", &[("run", 0), ("on", 0), ("count", 0), ("samples", 0)]);
 
 fn st<F: Fields>(name: &'static str) -> Ty {
     Ty::Struct(name, F::LAYOUT)
@@ -177,11 +180,20 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
             }),
         ),
         (
-            Probe::new("accumulate_risk", &[acc, r, r, r, Ty::Bool], acc),
+            Probe::new("accumulate_risk", &[acc, r, r, r, r, Ty::Bool], acc),
             Box::new(|x: &[T]| {
                 let mut a = Acc::from_array(std::array::from_fn(|k| x[k]));
-                accumulate_risk(&mut a, x[12], x[13], x[14], bool_of(x[15]));
+                let at = ACC_FIELDS;
+                accumulate_risk(&mut a, x[at], x[at + 1], x[at + 2], x[at + 3], bool_of(x[at + 4]));
                 a.to_array().to_vec()
+            }),
+        ),
+        (
+            Probe::new("episode_step", &[EPISODE, Ty::Bool, r, Ty::Bool], EPISODE),
+            Box::new(|x: &[T]| {
+                let e = Episode { run: x[0], on: x[1], count: x[2], samples: x[3] };
+                let e = episode_step(e, bool_of(x[4]), x[5], bool_of(x[6]));
+                vec![e.run, e.on, e.count, e.samples]
             }),
         ),
         (

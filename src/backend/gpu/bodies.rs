@@ -96,7 +96,7 @@ const STAGES: [&str; 4] = [
     "let lg = risk_ln(g);",
     "let llg = risk_ln_ln(lg);",
     "let f = risk_of(llg);",
-    "(*l).a = accumulate_risk((*l).a, g, f, x.nom.g_shift, alive);",
+    "(*l).a = accumulate_risk((*l).a, g, f, x.nom.g_shift, x.nom.episode_samples, alive);",
 ];
 
 /// `body_u` with variant `v`'s suffix: steps c.n .. c.n + u, where c.n is a multiple of u.

@@ -241,8 +241,8 @@ pub struct LoopLayout {
     pub plant: Vec<String>,
     pub state: Vec<String>,
     pub acc: Vec<String>,
-    /// The controller state's scalar fields (traced after glucose, the infusion and the
-    /// sensor's measurement).
+    /// The model's and the controller state's scalar fields as `m.<f>` and `c.<f>` (traced after
+    /// glucose, the infusion and the sensor's measurement).
     pub traced: Vec<String>,
     /// The sensor takes readings (`Sensor::READS`: WGSL `SENSOR_READS`); the controller gives
     /// boluses (`Controller::BOLUS`: `CONTROLLER_BOLUS`).
@@ -268,7 +268,8 @@ impl LoopLayout {
 const SLOTS: [(&str, &str); 4] = [("m", "Model"), ("s", "Sensor"), ("p", "Pump"), ("c", "Controller")];
 
 /// The engine's nominal values after the parts' (twin: `engine::EngineNominal`).
-const ENGINE_NOMINAL: [&str; 5] = ["grid.dt", "grid.half_dt", "grid.dt_6", "g_shift", "u_bucket_scale"];
+const ENGINE_NOMINAL: [&str; 6] =
+    ["grid.dt", "grid.half_dt", "grid.dt_6", "g_shift", "u_bucket_scale", "episode_samples"];
 
 /// `<name>_axpy`, `<name>_bounded` and `<name>_flush` for struct F (twins: `parts::axpy`,
 /// `parts::bounded`, `kernel::flush_value` on each state).
@@ -381,7 +382,11 @@ pub fn loop_layout<L: Loop>() -> LoopLayout {
         plant,
         state,
         acc,
-        traced: fields::scalar_names::<St<L::C>>().into_iter().map(String::from).collect(),
+        traced: fields::scalar_names::<St<L::M>>()
+            .into_iter()
+            .map(|f| format!("m.{f}"))
+            .chain(fields::scalar_names::<St<L::C>>().into_iter().map(|f| format!("c.{f}")))
+            .collect(),
         reads: <L::S as crate::parts::Sensor>::READS,
         bolus: <L::C as crate::parts::Controller>::BOLUS,
     }
@@ -396,7 +401,7 @@ pub fn pack_nominal<T: Real, L: Loop>(n: &Nominals<f64, L>, e: &EngineNominal<f6
     v.extend(fields::to_vec(&n.pump).into_iter().map(T::c));
     v.extend(fields::to_vec(&n.controller).into_iter().map(T::c));
     let e = e.cast::<T>();
-    v.extend([e.grid.dt, e.grid.half_dt, e.grid.dt_6, e.g_shift, e.u_bucket_scale]);
+    v.extend([e.grid.dt, e.grid.half_dt, e.grid.dt_6, e.g_shift, e.u_bucket_scale, e.episode_samples]);
     v.resize(lay.nominal_vec4() * 4, T::ZERO);
     v
 }
@@ -502,6 +507,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("BELOW_54_MG_DL", kernel::BELOW_54_MG_DL),
         ("BELOW_50_MG_DL", kernel::BELOW_50_MG_DL),
         ("ABOVE_180_MG_DL", kernel::ABOVE_180_MG_DL),
+        ("ABOVE_140_MG_DL", kernel::ABOVE_140_MG_DL),
         ("ABOVE_250_MG_DL", kernel::ABOVE_250_MG_DL),
     ];
     for (name, v) in consts {
@@ -563,7 +569,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     for (slot, name) in SLOTS.iter().map(|(_, n)| n).zip(["model", "sensor", "pump", "controller"]) {
         let _ = writeln!(o, "    {name}: {slot}Nominal,");
     }
-    let _ = writeln!(o, "    grid: Grid,\n    g_shift: R,\n    u_bucket_scale: R,\n}}");
+    let _ = writeln!(o, "    grid: Grid,\n    g_shift: R,\n    u_bucket_scale: R,\n    episode_samples: R,\n}}");
     let _ = writeln!(o, "struct NominalU {{\n    v: array<vec4<R>, {}>,\n}}", lay.nominal_vec4());
     for (what, kind) in [("Lanes", "Lane"), ("State", "State")] {
         let _ = writeln!(o, "struct {what} {{");
@@ -574,6 +580,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     }
     let names = |n: &[&str]| n.iter().map(|s| format!("    {s}: R,\n")).collect::<String>();
     let _ = writeln!(o, "struct Acc {{\n{}}}", names(&ACC_NAMES));
+    let _ = writeln!(o, "struct Episode {{\n{}}}", names(&kernel::EPISODE_NAMES));
     for (i, (name, access, ty)) in BINDINGS.iter().enumerate() {
         let space = match access {
             Access::Uniform => "uniform",
@@ -672,7 +679,7 @@ fn record_trace_fn(lay: &LoopLayout) -> String {
     o += "        let at = (slot * dispatch.samples + k) * dispatch.trace_stride;\n";
     o += "        traces[at] = g;\n        traces[at + 1u] = u;\n        traces[at + 2u] = y;\n";
     for (j, f) in lay.traced.iter().enumerate() {
-        let _ = writeln!(o, "        traces[at + {}u] = s.c.{f};", j + crate::sim::TRACE_ENGINE);
+        let _ = writeln!(o, "        traces[at + {}u] = s.{f};", j + crate::sim::TRACE_ENGINE);
     }
     o += "    }\n}\n";
     o
@@ -691,8 +698,8 @@ fn load_nominal_fn(lay: &LoopLayout) -> String {
         }));
     }
     args.push(format!("Grid({}, {}, {})", el(e), el(e + 1), el(e + 2)));
-    args.push(el(e + 3));
-    args.push(el(e + 4));
+    // the engine's scalars after its grid
+    args.extend((3..ENGINE_NOMINAL.len()).map(|j| el(e + j)));
     format!("fn load_nominal() -> Nominal {{\n    return Nominal({});\n}}", args.join(", "))
 }
 

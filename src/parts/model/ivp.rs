@@ -133,6 +133,8 @@ pub fn core_rhs<T: Real>(p: &IvpLane<T>, s: &Core<T>, ra: T, u: T) -> Core<T> {
 }
 
 impl Model for Ivp {
+    const TRACE: &'static [&'static str] = &["x1_mg_dl", "x2_per_min", "x3_uU_ml", "x4_uU_ml", "d1_mg_dl", "d2_mg_dl"];
+
     fn nominal(trial: &Trial, _: &Cohort, _: &NoParams) -> IvpNominal<f64> {
         IvpNominal::new(trial.dt_min, trial.meal_model.tmax_min)
     }

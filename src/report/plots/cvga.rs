@@ -1,6 +1,8 @@
 //! Magni's control-variability grid: x = minimum glucose from 110 down to 50 mg/dL, y = maximum
 //! glucose from 110 up to 400 mg/dL, both clamped (docs/MODEL.md), the nine zones shaded and labelled
-//! as in Magni 2008; a dot per lane, or a density past `CVGA_DOT_LIMIT` lanes.
+//! as in Magni 2008, whose y axis draws its three bands 110-180, 180-300 and 300-400 at equal
+//! height (and so does its x axis, 20 mg/dL each); a dot per lane, or a density past
+//! `CVGA_DOT_LIMIT` lanes.
 
 use super::{CVGA_DOT_LIMIT, DrawResult, PlotData, cohort_color};
 use crate::metrics::CvgaZone;
@@ -9,6 +11,22 @@ use plotters::prelude::*;
 /// Drawn x: the inverted axis as 160 − min, so x runs 50 → 110 left to right.
 fn x_of(min_mg_dl: f64) -> f64 {
     160.0 - min_mg_dl
+}
+
+/// The maximum glucose's band edges, mg/dL: each band is one unit of the drawn y axis.
+const Y_EDGES: [f64; 4] = [110.0, 180.0, 300.0, 400.0];
+
+/// Drawn y of a (clamped) maximum glucose: piecewise linear, band k spanning [k, k + 1].
+pub fn y_of(max_mg_dl: f64) -> f64 {
+    let g = max_mg_dl.clamp(Y_EDGES[0], Y_EDGES[3]);
+    let k = Y_EDGES[1..3].iter().filter(|&&e| g >= e).count();
+    k as f64 + (g - Y_EDGES[k]) / (Y_EDGES[k + 1] - Y_EDGES[k])
+}
+
+/// The maximum glucose drawn at `y` (the inverse of [`y_of`]), for the axis labels.
+pub fn max_at(y: f64) -> f64 {
+    let k = (y.floor().max(0.0) as usize).min(2);
+    Y_EDGES[k] + (y - k as f64) * (Y_EDGES[k + 1] - Y_EDGES[k])
 }
 
 /// Density cells per axis.
@@ -22,7 +40,7 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
         .margin(12)
         .x_label_area_size(48)
         .y_label_area_size(60)
-        .build_cartesian_2d(50f64..110f64, 110f64..400f64)?;
+        .build_cartesian_2d(50f64..110f64, 0f64..3f64)?;
     // zones: columns min > 90, 70 < min <= 90, min <= 70; rows max < 180, < 300, >= 300
     let cols = [(110.0, 90.0), (90.0, 70.0), (70.0, 50.0)];
     let rows = [(110.0, 180.0), (180.0, 300.0), (300.0, 400.0)];
@@ -38,7 +56,7 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
             let zone = CvgaZone::of(0.5 * (m0 + m1), 0.5 * (y0 + y1));
             let (x0, x1) = (x_of(m0), x_of(m1));
             chart.draw_series(std::iter::once(Rectangle::new(
-                [(x0, y0), (x1, y1)],
+                [(x0, y_of(y0)), (x1, y_of(y1))],
                 shade[super::letter(zone)].filled(),
             )))?;
             let name = match zone.name() {
@@ -47,7 +65,7 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
             };
             chart.draw_series(std::iter::once(Text::new(
                 name,
-                (x0 + 1.0, y1 - 6.0),
+                (x0 + 1.0, y_of(y1) - 0.06),
                 ("sans-serif", 15).into_font().color(&RGBColor(60, 60, 60)),
             )))?;
         }
@@ -56,10 +74,11 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
         .configure_mesh()
         .disable_mesh()
         .x_labels(7)
+        .y_labels(7)
         .x_label_formatter(&|v| format!("{:.0}", 160.0 - v))
-        .y_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| format!("{:.0}", max_at(*v)))
         .x_desc("Minimum glucose (mg/dL), clamped to 50–110")
-        .y_desc("Maximum glucose (mg/dL), clamped to 110–400")
+        .y_desc("Maximum glucose (mg/dL), clamped to 110–400; bands at equal height")
         .axis_desc_style(("sans-serif", 15))
         .draw()?;
     let total: usize = data.cohorts.iter().map(|c| c.extremes.len()).sum();
@@ -78,7 +97,7 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
         );
         let points = c.extremes.iter().map(|&(lo, hi)| {
             let (lo, hi) = CvgaZone::point(lo, hi);
-            (x_of(lo), hi)
+            (x_of(lo), y_of(hi))
         });
         if total <= CVGA_DOT_LIMIT {
             chart
@@ -88,10 +107,10 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
         } else {
             // counts per cell, shaded on a log scale
             let mut grid = vec![0u32; CELLS * CELLS];
-            let (w, h) = (60.0 / CELLS as f64, 290.0 / CELLS as f64);
+            let (w, h) = (60.0 / CELLS as f64, 3.0 / CELLS as f64);
             for (x, y) in points {
                 let cx = (((x - 50.0) / w) as usize).min(CELLS - 1);
-                let cy = (((y - 110.0) / h) as usize).min(CELLS - 1);
+                let cy = ((y / h) as usize).min(CELLS - 1);
                 grid[cy * CELLS + cx] += 1;
             }
             let top = (*grid.iter().max().unwrap_or(&1)).max(1) as f64;
@@ -99,7 +118,7 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
                 let (cx, cy) = ((k % CELLS) as f64, (k / CELLS) as f64);
                 let alpha = 0.15 + 0.8 * (1.0 + n as f64).ln() / (1.0 + top).ln();
                 Rectangle::new(
-                    [(50.0 + cx * w, 110.0 + cy * h), (50.0 + (cx + 1.0) * w, 110.0 + (cy + 1.0) * h)],
+                    [(50.0 + cx * w, cy * h), (50.0 + (cx + 1.0) * w, (cy + 1.0) * h)],
                     color.mix(alpha).filled(),
                 )
             });
@@ -118,4 +137,20 @@ pub fn draw(data: &PlotData, svg: &mut String) -> DrawResult {
         .draw()?;
     root.present()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{max_at, y_of};
+
+    /// Magni's bands at equal height: 110, 180, 300, 400 at 0, 1, 2, 3, linear within each.
+    #[test]
+    fn the_max_axis_draws_its_bands_at_equal_height() {
+        for (g, y) in [(110.0, 0.0), (145.0, 0.5), (180.0, 1.0), (240.0, 1.5), (300.0, 2.0), (350.0, 2.5), (400.0, 3.0)]
+        {
+            assert!((y_of(g) - y).abs() < 1e-12, "{g}: {}", y_of(g));
+            assert!((max_at(y) - g).abs() < 1e-9, "{y}: {}", max_at(y));
+        }
+        assert_eq!((y_of(50.0), y_of(900.0)), (0.0, 3.0));
+    }
 }

@@ -9,6 +9,7 @@ use crate::metrics::{CvgaZone, idx};
 use crate::model::GLUCOSE_MAX_MG_DL;
 use crate::report::lanes_parquet::LanesReader;
 use crate::report::output::{LANES_CSV, LANES_PARQUET, bands_header};
+use crate::report::plots::observer::{self, ObserverTrace};
 use crate::report::summary::{self, within};
 use crate::run::RunResult;
 use crate::trial::Trial;
@@ -23,6 +24,8 @@ pub struct PlotData {
     /// (time, carbohydrate grams) of each meal.
     pub meals: Vec<(f64, f64)>,
     pub cohorts: Vec<PlotCohort>,
+    /// The first traced lane of each observer's cohort (empty without traces).
+    pub observer: Vec<ObserverTrace>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -71,7 +74,10 @@ impl PlotData {
             .iter()
             .map(|r| r.metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])).collect())
             .collect();
-        PlotData::with_bands(summary::Summary::of(trial, res), extremes, &crate::report::output::cohort_bands(res))
+        let mut d =
+            PlotData::with_bands(summary::Summary::of(trial, res), extremes, &crate::report::output::cohort_bands(res));
+        d.observer = observer::from_cohorts(trial, &res.cohorts);
+        d
     }
 
     /// From the files `aptrial run` wrote into `dir` (lanes.csv, or lanes.parquet when the run
@@ -132,7 +138,9 @@ impl PlotData {
                 Ok(())
             })?;
         }
-        Ok(PlotData::of(summary, extremes, bands))
+        let traces = dir.join("traces.csv");
+        let observer = if traces.exists() { read_observer(&traces, &summary)? } else { Vec::new() };
+        Ok(PlotData { observer, ..PlotData::of(summary, extremes, bands) })
     }
 
     /// From a result's summary, per cohort the (min, max) glucose of every lane with metrics,
@@ -181,8 +189,54 @@ impl PlotData {
             duration_min: summary.trial.duration_min,
             meals: summary.trial.meals.iter().map(|m| (m.time_min, m.carbs_g)).collect(),
             cohorts,
+            observer: Vec::new(),
         }
     }
+}
+
+/// The observer traces from traces.csv: each cohort's first lane in it, when the file has the
+/// observer's columns (`observer::COLUMNS`); none otherwise.
+pub fn read_observer(path: &Path, summary: &summary::Summary) -> Result<Vec<ObserverTrace>> {
+    let header = csv::Reader::from_path(path)
+        .and_then(|mut r| r.headers().cloned())
+        .map_err(|e| results_err(path, format!("can't read it: {e}")))?;
+    if !observer::COLUMNS.iter().all(|c| header.iter().any(|h| h == *c)) {
+        return Ok(Vec::new());
+    }
+    let mut out: Vec<Option<ObserverTrace>> = vec![None; summary.cohorts.len()];
+    let duration = summary.trial.duration_min;
+    let cols = [
+        "cohort",
+        "lane",
+        "t_min",
+        observer::COLUMNS[0],
+        observer::COLUMNS[1],
+        observer::COLUMNS[2],
+        observer::COLUMNS[3],
+    ];
+    read_csv(path, &cols, |v| {
+        let c: usize = v[0].parse().map_err(|_| format!("cohort `{}` is not an index", v[0]))?;
+        let lane: usize = v[1].parse().map_err(|_| format!("lane `{}` is not an index", v[1]))?;
+        let label = &summary.cohorts.get(c).ok_or_else(|| format!("cohort {c} is not in summary.json"))?.label;
+        let o = out[c].get_or_insert_with(|| ObserverTrace {
+            cohort: c,
+            label: label.clone(),
+            lane,
+            t_min: Vec::new(),
+            series: Default::default(),
+        });
+        if o.lane != lane {
+            return Ok(());
+        }
+        o.t_min.push(in_range(v[2], 0.0, duration)?);
+        for j in 0..4 {
+            // estimates may leave the box before the lane is flagged: finite, not bounded
+            let x: f64 = v[3 + j].trim().parse().map_err(|_| format!("`{}` is not a number", v[3 + j]))?;
+            o.series[j].push(within("value", x, -1e30, 1e30)?);
+        }
+        Ok(())
+    })?;
+    Ok(out.into_iter().flatten().collect())
 }
 
 fn results_err(path: &Path, message: impl Into<String>) -> Error {

@@ -1,13 +1,15 @@
 //! The figures of a run, drawn with plotters as SVG and rasterized to PNG with resvg (the text in
 //! the embedded DejaVu Sans, so a PNG looks the same on every machine): the CVGA, the glucose and
-//! insulin percentile bands per cohort, and LBGI/HBGI per cohort.
+//! insulin percentile bands per cohort, LBGI/HBGI per cohort, and the observer's estimates against
+//! the true states when lanes of an observer's cohort were traced.
 
 mod cvga;
 mod data;
 mod envelope;
+pub mod observer;
 mod risk;
 
-pub use data::{PlotCohort, PlotData, letter, read_json};
+pub use data::{PlotCohort, PlotData, letter, read_json, read_observer};
 
 use crate::error::{Error, Result};
 use plotters::style::RGBColor;
@@ -32,7 +34,7 @@ pub const FIGURES: [(&str, &str); 4] = [
 ];
 
 /// What a figure's drawing returns (plotters' errors boxed).
-pub(crate) type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
+pub type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
 
 /// One colour per cohort (Tableau 10, repeating).
 pub fn cohort_color(i: usize) -> RGBColor {
@@ -52,22 +54,33 @@ pub fn cohort_color(i: usize) -> RGBColor {
     RGBColor(r, g, b)
 }
 
-/// Draws every figure of `data`.
+/// The observer figure, drawn after [`FIGURES`] when the run traced a lane of an observer's
+/// cohort (`observer::ObserverTrace`).
+pub const OBSERVER_FIGURE: (&str, &str) = ("observer", "Observer estimates against the true states");
+
+/// Draws every figure of `data`: [`FIGURES`], and [`OBSERVER_FIGURE`] when it has observer traces.
 pub fn draw_all(data: &PlotData) -> Result<Vec<Figure>> {
+    let observer = (!data.observer.is_empty()).then_some(OBSERVER_FIGURE);
     FIGURES
         .iter()
-        .map(|&(name, title)| {
-            let mut svg = String::new();
-            let drawn = match name {
-                "cvga" => cvga::draw(data, &mut svg),
-                "glucose" => envelope::draw(data, envelope::Quantity::Glucose, &mut svg),
-                "insulin" => envelope::draw(data, envelope::Quantity::Insulin, &mut svg),
-                _ => risk::draw(data, &mut svg),
-            };
-            drawn.map_err(|e| Error::Plot { plot: format!("{name}.svg"), message: e.to_string() })?;
-            Ok(Figure { name, title, svg })
-        })
+        .copied()
+        .chain(observer)
+        .map(|(name, title)| Ok(Figure { name, title, svg: draw(name, data, name)? }))
         .collect()
+}
+
+/// The SVG of figure `name` (one of [`FIGURES`]) of `data`; errors name the plot as `file`.svg.
+pub fn draw(name: &str, data: &PlotData, file: &str) -> Result<String> {
+    let mut svg = String::new();
+    let drawn = match name {
+        "cvga" => cvga::draw(data, &mut svg),
+        "glucose" => envelope::draw(data, envelope::Quantity::Glucose, &mut svg),
+        "insulin" => envelope::draw(data, envelope::Quantity::Insulin, &mut svg),
+        "observer" => observer::draw(data, &mut svg),
+        _ => risk::draw(data, &mut svg),
+    };
+    drawn.map_err(|e| Error::Plot { plot: format!("{file}.svg"), message: e.to_string() })?;
+    Ok(svg)
 }
 
 /// The PNG of an SVG drawn by [`draw_all`].
