@@ -185,11 +185,11 @@ impl Bare {
         let mut plant = vec![0f32; 7 * cap];
         let mut state = vec![0f32; 10 * cap];
         for (i, s) in specs.iter().enumerate() {
-            let p = Ivp::lane(trial, c, s);
+            let p = Ivp::lane(trial, c, &aptrial::parts::NoParams {}, s);
             for (j, v) in [p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6].iter().enumerate() {
                 plant[j * cap + i] = *v as f32;
             }
-            let x = Ivp::initial(c, s);
+            let x = Ivp::initial(trial, c, &aptrial::parts::NoParams {}, s);
             let h = <aptrial::parts::controller::observer_feedback::ObserverFeedback as Controller>::initial(
                 c, of, s, x.x1,
             );

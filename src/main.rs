@@ -914,25 +914,17 @@ fn cmd_study(
     threads: Option<usize>,
 ) -> anyhow::Result<()> {
     use aptrial::study::{self, Study};
-    // the study's name decides the default folder: read it once for that, then check it all
-    let out = match out {
-        Some(o) => o,
-        None => {
-            let probe = Study::load(&path, std::path::Path::new("results"))?;
-            PathBuf::from("results").join(study::folder_name(&probe.name))
-        }
-    };
-    if out.exists() && !out.is_dir() {
-        return Err(Error::NotAFolder { path: out }.into());
+    let s = Study::load(&path, out.as_deref())?;
+    if s.out.exists() && !s.out.is_dir() {
+        return Err(Error::NotAFolder { path: s.out }.into());
     }
-    let s = Study::load(&path, &out)?;
     let opts = RunOptions { threads, ..RunOptions::new(backend, precision) };
     let mut open = || aptrial::run::open(backend, precision).map(|(e, _)| e);
     let mut progress = |label: &str, runs: bool| {
         eprintln!("{label}: {}", if runs { "running" } else { "reusing its results" });
     };
     let loaded = study::gather(&s, &opts, &mut open, &mut progress)?;
-    let doc = study::write(&s, &loaded, &out)?;
+    let doc = study::write(&s, &loaded)?;
     for c in &doc.comparisons {
         if !c.paired {
             eprintln!("note: {} against {} is an unpaired comparison (not the same virtual patients)", c.b, c.a);
@@ -940,7 +932,7 @@ fn cmd_study(
     }
     println!(
         "wrote study.json, time_in_ranges.csv, statistics.csv, cohorts.csv, comparisons.csv, the figures and study.html into {}",
-        out.display()
+        s.out.display()
     );
     Ok(())
 }

@@ -155,14 +155,15 @@ impl WithLoop for CohortRk4<'_> {
     fn call<L: Loop>(self, cfg: Configs<'_, L>) -> Option<Rk4Limit> {
         let (trial, c) = (self.trial, self.c);
         let spec = LaneSpec { index: 0, patient: 0, params: c.nominal, x0: c.operating_point.x };
-        let ms = L::M::operating_state(c);
+        let ml = L::M::lane(trial, c, cfg.model, &spec);
+        let ms = L::M::operating_state(c, cfg.model, &ml);
         let ss = L::S::initial(trial, c, cfg.sensor, &spec, L::M::glucose(&ms));
         let mut z0 = fields::to_vec(&ms);
         z0.extend(fields::to_vec(&L::C::operating_state(c, cfg.controller)));
         let n = Nominals::<f64, L>::new(trial, c, cfg);
         let j = loop_jacobian::<L>(
             &n,
-            &L::M::lane(trial, c, &spec),
+            &ml,
             &L::S::lane(trial, c, cfg.sensor, &spec),
             &ss,
             &L::C::lane(trial, c, cfg.controller, &spec),

@@ -105,10 +105,10 @@ impl<T: Real> Block<T> {
         let t = T::c;
         for i in 0..B {
             let spec = &specs[if i < specs.len() { i } else { 0 }];
-            let ms = L::M::initial(c, spec);
+            let ms = L::M::initial(trial, c, cfg.model, spec);
             let g0 = L::M::glucose(&ms);
             let r = &mut b.rows;
-            put::<T, ML<L, T>>(r, Rows::<L>::ML, i, &fields::convert(&L::M::lane(trial, c, spec), t));
+            put::<T, ML<L, T>>(r, Rows::<L>::ML, i, &fields::convert(&L::M::lane(trial, c, cfg.model, spec), t));
             put::<T, SL<L, T>>(r, Rows::<L>::SL, i, &fields::convert(&L::S::lane(trial, c, cfg.sensor, spec), t));
             put::<T, PL<L, T>>(r, Rows::<L>::PL, i, &fields::convert(&L::P::lane(trial, c, spec), t));
             put::<T, CL<L, T>>(r, Rows::<L>::CL, i, &fields::convert(&L::C::lane(trial, c, cfg.controller, spec), t));

@@ -114,10 +114,11 @@ pub trait Model: Part {
     /// reading): every state is traced, so the true states stand beside a controller's estimates.
     const TRACE: &'static [&'static str];
     fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
-    fn lane(trial: &Trial, c: &Cohort, spec: &LaneSpec) -> Self::Lane<f64>;
-    fn initial(c: &Cohort, spec: &LaneSpec) -> Self::State<f64>;
-    /// The state at the cohort's operating point (no meal): where the loop is linearized.
-    fn operating_state(c: &Cohort) -> Self::State<f64>;
+    fn lane(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec) -> Self::Lane<f64>;
+    fn initial(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec) -> Self::State<f64>;
+    /// The state at the cohort's operating point (no meal) of a lane with values `lane`: where
+    /// the loop is linearized.
+    fn operating_state(c: &Cohort, cfg: &Self::Config, lane: &Self::Lane<f64>) -> Self::State<f64>;
     /// Plasma glucose, mg/dL.
     fn glucose<T: Real>(s: &Self::State<T>) -> T;
     /// Adds `grams` of carbohydrate where `alive`.

@@ -194,7 +194,7 @@ macro_rules! registry {
 }
 
 registry! {
-    ModelSpec, VisitModel, Model, "model", [Ivp => Ivp];
+    ModelSpec, VisitModel, Model, "model", [Ivp => Ivp, Hovorka => super::model::hovorka::Hovorka];
     SensorSpec, VisitSensor, Sensor, "sensor", [Ideal => IdealSensor, Cgm => super::sensor::cgm::Cgm];
     PumpSpec, VisitPump, Pump, "pump", [Ideal => IdealPump, Quantized => super::pump::quantized::QuantizedPump];
     ControllerSpec, VisitController, Controller, "controller", [

@@ -70,6 +70,8 @@ pub const SENSOR_NOISE: u32 = 1;
 pub const SENSOR_LANE: u32 = 2;
 /// The per-lane carbohydrate-counting error of announced meals.
 pub const CARB_COUNT: u32 = 3;
+/// A patient model's per-lane parameters (the `hovorka` population's).
+pub const PATIENT_MODEL: u32 = 4;
 
 /// Draw `n` of stream `stream` of lane `lane` of cohort `cohort` under `key`: Philox of the
 /// counter (lane, stream, n, cohort). WGSL twin: the counter `sensor_read_due` in

@@ -102,6 +102,8 @@ pub struct Comparison {
 #[derive(Clone, Debug)]
 pub struct Study {
     pub path: PathBuf,
+    /// The study's folder (its files; the trials' runs under runs/).
+    pub out: PathBuf,
     pub name: String,
     pub description: String,
     pub entries: Vec<Entry>,
@@ -125,9 +127,10 @@ fn check_label(path: &Path, field: String, s: &str) -> Result<()> {
 }
 
 impl Study {
-    /// Reads and checks the study file at `path`; entries' folders under `out` (trials) or as
-    /// given (results). Every trial file is loaded and resolved here, before anything runs.
-    pub fn load(path: &Path, out: &Path) -> Result<Study> {
+    /// Reads and checks the study file at `path`; entries' folders under `out` (trials; default
+    /// `results/<name>/`) or as given (results). Every trial file is loaded and resolved here,
+    /// before anything runs.
+    pub fn load(path: &Path, out: Option<&Path>) -> Result<Study> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| bad(path, "(file)".into(), format!("can't read the study file: {e}")))?;
         let file: StudyFile = toml::from_str(&text).map_err(|e| {
@@ -136,6 +139,7 @@ impl Study {
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
         check_label(path, "name".into(), &file.name)?;
+        let out = out.map_or_else(|| Path::new("results").join(folder_name(&file.name)), Path::to_path_buf);
         if file.description.len() > 4096 {
             return Err(bad(path, "description".into(), "expected at most 4096 bytes"));
         }
@@ -223,7 +227,14 @@ impl Study {
                 .collect::<Result<Vec<_>>>()?;
             comparisons.push(Comparison { a, b, metrics, unpaired: c.unpaired });
         }
-        Ok(Study { path: path.to_path_buf(), name: file.name, description: file.description, entries, comparisons })
+        Ok(Study {
+            path: path.to_path_buf(),
+            out,
+            name: file.name,
+            description: file.description,
+            entries,
+            comparisons,
+        })
     }
 }
 
@@ -298,9 +309,9 @@ pub fn gather(
     Ok(out)
 }
 
-/// The study's files, written into `out` all or nothing: study.json, the CSV tables, the
+/// The study's files, written into its folder all or nothing: study.json, the CSV tables, the
 /// figures' SVGs and study.html.
-pub fn write(study: &Study, loaded: &[Loaded], out: &Path) -> Result<tables::StudyDoc> {
+pub fn write(study: &Study, loaded: &[Loaded]) -> Result<tables::StudyDoc> {
     let doc = tables::StudyDoc::of(study, loaded)?;
     let figures = page::figures(study, loaded)?;
     let mut files: Vec<(String, FileWriter<'_>)> = Vec::new();
@@ -312,7 +323,7 @@ pub fn write(study: &Study, loaded: &[Loaded], out: &Path) -> Result<tables::Stu
     for f in &figures {
         files.push(output::bytes_file(&format!("{}.svg", f.name), f.svg.clone().into_bytes()));
     }
-    files.push(output::bytes_file("study.html", page::html(study, &doc, &figures).into_bytes()));
-    crate::report::files::write_set(out, files, &[])?;
+    files.push(output::bytes_file("study.html", page::html(&doc, &figures).into_bytes()));
+    crate::report::files::write_set(&study.out, files, &[])?;
     Ok(doc)
 }

@@ -176,7 +176,7 @@ fn paper_table(h: &mut String, id: &str, caption: &str, columns: &[(&str, &str)]
 }
 
 /// study.html.
-pub fn html(study: &Study, doc: &StudyDoc, figures: &[StudyFigure]) -> String {
+pub fn html(doc: &StudyDoc, figures: &[StudyFigure]) -> String {
     let mut h = String::new();
     let _ = writeln!(
         h,
@@ -206,7 +206,7 @@ pub fn html(study: &Study, doc: &StudyDoc, figures: &[StudyFigure]) -> String {
     if !doc.comparisons.is_empty() {
         h.push_str("<h2>Comparisons</h2>\n");
     }
-    for (c, cmp) in doc.comparisons.iter().zip(&study.comparisons) {
+    for c in &doc.comparisons {
         let how = if c.paired {
             "paired t-test across lanes (lane k is the same virtual patient in both)"
         } else {
@@ -221,7 +221,6 @@ pub fn html(study: &Study, doc: &StudyDoc, figures: &[StudyFigure]) -> String {
             esc(&c.a),
             esc(&c.b)
         );
-        let _ = cmp;
         for co in &c.cohorts {
             for (m, t) in &co.tests {
                 let _ = writeln!(

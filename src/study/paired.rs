@@ -216,22 +216,23 @@ mod tests {
 
     /// The paired test on a textbook sample, and the degenerate cases.
     #[test]
-    fn paired_and_welch_tests() {
+    fn paired_and_welch_tests() -> Result<(), &'static str> {
         let a = [1.0, 2.0, 3.0, 4.0, 5.0];
         let b = [1.5, 2.9, 3.2, 4.8, 5.6];
         // differences 0.5 0.9 0.2 0.8 0.6: mean 0.6, sd 0.273861, t = 0.6 / (0.273861 / sqrt 5)
-        let r = paired(&a, &b).unwrap();
+        let r = paired(&a, &b).ok_or("no test")?;
         assert!((r.difference - 0.6).abs() < 1e-12);
         assert!((r.t - 4.898979).abs() < 1e-5, "{}", r.t);
         assert!((r.p - 0.008050).abs() < 2e-5, "{}", r.p);
         assert!(r.ci95[0] < 0.6 && r.ci95[1] > 0.6);
-        let same = paired(&a, &a).unwrap();
+        let same = paired(&a, &a).ok_or("no test")?;
         assert_eq!((same.t, same.p), (0.0, 1.0));
-        let shifted = paired(&a, &a.map(|x| x + 1.0)).unwrap();
+        let shifted = paired(&a, &a.map(|x| x + 1.0)).ok_or("no test")?;
         assert_eq!(shifted.p, 0.0);
         assert!(paired(&[1.0], &[2.0]).is_none());
         // Welch: equal variances and sizes give the pooled t on 2n - 2 degrees of freedom
-        let w = welch(&a, &a.map(|x| x + 1.0)).unwrap();
+        let w = welch(&a, &a.map(|x| x + 1.0)).ok_or("no test")?;
         assert!((w.df - 8.0).abs() < 1e-12 && (w.t - 1.0).abs() < 1e-12, "{w:?}");
+        Ok(())
     }
 }

@@ -152,8 +152,9 @@ pub struct CohortFile {
     pub u_max_u_per_h: f64,
     /// `"plasma"` (default) or `"sensor"`: the glucose the metrics count.
     pub metrics_on: Option<String>,
-    /// The patient model's kind (`parts::registry`; default the first).
-    pub model: Option<String>,
+    /// The patient model: `model = "kind"`, or `[cohorts.model]` with `kind = "…"` and that
+    /// kind's parameters (`parts::registry`; default the first kind).
+    pub model: Option<toml::Value>,
     /// `[cohorts.sensor]`, `[cohorts.pump]`, `[cohorts.controller]`: `kind = "…"` and that kind's
     /// parameters, checked by the part (`parts::registry`).
     pub sensor: Option<toml::Table>,

@@ -124,6 +124,23 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         cohorts.push(resolve_cohort(&cx, index, c, &initial_raw, (dt, control), &meal_model, ov)?);
     }
 
+    // the variability's factors perturb the ivp plant; a hovorka plant's lanes differ by its
+    // population instead, and a factor that would do nothing is refused rather than ignored
+    if let Some(c) = cohorts.iter().find(|c| !matches!(c.parts.model, ModelSpec::Ivp(_))) {
+        let names = crate::model::PARAM_NAMES;
+        if let Some((name, _)) = names.iter().zip(var.to_array()).find(|(_, h)| *h != 0.0) {
+            return Err(cx.err(
+                format!("variability.{name}"),
+                format!(
+                    "expected no parameter variability with cohort {} ({}): its plant is `{}`, whose lanes vary by \
+                     its own `parameters = \"population\"`; [variability] perturbs the ivp plant's parameters",
+                    c.index,
+                    c.label,
+                    c.parts.model.kind()
+                ),
+            ));
+        }
+    }
     let total: usize = cohorts.iter().map(|c| c.lanes).sum();
     if total > MAX_TOTAL_LANES {
         let field = if ov.lanes.is_some() { "--lanes".to_string() } else { "cohorts[*].lanes".to_string() };
@@ -178,7 +195,8 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
 fn check_rk4(cx: &Ctx, trial: &mut Trial) -> Result<(), TrialError> {
     for i in 0..trial.cohorts.len() {
         let c = &trial.cohorts[i];
-        if c.parts.observer_feedback().is_some() || c.parts.observer_sets().is_some() {
+        let paper = c.parts.observer_feedback().is_some() || c.parts.observer_sets().is_some();
+        if paper && matches!(c.parts.model, ModelSpec::Ivp(_)) {
             continue;
         }
         let rk4 = stability::cohort_rk4(trial, c).ok_or_else(|| {
@@ -404,24 +422,21 @@ fn resolve_cohort(
             InitialValue::Steady => Dist::Fixed(op.x[j]),
         };
     }
-    // the paper's controller: its linearization names the gain that sets the limit; any other
-    // loop is checked by `check_rk4` once the trial is built
+    // the paper's controller on the paper's plant: its linearization names the gain that sets the
+    // limit; any other loop is checked by `check_rk4` once the trial is built
     let mut patients = None;
+    let paper_plant = matches!(parts.model, ModelSpec::Ivp(_));
     let rk4 = match (parts.observer_feedback(), parts.observer_sets()) {
+        (Some(_), _) | (None, Some(_)) if !paper_plant => {
+            if let Some(sets) = parts.observer_sets() {
+                patients = Some(sets_patients(cx, ov, &f, lanes, sets.sets.len())?);
+            }
+            stability::Rk4Limit::unchecked()
+        }
         (Some(of), _) => paper_rk4(cx, index, &label, nominal, op, dt.0, meal_model, of)?,
         (None, Some(sets)) => {
             // lanes = sets × patients, and every set within RK4's limit (the tightest is kept)
-            let n = sets.sets.len();
-            if !lanes.is_multiple_of(n) {
-                let field = if ov.lanes.is_some() { "--lanes".to_string() } else { f("lanes") };
-                return Err(cx.err(
-                    field,
-                    format!(
-                        "expected a multiple of the controller's {n} gain sets (each set runs on the same lanes / {n}                          patients), found {lanes}"
-                    ),
-                ));
-            }
-            patients = Some(lanes / n);
+            patients = Some(sets_patients(cx, ov, &f, lanes, sets.sets.len())?);
             let mut tightest: Option<stability::Rk4Limit> = None;
             for (s, set) in sets.sets.iter().enumerate() {
                 let rk4 =
@@ -463,6 +478,28 @@ fn resolve_cohort(
         initial,
         rk4,
     })
+}
+
+/// The patients of a cohort of `lanes` lanes whose controller runs `n` gain sets on the same
+/// patients: lanes / n, which must be whole.
+fn sets_patients(
+    cx: &Ctx,
+    ov: &Overrides,
+    f: &dyn Fn(&str) -> String,
+    lanes: usize,
+    n: usize,
+) -> Result<usize, TrialError> {
+    if !lanes.is_multiple_of(n) {
+        let field = if ov.lanes.is_some() { "--lanes".to_string() } else { f("lanes") };
+        return Err(cx.err(
+            field,
+            format!(
+                "expected a multiple of the controller's {n} gain sets (each set runs on the same lanes / {n} \
+                 patients), found {lanes}"
+            ),
+        ));
+    }
+    Ok(lanes / n)
 }
 
 /// The RK4 limit of the paper's loop at the operating point, and dt against it (the error names
@@ -517,9 +554,24 @@ fn paper_rk4(
 fn resolve_parts(cx: &Ctx, index: usize, c: &CohortFile, env: PartEnv) -> Result<Parts, TrialError> {
     let table = |name: &str| format!("cohorts[{index}].{name}");
     let pcx = |t: String| PartCx { check: cx, table: t, env };
-    let model = c.model.clone().map(|k| toml::Table::from_iter([("kind".to_string(), toml::Value::String(k))]));
-    let model = ModelSpec::resolve(&PartCx { check: cx, table: format!("cohorts[{index}]"), env }, model)
-        .map_err(|e| rename_field(e, &table("kind"), &table("model")))?;
+    let model = match &c.model {
+        None => ModelSpec::resolve(&pcx(table("model")), None)?,
+        Some(toml::Value::String(k)) => {
+            let t = toml::Table::from_iter([("kind".to_string(), toml::Value::String(k.clone()))]);
+            ModelSpec::resolve(&pcx(format!("cohorts[{index}]")), Some(t))
+                .map_err(|e| rename_field(e, &table("kind"), &table("model")))?
+        }
+        Some(toml::Value::Table(t)) => ModelSpec::resolve(&pcx(table("model")), Some(t.clone()))?,
+        Some(other) => {
+            return Err(cx.err(
+                table("model"),
+                format!(
+                    "expected `model = \"kind\"` or a [cohorts.model] table with `kind = \"…\"`, found {}",
+                    other.type_str()
+                ),
+            ));
+        }
+    };
     let sensor = SensorSpec::resolve(&pcx(table("sensor")), c.sensor.clone())?;
     let pump = PumpSpec::resolve(&pcx(table("pump")), c.pump.clone())?;
     let legacy: Vec<(&str, &toml::Value)> = [

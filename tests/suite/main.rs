@@ -11,6 +11,7 @@ mod contraction;
 mod engine;
 mod fuzz;
 mod gpu;
+mod hovorka;
 mod metrics;
 mod model;
 mod parquet;

@@ -12,10 +12,12 @@
 use aptrial::analysis::stability::PaperLoop;
 use aptrial::backend::gpu::layout::loop_layout;
 use aptrial::backend::gpu::probe::{self, Probe, Ty};
+use aptrial::parts::controller::basal::Basal;
 use aptrial::parts::controller::basal_bolus::{BasalBolus, BasalBolusLane, BasalBolusNominal};
 use aptrial::parts::controller::observer_feedback::{ObserverFeedback, ObserverNominal, ObserverState};
 use aptrial::parts::controller::observer_feedback_sets::{ObserverFeedbackSets, SetsLane, SetsNominal};
 use aptrial::parts::controller::pid::{Pid, PidNominal, PidState};
+use aptrial::parts::model::hovorka::{Hovorka, HovorkaLane, HovorkaNominal, HovorkaState};
 use aptrial::parts::model::ivp::{Core, Ivp, IvpLane, IvpNominal, IvpState, core_rhs};
 use aptrial::parts::pump::ideal::{IdealPump, IdealPumpNominal};
 use aptrial::parts::pump::quantized::{QuantizedNominal, QuantizedPump, QuantizedState};
@@ -34,9 +36,12 @@ use rand::{RngExt, SeedableRng};
 
 /// The most a function's results may differ from its Rust twin's, in units in the last place
 /// (measured on lavapipe, Mesa 22.3, LLVM 15: the allowances are twice the worst seen).
-fn allowed(p: Precision, call: &str) -> u64 {
+fn allowed(p: Precision, key: &str, call: &str) -> u64 {
     let f64 = p == Precision::F64;
     match call {
+        // ten coupled states: 11 seen in f64, 21 in f32 (lavapipe, LLVM 15)
+        "model_step" if key.starts_with("hovorka/") && f64 => 24,
+        "model_step" if key.starts_with("hovorka/") => 48,
         // a chain of ln's reduction and polynomial, then exp's
         "risk_f" => 12,
         "real_ln" | "risk_ln" | "risk_ln_ln" => 2,
@@ -432,6 +437,62 @@ fn sets_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
     ]
 }
 
+/// The `hovorka` model's functions.
+fn hovorka_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
+    let r = Ty::R;
+    let mn = st::<HovorkaNominal<T>>("ModelNominal");
+    let ml = st::<HovorkaLane<T>>("ModelLane");
+    let ms = st::<HovorkaState<T>>("ModelState");
+    let (nm, nl, ns) = (HovorkaNominal::<T>::LEN, HovorkaLane::<T>::LEN, HovorkaState::<T>::LEN);
+    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
+    vec![
+        (
+            Probe::new("hovorka_rhs", &[mn, ml, ms, r], ms),
+            Box::new(move |x: &[T]| {
+                let (n, p, s): (HovorkaNominal<T>, HovorkaLane<T>, HovorkaState<T>) =
+                    (get(x, 0), get(x, nm), get(x, nm + nl));
+                flat(&Hovorka::rhs(&n, &p, &s, x[nm + nl + ns]))
+            }),
+        ),
+        (
+            Probe::new("model_step", &[mn, GRID, ml, ms, r], ms),
+            Box::new(move |x: &[T]| {
+                let n: HovorkaNominal<T> = get(x, 0);
+                let g = grid(x, nm);
+                let p: HovorkaLane<T> = get(x, nm + 3);
+                let s: HovorkaState<T> = get(x, nm + 3 + nl);
+                flat(&Hovorka::step(&n, &g, &p, &s, x[nm + 3 + nl + ns]))
+            }),
+        ),
+        (
+            Probe::new("model_add_meal", &[ml, ms, r, Ty::Bool], ms),
+            Box::new(move |x: &[T]| {
+                let p: HovorkaLane<T> = get(x, 0);
+                let mut s: HovorkaState<T> = get(x, nl);
+                Hovorka::add_meal(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
+                flat(&s)
+            }),
+        ),
+        (
+            Probe::new("model_add_bolus", &[ml, ms, r, Ty::Bool], ms),
+            Box::new(move |x: &[T]| {
+                let p: HovorkaLane<T> = get(x, 0);
+                let mut s: HovorkaState<T> = get(x, nl);
+                Hovorka::add_bolus(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
+                flat(&s)
+            }),
+        ),
+        (
+            Probe::new("model_in_box", &[ms], Ty::Bool),
+            Box::new(|x: &[T]| vec![b(Hovorka::in_box(&get::<T, HovorkaState<T>>(x, 0)))]),
+        ),
+        (
+            Probe::new("model_glucose", &[ms], r),
+            Box::new(|x: &[T]| vec![Hovorka::glucose(&get::<T, HovorkaState<T>>(x, 0))]),
+        ),
+    ]
+}
+
 /// The quantized pump's bolus and state, flattened (`pump_bolus` returns a nested struct).
 const BOLUS_FLAT: Ty = Ty::Struct("BolusFlat", &[("given", 0), ("owed", 0), ("bolus_owed", 0), ("total_uu", 0)]);
 const BOLUS_FLAT_WGSL: &str = "struct BolusFlat {\n    given: R,\n    owed: R,\n    bolus_owed: R,\n    total_uu: R,\n}\n\
@@ -461,6 +522,8 @@ fn compare_all<T: Float, U: Real>(ctx: &aptrial::backend::gpu::Context, p: Preci
     compare::<T, U>(ctx, p, &lay, basal_bolus_twins::<U>(), "", 200, &mut report, &mut failed);
     let lay = loop_layout::<(Ivp, IdealSensor, IdealPump, ObserverFeedbackSets)>();
     compare::<T, U>(ctx, p, &lay, sets_twins::<U>(), "", 300, &mut report, &mut failed);
+    let lay = loop_layout::<(Hovorka, IdealSensor, IdealPump, Basal)>();
+    compare::<T, U>(ctx, p, &lay, hovorka_twins::<U>(), "", 400, &mut report, &mut failed);
     eprintln!("{report}");
     assert!(!failed, "{report}");
 }
@@ -497,16 +560,17 @@ fn compare<T: Float, U: Real>(
             let args: Vec<U> = rec.iter().map(|x| U::c(x.to_f64())).collect();
             let want: Vec<T> = twin(&args).into_iter().map(|u| T::c(u.to_f64())).collect();
             for (j, (&g, &w)) in got[k * want.len()..(k + 1) * want.len()].iter().zip(&want).enumerate() {
-                // an RK4 step that overflows (the twin gives ±inf) may give NaN in the shader,
-                // whose compiler contracts multiply-adds (inf − inf): both leave the box
-                let overflow = pr.call.ends_with("_step") && w.to_f64().is_infinite() && !g.to_f64().is_finite();
+                // an RK4 step that overflows may give ±inf on one side and NaN on the other (a
+                // compiler that contracts multiply-adds meets inf − inf where the other does
+                // not, whichever side that is: it depends on the driver's CPU): both leave the box
+                let overflow = pr.call.ends_with("_step") && !w.to_f64().is_finite() && !g.to_f64().is_finite();
                 let d = if overflow { 0 } else { ulps(g, w) };
                 if d > worst.0 {
                     worst = (d, format!("record {k} output {j}: shader {g:e}, Rust {w:e}, arguments {rec:?}"));
                 }
             }
         }
-        let allowed = allowed(p, &pr.call);
+        let allowed = allowed(p, &lay.key, &pr.call);
         *report += &format!("{p:?} {} {}: {} ulp (allowed {allowed}) {}\n", lay.key, pr.call, worst.0, worst.1);
         *failed |= worst.0 > allowed;
     }
@@ -525,7 +589,7 @@ fn f32_shader_functions_equal_their_rust_twins() {
 /// A second loop's kernel: `basal`'s function against its twin (every loop gets its own module).
 #[test]
 fn the_basal_controllers_shader_function_equals_its_twin() {
-    use aptrial::parts::controller::basal::{Basal, BasalNominal};
+    use aptrial::parts::controller::basal::BasalNominal;
     use aptrial::parts::pump::ideal::IdealPump;
     let Some(engine) = crate::gpu::gpu_engine(Precision::F64) else { return };
     let Engine::Gpu(ctx) = &engine else { unreachable!() };

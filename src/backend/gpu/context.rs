@@ -941,16 +941,17 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
         let lay = layout::loop_layout::<L>();
         let nominal = layout::pack_nominal::<T, L>(&Nominals::new(trial, c, cfg), &EngineNominal::new(trial, c), &lay);
         let controller = cfg.controller.clone();
+        let model = cfg.model.clone();
         let sensor = cfg.sensor.clone();
         let read_every = L::S::read_every(trial, cfg.sensor);
         let draw_every = L::S::draw_every(trial, cfg.sensor).max(1);
         let lane = move |spec: &LaneSpec, plant: &mut [T], state: &mut [T]| {
             let mut at = 0;
-            fill(plant, &mut at, &L::M::lane(trial, c, spec));
+            fill(plant, &mut at, &L::M::lane(trial, c, &model, spec));
             fill(plant, &mut at, &L::S::lane(trial, c, &sensor, spec));
             fill(plant, &mut at, &L::P::lane(trial, c, spec));
             fill(plant, &mut at, &L::C::lane(trial, c, &controller, spec));
-            let ms = L::M::initial(c, spec);
+            let ms = L::M::initial(trial, c, &model, spec);
             let g0 = L::M::glucose(&ms);
             let mut at = 0;
             fill(state, &mut at, &ms);

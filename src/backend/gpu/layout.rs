@@ -509,6 +509,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("ABOVE_180_MG_DL", kernel::ABOVE_180_MG_DL),
         ("ABOVE_140_MG_DL", kernel::ABOVE_140_MG_DL),
         ("ABOVE_250_MG_DL", kernel::ABOVE_250_MG_DL),
+        ("MU_PER_UU", crate::parts::model::hovorka::MU_PER_UU),
     ];
     for (name, v) in consts {
         let _ = writeln!(o, "const {name}: R = {};", lit(v));

@@ -139,18 +139,18 @@ impl Model for Ivp {
         IvpNominal::new(trial.dt_min, trial.meal_model.tmax_min)
     }
 
-    fn lane(trial: &Trial, _: &Cohort, spec: &LaneSpec) -> IvpLane<f64> {
+    fn lane(trial: &Trial, _: &Cohort, _: &NoParams, spec: &LaneSpec) -> IvpLane<f64> {
         IvpLane::of(&spec.params, spec.params.meal_gain(trial.meal_model.bioavailability))
     }
 
     /// The plant at the lane's x0, the gut empty.
-    fn initial(_: &Cohort, spec: &LaneSpec) -> IvpState<f64> {
+    fn initial(_: &Trial, _: &Cohort, _: &NoParams, spec: &LaneSpec) -> IvpState<f64> {
         let [x1, x2, x3, x4] = spec.x0;
         IvpState { x1, x2, x3, x4, d1: 0.0, d2: 0.0 }
     }
 
     /// x = x*, the gut empty.
-    fn operating_state(c: &Cohort) -> IvpState<f64> {
+    fn operating_state(c: &Cohort, _: &NoParams, _: &IvpLane<f64>) -> IvpState<f64> {
         let [x1, x2, x3, x4] = c.operating_point.x;
         IvpState { x1, x2, x3, x4, d1: 0.0, d2: 0.0 }
     }

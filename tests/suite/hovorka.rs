@@ -1,0 +1,346 @@
+//! The `hovorka` patient model against an independent implementation written here from Hovorka
+//! et al. 2004 in the paper's own units (glucose masses in mmol, insulin in mU, every flux per
+//! minute) and integrated by a plain f64 RK4 loop: its right-hand side, its steady state and basal
+//! rate, a day of meals on the engine; the population's draws (their distribution, lane k the
+//! same whatever the lane count); CPU and GPU alike; bad input.
+
+use crate::common::trial;
+use aptrial::parts::Model;
+use aptrial::parts::model::hovorka::{
+    Hovorka, HovorkaConfig, HovorkaNominal, HovorkaParams, HovorkaState, MG_DL_PER_MMOL_L, Population, basal_u_per_h,
+    steady_state,
+};
+use aptrial::parts::registry::ModelSpec;
+use aptrial::run::{Backend, RunOptions, RunResult, run};
+use aptrial::sim::{Precision, Recording};
+use aptrial::trial::{Overrides, Trial};
+use std::path::Path;
+
+/// Hovorka 2004's equations in its units: states [Q1, Q2 (mmol), S1, S2 (mU), I (mU/L), x1, x2
+/// (/min), x3, D1, D2 (mmol)], infusion u in mU/min.
+fn paper_rhs(p: &HovorkaParams, x: &[f64; 10], u: f64) -> [f64; 10] {
+    let [q1, q2, s1, s2, i, x1, x2, x3, d1, d2] = *x;
+    let vg = p.vg * p.weight_kg;
+    let vi = p.vi * p.weight_kg;
+    let g = q1 / vg;
+    let f01 = p.f01 * p.weight_kg;
+    let f01c = if g >= 4.5 { f01 } else { f01 * g / 4.5 };
+    let fr = if g >= 9.0 { 0.003 * (g - 9.0) * vg } else { 0.0 };
+    let ug = d2 / p.tmax_g_min;
+    let ui = s2 / p.tmax_i_min;
+    let egp = (p.egp0 * p.weight_kg * (1.0 - x3)).max(0.0);
+    [
+        -(f01c / (vg * g)) * q1 - x1 * q1 + p.k12 * q2 - fr + ug + egp,
+        x1 * q1 - (p.k12 + x2) * q2,
+        u - s1 / p.tmax_i_min,
+        s1 / p.tmax_i_min - s2 / p.tmax_i_min,
+        ui / vi - p.ke * i,
+        -p.ka1 * x1 + p.sit * p.ka1 * i,
+        -p.ka2 * x2 + p.sid * p.ka2 * i,
+        -p.ka3 * x3 + p.sie * p.ka3 * i,
+        -d1 / p.tmax_g_min,
+        d1 / p.tmax_g_min - d2 / p.tmax_g_min,
+    ]
+}
+
+/// The paper's state as the engine carries it (glucose masses over V_G, in mg/dL).
+fn engine_state(p: &HovorkaParams, x: &[f64; 10]) -> [f64; 10] {
+    let k = MG_DL_PER_MMOL_L / (p.vg * p.weight_kg);
+    [x[0] * k, x[1] * k, x[2], x[3], x[4], x[5], x[6], x[7], x[8] * k, x[9] * k]
+}
+
+fn mean_subject() -> HovorkaParams {
+    Population::shipped().unwrap().median_params()
+}
+
+fn nominal() -> HovorkaNominal<f64> {
+    HovorkaNominal {
+        inv_knee: 1.0 / aptrial::parts::model::hovorka::F01_KNEE_MG_DL,
+        renal_threshold: aptrial::parts::model::hovorka::RENAL_THRESHOLD_MG_DL,
+        renal_rate: aptrial::parts::model::hovorka::RENAL_RATE_PER_MIN,
+    }
+}
+
+fn to_array(s: &HovorkaState<f64>) -> [f64; 10] {
+    [s.g, s.q2, s.s1, s.s2, s.i, s.x1, s.x2, s.x3, s.d1, s.d2]
+}
+
+/// Plasma insulin at the steady state with glucose `g` (mmol/L), by Newton's method on the
+/// paper's dQ1/dt = 0 from above (a different method from the engine's bisection).
+fn paper_steady_insulin(p: &HovorkaParams, g: f64) -> f64 {
+    let vg = p.vg * p.weight_kg;
+    let q1 = g * vg;
+    let f01c = p.f01 * p.weight_kg * (g / 4.5).min(1.0);
+    let fr = if g >= 9.0 { 0.003 * (g - 9.0) * vg } else { 0.0 };
+    let h = |i: f64| {
+        let (x1, x2, x3) = (p.sit * i, p.sid * i, p.sie * i);
+        let q2 = x1 * q1 / (p.k12 + x2);
+        -f01c - x1 * q1 + p.k12 * q2 - fr + p.egp0 * p.weight_kg * (1.0 - x3).max(0.0)
+    };
+    let mut i = 1.0;
+    for _ in 0..100 {
+        let d = (h(i * (1.0 + 1e-7)) - h(i)) / (i * 1e-7);
+        let next = i - h(i) / d;
+        if (next - i).abs() <= 1e-15 * i {
+            break;
+        }
+        i = next;
+    }
+    i
+}
+
+#[test]
+fn the_right_hand_side_is_hovorkas_equations() {
+    let pop = Population::shipped().unwrap();
+    // the mean subject and a far one (every parameter 1.5 sd from its median), at glucose below
+    // the F01 knee, between, and above the renal threshold, with a full gut and insulin
+    let far = HovorkaParams::from_array(std::array::from_fn(|j| pop.median[j] * (1.5 * pop.log_sd[j]).exp()));
+    for p in [mean_subject(), far] {
+        let vg = p.vg * p.weight_kg;
+        for g in [3.0, 6.0, 12.0] {
+            let x = [g * vg, 0.7 * g * vg, 400.0, 350.0, 12.0, 0.03, 0.006, 0.4, 30.0, 12.0];
+            let u = 20.0; // mU/min
+            let want = engine_state(&p, &paper_rhs(&p, &x, u));
+            let s: HovorkaState<f64> = aptrial::parts::fields::Fields::from_fn(|k| engine_state(&p, &x)[k]);
+            let got = to_array(&Hovorka::rhs(&nominal(), &p.lane(), &s, u * 1000.0));
+            for k in 0..10 {
+                let scale = want[k].abs().max(1e-12);
+                assert!(
+                    (got[k] - want[k]).abs() <= 1e-12 * scale.max(1e-3),
+                    "state {k} at {g} mmol/L: {} vs {}",
+                    got[k],
+                    want[k]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn the_steady_state_holds_and_its_basal_is_the_papers_root() {
+    let p = mean_subject();
+    // check value (docs/MODEL.md): the 70 kg mean subject at 6 mmol/L
+    let i6 = paper_steady_insulin(&p, 6.0);
+    let basal_paper = p.ke * i6 * p.vi * p.weight_kg * 60.0 / 1000.0; // U/h
+    let basal = basal_u_per_h(&p.lane(), 6.0 * MG_DL_PER_MMOL_L).unwrap();
+    eprintln!("mean subject at 6 mmol/L: I = {i6} mU/L, basal {basal} U/h (paper-units Newton {basal_paper})");
+    assert!((basal - basal_paper).abs() <= 1e-9 * basal_paper);
+    assert!((basal - 0.385718).abs() < 5e-7, "{basal}");
+    for g in [60.0, 108.0, 150.0, 200.0] {
+        let (s, _) = steady_state(&p.lane(), g).unwrap();
+        let d = to_array(&Hovorka::rhs(&nominal(), &p.lane(), &s, basal_u_per_h(&p.lane(), g).unwrap() * 1e6 / 60.0));
+        let x = to_array(&s);
+        for k in 0..10 {
+            assert!(d[k].abs() <= 1e-12 * x[k].abs().max(1e-6), "state {k} at {g}: derivative {}", d[k]);
+        }
+    }
+    // no steady state where even no insulin lets glucose fall: EGP0 < F01 + renal loss
+    assert!(steady_state(&p.lane(), 2000.0).is_none());
+}
+
+const DAY: &str = r#"
+name = "hovorka-day"
+seed = 3
+duration_min = 1440.0
+dt_min = 1.0
+sample_period_min = 5.0
+traced_lanes = 1
+[[meals]]
+time_min = 420.0
+carbs_g = 50.0
+[[meals]]
+time_min = 725.0
+carbs_g = 80.0
+[initial]
+x1_mg_dl = 140.0
+[[cohorts]]
+subject = 1
+lanes = 1
+target_mg_dl = 120.0
+u_max_u_per_h = 10.0
+[cohorts.model]
+kind = "hovorka"
+weight_kg = 82.0
+[cohorts.controller]
+kind = "basal"
+rate_u_per_h = 0.55
+"#;
+
+fn on(t: &Trial, backend: Backend, p: Precision, traces: usize) -> RunResult {
+    let opts =
+        RunOptions { threads: Some(2), recording: Recording { bands: true, traces }, ..RunOptions::new(backend, p) };
+    match backend {
+        Backend::Gpu => aptrial::run::run_on(t, &crate::gpu::gpu_engine(p).unwrap(), &opts).unwrap(),
+        _ => run(t, &opts).unwrap(),
+    }
+}
+
+#[test]
+fn a_day_on_the_engine_is_an_independent_rk4_of_the_paper() {
+    let t = trial(DAY);
+    let r = on(&t, Backend::Cpu, Precision::F64, 1);
+    let c = &r.cohorts[0];
+    let j = c.trace_names.iter().position(|n| n == "g_mg_dl").unwrap();
+    let got: Vec<f64> = c.traces[0].samples().map(|s| s[j]).collect();
+    // the paper's model from its steady state at 140 mg/dL, 0.55 U/h, the meals into D1
+    let mut p = mean_subject();
+    p.weight_kg = 82.0;
+    let vg = p.vg * p.weight_kg;
+    let g0 = 140.0 / MG_DL_PER_MMOL_L;
+    let i = paper_steady_insulin(&p, g0);
+    let (x1, x2, x3) = (p.sit * i, p.sid * i, p.sie * i);
+    let s = p.ke * i * p.vi * p.weight_kg * p.tmax_i_min;
+    let mut x = [g0 * vg, x1 * g0 * vg / (p.k12 + x2), s, s, i, x1, x2, x3, 0.0, 0.0];
+    let u = 0.55 * 1000.0 / 60.0;
+    let dt = 1.0;
+    let mut want = Vec::new();
+    for n in 0..1440 {
+        if n == 420 || n == 725 {
+            x[8] += p.ag * (if n == 420 { 50.0 } else { 80.0 }) * 1000.0 / 180.156;
+        }
+        if n % 5 == 0 {
+            want.push(x[0] / vg * MG_DL_PER_MMOL_L);
+        }
+        let f = |y: &[f64; 10]| paper_rhs(&p, y, u);
+        let add = |a: &[f64; 10], h: f64, k: &[f64; 10]| -> [f64; 10] { std::array::from_fn(|m| a[m] + h * k[m]) };
+        let k1 = f(&x);
+        let k2 = f(&add(&x, dt / 2.0, &k1));
+        let k3 = f(&add(&x, dt / 2.0, &k2));
+        let k4 = f(&add(&x, dt, &k3));
+        x = std::array::from_fn(|m| x[m] + dt / 6.0 * (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m]));
+    }
+    assert_eq!(got.len(), want.len());
+    let mut worst = 0.0f64;
+    for (a, b) in got.iter().zip(&want) {
+        worst = worst.max((a - b).abs() / b);
+    }
+    let (lo, hi) = want.iter().fold((f64::MAX, 0.0f64), |(l, h), &v| (l.min(v), h.max(v)));
+    eprintln!("glucose {lo:.1}..{hi:.1} mg/dL; worst relative difference {worst:e}");
+    assert!(hi > 200.0 && lo < 140.0, "the day should move glucose: {lo}..{hi}");
+    assert!(worst <= 1e-10, "{worst}");
+}
+
+fn population(lanes: usize) -> (Trial, HovorkaConfig) {
+    let text = DAY
+        .replace("traced_lanes = 1\n", "")
+        .replace("lanes = 1\n", &format!("lanes = {lanes}\n"))
+        .replace("weight_kg = 82.0", "parameters = \"population\"");
+    let t = trial(&text);
+    let ModelSpec::Hovorka(cfg) = &t.cohorts[0].parts.model else { panic!("not hovorka") };
+    let cfg = cfg.clone();
+    (t, cfg)
+}
+
+#[test]
+fn the_population_has_its_tables_distribution_and_lane_k_is_one_patient() {
+    let (t, cfg) = population(4000);
+    let c = &t.cohorts[0];
+    let specs = aptrial::sim::sampling::cohort(&t, c);
+    let params: Vec<[f64; 16]> = specs.iter().map(|s| cfg.params(&t, c, s).to_array()).collect();
+    let pop = &cfg.population;
+    for j in 0..16 {
+        let logs: Vec<f64> = params.iter().map(|p| (p[j] / pop.median[j]).ln()).collect();
+        let n = logs.len() as f64;
+        let mean = logs.iter().sum::<f64>() / n;
+        let sd = (logs.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        let want = pop.log_sd[j];
+        eprintln!("{}: log mean {mean:.4}, sd {sd:.4} (table {want})", aptrial::parts::model::hovorka::PARAM_NAMES[j]);
+        // the cut at ±3 sd and the few patients drawn again move the moments a little
+        assert!(mean.abs() <= 0.05 * want.max(0.01) + 4.0 * want / n.sqrt(), "parameter {j}: mean {mean}");
+        assert!((sd - want).abs() <= 0.06 * want + 1e-12, "parameter {j}: sd {sd} vs {want}");
+    }
+    // every lane a patient the cohort can hold at its start and target
+    for s in &specs {
+        let p = cfg.params(&t, c, s).lane();
+        assert!(steady_state(&p, 140.0).is_some());
+    }
+    // lane 5 is the same patient in a trial of 10 lanes
+    let (t10, cfg10) = population(10);
+    let s10 = aptrial::sim::sampling::cohort(&t10, &t10.cohorts[0]);
+    assert_eq!(cfg10.params(&t10, &t10.cohorts[0], &s10[5]), cfg.params(&t, c, &specs[5]));
+    assert_ne!(params[5], params[6]);
+    // and its initial state is that patient's steady state at x1(0)
+    let ms = Hovorka::initial(&t, c, &cfg, &specs[5]);
+    let (want, _) = steady_state(&cfg.params(&t, c, &specs[5]).lane(), 140.0).unwrap();
+    assert_eq!(ms, want);
+}
+
+#[test]
+fn hovorka_lanes_run_alike_on_cpu_and_gpu() {
+    if crate::gpu::gpu_engine(Precision::F64).is_none() {
+        return;
+    }
+    let loops = [
+        "[cohorts.model]\nkind = \"hovorka\"\nparameters = \"population\"\n[cohorts.controller]\nkind = \"pid\"\nkp = 20.0\nki = 0.02\nkd = 300.0\n",
+        "[cohorts.model]\nkind = \"hovorka\"\nparameters = \"population\"\n[cohorts.sensor]\nkind = \"cgm\"\n[cohorts.pump]\nkind = \"quantized\"\n[cohorts.controller]\nkind = \"basal_bolus\"\nrate_u_per_h = 0.4\ncr_g_per_u = 15.0\ncf_mg_dl_per_u = 50.0\n",
+        "[cohorts.model]\nkind = \"hovorka\"\nparameters = \"population\"\n[cohorts.controller]\nkind = \"observer_feedback\"\nobserver_gains = [-0.02, 0.0001, 0.0, 0.0]\ncontroller_gains = [40.0, -1000000.0, -300.0, -300.0]\n",
+    ];
+    let head = DAY.split("[[cohorts]]").next().unwrap().replace("carbs_g = 50.0", "carbs_g = 50.0\nannounced = true");
+    let cohort = "[[cohorts]]\nsubject = 1\nlanes = 40\ntarget_mg_dl = 120.0\nu_max_u_per_h = 10.0\n";
+    let text = head + &loops.iter().map(|l| format!("{cohort}{l}")).collect::<String>();
+    let t = trial(&text);
+    for p in [Precision::F64, Precision::F32] {
+        let (g, c) = (on(&t, Backend::Gpu, p, 2), on(&t, Backend::Cpu, p, 2));
+        for (i, (gc, cc)) in g.cohorts.iter().zip(&c.cohorts).enumerate() {
+            assert_eq!(gc.state_names, cc.state_names);
+            let mut close = 0;
+            for (k, (a, b)) in gc.outcomes.iter().zip(&cc.outcomes).enumerate() {
+                assert_eq!(a.diverged_at_min, b.diverged_at_min, "{p:?} cohort {i} lane {k}");
+                let (ma, mb) = (a.acc.s1 / a.acc.n, b.acc.s1 / b.acc.n);
+                let states = gc.final_state(k).iter().zip(cc.final_state(k)).all(|(x, y)| {
+                    let tol = if p == Precision::F64 { 1e-10 } else { 1e-3 };
+                    (x - y).abs() <= tol * y.abs().max(1e-3)
+                });
+                if p == Precision::F64 {
+                    assert_eq!(
+                        [a.acc.n, a.acc.below70, a.acc.above180, a.acc.ep[1].count],
+                        [b.acc.n, b.acc.below70, b.acc.above180, b.acc.ep[1].count],
+                        "cohort {i} lane {k}"
+                    );
+                    assert!((ma - mb).abs() <= 1e-10 * 120.0, "cohort {i} lane {k}: {ma} vs {mb}");
+                    assert!(states, "cohort {i} lane {k}: {:?} vs {:?}", gc.final_state(k), cc.final_state(k));
+                } else {
+                    assert!((ma - mb).abs() <= 0.5, "{p:?} cohort {i} lane {k}: {ma} vs {mb}");
+                    close += usize::from(states);
+                }
+            }
+            if p == Precision::F32 {
+                assert!(close * 10 >= 9 * gc.outcomes.len(), "cohort {i}: {close} lanes close");
+            }
+        }
+    }
+}
+
+fn rejected(text: &str) -> String {
+    match Trial::from_toml(Path::new("bad.toml"), text, &Overrides::default()) {
+        Ok(_) => panic!("accepted:\n{text}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn bad_hovorka_input_is_named() {
+    let cases = [
+        (
+            DAY.replace("weight_kg = 82.0", "parameters = \"typical\""),
+            "cohorts[0].model.parameters",
+            "\"mean\" or \"population\"",
+        ),
+        (DAY.replace("weight_kg = 82.0", "weight_kg = 500.0"), "cohorts[0].model.weight_kg", "[20, 200]"),
+        (DAY.replace("weight_kg = 82.0", "sit = 0.01"), "cohorts[0].model.sit", "unknown parameter"),
+        (DAY.replace("[initial]", "[variability]\np1 = 0.3\n[initial]"), "variability.p1", "population"),
+        (
+            DAY.replace("[cohorts.model]\nkind = \"hovorka\"\nweight_kg = 82.0", "model = 3"),
+            "cohorts[0].model",
+            "expected `model",
+        ),
+        (DAY.replace("kind = \"hovorka\"", "kind = \"uva\""), "cohorts[0].model.kind", "hovorka"),
+    ];
+    for (text, field, says) in cases {
+        let e = rejected(&text);
+        assert!(e.contains(field) && e.contains(says), "{field}: {e}");
+    }
+    // the old form still names the model key
+    let e = rejected(&DAY.replace("[cohorts.model]\nkind = \"hovorka\"\nweight_kg = 82.0", "model = \"uva\""));
+    assert!(e.contains("cohorts[0].model") && e.contains("ivp"), "{e}");
+}
