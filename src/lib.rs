@@ -14,6 +14,7 @@ pub mod backend;
 pub mod bench;
 pub mod design;
 pub mod error;
+pub mod identify;
 pub mod interrupt;
 pub mod merge;
 pub mod metrics;

@@ -135,6 +135,28 @@ enum Command {
     /// held-out one, and write the trial with the tuned gains and their certificates; tune.json
     /// and tune.svg go to --report-dir.
     Tune(TuneArgs),
+    /// Fit Kanderian's IVP model to each cohort's patient (any model) on a simulated two-day
+    /// identification experiment by Levenberg-Marquardt, report the fit and the parameters'
+    /// identifiability, and write the trial with the identified parameters as each cohort's
+    /// `params` (the controller's nominal model).
+    Identify {
+        trial: PathBuf,
+        /// The trial file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Only this cohort [default: every cohort whose plant is not ivp].
+        #[arg(long)]
+        cohort: Option<usize>,
+        /// Identify this lane's patient [default: the cohort's median patient].
+        #[arg(long)]
+        lane: Option<usize>,
+        /// Days of the experiment (1 or 2).
+        #[arg(long, default_value_t = 2)]
+        days: usize,
+        /// Print the fits as JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Report several trials together: run each entry of STUDY.toml that has no result of its
     /// resolved trial yet (results reused otherwise), then write study.json, the paper's tables
     /// (CSV), the comparisons (paired across lanes), the figures and study.html into --out.
@@ -430,6 +452,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             cmd_design(trial, out, glucose_range, tuning_lanes, min_controller_rate)
         }
         Command::Tune(args) => cmd_tune(args),
+        Command::Identify { trial, out, cohort, lane, days, json } => {
+            cmd_identify(trial, out, cohort, lane, days, json)
+        }
         Command::Study { study, out, backend, precision, threads } => {
             cmd_study(study, out, backend, precision, threads)
         }
@@ -662,6 +687,78 @@ fn cmd_certify(trial: PathBuf, glucose_range: (f64, f64), out: Option<PathBuf>) 
 }
 
 /// `aptrial design`.
+fn cmd_identify(
+    trial: PathBuf,
+    out: PathBuf,
+    cohort: Option<usize>,
+    lane: Option<usize>,
+    days: usize,
+    json: bool,
+) -> anyhow::Result<()> {
+    use aptrial::identify::{FIT_NAMES, cohorts};
+    let usage = |option: &str, message: String| Error::Usage { option: option.into(), message };
+    if !(1..=2).contains(&days) {
+        return Err(
+            usage("--days", format!("expected 1 or 2 days of the identification experiment, found {days}")).into()
+        );
+    }
+    let text = std::fs::read_to_string(&trial)
+        .map_err(|source| Error::Trial(aptrial::error::TrialError::Read { path: trial.clone(), source }))?;
+    let t = Trial::from_toml(&trial, &text, &Overrides::default()).map_err(Error::from)?;
+    let n = t.cohorts.len();
+    let chosen: Vec<usize> = match cohort {
+        Some(i) if i < n => vec![i],
+        Some(i) => return Err(usage("--cohort", format!("expected a cohort index below {n}, found {i}")).into()),
+        None => (0..n).filter(|&i| t.cohorts[i].parts.model.kind() != "ivp").collect(),
+    };
+    if chosen.is_empty() {
+        return Err(
+            usage("--cohort", "every cohort's plant is ivp: name one with --cohort to identify it".into()).into()
+        );
+    }
+    if let Some(k) = lane
+        && let Some(&i) = chosen.iter().find(|&&i| k >= t.cohorts[i].lanes)
+    {
+        return Err(
+            usage("--lane", format!("expected a lane below cohort {i}'s {}, found {k}", t.cohorts[i].lanes)).into()
+        );
+    }
+    let fits = chosen.iter().map(|&i| cohorts::cohort(&t, i, lane, days)).collect::<Result<Vec<_>, _>>()?;
+    let written = cohorts::rewrite(&text, &fits);
+    // the written trial must load as it is
+    Trial::from_toml(&out, &written, &Overrides::default())
+        .map_err(|e| Error::Internal { what: format!("the identified trial does not load ({e})") })?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&fits)?);
+    } else {
+        for f in &fits {
+            println!(
+                "{} (cohort {}): {} {} over {} day(s), {} samples, {} iterations",
+                f.label, f.index, f.model, f.patient, f.days, f.fit.samples, f.fit.iterations
+            );
+            println!(
+                "  RMSE glucose {:.3} mg/dL, plasma insulin {:.3} µU/mL; condition number {:.3e} (identified directions); basal {:.4} U/h (the patient's {:.4})",
+                f.fit.rmse_glucose_mg_dl,
+                f.fit.rmse_insulin_uu_ml,
+                f.fit.condition_number,
+                f.fit.basal_u_per_h,
+                f.fit.patient_basal_u_per_h
+            );
+            for (k, name) in FIT_NAMES.iter().enumerate() {
+                let ci = f.fit.ci95[k]
+                    .map_or("not identified".to_string(), |[lo, hi]| format!("95 % CI [{lo:.4e}, {hi:.4e}]"));
+                println!("  {name:>20} {:>12.5e}   {ci}", f.fit.values[k]);
+            }
+            for d in &f.fit.unidentified {
+                println!("  not identified by the experiment: {d}");
+            }
+        }
+    }
+    std::fs::write(&out, written).map_err(|source| Error::Write { path: out.clone(), source })?;
+    eprintln!("wrote {}", out.display());
+    Ok(())
+}
+
 fn cmd_design(
     trial: PathBuf,
     out: PathBuf,

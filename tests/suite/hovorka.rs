@@ -54,11 +54,7 @@ fn mean_subject() -> HovorkaParams {
 }
 
 fn nominal() -> HovorkaNominal<f64> {
-    HovorkaNominal {
-        inv_knee: 1.0 / aptrial::parts::model::hovorka::F01_KNEE_MG_DL,
-        renal_threshold: aptrial::parts::model::hovorka::RENAL_THRESHOLD_MG_DL,
-        renal_rate: aptrial::parts::model::hovorka::RENAL_RATE_PER_MIN,
-    }
+    aptrial::parts::model::hovorka::nominal()
 }
 
 fn to_array(s: &HovorkaState<f64>) -> [f64; 10] {
@@ -343,4 +339,78 @@ fn bad_hovorka_input_is_named() {
     // the old form still names the model key
     let e = rejected(&DAY.replace("[cohorts.model]\nkind = \"hovorka\"\nweight_kg = 82.0", "model = \"uva\""));
     assert!(e.contains("cohorts[0].model") && e.contains("ivp"), "{e}");
+}
+
+/// The experiment of an IVP patient identifies it: from another subject's parameters the fit
+/// recovers the patient's own to 1e-6 relative (noise-free data), every parameter identified.
+#[test]
+fn identifying_an_ivp_patient_recovers_its_parameters() {
+    use aptrial::identify::{Patient, fit, patient_data, theta_of};
+    let meal = aptrial::trial::MealModel { bioavailability: 0.8, tmax_min: 43.0 };
+    let subjects = aptrial::trial::subjects::all();
+    // subject 2 (tau1 = 41, tau2 = 10 min: the two insulin lags apart) from subject 1's values
+    let truth = subjects[1].params;
+    for days in [1, 2] {
+        let (e, data) = patient_data(&Patient::Ivp(truth), 120.0, days, &meal).unwrap();
+        let f = fit(&e, &data, &meal, &subjects[0].params).unwrap();
+        let (got, want) = (theta_of(&f.params).map(f64::exp), theta_of(&truth).map(f64::exp));
+        for k in 0..8 {
+            assert!(
+                (got[k] - want[k]).abs() <= 1e-6 * want[k],
+                "{days} day(s), parameter {k}: {} vs {}",
+                got[k],
+                want[k]
+            );
+        }
+        assert!(f.unidentified.is_empty() && f.ci95.iter().all(Option::is_some), "{:?}", f.unidentified);
+        assert!(f.rmse_glucose_mg_dl < 1e-6 && f.rmse_insulin_uu_ml < 1e-6);
+    }
+}
+
+/// The median Hovorka patient: the best IVP fit, its RMSE (README, docs/MODEL.md) and what the
+/// experiment cannot identify in it: the two insulin lags meet (the IVP model's insulin response
+/// is symmetric in them) and glucose effectiveness p1 goes to 0.
+#[test]
+fn identifying_the_median_hovorka_patient_gives_the_reported_fit() {
+    use aptrial::identify::{Patient, fit, patient_data};
+    let meal = aptrial::trial::MealModel { bioavailability: 0.8, tmax_min: 43.0 };
+    let (e, data) = patient_data(&Patient::Hovorka(mean_subject()), 120.0, 2, &meal).unwrap();
+    let start = aptrial::trial::subjects::all()[0].params;
+    let f = fit(&e, &data, &meal, &start).unwrap();
+    eprintln!("{f:?}");
+    assert!((f.rmse_glucose_mg_dl - 12.18).abs() < 0.01, "{}", f.rmse_glucose_mg_dl);
+    assert!((f.rmse_insulin_uu_ml - 0.559).abs() < 0.001, "{}", f.rmse_insulin_uu_ml);
+    assert!((f.values[3] - f.values[4]).abs() < 1e-3 * f.values[3] && (f.values[3] - 58.17).abs() < 0.01);
+    assert!(f.values[0] < 1e-12);
+    assert_eq!(f.unidentified.len(), 2, "{:?}", f.unidentified);
+    assert!(f.ci95[1].is_some() && f.ci95[3].is_none() && f.ci95[0].is_none());
+}
+
+#[test]
+fn identify_writes_a_trial_that_loads_with_the_identified_parameters() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("day.toml");
+    let out = dir.path().join("identified.toml");
+    std::fs::write(&src, DAY.replace("subject = 1", "# the controller's model\nsubject = 1")).unwrap();
+    let o = crate::common::aptrial(&["identify", src.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(text.contains("# the controller's model\n# identified by aptrial identify from hovorka"), "{text}");
+    assert!(text.contains("label = \"subject 1\"") && !text.contains("subject = 1"), "{text}");
+    let t = Trial::from_toml(&out, &text, &Overrides::default()).unwrap();
+    let c = &t.cohorts[0];
+    assert_eq!(c.label, "subject 1");
+    assert!((c.nominal.vg_dl - 162.19).abs() < 0.01 && c.subject.is_none(), "{:?}", c.nominal);
+    // bad input: exit 2, nothing written
+    let missing = dir.path().join("nothing.toml");
+    for (args, says) in
+        [(vec!["--days", "3"], "--days"), (vec!["--cohort", "4"], "--cohort"), (vec!["--lane", "1"], "--lane")]
+    {
+        let mut a = vec!["identify", src.to_str().unwrap(), "--out", missing.to_str().unwrap()];
+        a.extend(args);
+        let o = crate::common::aptrial(&a);
+        assert_eq!(o.status.code(), Some(2), "{a:?}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains(says), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(!missing.exists());
+    }
 }

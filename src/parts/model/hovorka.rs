@@ -394,6 +394,15 @@ impl Part for Hovorka {
     }
 }
 
+/// The model's constants (the same for every cohort).
+pub fn nominal() -> HovorkaNominal<f64> {
+    HovorkaNominal {
+        inv_knee: 1.0 / F01_KNEE_MG_DL,
+        renal_threshold: RENAL_THRESHOLD_MG_DL,
+        renal_rate: RENAL_RATE_PER_MIN,
+    }
+}
+
 /// F01c, the non-insulin-dependent flux (mg/dL/min): F01 below the knee scaled by g / knee.
 #[inline(always)]
 fn f01c<T: Real>(n: &HovorkaNominal<T>, p: &HovorkaLane<T>, g: T) -> T {
@@ -411,11 +420,7 @@ impl Model for Hovorka {
         &["g_mg_dl", "q2_mg_dl", "s1_mU", "s2_mU", "i_mU_l", "x1_per_min", "x2_per_min", "x3", "d1_mg_dl", "d2_mg_dl"];
 
     fn nominal(_: &Trial, _: &Cohort, _: &HovorkaConfig) -> HovorkaNominal<f64> {
-        HovorkaNominal {
-            inv_knee: 1.0 / F01_KNEE_MG_DL,
-            renal_threshold: RENAL_THRESHOLD_MG_DL,
-            renal_rate: RENAL_RATE_PER_MIN,
-        }
+        nominal()
     }
 
     fn lane(trial: &Trial, c: &Cohort, cfg: &HovorkaConfig, spec: &LaneSpec) -> HovorkaLane<f64> {
