@@ -185,6 +185,10 @@ fn unpaired_because(sa: &Summary, sb: &Summary, la: &[Lanes], lb: &[Lanes]) -> O
         if ca.subject != cb.subject || ca.label != cb.label {
             return Some(format!("cohort {j} is {} in one and {} in the other", ca.label, cb.label));
         }
+        let (ma, mb) = (&sa.trial.cohorts[j].parts.model, &sb.trial.cohorts[j].parts.model);
+        if ma != mb {
+            return Some(format!("cohort {j}'s plants differ ({} and {}, or their parameters)", ma.kind(), mb.kind()));
+        }
         if x.lane != y.lane {
             return Some(format!("cohort {j} has {} and {} lanes", x.lane.len(), y.lane.len()));
         }

@@ -1,5 +1,5 @@
 //! The shipped trials' results, pinned: lanes.csv and bands.csv of every trial in `trials/`,
-//! `trials/compare/` and `trials/tuned/`, f64 and f32, on the CPU and on lavapipe, hashed and
+//! `trials/compare/`, `trials/tuned/` and `trials/hovorka/`, f64 and f32, on the CPU and on lavapipe, hashed and
 //! compared with the values the code gave when they were pinned. A change that moves any number of a shipped trial fails here; update a pin
 //! only when an issue says that trial's results should change, and say so in the commit. (The
 //! GPU pins are of lavapipe's arithmetic: on another adapter they are skipped.)
@@ -11,7 +11,7 @@ use aptrial::trial::{Overrides, Trial};
 use std::path::Path;
 
 /// The study files in trials/ (`aptrial study`), not trials.
-pub(crate) const STUDIES: [&str; 2] = ["paper.toml", "compare/study.toml"];
+pub(crate) const STUDIES: [&str; 3] = ["paper.toml", "compare/study.toml", "hovorka/study.toml"];
 
 /// 64-bit FNV-1a of the bytes.
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -20,7 +20,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 /// (trial file, precision, FNV-1a of lanes.csv's columns before the consensus metrics (issue 16:
 /// they kept their bytes), of bands.csv, of the consensus metrics' columns).
-const PINS: [(&str, &str, u64, u64, u64); 30] = [
+const PINS: [(&str, &str, u64, u64, u64); 38] = [
     ("observer.toml", "f64", 0x9e21c735bfbf0d6e, 0x63f6e63613b94b2b, 0x5b4dcde7bae4ddf2),
     ("observer.toml", "f32", 0xc2898e0c8020aee0, 0x63f6e63613b94b2b, 0xe78e29367f2985c1),
     ("scenario1.toml", "f64", 0x676df0bb5cbe15fd, 0x0e4c172d60eb1126, 0x2fc12c8700dd55f3),
@@ -51,12 +51,20 @@ const PINS: [(&str, &str, u64, u64, u64); 30] = [
     ("compare/pid_ideal.toml", "f32", 0x3553c286e7a4107b, 0x127c4bddad5e042e, 0x754433a99de0e722),
     ("tuned/scenario2c.toml", "f64", 0x066493e48d0148ad, 0x2383b65d6308156d, 0x4e09bb1e783959de),
     ("tuned/scenario2c.toml", "f32", 0x7a05979bbd37c8e8, 0xe8331e920c999115, 0xe889a88e9a6ae892),
+    ("hovorka/basal.toml", "f64", 0xe197bc31e097c73d, 0x5af397888b6eac7d, 0xb1007a4d7185eb27),
+    ("hovorka/basal.toml", "f32", 0x3b7f2ed43eff78d0, 0x4df5c27bd8335a43, 0x2a547998cc2fcc3e),
+    ("hovorka/basal_bolus.toml", "f64", 0x6e78dd224daad7e4, 0x8ad6c4f6139beeb4, 0x8e4c516394109718),
+    ("hovorka/basal_bolus.toml", "f32", 0x52590d1aa6585755, 0xd963a729e6f006ff, 0x8818d46385864812),
+    ("hovorka/observer_feedback.toml", "f64", 0x1a1eb76bade0f904, 0xc38384dcee3cc1f6, 0xdf2fc60d834f5b35),
+    ("hovorka/observer_feedback.toml", "f32", 0xaf0171d28d56b4b7, 0xd95b504308cd9819, 0x143190a621cfe029),
+    ("hovorka/pid.toml", "f64", 0x8c80bfdb9da06b59, 0x524e360b6fcc7fc4, 0x87961051b051aab8),
+    ("hovorka/pid.toml", "f32", 0x5d2467edf90721d1, 0x41d585126be925cf, 0xddb5b4de90dd2c5e),
 ];
 
 /// (trial file, precision, the three FNV-1a as in [`PINS`]) on lavapipe, pinned from the code
-/// before the loop was made of parts (c56184c); trials/compare/ and trials/tuned/ when each was
-/// written.
-const GPU_PINS: [(&str, &str, u64, u64, u64); 30] = [
+/// before the loop was made of parts (c56184c); trials/compare/, trials/tuned/ and trials/hovorka/
+/// when each was written.
+const GPU_PINS: [(&str, &str, u64, u64, u64); 38] = [
     ("observer.toml", "f64", 0xf758d17b093486b5, 0x63f6e63613b94b2b, 0xbc517b1260f6e4a2),
     ("observer.toml", "f32", 0xf408c1719bd5d701, 0x63f6e63613b94b2b, 0x47b0a28a1c612c68),
     ("scenario1.toml", "f64", 0x42ffe7559a721229, 0x0e4c172d60eb1126, 0x7ea88105005a7a37),
@@ -87,6 +95,14 @@ const GPU_PINS: [(&str, &str, u64, u64, u64); 30] = [
     ("compare/pid_ideal.toml", "f32", 0xdc43feaa833d3a0e, 0xcee7697ab7725fec, 0x559596f92e59fa22),
     ("tuned/scenario2c.toml", "f64", 0xbfdf9f62a424c3f8, 0x2383b65d6308156d, 0x585ba8a95e1a056e),
     ("tuned/scenario2c.toml", "f32", 0xf4d2bd701567b5a5, 0x55f14dec121a8205, 0x8bf931ec91af68a9),
+    ("hovorka/basal.toml", "f64", 0x5d18ebd3f31d856b, 0x5af397888b6eac7d, 0xeb8f614abfd649f1),
+    ("hovorka/basal.toml", "f32", 0xbe2ed35e0407c11f, 0x25189794a55bb67a, 0xdf70a38d92b0a96e),
+    ("hovorka/basal_bolus.toml", "f64", 0x4244ef48e2b3cdb8, 0x8ad6c4f6139beeb4, 0x5c1cac1c2e939ee7),
+    ("hovorka/basal_bolus.toml", "f32", 0xb3edeb8b82c5adb8, 0x60e0881e796b9fea, 0x54a166a15773d317),
+    ("hovorka/observer_feedback.toml", "f64", 0xb776c317e49b0e1c, 0xc38384dcee3cc1f6, 0xb3ec1ba1f3ec8478),
+    ("hovorka/observer_feedback.toml", "f32", 0x9729a2b8f10b092b, 0xdd5a2d468a1864b0, 0x3eeea9d80e4b097b),
+    ("hovorka/pid.toml", "f64", 0xf47781cba499cf4e, 0x524e360b6fcc7fc4, 0xade1b2af1bc6576b),
+    ("hovorka/pid.toml", "f32", 0xc8210e7afa882697, 0xe5f03f8f46db86a2, 0x9681a54011844f31),
 ];
 
 /// The metrics lanes.csv had before the consensus metrics (issue 16), which come after them.
@@ -155,7 +171,7 @@ fn shipped_trials_give_the_pinned_bytes_on_lavapipe() {
 fn shipped_trials_give_the_pinned_bytes() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials");
     let mut shipped: Vec<String> = Vec::new();
-    for sub in ["", "compare/", "tuned/"] {
+    for sub in ["", "compare/", "tuned/", "hovorka/"] {
         shipped.extend(
             std::fs::read_dir(dir.join(sub))
                 .unwrap()
