@@ -414,3 +414,31 @@ fn identify_writes_a_trial_that_loads_with_the_identified_parameters() {
         assert!(!missing.exists());
     }
 }
+
+/// The observer figure finds a hovorka plant's glucose and plasma insulin (`g_mg_dl`, `i_mU_l`)
+/// beside the estimates, in memory and when `aptrial report` reads traces.csv back, where a cohort
+/// without an observer (its rows without estimates) is skipped.
+#[test]
+fn the_observer_figure_draws_a_hovorka_plant() {
+    let of = "[cohorts.controller]\nkind = \"observer_feedback\"\nobserver_gains = [-0.02, 0.0001, 0.0, 0.0]\n\
+              controller_gains = [40.0, -1000000.0, -300.0, -300.0]\n";
+    let text = DAY.replace("rate_u_per_h = 0.55\n", "rate_u_per_h = 0.55\n[[cohorts]]\nsubject = 2\nlanes = 1\ntarget_mg_dl = 120.0\nu_max_u_per_h = 10.0\n[cohorts.model]\nkind = \"hovorka\"\n") + of;
+    let t = trial(&text);
+    let r = on(&t, Backend::Cpu, Precision::F64, 1);
+    let traces = aptrial::report::plots::observer::from_cohorts(&t, &r.cohorts);
+    assert_eq!(traces.len(), 1, "only the observer's cohort");
+    assert_eq!(traces[0].cohort, 1);
+    let (g, i) = (&traces[0].series[0], &traces[0].series[2]);
+    assert!((g[0] - 140.0).abs() < 1e-9 && i[0] > 1.0, "true glucose {} and insulin {}", g[0], i[0]);
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("mixed.toml");
+    std::fs::write(&file, &text).unwrap();
+    let out = dir.path().join("out");
+    let o = crate::common::aptrial(&["run", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = crate::common::aptrial(&["report", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.join("observer.svg").exists());
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("Observer"), "the report shows the observer figure");
+}

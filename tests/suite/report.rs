@@ -291,7 +291,7 @@ fn the_observer_figure_draws_the_traced_states_and_estimates() {
         assert_eq!(names.len(), aptrial::sim::TRACE_ENGINE + 6 + 4);
         assert_eq!(&names[3..5], ["x1_mg_dl", "x2_per_min"]);
         for (j, col) in COLUMNS.iter().enumerate() {
-            let at = names.iter().position(|n| n == col).unwrap();
+            let at = names.iter().position(|n| col.contains(&n.as_str())).unwrap();
             for (k, s) in c.traces[0].samples().enumerate() {
                 assert_eq!(tr.series[j][k], s[at]);
             }

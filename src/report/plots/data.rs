@@ -195,29 +195,38 @@ impl PlotData {
 }
 
 /// The observer traces from traces.csv: each cohort's first lane in it, when the file has the
-/// observer's columns (`observer::COLUMNS`); none otherwise.
+/// observer's columns (`observer::COLUMNS`, under any of their names); none otherwise. Rows of
+/// cohorts without them are skipped.
 pub fn read_observer(path: &Path, summary: &summary::Summary) -> Result<Vec<ObserverTrace>> {
     let header = csv::Reader::from_path(path)
         .and_then(|mut r| r.headers().cloned())
         .map_err(|e| results_err(path, format!("can't read it: {e}")))?;
-    if !observer::COLUMNS.iter().all(|c| header.iter().any(|h| h == *c)) {
+    // each series' names that the file has (a trial of several models has several): a row's
+    // value is the one of them it fills
+    let present: Vec<Vec<&str>> = observer::COLUMNS
+        .iter()
+        .map(|names| names.iter().copied().filter(|n| header.iter().any(|h| h == *n)).collect())
+        .collect();
+    if present.iter().any(Vec::is_empty) {
         return Ok(Vec::new());
     }
     let mut out: Vec<Option<ObserverTrace>> = vec![None; summary.cohorts.len()];
     let duration = summary.trial.duration_min;
-    let cols = [
-        "cohort",
-        "lane",
-        "t_min",
-        observer::COLUMNS[0],
-        observer::COLUMNS[1],
-        observer::COLUMNS[2],
-        observer::COLUMNS[3],
-    ];
+    let mut cols = vec!["cohort", "lane", "t_min"];
+    let mut first = Vec::with_capacity(4);
+    for names in &present {
+        first.push(cols.len());
+        cols.extend(names.iter().copied());
+    }
+    first.push(cols.len());
     read_csv(path, &cols, |v| {
         let c: usize = v[0].parse().map_err(|_| format!("cohort `{}` is not an index", v[0]))?;
         let lane: usize = v[1].parse().map_err(|_| format!("lane `{}` is not an index", v[1]))?;
         let label = &summary.cohorts.get(c).ok_or_else(|| format!("cohort {c} is not in summary.json"))?.label;
+        // a row without every series is of a cohort with no observer (or of another model): skipped
+        let cells: Option<Vec<&str>> =
+            (0..4).map(|j| v[first[j]..first[j + 1]].iter().copied().find(|c| !c.trim().is_empty())).collect();
+        let Some(cells) = cells else { return Ok(()) };
         let o = out[c].get_or_insert_with(|| ObserverTrace {
             cohort: c,
             label: label.clone(),
@@ -229,9 +238,9 @@ pub fn read_observer(path: &Path, summary: &summary::Summary) -> Result<Vec<Obse
             return Ok(());
         }
         o.t_min.push(in_range(v[2], 0.0, duration)?);
-        for j in 0..4 {
+        for (j, cell) in cells.iter().enumerate() {
             // estimates may leave the box before the lane is flagged: finite, not bounded
-            let x: f64 = v[3 + j].trim().parse().map_err(|_| format!("`{}` is not a number", v[3 + j]))?;
+            let x: f64 = cell.trim().parse().map_err(|_| format!("`{cell}` is not a number"))?;
             o.series[j].push(within("value", x, -1e30, 1e30)?);
         }
         Ok(())

@@ -1,15 +1,18 @@
 //! The paper's first figure: per subject, the true plasma glucose and the observer's estimate of
 //! it, the true plasma insulin and its estimate, over time, from the first traced lane of each
 //! cohort whose controller is an observer (its trace has `est_glucose_mg_dl` and `est_x3_uU_ml`
-//! beside the model's `x1_mg_dl` and `x3_uU_ml`).
+//! beside the model's glucose and plasma insulin: `x1_mg_dl` and `x3_uU_ml` of the ivp plant,
+//! `g_mg_dl` and `i_mU_l` of the hovorka one).
 
 use super::{DrawResult, PlotData, cohort_color};
 use crate::run::CohortResult;
 use crate::trial::Trial;
 use plotters::prelude::*;
 
-/// The traced columns the figure draws: (true, estimate) of glucose and of plasma insulin.
-pub const COLUMNS: [&str; 4] = ["x1_mg_dl", "est_glucose_mg_dl", "x3_uU_ml", "est_x3_uU_ml"];
+/// The traced columns the figure draws: (true, estimate) of glucose and of plasma insulin, each
+/// by the names it may have (one per patient model: ivp's, hovorka's; µU/mL = mU/L).
+pub const COLUMNS: [&[&str]; 4] =
+    [&["x1_mg_dl", "g_mg_dl"], &["est_glucose_mg_dl"], &["x3_uU_ml", "i_mU_l"], &["est_x3_uU_ml"]];
 
 /// One cohort's first traced lane: the sample times and the four series of [`COLUMNS`].
 #[derive(Clone, Debug, PartialEq)]
@@ -31,7 +34,8 @@ pub fn from_cohorts(trial: &Trial, cohorts: &[CohortResult]) -> Vec<ObserverTrac
     for (j, (c, r)) in trial.cohorts.iter().zip(cohorts).enumerate() {
         let Some(tr) = r.traces.first() else { continue };
         // trace values are the names after the first two (lane and time are the trace's own)
-        let at: Option<Vec<usize>> = COLUMNS.iter().map(|n| r.trace_names.iter().position(|x| x == n)).collect();
+        let at: Option<Vec<usize>> =
+            COLUMNS.iter().map(|names| r.trace_names.iter().position(|x| names.contains(&x.as_str()))).collect();
         let Some(at) = at else { continue };
         let died = r.outcomes.get(tr.lane - r.first_lane).and_then(|o| o.diverged_at_min).unwrap_or(f64::INFINITY);
         let mut o = ObserverTrace {
