@@ -442,3 +442,45 @@ fn the_observer_figure_draws_a_hovorka_plant() {
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("Observer"), "the report shows the observer figure");
 }
+
+/// `--lane K` identifies that lane's patient (another fit than the median's); cohort parameters at
+/// which the experiment cannot tell the two insulin lags apart (τ1 = τ2: the IVP model's response
+/// is symmetric in them) are refused, naming the combination, and nothing is written.
+#[test]
+fn identify_fits_a_lane_and_refuses_an_experiment_that_cannot_identify() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("population.toml");
+    std::fs::write(
+        &src,
+        DAY.replace("lanes = 1\n", "lanes = 8\n").replace("weight_kg = 82.0", "parameters = \"population\""),
+    )
+    .unwrap();
+    let out = dir.path().join("lane3.toml");
+    let o = crate::common::aptrial(&[
+        "identify",
+        src.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--lane",
+        "3",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let fits: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(fits[0]["patient"], "lane 3");
+    let rmse = fits[0]["fit"]["rmse_glucose_mg_dl"].as_f64().unwrap();
+    assert!(rmse > 0.0 && (rmse - 12.18).abs() > 0.01, "lane 3 is not the median patient: {rmse}");
+    // subject 1's values with tau1 = tau2 (p4 = p5 = 1/48 /min)
+    let bad = DAY.replace(
+        "subject = 1",
+        "params = { p1 = 0.0022, p2 = 0.0106, p3 = 8.5966e-6, p4 = 0.0208333, p5 = 0.0208333, p6 = 1.0365e-5, egp_mg_dl_per_min = 1.33, vg_dl = 253.0 }",
+    );
+    let src = dir.path().join("symmetric.toml");
+    std::fs::write(&src, bad).unwrap();
+    let out = dir.path().join("never.toml");
+    let o = crate::common::aptrial(&["identify", src.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("cohorts[0]") && err.contains("tau1_min") && err.contains("tau2_min"), "{err}");
+    assert!(!out.exists());
+}
