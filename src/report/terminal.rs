@@ -12,6 +12,19 @@ use crate::trial::Trial;
 use std::fmt::Write;
 
 /// Table rows: (label, metric index), in the paper's order first, the consensus metrics last.
+/// The label column's width: the longest of [`ROWS`]' labels and a space.
+const LABEL_WIDTH: usize = {
+    let mut w = 0;
+    let mut i = 0;
+    while i < ROWS.len() {
+        if ROWS[i].0.len() > w {
+            w = ROWS[i].0.len();
+        }
+        i += 1;
+    }
+    w + 1
+};
+
 pub const ROWS: [(&str, usize); 25] = [
     ("Time in range 70-180 (%)", idx::TIR),
     ("Time above 180 (%)", idx::TAR180),
@@ -123,9 +136,11 @@ pub fn tables_of(doc: &crate::report::summary::Summary) -> String {
             let _ = writeln!(s, "  {line}");
         }
         let reference = trial.reference.as_ref();
+        // the label column as wide as the longest row's label
+        let w = LABEL_WIDTH;
         let _ = writeln!(
             s,
-            "  {:<26}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{}",
+            "  {:<w$}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{}",
             "",
             "mean",
             "sd",
@@ -145,7 +160,7 @@ pub fn tables_of(doc: &crate::report::summary::Summary) -> String {
                         .map_or_else(String::new, |v| format!("{:>9}{:>9}", num(v), format!("{:+.2}", mean - v)));
                     let _ = writeln!(
                         s,
-                        "  {:<26}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{}",
+                        "  {:<w$}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{:>9}{}",
                         label,
                         num(*mean),
                         sd,
@@ -158,7 +173,7 @@ pub fn tables_of(doc: &crate::report::summary::Summary) -> String {
                     );
                 }
                 None => {
-                    let _ = writeln!(s, "  {label:<26}{:>9}", "-");
+                    let _ = writeln!(s, "  {label:<w$}{:>9}", "-");
                 }
             }
         }
