@@ -1,5 +1,5 @@
 // The loop skeleton, one lane per invocation: the twin of the CPU time loop in src/backend/cpu.rs
-// (run_block_impl, check_box, step, add_meal) and of src/sim/kernel.rs (risk_f and its stages,
+// (run_block_impl, check_box, step, eat, add_meal, PlanLanes) and of src/sim/kernel.rs (risk_f and its stages,
 // accumulate_risk, band_buckets), with the same operation order. The parts (model, sensor, pump,
 // controller: shaders/parts/) are called through fixed names (`model_step`, `sensor_measure`,
 // `pump_deliver`, `controller_command`, …). The lane's states stay in registers across the steps
@@ -152,6 +152,10 @@ struct Clock {
     // integer division is scalar code on a software adapter and slow on every GPU
     to_sample: u32,
     to_control: u32,
+    // the lane's pending meal of the daily plan: its slot and that slot's instance (its own
+    // step: the one field that differs between lanes)
+    q: u32,
+    plan: PlanDraw,
 }
 
 // What the steps of one lane read.
@@ -187,10 +191,20 @@ fn lane_ctx(i: u32) -> Ctx {
     return x;
 }
 
-// The clock at step_begin, which the host works out (layout::Dispatch::set_clock).
-fn start_clock() -> Clock {
+// The clock at step_begin, which the host works out (layout::Dispatch::set_clock), and the
+// lane's pending plan meal: slot plan_first (the first whose window ends at or after
+// step_begin), or the next one when its instance fell before step_begin (an earlier dispatch
+// ate it). Twin: backend::cpu's PlanLanes::new.
+fn start_clock(x: Ctx) -> Clock {
     let d = dispatch;
-    return Clock(d.step_begin, d.meal_begin, d.next_sample, d.to_read, d.next_draw, d.to_draw, d.to_sample, d.to_control);
+    var q = d.plan_first;
+    var plan = plan_draw(x.lane, q);
+    if plan.step < R(d.step_begin) {
+        q++;
+        plan = plan_draw(x.lane, q);
+    }
+    return Clock(d.step_begin, d.meal_begin, d.next_sample, d.to_read, d.next_draw, d.to_draw, d.to_sample, d.to_control,
+        q, plan);
 }
 
 // After sample instant k (when `due`): the next sample's index.
@@ -198,18 +212,23 @@ fn next_sample(c: ptr<function, Clock>, due: bool) {
     (*c).k += select(0u, 1u, due);
 }
 
-// The end of the segment that starts at step c.n: the next meal's step or the dispatch's end.
-fn segment_end(c: Clock) -> u32 {
+// The step of the next shared meal (`[[meals]]`), or the dispatch's end when none is left.
+fn shared_meal_step(c: Clock) -> u32 {
     return select(dispatch.step_end, u32(meals[c.m * MEAL_FIELDS]), c.m < dispatch.meal_end);
 }
 
-// Twin: backend::cpu's add_meal. Meal c.m falls on step c.n, before that step's sample; with a
-// controller that gives boluses, its bolus for the announced grams, through the pump.
-fn add_meal(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {
-    let grams = meals[(*c).m * MEAL_FIELDS + 1u];
+// The end of the segment that starts at step c.n: the next shared meal's step, the lane's plan
+// meal's or the dispatch's end, whichever comes first.
+fn segment_end(c: Clock) -> u32 {
+    return min(shared_meal_step(c), u32(min(c.plan.step, R(dispatch.step_end))));
+}
+
+// Twin: backend::cpu's eat. `grams` of carbohydrate into the lane, before its step's sample; with
+// a controller that gives boluses and `announced` grams announced, its bolus for them, through
+// the pump.
+fn eat(l: ptr<function, Lane>, x: Ctx, grams: R, announced: R) {
     let alive = (*l).status < 0.0;
     var m = model_add_meal(x.p.m, (*l).s.m, grams, alive);
-    let announced = meals[(*c).m * MEAL_FIELDS + 2u];
     if CONTROLLER_BOLUS && announced > 0.0 {
         let y = sensor_measure(x.nom.sensor, x.p.s, (*l).s.s, model_glucose(m));
         let ask = controller_bolus(x.nom.controller, x.p.c, (*l).s.c, y, announced);
@@ -218,7 +237,20 @@ fn add_meal(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {
         (*l).s.p = b.s;
     }
     (*l).s.m = m;
+}
+
+// Twin: backend::cpu's add_meal. Shared meal c.m falls on step c.n.
+fn add_meal(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {
+    eat(l, x, meals[(*c).m * MEAL_FIELDS + 1u], meals[(*c).m * MEAL_FIELDS + 2u]);
     (*c).m++;
+}
+
+// Twin: backend::cpu's PlanLanes::eat_due. The lane's plan meal falls on step c.n: it eats it
+// (after the step's shared meal) and draws its next slot.
+fn add_plan_meal(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {
+    eat(l, x, (*c).plan.grams, (*c).plan.announced);
+    (*c).q++;
+    (*c).plan = plan_draw(x.lane, (*c).q);
 }
 
 // Twin: backend::cpu's read: at a reading instant (`due`, the first step of a body), the

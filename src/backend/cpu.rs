@@ -7,6 +7,7 @@ use crate::parts::fields::Elem;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Part, Pump, Sensor, fields};
 use crate::sim::kernel::{ACC_FIELDS, Acc, accumulate, band_buckets, flush_value};
+use crate::sim::plan::{Plan, PlanDraw};
 use crate::sim::random::{self, Uniform};
 use crate::sim::real::{Real, select};
 use crate::sim::sampling::LaneSpec;
@@ -94,6 +95,8 @@ struct Noms<T: Elem, L: Loop> {
     cohort: u32,
     /// The cohort's virtual patients (`Cohort::patient_count`): lane k draws as patient k mod patients.
     patients: u32,
+    /// The trial's daily meal plan, when it has one.
+    plan: Option<Plan<T>>,
 }
 
 impl<T: Real> Block<T> {
@@ -160,29 +163,74 @@ impl<T: Real> Block<T> {
     }
 }
 
-/// Adds `grams` of carbohydrate to every living lane (`Model::add_meal`); when the controller
-/// gives boluses and `announced` grams of it were announced, the controller's bolus for them
-/// (with the sensor's measurement at that instant) through the pump into the model. WGSL twin:
+/// Adds `grams` of carbohydrate to lane i when it is alive (`Model::add_meal`); when the
+/// controller gives boluses and `announced` grams of it were announced, the controller's bolus
+/// for them (with the sensor's measurement at that instant) through the pump into the model.
+/// WGSL twin: `eat` in shaders/lanes.wgsl.
+#[inline(always)]
+fn eat<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, i: usize, grams: T, announced: T) {
+    let n = &nom.parts;
+    let alive = b.alive::<L>(i);
+    let p: ML<L, T> = get(&b.rows, Rows::<L>::ML, i);
+    let mut s: MS<L, T> = get(&b.rows, Rows::<L>::MS, i);
+    L::M::add_meal(&p, &mut s, grams, alive);
+    if L::C::BOLUS && announced > T::ZERO {
+        let (sl, ss): (SL<L, T>, SS<L, T>) = (get(&b.rows, Rows::<L>::SL, i), get(&b.rows, Rows::<L>::SS, i));
+        let (cl, cs): (CL<L, T>, CS<L, T>) = (get(&b.rows, Rows::<L>::CL, i), get(&b.rows, Rows::<L>::CS, i));
+        let y = L::S::measure(&n.sensor, &sl, &ss, L::M::glucose(&s));
+        let ask = L::C::bolus(&n.controller, &cl, &cs, y, announced);
+        let ps: PS<L, T> = get(&b.rows, Rows::<L>::PS, i);
+        let (given, ps) = L::P::bolus(&n.pump, &ps, ask);
+        L::M::add_bolus(&p, &mut s, given, alive);
+        put(&mut b.rows, Rows::<L>::PS, i, &ps);
+    }
+    put(&mut b.rows, Rows::<L>::MS, i, &s);
+}
+
+/// A meal of the trial's `[[meals]]`, the same for every lane: [`eat`] for each. WGSL twin:
 /// `add_meal` in shaders/lanes.wgsl (at the end of a segment of the `lanes_main_*` entry points).
 #[inline(always)]
 fn add_meal<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, grams: T, announced: T) {
-    let n = &nom.parts;
     for i in 0..B {
-        let alive = b.alive::<L>(i);
-        let p: ML<L, T> = get(&b.rows, Rows::<L>::ML, i);
-        let mut s: MS<L, T> = get(&b.rows, Rows::<L>::MS, i);
-        L::M::add_meal(&p, &mut s, grams, alive);
-        if L::C::BOLUS && announced > T::ZERO {
-            let (sl, ss): (SL<L, T>, SS<L, T>) = (get(&b.rows, Rows::<L>::SL, i), get(&b.rows, Rows::<L>::SS, i));
-            let (cl, cs): (CL<L, T>, CS<L, T>) = (get(&b.rows, Rows::<L>::CL, i), get(&b.rows, Rows::<L>::CS, i));
-            let y = L::S::measure(&n.sensor, &sl, &ss, L::M::glucose(&s));
-            let ask = L::C::bolus(&n.controller, &cl, &cs, y, announced);
-            let ps: PS<L, T> = get(&b.rows, Rows::<L>::PS, i);
-            let (given, ps) = L::P::bolus(&n.pump, &ps, ask);
-            L::M::add_bolus(&p, &mut s, given, alive);
-            put(&mut b.rows, Rows::<L>::PS, i, &ps);
+        eat(nom, b, i, grams, announced);
+    }
+}
+
+/// Each lane's pending meal of the daily plan (`sim::plan`): its slot and that slot's instance.
+struct PlanLanes<T> {
+    q: [u32; B],
+    meal: [PlanDraw<T>; B],
+    /// The earliest pending step of the block's lanes.
+    next: usize,
+}
+
+impl<T: Real + Uniform> PlanLanes<T> {
+    /// Every lane's first slot (its step is never before 0: resolve keeps the windows in the day).
+    fn new<L: Loop>(nom: &Noms<T, L>, plan: &Plan<T>, first: u32) -> Self {
+        let mut p = PlanLanes { q: [0; B], meal: [PlanDraw::default(); B], next: 0 };
+        for i in 0..B {
+            p.meal[i] = plan.draw(nom.key, nom.cohort, (first + i as u32) % nom.patients, 0);
         }
-        put(&mut b.rows, Rows::<L>::MS, i, &s);
+        p.next = p.earliest();
+        p
+    }
+
+    fn earliest(&self) -> usize {
+        self.meal.iter().map(|m| m.step.to_f64()).fold(f64::INFINITY, f64::min) as usize
+    }
+
+    /// At step n (the block's earliest pending step): every lane whose meal falls on it eats it
+    /// and draws its next slot. WGSL twin: `add_plan_meal` in shaders/lanes.wgsl.
+    fn eat_due<L: Loop>(&mut self, nom: &Noms<T, L>, plan: &Plan<T>, b: &mut Block<T>, first: u32, n: usize) {
+        let now = T::c(n as f64);
+        for i in 0..B {
+            if self.meal[i].step <= now {
+                eat(nom, b, i, self.meal[i].grams, self.meal[i].announced);
+                self.q[i] += 1;
+                self.meal[i] = plan.draw(nom.key, nom.cohort, (first + i as u32) % nom.patients, self.q[i]);
+            }
+        }
+        self.next = self.earliest();
     }
 }
 
@@ -385,12 +433,18 @@ fn run_block_impl<T: Real + Uniform, L: Loop>(
 ) {
     let recording = rec.active();
     let mut meals = sched.meals.iter().peekable();
+    let mut plan = nom.plan.as_ref().map(|p| (p, PlanLanes::new(nom, p, first)));
     for n in 0..sched.steps {
         if let Some(&&(step_at, grams, announced)) = meals.peek()
             && step_at == n
         {
             add_meal::<T, L>(nom, b, T::c(grams), T::c(announced));
             meals.next();
+        }
+        if let Some((p, lanes)) = plan.as_mut()
+            && lanes.next <= n
+        {
+            lanes.eat_due(nom, p, b, first, n);
         }
         if L::S::READS && nom.read_every > 0 && n.is_multiple_of(nom.read_every) {
             read::<T, L>(nom, b, first, (n / nom.read_every) as u32);
@@ -541,6 +595,7 @@ fn run_loop<T: Real + Uniform, L: Loop>(
         key: random::key(trial.seed),
         cohort: c.index as u32,
         patients: c.patient_count().max(1) as u32,
+        plan: Plan::new(trial).map(|p| p.cast()),
     };
     let grid = band_grid(trial);
     // a run of consecutive lanes (a shard's slice): its first lane's index counts the draws, and

@@ -176,7 +176,7 @@ macro_rules! fields {
                 f.debug_struct(stringify!($name))$(.field(stringify!($f), &self.$f))*.finish()
             }
         }
-        impl<T: Elem> Default for $name<T> {
+        impl<T: $crate::parts::fields::Elem> Default for $name<T> {
             fn default() -> Self {
                 $name { $($f: Default::default(),)* }
             }

@@ -5,6 +5,7 @@
 
 pub mod dual;
 pub mod kernel;
+pub mod plan;
 pub mod random;
 pub mod real;
 pub mod sampling;

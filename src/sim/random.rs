@@ -72,6 +72,10 @@ pub const SENSOR_LANE: u32 = 2;
 pub const CARB_COUNT: u32 = 3;
 /// A patient model's per-lane parameters (the `hovorka` population's).
 pub const PATIENT_MODEL: u32 = 4;
+/// A daily meal plan's per-lane, per-day draws (`sim::plan`; the counter's third word is the
+/// slot): the time's normal and the skip's uniform; the size's normal.
+pub const MEAL_TIME: u32 = 5;
+pub const MEAL_SIZE: u32 = 6;
 
 /// Draw `n` of stream `stream` of lane `lane` of cohort `cohort` under `key`: Philox of the
 /// counter (lane, stream, n, cohort). WGSL twin: the counter `sensor_read_due` in

@@ -21,6 +21,9 @@ pub struct TrialFile {
     pub meal_model: MealModelFile,
     #[serde(default)]
     pub meals: Vec<MealFile>,
+    /// A daily meal plan, repeated every day with per-lane, per-day randomness.
+    #[serde(default)]
+    pub meal_plan: Vec<PlanMealFile>,
     #[serde(default)]
     pub initial: InitialFile,
     #[serde(default)]
@@ -56,6 +59,26 @@ pub struct MealFile {
     /// Announced to the controller (a bolus controller doses for it).
     #[serde(default)]
     pub announced: bool,
+}
+
+/// One meal of the daily plan (`[[meal_plan]]`): its nominal time of day and size, and how each
+/// lane's instance of it on each day varies.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanMealFile {
+    /// Minutes after midnight.
+    pub time_min: f64,
+    pub carbs_g: f64,
+    #[serde(default)]
+    pub announced: bool,
+    /// Standard deviation of the time (normal) [default 0].
+    pub jitter_sd_min: Option<f64>,
+    /// The time is clamped to ±this around the nominal [default 3 × jitter_sd_min].
+    pub max_shift_min: Option<f64>,
+    /// Relative standard deviation of the size (normal, the size never below 0) [default 0].
+    pub size_cv: Option<f64>,
+    /// Probability that a lane skips it on a day [default 0].
+    pub skip_probability: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]

@@ -16,6 +16,13 @@ pub const MAX_RUN_LANES: usize = 10_000_000;
 pub const MAX_COHORTS: usize = 100;
 /// Meals in one trial.
 pub const MAX_MEALS: usize = 1000;
+/// Meals in a daily plan (`[[meal_plan]]`).
+pub const MAX_PLAN_MEALS: usize = 48;
+/// A plan meal's time jitter (standard deviation and clamp), minutes.
+pub const MAX_JITTER_SD_MIN: f64 = 240.0;
+pub const MAX_SHIFT_MIN: f64 = 720.0;
+/// Minutes in a day: the meal plan's and the daily metrics' period.
+pub const DAY_MIN: f64 = 1440.0;
 /// Characters of the trial's `name` (a folder name under `results/`) and of a cohort's `label`.
 pub const MAX_NAME_CHARS: usize = 100;
 /// Characters of free text: the description and the reference's source and note.

@@ -46,6 +46,10 @@ pub struct Trial {
     pub meal_model: MealModel,
     /// Meals in time order.
     pub meals: Vec<Meal>,
+    /// The daily meal plan in time order (`crate::sim::plan`; absent when empty, so the hash of a
+    /// trial without one is what it was before the field existed).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub meal_plan: Vec<PlanMeal>,
     pub variability: Variability,
     pub cohorts: Vec<Cohort>,
     /// Published numbers to compare with, when the file gives them.
@@ -131,6 +135,23 @@ pub struct Meal {
     /// Announced to the controller (`Controller::bolus`).
     #[serde(default)]
     pub announced: bool,
+}
+
+/// One meal of the daily plan, resolved on the step grid: lane k eats it on day d at step
+/// d × steps_per_day + `step` + its shift, with its size, or skips it (`crate::sim::plan`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct PlanMeal {
+    pub time_min: f64,
+    pub carbs_g: f64,
+    pub announced: bool,
+    pub jitter_sd_min: f64,
+    pub max_shift_min: f64,
+    pub size_cv: f64,
+    pub skip_probability: f64,
+    /// The nominal time's step within the day.
+    pub step: usize,
+    /// The largest shift in whole steps (max_shift_min / dt_min, rounded down).
+    pub max_shift_steps: usize,
 }
 
 /// Relative half-widths of the uniform parameter factors, in `model::PARAM_NAMES` order.

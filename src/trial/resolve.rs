@@ -6,7 +6,7 @@ use super::file::ReferenceFile;
 use super::file::{CohortFile, InitialValue, TrialFile};
 use super::limits::*;
 use super::{
-    CarbCount, Cohort, Dist, Meal, MealModel, MetricsOn, Overrides, Reference, Trial, Variability,
+    CarbCount, Cohort, Dist, Meal, MealModel, MetricsOn, Overrides, PlanMeal, Reference, Trial, Variability,
     default_reference_note,
 };
 use crate::analysis::stability;
@@ -87,6 +87,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         meals.push(Meal { time_min: t, carbs_g: carbs, step, announced: m.announced });
     }
     meals.sort_by_key(|m| m.step);
+    let meal_plan = meal_plan(&cx, &raw.meal_plan, dt)?;
 
     let v = &raw.variability;
     let var = Variability {
@@ -167,6 +168,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         samples_per_lane,
         meal_model,
         meals,
+        meal_plan,
         variability: var,
         cohorts,
         reference,
@@ -179,7 +181,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
             }
         },
     };
-    let announced = trial.meals.iter().any(|m| m.announced);
+    let announced = trial.meals.iter().any(|m| m.announced) || trial.meal_plan.iter().any(|m| m.announced);
     if announced && !trial.cohorts.iter().any(|c| c.parts.controller.uses_announcements()) {
         trial.warnings.push(format!(
             "{}: meals are `announced = true` but no cohort's controller uses announcements (basal_bolus does)",
@@ -188,6 +190,88 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     }
     check_rk4(&cx, &mut trial)?;
     Ok(trial)
+}
+
+/// `[[meal_plan]]`: each meal's time of day, size and randomness checked, sorted by time; each
+/// meal's window (its time ± max_shift_min) inside the day and apart from the others', so a
+/// lane's meals keep the plan's order and no jitter moves a meal before t = 0 or into another
+/// day (a time that would leave its window is clamped to it: docs/MODEL.md, "Meal plans").
+fn meal_plan(cx: &Ctx, raw: &[super::file::PlanMealFile], dt: f64) -> Result<Vec<PlanMeal>, TrialError> {
+    if raw.is_empty() {
+        return Ok(Vec::new());
+    }
+    if raw.len() > MAX_PLAN_MEALS {
+        return Err(cx.err("meal_plan", format!("expected at most {MAX_PLAN_MEALS} meals, found {}", raw.len())));
+    }
+    let spd = cx.on_grid("dt_min", DAY_MIN, dt).map_err(|_| {
+        cx.err(
+            "dt_min",
+            format!("expected a step that divides a day ({DAY_MIN} min) with a [[meal_plan]], found {}", num(dt)),
+        )
+    })?;
+    let mut plan = Vec::with_capacity(raw.len());
+    for (i, m) in raw.iter().enumerate() {
+        let f = |k: &str| format!("meal_plan[{i}].{k}");
+        let t = m.time_min;
+        if !(t.is_finite() && (0.0..DAY_MIN).contains(&t)) {
+            return Err(cx.err(
+                f("time_min"),
+                format!("expected a time of day in [0, {DAY_MIN}) min after midnight, found {}", num(t)),
+            ));
+        }
+        let step = cx.on_grid(&f("time_min"), t, dt)?;
+        let carbs = cx.within(&f("carbs_g"), m.carbs_g, (0.0, MAX_CARBS_G), " g")?;
+        let sd = cx.within(&f("jitter_sd_min"), m.jitter_sd_min.unwrap_or(0.0), (0.0, MAX_JITTER_SD_MIN), " min")?;
+        let shift =
+            cx.within(&f("max_shift_min"), m.max_shift_min.unwrap_or(3.0 * sd), (0.0, MAX_SHIFT_MIN), " min")?;
+        let cv = cx.within(&f("size_cv"), m.size_cv.unwrap_or(0.0), (0.0, 1.0), "")?;
+        let skip = cx.within(&f("skip_probability"), m.skip_probability.unwrap_or(0.0), (0.0, 1.0), "")?;
+        let max_shift_steps = (shift / dt + 1e-9).floor() as usize;
+        if step < max_shift_steps || step + max_shift_steps >= spd {
+            return Err(cx.err(
+                f("max_shift_min"),
+                format!(
+                    "expected the meal's window ({} ± {} min) inside the day [0, {DAY_MIN}) min: a shift may not move \
+                     it before midnight or into the next day; lower max_shift_min (or jitter_sd_min, whose triple is \
+                     its default)",
+                    num(t),
+                    num(shift)
+                ),
+            ));
+        }
+        plan.push((
+            i,
+            PlanMeal {
+                time_min: t,
+                carbs_g: carbs,
+                announced: m.announced,
+                jitter_sd_min: sd,
+                max_shift_min: shift,
+                size_cv: cv,
+                skip_probability: skip,
+                step,
+                max_shift_steps,
+            },
+        ));
+    }
+    plan.sort_by_key(|(_, m)| m.step);
+    for w in plan.windows(2) {
+        let ((i, a), (j, b)) = (&w[0], &w[1]);
+        if a.step + a.max_shift_steps >= b.step - b.max_shift_steps.min(b.step) {
+            return Err(cx.err(
+                format!("meal_plan[{j}].time_min"),
+                format!(
+                    "expected the meals' windows (time ± max_shift_min) apart, so a lane's meals keep their order: \
+                     {} ± {} min overlaps meal_plan[{i}]'s {} ± {} min",
+                    num(b.time_min),
+                    num(b.max_shift_min),
+                    num(a.time_min),
+                    num(a.max_shift_min)
+                ),
+            ));
+        }
+    }
+    Ok(plan.into_iter().map(|(_, m)| m).collect())
 }
 
 /// The RK4 limit of every cohort whose controller is not the paper's (`stability::cohort_rk4`:

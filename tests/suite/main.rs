@@ -12,6 +12,7 @@ mod engine;
 mod fuzz;
 mod gpu;
 mod hovorka;
+mod meal_plan;
 mod metrics;
 mod model;
 mod parquet;

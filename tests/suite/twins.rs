@@ -30,6 +30,7 @@ use aptrial::sim::kernel::{
     ACC_FIELDS, ACC_LAYOUT, Acc, Episode, accumulate_risk, band_buckets, episode_step, flush_value, risk_f, risk_ln,
     risk_ln_ln, risk_of,
 };
+use aptrial::sim::plan::{PlanDraw, PlanEntry, plan_meal};
 use aptrial::sim::real::Real;
 use aptrial::sim::real::unfused::Unfused;
 use rand::{RngExt, SeedableRng};
@@ -45,6 +46,9 @@ fn allowed(p: Precision, key: &str, call: &str) -> u64 {
         // a chain of ln's reduction and polynomial, then exp's
         "risk_f" => 12,
         "real_ln" | "risk_ln" | "risk_ln_ln" => 2,
+        // 0 seen; its normal deviates take real_ln's allowance (a rounding that moved a floor
+        // would be a whole step and fail)
+        "plan_meal" => 2,
         // four right-hand sides and their combination
         "model_step" if f64 => 8,
         "model_step" => 24,
@@ -303,6 +307,7 @@ pub(crate) fn fused<T: Float>(ctx: &aptrial::backend::gpu::Context, p: Precision
 /// The CGM sensor's, the quantized pump's and the PID controller's functions (one loop of them).
 fn cgm_quantized_pid_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
     let r = Ty::R;
+    let (pe, npe) = (st::<PlanEntry<T>>("PlanEntry"), PlanEntry::<T>::LEN);
     let sn = st::<CgmNominal<T>>("SensorNominal");
     let sl = st::<CgmLane<T>>("SensorLane");
     let ss = st::<CgmState<T>>("SensorState");
@@ -385,6 +390,13 @@ fn cgm_quantized_pid_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
         (
             Probe::new("controller_in_box", &[cs], Ty::Bool),
             Box::new(|x: &[T]| vec![b(Pid::in_box(&get::<T, PidState<T>>(x, 0)))]),
+        ),
+        (
+            Probe::new("plan_meal", &[pe, r, r, r, r], st::<PlanDraw<T>>("PlanDraw")),
+            Box::new(move |x: &[T]| {
+                let e: PlanEntry<T> = get(x, 0);
+                flat(&plan_meal(&e, x[npe], x[npe + 1], x[npe + 2], x[npe + 3]))
+            }),
         ),
     ]
 }
@@ -551,6 +563,14 @@ fn compare<T: Float, U: Real>(
             // exponent split holds over f32's normal range (shaders/split_f64.wgsl)
             for x in &mut input {
                 *x = T::c(x.to_f64().abs().clamp(1e-30, 1e30));
+            }
+        }
+        if pr.call == "plan_meal" {
+            // the three uniforms in (0, 1), the generator's range (the rest stays adversarial)
+            for rec in input.chunks_exact_mut(n_in) {
+                for x in &mut rec[n_in - 3..] {
+                    *x = T::c(x.to_f64().abs().fract().clamp(1e-7, 1.0 - 1e-7));
+                }
             }
         }
         let got = ctx.probe(&src, pr, &input).unwrap();

@@ -141,7 +141,7 @@ pub fn body_fn(u: u32, v: Variant) -> String {
 }
 
 /// `lanes_main_u`: lane `gid.x` of the chunk over the dispatch's steps, in segments that end at
-/// a meal or at the dispatch's end; in each, single steps up to a multiple of u, bodies of u
+/// a shared meal, the lane's plan meal or the dispatch's end; in each, single steps up to a multiple of u, bodies of u
 /// steps, single steps to the end. Twin: backend::cpu's run_block_impl over
 /// [dispatch.step_begin, dispatch.step_end).
 pub fn entry_fn(u: u32, v: Variant) -> String {
@@ -153,7 +153,7 @@ pub fn entry_fn(u: u32, v: Variant) -> String {
     let _ = writeln!(o, "    if i >= dispatch.lane_count {{\n        return;\n    }}");
     let _ = writeln!(o, "    let x = lane_ctx(i);");
     let _ = writeln!(o, "    var l = start_lane(i);");
-    let _ = writeln!(o, "    var c = start_clock();");
+    let _ = writeln!(o, "    var c = start_clock(x);");
     let _ = writeln!(o, "    loop {{");
     let _ = writeln!(o, "        let end = segment_end(c);");
     if u > 1 {
@@ -164,8 +164,10 @@ pub fn entry_fn(u: u32, v: Variant) -> String {
         let _ = writeln!(o, "        while c.n + {u}u <= end {{\n            body_{u}{sfx}(&l, &c, x);\n        }}");
     }
     let _ = writeln!(o, "        while c.n < end {{\n            body_1{sfx}(&l, &c, x);\n        }}");
-    let _ = writeln!(o, "        if c.m >= dispatch.meal_end {{\n            break;\n        }}");
-    let _ = writeln!(o, "        add_meal(&l, &c, x);");
+    let _ = writeln!(o, "        if c.n >= dispatch.step_end {{\n            break;\n        }}");
+    // the shared meal first, then the lane's plan meal (backend::cpu's order)
+    let _ = writeln!(o, "        if shared_meal_step(c) == c.n {{\n            add_meal(&l, &c, x);\n        }}");
+    let _ = writeln!(o, "        if u32(c.plan.step) <= c.n {{\n            add_plan_meal(&l, &c, x);\n        }}");
     let _ = writeln!(o, "    }}");
     let _ = writeln!(o, "    finish(i, &l, c);");
     let _ = writeln!(o, "}}");

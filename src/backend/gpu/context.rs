@@ -12,9 +12,11 @@ use super::layout::{
 use super::pacing::{self, Pacer};
 use crate::error::GpuError;
 use crate::metrics::bands::{BAND_BUCKETS, CohortBands};
+use crate::parts::fields;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Pump, Sensor};
 use crate::sim::kernel::{ACC_FIELDS, Acc};
+use crate::sim::plan::Plan;
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
 use crate::sim::{
@@ -604,6 +606,12 @@ impl Context {
         let mut meals: Vec<T> = sched.meals.iter().flat_map(|&(s, g, a)| [T::c(s as f64), T::c(g), T::c(a)]).collect();
         // a binding may not be empty; the kernel never reads past meal_end
         meals.extend([T::ZERO; MEAL_FIELDS]);
+        // the daily meal plan's entries after them (`load_plan_entry`)
+        let plan = Plan::new(trial);
+        let plan_at = meals.len() as u32;
+        if let Some(p) = &plan {
+            meals.extend(p.entries.iter().flat_map(|e| fields::to_vec(e).into_iter().map(T::c)));
+        }
         // each cohort's lanes are a run of consecutive lanes (a shard's slice): its first lane's
         // index counts the draws; trace slots: the cohort's first rec.traces lanes, in trial order
         let lane0: Vec<usize> = cohorts.iter().map(|(_, s)| s.first().map_or(0, |l| l.index)).collect();
@@ -781,6 +789,11 @@ impl Context {
                     read_every: lp.read_every as u32,
                     draw_every: lp.draw_every as u32,
                     metrics_on_sensor: u32::from(cohorts[ci].0.metrics_on == crate::trial::MetricsOn::Sensor),
+                    plan_at,
+                    plan_meals: plan.as_ref().map_or(0, |p| p.entries.len() as u32),
+                    plan_slots: plan.as_ref().map_or(0, |p| p.slots),
+                    plan_first: plan.as_ref().map_or(0, |p| p.first_slot(step)),
+                    steps_per_day: plan.as_ref().map_or(0, |p| p.steps_per_day),
                     ..Dispatch::default()
                 };
                 d.set_clock();

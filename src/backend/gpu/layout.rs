@@ -9,6 +9,7 @@ use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
 use crate::parts::fields::{self, Fields, wgsl_construct, wgsl_struct};
 use crate::parts::{Loop, Nominals, Part};
 use crate::sim::kernel::{self, ACC_NAMES, Acc, FLUSH_BELOW, RISK_FLOOR_MG_DL, STATE_BOUND};
+use crate::sim::plan::{NO_MEAL_STEP, PlanDraw, PlanEntry};
 use crate::sim::real::{self, Real};
 use crate::sim::{ALIVE, EngineNominal, Precision};
 use std::fmt::Write;
@@ -98,9 +99,12 @@ const _: () = assert!(MAX_BIN_LANES < 1 << 16 && 2 * ROW_WORDS as usize >= BAND_
 /// Invocations of a shared-counters bin workgroup (`bands_shared`: workgroup-memory atomics).
 pub const BIN_SHARED_WG: u32 = 256;
 
-/// Values per meal in the `meals` buffer: the step (exact in R up to `trial::MAX_STEPS`) and the
-/// grams.
+/// Values per meal in the `meals` buffer: the step (exact in R up to `trial::MAX_STEPS`), the
+/// grams and the grams announced.
 pub const MEAL_FIELDS: usize = 3;
+/// Values per entry of the daily meal plan in the `meals` buffer, after the shared meals
+/// (`sim::plan::PlanEntry`, WGSL `load_plan_entry`).
+pub const PLAN_FIELDS: usize = <PlanEntry<f64> as Fields>::LEN;
 
 /// Per-dispatch parameters (uniform buffer, binding 0). WGSL twin: `struct Dispatch`, generated
 /// from [`Dispatch::FIELDS`] by [`shader_source`].
@@ -163,11 +167,19 @@ pub struct Dispatch {
     pub to_draw: u32,
     /// 1 when the metrics count the sensor's measurement (`metrics_on = "sensor"`).
     pub metrics_on_sensor: u32,
+    /// The daily meal plan (`sim::plan`): where its entries start in `meals` (in R, after the
+    /// shared meals), its meals per day (0: no plan), its slots over the trial, the first slot
+    /// whose window ends at or after step_begin (`Plan::first_slot`), the steps of a day.
+    pub plan_at: u32,
+    pub plan_meals: u32,
+    pub plan_slots: u32,
+    pub plan_first: u32,
+    pub steps_per_day: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 31] = [
+    pub const FIELDS: [&str; 36] = [
         "lane_count",
         "stride",
         "step_begin",
@@ -199,6 +211,11 @@ impl Dispatch {
         "next_draw",
         "to_draw",
         "metrics_on_sensor",
+        "plan_at",
+        "plan_meals",
+        "plan_slots",
+        "plan_first",
+        "steps_per_day",
     ];
 
     /// Sets the clock fields from step_begin, sample_every and control_every (both periods at
@@ -447,6 +464,7 @@ const SPLIT_F32_WGSL: &str = include_str!("../../../shaders/split_f32.wgsl");
 const SPLIT_F64_WGSL: &str = include_str!("../../../shaders/split_f64.wgsl");
 const LANES_WGSL: &str = include_str!("../../../shaders/lanes.wgsl");
 const RANDOM_WGSL: &str = include_str!("../../../shaders/random.wgsl");
+const PLAN_WGSL: &str = include_str!("../../../shaders/plan.wgsl");
 const BANDS_WGSL: &str = include_str!("../../../shaders/bands.wgsl");
 
 /// A float as a WGSL abstract literal that converts exactly to `R`: Rust prints the shortest
@@ -510,6 +528,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("ABOVE_140_MG_DL", kernel::ABOVE_140_MG_DL),
         ("ABOVE_250_MG_DL", kernel::ABOVE_250_MG_DL),
         ("MU_PER_UU", crate::parts::model::hovorka::MU_PER_UU),
+        ("NO_MEAL_STEP", NO_MEAL_STEP),
     ];
     for (name, v) in consts {
         let _ = writeln!(o, "const {name}: R = {};", lit(v));
@@ -565,6 +584,9 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     let _ = writeln!(o, "struct Grid {{\n    dt: R,\n    half_dt: R,\n    dt_6: R,\n}}");
     o += &lay.structs;
     let _ = writeln!(o, "struct PumpBolus {{\n    given: R,\n    s: PumpState,\n}}");
+    // the daily meal plan's structs (twins: sim::plan's PlanEntry and PlanDraw)
+    o += &wgsl_struct::<PlanEntry<f64>>("PlanEntry");
+    o += &wgsl_struct::<PlanDraw<f64>>("PlanDraw");
     let _ = writeln!(o, "const SENSOR_READS: bool = {};\nconst CONTROLLER_BOLUS: bool = {};", lay.reads, lay.bolus);
     let _ = writeln!(o, "struct Nominal {{");
     for (slot, name) in SLOTS.iter().map(|(_, n)| n).zip(["model", "sensor", "pump", "controller"]) {
@@ -597,6 +619,9 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("PHILOX_W1", crate::sim::random::PHILOX_W1),
         ("PHILOX_ROUNDS", crate::sim::random::PHILOX_ROUNDS as u32),
         ("SENSOR_NOISE", crate::sim::random::SENSOR_NOISE),
+        ("MEAL_TIME", crate::sim::random::MEAL_TIME),
+        ("MEAL_SIZE", crate::sim::random::MEAL_SIZE),
+        ("PLAN_FIELDS", PLAN_FIELDS as u32),
         ("NO_TRACE", NO_TRACE),
         ("MEAL_FIELDS", MEAL_FIELDS as u32),
         ("GLUCOSE_BUCKETS", GLUCOSE_BUCKETS as u32),
@@ -611,6 +636,12 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     }
     o += &lane_buffer_fns(lay);
     o += &record_trace_fn(lay);
+    // plan entry j from the `meals` buffer (layout: PLAN_FIELDS values each from dispatch.plan_at)
+    let _ = writeln!(
+        o,
+        "fn load_plan_entry(j: u32) -> PlanEntry {{\n    let b = dispatch.plan_at + j * PLAN_FIELDS;\n    return {};\n}}",
+        wgsl_construct::<PlanEntry<f64>>("PlanEntry", &mut |k| format!("meals[b + {k}u]"))
+    );
     // a lane's values before its first step (twin: backend::cpu's Block::new)
     let _ = writeln!(o, "const ALIVE: R = {};", lit(ALIVE));
     let empty = Acc::<f64>::empty().to_array().map(round);
@@ -705,7 +736,8 @@ fn load_nominal_fn(lay: &LoopLayout) -> String {
 }
 
 /// The complete WGSL module for precision `p` and loop layout `lay`: generated declarations,
-/// the exponent split for `p`, `real.wgsl`, the four parts' modules, `lanes.wgsl` (the loop
+/// the exponent split for `p`, `real.wgsl`, `random.wgsl`, `plan.wgsl`, the four parts' modules,
+/// `lanes.wgsl` (the loop
 /// skeleton), the generated bodies and entry points (`bodies`), `bands.wgsl` (the bin pass).
 pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
     let split = match p {
@@ -714,7 +746,7 @@ pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
     };
     let parts = lay.modules.join("\n");
     format!(
-        "{}\n{split}\n{REAL_WGSL}\n{RANDOM_WGSL}\n{parts}\n{LANES_WGSL}\n{}\n{BANDS_WGSL}",
+        "{}\n{split}\n{REAL_WGSL}\n{RANDOM_WGSL}\n{PLAN_WGSL}\n{parts}\n{LANES_WGSL}\n{}\n{BANDS_WGSL}",
         prelude(p, lay),
         super::bodies::generated()
     )
