@@ -63,8 +63,8 @@ fn episode_step(e: Episode, hit: bool, k: R, alive: bool) -> Episode {
 }
 
 // Twin: kernel::accumulate_risk (returns the updated accumulators; f = risk_f(g); k consecutive
-// samples start and end an episode).
-fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool) -> Acc {
+// samples start and end an episode; new_day: the sample starts a day after the first).
+fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: bool) -> Acc {
     let one = R(1.0);
     let zero = R(0.0);
     let r = RISK_WEIGHT * f * f;
@@ -79,8 +79,10 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool) -> Acc {
     o.above250 = add_if(alive, a.above250, select(zero, one, g > ABOVE_250_MG_DL));
     o.s1 = add_if(alive, a.s1, dg);
     o.s2 = select(a.s2, fma(dg, dg, a.s2), alive);
-    o.risk_lo = add_if(alive, a.risk_lo, select(zero, r, f < zero));
-    o.risk_hi = add_if(alive, a.risk_hi, select(zero, r, f > zero));
+    let rl = select(zero, r, f < zero);
+    let rh = select(zero, r, f > zero);
+    o.risk_lo = add_if(alive, a.risk_lo, rl);
+    o.risk_hi = add_if(alive, a.risk_hi, rh);
     o.min = select(a.min, min(a.min, g), alive);
     o.max = select(a.max, max(a.max, g), alive);
     let e54 = episode_step(Episode(a.hypo54_run, a.hypo54_on, a.hypo54_count, a.hypo54_samples), g < BELOW_54_MG_DL, k, alive);
@@ -105,6 +107,11 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool) -> Acc {
     o.hyper180_on = e180.on;
     o.hyper180_count = e180.count;
     o.hyper180_samples = e180.samples;
+    let fold = alive & new_day;
+    o.adrr_sum = select(a.adrr_sum, a.adrr_sum + (a.day_lr + a.day_hr), fold);
+    o.days = select(a.days, a.days + one, fold);
+    o.day_lr = select(a.day_lr, select(max(a.day_lr, rl), rl, new_day), alive);
+    o.day_hr = select(a.day_hr, select(max(a.day_hr, rh), rh, new_day), alive);
     return o;
 }
 
@@ -152,6 +159,8 @@ struct Clock {
     // integer division is scalar code on a software adapter and slow on every GPU
     to_sample: u32,
     to_control: u32,
+    // samples until the next that starts a day (0: sample k does)
+    to_day: u32,
     // the lane's pending meal of the daily plan: its slot and that slot's instance (its own
     // step: the one field that differs between lanes)
     q: u32,
@@ -204,7 +213,7 @@ fn start_clock(x: Ctx) -> Clock {
         plan = plan_draw(x.lane, q);
     }
     return Clock(d.step_begin, d.meal_begin, d.next_sample, d.to_read, d.next_draw, d.to_draw, d.to_sample, d.to_control,
-        q, plan);
+        d.to_day, q, plan);
 }
 
 // After sample instant k (when `due`): the next sample's index.

@@ -6,7 +6,7 @@ use crate::metrics::bands::{CohortBands, GLUCOSE_BUCKETS};
 use crate::parts::fields::Elem;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Part, Pump, Sensor, fields};
-use crate::sim::kernel::{ACC_FIELDS, Acc, accumulate, band_buckets, flush_value};
+use crate::sim::kernel::{ACC_FIELDS, Acc, accumulate, band_buckets, day_samples, flush_value, new_day};
 use crate::sim::plan::{Plan, PlanDraw};
 use crate::sim::random::{self, Uniform};
 use crate::sim::real::{Real, select};
@@ -97,6 +97,8 @@ struct Noms<T: Elem, L: Loop> {
     patients: u32,
     /// The trial's daily meal plan, when it has one.
     plan: Option<Plan<T>>,
+    /// Samples of a day of the metrics over days (`kernel::day_samples`).
+    day_samples: usize,
 }
 
 impl<T: Real> Block<T> {
@@ -294,7 +296,11 @@ fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
 /// deliver and hold; every part's step. WGSL twin: the steps of `body_U` (src/backend/gpu/bodies.rs:
 /// `control_every_step` or `control_held`, the sample stages, `advance`).
 #[inline(always)]
-fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom: &Noms<T, L>, b: &mut Block<T>) {
+fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(
+    nom: &Noms<T, L>,
+    b: &mut Block<T>,
+    new_day: bool,
+) {
     let (n, e) = (&nom.parts, &nom.engine);
     for i in 0..B {
         let r = &b.rows;
@@ -310,7 +316,7 @@ fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(nom
         let g = L::M::glucose(&ms);
         if SAMPLE {
             let mut a = b.acc::<L>(i);
-            accumulate(&mut a, metric_glucose(nom, &sl, &ss, g), e.g_shift, e.episode_samples, alive);
+            accumulate(&mut a, metric_glucose(nom, &sl, &ss, g), e.g_shift, e.episode_samples, alive, new_day);
             b.set_acc::<L>(i, &a);
         }
         let (u, y, ps) = if CONTROL {
@@ -456,11 +462,12 @@ fn run_block_impl<T: Real + Uniform, L: Loop>(
         if sample && recording {
             rec.before::<L>(nom, b);
         }
+        let new_day = sample && new_day(n / sched.sample_every, nom.day_samples);
         match (n % sched.control_every == 0, sample) {
-            (true, true) => step::<T, L, true, true>(nom, b),
-            (true, false) => step::<T, L, true, false>(nom, b),
-            (false, true) => step::<T, L, false, true>(nom, b),
-            (false, false) => step::<T, L, false, false>(nom, b),
+            (true, true) => step::<T, L, true, true>(nom, b, new_day),
+            (true, false) => step::<T, L, true, false>(nom, b, false),
+            (false, true) => step::<T, L, false, true>(nom, b, new_day),
+            (false, false) => step::<T, L, false, false>(nom, b, false),
         }
         if sample && recording {
             rec.after::<L>(&nom.engine, b, n / sched.sample_every);
@@ -596,6 +603,7 @@ fn run_loop<T: Real + Uniform, L: Loop>(
         cohort: c.index as u32,
         patients: c.patient_count().max(1) as u32,
         plan: Plan::new(trial).map(|p| p.cast()),
+        day_samples: day_samples(trial.sample_period_min) as usize,
     };
     let grid = band_grid(trial);
     // a run of consecutive lanes (a shard's slice): its first lane's index counts the draws, and

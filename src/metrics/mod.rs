@@ -7,7 +7,7 @@ pub mod stats;
 
 use crate::sim::kernel::{
     ABOVE_140_MG_DL, ABOVE_180_MG_DL, ABOVE_250_MG_DL, Acc, BELOW_50_MG_DL, BELOW_54_MG_DL, BELOW_70_MG_DL,
-    EPISODE_KINDS, EPISODES, RISK_EXPONENT, RISK_FLOOR_MG_DL, RISK_OFFSET, RISK_SCALE, episode_samples,
+    EPISODE_KINDS, EPISODES, RISK_EXPONENT, RISK_FLOOR_MG_DL, RISK_OFFSET, RISK_SCALE, day_samples, episode_samples,
 };
 use serde::Serialize;
 
@@ -47,10 +47,11 @@ pub const METRIC_NAMES: [&str; METRICS] = [
     "hypo70_episode_min",
     "hyper250_episode_min",
     "hyper180_episode_min",
+    "adrr",
 ];
 
 /// Number of per-lane metrics.
-pub const METRICS: usize = 34;
+pub const METRICS: usize = 35;
 
 /// Index of a metric in `METRIC_NAMES`.
 pub mod idx {
@@ -82,6 +83,9 @@ pub mod idx {
     pub const EPISODES: usize = 22;
     pub const EPISODES_PER_DAY: usize = 26;
     pub const EPISODE_MIN: usize = 30;
+    /// Kovatchev's average daily risk range: the mean over days of the day's largest low and high
+    /// risk r(g).
+    pub const ADRR: usize = 34;
 }
 
 /// The glycaemia risk index (Klonoff et al. 2023) from the percentages of time very low (< 54),
@@ -266,6 +270,8 @@ impl LaneMetrics {
             v[idx::EPISODES + e] = ep.count;
             v[idx::EPISODE_MIN + e] = ep.samples * sample_min;
         }
+        // the completed days' and the last one's (it has a sample: n ≥ 2)
+        v[idx::ADRR] = (a.adrr_sum + (a.day_lr + a.day_hr)) / (a.days + 1.0);
         derive(&mut v, n * sample_min / MIN_PER_DAY);
         Some(LaneMetrics { values: v, zone: CvgaZone::of(a.min, a.max) })
     }
@@ -306,6 +312,17 @@ impl LaneMetrics {
             v[idx::EPISODES + e] = count as f64;
             v[idx::EPISODE_MIN + e] = samples as f64 * sample_min;
         }
+        // ADRR: days of day_samples samples from the first; each day's largest rl and rh
+        let day = day_samples(sample_min) as usize;
+        let ranges: Vec<f64> = g
+            .chunks(day)
+            .map(|d| {
+                let lr = d.iter().map(|&x| (-risk_signed(x)).max(0.0)).fold(0.0, f64::max);
+                let hr = d.iter().map(|&x| risk_signed(x).max(0.0)).fold(0.0, f64::max);
+                lr + hr
+            })
+            .collect();
+        v[idx::ADRR] = ranges.iter().sum::<f64>() / ranges.len() as f64;
         derive(&mut v, n * sample_min / MIN_PER_DAY);
         Some(LaneMetrics { values: v, zone: CvgaZone::of(lo, hi) })
     }
@@ -316,8 +333,8 @@ impl LaneMetrics {
     }
 }
 
-/// Minutes in a day (the per-day episode rates).
-pub const MIN_PER_DAY: f64 = 1440.0;
+/// Minutes in a day (the per-day episode rates, the ADRR's days).
+pub const MIN_PER_DAY: f64 = crate::trial::limits::DAY_MIN;
 
 /// The consensus episodes of a series of samples beyond a threshold (`hits`) with `k` consecutive
 /// samples to start or end one, from the series' runs (not sample by sample, as the kernel's

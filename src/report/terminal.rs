@@ -25,7 +25,7 @@ const LABEL_WIDTH: usize = {
     w + 1
 };
 
-pub const ROWS: [(&str, usize); 25] = [
+pub const ROWS: [(&str, usize); 26] = [
     ("Time in range 70-180 (%)", idx::TIR),
     ("Time above 180 (%)", idx::TAR180),
     ("Time below 70 (%)", idx::TBR70),
@@ -51,6 +51,7 @@ pub const ROWS: [(&str, usize); 25] = [
     ("Episodes <70 per day", idx::EPISODES_PER_DAY + 1),
     ("Episodes >250 per day", idx::EPISODES_PER_DAY + 2),
     ("Episodes >180 per day", idx::EPISODES_PER_DAY + 3),
+    ("ADRR", idx::ADRR),
 ];
 
 /// Seconds with at least three significant digits: "0.00412 s", "0.52 s", "12.31 s".

@@ -6,6 +6,7 @@
 
 use crate::metrics::bands::{GLUCOSE_BUCKETS, INSULIN_BUCKETS};
 use crate::sim::real::{Real, select};
+use crate::trial::limits::DAY_MIN;
 
 /// Fixed-size per-lane metric accumulators: counts of samples, shifted sums, risk sums, extremes.
 /// `metrics::LaneMetrics::from_acc` turns them into the clinical metrics.
@@ -30,6 +31,13 @@ pub struct Acc<T> {
     pub max: T,
     /// The consensus episodes ([`EPISODES`] order: below 54, below 70, above 250, above 180).
     pub ep: [Episode<T>; EPISODES],
+    /// Kovatchev's ADRR over days of [`day_samples`] samples (the first from sample 0): the
+    /// current day's largest low and high risk r(g), the sum of the completed days' LR + HR and
+    /// their number.
+    pub day_lr: T,
+    pub day_hr: T,
+    pub adrr_sum: T,
+    pub days: T,
 }
 
 /// One kind of glycaemic episode, tracked at each sample (the international consensus, Battelino
@@ -105,7 +113,9 @@ pub const ACC_LAYOUT: [(&str, usize); ACC_FIELDS] = {
 };
 
 /// Number of fields of [`Acc`], in declaration order (the engine stores them in that order).
-pub const ACC_FIELDS: usize = ACC_SCALARS + EPISODES * 4;
+pub const ACC_FIELDS: usize = ACC_SCALARS + EPISODES * 4 + DAY_FIELDS;
+/// The fields of the metrics over days, after the episodes.
+pub const DAY_FIELDS: usize = 4;
 /// The scalar fields of [`Acc`] before its episodes.
 pub const ACC_SCALARS: usize = 13;
 /// The fields of [`Acc`] in declaration order, each episode's as `<kind>_<field>`: the order of
@@ -140,6 +150,10 @@ pub const ACC_NAMES: [&str; ACC_FIELDS] = [
     "hyper180_on",
     "hyper180_count",
     "hyper180_samples",
+    "day_lr",
+    "day_hr",
+    "adrr_sum",
+    "days",
 ];
 /// States smaller than this in magnitude are set to 0 at each sample instant, on both backends:
 /// a gut emptying after the last meal would otherwise decay into subnormal numbers, which the CPU
@@ -206,17 +220,30 @@ pub const ABOVE_180_MG_DL: f64 = 180.0;
 pub const ABOVE_140_MG_DL: f64 = 140.0;
 pub const ABOVE_250_MG_DL: f64 = 250.0;
 
-/// Adds the sample `g` (mg/dL) to the accumulators when `alive`; `k` is [`episode_samples`].
-/// WGSL twin: the sample stages of `body_U` (src/backend/gpu/bodies.rs), which end in `accumulate_risk`.
+/// Samples of one day of the metrics over days at a sample period of `sample_min`: 1440 /
+/// sample_min rounded (exact when the period divides a day, as every usual one does; at least 1).
+pub fn day_samples(sample_min: f64) -> f64 {
+    (DAY_MIN / sample_min).round().max(1.0)
+}
+
+/// Whether sample `k` starts a new day after the first (a multiple of `day` samples, not 0): the
+/// last day's risk maxima are folded before it counts.
+pub fn new_day(k: usize, day: usize) -> bool {
+    k > 0 && k.is_multiple_of(day.max(1))
+}
+
+/// Adds the sample `g` (mg/dL) to the accumulators when `alive`; `k` is [`episode_samples`],
+/// `new_day` whether the sample starts a new day ([`new_day`]). WGSL twin: the sample stages of
+/// `body_U` (src/backend/gpu/bodies.rs), which end in `accumulate_risk`.
 #[inline(always)]
-pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, k: T, alive: bool) {
-    accumulate_risk(a, g, risk_f(g), shift, k, alive)
+pub fn accumulate<T: Real>(a: &mut Acc<T>, g: T, shift: T, k: T, alive: bool, new_day: bool) {
+    accumulate_risk(a, g, risk_f(g), shift, k, alive, new_day)
 }
 
 /// [`accumulate`] with the sample's risk `f = risk_f(g)` already computed.
 /// WGSL twin: `accumulate_risk` (and `add_if`) in shaders/lanes.wgsl.
 #[inline(always)]
-pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, alive: bool) {
+pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, alive: bool, new_day: bool) {
     let one = T::ONE;
     let zero = T::ZERO;
     let r = T::c(RISK_WEIGHT) * f * f;
@@ -231,14 +258,21 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     a.above250 = add(a.above250, select(g > T::c(ABOVE_250_MG_DL), one, zero));
     a.s1 = add(a.s1, dg);
     a.s2 = select(alive, dg.fma(dg, a.s2), a.s2);
-    a.risk_lo = add(a.risk_lo, select(f < zero, r, zero));
-    a.risk_hi = add(a.risk_hi, select(f > zero, r, zero));
+    let (rl, rh) = (select(f < zero, r, zero), select(f > zero, r, zero));
+    a.risk_lo = add(a.risk_lo, rl);
+    a.risk_hi = add(a.risk_hi, rh);
     a.min = select(alive, a.min.min(g), a.min);
     a.max = select(alive, a.max.max(g), a.max);
     a.ep[0] = episode_step(a.ep[0], g < T::c(BELOW_54_MG_DL), k, alive);
     a.ep[1] = episode_step(a.ep[1], g < T::c(BELOW_70_MG_DL), k, alive);
     a.ep[2] = episode_step(a.ep[2], g > T::c(ABOVE_250_MG_DL), k, alive);
     a.ep[3] = episode_step(a.ep[3], g > T::c(ABOVE_180_MG_DL), k, alive);
+    // the day: a new one folds the last one's maxima and starts again from this sample
+    let fold = alive & new_day;
+    a.adrr_sum = select(fold, a.adrr_sum + (a.day_lr + a.day_hr), a.adrr_sum);
+    a.days = select(fold, a.days + one, a.days);
+    a.day_lr = select(alive, select(new_day, rl, a.day_lr.max(rl)), a.day_lr);
+    a.day_hr = select(alive, select(new_day, rh, a.day_hr.max(rh)), a.day_hr);
 }
 
 /// The glucose and insulin histogram buckets (`crate::metrics::bands`) of a sample of glucose `g` (mg/dL)
@@ -289,6 +323,10 @@ impl<T: Copy> Acc<T> {
             e3.on,
             e3.count,
             e3.samples,
+            self.day_lr,
+            self.day_hr,
+            self.adrr_sum,
+            self.days,
         ]
     }
 
@@ -325,10 +363,33 @@ impl<T: Copy> Acc<T> {
             o3,
             c3,
             m3,
+            day_lr,
+            day_hr,
+            adrr_sum,
+            days,
         ] = v;
         let e = |run, on, count, samples| Episode { run, on, count, samples };
         let ep = [e(r0, o0, c0, m0), e(r1, o1, c1, m1), e(r2, o2, c2, m2), e(r3, o3, c3, m3)];
-        Acc { n, below70, below54, below50, above140, above180, above250, s1, s2, risk_lo, risk_hi, min, max, ep }
+        Acc {
+            n,
+            below70,
+            below54,
+            below50,
+            above140,
+            above180,
+            above250,
+            s1,
+            s2,
+            risk_lo,
+            risk_hi,
+            min,
+            max,
+            ep,
+            day_lr,
+            day_hr,
+            adrr_sum,
+            days,
+        }
     }
 
     /// Applies `f` to every accumulator (precision conversions).

@@ -165,7 +165,7 @@ fn run_writes_summary_and_lanes() {
     assert!(
         header.contains(",min_mg_dl,max_mg_dl,titr_pct,tbr54_69_pct,tar181_250_pct,gri,gri_hypo,gri_hyper,j_index,")
     );
-    assert!(header.ends_with(",hyper250_episode_min,hyper180_episode_min,cvga_zone,status"));
+    assert!(header.ends_with(",hyper250_episode_min,hyper180_episode_min,adrr,cvga_zone,status"));
     assert_eq!(rows.clone().count(), 7);
     assert!(rows.all(|r| r.ends_with(",ok")));
     assert!(std::fs::read_dir(&out).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().starts_with('.')));

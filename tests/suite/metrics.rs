@@ -3,7 +3,9 @@
 //! an independent computation of the episodes; and every CVGA and GRI zone boundary.
 
 use aptrial::metrics::{CvgaZone, LaneMetrics, METRICS, episodes_of_runs, gri, gri_zone, idx, risk_signed};
-use aptrial::sim::kernel::{Acc, EPISODE_KINDS, Episode, accumulate, episode_samples, episode_step, risk_f};
+use aptrial::sim::kernel::{
+    Acc, EPISODE_KINDS, Episode, accumulate, day_samples, episode_samples, episode_step, new_day, risk_f,
+};
 use aptrial::sim::real::Real;
 
 const TRACE: [f64; 8] = [60.0, 80.0, 100.0, 120.0, 150.0, 200.0, 250.0, 300.0];
@@ -18,8 +20,9 @@ fn via_acc<T: Real>(trace: &[f64], shift: f64) -> LaneMetrics {
 fn via_acc_every<T: Real>(trace: &[f64], shift: f64, sample_min: f64) -> LaneMetrics {
     let mut a = Acc::<T>::empty();
     let k = T::c(episode_samples(sample_min));
-    for &g in trace {
-        accumulate(&mut a, T::c(g), T::c(shift), k, true);
+    let day = day_samples(sample_min) as usize;
+    for (i, &g) in trace.iter().enumerate() {
+        accumulate(&mut a, T::c(g), T::c(shift), k, true, new_day(i, day));
     }
     let a64 = a.map(T::to_f64);
     LaneMetrics::from_acc(&a64, shift, sample_min).unwrap()
@@ -197,4 +200,38 @@ fn cvga_zones_at_every_boundary() {
     assert_eq!(CvgaZone::point(30.0, 900.0), (50.0, 400.0));
     assert_eq!(CvgaZone::point(130.0, 100.0), (110.0, 110.0));
     assert_eq!(CvgaZone::point(75.0, 250.0), (75.0, 250.0));
+}
+
+/// ADRR (Kovatchev et al. 2006): the mean over days of each day's largest low and high risk. At
+/// a 720-min sample period a day is two samples; with MODEL.md's risk check values, days (70, 250)
+/// and (54, 180) give (7.755206 + 22.436200 + 18.461365 + 7.729312) / 2, and a last day of one
+/// sample counts as a day.
+#[test]
+fn adrr_check_values() {
+    let two_days = [70.0, 250.0, 54.0, 180.0];
+    let want = (7.755206 + 22.436200 + 18.461365 + 7.729312) / 2.0;
+    let partial = [70.0, 250.0, 54.0];
+    let want_partial = (7.755206 + 22.436200 + 18.461365) / 2.0;
+    for (trace, want) in [(&two_days[..], want), (&partial[..], want_partial)] {
+        for m in [
+            LaneMetrics::from_trace(trace, 720.0).unwrap(),
+            via_acc_every::<f64>(trace, 720.0, 720.0),
+            via_acc_every::<f64>(trace, 0.0, 720.0),
+        ] {
+            assert!((m.values[idx::ADRR] - want).abs() < 1e-5, "{trace:?}: {} vs {want}", m.values[idx::ADRR]);
+        }
+        let f32 = via_acc_every::<f32>(trace, 120.0, 720.0).values[idx::ADRR];
+        assert!((f32 - want).abs() < 1e-4 * want, "f32: {f32}");
+    }
+    // a week of 5-min samples: the accumulators against the trace's days, and one day's ADRR is
+    // its risk range
+    let week: Vec<f64> =
+        (0..7 * 288).map(|i| 130.0 + 90.0 * (i as f64 * 0.011).sin() * (i as f64 * 0.0007).cos()).collect();
+    let (a, r) = (via_acc::<f64>(&week, 120.0), LaneMetrics::from_trace(&week, SAMPLE_MIN).unwrap());
+    assert!((a.values[idx::ADRR] - r.values[idx::ADRR]).abs() < 1e-9 * r.values[idx::ADRR]);
+    let day = &week[..288];
+    let range = day.iter().map(|&g| (-risk_signed(g)).max(0.0)).fold(0.0, f64::max)
+        + day.iter().map(|&g| risk_signed(g).max(0.0)).fold(0.0, f64::max);
+    assert!((via_acc::<f64>(day, 120.0).values[idx::ADRR] - range).abs() < 1e-9 * range);
+    assert!(r.values[idx::ADRR] > range * 0.5 && r.values[idx::ADRR] < 60.0, "{}", r.values[idx::ADRR]);
 }

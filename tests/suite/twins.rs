@@ -189,11 +189,12 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
             }),
         ),
         (
-            Probe::new("accumulate_risk", &[acc, r, r, r, r, Ty::Bool], acc),
+            Probe::new("accumulate_risk", &[acc, r, r, r, r, Ty::Bool, Ty::Bool], acc),
             Box::new(|x: &[T]| {
                 let mut a = Acc::from_array(std::array::from_fn(|k| x[k]));
                 let at = ACC_FIELDS;
-                accumulate_risk(&mut a, x[at], x[at + 1], x[at + 2], x[at + 3], bool_of(x[at + 4]));
+                let (alive, new_day) = (bool_of(x[at + 4]), bool_of(x[at + 5]));
+                accumulate_risk(&mut a, x[at], x[at + 1], x[at + 2], x[at + 3], alive, new_day);
                 a.to_array().to_vec()
             }),
         ),

@@ -96,7 +96,7 @@ const STAGES: [&str; 4] = [
     "let lg = risk_ln(g);",
     "let llg = risk_ln_ln(lg);",
     "let f = risk_of(llg);",
-    "(*l).a = accumulate_risk((*l).a, g, f, x.nom.g_shift, x.nom.episode_samples, alive);",
+    "(*l).a = accumulate_risk((*l).a, g, f, x.nom.g_shift, x.nom.episode_samples, alive, new_day);",
 ];
 
 /// `body_u` with variant `v`'s suffix: steps c.n .. c.n + u, where c.n is a multiple of u.
@@ -110,6 +110,7 @@ pub fn body_fn(u: u32, v: Variant) -> String {
     // a sample or reading instant can only be the first step (u divides both periods)
     let _ = writeln!(o, "    if SENSOR_READS {{\n        sensor_read_due(l, c, x, {u}u);\n    }}");
     let _ = writeln!(o, "    let due = (*c).to_sample == 0u;");
+    let _ = writeln!(o, "    let new_day = due & ((*c).to_day == 0u);");
     let _ = writeln!(o, "    {control}");
     let _ = writeln!(o, "    let alive = check_box(l, (*c).n, due);");
     let _ = writeln!(o, "    let g = metric_glucose(x, (*l).s);");
@@ -134,6 +135,7 @@ pub fn body_fn(u: u32, v: Variant) -> String {
         }
     }
     let _ = writeln!(o, "    next_sample(c, due);");
+    let _ = writeln!(o, "    (*c).to_day = select((*c).to_day, dispatch.day_samples, new_day) - select(0u, 1u, due);");
     let _ = writeln!(o, "    (*c).to_sample = select((*c).to_sample, dispatch.sample_every, due) - {u}u;");
     let _ = writeln!(o, "    (*c).n += {u}u;");
     let _ = writeln!(o, "}}");

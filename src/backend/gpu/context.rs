@@ -15,7 +15,7 @@ use crate::metrics::bands::{BAND_BUCKETS, CohortBands};
 use crate::parts::fields;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Pump, Sensor};
-use crate::sim::kernel::{ACC_FIELDS, Acc};
+use crate::sim::kernel::{ACC_FIELDS, Acc, day_samples};
 use crate::sim::plan::Plan;
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
@@ -794,6 +794,7 @@ impl Context {
                     plan_slots: plan.as_ref().map_or(0, |p| p.slots),
                     plan_first: plan.as_ref().map_or(0, |p| p.first_slot(step)),
                     steps_per_day: plan.as_ref().map_or(0, |p| p.steps_per_day),
+                    day_samples: day_samples(trial.sample_period_min) as u32,
                     ..Dispatch::default()
                 };
                 d.set_clock();

@@ -175,11 +175,15 @@ pub struct Dispatch {
     pub plan_slots: u32,
     pub plan_first: u32,
     pub steps_per_day: u32,
+    /// Samples of a day of the metrics over days (`kernel::day_samples`) and the samples from
+    /// the dispatch's first sample to the next that starts a day (set by [`Dispatch::set_clock`]).
+    pub day_samples: u32,
+    pub to_day: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 36] = [
+    pub const FIELDS: [&str; 38] = [
         "lane_count",
         "stride",
         "step_begin",
@@ -216,6 +220,8 @@ impl Dispatch {
         "plan_slots",
         "plan_first",
         "steps_per_day",
+        "day_samples",
+        "to_day",
     ];
 
     /// Sets the clock fields from step_begin, sample_every and control_every (both periods at
@@ -228,6 +234,9 @@ impl Dispatch {
         self.next_sample = k;
         self.to_sample = (se - n % se) % se;
         self.to_control = (ce - n % ce) % ce;
+        // sample k starts a day when it is a multiple of day_samples other than 0 (kernel::new_day)
+        let day = self.day_samples.max(1);
+        self.to_day = if k > 0 && k.is_multiple_of(day) { 0 } else { day - k % day };
         if self.read_every > 0 {
             let (re, de) = (self.read_every, self.draw_every.max(1));
             // reading r falls on step r * re, draw d on reading d * de
