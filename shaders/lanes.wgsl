@@ -112,7 +112,22 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: boo
     o.days = select(a.days, a.days + one, fold);
     o.day_lr = select(a.day_lr, select(max(a.day_lr, rl), rl, new_day), alive);
     o.day_hr = select(a.day_hr, select(max(a.day_hr, rh), rh, new_day), alive);
+    let inside = select(one, zero, (g < BELOW_70_MG_DL) | (g > ABOVE_180_MG_DL));
+    o.day_in = select(a.day_in, select(a.day_in + inside, inside, new_day), alive);
+    o.day_n = select(a.day_n, select(a.day_n + one, one, new_day), alive);
     return o;
+}
+
+// Twin: backend::cpu's BlockRecorder::fold_days. At a sample that starts a new day (before its
+// accumulation), a living lane's last day, when complete, into the cohort's daily-TIR histogram
+// (metrics::days::day_tir_bin; its region of `bands` from dispatch.day_tir_at): one global add
+// per lane and day.
+fn record_day(l: ptr<function, Lane>, alive: bool) {
+    let day = dispatch.day_tir_samples;
+    if alive & (day != 0u) & ((*l).a.day_n == R(day)) {
+        let bin = (u32((*l).a.day_in) * 1000u + day / 2u) / day;
+        atomicAdd(&bands[dispatch.day_tir_at + dispatch.cohort * DAY_TIR_BINS + bin], 1u);
+    }
 }
 
 // Twin: kernel::band_buckets (the glucose and the insulin bucket).

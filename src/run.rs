@@ -8,8 +8,10 @@ use crate::backend::gpu::{self, AdapterSummary, AutoChoice, Chunking, GpuStats};
 use crate::error::{Error, Result};
 use crate::metrics::LaneMetrics;
 use crate::metrics::bands::CohortBands;
+use crate::metrics::days::{DAY_TIR_BINS, DailyTir, add_last_days};
 use crate::metrics::stats::CohortStats;
 use crate::shard::Shard;
+use crate::sim::kernel::day_samples;
 use crate::sim::sampling::{self, LaneSpec};
 use crate::sim::{CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording};
 use crate::trial::limits::{MAX_RUN_LANES, MAX_THREADS, MAX_TRACED_SAMPLES};
@@ -309,6 +311,14 @@ pub(crate) fn integrate(
     }
 }
 
+/// A cohort's daily-TIR histogram: the engine's (the days that ended during the run) and its
+/// lanes' last days.
+pub fn day_counts(trial: &Trial, mut counts: Vec<u64>, outcomes: &[LaneOutcome]) -> Vec<u64> {
+    counts.resize(DAY_TIR_BINS, 0);
+    add_last_days(&mut counts, outcomes, day_samples(trial.sample_period_min) as u32);
+    counts
+}
+
 /// [`run_on`] with progress reports.
 pub fn run_on_with_progress(
     trial: &Trial,
@@ -336,7 +346,8 @@ pub fn run_on_with_progress(
             .zip(&ranges)
             .map(|((((c, specs), run), certificate), range)| {
                 let metrics = lane_metrics(trial, c, &run.outcomes);
-                let stats = CohortStats::of(&metrics);
+                let mut stats = CohortStats::of(&metrics);
+                stats.daily_tir = DailyTir::of(&day_counts(trial, run.day_tir, &run.outcomes));
                 CohortResult {
                     first_lane: range.start,
                     specs,

@@ -9,6 +9,7 @@ use crate::error::{Error, Result};
 use crate::metrics::LaneMetrics;
 use crate::metrics::bands::CohortBands;
 use crate::metrics::columns::Columns;
+use crate::metrics::days::{DAY_TIR_BINS, DailyTir};
 use crate::metrics::idx;
 use crate::metrics::stats::CohortStats;
 use crate::report::files::{FileWriter, Temporary, ensure_folder, remove_stale};
@@ -16,7 +17,9 @@ use crate::report::lanes_parquet::{LaneRows, LanesWriter};
 use crate::report::output::{self, LANES_CSV, LANES_PARQUET, LanesFormat};
 use crate::report::plots::PlotData;
 use crate::report::summary::{CohortSummary, Summary};
-use crate::run::{Backend, CohortResult, Engine, Prepared, RunOptions, RunResult, integrate, lane_metrics, prepare};
+use crate::run::{
+    Backend, CohortResult, Engine, Prepared, RunOptions, RunResult, day_counts, integrate, lane_metrics, prepare,
+};
 use crate::sim::sampling::LaneSpec;
 use crate::sim::{LaneOutcome, Progress, sampling};
 use crate::trial::Trial;
@@ -96,6 +99,7 @@ pub fn run_into(
         let mut ext: Vec<(f64, f64)> = Vec::new();
         let mut diverged: Vec<(usize, f64)> = Vec::new();
         let mut band: Option<CohortBands> = None;
+        let mut days = vec![0u64; DAY_TIR_BINS];
         let mut first: Option<CohortResult> = None;
         let mut at = range.start;
         // a cohort with no lanes in the slice still runs once (its empty histograms)
@@ -104,7 +108,12 @@ pub fn run_into(
             let part = pool.install(|| -> Result<(CohortResult, Option<GpuStats>)> {
                 let specs = sampling::lanes(trial, c, at..end);
                 let (mut runs, st) = integrate(trial, engine, precision, &[(c, &specs)], opts, progress)?;
-                let run = runs.pop().ok_or_else(|| Error::Internal { what: "the engine returned no cohort".into() })?;
+                let mut run =
+                    runs.pop().ok_or_else(|| Error::Internal { what: "the engine returned no cohort".into() })?;
+                let counts = day_counts(trial, std::mem::take(&mut run.day_tir), &run.outcomes);
+                for (a, b) in days.iter_mut().zip(counts) {
+                    *a += b;
+                }
                 let metrics = lane_metrics(trial, c, &run.outcomes);
                 let r = CohortResult {
                     first_lane: at,
@@ -171,7 +180,8 @@ pub fn run_into(
         if band.as_ref().is_some_and(|b| b.inconsistent) {
             return Err(Error::Internal { what: format!("cohort {j}'s histogram counts overflowed or do not add up") });
         }
-        let stats = cols.stats()?;
+        let mut stats = cols.stats()?;
+        stats.daily_tir = DailyTir::of(&days);
         cohorts.push(CohortSummary::new(trial, c, stats, diverged, checks[j].clone()));
         extremes.push(ext);
         bands.push(band);

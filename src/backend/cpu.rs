@@ -3,6 +3,7 @@
 //! runs blocks in parallel. Lanes never interact, so results do not depend on the thread count.
 
 use crate::metrics::bands::{CohortBands, GLUCOSE_BUCKETS};
+use crate::metrics::days::{self, DAY_TIR_BINS, day_tir_bin};
 use crate::parts::fields::Elem;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Part, Pump, Sensor, fields};
@@ -345,6 +346,8 @@ fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(
 /// `record_bands` and `record_trace` in shaders/lanes.wgsl, called at a body's sample instant.
 struct BlockRecorder<'a, T> {
     bands: Option<&'a mut CohortBands>,
+    /// The cohort's daily-TIR histogram (`metrics::days`; shared like the bands).
+    days: &'a mut [u64],
     /// Real lanes in the block (the rest are padding).
     lanes: usize,
     /// Per traced lane, its samples' values, sample-major.
@@ -360,10 +363,17 @@ struct BlockRecorder<'a, T> {
 }
 
 impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
-    fn new<L: Loop>(bands: Option<&'a mut CohortBands>, lanes: usize, traced: usize, samples: usize) -> Self {
+    fn new<L: Loop>(
+        bands: Option<&'a mut CohortBands>,
+        days: &'a mut [u64],
+        lanes: usize,
+        traced: usize,
+        samples: usize,
+    ) -> Self {
         let per = TRACE_ENGINE + <MS<L, f64> as Fields>::LEN + <CS<L, f64> as Fields>::LEN;
         BlockRecorder {
             bands,
+            days,
             lanes,
             traces: (0..traced).map(|_| Vec::with_capacity(samples * per)).collect(),
             g: [T::ZERO; B],
@@ -376,6 +386,21 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
 
     fn active(&self) -> bool {
         self.bands.is_some() || !self.traces.is_empty()
+    }
+
+    /// At a sample that starts a new day (after the box check, before its accumulation): each
+    /// living lane's last day, when complete (`day` samples), into the daily-TIR histogram.
+    /// WGSL twin: `record_day` in shaders/lanes.wgsl.
+    fn fold_days<L: Loop>(&mut self, b: &Block<T>, day: u32) {
+        if self.days.len() != DAY_TIR_BINS || !days::records(day) {
+            return;
+        }
+        for i in 0..self.lanes {
+            let a = b.acc::<L>(i);
+            if b.alive::<L>(i) && a.day_n.to_f64() == day as f64 {
+                self.days[day_tir_bin(a.day_in.to_f64() as u32, day)] += 1;
+            }
+        }
     }
 
     /// Before the sample's step: the state at the instant.
@@ -463,6 +488,9 @@ fn run_block_impl<T: Real + Uniform, L: Loop>(
             rec.before::<L>(nom, b);
         }
         let new_day = sample && new_day(n / sched.sample_every, nom.day_samples);
+        if new_day {
+            rec.fold_days::<L>(b, nom.day_samples as u32);
+        }
         match (n % sched.control_every == 0, sample) {
             (true, true) => step::<T, L, true, true>(nom, b, new_day),
             (true, false) => step::<T, L, true, false>(nom, b, false),
@@ -535,6 +563,7 @@ struct Folded {
     final_states: Vec<f64>,
     bands: Option<CohortBands>,
     traces: Vec<LaneTrace>,
+    day_tir: Vec<u64>,
 }
 
 impl Folded {
@@ -543,6 +572,13 @@ impl Folded {
         self.outcomes.extend(next.outcomes);
         self.final_states.extend(next.final_states);
         self.traces.extend(next.traces);
+        if self.day_tir.is_empty() {
+            self.day_tir = next.day_tir;
+        } else {
+            for (a, b) in self.day_tir.iter_mut().zip(&next.day_tir) {
+                *a += b;
+            }
+        }
         self.bands = match (self.bands, next.bands) {
             (Some(mut a), Some(b)) => {
                 a.add(&b);
@@ -619,9 +655,13 @@ fn run_loop<T: Real + Uniform, L: Loop>(
             if rec.bands && part.bands.is_none() {
                 part.bands = Some(CohortBands::new(grid));
             }
+            if part.day_tir.is_empty() {
+                part.day_tir = vec![0; DAY_TIR_BINS];
+            }
             let mut b = Block::<T>::new::<L>(trial, c, cfg, chunk);
             let mut r = BlockRecorder::new::<L>(
                 part.bands.as_mut(),
+                &mut part.day_tir,
                 chunk.len(),
                 traced.saturating_sub(first).min(chunk.len()),
                 grid.samples,
@@ -650,5 +690,6 @@ fn run_loop<T: Real + Uniform, L: Loop>(
         bands,
         traces: part.traces,
         trace_names: crate::sim::trace_names::<L>(),
+        day_tir: if part.day_tir.is_empty() { vec![0; DAY_TIR_BINS] } else { part.day_tir },
     }
 }

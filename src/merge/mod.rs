@@ -4,7 +4,8 @@
 //! traces.csv are the shards' rows in lane order, byte for byte; lanes.parquet their row groups
 //! re-encoded by the run's writer (the file depends on the rows alone); the statistics are computed from
 //! the lanes' metrics read back (Rust's shortest round-trip text gives the same f64) in the same
-//! order; the histograms are the shards' counts added up.
+//! order; the histograms (and the daily-TIR histograms in their summaries) are the shards' counts
+//! added up.
 
 mod shard_files;
 
@@ -13,6 +14,7 @@ use shard_files::{ShardLanes, add_histograms, header_line, read_lanes, read_lane
 use crate::error::{Error, Result};
 use crate::metrics::bands::CohortBands;
 use crate::metrics::columns::Columns;
+use crate::metrics::days::{DAY_TIR_BINS, DailyTir};
 use crate::metrics::idx;
 use crate::report::files::{FileWriter, Temporary};
 use crate::report::lanes_parquet::{LanesReader, LanesWriter};
@@ -100,7 +102,18 @@ pub fn merge(dirs: &[PathBuf], scratch: &Path) -> Result<Merged> {
     let mut cohorts = Vec::with_capacity(n);
     for ((j, c), (cols, diverged)) in trial.cohorts.iter().enumerate().zip(columns.into_iter().zip(diverged)) {
         let certificate = first.summary.cohorts.get(j).and_then(|s| s.certificate_check.clone());
-        cohorts.push(CohortSummary::new(trial, c, cols.stats()?, diverged, certificate));
+        let mut stats = cols.stats()?;
+        // the shards' daily-TIR histograms added up
+        let mut days = vec![0u64; DAY_TIR_BINS];
+        for s in &shards {
+            if let Some(d) = s.summary.cohorts.get(j).and_then(|c| c.stats.daily_tir.as_ref()) {
+                for (a, b) in days.iter_mut().zip(d.histogram()) {
+                    *a += b;
+                }
+            }
+        }
+        stats.daily_tir = DailyTir::of(&days);
+        cohorts.push(CohortSummary::new(trial, c, stats, diverged, certificate));
     }
     let sum = |f: fn(&Summary) -> f64| shards.iter().map(|s| f(&s.summary)).sum::<f64>();
     let summary = Summary {

@@ -76,6 +76,7 @@ impl Columns {
             metrics,
             cvga: CvgaZone::ALL.iter().map(|z| (z.name().to_string(), self.zones[z.index()])).collect(),
             gri_zones: gri_zone_counts(&self.gri_zones),
+            daily_tir: None,
         })
     }
 }

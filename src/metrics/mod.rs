@@ -3,6 +3,7 @@
 
 pub mod bands;
 pub mod columns;
+pub mod days;
 pub mod stats;
 
 use crate::sim::kernel::{

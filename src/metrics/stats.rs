@@ -86,6 +86,10 @@ pub struct CohortStats {
     /// Lanes per GRI zone (`metrics::GRI_ZONES` order; empty in a summary.json from before it).
     #[serde(default, serialize_with = "as_map", deserialize_with = "from_map")]
     pub gri_zones: Vec<(String, usize)>,
+    /// The daily TIR across lane-days (`metrics::days`), set by the run from the engine's
+    /// histogram; absent when no lane-day completed (and in a summary.json from before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub daily_tir: Option<crate::metrics::days::DailyTir>,
 }
 
 /// (zone, lanes) for the GRI zones from counts in `GRI_ZONES` order.
@@ -124,6 +128,7 @@ impl CohortStats {
             metrics,
             cvga: CvgaZone::ALL.iter().map(|z| (z.name().to_string(), counts[z.index()])).collect(),
             gri_zones: gri_zone_counts(&gri),
+            daily_tir: None,
         }
     }
 

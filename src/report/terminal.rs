@@ -197,6 +197,14 @@ pub fn tables_of(doc: &crate::report::summary::Summary) -> String {
                 .collect();
             let _ = writeln!(s, "  GRI zones: {}", gri.join(", "));
         }
+        // the daily TIR, for trials of more than a day
+        if let Some(d) = st.daily_tir.as_ref().filter(|_| trial.duration_min > crate::trial::limits::DAY_MIN) {
+            let _ = writeln!(
+                s,
+                "  Daily TIR 70-180 across {} lane-days: p5 {:.1}%, p50 {:.1}%, p95 {:.1}%",
+                d.lane_days, d.p5_pct, d.p50_pct, d.p95_pct
+            );
+        }
     }
     if let Some(r) = &trial.reference {
         let _ = writeln!(s, "\npaper: {}. {}", r.source, r.note);

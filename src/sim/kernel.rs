@@ -31,13 +31,16 @@ pub struct Acc<T> {
     pub max: T,
     /// The consensus episodes ([`EPISODES`] order: below 54, below 70, above 250, above 180).
     pub ep: [Episode<T>; EPISODES],
-    /// Kovatchev's ADRR over days of [`day_samples`] samples (the first from sample 0): the
+    /// Over days of [`day_samples`] samples (the first from sample 0): Kovatchev's ADRR (the
     /// current day's largest low and high risk r(g), the sum of the completed days' LR + HR and
-    /// their number.
+    /// their number), the current day's samples in 70-180 mg/dL and its samples (the daily TIR,
+    /// `metrics::days`).
     pub day_lr: T,
     pub day_hr: T,
     pub adrr_sum: T,
     pub days: T,
+    pub day_in: T,
+    pub day_n: T,
 }
 
 /// One kind of glycaemic episode, tracked at each sample (the international consensus, Battelino
@@ -115,7 +118,7 @@ pub const ACC_LAYOUT: [(&str, usize); ACC_FIELDS] = {
 /// Number of fields of [`Acc`], in declaration order (the engine stores them in that order).
 pub const ACC_FIELDS: usize = ACC_SCALARS + EPISODES * 4 + DAY_FIELDS;
 /// The fields of the metrics over days, after the episodes.
-pub const DAY_FIELDS: usize = 4;
+pub const DAY_FIELDS: usize = 6;
 /// The scalar fields of [`Acc`] before its episodes.
 pub const ACC_SCALARS: usize = 13;
 /// The fields of [`Acc`] in declaration order, each episode's as `<kind>_<field>`: the order of
@@ -154,6 +157,8 @@ pub const ACC_NAMES: [&str; ACC_FIELDS] = [
     "day_hr",
     "adrr_sum",
     "days",
+    "day_in",
+    "day_n",
 ];
 /// States smaller than this in magnitude are set to 0 at each sample instant, on both backends:
 /// a gut emptying after the last meal would otherwise decay into subnormal numbers, which the CPU
@@ -227,7 +232,7 @@ pub fn day_samples(sample_min: f64) -> f64 {
 }
 
 /// Whether sample `k` starts a new day after the first (a multiple of `day` samples, not 0): the
-/// last day's risk maxima are folded before it counts.
+/// last day's risk maxima and its daily TIR are folded before it counts.
 pub fn new_day(k: usize, day: usize) -> bool {
     k > 0 && k.is_multiple_of(day.max(1))
 }
@@ -273,6 +278,9 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     a.days = select(fold, a.days + one, a.days);
     a.day_lr = select(alive, select(new_day, rl, a.day_lr.max(rl)), a.day_lr);
     a.day_hr = select(alive, select(new_day, rh, a.day_hr.max(rh)), a.day_hr);
+    let inside = select((g < T::c(BELOW_70_MG_DL)) | (g > T::c(ABOVE_180_MG_DL)), zero, one);
+    a.day_in = select(alive, select(new_day, inside, a.day_in + inside), a.day_in);
+    a.day_n = select(alive, select(new_day, one, a.day_n + one), a.day_n);
 }
 
 /// The glucose and insulin histogram buckets (`crate::metrics::bands`) of a sample of glucose `g` (mg/dL)
@@ -327,6 +335,8 @@ impl<T: Copy> Acc<T> {
             self.day_hr,
             self.adrr_sum,
             self.days,
+            self.day_in,
+            self.day_n,
         ]
     }
 
@@ -367,6 +377,8 @@ impl<T: Copy> Acc<T> {
             day_hr,
             adrr_sum,
             days,
+            day_in,
+            day_n,
         ] = v;
         let e = |run, on, count, samples| Episode { run, on, count, samples };
         let ep = [e(r0, o0, c0, m0), e(r1, o1, c1, m1), e(r2, o2, c2, m2), e(r3, o3, c3, m3)];
@@ -389,6 +401,8 @@ impl<T: Copy> Acc<T> {
             day_hr,
             adrr_sum,
             days,
+            day_in,
+            day_n,
         }
     }
 

@@ -91,6 +91,9 @@ pub struct CohortRun {
     /// that starts there (µU/min), then the controller's states at the instant
     /// (`Controller::TRACE` names them).
     pub trace_names: Vec<String>,
+    /// The daily-TIR histogram of the days that ended during the run (`metrics::days`:
+    /// `DAY_TIR_BINS` bins; the lanes' last days are added from their accumulators after).
+    pub day_tir: Vec<u64>,
 }
 
 impl CohortRun {

@@ -8,6 +8,7 @@ mod bands;
 mod baselines;
 mod cli;
 mod contraction;
+mod days;
 mod engine;
 mod fuzz;
 mod gpu;

@@ -114,6 +114,7 @@ pub fn body_fn(u: u32, v: Variant) -> String {
     let _ = writeln!(o, "    {control}");
     let _ = writeln!(o, "    let alive = check_box(l, (*c).n, due);");
     let _ = writeln!(o, "    let g = metric_glucose(x, (*l).s);");
+    let _ = writeln!(o, "    if new_day {{\n        record_day(l, alive);\n    }}");
     if !v.records().is_empty() {
         let _ = writeln!(o, "    if due {{");
         for r in v.records() {

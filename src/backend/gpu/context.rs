@@ -12,6 +12,7 @@ use super::layout::{
 use super::pacing::{self, Pacer};
 use crate::error::GpuError;
 use crate::metrics::bands::{BAND_BUCKETS, CohortBands};
+use crate::metrics::days::{self, DAY_TIR_BINS};
 use crate::parts::fields;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Pump, Sensor};
@@ -571,6 +572,7 @@ impl Context {
                 bands: rec.bands.then(|| CohortBands::new(grid)),
                 traces: Vec::new(),
                 trace_names: lp.trace_names.clone(),
+                day_tir: vec![0; DAY_TIR_BINS],
             })
             .collect();
         if total == 0 {
@@ -628,6 +630,21 @@ impl Context {
         let bin_lanes = binning::bin_lanes(chunking.bin_lanes, cap, max_groups);
         let on_device = rec.bands && binning != Binning::Host;
         let band_bytes = if on_device { cohorts.len() * grid.times * BAND_BUCKETS * 4 } else { 0 };
+        // the daily-TIR histograms after them, whether or not the bands are on
+        let day = day_samples(trial.sample_period_min) as u32;
+        let day_tir = if days::records(day) { day } else { 0 };
+        // a bin's 32-bit counter holds at most every lane-day of a cohort
+        let most = cohorts.iter().map(|(_, s)| s.len()).max().unwrap_or(0) as u64 * (trial.steps as u64 / 1440 + 1);
+        if day_tir > 0 && most >= 1 << 32 {
+            return Err(GpuError::TooSmall {
+                adapter: self.adapter.label(),
+                message: format!(
+                    "the daily-TIR histogram's 32-bit counters can't hold {most} lane-days of one cohort: run it in shards                      (--shard) or on the CPU"
+                ),
+            });
+        }
+        let day_bytes = cohorts.len() * DAY_TIR_BINS * 4;
+        let bands_total = band_bytes + day_bytes;
         let wg_bytes = self.limits.max_compute_workgroup_storage_size;
         if rec.bands && binning.workgroup_bytes() > wg_bytes {
             return Err(GpuError::TooSmall {
@@ -654,8 +671,11 @@ impl Context {
         let b_state = self.buffer("lane_state", state_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         let b_acc = self.buffer("acc", acc_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
         // run_buffer's buffers are zeroed: the histograms start empty
-        let b_bands =
-            self.run_buffer("bands", band_bytes, "the glucose and insulin histograms (turn them off with --no-plots)")?;
+        let b_bands = self.run_buffer(
+            "bands",
+            bands_total,
+            "the glucose and insulin histograms (turn them off with --no-plots)",
+        )?;
         let b_traces = self.run_buffer("traces", trace_len * size, "the traces (--traces)")?;
         // every slot the bin pass reads, the dispatch before it wrote: not zeroed
         let map = if self.direct_map && binning == Binning::Host { U::MAP_READ } else { U::empty() };
@@ -794,7 +814,9 @@ impl Context {
                     plan_slots: plan.as_ref().map_or(0, |p| p.slots),
                     plan_first: plan.as_ref().map_or(0, |p| p.first_slot(step)),
                     steps_per_day: plan.as_ref().map_or(0, |p| p.steps_per_day),
-                    day_samples: day_samples(trial.sample_period_min) as u32,
+                    day_samples: day,
+                    day_tir_at: (band_bytes / 4) as u32,
+                    day_tir_samples: day_tir,
                     ..Dispatch::default()
                 };
                 d.set_clock();
@@ -878,14 +900,18 @@ impl Context {
 
         // the whole run's histograms and traces
         // (the host's counts, when it counted, are in `out` already)
+        let counts = self.read_back::<u32>("reading the histograms", &[(&b_bands, bands_total)])?;
+        let (bands, day_counts) = counts[0].split_at(band_bytes / 4);
         if rec.bands && binning != Binning::Host {
-            let counts = self.read_back::<u32>("reading the histograms", &[(&b_bands, band_bytes)])?;
             let per = grid.times * BAND_BUCKETS;
-            for (r, part) in out.iter_mut().zip(counts[0].chunks_exact(per)) {
+            for (r, part) in out.iter_mut().zip(bands.chunks_exact(per)) {
                 let mut h = CohortBands::new(grid);
                 h.counts.copy_from_slice(part);
                 r.bands = Some(h);
             }
+        }
+        for (r, part) in out.iter_mut().zip(day_counts.chunks_exact(DAY_TIR_BINS)) {
+            r.day_tir = part.iter().map(|&c| u64::from(c)).collect();
         }
         if slots > 0 {
             let values = self.read_back::<T>("reading the traces", &[(&b_traces, trace_len * size)])?;

@@ -179,11 +179,15 @@ pub struct Dispatch {
     /// the dispatch's first sample to the next that starts a day (set by [`Dispatch::set_clock`]).
     pub day_samples: u32,
     pub to_day: u32,
+    /// The daily-TIR histograms (`metrics::days`): where they start in `bands` (words) and the
+    /// samples of a day they count (0: none, a day of more than `days::MAX_DAY_SAMPLES`).
+    pub day_tir_at: u32,
+    pub day_tir_samples: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 38] = [
+    pub const FIELDS: [&str; 40] = [
         "lane_count",
         "stride",
         "step_begin",
@@ -222,6 +226,8 @@ impl Dispatch {
         "steps_per_day",
         "day_samples",
         "to_day",
+        "day_tir_at",
+        "day_tir_samples",
     ];
 
     /// Sets the clock fields from step_begin, sample_every and control_every (both periods at
@@ -640,6 +646,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("BIN_ROWS", BIN_ROWS),
         ("ROW_WORDS", ROW_WORDS),
         ("BIN_SHARED_WG", BIN_SHARED_WG),
+        ("DAY_TIR_BINS", crate::metrics::days::DAY_TIR_BINS as u32),
     ] {
         let _ = writeln!(o, "const {name}: u32 = {v}u;");
     }
