@@ -4,7 +4,7 @@
 //! rate, a day of meals on the engine; the population's draws (their distribution, lane k the
 //! same whatever the lane count); CPU and GPU alike; bad input.
 
-use crate::common::trial;
+use crate::common::{rejected, trial};
 use aptrial::parts::Model;
 use aptrial::parts::model::hovorka::{
     Hovorka, HovorkaConfig, HovorkaNominal, HovorkaParams, HovorkaState, MG_DL_PER_MMOL_L, Population, basal_u_per_h,
@@ -304,13 +304,6 @@ fn hovorka_lanes_run_alike_on_cpu_and_gpu() {
                 assert!(close * 10 >= 9 * gc.outcomes.len(), "cohort {i}: {close} lanes close");
             }
         }
-    }
-}
-
-fn rejected(text: &str) -> String {
-    match Trial::from_toml(Path::new("bad.toml"), text, &Overrides::default()) {
-        Ok(_) => panic!("accepted:\n{text}"),
-        Err(e) => e.to_string(),
     }
 }
 

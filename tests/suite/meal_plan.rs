@@ -5,7 +5,7 @@
 //! CV, the skip rate); lane k's meals are the same whatever the lane count, the dispatch length
 //! and the backend; bad plans are named.
 
-use crate::common::trial;
+use crate::common::{rejected, trial};
 use aptrial::backend::gpu::Chunking;
 use aptrial::run::{Backend, RunOptions, RunResult, run};
 use aptrial::sim::Precision;
@@ -285,13 +285,6 @@ fn lane_ks_meals_are_the_same_for_any_lane_count_dispatch_and_backend() {
                 assert!(close * 10 >= 9 * 48, "{steps:?}: {close} of 48 lanes close in f32");
             }
         }
-    }
-}
-
-fn rejected(text: &str) -> String {
-    match Trial::from_toml(Path::new("bad.toml"), text, &Overrides::default()) {
-        Ok(_) => panic!("accepted:\n{text}"),
-        Err(e) => e.to_string(),
     }
 }
 

@@ -23,6 +23,7 @@ use crate::sim::sampling::LaneSpec;
 use crate::sim::{
     CohortRun, EngineNominal, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, band_grid,
 };
+use crate::trial::limits::DAY_MIN;
 use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
 use std::marker::PhantomData;
@@ -634,7 +635,8 @@ impl Context {
         let day = day_samples(trial.sample_period_min) as u32;
         let day_tir = if days::records(day) { day } else { 0 };
         // a bin's 32-bit counter holds at most every lane-day of a cohort
-        let most = cohorts.iter().map(|(_, s)| s.len()).max().unwrap_or(0) as u64 * (trial.steps as u64 / 1440 + 1);
+        let most = cohorts.iter().map(|(_, s)| s.len()).max().unwrap_or(0) as u64
+            * ((trial.duration_min / DAY_MIN) as u64 + 1);
         if day_tir > 0 && most >= 1 << 32 {
             return Err(GpuError::TooSmall {
                 adapter: self.adapter.label(),

@@ -61,3 +61,11 @@ pub fn trial_with(text: &str, ov: Overrides) -> Trial {
 pub fn shipped(name: &str) -> String {
     std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("trials").join(name)).unwrap()
 }
+
+/// The error of a trial text that must be refused (read as `bad.toml`).
+pub fn rejected(text: &str) -> String {
+    match Trial::from_toml(Path::new("bad.toml"), text, &Overrides::default()) {
+        Ok(_) => panic!("accepted:\n{text}"),
+        Err(e) => e.to_string(),
+    }
+}
