@@ -14,7 +14,6 @@ use aptrial::parts::registry::ModelSpec;
 use aptrial::run::{Backend, RunOptions, RunResult, run};
 use aptrial::sim::{Precision, Recording};
 use aptrial::trial::{Overrides, Trial};
-use std::path::Path;
 
 /// Hovorka 2004's equations in its units: states [Q1, Q2 (mmol), S1, S2 (mU), I (mU/L), x1, x2
 /// (/min), x3, D1, D2 (mmol)], infusion u in mU/min.

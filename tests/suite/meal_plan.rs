@@ -11,8 +11,7 @@ use aptrial::run::{Backend, RunOptions, RunResult, run};
 use aptrial::sim::Precision;
 use aptrial::sim::plan::Plan;
 use aptrial::sim::random;
-use aptrial::trial::{Overrides, Trial};
-use std::path::Path;
+use aptrial::trial::Trial;
 
 /// Three days of two cohorts (the paper's controller; basal-bolus, which doses for the announced
 /// meals) under the plan `PLAN`.
