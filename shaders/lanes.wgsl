@@ -180,6 +180,8 @@ struct Clock {
     // step: the one field that differs between lanes)
     q: u32,
     plan: PlanDraw,
+    // the next step's step within its day (the circadian table's index, when CIRCADIAN)
+    dstep: u32,
 }
 
 // What the steps of one lane read.
@@ -190,6 +192,8 @@ struct Ctx {
     i: u32,
     lane: u32,
     slot: u32,
+    // the lane's circadian amplitude scale (when CIRCADIAN)
+    circ_scale: R,
 }
 
 // The lane at the start of a dispatch: before the trial's first step only its ten states come
@@ -212,6 +216,10 @@ fn lane_ctx(i: u32) -> Ctx {
     x.lane = (dispatch.lane_begin + i) % dispatch.rng_patients;
     x.slot = select(NO_TRACE, dispatch.trace_slot + i, i < dispatch.trace_lanes);
     x.i = i;
+    x.circ_scale = R(1.0);
+    if CIRCADIAN {
+        x.circ_scale = circadian_lane_scale(x.lane);
+    }
     return x;
 }
 
@@ -228,7 +236,7 @@ fn start_clock(x: Ctx) -> Clock {
         plan = plan_draw(x.lane, q);
     }
     return Clock(d.step_begin, d.meal_begin, d.next_sample, d.to_read, d.next_draw, d.to_draw, d.to_sample, d.to_control,
-        d.to_day, q, plan);
+        d.to_day, q, plan, d.day_step);
 }
 
 // After sample instant k (when `due`): the next sample's index.
@@ -350,13 +358,20 @@ fn check_box(l: ptr<function, Lane>, n: u32, due: bool) -> bool {
     return due & alive;
 }
 
-// The parts' steps of backend::cpu's step (the sensor's with the glucose at the step's start).
-fn advance(l: ptr<function, Lane>, x: Ctx) {
+// The parts' steps of backend::cpu's step (the sensor's with the glucose at the step's start;
+// the model's, when CIRCADIAN, with its sensitivity times the lane's factor over the step).
+fn advance(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {
     let s = (*l).s;
     let g = x.nom.grid;
     let u = (*l).u;
+    var pm = x.p.m;
+    if CIRCADIAN {
+        let j = (*c).dstep;
+        pm = model_sensitize(pm, circadian_factor(x.circ_scale, meals[dispatch.circ_at + 1u + j]));
+        (*c).dstep = select(j + 1u, 0u, j + 1u == dispatch.steps_per_day);
+    }
     (*l).s = State(
-        model_step(x.nom.model, g, x.p.m, s.m, u),
+        model_step(x.nom.model, g, pm, s.m, u),
         sensor_step(x.nom.sensor, g, x.p.s, s.s, model_glucose(s.m)),
         pump_step(x.nom.pump, g, x.p.p, s.p, u),
         controller_step(x.nom.controller, g, x.p.c, s.c, u, (*l).y),

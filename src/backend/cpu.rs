@@ -7,6 +7,7 @@ use crate::metrics::days::{self, DAY_TIR_BINS, day_tir_bin};
 use crate::parts::fields::Elem;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Part, Pump, Sensor, fields};
+use crate::sim::circadian::{CircadianTable, circadian_factor};
 use crate::sim::kernel::{ACC_FIELDS, Acc, accumulate, band_buckets, day_samples, flush_value, new_day};
 use crate::sim::plan::{Plan, PlanDraw};
 use crate::sim::random::{self, Uniform};
@@ -98,6 +99,8 @@ struct Noms<T: Elem, L: Loop> {
     patients: u32,
     /// The trial's daily meal plan, when it has one.
     plan: Option<Plan<T>>,
+    /// The trial's circadian profile, when it has one.
+    circadian: Option<CircadianTable<T>>,
     /// Samples of a day of the metrics over days (`kernel::day_samples`).
     day_samples: usize,
 }
@@ -294,13 +297,19 @@ fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
 }
 
 /// One time step of every lane of the block: sample; at a control instant measure, command,
-/// deliver and hold; every part's step. WGSL twin: the steps of `body_U` (src/backend/gpu/bodies.rs:
-/// `control_every_step` or `control_held`, the sample stages, `advance`).
+/// deliver and hold; every part's step, the model's (with `CIRC`) with its sensitivity times
+/// lane i's circadian factor for scale `scale[i]` and the step's profile deviation `dev`.
+/// WGSL twin: the steps of `body_U` (src/backend/gpu/bodies.rs: `control_every_step` or
+/// `control_held`, the sample stages, `advance`).
+// lane i of every row and of `scale`: one index for all of them keeps the loop vectorizable
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
-fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(
+fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool, const CIRC: bool>(
     nom: &Noms<T, L>,
     b: &mut Block<T>,
     new_day: bool,
+    scale: &[T; B],
+    dev: T,
 ) {
     let (n, e) = (&nom.parts, &nom.engine);
     for i in 0..B {
@@ -333,6 +342,7 @@ fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool>(
         // A lane that left the box keeps being computed in its vector lane (no branch, no blend);
         // its accumulators no longer change and its results are discarded.
         let gr = &e.grid;
+        let ml = if CIRC { L::M::sensitize(&ml, circadian_factor(scale[i], dev)) } else { ml };
         let r = &mut b.rows;
         put(r, Rows::<L>::MS, i, &L::M::step(&n.model, gr, &ml, &ms, u));
         put(r, Rows::<L>::SS, i, &L::S::step(&n.sensor, gr, &sl, &ss, g));
@@ -451,11 +461,11 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
 }
 
 /// The whole time grid for one block (docs/MODEL.md order: meals, sample, control, RK4; the box is
-/// checked at each sample instant and after the last step). WGSL twin: the `lanes_main_*` entry
-/// points of shaders/lanes.wgsl, which run the same steps in segments between meals and in
-/// bodies of several steps.
+/// checked at each sample instant and after the last step), with the circadian profile when
+/// `CIRC`. WGSL twin: the `lanes_main_*` entry points of shaders/lanes.wgsl, which run the same
+/// steps in segments between meals and in bodies of several steps.
 #[inline(always)]
-fn run_block_impl<T: Real + Uniform, L: Loop>(
+fn run_block_impl<T: Real + Uniform, L: Loop, const CIRC: bool>(
     sched: &Schedule,
     nom: &Noms<T, L>,
     b: &mut Block<T>,
@@ -465,6 +475,14 @@ fn run_block_impl<T: Real + Uniform, L: Loop>(
     let recording = rec.active();
     let mut meals = sched.meals.iter().peekable();
     let mut plan = nom.plan.as_ref().map(|p| (p, PlanLanes::new(nom, p, first)));
+    // each lane's (its patient's) circadian amplitude scale
+    let mut scale = [T::ONE; B];
+    if let Some(c) = nom.circadian.as_ref().filter(|_| CIRC) {
+        for (i, s) in scale.iter_mut().enumerate() {
+            *s = c.lane_scale(nom.key, nom.cohort, (first + i as u32) % nom.patients);
+        }
+    }
+    let spd = nom.circadian.as_ref().map_or(1, |c| c.steps_per_day.max(1) as usize);
     for n in 0..sched.steps {
         if let Some(&&(step_at, grams, announced)) = meals.peek()
             && step_at == n
@@ -491,11 +509,15 @@ fn run_block_impl<T: Real + Uniform, L: Loop>(
         if new_day {
             rec.fold_days::<L>(b, nom.day_samples as u32);
         }
+        let dev = match &nom.circadian {
+            Some(c) if CIRC => c.dev[n % spd],
+            _ => T::ZERO,
+        };
         match (n % sched.control_every == 0, sample) {
-            (true, true) => step::<T, L, true, true>(nom, b, new_day),
-            (true, false) => step::<T, L, true, false>(nom, b, false),
-            (false, true) => step::<T, L, false, true>(nom, b, new_day),
-            (false, false) => step::<T, L, false, false>(nom, b, false),
+            (true, true) => step::<T, L, true, true, CIRC>(nom, b, new_day, &scale, dev),
+            (true, false) => step::<T, L, true, false, CIRC>(nom, b, false, &scale, dev),
+            (false, true) => step::<T, L, false, true, CIRC>(nom, b, new_day, &scale, dev),
+            (false, false) => step::<T, L, false, false, CIRC>(nom, b, false, &scale, dev),
         }
         if sample && recording {
             rec.after::<L>(&nom.engine, b, n / sched.sample_every);
@@ -506,32 +528,47 @@ fn run_block_impl<T: Real + Uniform, L: Loop>(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
-fn run_block_avx512<T: Real + Uniform, L: Loop>(
+fn run_block_avx512<T: Real + Uniform, L: Loop, const CIRC: bool>(
     sched: &Schedule,
     nom: &Noms<T, L>,
     b: &mut Block<T>,
     first: u32,
     rec: &mut BlockRecorder<T>,
 ) {
-    run_block_impl(sched, nom, b, first, rec)
+    run_block_impl::<T, L, CIRC>(sched, nom, b, first, rec)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn run_block_avx2<T: Real + Uniform, L: Loop>(
+fn run_block_avx2<T: Real + Uniform, L: Loop, const CIRC: bool>(
     sched: &Schedule,
     nom: &Noms<T, L>,
     b: &mut Block<T>,
     first: u32,
     rec: &mut BlockRecorder<T>,
 ) {
-    run_block_impl(sched, nom, b, first, rec)
+    run_block_impl::<T, L, CIRC>(sched, nom, b, first, rec)
 }
 
 /// Runs one block (its lane 0 is lane `first` of the cohort) with the widest vector instructions
-/// this CPU has. Every version computes the
-/// same bits: the kernel uses only IEEE operations and fused multiply-adds.
+/// this CPU has, the circadian steps compiled only for a trial that has a profile. Every version
+/// computes the same bits: the kernel uses only IEEE operations and fused multiply-adds.
 fn run_block<T: Real + Uniform, L: Loop>(
+    sched: &Schedule,
+    nom: &Noms<T, L>,
+    b: &mut Block<T>,
+    first: u32,
+    rec: &mut BlockRecorder<T>,
+) {
+    if nom.circadian.is_some() {
+        run_block_on::<T, L, true>(sched, nom, b, first, rec)
+    } else {
+        run_block_on::<T, L, false>(sched, nom, b, first, rec)
+    }
+}
+
+/// [`run_block`] for a trial with (`CIRC`) or without a circadian profile.
+fn run_block_on<T: Real + Uniform, L: Loop, const CIRC: bool>(
     sched: &Schedule,
     nom: &Noms<T, L>,
     b: &mut Block<T>,
@@ -546,14 +583,14 @@ fn run_block<T: Real + Uniform, L: Loop>(
             && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the features the function is compiled for were detected on this CPU.
-            return unsafe { run_block_avx512(sched, nom, b, first, rec) };
+            return unsafe { run_block_avx512::<T, L, CIRC>(sched, nom, b, first, rec) };
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: as above.
-            return unsafe { run_block_avx2(sched, nom, b, first, rec) };
+            return unsafe { run_block_avx2::<T, L, CIRC>(sched, nom, b, first, rec) };
         }
     }
-    run_block_impl(sched, nom, b, first, rec)
+    run_block_impl::<T, L, CIRC>(sched, nom, b, first, rec)
 }
 
 /// What one rayon fold of blocks produced, in lane order.
@@ -639,6 +676,7 @@ fn run_loop<T: Real + Uniform, L: Loop>(
         cohort: c.index as u32,
         patients: c.patient_count().max(1) as u32,
         plan: Plan::new(trial).map(|p| p.cast()),
+        circadian: CircadianTable::new(trial).map(|c| c.cast()),
         day_samples: day_samples(trial.sample_period_min) as usize,
     };
     let grid = band_grid(trial);

@@ -128,6 +128,10 @@ pub trait Model: Part {
     fn add_bolus<T: Real>(p: &Self::Lane<T>, s: &mut Self::State<T>, uu: T, alive: bool);
     /// Finite and inside the physiological box.
     fn in_box<T: Real>(s: &Self::State<T>) -> bool;
+    /// The lane's values with its insulin sensitivity multiplied by `f` (the circadian factor
+    /// over a step, `sim::circadian`; `f` = 1 returns `p` bit for bit). WGSL twin:
+    /// `model_sensitize`.
+    fn sensitize<T: Real>(p: &Self::Lane<T>, f: T) -> Self::Lane<T>;
     /// The right-hand side with infusion `u` (µU/min): the one definition the RK4 step and the
     /// Jacobians (`crate::sim::dual`) come from.
     fn rhs<T: Real>(n: &Self::Nominal<T>, p: &Self::Lane<T>, s: &Self::State<T>, u: T) -> Self::State<T>;

@@ -76,6 +76,8 @@ pub const PATIENT_MODEL: u32 = 4;
 /// slot): the time's normal and the skip's uniform; the size's normal.
 pub const MEAL_TIME: u32 = 5;
 pub const MEAL_SIZE: u32 = 6;
+/// A lane's circadian amplitude scale (`sim::circadian`: one normal, draw 0).
+pub const CIRCADIAN: u32 = 7;
 
 /// Draw `n` of stream `stream` of lane `lane` of cohort `cohort` under `key`: Philox of the
 /// counter (lane, stream, n, cohort). WGSL twin: the counter `sensor_read_due` in

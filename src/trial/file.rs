@@ -24,6 +24,8 @@ pub struct TrialFile {
     /// A daily meal plan, repeated every day with per-lane, per-day randomness.
     #[serde(default)]
     pub meal_plan: Vec<PlanMealFile>,
+    /// The daily profile of insulin sensitivity (`trial::circadian`).
+    pub circadian: Option<super::circadian::CircadianFile>,
     #[serde(default)]
     pub initial: InitialFile,
     #[serde(default)]

@@ -81,3 +81,9 @@ pub const MAX_DISPATCH_MS: f64 = 600_000.0;
 pub const MAX_BODY_STEPS: u32 = 5;
 /// The largest bolus a controller may give or a pump step by, U.
 pub const MAX_BOLUS_U: f64 = 100.0;
+/// `[circadian]`: the sinusoid's relative amplitude, the points' factors, the points, the
+/// relative standard deviation of a lane's amplitude.
+pub const MAX_CIRCADIAN_AMPLITUDE: f64 = 0.9;
+pub const CIRCADIAN_FACTOR_RANGE: (f64, f64) = (0.1, 3.0);
+pub const MAX_CIRCADIAN_POINTS: usize = 96;
+pub const MAX_CIRCADIAN_AMPLITUDE_CV: f64 = 1.0;

@@ -3,6 +3,7 @@
 //! that holds a `Trial` never re-checks it.
 
 pub(crate) mod check;
+pub mod circadian;
 mod file;
 pub mod limits;
 mod resolve;
@@ -50,6 +51,10 @@ pub struct Trial {
     /// trial without one is what it was before the field existed).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub meal_plan: Vec<PlanMeal>,
+    /// The daily profile of insulin sensitivity (`circadian`; absent when not given, so the hash
+    /// of a trial without one is what it was before the field existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub circadian: Option<circadian::Circadian>,
     pub variability: Variability,
     pub cohorts: Vec<Cohort>,
     /// Published numbers to compare with, when the file gives them.

@@ -88,6 +88,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     }
     meals.sort_by_key(|m| m.step);
     let meal_plan = meal_plan(&cx, &raw.meal_plan, dt)?;
+    let circadian = super::circadian::resolve(&cx, raw.circadian, dt)?;
 
     let v = &raw.variability;
     let var = Variability {
@@ -169,6 +170,7 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         meal_model,
         meals,
         meal_plan,
+        circadian,
         variability: var,
         cohorts,
         reference,

@@ -215,6 +215,64 @@ fn a_day_on_the_engine_is_an_independent_rk4_of_the_paper() {
     assert!(worst <= 1e-10, "{worst}");
 }
 
+/// The same day under a circadian sinusoid (peak at 16:00) with per-lane amplitudes, three lanes
+/// of the same patient: each lane is the paper's model with S_IT, S_ID and S_IE times
+/// max(0, 1 + s (p(t) − 1)) over each step, p at the step's middle and s = max(0, 1 + cv z) from
+/// the lane's draw (docs/MODEL.md, "Circadian insulin sensitivity"), written out here.
+#[test]
+fn a_circadian_day_on_the_engine_is_an_independent_rk4_of_the_paper() {
+    let lanes = 3;
+    let text = DAY
+        .replace("traced_lanes = 1\n", &format!("traced_lanes = {lanes}\n"))
+        .replace("lanes = 1\n", &format!("lanes = {lanes}\n"))
+        .replace("[initial]", "[circadian]\namplitude = 0.4\npeak_time_min = 960.0\namplitude_cv = 0.5\n[initial]");
+    let t = trial(&text);
+    let r = on(&t, Backend::Cpu, Precision::F64, lanes);
+    let c = &r.cohorts[0];
+    let j = c.trace_names.iter().position(|n| n == "g_mg_dl").unwrap();
+    let mut p0 = mean_subject();
+    p0.weight_kg = 82.0;
+    let vg = p0.vg * p0.weight_kg;
+    let g0 = 140.0 / MG_DL_PER_MMOL_L;
+    let i = paper_steady_insulin(&p0, g0);
+    let (x1, x2, x3) = (p0.sit * i, p0.sid * i, p0.sie * i);
+    let s = p0.ke * i * p0.vi * p0.weight_kg * p0.tmax_i_min;
+    let u = 0.55 * 1000.0 / 60.0;
+    let mut ends = Vec::new();
+    for lane in 0..lanes {
+        let z = aptrial::sim::random::normal_f64(t.seed, 0, lane, aptrial::sim::random::CIRCADIAN, 0);
+        let scale = (1.0 + 0.5 * z).max(0.0);
+        let mut x = [g0 * vg, x1 * g0 * vg / (p0.k12 + x2), s, s, i, x1, x2, x3, 0.0, 0.0];
+        let mut want = Vec::new();
+        for n in 0..1440 {
+            if n == 420 || n == 725 {
+                x[8] += p0.ag * (if n == 420 { 50.0 } else { 80.0 }) * 1000.0 / 180.156;
+            }
+            if n % 5 == 0 {
+                want.push(x[0] / vg * MG_DL_PER_MMOL_L);
+            }
+            let prof = 1.0 + 0.4 * (std::f64::consts::TAU * (n as f64 + 0.5 - 960.0) / 1440.0).cos();
+            let fac = (1.0 + scale * (prof - 1.0)).max(0.0);
+            let mut p = p0;
+            (p.sit, p.sid, p.sie) = (p0.sit * fac, p0.sid * fac, p0.sie * fac);
+            let f = |y: &[f64; 10]| paper_rhs(&p, y, u);
+            let add = |a: &[f64; 10], h: f64, k: &[f64; 10]| -> [f64; 10] { std::array::from_fn(|m| a[m] + h * k[m]) };
+            let k1 = f(&x);
+            let k2 = f(&add(&x, 0.5, &k1));
+            let k3 = f(&add(&x, 0.5, &k2));
+            let k4 = f(&add(&x, 1.0, &k3));
+            x = std::array::from_fn(|m| x[m] + (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m]) / 6.0);
+        }
+        let got: Vec<f64> = c.traces[lane].samples().map(|s| s[j]).collect();
+        assert_eq!(got.len(), want.len());
+        let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs() / b).fold(0.0, f64::max);
+        eprintln!("lane {lane}: scale {scale:.3}, worst relative difference {worst:e}");
+        assert!(worst <= 1e-10, "lane {lane}: {worst}");
+        ends.push(*want.last().unwrap());
+    }
+    assert!(ends.windows(2).all(|w| (w[0] - w[1]).abs() > 0.5), "the lanes' amplitudes should differ: {ends:?}");
+}
+
 fn population(lanes: usize) -> (Trial, HovorkaConfig) {
     let text = DAY
         .replace("traced_lanes = 1\n", "")

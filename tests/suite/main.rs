@@ -6,6 +6,7 @@ mod common;
 
 mod bands;
 mod baselines;
+mod circadian;
 mod cli;
 mod contraction;
 mod days;

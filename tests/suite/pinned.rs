@@ -20,8 +20,9 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 /// (trial file, precision, FNV-1a of lanes.csv's columns before the consensus metrics (issue 16:
 /// they kept their bytes), of bands.csv, of the consensus metrics' columns, of the metrics over days' columns: issue 14's
-/// ADRR, pinned when it was added).
-const PINS: [(&str, &str, u64, u64, u64, u64); 42] = [
+/// ADRR, pinned when it was added). month/hovorka_circadian.toml was pinned when issue 14's
+/// circadian sensitivity was added.
+const PINS: [(&str, &str, u64, u64, u64, u64); 44] = [
     ("observer.toml", "f64", 0x9e21c735bfbf0d6e, 0x63f6e63613b94b2b, 0x5b4dcde7bae4ddf2, 0x5617c142b2964e94),
     ("observer.toml", "f32", 0xc2898e0c8020aee0, 0x63f6e63613b94b2b, 0xe78e29367f2985c1, 0x8fe165904ec31145),
     ("scenario1.toml", "f64", 0x676df0bb5cbe15fd, 0x0e4c172d60eb1126, 0x2fc12c8700dd55f3, 0xbff303e22e7dd2e4),
@@ -132,6 +133,22 @@ const PINS: [(&str, &str, u64, u64, u64, u64); 42] = [
     ("hovorka/pid.toml", "f32", 0x5d2467edf90721d1, 0x41d585126be925cf, 0xddb5b4de90dd2c5e, 0x30c5604c467b8866),
     ("month/hovorka.toml", "f64", 0x5cd7687fada63ba9, 0xd4d85079ae7eae1f, 0x21347bec7ed65f39, 0x61fe25a48c4a7080),
     ("month/hovorka.toml", "f32", 0x78f3c53ba943cfa6, 0xd47bee640627ab5c, 0x1659b5afdb59b9f0, 0x935072babc990d8c),
+    (
+        "month/hovorka_circadian.toml",
+        "f64",
+        0x95bfa47d26fc13d8,
+        0x2ab583a250593a36,
+        0x0040efc179e07537,
+        0xa3ad088990a2605a,
+    ),
+    (
+        "month/hovorka_circadian.toml",
+        "f32",
+        0x0ad88e6e750bfc07,
+        0x3d51be6b80cfb1fd,
+        0x7067e2b4332d53cf,
+        0x3850bba8e61bbd51,
+    ),
     ("month/ivp.toml", "f64", 0x48ddb06737212b21, 0xec3d087c0218102c, 0x4eecbfcb8bb342fa, 0x4b3d40c2d6290233),
     ("month/ivp.toml", "f32", 0xbf47a5a325916bd1, 0x1f3445c16cc85c06, 0x16e0a4beb672ed3d, 0x76bac8be166a9de7),
 ];

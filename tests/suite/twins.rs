@@ -26,6 +26,7 @@ use aptrial::parts::sensor::ideal::IdealSensor;
 use aptrial::parts::{Controller, Empty, Fields, Grid, Model, Pump, Sensor};
 use aptrial::run::Engine;
 use aptrial::sim::Precision;
+use aptrial::sim::circadian::{circadian_factor, circadian_scale};
 use aptrial::sim::kernel::{
     ACC_FIELDS, ACC_LAYOUT, Acc, Episode, accumulate_risk, band_buckets, episode_step, flush_value, risk_f, risk_ln,
     risk_ln_ln, risk_of,
@@ -293,6 +294,12 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
                 flat(&s)
             }),
         ),
+        (
+            Probe::new("model_sensitize", &[ml, r], ml),
+            Box::new(move |x: &[T]| flat(&Ivp::sensitize(&get::<T, IvpLane<T>>(x, 0), x[nl]))),
+        ),
+        (Probe::new("circadian_scale", &[r, r], r), Box::new(|x: &[T]| vec![circadian_scale(x[0], x[1])])),
+        (Probe::new("circadian_factor", &[r, r], r), Box::new(|x: &[T]| vec![circadian_factor(x[0], x[1])])),
     ]
 }
 
@@ -502,6 +509,10 @@ fn hovorka_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
         (
             Probe::new("model_glucose", &[ms], r),
             Box::new(|x: &[T]| vec![Hovorka::glucose(&get::<T, HovorkaState<T>>(x, 0))]),
+        ),
+        (
+            Probe::new("model_sensitize", &[ml, r], ml),
+            Box::new(move |x: &[T]| flat(&Hovorka::sensitize(&get::<T, HovorkaLane<T>>(x, 0), x[nl]))),
         ),
     ]
 }

@@ -54,6 +54,15 @@ fn model_add_bolus(p: ModelLane, s: ModelState, uu: R, alive: bool) -> ModelStat
     return o;
 }
 
+// Twin: Hovorka::sensitize (S_IT, S_ID, S_IE, through kb_j = S_j ka_j, times f).
+fn model_sensitize(p: ModelLane, f: R) -> ModelLane {
+    var o = p;
+    o.kb1 = p.kb1 * f;
+    o.kb2 = p.kb2 * f;
+    o.kb3 = p.kb3 * f;
+    return o;
+}
+
 // Twin: Hovorka::in_box.
 fn model_in_box(s: ModelState) -> bool {
     let neg = -INSULIN_NEG_TOL;

@@ -48,6 +48,13 @@ fn model_add_bolus(p: ModelLane, s: ModelState, uu: R, alive: bool) -> ModelStat
     return o;
 }
 
+// Twin: Ivp::sensitize (SI = p3/p2: p3 times f).
+fn model_sensitize(p: ModelLane, f: R) -> ModelLane {
+    var o = p;
+    o.p3 = p.p3 * f;
+    return o;
+}
+
 // Twin: Ivp::in_box.
 fn model_in_box(s: ModelState) -> bool {
     let b = STATE_BOUND;

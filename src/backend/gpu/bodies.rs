@@ -126,7 +126,7 @@ pub fn body_fn(u: u32, v: Variant) -> String {
         if step > 1 {
             let _ = writeln!(o, "    {control}");
         }
-        let _ = writeln!(o, "    advance(l, x);");
+        let _ = writeln!(o, "    advance(l, c, x);");
         // stage j after step j + 1, the rest after the last step
         for (j, stage) in STAGES.iter().enumerate() {
             let at = (j as u32 + 1).min(u);
@@ -227,7 +227,7 @@ mod tests {
                 for s in STAGES {
                     assert_eq!(b.matches(s).count(), 1, "body_{u}: {s}");
                 }
-                assert_eq!(b.matches("advance(l, x);").count(), u as usize);
+                assert_eq!(b.matches("advance(l, c, x);").count(), u as usize);
                 assert_eq!(b.matches(v.control()).count(), u as usize);
                 assert_eq!(b.matches("control_").count(), u as usize);
                 assert_eq!(b.matches("record_bands(").count(), usize::from(v.record != Record::Nothing));

@@ -16,6 +16,7 @@ use crate::metrics::days::{self, DAY_TIR_BINS};
 use crate::parts::fields;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Pump, Sensor};
+use crate::sim::circadian::CircadianTable;
 use crate::sim::kernel::{ACC_FIELDS, Acc, day_samples};
 use crate::sim::plan::Plan;
 use crate::sim::real::Real;
@@ -615,6 +616,14 @@ impl Context {
         if let Some(p) = &plan {
             meals.extend(p.entries.iter().flat_map(|e| fields::to_vec(e).into_iter().map(T::c)));
         }
+        // then the circadian table (`circadian_lane_scale`, `advance`): the cv, the deviations
+        let circadian = CircadianTable::new(trial);
+        let circ_at = meals.len() as u32;
+        if let Some(c) = &circadian {
+            meals.push(T::c(c.amplitude_cv));
+            meals.extend(c.dev.iter().map(|&d| T::c(d)));
+        }
+        let steps_per_day = plan.as_ref().map(|p| p.steps_per_day).or(circadian.as_ref().map(|c| c.steps_per_day));
         // each cohort's lanes are a run of consecutive lanes (a shard's slice): its first lane's
         // index counts the draws; trace slots: the cohort's first rec.traces lanes, in trial order
         let lane0: Vec<usize> = cohorts.iter().map(|(_, s)| s.first().map_or(0, |l| l.index)).collect();
@@ -815,7 +824,8 @@ impl Context {
                     plan_meals: plan.as_ref().map_or(0, |p| p.entries.len() as u32),
                     plan_slots: plan.as_ref().map_or(0, |p| p.slots),
                     plan_first: plan.as_ref().map_or(0, |p| p.first_slot(step)),
-                    steps_per_day: plan.as_ref().map_or(0, |p| p.steps_per_day),
+                    steps_per_day: steps_per_day.unwrap_or(0),
+                    circ_at,
                     day_samples: day,
                     day_tir_at: (band_bytes / 4) as u32,
                     day_tir_samples: day_tir,
@@ -980,7 +990,7 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
     type Out = GpuLoop<'a, T>;
     fn call<L: Loop>(self, cfg: Configs<'_, L>) -> GpuLoop<'a, T> {
         let (trial, c) = (self.trial, self.c);
-        let lay = layout::loop_layout::<L>();
+        let lay = layout::loop_layout::<L>().with_circadian(trial.circadian.is_some());
         let nominal = layout::pack_nominal::<T, L>(&Nominals::new(trial, c, cfg), &EngineNominal::new(trial, c), &lay);
         let controller = cfg.controller.clone();
         let model = cfg.model.clone();

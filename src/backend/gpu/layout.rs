@@ -183,11 +183,16 @@ pub struct Dispatch {
     /// samples of a day they count (0: none, a day of more than `days::MAX_DAY_SAMPLES`).
     pub day_tir_at: u32,
     pub day_tir_samples: u32,
+    /// The circadian profile (`sim::circadian`): where its table starts in `meals` (in R: the
+    /// amplitude's cv, then steps_per_day deviations) and step_begin's step within its day (set
+    /// by [`Dispatch::set_clock`]).
+    pub circ_at: u32,
+    pub day_step: u32,
 }
 
 impl Dispatch {
     /// The fields in declaration order (all u32).
-    pub const FIELDS: [&str; 40] = [
+    pub const FIELDS: [&str; 42] = [
         "lane_count",
         "stride",
         "step_begin",
@@ -228,6 +233,8 @@ impl Dispatch {
         "to_day",
         "day_tir_at",
         "day_tir_samples",
+        "circ_at",
+        "day_step",
     ];
 
     /// Sets the clock fields from step_begin, sample_every and control_every (both periods at
@@ -243,6 +250,7 @@ impl Dispatch {
         // sample k starts a day when it is a multiple of day_samples other than 0 (kernel::new_day)
         let day = self.day_samples.max(1);
         self.to_day = if k > 0 && k.is_multiple_of(day) { 0 } else { day - k % day };
+        self.day_step = n % self.steps_per_day.max(1);
         if self.read_every > 0 {
             let (re, de) = (self.read_every, self.draw_every.max(1));
             // reading r falls on step r * re, draw d on reading d * de
@@ -280,9 +288,22 @@ pub struct LoopLayout {
     /// boluses (`Controller::BOLUS`: `CONTROLLER_BOLUS`).
     pub reads: bool,
     pub bolus: bool,
+    /// The trial has a circadian profile (WGSL `CIRCADIAN`: the model's sensitivity follows it);
+    /// part of the module key ([`LoopLayout::with_circadian`]).
+    pub circadian: bool,
 }
 
 impl LoopLayout {
+    /// This layout for a trial with (`on`) or without a circadian profile: a kernel of its own,
+    /// so a trial without one runs no circadian code.
+    pub fn with_circadian(mut self, on: bool) -> Self {
+        if on && !self.circadian {
+            self.key += "+circadian";
+        }
+        self.circadian = on;
+        self
+    }
+
     /// The `vec4<R>`s of the uniform buffer that carries a chunk's nominal values (WGSL
     /// `NominalU`; uniform arrays need a 16-byte stride, so elements are packed four to a vec4).
     pub fn nominal_vec4(&self) -> usize {
@@ -421,6 +442,7 @@ pub fn loop_layout<L: Loop>() -> LoopLayout {
             .collect(),
         reads: <L::S as crate::parts::Sensor>::READS,
         bolus: <L::C as crate::parts::Controller>::BOLUS,
+        circadian: false,
     }
 }
 
@@ -480,6 +502,7 @@ const SPLIT_F64_WGSL: &str = include_str!("../../../shaders/split_f64.wgsl");
 const LANES_WGSL: &str = include_str!("../../../shaders/lanes.wgsl");
 const RANDOM_WGSL: &str = include_str!("../../../shaders/random.wgsl");
 const PLAN_WGSL: &str = include_str!("../../../shaders/plan.wgsl");
+const CIRCADIAN_WGSL: &str = include_str!("../../../shaders/circadian.wgsl");
 const BANDS_WGSL: &str = include_str!("../../../shaders/bands.wgsl");
 
 /// A float as a WGSL abstract literal that converts exactly to `R`: Rust prints the shortest
@@ -603,6 +626,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     o += &wgsl_struct::<PlanEntry<f64>>("PlanEntry");
     o += &wgsl_struct::<PlanDraw<f64>>("PlanDraw");
     let _ = writeln!(o, "const SENSOR_READS: bool = {};\nconst CONTROLLER_BOLUS: bool = {};", lay.reads, lay.bolus);
+    let _ = writeln!(o, "const CIRCADIAN: bool = {};", lay.circadian);
     let _ = writeln!(o, "struct Nominal {{");
     for (slot, name) in SLOTS.iter().map(|(_, n)| n).zip(["model", "sensor", "pump", "controller"]) {
         let _ = writeln!(o, "    {name}: {slot}Nominal,");
@@ -636,6 +660,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("SENSOR_NOISE", crate::sim::random::SENSOR_NOISE),
         ("MEAL_TIME", crate::sim::random::MEAL_TIME),
         ("MEAL_SIZE", crate::sim::random::MEAL_SIZE),
+        ("CIRCADIAN_STREAM", crate::sim::random::CIRCADIAN),
         ("PLAN_FIELDS", PLAN_FIELDS as u32),
         ("NO_TRACE", NO_TRACE),
         ("MEAL_FIELDS", MEAL_FIELDS as u32),
@@ -752,7 +777,8 @@ fn load_nominal_fn(lay: &LoopLayout) -> String {
 }
 
 /// The complete WGSL module for precision `p` and loop layout `lay`: generated declarations,
-/// the exponent split for `p`, `real.wgsl`, `random.wgsl`, `plan.wgsl`, the four parts' modules,
+/// the exponent split for `p`, `real.wgsl`, `random.wgsl`, `plan.wgsl`, `circadian.wgsl`, the four
+/// parts' modules,
 /// `lanes.wgsl` (the loop
 /// skeleton), the generated bodies and entry points (`bodies`), `bands.wgsl` (the bin pass).
 pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
@@ -762,7 +788,7 @@ pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
     };
     let parts = lay.modules.join("\n");
     format!(
-        "{}\n{split}\n{REAL_WGSL}\n{RANDOM_WGSL}\n{PLAN_WGSL}\n{parts}\n{LANES_WGSL}\n{}\n{BANDS_WGSL}",
+        "{}\n{split}\n{REAL_WGSL}\n{RANDOM_WGSL}\n{PLAN_WGSL}\n{CIRCADIAN_WGSL}\n{parts}\n{LANES_WGSL}\n{}\n{BANDS_WGSL}",
         prelude(p, lay),
         super::bodies::generated()
     )

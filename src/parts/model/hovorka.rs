@@ -460,6 +460,13 @@ impl Model for Hovorka {
         s.s1 = select(alive, uu.fma(T::c(MU_PER_UU), s.s1), s.s1);
     }
 
+    /// The three sensitivities S_IT, S_ID, S_IE (kb_j = S_j ka_j) times f. WGSL twin:
+    /// `model_sensitize`.
+    #[inline(always)]
+    fn sensitize<T: Real>(p: &HovorkaLane<T>, f: T) -> HovorkaLane<T> {
+        HovorkaLane { kb1: p.kb1 * f, kb2: p.kb2 * f, kb3: p.kb3 * f, ..*p }
+    }
+
     /// Glucose in (0, 10 000] mg/dL, the insulin states not below −INSULIN_NEG_TOL, every state
     /// within ±STATE_BOUND. WGSL twin: `model_in_box`.
     #[inline(always)]

@@ -193,6 +193,12 @@ impl Model for Ivp {
             & (s.d2 <= b)
     }
 
+    /// SI = p3/p2: p3 times f. WGSL twin: `model_sensitize`.
+    #[inline(always)]
+    fn sensitize<T: Real>(p: &IvpLane<T>, f: T) -> IvpLane<T> {
+        IvpLane { p3: p.p3 * f, ..*p }
+    }
+
     /// x1..x4 from [`core_rhs`] with Ra = d2/tmax; d1' = −d1/tmax, d2' = (d1 − d2)/tmax.
     fn rhs<T: Real>(n: &IvpNominal<T>, p: &IvpLane<T>, s: &IvpState<T>, u: T) -> IvpState<T> {
         let c = core_rhs(p, &Core { x1: s.x1, x2: s.x2, x3: s.x3, x4: s.x4 }, s.d2 * n.inv_tmax, u);
