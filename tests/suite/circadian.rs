@@ -207,12 +207,7 @@ fn a_lanes_run_is_an_independent_rk4_with_its_circadian_sensitivity() {
             }
             let f = (1.0 + scale * (dawn(n as f64 + 0.5) - 1.0)).max(0.0);
             let rhs = |y: &[f64; 6]| ivp_rhs(&p, tmax, f, y, u);
-            let add = |a: &[f64; 6], h: f64, k: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|m| a[m] + h * k[m]) };
-            let k1 = rhs(&x);
-            let k2 = rhs(&add(&x, 0.5, &k1));
-            let k3 = rhs(&add(&x, 0.5, &k2));
-            let k4 = rhs(&add(&x, 1.0, &k3));
-            x = std::array::from_fn(|m| x[m] + (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m]) / 6.0);
+            x = crate::common::rk4_step(rhs, &x, 1.0);
         }
         assert_eq!(got.len(), want.len());
         let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs() / b).fold(0.0, f64::max);
@@ -226,8 +221,8 @@ fn a_lanes_run_is_an_independent_rk4_with_its_circadian_sensitivity() {
     assert!((a - b).abs() > 100.0, "{a} vs {b}");
 }
 
-/// Φ and φ of the standard normal (erfc by its continued-fraction-free Chebyshev fit is not
-/// needed: the bound below is loose), for the truncated scale's moments.
+/// The standard normal's density φ and (by Simpson's rule of φ) its distribution function Φ, for
+/// the truncated scale's moments.
 fn phi(x: f64) -> f64 {
     (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt()
 }
@@ -306,35 +301,7 @@ fn lane_k_is_one_patient_for_any_lane_count_dispatch_and_backend() {
     if crate::gpu::gpu_engine(Precision::F64).is_none() {
         return;
     }
-    // whole-trial dispatches, and 97-step ones (each starts mid-day: its step within the day is
-    // found again)
-    for steps in [None, Some(97)] {
-        let chunking = Chunking { max_steps_per_dispatch: steps, ..Chunking::default() };
-        for p in [Precision::F64, Precision::F32] {
-            let g = on(&t, Backend::Gpu, p, chunking, 0);
-            let c = if p == Precision::F64 { all.clone() } else { on(&t, Backend::Cpu, p, Chunking::default(), 0) };
-            let mut close = 0;
-            for (i, (gc, cc)) in g.cohorts.iter().zip(&c.cohorts).enumerate() {
-                for (k, (a, b)) in gc.outcomes.iter().zip(&cc.outcomes).enumerate() {
-                    let what = format!("{p:?} {steps:?} cohort {i} lane {k}");
-                    assert_eq!(a.diverged_at_min, b.diverged_at_min, "{what}");
-                    let (ma, mb) = (a.acc.s1 / a.acc.n, b.acc.s1 / b.acc.n);
-                    if p == Precision::F64 {
-                        assert_eq!([a.acc.n, a.acc.below70, a.acc.above180], [b.acc.n, b.acc.below70, b.acc.above180]);
-                        assert!((ma - mb).abs() <= 1e-10 * 120.0, "{what}: {ma} vs {mb}");
-                        for (x, y) in gc.final_state(k).iter().zip(cc.final_state(k)) {
-                            assert!((x - y).abs() <= 1e-10 * y.abs().max(1e-3), "{what}: {x} vs {y}");
-                        }
-                    } else {
-                        close += usize::from((ma - mb).abs() <= 0.5);
-                    }
-                }
-            }
-            if p == Precision::F32 {
-                assert!(close * 10 >= 9 * 48, "{steps:?}: {close} of 48 lanes close in f32");
-            }
-        }
-    }
+    crate::common::assert_gpu_equals_cpu(&t, &all, |t: &Trial, b, p, ch| on(t, b, p, ch, 0));
 }
 
 #[test]

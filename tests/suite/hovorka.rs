@@ -197,12 +197,7 @@ fn a_day_on_the_engine_is_an_independent_rk4_of_the_paper() {
             want.push(x[0] / vg * MG_DL_PER_MMOL_L);
         }
         let f = |y: &[f64; 10]| paper_rhs(&p, y, u);
-        let add = |a: &[f64; 10], h: f64, k: &[f64; 10]| -> [f64; 10] { std::array::from_fn(|m| a[m] + h * k[m]) };
-        let k1 = f(&x);
-        let k2 = f(&add(&x, dt / 2.0, &k1));
-        let k3 = f(&add(&x, dt / 2.0, &k2));
-        let k4 = f(&add(&x, dt, &k3));
-        x = std::array::from_fn(|m| x[m] + dt / 6.0 * (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m]));
+        x = crate::common::rk4_step(f, &x, dt);
     }
     assert_eq!(got.len(), want.len());
     let mut worst = 0.0f64;
@@ -256,12 +251,7 @@ fn a_circadian_day_on_the_engine_is_an_independent_rk4_of_the_paper() {
             let mut p = p0;
             (p.sit, p.sid, p.sie) = (p0.sit * fac, p0.sid * fac, p0.sie * fac);
             let f = |y: &[f64; 10]| paper_rhs(&p, y, u);
-            let add = |a: &[f64; 10], h: f64, k: &[f64; 10]| -> [f64; 10] { std::array::from_fn(|m| a[m] + h * k[m]) };
-            let k1 = f(&x);
-            let k2 = f(&add(&x, 0.5, &k1));
-            let k3 = f(&add(&x, 0.5, &k2));
-            let k4 = f(&add(&x, 1.0, &k3));
-            x = std::array::from_fn(|m| x[m] + (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m]) / 6.0);
+            x = crate::common::rk4_step(f, &x, 1.0);
         }
         let got: Vec<f64> = c.traces[lane].samples().map(|s| s[j]).collect();
         assert_eq!(got.len(), want.len());

@@ -255,36 +255,7 @@ fn lane_ks_meals_are_the_same_for_any_lane_count_dispatch_and_backend() {
     if crate::gpu::gpu_engine(Precision::F64).is_none() {
         return;
     }
-    // whole-trial dispatches, and 97-step ones (meals fall across their ends; a lane's pending
-    // meal is found again at each start)
-    for steps in [None, Some(97)] {
-        let chunking = Chunking { max_steps_per_dispatch: steps, ..Chunking::default() };
-        for p in [Precision::F64, Precision::F32] {
-            let g = on(&t, Backend::Gpu, p, chunking);
-            let c = if p == Precision::F64 { all.clone() } else { on(&t, Backend::Cpu, p, Chunking::default()) };
-            let mut close = 0;
-            for (i, (gc, cc)) in g.cohorts.iter().zip(&c.cohorts).enumerate() {
-                for (k, (a, b)) in gc.outcomes.iter().zip(&cc.outcomes).enumerate() {
-                    let what = format!("{p:?} {steps:?} cohort {i} lane {k}");
-                    assert_eq!(a.diverged_at_min, b.diverged_at_min, "{what}");
-                    let (ma, mb) = (a.acc.s1 / a.acc.n, b.acc.s1 / b.acc.n);
-                    if p == Precision::F64 {
-                        assert_eq!([a.acc.n, a.acc.below70, a.acc.above180], [b.acc.n, b.acc.below70, b.acc.above180]);
-                        assert!((ma - mb).abs() <= 1e-10 * 120.0, "{what}: {ma} vs {mb}");
-                        for (x, y) in gc.final_state(k).iter().zip(cc.final_state(k)) {
-                            assert!((x - y).abs() <= 1e-10 * y.abs().max(1e-3), "{what}: {x} vs {y}");
-                        }
-                    } else {
-                        // f32: a draw's time may round to the other step where f64 would not
-                        close += usize::from((ma - mb).abs() <= 0.5);
-                    }
-                }
-            }
-            if p == Precision::F32 {
-                assert!(close * 10 >= 9 * 48, "{steps:?}: {close} of 48 lanes close in f32");
-            }
-        }
-    }
+    crate::common::assert_gpu_equals_cpu(&t, &all, |t: &Trial, b, p, ch| on(t, b, p, ch));
 }
 
 #[test]

@@ -69,3 +69,63 @@ pub fn rejected(text: &str) -> String {
         Err(e) => e.to_string(),
     }
 }
+
+/// Every lane of trial `t` on the GPU against the CPU, in whole-trial and 97-step dispatches
+/// (meals and days fall across their ends; what a lane carries is found again at each start):
+/// in f64 the same divergence and counts, mean glucose and final states to 1e-10; in f32 the mean
+/// glucose within 0.5 mg/dL on at least 90 % of the lanes (a draw at a rounding boundary may
+/// fall one step from where f64 puts it). `cpu64` is the trial's CPU f64 run; `on` runs it on a
+/// backend in a precision with a chunking.
+pub fn assert_gpu_equals_cpu(
+    t: &Trial,
+    cpu64: &aptrial::run::RunResult,
+    on: impl Fn(
+        &Trial,
+        aptrial::run::Backend,
+        aptrial::sim::Precision,
+        aptrial::backend::gpu::Chunking,
+    ) -> aptrial::run::RunResult,
+) {
+    use aptrial::backend::gpu::Chunking;
+    use aptrial::run::Backend;
+    use aptrial::sim::Precision;
+    let lanes: usize = cpu64.cohorts.iter().map(|c| c.outcomes.len()).sum();
+    for steps in [None, Some(97)] {
+        let chunking = Chunking { max_steps_per_dispatch: steps, ..Chunking::default() };
+        for p in [Precision::F64, Precision::F32] {
+            let g = on(t, Backend::Gpu, p, chunking);
+            let c = if p == Precision::F64 { cpu64.clone() } else { on(t, Backend::Cpu, p, Chunking::default()) };
+            let mut close = 0;
+            for (i, (gc, cc)) in g.cohorts.iter().zip(&c.cohorts).enumerate() {
+                for (k, (a, b)) in gc.outcomes.iter().zip(&cc.outcomes).enumerate() {
+                    let what = format!("{p:?} {steps:?} cohort {i} lane {k}");
+                    assert_eq!(a.diverged_at_min, b.diverged_at_min, "{what}");
+                    let (ma, mb) = (a.acc.s1 / a.acc.n, b.acc.s1 / b.acc.n);
+                    if p == Precision::F64 {
+                        assert_eq!([a.acc.n, a.acc.below70, a.acc.above180], [b.acc.n, b.acc.below70, b.acc.above180]);
+                        assert!((ma - mb).abs() <= 1e-10 * 120.0, "{what}: {ma} vs {mb}");
+                        for (x, y) in gc.final_state(k).iter().zip(cc.final_state(k)) {
+                            assert!((x - y).abs() <= 1e-10 * y.abs().max(1e-3), "{what}: {x} vs {y}");
+                        }
+                    } else {
+                        close += usize::from((ma - mb).abs() <= 0.5);
+                    }
+                }
+            }
+            if p == Precision::F32 {
+                assert!(close * 10 >= 9 * lanes, "{steps:?}: {close} of {lanes} lanes close in f32");
+            }
+        }
+    }
+}
+
+/// One classical RK4 step of x' = f(x) over `dt`, written plainly (the independent references'
+/// integrator).
+pub fn rk4_step<const N: usize>(f: impl Fn(&[f64; N]) -> [f64; N], x: &[f64; N], dt: f64) -> [f64; N] {
+    let add = |a: &[f64; N], h: f64, k: &[f64; N]| -> [f64; N] { std::array::from_fn(|m| a[m] + h * k[m]) };
+    let k1 = f(x);
+    let k2 = f(&add(x, dt / 2.0, &k1));
+    let k3 = f(&add(x, dt / 2.0, &k2));
+    let k4 = f(&add(x, dt, &k3));
+    std::array::from_fn(|m| x[m] + dt / 6.0 * (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m]))
+}
