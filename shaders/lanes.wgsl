@@ -49,16 +49,14 @@ fn add_if(alive: bool, acc: R, inc: R) -> R {
 fn episode_step(e: Episode, hit: bool, k: R, alive: bool) -> Episode {
     let one = R(1.0);
     let zero = R(0.0);
-    let on = e.on > R(0.5);
-    let r1 = select(zero, e.run + one, hit != on);
-    let toggle = r1 >= k;
-    let start = toggle & !on;
-    let samples = e.samples + select(zero, r1, start) + select(zero, e.run + one, on & hit);
+    let next = e.state + one;
+    let kept = (e.state >= k) & (next < k + k);
+    let state = select(select(zero, next, kept), min(next, k), hit);
+    let start = hit & (next == k);
     return Episode(
-        select(e.run, select(r1, zero, toggle), alive),
-        select(e.on, select(zero, one, toggle != on), alive),
-        select(e.count, e.count + select(zero, one, start), alive),
-        select(e.samples, samples, alive),
+        select(e.state, state, alive),
+        select(e.count, e.count + one, alive & start),
+        select(e.inside, e.inside + one, alive & (state >= k)),
     );
 }
 
@@ -85,28 +83,22 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: boo
     o.risk_hi = add_if(alive, a.risk_hi, rh);
     o.min = select(a.min, min(a.min, g), alive);
     o.max = select(a.max, max(a.max, g), alive);
-    let e54 = episode_step(Episode(a.hypo54_run, a.hypo54_on, a.hypo54_count, a.hypo54_samples), g < BELOW_54_MG_DL, k, alive);
-    o.hypo54_run = e54.run;
-    o.hypo54_on = e54.on;
+    let e54 = episode_step(Episode(a.hypo54_state, a.hypo54_count, a.hypo54_inside), g < BELOW_54_MG_DL, k, alive);
+    o.hypo54_state = e54.state;
     o.hypo54_count = e54.count;
-    o.hypo54_samples = e54.samples;
-    let e70 = episode_step(Episode(a.hypo70_run, a.hypo70_on, a.hypo70_count, a.hypo70_samples), g < BELOW_70_MG_DL, k, alive);
-    o.hypo70_run = e70.run;
-    o.hypo70_on = e70.on;
+    o.hypo54_inside = e54.inside;
+    let e70 = episode_step(Episode(a.hypo70_state, a.hypo70_count, a.hypo70_inside), g < BELOW_70_MG_DL, k, alive);
+    o.hypo70_state = e70.state;
     o.hypo70_count = e70.count;
-    o.hypo70_samples = e70.samples;
-    let e250 = episode_step(
-        Episode(a.hyper250_run, a.hyper250_on, a.hyper250_count, a.hyper250_samples), g > ABOVE_250_MG_DL, k, alive);
-    o.hyper250_run = e250.run;
-    o.hyper250_on = e250.on;
+    o.hypo70_inside = e70.inside;
+    let e250 = episode_step(Episode(a.hyper250_state, a.hyper250_count, a.hyper250_inside), g > ABOVE_250_MG_DL, k, alive);
+    o.hyper250_state = e250.state;
     o.hyper250_count = e250.count;
-    o.hyper250_samples = e250.samples;
-    let e180 = episode_step(
-        Episode(a.hyper180_run, a.hyper180_on, a.hyper180_count, a.hyper180_samples), g > ABOVE_180_MG_DL, k, alive);
-    o.hyper180_run = e180.run;
-    o.hyper180_on = e180.on;
+    o.hyper250_inside = e250.inside;
+    let e180 = episode_step(Episode(a.hyper180_state, a.hyper180_count, a.hyper180_inside), g > ABOVE_180_MG_DL, k, alive);
+    o.hyper180_state = e180.state;
     o.hyper180_count = e180.count;
-    o.hyper180_samples = e180.samples;
+    o.hyper180_inside = e180.inside;
     let fold = alive & new_day;
     o.adrr_sum = select(a.adrr_sum, a.adrr_sum + (a.day_lr + a.day_hr), fold);
     o.days = select(a.days, a.days + one, fold);

@@ -267,9 +267,10 @@ impl LaneMetrics {
         v[idx::HBGI] = a.risk_hi / n;
         v[idx::MIN] = a.min;
         v[idx::MAX] = a.max;
+        let k = episode_samples(sample_min);
         for (e, ep) in a.ep.iter().enumerate() {
             v[idx::EPISODES + e] = ep.count;
-            v[idx::EPISODE_MIN + e] = ep.samples * sample_min;
+            v[idx::EPISODE_MIN + e] = ep.samples(k) * sample_min;
         }
         // the completed days' and the last one's (it has a sample: n ≥ 2)
         v[idx::ADRR] = (a.adrr_sum + (a.day_lr + a.day_hr)) / (a.days + 1.0);

@@ -48,18 +48,29 @@ pub struct Acc<T> {
 /// (`episode_samples`, [`episode_samples`]) of consecutive samples beyond its threshold and ends
 /// with at least 15 minutes of consecutive samples back within it. Its duration runs from its
 /// first sample beyond the threshold to its last one (the shorter returns in between included, the
-/// ending 15 minutes not). WGSL twin: the `Episode` struct (generated) and `episode_step`.
+/// ending 15 minutes not): the samples after which the tracker is inside an episode are exactly
+/// that many for a closed episode (each starts k − 1 samples late and ends k samples late), and an
+/// open one's is corrected from its state ([`Episode::samples`]). WGSL twin: the `Episode` struct
+/// (generated) and `episode_step`.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Episode<T> {
-    /// Outside an episode: the consecutive samples beyond the threshold so far; inside one: the
-    /// consecutive samples back within it so far.
-    pub run: T,
-    /// 1 inside an episode, 0 outside.
-    pub on: T,
+    /// With k = `episode_samples`: below k, outside an episode, the consecutive samples beyond the
+    /// threshold so far; from k to 2k − 1, inside one, k plus the consecutive samples back within
+    /// it so far.
+    pub state: T,
     /// Episodes begun.
     pub count: T,
-    /// Samples from each episode's first sample beyond the threshold to its last.
-    pub samples: T,
+    /// Samples after which the tracker was inside an episode.
+    pub inside: T,
+}
+
+impl Episode<f64> {
+    /// The samples from each episode's first sample beyond the threshold to its last, `k`
+    /// consecutive samples starting and ending one: `inside`, plus, for an episode still open,
+    /// its first k − 1 samples less the returns since its last sample beyond (`state` − k).
+    pub fn samples(&self, k: f64) -> f64 {
+        if self.state >= k { self.inside + (2.0 * k - 1.0 - self.state) } else { self.inside }
+    }
 }
 
 /// The episode kinds, in `Acc::ep` order: (name in the metrics, threshold mg/dL, a sample below the
@@ -72,7 +83,9 @@ pub const EPISODE_KINDS: [(&str, f64, bool); EPISODES] = [
     ("hyper180", ABOVE_180_MG_DL, false),
 ];
 /// The fields of [`Episode`], in order.
-pub const EPISODE_NAMES: [&str; 4] = ["run", "on", "count", "samples"];
+pub const EPISODE_NAMES: [&str; EPISODE_FIELDS] = ["state", "count", "inside"];
+/// Number of fields of [`Episode`].
+pub const EPISODE_FIELDS: usize = 3;
 /// The consensus's minimum duration of an episode's start and of its end, minutes.
 pub const EPISODE_MIN: f64 = 15.0;
 
@@ -89,18 +102,16 @@ pub fn episode_samples(sample_min: f64) -> f64 {
 pub fn episode_step<T: Real>(e: Episode<T>, hit: bool, k: T, alive: bool) -> Episode<T> {
     let one = T::ONE;
     let zero = T::ZERO;
-    let on = e.on > T::c(0.5);
-    // outside: the run of samples beyond; inside: the run of samples back within
-    let r1 = select(hit != on, e.run + one, zero);
-    let toggle = r1 >= k;
-    let start = toggle & !on;
-    // a start counts its run; inside, a sample beyond counts itself and the returns before it
-    let samples = e.samples + select(start, r1, zero) + select(on & hit, e.run + one, zero);
+    let next = e.state + one;
+    // beyond: one more outside, the start at k, or back to k (no returns) inside; within: 0
+    // outside, one more return inside until the k-th ends the episode
+    let kept = (e.state >= k) & (next < k + k);
+    let state = select(hit, next.min(k), select(kept, next, zero));
+    let start = hit & (next == k);
     Episode {
-        run: select(alive, select(toggle, zero, r1), e.run),
-        on: select(alive, select(toggle != on, one, zero), e.on),
-        count: select(alive, e.count + select(start, one, zero), e.count),
-        samples: select(alive, samples, e.samples),
+        state: select(alive, state, e.state),
+        count: select(alive & start, e.count + one, e.count),
+        inside: select(alive & (state >= k), e.inside + one, e.inside),
     }
 }
 
@@ -116,7 +127,7 @@ pub const ACC_LAYOUT: [(&str, usize); ACC_FIELDS] = {
 };
 
 /// Number of fields of [`Acc`], in declaration order (the engine stores them in that order).
-pub const ACC_FIELDS: usize = ACC_SCALARS + EPISODES * 4 + DAY_FIELDS;
+pub const ACC_FIELDS: usize = ACC_SCALARS + EPISODES * EPISODE_FIELDS + DAY_FIELDS;
 /// The fields of the metrics over days, after the episodes.
 pub const DAY_FIELDS: usize = 6;
 /// The scalar fields of [`Acc`] before its episodes.
@@ -137,22 +148,18 @@ pub const ACC_NAMES: [&str; ACC_FIELDS] = [
     "risk_hi",
     "min",
     "max",
-    "hypo54_run",
-    "hypo54_on",
+    "hypo54_state",
     "hypo54_count",
-    "hypo54_samples",
-    "hypo70_run",
-    "hypo70_on",
+    "hypo54_inside",
+    "hypo70_state",
     "hypo70_count",
-    "hypo70_samples",
-    "hyper250_run",
-    "hyper250_on",
+    "hypo70_inside",
+    "hyper250_state",
     "hyper250_count",
-    "hyper250_samples",
-    "hyper180_run",
-    "hyper180_on",
+    "hyper250_inside",
+    "hyper180_state",
     "hyper180_count",
-    "hyper180_samples",
+    "hyper180_inside",
     "day_lr",
     "day_hr",
     "adrr_sum",
@@ -315,22 +322,18 @@ impl<T: Copy> Acc<T> {
             self.risk_hi,
             self.min,
             self.max,
-            e0.run,
-            e0.on,
+            e0.state,
             e0.count,
-            e0.samples,
-            e1.run,
-            e1.on,
+            e0.inside,
+            e1.state,
             e1.count,
-            e1.samples,
-            e2.run,
-            e2.on,
+            e1.inside,
+            e2.state,
             e2.count,
-            e2.samples,
-            e3.run,
-            e3.on,
+            e2.inside,
+            e3.state,
             e3.count,
-            e3.samples,
+            e3.inside,
             self.day_lr,
             self.day_hr,
             self.adrr_sum,
@@ -357,20 +360,16 @@ impl<T: Copy> Acc<T> {
             risk_hi,
             min,
             max,
-            r0,
-            o0,
+            t0,
             c0,
             m0,
-            r1,
-            o1,
+            t1,
             c1,
             m1,
-            r2,
-            o2,
+            t2,
             c2,
             m2,
-            r3,
-            o3,
+            t3,
             c3,
             m3,
             day_lr,
@@ -380,8 +379,8 @@ impl<T: Copy> Acc<T> {
             day_in,
             day_n,
         ] = v;
-        let e = |run, on, count, samples| Episode { run, on, count, samples };
-        let ep = [e(r0, o0, c0, m0), e(r1, o1, c1, m1), e(r2, o2, c2, m2), e(r3, o3, c3, m3)];
+        let e = |state, count, inside| Episode { state, count, inside };
+        let ep = [e(t0, c0, m0), e(t1, c1, m1), e(t2, c2, m2), e(t3, c3, m3)];
         Acc {
             n,
             below70,

@@ -84,7 +84,7 @@ struct Diff {
     lanes_with_count_diff: usize,
     lanes: usize,
     tir_points: f64,
-    /// The most any lane's episode samples (durations) differ.
+    /// The most any lane's episode trackers differ (samples inside, state).
     episode_samples_max: f64,
 }
 
@@ -120,7 +120,12 @@ fn diff(a: &RunResult, b: &RunResult) -> Diff {
                 (xa.ep[2].count, xb.ep[2].count),
                 (xa.ep[3].count, xb.ep[3].count),
             ];
-            let minutes = xa.ep.iter().zip(&xb.ep).map(|(x, y)| (x.samples - y.samples).abs()).fold(0.0, f64::max);
+            let minutes = xa
+                .ep
+                .iter()
+                .zip(&xb.ep)
+                .map(|(x, y)| (x.inside - y.inside).abs().max((x.state - y.state).abs()))
+                .fold(0.0, f64::max);
             d.episode_samples_max = d.episode_samples_max.max(minutes);
             let worst = counts.iter().map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
             d.count_max = d.count_max.max(worst);

@@ -148,7 +148,7 @@ fn episode_tracker_matches_the_run_length_count() {
             e = episode_step(e, h, k as f64, true);
         }
         let (count, samples) = episodes_of_runs(&hits, k);
-        assert_eq!((e.count, e.samples), (count as f64, samples as f64), "k {k} {hits:?}");
+        assert_eq!((e.count, e.samples(k as f64)), (count as f64, samples as f64), "k {k} {hits:?}");
         let frozen = episode_step(e, !hits.last().copied().unwrap_or(false), k as f64, false);
         assert_eq!(frozen, e);
     }

@@ -73,7 +73,7 @@ fn shared_structs_have_the_hosts_layout() {
             ("ControllerNominal", 20),
             ("PumpNominal", 1),
             ("Acc", aptrial::sim::kernel::ACC_FIELDS),
-            ("Episode", 4),
+            ("Episode", aptrial::sim::kernel::EPISODE_FIELDS),
         ] {
             let (members, span) = struct_members(&m, name);
             assert_eq!(span as usize, n * size, "{p:?} {name}");

@@ -65,7 +65,7 @@ fn allowed(p: Precision, key: &str, call: &str) -> u64 {
 const RECORDS: usize = 600;
 
 const GRID: Ty = Ty::Struct("Grid", &[("dt", 0), ("half_dt", 0), ("dt_6", 0)]);
-const EPISODE: Ty = Ty::Struct("Episode", &[("run", 0), ("on", 0), ("count", 0), ("samples", 0)]);
+const EPISODE: Ty = Ty::Struct("Episode", &[("state", 0), ("count", 0), ("inside", 0)]);
 
 fn st<F: Fields>(name: &'static str) -> Ty {
     Ty::Struct(name, F::LAYOUT)
@@ -202,9 +202,9 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
         (
             Probe::new("episode_step", &[EPISODE, Ty::Bool, r, Ty::Bool], EPISODE),
             Box::new(|x: &[T]| {
-                let e = Episode { run: x[0], on: x[1], count: x[2], samples: x[3] };
-                let e = episode_step(e, bool_of(x[4]), x[5], bool_of(x[6]));
-                vec![e.run, e.on, e.count, e.samples]
+                let e = Episode { state: x[0], count: x[1], inside: x[2] };
+                let e = episode_step(e, bool_of(x[3]), x[4], bool_of(x[5]));
+                vec![e.state, e.count, e.inside]
             }),
         ),
         (
