@@ -292,12 +292,7 @@ fn lane_k_is_one_patient_for_any_lane_count_dispatch_and_backend() {
     let t = mixed(24);
     let all = cpu(&t, 0);
     let few = cpu(&mixed(5), 0);
-    for (a, b) in all.cohorts.iter().zip(&few.cohorts) {
-        for k in 0..5 {
-            assert_eq!(a.outcomes[k].acc.to_array(), b.outcomes[k].acc.to_array(), "lane {k}");
-            assert_eq!(a.final_state(k), b.final_state(k), "lane {k}");
-        }
-    }
+    crate::common::assert_same_first_lanes(&all, &few, 5);
     if crate::gpu::gpu_engine(Precision::F64).is_none() {
         return;
     }

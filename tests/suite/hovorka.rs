@@ -84,6 +84,19 @@ fn paper_steady_insulin(p: &HovorkaParams, g: f64) -> f64 {
     i
 }
 
+/// The day tests' patient (the mean subject at 82 kg), its glucose volume VG (L) and its steady
+/// state at 140 mg/dL: [Q1, Q2, S1, S2, I, x1, x2, x3, D1, D2].
+fn paper_start() -> (HovorkaParams, f64, [f64; 10]) {
+    let mut p = mean_subject();
+    p.weight_kg = 82.0;
+    let vg = p.vg * p.weight_kg;
+    let g0 = 140.0 / MG_DL_PER_MMOL_L;
+    let i = paper_steady_insulin(&p, g0);
+    let (x1, x2, x3) = (p.sit * i, p.sid * i, p.sie * i);
+    let s = p.ke * i * p.vi * p.weight_kg * p.tmax_i_min;
+    (p, vg, [g0 * vg, x1 * g0 * vg / (p.k12 + x2), s, s, i, x1, x2, x3, 0.0, 0.0])
+}
+
 #[test]
 fn the_right_hand_side_is_hovorkas_equations() {
     let pop = Population::shipped().unwrap();
@@ -178,14 +191,7 @@ fn a_day_on_the_engine_is_an_independent_rk4_of_the_paper() {
     let j = c.trace_names.iter().position(|n| n == "g_mg_dl").unwrap();
     let got: Vec<f64> = c.traces[0].samples().map(|s| s[j]).collect();
     // the paper's model from its steady state at 140 mg/dL, 0.55 U/h, the meals into D1
-    let mut p = mean_subject();
-    p.weight_kg = 82.0;
-    let vg = p.vg * p.weight_kg;
-    let g0 = 140.0 / MG_DL_PER_MMOL_L;
-    let i = paper_steady_insulin(&p, g0);
-    let (x1, x2, x3) = (p.sit * i, p.sid * i, p.sie * i);
-    let s = p.ke * i * p.vi * p.weight_kg * p.tmax_i_min;
-    let mut x = [g0 * vg, x1 * g0 * vg / (p.k12 + x2), s, s, i, x1, x2, x3, 0.0, 0.0];
+    let (p, vg, mut x) = paper_start();
     let u = 0.55 * 1000.0 / 60.0;
     let dt = 1.0;
     let mut want = Vec::new();
@@ -225,19 +231,13 @@ fn a_circadian_day_on_the_engine_is_an_independent_rk4_of_the_paper() {
     let r = on(&t, Backend::Cpu, Precision::F64, lanes);
     let c = &r.cohorts[0];
     let j = c.trace_names.iter().position(|n| n == "g_mg_dl").unwrap();
-    let mut p0 = mean_subject();
-    p0.weight_kg = 82.0;
-    let vg = p0.vg * p0.weight_kg;
-    let g0 = 140.0 / MG_DL_PER_MMOL_L;
-    let i = paper_steady_insulin(&p0, g0);
-    let (x1, x2, x3) = (p0.sit * i, p0.sid * i, p0.sie * i);
-    let s = p0.ke * i * p0.vi * p0.weight_kg * p0.tmax_i_min;
+    let (p0, vg, x0) = paper_start();
     let u = 0.55 * 1000.0 / 60.0;
     let mut ends = Vec::new();
     for lane in 0..lanes {
         let z = aptrial::sim::random::normal_f64(t.seed, 0, lane, aptrial::sim::random::CIRCADIAN, 0);
         let scale = (1.0 + 0.5 * z).max(0.0);
-        let mut x = [g0 * vg, x1 * g0 * vg / (p0.k12 + x2), s, s, i, x1, x2, x3, 0.0, 0.0];
+        let mut x = x0;
         let mut want = Vec::new();
         for n in 0..1440 {
             if n == 420 || n == 725 {

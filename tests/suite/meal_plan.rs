@@ -246,12 +246,7 @@ fn lane_ks_meals_are_the_same_for_any_lane_count_dispatch_and_backend() {
     let t = with_plan();
     let all = cpu(&t);
     let few = cpu(&trial(&format!("{HEAD}{PLAN}").replace("lanes = 24", "lanes = 7")));
-    for (a, b) in all.cohorts.iter().zip(&few.cohorts) {
-        for k in 0..7 {
-            assert_eq!(a.outcomes[k].acc.to_array(), b.outcomes[k].acc.to_array(), "lane {k}");
-            assert_eq!(a.final_state(k), b.final_state(k), "lane {k}");
-        }
-    }
+    crate::common::assert_same_first_lanes(&all, &few, 7);
     if crate::gpu::gpu_engine(Precision::F64).is_none() {
         return;
     }

@@ -70,6 +70,17 @@ pub fn rejected(text: &str) -> String {
     }
 }
 
+/// The first `lanes` lanes of each cohort of `few` (a run of the same trial with fewer lanes)
+/// are those of `all` bit for bit: their accumulators and final states.
+pub fn assert_same_first_lanes(all: &aptrial::run::RunResult, few: &aptrial::run::RunResult, lanes: usize) {
+    for (a, b) in all.cohorts.iter().zip(&few.cohorts) {
+        for k in 0..lanes {
+            assert_eq!(a.outcomes[k].acc.to_array(), b.outcomes[k].acc.to_array(), "lane {k}");
+            assert_eq!(a.final_state(k), b.final_state(k), "lane {k}");
+        }
+    }
+}
+
 /// Every lane of trial `t` on the GPU against the CPU, in whole-trial and 97-step dispatches
 /// (meals and days fall across their ends; what a lane carries is found again at each start):
 /// in f64 the same divergence and counts, mean glucose and final states to 1e-10; in f32 the mean
