@@ -42,7 +42,7 @@ fn risk_of(llg: R) -> R {
 
 // Twin: the `add` closure of kernel::accumulate_risk.
 fn add_if(alive: bool, acc: R, inc: R) -> R {
-    return select(acc, acc + inc, alive);
+    return acc + select(R(0.0), inc, alive);
 }
 
 // Twin: kernel::episode_step (the episode tracker after a sample beyond its threshold or not).
@@ -54,9 +54,9 @@ fn episode_step(e: Episode, hit: bool, k: R, alive: bool) -> Episode {
     let state = select(select(zero, next, kept), min(next, k), hit);
     let start = hit & (next == k);
     return Episode(
-        select(e.state, state, alive),
-        select(e.count, e.count + one, alive & start),
-        select(e.inside, e.inside + one, alive & (state >= k)),
+        e.state + select(zero, state - e.state, alive),
+        e.count + select(zero, one, alive & start),
+        e.inside + select(zero, one, alive & (state >= k)),
     );
 }
 
@@ -76,7 +76,8 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: boo
     o.above180 = add_if(alive, a.above180, select(zero, one, g > ABOVE_180_MG_DL));
     o.above250 = add_if(alive, a.above250, select(zero, one, g > ABOVE_250_MG_DL));
     o.s1 = add_if(alive, a.s1, dg);
-    o.s2 = select(a.s2, fma(dg, dg, a.s2), alive);
+    let dga = select(zero, dg, alive);
+    o.s2 = fma(dga, dga, a.s2);
     let rl = select(zero, r, f < zero);
     let rh = select(zero, r, f > zero);
     o.risk_lo = add_if(alive, a.risk_lo, rl);
@@ -100,8 +101,8 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: boo
     o.hyper180_count = e180.count;
     o.hyper180_inside = e180.inside;
     let fold = alive & new_day;
-    o.adrr_sum = select(a.adrr_sum, a.adrr_sum + (a.day_lr + a.day_hr), fold);
-    o.days = select(a.days, a.days + one, fold);
+    o.adrr_sum = a.adrr_sum + select(zero, a.day_lr + a.day_hr, fold);
+    o.days = a.days + select(zero, one, fold);
     o.day_lr = select(a.day_lr, select(max(a.day_lr, rl), rl, new_day), alive);
     o.day_hr = select(a.day_hr, select(max(a.day_hr, rh), rh, new_day), alive);
     let inside = select(one, zero, (g < BELOW_70_MG_DL) | (g > ABOVE_180_MG_DL));

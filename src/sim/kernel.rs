@@ -108,10 +108,11 @@ pub fn episode_step<T: Real>(e: Episode<T>, hit: bool, k: T, alive: bool) -> Epi
     let kept = (e.state >= k) & (next < k + k);
     let state = select(hit, next.min(k), select(kept, next, zero));
     let start = hit & (next == k);
+    // unchanged unless alive, as increments (exact on these small integers): see `accumulate_risk`
     Episode {
-        state: select(alive, state, e.state),
-        count: select(alive & start, e.count + one, e.count),
-        inside: select(alive & (state >= k), e.inside + one, e.inside),
+        state: e.state + select(alive, state - e.state, zero),
+        count: e.count + select(alive & start, one, zero),
+        inside: e.inside + select(alive & (state >= k), one, zero),
     }
 }
 
@@ -260,7 +261,11 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     let zero = T::ZERO;
     let r = T::c(RISK_WEIGHT) * f * f;
     let dg = g - shift;
-    let add = |acc: T, inc: T| select(alive, acc + inc, acc);
+    // a living lane's increments, 0 for the others: added unconditionally, so that the CPU
+    // engine stores each row back with a plain store, not a masked one (on AVX2 a `vmaskmovpd`
+    // for each `select(alive, new, old)` written back to its row: a fifth of a run's time there;
+    // README, "The consensus metrics' cost"). The same values: no accumulator is ever −0.
+    let add = |acc: T, inc: T| acc + select(alive, inc, zero);
     a.n = add(a.n, one);
     a.below70 = add(a.below70, select(g < T::c(BELOW_70_MG_DL), one, zero));
     a.below54 = add(a.below54, select(g < T::c(BELOW_54_MG_DL), one, zero));
@@ -269,7 +274,8 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     a.above180 = add(a.above180, select(g > T::c(ABOVE_180_MG_DL), one, zero));
     a.above250 = add(a.above250, select(g > T::c(ABOVE_250_MG_DL), one, zero));
     a.s1 = add(a.s1, dg);
-    a.s2 = select(alive, dg.fma(dg, a.s2), a.s2);
+    let dga = select(alive, dg, zero);
+    a.s2 = dga.fma(dga, a.s2);
     let (rl, rh) = (select(f < zero, r, zero), select(f > zero, r, zero));
     a.risk_lo = add(a.risk_lo, rl);
     a.risk_hi = add(a.risk_hi, rh);
@@ -281,8 +287,8 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     a.ep[3] = episode_step(a.ep[3], g > T::c(ABOVE_180_MG_DL), k, alive);
     // the day: a new one folds the last one's maxima and starts again from this sample
     let fold = alive & new_day;
-    a.adrr_sum = select(fold, a.adrr_sum + (a.day_lr + a.day_hr), a.adrr_sum);
-    a.days = select(fold, a.days + one, a.days);
+    a.adrr_sum = a.adrr_sum + select(fold, a.day_lr + a.day_hr, zero);
+    a.days = a.days + select(fold, one, zero);
     a.day_lr = select(alive, select(new_day, rl, a.day_lr.max(rl)), a.day_lr);
     a.day_hr = select(alive, select(new_day, rh, a.day_hr.max(rh)), a.day_hr);
     let inside = select((g < T::c(BELOW_70_MG_DL)) | (g > T::c(ABOVE_180_MG_DL)), zero, one);
