@@ -287,8 +287,8 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     a.ep[3] = episode_step(a.ep[3], g > T::c(ABOVE_180_MG_DL), k, alive);
     // the day: a new one folds the last one's maxima and starts again from this sample
     let fold = alive & new_day;
-    a.adrr_sum = a.adrr_sum + select(fold, a.day_lr + a.day_hr, zero);
-    a.days = a.days + select(fold, one, zero);
+    a.adrr_sum += select(fold, a.day_lr + a.day_hr, zero);
+    a.days += select(fold, one, zero);
     a.day_lr = select(alive, select(new_day, rl, a.day_lr.max(rl)), a.day_lr);
     a.day_hr = select(alive, select(new_day, rh, a.day_hr.max(rh)), a.day_hr);
     let inside = select((g < T::c(BELOW_70_MG_DL)) | (g > T::c(ABOVE_180_MG_DL)), zero, one);
