@@ -82,8 +82,8 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: boo
     let rh = select(zero, r, f > zero);
     o.risk_lo = add_if(alive, a.risk_lo, rl);
     o.risk_hi = add_if(alive, a.risk_hi, rh);
-    o.min = select(a.min, min(a.min, g), alive);
-    o.max = select(a.max, max(a.max, g), alive);
+    o.min = min(a.min, select(ACC_EXTREME, g, alive));
+    o.max = max(a.max, select(-ACC_EXTREME, g, alive));
     let e54 = episode_step(Episode(a.hypo54_state, a.hypo54_count, a.hypo54_inside), g < BELOW_54_MG_DL, k, alive);
     o.hypo54_state = e54.state;
     o.hypo54_count = e54.count;
@@ -103,11 +103,11 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: boo
     let fold = alive & new_day;
     o.adrr_sum = a.adrr_sum + select(zero, a.day_lr + a.day_hr, fold);
     o.days = a.days + select(zero, one, fold);
-    o.day_lr = select(a.day_lr, select(max(a.day_lr, rl), rl, new_day), alive);
-    o.day_hr = select(a.day_hr, select(max(a.day_hr, rh), rh, new_day), alive);
+    o.day_lr = select(max(a.day_lr, select(zero, rl, alive)), rl, fold);
+    o.day_hr = select(max(a.day_hr, select(zero, rh, alive)), rh, fold);
     let inside = select(one, zero, (g < BELOW_70_MG_DL) | (g > ABOVE_180_MG_DL));
-    o.day_in = select(a.day_in, select(a.day_in + inside, inside, new_day), alive);
-    o.day_n = select(a.day_n, select(a.day_n + one, one, new_day), alive);
+    o.day_in = select(add_if(alive, a.day_in, inside), inside, fold);
+    o.day_n = select(add_if(alive, a.day_n, one), one, fold);
     return o;
 }
 

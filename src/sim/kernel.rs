@@ -245,6 +245,10 @@ pub fn new_day(k: usize, day: usize) -> bool {
     k > 0 && k.is_multiple_of(day.max(1))
 }
 
+/// The extremes' start values (`Acc::empty`): min at +this, max at −this, so the first sample sets
+/// both; finite and in f32's range, so WGSL can write them.
+pub const ACC_EXTREME: f64 = 3.0e38;
+
 /// Adds the sample `g` (mg/dL) to the accumulators when `alive`; `k` is [`episode_samples`],
 /// `new_day` whether the sample starts a new day ([`new_day`]). WGSL twin: the sample stages of
 /// `body_U` (src/backend/gpu/bodies.rs), which end in `accumulate_risk`.
@@ -279,21 +283,25 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     let (rl, rh) = (select(f < zero, r, zero), select(f > zero, r, zero));
     a.risk_lo = add(a.risk_lo, rl);
     a.risk_hi = add(a.risk_hi, rh);
-    a.min = select(alive, a.min.min(g), a.min);
-    a.max = select(alive, a.max.max(g), a.max);
+    // the extremes the same way: a lane that is not alive meets ±ACC_EXTREME, which changes
+    // neither (they start there and only move inwards)
+    let big = T::c(ACC_EXTREME);
+    a.min = a.min.min(select(alive, g, big));
+    a.max = a.max.max(select(alive, g, -big));
     a.ep[0] = episode_step(a.ep[0], g < T::c(BELOW_54_MG_DL), k, alive);
     a.ep[1] = episode_step(a.ep[1], g < T::c(BELOW_70_MG_DL), k, alive);
     a.ep[2] = episode_step(a.ep[2], g > T::c(ABOVE_250_MG_DL), k, alive);
     a.ep[3] = episode_step(a.ep[3], g > T::c(ABOVE_180_MG_DL), k, alive);
-    // the day: a new one folds the last one's maxima and starts again from this sample
+    // the day: a new one folds the last one's maxima and starts again from this sample; the
+    // risks are never negative, so a lane that is not alive meets 0 in the max
     let fold = alive & new_day;
     a.adrr_sum += select(fold, a.day_lr + a.day_hr, zero);
     a.days += select(fold, one, zero);
-    a.day_lr = select(alive, select(new_day, rl, a.day_lr.max(rl)), a.day_lr);
-    a.day_hr = select(alive, select(new_day, rh, a.day_hr.max(rh)), a.day_hr);
+    a.day_lr = select(fold, rl, a.day_lr.max(select(alive, rl, zero)));
+    a.day_hr = select(fold, rh, a.day_hr.max(select(alive, rh, zero)));
     let inside = select((g < T::c(BELOW_70_MG_DL)) | (g > T::c(ABOVE_180_MG_DL)), zero, one);
-    a.day_in = select(alive, select(new_day, inside, a.day_in + inside), a.day_in);
-    a.day_n = select(alive, select(new_day, one, a.day_n + one), a.day_n);
+    a.day_in = select(fold, inside, add(a.day_in, inside));
+    a.day_n = select(fold, one, add(a.day_n, one));
 }
 
 /// The glucose and insulin histogram buckets (`crate::metrics::bands`) of a sample of glucose `g` (mg/dL)
@@ -420,6 +428,6 @@ impl<T: Copy> Acc<T> {
 impl<T: Real> Acc<T> {
     /// Empty accumulators (min at +huge, max at −huge so the first sample sets both).
     pub fn empty() -> Self {
-        Acc { min: T::c(3.0e38), max: T::c(-3.0e38), ..Default::default() }
+        Acc { min: T::c(ACC_EXTREME), max: T::c(-ACC_EXTREME), ..Default::default() }
     }
 }

@@ -365,8 +365,8 @@ fn shipped_trials_give_the_pinned_bytes() {
         .collect();
     for (g, want) in got.iter().zip(PINS) {
         assert_eq!(
-            (g.2, g.3, g.4),
-            (want.2, want.3, want.4),
+            (g.2, g.3, g.4, g.5),
+            (want.2, want.3, want.4, want.5),
             "{} {} changed; the table now would be:\n{table}",
             g.0,
             g.1

@@ -565,6 +565,7 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("ABOVE_180_MG_DL", kernel::ABOVE_180_MG_DL),
         ("ABOVE_140_MG_DL", kernel::ABOVE_140_MG_DL),
         ("ABOVE_250_MG_DL", kernel::ABOVE_250_MG_DL),
+        ("ACC_EXTREME", kernel::ACC_EXTREME),
         ("MU_PER_UU", crate::parts::model::hovorka::MU_PER_UU),
         ("NO_MEAL_STEP", NO_MEAL_STEP),
     ];
