@@ -40,9 +40,9 @@ fn risk_of(llg: R) -> R {
     return RISK_SCALE * (real_exp(RISK_EXPONENT * llg) - RISK_OFFSET);
 }
 
-// Twin: the `add` closure of kernel::accumulate_risk.
-fn add_if(alive: bool, acc: R, inc: R) -> R {
-    return acc + select(R(0.0), inc, alive);
+// Twin: kernel::add_if (acc + inc where m, as an increment added unconditionally).
+fn add_if(m: bool, acc: R, inc: R) -> R {
+    return acc + select(R(0.0), inc, m);
 }
 
 // Twin: kernel::episode_step (the episode tracker after a sample beyond its threshold or not).
@@ -54,9 +54,9 @@ fn episode_step(e: Episode, hit: bool, k: R, alive: bool) -> Episode {
     let state = select(select(zero, next, kept), min(next, k), hit);
     let start = hit & (next == k);
     return Episode(
-        e.state + select(zero, state - e.state, alive),
-        e.count + select(zero, one, alive & start),
-        e.inside + select(zero, one, alive & (state >= k)),
+        add_if(alive, e.state, state - e.state),
+        add_if(alive & start, e.count, one),
+        add_if(alive & (state >= k), e.inside, one),
     );
 }
 
@@ -101,8 +101,8 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: boo
     o.hyper180_count = e180.count;
     o.hyper180_inside = e180.inside;
     let fold = alive & new_day;
-    o.adrr_sum = a.adrr_sum + select(zero, a.day_lr + a.day_hr, fold);
-    o.days = a.days + select(zero, one, fold);
+    o.adrr_sum = add_if(fold, a.adrr_sum, a.day_lr + a.day_hr);
+    o.days = add_if(fold, a.days, one);
     o.day_lr = select(max(a.day_lr, select(zero, rl, alive)), rl, fold);
     o.day_hr = select(max(a.day_hr, select(zero, rh, alive)), rh, fold);
     let inside = select(one, zero, (g < BELOW_70_MG_DL) | (g > ABOVE_180_MG_DL));

@@ -95,6 +95,16 @@ pub fn episode_samples(sample_min: f64) -> f64 {
     (EPISODE_MIN / sample_min - 1e-9).ceil().max(1.0)
 }
 
+/// `acc + inc` where `m`, else `acc`, as `acc + select(m, inc, 0)`: the accumulators change by
+/// increments added unconditionally, so that the CPU engine stores each row back with a plain
+/// store, not a masked one (on AVX2 a `vmaskmovpd` for each `select(m, new, old)` written back to
+/// its row: a fifth of a run's time there; README, "The consensus metrics' cost"). The same value
+/// wherever acc is not −0, which no accumulator ever is. WGSL twin: `add_if` in shaders/lanes.wgsl.
+#[inline(always)]
+pub fn add_if<T: Real>(m: bool, acc: T, inc: T) -> T {
+    acc + select(m, inc, T::ZERO)
+}
+
 /// The episode tracker `e` after a sample that is beyond its threshold (`hit`) or not, with `k`
 /// consecutive samples starting and ending an episode; unchanged unless `alive`.
 /// WGSL twin: `episode_step` in shaders/lanes.wgsl.
@@ -108,11 +118,11 @@ pub fn episode_step<T: Real>(e: Episode<T>, hit: bool, k: T, alive: bool) -> Epi
     let kept = (e.state >= k) & (next < k + k);
     let state = select(hit, next.min(k), select(kept, next, zero));
     let start = hit & (next == k);
-    // unchanged unless alive, as increments (exact on these small integers): see `accumulate_risk`
+    // unchanged unless alive, as increments (exact on these small integers)
     Episode {
-        state: e.state + select(alive, state - e.state, zero),
-        count: e.count + select(alive & start, one, zero),
-        inside: e.inside + select(alive & (state >= k), one, zero),
+        state: add_if(alive, e.state, state - e.state),
+        count: add_if(alive & start, e.count, one),
+        inside: add_if(alive & (state >= k), e.inside, one),
     }
 }
 
@@ -265,11 +275,8 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     let zero = T::ZERO;
     let r = T::c(RISK_WEIGHT) * f * f;
     let dg = g - shift;
-    // a living lane's increments, 0 for the others: added unconditionally, so that the CPU
-    // engine stores each row back with a plain store, not a masked one (on AVX2 a `vmaskmovpd`
-    // for each `select(alive, new, old)` written back to its row: a fifth of a run's time there;
-    // README, "The consensus metrics' cost"). The same values: no accumulator is ever −0.
-    let add = |acc: T, inc: T| acc + select(alive, inc, zero);
+    // a living lane's increments (`add_if`)
+    let add = |acc: T, inc: T| add_if(alive, acc, inc);
     a.n = add(a.n, one);
     a.below70 = add(a.below70, select(g < T::c(BELOW_70_MG_DL), one, zero));
     a.below54 = add(a.below54, select(g < T::c(BELOW_54_MG_DL), one, zero));
@@ -295,8 +302,8 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     // the day: a new one folds the last one's maxima and starts again from this sample; the
     // risks are never negative, so a lane that is not alive meets 0 in the max
     let fold = alive & new_day;
-    a.adrr_sum += select(fold, a.day_lr + a.day_hr, zero);
-    a.days += select(fold, one, zero);
+    a.adrr_sum = add_if(fold, a.adrr_sum, a.day_lr + a.day_hr);
+    a.days = add_if(fold, a.days, one);
     a.day_lr = select(fold, rl, a.day_lr.max(select(alive, rl, zero)));
     a.day_hr = select(fold, rh, a.day_hr.max(select(alive, rh, zero)));
     let inside = select((g < T::c(BELOW_70_MG_DL)) | (g > T::c(ABOVE_180_MG_DL)), zero, one);

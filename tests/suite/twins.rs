@@ -28,8 +28,8 @@ use aptrial::run::Engine;
 use aptrial::sim::Precision;
 use aptrial::sim::circadian::{circadian_factor, circadian_scale};
 use aptrial::sim::kernel::{
-    ACC_FIELDS, ACC_LAYOUT, Acc, Episode, accumulate_risk, band_buckets, episode_step, flush_value, risk_f, risk_ln,
-    risk_ln_ln, risk_of,
+    ACC_FIELDS, ACC_LAYOUT, Acc, Episode, accumulate_risk, add_if, band_buckets, episode_step, flush_value, risk_f,
+    risk_ln, risk_ln_ln, risk_of,
 };
 use aptrial::sim::plan::{PlanDraw, PlanEntry, plan_meal};
 use aptrial::sim::real::Real;
@@ -199,6 +199,7 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
                 a.to_array().to_vec()
             }),
         ),
+        (Probe::new("add_if", &[Ty::Bool, r, r], r), Box::new(|x: &[T]| vec![add_if(bool_of(x[0]), x[1], x[2])])),
         (
             Probe::new("episode_step", &[EPISODE, Ty::Bool, r, Ty::Bool], EPISODE),
             Box::new(|x: &[T]| {
