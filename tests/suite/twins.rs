@@ -199,7 +199,6 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
                 a.to_array().to_vec()
             }),
         ),
-        (Probe::new("add_if", &[Ty::Bool, r, r], r), Box::new(|x: &[T]| vec![add_if(bool_of(x[0]), x[1], x[2])])),
         (
             Probe::new("episode_step", &[EPISODE, Ty::Bool, r, Ty::Bool], EPISODE),
             Box::new(|x: &[T]| {
@@ -301,6 +300,8 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
         ),
         (Probe::new("circadian_scale", &[r, r], r), Box::new(|x: &[T]| vec![circadian_scale(x[0], x[1])])),
         (Probe::new("circadian_factor", &[r, r], r), Box::new(|x: &[T]| vec![circadian_factor(x[0], x[1])])),
+        // last, so that every probe above keeps its records (a probe's seed is its position)
+        (Probe::new("add_if", &[Ty::Bool, r, r], r), Box::new(|x: &[T]| vec![add_if(bool_of(x[0]), x[1], x[2])])),
     ]
 }
 
