@@ -279,7 +279,8 @@ fn in_box<T: Real, L: Loop>(b: &Block<T>, i: usize) -> bool {
 }
 
 /// At a sample instant (and at the end of the trial): marks every living lane whose state is
-/// outside the box as diverged at step `now`, then flushes its tiny states to 0 (`flush_value`).
+/// outside the box as diverged at step `now`, then flushes its tiny states to 0 (`flush_value`;
+/// the states of parts that flush, `Part::FLUSHED`).
 /// WGSL twin: `check_box` in shaders/lanes.wgsl.
 #[inline(always)]
 fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
@@ -288,10 +289,18 @@ fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
         let st = &mut b.rows[Rows::<L>::STATUS][i];
         *st = select(out, now, *st);
     }
-    // the flush, row by row (one vectorized pass per state)
-    for row in b.rows[Rows::<L>::STATES..Rows::<L>::U].iter_mut() {
-        for v in row.iter_mut() {
-            *v = flush_value(*v, true);
+    // the flush, row by row (one vectorized pass per state) over the parts that flush
+    let r = |p: usize, q: usize, flushed: bool| if flushed { p..q } else { p..p };
+    for rows in [
+        r(Rows::<L>::MS, Rows::<L>::SS, L::M::FLUSHED),
+        r(Rows::<L>::SS, Rows::<L>::PS, L::S::FLUSHED),
+        r(Rows::<L>::PS, Rows::<L>::CS, L::P::FLUSHED),
+        r(Rows::<L>::CS, Rows::<L>::U, L::C::FLUSHED),
+    ] {
+        for row in b.rows[rows].iter_mut() {
+            for v in row.iter_mut() {
+                *v = flush_value(*v, true);
+            }
         }
     }
 }
@@ -729,5 +738,31 @@ fn run_loop<T: Real + Uniform, L: Loop>(
         traces: part.traces,
         trace_names: crate::sim::trace_names::<L>(),
         day_tir: if part.day_tir.is_empty() { vec![0; DAY_TIR_BINS] } else { part.day_tir },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::parts::controller::pid::Pid;
+    use crate::parts::model::ivp::Ivp;
+    use crate::parts::pump::quantized::QuantizedPump;
+    use crate::parts::sensor::cgm::Cgm;
+
+    /// The box check flushes the states of the parts that say FLUSHED (the model's, PID's) and
+    /// leaves those of the parts that do not (the CGM's, the quantized pump's), on every lane.
+    #[test]
+    fn check_box_flushes_the_flushed_parts_only() {
+        type L = (Ivp, Cgm, QuantizedPump, Pid);
+        const { assert!(Ivp::FLUSHED && Pid::FLUSHED && !Cgm::FLUSHED && !QuantizedPump::FLUSHED) };
+        let mut b = Box::new(Block { rows: [[1e-31f64; B]; MAX_ROWS] });
+        b.rows[Rows::<L>::STATUS] = [-1.0; B];
+        check_box::<f64, L>(&mut b, 7.0);
+        for (r, row) in b.rows.iter().enumerate().take(Rows::<L>::U).skip(Rows::<L>::STATES) {
+            let kept = (Rows::<L>::SS..Rows::<L>::CS).contains(&r);
+            let want = if kept { 1e-31 } else { 0.0 };
+            assert!(row.iter().all(|&v| v == want), "row {r}: {:e}", row[0]);
+        }
+        assert_eq!(Rows::<L>::CS - Rows::<L>::SS, 5 + 3);
     }
 }

@@ -93,6 +93,13 @@ pub trait Part: 'static + Send + Sync {
     const FIELDS: &'static [&'static str];
     /// The WGSL module (`shaders/parts/<slot>/<kind>.wgsl`).
     const WGSL: &'static str;
+    /// Whether its states are flushed to 0 below `kernel::FLUSH_BELOW` at each box check
+    /// (`kernel::flush_value`; WGSL: the generated `<Slot>State_flush`): true for states that can
+    /// decay towards 0 (an emptying gut, clearing insulin, an observer's error). A part whose
+    /// states are renewed or held away from 0 (a sensor's readings and noise, a pump's
+    /// remainders) says false, and both engines skip its states: the flush is a pass over every
+    /// flushed state of every lane at every sample.
+    const FLUSHED: bool = true;
     /// The table as written (serde, unknown keys rejected).
     type File: serde::de::DeserializeOwned;
     /// The checked parameters.

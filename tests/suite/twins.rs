@@ -23,7 +23,7 @@ use aptrial::parts::pump::ideal::{IdealPump, IdealPumpNominal};
 use aptrial::parts::pump::quantized::{QuantizedNominal, QuantizedPump, QuantizedState};
 use aptrial::parts::sensor::cgm::{Cgm, CgmLane, CgmNominal, CgmState};
 use aptrial::parts::sensor::ideal::IdealSensor;
-use aptrial::parts::{Controller, Empty, Fields, Grid, Model, Pump, Sensor};
+use aptrial::parts::{Controller, Empty, Fields, Grid, Model, Part, Pump, Sensor};
 use aptrial::run::Engine;
 use aptrial::sim::Precision;
 use aptrial::sim::circadian::{circadian_factor, circadian_scale};
@@ -408,7 +408,28 @@ fn cgm_quantized_pid_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
                 flat(&plan_meal(&e, x[npe], x[npe + 1], x[npe + 2], x[npe + 3]))
             }),
         ),
+        // last, so that every probe above keeps its records (a probe's seed is its position):
+        // the flush of each part's states, none for the parts that say FLUSHED = false
+        (
+            Probe::new("SensorState_flush", &[ss, Ty::Bool], ss),
+            Box::new(move |x: &[T]| flush_twin(x, nss, Cgm::FLUSHED)),
+        ),
+        (
+            Probe::new("PumpState_flush", &[ps, Ty::Bool], ps),
+            Box::new(move |x: &[T]| flush_twin(x, nps, QuantizedPump::FLUSHED)),
+        ),
+        (
+            Probe::new("ControllerState_flush", &[cs, Ty::Bool], cs),
+            Box::new(move |x: &[T]| flush_twin(x, ncs, Pid::FLUSHED)),
+        ),
     ]
+}
+
+/// Twin of a generated `<Slot>State_flush` on a record of `n` states and `due`: the CPU
+/// engine's flush (`check_box`) of a part with `flushed` (its `Part::FLUSHED`).
+fn flush_twin<T: Real>(x: &[T], n: usize, flushed: bool) -> Vec<T> {
+    let due = bool_of(x[n]);
+    (0..n).map(|k| if flushed { flush_value(x[k], due) } else { x[k] }).collect()
 }
 
 /// `basal_bolus`'s functions.

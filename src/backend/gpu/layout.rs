@@ -325,8 +325,9 @@ const ENGINE_NOMINAL: [&str; 6] =
     ["grid.dt", "grid.half_dt", "grid.dt_6", "g_shift", "u_bucket_scale", "episode_samples"];
 
 /// `<name>_axpy`, `<name>_bounded` and `<name>_flush` for struct F (twins: `parts::axpy`,
-/// `parts::bounded`, `kernel::flush_value` on each state).
-pub fn helpers<F: Fields>(name: &str) -> String {
+/// `parts::bounded`, `kernel::flush_value` on each state, or none unless `flushed`: the part's
+/// `Part::FLUSHED`).
+pub fn helpers<F: Fields>(name: &str, flushed: bool) -> String {
     let mut o = String::new();
     let elems = |e: &dyn Fn(&str) -> String| -> String {
         wgsl_construct::<F>(name, &mut |j| {
@@ -350,11 +351,15 @@ pub fn helpers<F: Fields>(name: &str) -> String {
     }
     let _ = writeln!(o, "fn {name}_bounded(s: {name}) -> bool {{\n    return {};\n}}", all.join("\n        & "));
     let _ = writeln!(o, "fn {name}_flush(s: {name}, due: bool) -> {name} {{");
-    let _ = writeln!(
-        o,
-        "    return {};\n}}",
-        elems(&|f| format!("select(s.{f}, 0.0, due & (s.{f} > -FLUSH_BELOW) & (s.{f} < FLUSH_BELOW))"))
-    );
+    if flushed {
+        let _ = writeln!(
+            o,
+            "    return {};\n}}",
+            elems(&|f| format!("select(s.{f}, 0.0, due & (s.{f} > -FLUSH_BELOW) & (s.{f} < FLUSH_BELOW))"))
+        );
+    } else {
+        let _ = writeln!(o, "    return s;\n}}");
+    }
     o
 }
 
@@ -392,7 +397,7 @@ pub fn loop_layout<L: Loop>() -> LoopLayout {
             structs += &wgsl_struct::<N<$p>>(concat!($name, "Nominal"));
             structs += &wgsl_struct::<La<$p>>(concat!($name, "Lane"));
             structs += &wgsl_struct::<St<$p>>(concat!($name, "State"));
-            structs += &helpers::<St<$p>>(concat!($name, "State"));
+            structs += &helpers::<St<$p>>(concat!($name, "State"), <$p as Part>::FLUSHED);
             structs += &<$p as Part>::wgsl_types();
         }};
     }

@@ -53,7 +53,7 @@ impl Part for Ivp {
 
     fn wgsl_types() -> String {
         crate::parts::fields::wgsl_struct::<Core<f64>>("IvpCore")
-            + &crate::backend::gpu::layout::helpers::<Core<f64>>("IvpCore")
+            + &crate::backend::gpu::layout::helpers::<Core<f64>>("IvpCore", Self::FLUSHED)
     }
 }
 

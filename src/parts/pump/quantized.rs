@@ -66,6 +66,8 @@ impl Part for QuantizedPump {
     const ABOUT: &'static str = "delivers rates and boluses in whole increments, carrying the remainder";
     const FIELDS: &'static [&'static str] = &["increment_u_per_h", "bolus_increment_u", "min_u_per_h", "max_u_per_h"];
     const WGSL: &'static str = include_str!("../../../shaders/parts/pump/quantized.wgsl");
+    // remainders of whole increments (0, or many orders above FLUSH_BELOW) and a growing total
+    const FLUSHED: bool = false;
     type File = QuantizedFile;
     type Config = QuantizedConfig;
     type Nominal<T: Elem> = QuantizedNominal<T>;

@@ -137,6 +137,9 @@ impl Part for Cgm {
         "range_mg_dl",
     ];
     const WGSL: &'static str = include_str!("../../../shaders/parts/sensor/cgm.wgsl");
+    // interstitial glucose follows plasma glucose (a lane near 0 leaves the box), the noise is
+    // renewed at every node and the reading is whole mg/dL: nothing decays into subnormals
+    const FLUSHED: bool = false;
     type File = CgmFile;
     type Config = CgmConfig;
     type Nominal<T: Elem> = CgmNominal<T>;
