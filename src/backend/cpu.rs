@@ -290,13 +290,15 @@ fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
         *st = select(out, now, *st);
     }
     // the flush, row by row (one vectorized pass per state) over the parts that flush
-    let r = |p: usize, q: usize, flushed: bool| if flushed { p..q } else { p..p };
-    for rows in [
-        r(Rows::<L>::MS, Rows::<L>::SS, L::M::FLUSHED),
-        r(Rows::<L>::SS, Rows::<L>::PS, L::S::FLUSHED),
-        r(Rows::<L>::PS, Rows::<L>::CS, L::P::FLUSHED),
-        r(Rows::<L>::CS, Rows::<L>::U, L::C::FLUSHED),
+    for (rows, flushed) in [
+        (Rows::<L>::MS..Rows::<L>::SS, L::M::FLUSHED),
+        (Rows::<L>::SS..Rows::<L>::PS, L::S::FLUSHED),
+        (Rows::<L>::PS..Rows::<L>::CS, L::P::FLUSHED),
+        (Rows::<L>::CS..Rows::<L>::U, L::C::FLUSHED),
     ] {
+        if !flushed {
+            continue;
+        }
         for row in b.rows[rows].iter_mut() {
             for v in row.iter_mut() {
                 *v = flush_value(*v, true);

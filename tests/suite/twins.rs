@@ -238,13 +238,7 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
             Probe::new("model_in_box", &[ms], Ty::Bool),
             Box::new(|x: &[T]| vec![b(Ivp::in_box(&get::<T, IvpState<T>>(x, 0)))]),
         ),
-        (
-            Probe::new("ModelState_flush", &[ms, Ty::Bool], ms),
-            Box::new(move |x: &[T]| {
-                let due = bool_of(x[ns]);
-                (0..ns).map(|k| flush_value(x[k], due)).collect()
-            }),
-        ),
+        (Probe::new("ModelState_flush", &[ms, Ty::Bool], ms), Box::new(move |x: &[T]| flush_twin(x, ns, Ivp::FLUSHED))),
         (
             Probe::new("observer_rhs", &[ocore, cs, r, r], cs),
             Box::new(move |x: &[T]| {
