@@ -6,12 +6,12 @@
 
 // Twin: circadian::circadian_scale. A lane's amplitude scale from its normal deviate z.
 fn circadian_scale(cv: R, z: R) -> R {
-    return max(fma(cv, z, R(1.0)), R(0.0));
+    return real_max(fma(cv, z, R(1.0)), R(0.0));
 }
 
 // Twin: circadian::circadian_factor. The factor on the sensitivity over a step of deviation dev.
 fn circadian_factor(scale: R, dev: R) -> R {
-    return max(fma(scale, dev, R(1.0)), R(0.0));
+    return real_max(fma(scale, dev, R(1.0)), R(0.0));
 }
 
 // Twin: circadian::CircadianTable::lane_scale. Lane `lane`'s (its patient's) scale: draw 0 of

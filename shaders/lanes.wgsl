@@ -27,12 +27,12 @@ fn risk_f(g: R) -> R {
 
 // Twin: kernel::risk_ln.
 fn risk_ln(g: R) -> R {
-    return real_ln(max(g, RISK_FLOOR_MG_DL));
+    return real_ln(real_max(g, RISK_FLOOR_MG_DL));
 }
 
 // Twin: kernel::risk_ln_ln.
 fn risk_ln_ln(lg: R) -> R {
-    return real_ln(max(lg, RISK_LN_FLOOR));
+    return real_ln(real_max(lg, RISK_LN_FLOOR));
 }
 
 // Twin: kernel::risk_of (real_exp(p ln x) is powf(x, p)).
@@ -51,7 +51,7 @@ fn episode_step(e: Episode, hit: bool, k: R, alive: bool) -> Episode {
     let zero = R(0.0);
     let next = e.state + one;
     let kept = (e.state >= k) & (next < k + k);
-    let state = select(select(zero, next, kept), min(next, k), hit);
+    let state = select(select(zero, next, kept), real_min(next, k), hit);
     let start = hit & (next == k);
     return Episode(
         add_if(alive, e.state, state - e.state),
@@ -82,8 +82,8 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: boo
     let rh = select(zero, r, f > zero);
     o.risk_lo = add_if(alive, a.risk_lo, rl);
     o.risk_hi = add_if(alive, a.risk_hi, rh);
-    o.min = min(a.min, select(ACC_EXTREME, g, alive));
-    o.max = max(a.max, select(-ACC_EXTREME, g, alive));
+    o.min = real_min(select(ACC_EXTREME, g, alive), a.min);
+    o.max = real_max(select(-ACC_EXTREME, g, alive), a.max);
     let e54 = episode_step(Episode(a.hypo54_state, a.hypo54_count, a.hypo54_inside), g < BELOW_54_MG_DL, k, alive);
     o.hypo54_state = e54.state;
     o.hypo54_count = e54.count;
@@ -103,8 +103,8 @@ fn accumulate_risk(a: Acc, g: R, f: R, shift: R, k: R, alive: bool, new_day: boo
     let fold = alive & new_day;
     o.adrr_sum = add_if(fold, a.adrr_sum, a.day_lr + a.day_hr);
     o.days = add_if(fold, a.days, one);
-    o.day_lr = select(max(a.day_lr, select(zero, rl, alive)), rl, fold);
-    o.day_hr = select(max(a.day_hr, select(zero, rh, alive)), rh, fold);
+    o.day_lr = select(real_max(select(zero, rl, alive), a.day_lr), rl, fold);
+    o.day_hr = select(real_max(select(zero, rh, alive), a.day_hr), rh, fold);
     let inside = select(one, zero, (g < BELOW_70_MG_DL) | (g > ABOVE_180_MG_DL));
     o.day_in = select(add_if(alive, a.day_in, inside), inside, fold);
     o.day_n = select(add_if(alive, a.day_n, one), one, fold);
@@ -125,8 +125,8 @@ fn record_day(l: ptr<function, Lane>, alive: bool) {
 
 // Twin: kernel::band_buckets (the glucose and the insulin bucket).
 fn band_buckets(u_bucket_scale: R, g: R, u: R) -> vec2<u32> {
-    let gb = min(max(g, R(0.0)), R(GLUCOSE_BUCKETS - 1u));
-    let ub = min(max(u * u_bucket_scale, R(0.0)), R(INSULIN_BUCKETS - 1u));
+    let gb = real_min(real_max(g, R(0.0)), R(GLUCOSE_BUCKETS - 1u));
+    let ub = real_min(real_max(u * u_bucket_scale, R(0.0)), R(INSULIN_BUCKETS - 1u));
     return vec2<u32>(u32(gb), u32(ub));
 }
 
@@ -245,7 +245,7 @@ fn shared_meal_step(c: Clock) -> u32 {
 // The end of the segment that starts at step c.n: the next shared meal's step, the lane's plan
 // meal's or the dispatch's end, whichever comes first.
 fn segment_end(c: Clock) -> u32 {
-    return min(shared_meal_step(c), u32(min(c.plan.step, R(dispatch.step_end))));
+    return min(shared_meal_step(c), u32(real_min(c.plan.step, R(dispatch.step_end))));
 }
 
 // Twin: backend::cpu's eat. `grams` of carbohydrate into the lane, before its step's sample; with

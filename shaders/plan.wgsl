@@ -6,8 +6,8 @@
 // day_step: the time shifted by the rounded normal deviate times sd, clamped to ±max_shift; the
 // size carbs × max(0, 1 + cv × a normal deviate); 0 g when skipped.
 fn plan_meal(e: PlanEntry, day_step: R, u_time: R, u_skip: R, u_size: R) -> PlanDraw {
-    let shift = min(max(floor(fma(e.sd_steps, normal01(u_time), R(0.5))), -e.max_shift), e.max_shift);
-    let size = e.carbs_g * max(fma(e.size_cv, normal01(u_size), R(1.0)), R(0.0));
+    let shift = real_min(real_max(floor(fma(e.sd_steps, normal01(u_time), R(0.5))), -e.max_shift), e.max_shift);
+    let size = e.carbs_g * real_max(fma(e.size_cv, normal01(u_size), R(1.0)), R(0.0));
     let grams = select(size, R(0.0), u_skip < e.skip_probability);
     return PlanDraw(day_step + e.step + shift, grams, grams * e.announced);
 }

@@ -26,9 +26,20 @@ fn real_ln(x: R) -> R {
     return fma(e, LN2_HI, two_s + tail);
 }
 
+// Twin: Real::min: x < bound ? x : bound (a NaN x gives the bound; bound is never NaN). The
+// builtin `min` is IEEE minNum, three instructions on a CPU's vector unit where this is one.
+fn real_min(x: R, bound: R) -> R {
+    return select(bound, x, x < bound);
+}
+
+// Twin: Real::max: x > bound ? x : bound.
+fn real_max(x: R, bound: R) -> R {
+    return select(bound, x, x > bound);
+}
+
 // Twin: Real::exp (argument clamped to where the result is normal).
 fn real_exp(x_in: R) -> R {
-    let x = min(max(x_in, EXP_MIN), EXP_MAX);
+    let x = real_min(real_max(x_in, EXP_MIN), EXP_MAX);
     let k = floor(fma(x, LOG2_E, 0.5));
     let r = fma(-k, LN2_LO, fma(-k, LN2_HI, x));
     let p = exp_poly(r);

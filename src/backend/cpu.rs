@@ -1,4 +1,4 @@
-//! The CPU backend: lanes in blocks of `LANES_PER_BLOCK`, struct-of-arrays, the time loop outside
+//! The CPU backend: lanes in blocks (`CpuReal::BLOCK_LANES`), struct-of-arrays, the time loop outside
 //! and a loop over the block's lanes inside, so the kernel's scalar functions vectorize; rayon
 //! runs blocks in parallel. Lanes never interact, so results do not depend on the thread count.
 
@@ -20,12 +20,6 @@ use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
 use std::marker::PhantomData;
 
-/// Lanes advanced together by one inner loop: a multiple of every vector width (16 f32 lanes in
-/// an AVX-512 register), small enough that a block's rows stay in L1 (17 KiB in f64 for the
-/// paper's loop).
-pub const LANES_PER_BLOCK: usize = 64;
-const B: usize = LANES_PER_BLOCK;
-
 /// Rows in a block's slab: enough for any loop's per-lane values, states, held values and
 /// accumulators ([`Rows::END`] is checked against it when a loop is compiled). Rows a loop does
 /// not use are never touched after the block is made.
@@ -35,8 +29,8 @@ pub const MAX_ROWS: usize = 96;
 /// laid out by [`Rows`]. Lanes past the real count are copies of the first one and are dropped
 /// on output.
 #[repr(C, align(64))]
-struct Block<T> {
-    rows: [[T; B]; MAX_ROWS],
+struct Block<T, const N: usize> {
+    rows: [[T; N]; MAX_ROWS],
 }
 
 type ML<L, T> = <<L as Loop>::M as Part>::Lane<T>;
@@ -75,13 +69,13 @@ impl<L: Loop> Rows<L> {
 
 /// Lane i's values at rows `at..` as `F`.
 #[inline(always)]
-fn get<T: Real, F: Fields<Elem = T>>(rows: &[[T; B]; MAX_ROWS], at: usize, i: usize) -> F {
+fn get<T: Real, F: Fields<Elem = T>, const N: usize>(rows: &[[T; N]; MAX_ROWS], at: usize, i: usize) -> F {
     F::from_fn(|k| rows[at + k][i])
 }
 
 /// Stores `v` as lane i's values at rows `at..`.
 #[inline(always)]
-fn put<T: Real, F: Fields<Elem = T>>(rows: &mut [[T; B]; MAX_ROWS], at: usize, i: usize, v: &F) {
+fn put<T: Real, F: Fields<Elem = T>, const N: usize>(rows: &mut [[T; N]; MAX_ROWS], at: usize, i: usize, v: &F) {
     v.for_each(|k, e| rows[at + k][i] = e);
 }
 
@@ -105,32 +99,37 @@ struct Noms<T: Elem, L: Loop> {
     day_samples: usize,
 }
 
-impl<T: Real> Block<T> {
+impl<T: Real, const N: usize> Block<T, N> {
     fn new<L: Loop>(trial: &Trial, c: &Cohort, cfg: Configs<'_, L>, specs: &[LaneSpec]) -> Box<Self> {
         #[allow(clippy::let_unit_value)]
         let () = Rows::<L>::FITS;
-        let mut b = Box::new(Block { rows: [[T::ZERO; B]; MAX_ROWS] });
+        let mut b = Box::new(Block { rows: [[T::ZERO; N]; MAX_ROWS] });
         let empty = Acc::<T>::empty();
         let t = T::c;
-        for i in 0..B {
+        for i in 0..N {
             let spec = &specs[if i < specs.len() { i } else { 0 }];
             let ms = L::M::initial(trial, c, cfg.model, spec);
             let g0 = L::M::glucose(&ms);
             let r = &mut b.rows;
-            put::<T, ML<L, T>>(r, Rows::<L>::ML, i, &fields::convert(&L::M::lane(trial, c, cfg.model, spec), t));
-            put::<T, SL<L, T>>(r, Rows::<L>::SL, i, &fields::convert(&L::S::lane(trial, c, cfg.sensor, spec), t));
-            put::<T, PL<L, T>>(r, Rows::<L>::PL, i, &fields::convert(&L::P::lane(trial, c, spec), t));
-            put::<T, CL<L, T>>(r, Rows::<L>::CL, i, &fields::convert(&L::C::lane(trial, c, cfg.controller, spec), t));
-            put::<T, MS<L, T>>(r, Rows::<L>::MS, i, &fields::convert(&ms, t));
-            put::<T, SS<L, T>>(
+            put::<T, ML<L, T>, N>(r, Rows::<L>::ML, i, &fields::convert(&L::M::lane(trial, c, cfg.model, spec), t));
+            put::<T, SL<L, T>, N>(r, Rows::<L>::SL, i, &fields::convert(&L::S::lane(trial, c, cfg.sensor, spec), t));
+            put::<T, PL<L, T>, N>(r, Rows::<L>::PL, i, &fields::convert(&L::P::lane(trial, c, spec), t));
+            put::<T, CL<L, T>, N>(
+                r,
+                Rows::<L>::CL,
+                i,
+                &fields::convert(&L::C::lane(trial, c, cfg.controller, spec), t),
+            );
+            put::<T, MS<L, T>, N>(r, Rows::<L>::MS, i, &fields::convert(&ms, t));
+            put::<T, SS<L, T>, N>(
                 r,
                 Rows::<L>::SS,
                 i,
                 &fields::convert(&L::S::initial(trial, c, cfg.sensor, spec, g0), t),
             );
-            put::<T, PS<L, T>>(r, Rows::<L>::PS, i, &fields::convert(&L::P::initial(c, spec), t));
+            put::<T, PS<L, T>, N>(r, Rows::<L>::PS, i, &fields::convert(&L::P::initial(c, spec), t));
             let cs = L::C::initial(c, cfg.controller, spec, g0);
-            put::<T, CS<L, T>>(r, Rows::<L>::CS, i, &fields::convert(&cs, t));
+            put::<T, CS<L, T>, N>(r, Rows::<L>::CS, i, &fields::convert(&cs, t));
             r[Rows::<L>::STATUS][i] = T::c(ALIVE);
             for (j, v) in empty.to_array().into_iter().enumerate() {
                 r[Rows::<L>::ACC + j][i] = v;
@@ -174,7 +173,13 @@ impl<T: Real> Block<T> {
 /// for them (with the sensor's measurement at that instant) through the pump into the model.
 /// WGSL twin: `eat` in shaders/lanes.wgsl.
 #[inline(always)]
-fn eat<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, i: usize, grams: T, announced: T) {
+fn eat<T: Real + Uniform, L: Loop, const N: usize>(
+    nom: &Noms<T, L>,
+    b: &mut Block<T, N>,
+    i: usize,
+    grams: T,
+    announced: T,
+) {
     let n = &nom.parts;
     let alive = b.alive::<L>(i);
     let p: ML<L, T> = get(&b.rows, Rows::<L>::ML, i);
@@ -196,27 +201,25 @@ fn eat<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, i: usize,
 /// A meal of the trial's `[[meals]]`, the same for every lane: [`eat`] for each. WGSL twin:
 /// `add_meal` in shaders/lanes.wgsl (at the end of a segment of the `lanes_main_*` entry points).
 #[inline(always)]
-fn add_meal<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, grams: T, announced: T) {
-    for i in 0..B {
+fn add_meal<T: Real + Uniform, L: Loop, const N: usize>(nom: &Noms<T, L>, b: &mut Block<T, N>, grams: T, announced: T) {
+    for i in 0..N {
         eat(nom, b, i, grams, announced);
     }
 }
 
 /// Each lane's pending meal of the daily plan (`sim::plan`): its slot and that slot's instance.
-struct PlanLanes<T> {
-    q: [u32; B],
-    meal: [PlanDraw<T>; B],
+struct PlanLanes<T, const N: usize> {
+    q: [u32; N],
+    meal: [PlanDraw<T>; N],
     /// The earliest pending step of the block's lanes.
     next: usize,
 }
 
-impl<T: Real + Uniform> PlanLanes<T> {
+impl<T: Real + Uniform, const N: usize> PlanLanes<T, N> {
     /// Every lane's first slot (its step is never before 0: resolve keeps the windows in the day).
-    fn new<L: Loop>(nom: &Noms<T, L>, plan: &Plan<T>, first: u32) -> Self {
-        let mut p = PlanLanes { q: [0; B], meal: [PlanDraw::default(); B], next: 0 };
-        for i in 0..B {
-            p.meal[i] = plan.draw(nom.key, nom.cohort, (first + i as u32) % nom.patients, 0);
-        }
+    fn new<L: Loop>(nom: &Noms<T, L>, plan: &Plan<T>, patient: &[u32; N]) -> Self {
+        let meal = patient.map(|lane| plan.draw(nom.key, nom.cohort, lane, 0));
+        let mut p = PlanLanes { q: [0; N], meal, next: 0 };
         p.next = p.earliest();
         p
     }
@@ -227,13 +230,20 @@ impl<T: Real + Uniform> PlanLanes<T> {
 
     /// At step n (the block's earliest pending step): every lane whose meal falls on it eats it
     /// and draws its next slot. WGSL twin: `add_plan_meal` in shaders/lanes.wgsl.
-    fn eat_due<L: Loop>(&mut self, nom: &Noms<T, L>, plan: &Plan<T>, b: &mut Block<T>, first: u32, n: usize) {
+    fn eat_due<L: Loop>(
+        &mut self,
+        nom: &Noms<T, L>,
+        plan: &Plan<T>,
+        b: &mut Block<T, N>,
+        patient: &[u32; N],
+        n: usize,
+    ) {
         let now = T::c(n as f64);
-        for i in 0..B {
+        for (i, &lane) in patient.iter().enumerate() {
             if self.meal[i].step <= now {
                 eat(nom, b, i, self.meal[i].grams, self.meal[i].announced);
                 self.q[i] += 1;
-                self.meal[i] = plan.draw(nom.key, nom.cohort, (first + i as u32) % nom.patients, self.q[i]);
+                self.meal[i] = plan.draw(nom.key, nom.cohort, lane, self.q[i]);
             }
         }
         self.next = self.earliest();
@@ -245,13 +255,13 @@ impl<T: Real + Uniform> PlanLanes<T> {
 /// `random::SENSOR_NOISE`. WGSL twin: `sensor_read_due` in shaders/lanes.wgsl (at the first step
 /// of a body).
 #[inline(always)]
-fn read<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, b: &mut Block<T>, first: u32, k: u32) {
-    let mut z = [T::ZERO; B];
+fn read<T: Real + Uniform, L: Loop, const N: usize>(nom: &Noms<T, L>, b: &mut Block<T, N>, patient: &[u32; N], k: u32) {
+    let mut z = [T::ZERO; N];
     let draw = k.is_multiple_of(nom.draw_every);
     if draw {
         let n = k / nom.draw_every;
         for (i, z) in z.iter_mut().enumerate() {
-            *z = random::normal_at(nom.key, nom.cohort, (first + i as u32) % nom.patients, random::SENSOR_NOISE, n);
+            *z = random::normal_at(nom.key, nom.cohort, patient[i], random::SENSOR_NOISE, n);
         }
     }
     for (i, &z) in z.iter().enumerate() {
@@ -270,7 +280,7 @@ fn metric_glucose<T: Real + Uniform, L: Loop>(nom: &Noms<T, L>, sl: &SL<L, T>, s
 
 /// Whether every part's state of lane i is inside its box.
 #[inline(always)]
-fn in_box<T: Real, L: Loop>(b: &Block<T>, i: usize) -> bool {
+fn in_box<T: Real, L: Loop, const N: usize>(b: &Block<T, N>, i: usize) -> bool {
     let r = &b.rows;
     L::M::in_box::<T>(&get(r, Rows::<L>::MS, i))
         & L::S::in_box::<T>(&get(r, Rows::<L>::SS, i))
@@ -283,9 +293,9 @@ fn in_box<T: Real, L: Loop>(b: &Block<T>, i: usize) -> bool {
 /// the states of parts that flush, `Part::FLUSHED`).
 /// WGSL twin: `check_box` in shaders/lanes.wgsl.
 #[inline(always)]
-fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
-    for i in 0..B {
-        let out = b.alive::<L>(i) & !in_box::<T, L>(b, i);
+fn check_box<T: Real, L: Loop, const N: usize>(b: &mut Block<T, N>, now: T) {
+    for i in 0..N {
+        let out = b.alive::<L>(i) & !in_box::<T, L, N>(b, i);
         let st = &mut b.rows[Rows::<L>::STATUS][i];
         *st = select(out, now, *st);
     }
@@ -315,15 +325,15 @@ fn check_box<T: Real, L: Loop>(b: &mut Block<T>, now: T) {
 // lane i of every row and of `scale`: one index for all of them keeps the loop vectorizable
 #[allow(clippy::needless_range_loop)]
 #[inline(always)]
-fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool, const CIRC: bool>(
+fn step<T: Real + Uniform, L: Loop, const N: usize, const CONTROL: bool, const SAMPLE: bool, const CIRC: bool>(
     nom: &Noms<T, L>,
-    b: &mut Block<T>,
+    b: &mut Block<T, N>,
     new_day: bool,
-    scale: &[T; B],
+    scale: &[T; N],
     dev: T,
 ) {
     let (n, e) = (&nom.parts, &nom.engine);
-    for i in 0..B {
+    for i in 0..N {
         let r = &b.rows;
         let ml: ML<L, T> = get(r, Rows::<L>::ML, i);
         let sl: SL<L, T> = get(r, Rows::<L>::SL, i);
@@ -365,7 +375,7 @@ fn step<T: Real + Uniform, L: Loop, const CONTROL: bool, const SAMPLE: bool, con
 /// What one block records at its sample instants: the cohort's histograms (shared by the blocks
 /// of one rayon fold) and the traces of its first `traces.len()` lanes. WGSL twin:
 /// `record_bands` and `record_trace` in shaders/lanes.wgsl, called at a body's sample instant.
-struct BlockRecorder<'a, T> {
+struct BlockRecorder<'a, T, const N: usize> {
     bands: Option<&'a mut CohortBands>,
     /// The cohort's daily-TIR histogram (`metrics::days`; shared like the bands).
     days: &'a mut [u64],
@@ -375,15 +385,15 @@ struct BlockRecorder<'a, T> {
     traces: Vec<Vec<T>>,
     /// Glucose (the metrics'), the sensor's measurement, the controller's states and liveness at
     /// the current sample instant (before its step).
-    g: [T; B],
-    y: [T; B],
+    g: [T; N],
+    y: [T; N],
     /// The model's and the controller's states at the instant, per traced value.
-    m: Vec<[T; B]>,
-    c: Vec<[T; B]>,
-    alive: [bool; B],
+    m: Vec<[T; N]>,
+    c: Vec<[T; N]>,
+    alive: [bool; N],
 }
 
-impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
+impl<'a, T: Real + Uniform, const N: usize> BlockRecorder<'a, T, N> {
     fn new<L: Loop>(
         bands: Option<&'a mut CohortBands>,
         days: &'a mut [u64],
@@ -397,11 +407,11 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
             days,
             lanes,
             traces: (0..traced).map(|_| Vec::with_capacity(samples * per)).collect(),
-            g: [T::ZERO; B],
-            y: [T::ZERO; B],
-            m: vec![[T::ZERO; B]; if traced > 0 { <MS<L, f64> as Fields>::LEN } else { 0 }],
-            c: vec![[T::ZERO; B]; if traced > 0 { <CS<L, f64> as Fields>::LEN } else { 0 }],
-            alive: [false; B],
+            g: [T::ZERO; N],
+            y: [T::ZERO; N],
+            m: vec![[T::ZERO; N]; if traced > 0 { <MS<L, f64> as Fields>::LEN } else { 0 }],
+            c: vec![[T::ZERO; N]; if traced > 0 { <CS<L, f64> as Fields>::LEN } else { 0 }],
+            alive: [false; N],
         }
     }
 
@@ -412,7 +422,7 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
     /// At a sample that starts a new day (after the box check, before its accumulation): each
     /// living lane's last day, when complete (`day` samples), into the daily-TIR histogram.
     /// WGSL twin: `record_day` in shaders/lanes.wgsl.
-    fn fold_days<L: Loop>(&mut self, b: &Block<T>, day: u32) {
+    fn fold_days<L: Loop>(&mut self, b: &Block<T, N>, day: u32) {
         if self.days.len() != DAY_TIR_BINS || !days::records(day) {
             return;
         }
@@ -426,8 +436,8 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
 
     /// Before the sample's step: the state at the instant.
     #[inline(always)]
-    fn before<L: Loop>(&mut self, nom: &Noms<T, L>, b: &Block<T>) {
-        for i in 0..B {
+    fn before<L: Loop>(&mut self, nom: &Noms<T, L>, b: &Block<T, N>) {
+        for i in 0..N {
             let g = L::M::glucose::<T>(&get(&b.rows, Rows::<L>::MS, i));
             let (sl, ss): (SL<L, T>, SS<L, T>) = (get(&b.rows, Rows::<L>::SL, i), get(&b.rows, Rows::<L>::SS, i));
             self.y[i] = L::S::measure(&nom.parts.sensor, &sl, &ss, g);
@@ -445,12 +455,12 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
     /// After the sample's step: the infusion that step held; records sample `k`. The buckets are
     /// computed for the whole block first (a loop that vectorizes), then counted lane by lane.
     #[inline(always)]
-    fn after<L: Loop>(&mut self, e: &EngineNominal<T>, b: &Block<T>, k: usize) {
+    fn after<L: Loop>(&mut self, e: &EngineNominal<T>, b: &Block<T, N>, k: usize) {
         let u = &b.rows[Rows::<L>::U];
         if let Some(bands) = self.bands.as_deref_mut() {
-            let mut gb = [0u32; B];
-            let mut ub = [0u32; B];
-            for i in 0..B {
+            let mut gb = [0u32; N];
+            let mut ub = [0u32; N];
+            for i in 0..N {
                 (gb[i], ub[i]) = band_buckets(e.u_bucket_scale, self.g[i], u[i]);
             }
             let hist = bands.time_bin_mut(k);
@@ -476,115 +486,141 @@ impl<'a, T: Real + Uniform> BlockRecorder<'a, T> {
 /// `CIRC`. WGSL twin: the `lanes_main_*` entry points of shaders/lanes.wgsl, which run the same
 /// steps in segments between meals and in bodies of several steps.
 #[inline(always)]
-fn run_block_impl<T: Real + Uniform, L: Loop, const CIRC: bool>(
+fn run_block_impl<T: Real + Uniform, L: Loop, const N: usize, const CIRC: bool>(
     sched: &Schedule,
     nom: &Noms<T, L>,
-    b: &mut Block<T>,
+    b: &mut Block<T, N>,
     first: u32,
-    rec: &mut BlockRecorder<T>,
+    rec: &mut BlockRecorder<T, N>,
 ) {
     let recording = rec.active();
     let mut meals = sched.meals.iter().peekable();
-    let mut plan = nom.plan.as_ref().map(|p| (p, PlanLanes::new(nom, p, first)));
+    // each lane's virtual patient, the index of its draws (computed once: a vector loop cannot
+    // divide, and a draw loop with the modulo in it ran 8 scalar divisions per vector)
+    let patient: [u32; N] = std::array::from_fn(|i| (first + i as u32) % nom.patients);
+    let mut plan = nom.plan.as_ref().map(|p| (p, PlanLanes::new(nom, p, &patient)));
     // each lane's (its patient's) circadian amplitude scale
-    let mut scale = [T::ONE; B];
+    let mut scale = [T::ONE; N];
     if let Some(c) = nom.circadian.as_ref().filter(|_| CIRC) {
         for (i, s) in scale.iter_mut().enumerate() {
-            *s = c.lane_scale(nom.key, nom.cohort, (first + i as u32) % nom.patients);
+            *s = c.lane_scale(nom.key, nom.cohort, patient[i]);
         }
     }
     let spd = nom.circadian.as_ref().map_or(1, |c| c.steps_per_day.max(1) as usize);
+    // steps to the next reading, sample and control instant and the index of the next reading
+    // and sample, and the step of the day: counted down, not divided (three divisions a step
+    // cost as much as a block's scalar work)
+    let reads = L::S::READS && nom.read_every > 0;
+    let (mut to_read, mut to_sample, mut to_control) = (0usize, 0usize, 0usize);
+    let (mut reading, mut k) = (0u32, 0usize);
+    let mut day_step = 0usize;
     for n in 0..sched.steps {
         if let Some(&&(step_at, grams, announced)) = meals.peek()
             && step_at == n
         {
-            add_meal::<T, L>(nom, b, T::c(grams), T::c(announced));
+            add_meal::<T, L, N>(nom, b, T::c(grams), T::c(announced));
             meals.next();
         }
         if let Some((p, lanes)) = plan.as_mut()
             && lanes.next <= n
         {
-            lanes.eat_due(nom, p, b, first, n);
+            lanes.eat_due(nom, p, b, &patient, n);
         }
-        if L::S::READS && nom.read_every > 0 && n.is_multiple_of(nom.read_every) {
-            read::<T, L>(nom, b, first, (n / nom.read_every) as u32);
+        if reads {
+            if to_read == 0 {
+                read::<T, L, N>(nom, b, &patient, reading);
+                reading += 1;
+                to_read = nom.read_every;
+            }
+            to_read -= 1;
         }
-        let sample = n % sched.sample_every == 0;
+        let sample = to_sample == 0;
         if sample {
-            check_box::<T, L>(b, T::c(n as f64));
+            check_box::<T, L, N>(b, T::c(n as f64));
+            to_sample = sched.sample_every;
         }
+        to_sample -= 1;
         if sample && recording {
             rec.before::<L>(nom, b);
         }
-        let new_day = sample && new_day(n / sched.sample_every, nom.day_samples);
+        let new_day = sample && new_day(k, nom.day_samples);
         if new_day {
             rec.fold_days::<L>(b, nom.day_samples as u32);
         }
         let dev = match &nom.circadian {
-            Some(c) if CIRC => c.dev[n % spd],
+            Some(c) if CIRC => c.dev[day_step],
             _ => T::ZERO,
         };
-        match (n % sched.control_every == 0, sample) {
-            (true, true) => step::<T, L, true, true, CIRC>(nom, b, new_day, &scale, dev),
-            (true, false) => step::<T, L, true, false, CIRC>(nom, b, false, &scale, dev),
-            (false, true) => step::<T, L, false, true, CIRC>(nom, b, new_day, &scale, dev),
-            (false, false) => step::<T, L, false, false, CIRC>(nom, b, false, &scale, dev),
+        day_step = if day_step + 1 == spd { 0 } else { day_step + 1 };
+        let control = to_control == 0;
+        if control {
+            to_control = sched.control_every;
         }
-        if sample && recording {
-            rec.after::<L>(&nom.engine, b, n / sched.sample_every);
+        to_control -= 1;
+        match (control, sample) {
+            (true, true) => step::<T, L, N, true, true, CIRC>(nom, b, new_day, &scale, dev),
+            (true, false) => step::<T, L, N, true, false, CIRC>(nom, b, false, &scale, dev),
+            (false, true) => step::<T, L, N, false, true, CIRC>(nom, b, new_day, &scale, dev),
+            (false, false) => step::<T, L, N, false, false, CIRC>(nom, b, false, &scale, dev),
+        }
+        if sample {
+            if recording {
+                rec.after::<L>(&nom.engine, b, k);
+            }
+            k += 1;
         }
     }
-    check_box::<T, L>(b, T::c(sched.steps as f64));
+    check_box::<T, L, N>(b, T::c(sched.steps as f64));
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
-fn run_block_avx512<T: Real + Uniform, L: Loop, const CIRC: bool>(
+fn run_block_avx512<T: Real + Uniform, L: Loop, const N: usize, const CIRC: bool>(
     sched: &Schedule,
     nom: &Noms<T, L>,
-    b: &mut Block<T>,
+    b: &mut Block<T, N>,
     first: u32,
-    rec: &mut BlockRecorder<T>,
+    rec: &mut BlockRecorder<T, N>,
 ) {
-    run_block_impl::<T, L, CIRC>(sched, nom, b, first, rec)
+    run_block_impl::<T, L, N, CIRC>(sched, nom, b, first, rec)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn run_block_avx2<T: Real + Uniform, L: Loop, const CIRC: bool>(
+fn run_block_avx2<T: Real + Uniform, L: Loop, const N: usize, const CIRC: bool>(
     sched: &Schedule,
     nom: &Noms<T, L>,
-    b: &mut Block<T>,
+    b: &mut Block<T, N>,
     first: u32,
-    rec: &mut BlockRecorder<T>,
+    rec: &mut BlockRecorder<T, N>,
 ) {
-    run_block_impl::<T, L, CIRC>(sched, nom, b, first, rec)
+    run_block_impl::<T, L, N, CIRC>(sched, nom, b, first, rec)
 }
 
 /// Runs one block (its lane 0 is lane `first` of the cohort) with the widest vector instructions
 /// this CPU has, the circadian steps compiled only for a trial that has a profile. Every version
 /// computes the same bits: the kernel uses only IEEE operations and fused multiply-adds.
-fn run_block<T: Real + Uniform, L: Loop>(
+fn run_block<T: Real + Uniform, L: Loop, const N: usize>(
     sched: &Schedule,
     nom: &Noms<T, L>,
-    b: &mut Block<T>,
+    b: &mut Block<T, N>,
     first: u32,
-    rec: &mut BlockRecorder<T>,
+    rec: &mut BlockRecorder<T, N>,
 ) {
     if nom.circadian.is_some() {
-        run_block_on::<T, L, true>(sched, nom, b, first, rec)
+        run_block_on::<T, L, N, true>(sched, nom, b, first, rec)
     } else {
-        run_block_on::<T, L, false>(sched, nom, b, first, rec)
+        run_block_on::<T, L, N, false>(sched, nom, b, first, rec)
     }
 }
 
 /// [`run_block`] for a trial with (`CIRC`) or without a circadian profile.
-fn run_block_on<T: Real + Uniform, L: Loop, const CIRC: bool>(
+fn run_block_on<T: Real + Uniform, L: Loop, const N: usize, const CIRC: bool>(
     sched: &Schedule,
     nom: &Noms<T, L>,
-    b: &mut Block<T>,
+    b: &mut Block<T, N>,
     first: u32,
-    rec: &mut BlockRecorder<T>,
+    rec: &mut BlockRecorder<T, N>,
 ) {
     #[cfg(target_arch = "x86_64")]
     {
@@ -594,19 +630,19 @@ fn run_block_on<T: Real + Uniform, L: Loop, const CIRC: bool>(
             && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the features the function is compiled for were detected on this CPU.
-            return unsafe { run_block_avx512::<T, L, CIRC>(sched, nom, b, first, rec) };
+            return unsafe { run_block_avx512::<T, L, N, CIRC>(sched, nom, b, first, rec) };
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: as above.
-            return unsafe { run_block_avx2::<T, L, CIRC>(sched, nom, b, first, rec) };
+            return unsafe { run_block_avx2::<T, L, N, CIRC>(sched, nom, b, first, rec) };
         }
     }
-    run_block_impl::<T, L, CIRC>(sched, nom, b, first, rec)
+    run_block_impl::<T, L, N, CIRC>(sched, nom, b, first, rec)
 }
 
 /// What one rayon fold of blocks produced, in lane order.
 #[derive(Default)]
-struct Folded {
+pub struct Folded {
     outcomes: Vec<LaneOutcome>,
     final_states: Vec<f64>,
     bands: Option<CohortBands>,
@@ -638,10 +674,90 @@ impl Folded {
     }
 }
 
+/// A precision the CPU backend runs, with the lanes of its blocks.
+pub trait CpuReal: Real + Uniform {
+    /// Lanes advanced together by one inner loop (a block): a multiple of every vector width
+    /// (16 f32 lanes in an AVX-512 register), 64 in f32 and 32 in f64, so that a row is 256
+    /// bytes and a block's rows stay in a 32 KiB L1 cache (16 KiB for the CGM and quantized
+    /// pump's loop, 61 rows; with 64 f64 lanes that block was 31 KiB and missed L1 at every
+    /// step: callgrind's cache model counted 7.2 M misses for 3 × 1000 lanes, 0.4 M with 32).
+    const BLOCK_LANES: usize;
+    /// Every block of `x` in blocks of [`CpuReal::BLOCK_LANES`] lanes.
+    fn fold_blocks<L: Loop>(x: &Blocks<'_, Self, L>) -> Folded;
+}
+
+impl CpuReal for f32 {
+    const BLOCK_LANES: usize = 64;
+    fn fold_blocks<L: Loop>(x: &Blocks<'_, Self, L>) -> Folded {
+        fold_blocks::<f32, L, { <f32 as CpuReal>::BLOCK_LANES }>(x)
+    }
+}
+
+impl CpuReal for f64 {
+    const BLOCK_LANES: usize = 32;
+    fn fold_blocks<L: Loop>(x: &Blocks<'_, Self, L>) -> Folded {
+        fold_blocks::<f64, L, { <f64 as CpuReal>::BLOCK_LANES }>(x)
+    }
+}
+
+/// What running a cohort's blocks needs.
+pub struct Blocks<'a, T: Real + Uniform, L: Loop> {
+    trial: &'a Trial,
+    c: &'a Cohort,
+    cfg: Configs<'a, L>,
+    specs: &'a [LaneSpec],
+    rec: &'a Recording,
+    progress: &'a Progress<'a>,
+    sched: &'a Schedule,
+    nom: &'a Noms<T, L>,
+    grid: crate::metrics::bands::BandGrid,
+}
+
+/// Every block of a cohort in blocks of N lanes on the current rayon pool, folded in lane order.
+fn fold_blocks<T: Real + Uniform, L: Loop, const N: usize>(x: &Blocks<'_, T, L>) -> Folded {
+    let Blocks { trial, c, cfg, specs, rec, progress, sched, nom, grid } = *x;
+    // a run of consecutive lanes (a shard's slice): its first lane's index counts the draws, and
+    // the cohort's first rec.traces lanes are traced
+    let lane0 = specs.first().map_or(0, |s| s.index);
+    let traced = rec.traces.saturating_sub(lane0).min(specs.len());
+    let per_trace = TRACE_ENGINE + <MS<L, f64> as Fields>::LEN + <CS<L, f64> as Fields>::LEN;
+    specs
+        .par_chunks(N)
+        .enumerate()
+        .fold(Folded::default, |mut part, (bi, chunk)| {
+            let first = bi * N;
+            if rec.bands && part.bands.is_none() {
+                part.bands = Some(CohortBands::new(grid));
+            }
+            if part.day_tir.is_empty() {
+                part.day_tir = vec![0; DAY_TIR_BINS];
+            }
+            let mut b = Block::<T, N>::new::<L>(trial, c, cfg, chunk);
+            let mut r = BlockRecorder::new::<L>(
+                part.bands.as_mut(),
+                &mut part.day_tir,
+                chunk.len(),
+                traced.saturating_sub(first).min(chunk.len()),
+                grid.samples,
+            );
+            run_block(sched, nom, &mut b, (lane0 + first) as u32, &mut r);
+            part.traces.extend(r.traces.into_iter().enumerate().map(|(i, t)| LaneTrace {
+                lane: lane0 + first + i,
+                fields: per_trace,
+                values: t.into_iter().map(T::to_f64).collect(),
+            }));
+            part.outcomes.extend(b.outcomes::<L>(chunk.len(), trial.dt_min));
+            b.final_states::<L>(chunk.len(), &mut part.final_states);
+            progress((chunk.len() * sched.steps) as u64);
+            part
+        })
+        .reduce(Folded::default, Folded::then)
+}
+
 /// Runs every lane of cohort `c` (specs in lane order) in precision T on the current rayon pool,
 /// with the loop of the cohort's parts, recording what `rec` asks for; `progress` hears of each
 /// finished block.
-pub fn run_cohort<T: Real + Uniform>(
+pub fn run_cohort<T: CpuReal>(
     trial: &Trial,
     c: &Cohort,
     specs: &[LaneSpec],
@@ -660,7 +776,7 @@ struct RunCohort<'a, T> {
     t: PhantomData<T>,
 }
 
-impl<T: Real + Uniform> WithLoop for RunCohort<'_, T> {
+impl<T: CpuReal> WithLoop for RunCohort<'_, T> {
     type Out = CohortRun;
     fn call<L: Loop>(self, cfg: Configs<'_, L>) -> CohortRun {
         let RunCohort { trial, c, specs, rec, progress, .. } = self;
@@ -669,7 +785,7 @@ impl<T: Real + Uniform> WithLoop for RunCohort<'_, T> {
 }
 
 /// [`run_cohort`] for loop L.
-fn run_loop<T: Real + Uniform, L: Loop>(
+fn run_loop<T: CpuReal, L: Loop>(
     trial: &Trial,
     c: &Cohort,
     cfg: Configs<'_, L>,
@@ -691,42 +807,7 @@ fn run_loop<T: Real + Uniform, L: Loop>(
         day_samples: day_samples(trial.sample_period_min) as usize,
     };
     let grid = band_grid(trial);
-    // a run of consecutive lanes (a shard's slice): its first lane's index counts the draws, and
-    // the cohort's first rec.traces lanes are traced
-    let lane0 = specs.first().map_or(0, |s| s.index);
-    let traced = rec.traces.saturating_sub(lane0).min(specs.len());
-    let per_trace = TRACE_ENGINE + <MS<L, f64> as Fields>::LEN + <CS<L, f64> as Fields>::LEN;
-    let part = specs
-        .par_chunks(B)
-        .enumerate()
-        .fold(Folded::default, |mut part, (bi, chunk)| {
-            let first = bi * B;
-            if rec.bands && part.bands.is_none() {
-                part.bands = Some(CohortBands::new(grid));
-            }
-            if part.day_tir.is_empty() {
-                part.day_tir = vec![0; DAY_TIR_BINS];
-            }
-            let mut b = Block::<T>::new::<L>(trial, c, cfg, chunk);
-            let mut r = BlockRecorder::new::<L>(
-                part.bands.as_mut(),
-                &mut part.day_tir,
-                chunk.len(),
-                traced.saturating_sub(first).min(chunk.len()),
-                grid.samples,
-            );
-            run_block(&sched, &nom, &mut b, (lane0 + first) as u32, &mut r);
-            part.traces.extend(r.traces.into_iter().enumerate().map(|(i, t)| LaneTrace {
-                lane: lane0 + first + i,
-                fields: per_trace,
-                values: t.into_iter().map(T::to_f64).collect(),
-            }));
-            part.outcomes.extend(b.outcomes::<L>(chunk.len(), trial.dt_min));
-            b.final_states::<L>(chunk.len(), &mut part.final_states);
-            progress((chunk.len() * sched.steps) as u64);
-            part
-        })
-        .reduce(Folded::default, Folded::then);
+    let part = T::fold_blocks(&Blocks { trial, c, cfg, specs, rec, progress, sched: &sched, nom: &nom, grid });
     let bands = match (rec.bands, part.bands) {
         // a cohort with no lanes still has (empty) histograms
         (true, None) => Some(CohortBands::new(grid)),
@@ -757,9 +838,9 @@ mod tests {
     fn check_box_flushes_the_flushed_parts_only() {
         type L = (Ivp, Cgm, QuantizedPump, Pid);
         const { assert!(Ivp::FLUSHED && Pid::FLUSHED && !Cgm::FLUSHED && !QuantizedPump::FLUSHED) };
-        let mut b = Box::new(Block { rows: [[1e-31f64; B]; MAX_ROWS] });
-        b.rows[Rows::<L>::STATUS] = [-1.0; B];
-        check_box::<f64, L>(&mut b, 7.0);
+        let mut b = Box::new(Block { rows: [[1e-31f64; 32]; MAX_ROWS] });
+        b.rows[Rows::<L>::STATUS] = [-1.0; 32];
+        check_box::<f64, L, 32>(&mut b, 7.0);
         for (r, row) in b.rows.iter().enumerate().take(Rows::<L>::U).skip(Rows::<L>::STATES) {
             let kept = (Rows::<L>::SS..Rows::<L>::CS).contains(&r);
             let want = if kept { 1e-31 } else { 0.0 };

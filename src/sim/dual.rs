@@ -91,12 +91,12 @@ impl Real for Dual {
     fn fma(self, a: Self, b: Self) -> Self {
         Dual { v: self.v.fma(a.v, b.v), d: self.d * a.v + self.v * a.d + b.d }
     }
-    /// The smaller operand with its derivative (f64's choice, NaN included).
-    fn min(self, other: Self) -> Self {
-        if Real::min(self.v, other.v) == self.v && !self.v.is_nan() { self } else { other }
+    /// The operand `Real::min` of the values picks, with its derivative (a NaN self gives bound).
+    fn min(self, bound: Self) -> Self {
+        if self.v < bound.v { self } else { bound }
     }
-    fn max(self, other: Self) -> Self {
-        if Real::max(self.v, other.v) == self.v && !self.v.is_nan() { self } else { other }
+    fn max(self, bound: Self) -> Self {
+        if self.v > bound.v { self } else { bound }
     }
     fn floor(self) -> Self {
         Dual::constant(self.v.floor())

@@ -292,9 +292,10 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     a.risk_hi = add(a.risk_hi, rh);
     // the extremes the same way: a lane that is not alive meets ±ACC_EXTREME, which changes
     // neither (they start there and only move inwards)
+    // (the sample first: a NaN meets the extreme and leaves it, as WGSL's min and max do)
     let big = T::c(ACC_EXTREME);
-    a.min = a.min.min(select(alive, g, big));
-    a.max = a.max.max(select(alive, g, -big));
+    a.min = select(alive, g, big).min(a.min);
+    a.max = select(alive, g, -big).max(a.max);
     a.ep[0] = episode_step(a.ep[0], g < T::c(BELOW_54_MG_DL), k, alive);
     a.ep[1] = episode_step(a.ep[1], g < T::c(BELOW_70_MG_DL), k, alive);
     a.ep[2] = episode_step(a.ep[2], g > T::c(ABOVE_250_MG_DL), k, alive);
@@ -304,8 +305,8 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     let fold = alive & new_day;
     a.adrr_sum = add_if(fold, a.adrr_sum, a.day_lr + a.day_hr);
     a.days = add_if(fold, a.days, one);
-    a.day_lr = select(fold, rl, a.day_lr.max(select(alive, rl, zero)));
-    a.day_hr = select(fold, rh, a.day_hr.max(select(alive, rh, zero)));
+    a.day_lr = select(fold, rl, select(alive, rl, zero).max(a.day_lr));
+    a.day_hr = select(fold, rh, select(alive, rh, zero).max(a.day_hr));
     let inside = select((g < T::c(BELOW_70_MG_DL)) | (g > T::c(ABOVE_180_MG_DL)), zero, one);
     a.day_in = select(fold, inside, add(a.day_in, inside));
     a.day_n = select(fold, one, add(a.day_n, one));

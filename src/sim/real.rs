@@ -42,8 +42,14 @@ pub trait Real:
     fn floor_u32(self) -> u32;
     /// `self * a + b` with one rounding (hardware FMA where the target feature is enabled).
     fn fma(self, a: Self, b: Self) -> Self;
-    fn min(self, other: Self) -> Self;
-    fn max(self, other: Self) -> Self;
+    /// The smaller of `self` and `bound`, `self < bound ? self : bound`: one `minps`/`minpd` on
+    /// x86, where Rust's NaN-aware `f64::min` takes three. A NaN `self` gives `bound`, as IEEE
+    /// minNum and WGSL's `min` do, so the twins agree; `bound` must not be NaN (a clamp's limit,
+    /// a nominal value: the operand that may be NaN goes first).
+    fn min(self, bound: Self) -> Self;
+    /// The larger of `self` and `bound`, `self > bound ? self : bound` (`maxps`/`maxpd`); a NaN
+    /// `self` gives `bound`; `bound` must not be NaN (as [`Real::min`]).
+    fn max(self, bound: Self) -> Self;
     fn floor(self) -> Self;
     /// The correctly rounded square root (IEEE; WGSL's `sqrt`).
     fn sqrt(self) -> Self;
@@ -150,8 +156,7 @@ pub(crate) fn ln_f64(x: f64, fma: impl Fn(f64, f64, f64) -> f64) -> f64 {
 /// f64 `exp` with multiply-add `fma`.
 #[inline(always)]
 pub(crate) fn exp_f64(x: f64, fma: impl Fn(f64, f64, f64) -> f64) -> f64 {
-    #[allow(clippy::manual_clamp)] // clamp() panics on NaN bounds checks and differs on NaN
-    let x = x.max(EXP_RANGE_F64.0).min(EXP_RANGE_F64.1);
+    let x = Real::min(Real::max(x, EXP_RANGE_F64.0), EXP_RANGE_F64.1);
     let k = fma(x, LOG2_E, 0.5).floor();
     // k + 1.5·2^52 holds k in its low mantissa bits: 2^k without a float→int conversion
     // (a saturating `as` cast does not vectorize).
@@ -182,8 +187,7 @@ pub(crate) fn ln_f32(x: f32, fma: impl Fn(f32, f32, f32) -> f32) -> f32 {
 /// f32 `exp` with multiply-add `fma`.
 #[inline(always)]
 pub(crate) fn exp_f32(x: f32, fma: impl Fn(f32, f32, f32) -> f32) -> f32 {
-    #[allow(clippy::manual_clamp)]
-    let x = x.max(EXP_RANGE_F32.0).min(EXP_RANGE_F32.1);
+    let x = Real::min(Real::max(x, EXP_RANGE_F32.0), EXP_RANGE_F32.1);
     let k = fma(x, LOG2_E as f32, 0.5).floor();
     let kbits = (k + EXP_MAGIC_F32).to_bits().wrapping_sub(EXP_MAGIC_F32.to_bits());
     let r = fma(-k, LN2_LO_F32, fma(-k, LN2_HI_F32, x));
@@ -214,12 +218,12 @@ impl Real for f64 {
         self.mul_add(a, b)
     }
     #[inline(always)]
-    fn min(self, other: Self) -> Self {
-        f64::min(self, other)
+    fn min(self, bound: Self) -> Self {
+        if self < bound { self } else { bound }
     }
     #[inline(always)]
-    fn max(self, other: Self) -> Self {
-        f64::max(self, other)
+    fn max(self, bound: Self) -> Self {
+        if self > bound { self } else { bound }
     }
     #[inline(always)]
     fn floor(self) -> Self {
@@ -261,12 +265,12 @@ impl Real for f32 {
         self.mul_add(a, b)
     }
     #[inline(always)]
-    fn min(self, other: Self) -> Self {
-        f32::min(self, other)
+    fn min(self, bound: Self) -> Self {
+        if self < bound { self } else { bound }
     }
     #[inline(always)]
-    fn max(self, other: Self) -> Self {
-        f32::max(self, other)
+    fn max(self, bound: Self) -> Self {
+        if self > bound { self } else { bound }
     }
     #[inline(always)]
     fn floor(self) -> Self {

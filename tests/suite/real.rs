@@ -1,4 +1,4 @@
-//! The kernel's vectorizable ln and exp against the standard library.
+//! The kernel's vectorizable ln and exp against the standard library, and its min and max.
 
 use aptrial::sim::real::{Real, powf};
 
@@ -44,4 +44,26 @@ fn floor_u32_is_the_floor_below_2_pow_23() {
     assert_eq!(Real::floor_u32(600.0f32), 600);
     assert_eq!(Real::floor_u32(599.99994f32), 599);
     assert_eq!(Real::floor_u32(0.0f64), 0);
+}
+
+/// `Real::min` and `Real::max` are the standard library's (IEEE minNum, maxNum) wherever the
+/// bound is a number, a NaN first operand included (it gives the bound); with a NaN bound they
+/// give NaN (callers never pass one).
+#[test]
+fn min_and_max_are_ieee_with_a_numeric_bound() {
+    let special = [f64::NAN, -0.0, 0.0, 1.0, -1.0, f64::INFINITY, f64::NEG_INFINITY, 1e-310, 40.0, 400.0, 1e300];
+    for &x in &special {
+        for &b in special.iter().filter(|b| !b.is_nan()) {
+            // equal as numbers (f64::max may return either zero when they tie)
+            assert!(Real::max(x, b) == f64::max(x, b), "max({x}, {b})");
+            assert!(Real::min(x, b) == f64::min(x, b), "min({x}, {b})");
+            let (xf, bf) = (x as f32, b as f32);
+            assert!(Real::max(xf, bf) == f32::max(xf, bf), "f32 max({x}, {b})");
+            assert!(Real::min(xf, bf) == f32::min(xf, bf), "f32 min({x}, {b})");
+        }
+        assert!(Real::max(x, f64::NAN).is_nan() && Real::min(x, f64::NAN).is_nan());
+    }
+    // the clamp a pump and a sensor do: a NaN command is held at the lower limit
+    assert_eq!(Real::min(Real::max(f64::NAN, 0.0), 10.0), 0.0);
+    assert_eq!(Real::min(Real::max(25.0f32, 0.0), 10.0), 10.0);
 }

@@ -662,3 +662,34 @@ fn the_basal_controllers_shader_function_equals_its_twin() {
         assert_eq!(ulps(*g, want), 0, "{rec:?}: {g} vs {want}");
     }
 }
+
+/// `real_min` and `real_max` against `Real::min` and `Real::max` on NaN, infinities, signed
+/// zeros and subnormal-edge values, every pair, bit for bit: both sides are `x < bound ? x :
+/// bound` (a NaN x gives the bound), so they agree even where IEEE minNum would not.
+#[test]
+fn real_min_and_max_equal_their_twins_on_special_values() {
+    fn run<T: Float>(p: Precision) {
+        let Some(engine) = crate::gpu::gpu_engine(p) else { return };
+        let Engine::Gpu(ctx) = &engine else { unreachable!() };
+        let special = [f64::NAN, -0.0, 0.0, 1.0, -1.0, f64::INFINITY, f64::NEG_INFINITY, 1e-30, 40.0, 400.0, 1e30];
+        let input: Vec<T> =
+            special.iter().flat_map(|&x| special.iter().flat_map(move |&b| [T::c(x), T::c(b)])).collect();
+        for (call, twin) in [("real_min", Real::min as fn(T, T) -> T), ("real_max", Real::max as fn(T, T) -> T)] {
+            let pr = Probe::new(call, &[Ty::R, Ty::R], Ty::R);
+            let src = probe::source(p, &loop_layout::<PaperLoop>(), std::slice::from_ref(&pr));
+            let got = ctx.probe(&src, &pr, &input).unwrap();
+            assert_eq!(got.len(), special.len() * special.len(), "{call}");
+            for (rec, &g) in input.chunks_exact(2).zip(&got) {
+                let w = twin(rec[0], rec[1]);
+                let same = if w.to_f64().is_nan() {
+                    g.to_f64().is_nan()
+                } else {
+                    g.to_f64().to_bits() == w.to_f64().to_bits()
+                };
+                assert!(same, "{p:?} {call}({:?}, {:?}): shader {g:?}, Rust {w:?}", rec[0], rec[1]);
+            }
+        }
+    }
+    run::<f64>(Precision::F64);
+    run::<f32>(Precision::F32);
+}

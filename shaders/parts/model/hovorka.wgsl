@@ -10,10 +10,10 @@ fn model_glucose(s: ModelState) -> R {
 
 // Twin: Hovorka::rhs (f01c and renal written in).
 fn hovorka_rhs(n: ModelNominal, p: ModelLane, s: ModelState, u: R) -> ModelState {
-    let egp = p.egp0 * max(R(1.0) - s.x3, R(0.0));
+    let egp = p.egp0 * real_max(R(1.0) - s.x3, R(0.0));
     let ug = s.d2 * p.inv_tmax_g;
-    let f01c = p.f01 * min(s.g * n.inv_knee, R(1.0));
-    let renal = n.renal_rate * max(s.g - n.renal_threshold, R(0.0));
+    let f01c = p.f01 * real_min(s.g * n.inv_knee, R(1.0));
+    let renal = n.renal_rate * real_max(s.g - n.renal_threshold, R(0.0));
     return ModelState(
         fma(-s.x1, s.g, fma(p.k12, s.q2, egp + ug - f01c - renal)),
         fma(s.x1, s.g, -((p.k12 + s.x2) * s.q2)),

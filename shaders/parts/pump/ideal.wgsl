@@ -2,7 +2,7 @@
 
 // Twin: IdealPump::deliver (max then min).
 fn pump_deliver(n: PumpNominal, p: PumpLane, s: PumpState, command: R) -> R {
-    return min(max(command, R(0.0)), n.u_max);
+    return real_min(real_max(command, R(0.0)), n.u_max);
 }
 
 // Twin: Pump::account's default (nothing carried).
@@ -12,7 +12,7 @@ fn pump_account(n: PumpNominal, s: PumpState, command: R, u: R) -> PumpState {
 
 // Twin: IdealPump::bolus.
 fn pump_bolus(n: PumpNominal, s: PumpState, uu: R) -> PumpBolus {
-    return PumpBolus(max(uu, R(0.0)), s);
+    return PumpBolus(real_max(uu, R(0.0)), s);
 }
 
 // Twin: IdealPump::step.

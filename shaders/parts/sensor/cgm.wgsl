@@ -17,7 +17,7 @@ fn sensor_read(n: SensorNominal, p: SensorLane, s: SensorState, z: R, draw: bool
         e = n.pacf * (s.e + z);
         slope = (johnson_su(n, e) - eps) * n.inv_nodes;
     }
-    let reading = min(max(floor(s.ig + eps + R(0.5)), n.lo), n.hi);
+    let reading = real_min(real_max(floor(s.ig + eps + R(0.5)), n.lo), n.hi);
     return SensorState(s.ig, e, eps, slope, reading);
 }
 
