@@ -679,8 +679,9 @@ pub trait CpuReal: Real + Uniform {
     /// Lanes advanced together by one inner loop (a block): a multiple of every vector width
     /// (16 f32 lanes in an AVX-512 register), 64 in f32 and 32 in f64, so that a row is 256
     /// bytes and a block's rows stay in a 32 KiB L1 cache (16 KiB for the CGM and quantized
-    /// pump's loop, 61 rows; with 64 f64 lanes that block was 31 KiB and missed L1 at every
-    /// step: callgrind's cache model counted 7.2 M misses for 3 × 1000 lanes, 0.4 M with 32).
+    /// pump's loop, 61 rows; with 64 f64 lanes that block is 31 KiB: callgrind's cache model
+    /// counted 7.2 M L1 misses for 3 × 1000 lanes, 0.4 M with 32, though on a core of its own
+    /// the wall time was the same, README).
     const BLOCK_LANES: usize;
     /// Every block of `x` in blocks of [`CpuReal::BLOCK_LANES`] lanes.
     fn fold_blocks<L: Loop>(x: &Blocks<'_, Self, L>) -> Folded;
