@@ -711,12 +711,12 @@ pub struct Blocks<'a, T: Real + Uniform, L: Loop> {
     progress: &'a Progress<'a>,
     sched: &'a Schedule,
     nom: &'a Noms<T, L>,
-    grid: crate::metrics::bands::BandGrid,
 }
 
 /// Every block of a cohort in blocks of N lanes on the current rayon pool, folded in lane order.
 fn fold_blocks<T: Real + Uniform, L: Loop, const N: usize>(x: &Blocks<'_, T, L>) -> Folded {
-    let Blocks { trial, c, cfg, specs, rec, progress, sched, nom, grid } = *x;
+    let Blocks { trial, c, cfg, specs, rec, progress, sched, nom } = *x;
+    let grid = band_grid(trial);
     // a run of consecutive lanes (a shard's slice): its first lane's index counts the draws, and
     // the cohort's first rec.traces lanes are traced
     let lane0 = specs.first().map_or(0, |s| s.index);
@@ -807,11 +807,10 @@ fn run_loop<T: CpuReal, L: Loop>(
         circadian: CircadianTable::new(trial).map(|c| c.cast()),
         day_samples: day_samples(trial.sample_period_min) as usize,
     };
-    let grid = band_grid(trial);
-    let part = T::fold_blocks(&Blocks { trial, c, cfg, specs, rec, progress, sched: &sched, nom: &nom, grid });
+    let part = T::fold_blocks(&Blocks { trial, c, cfg, specs, rec, progress, sched: &sched, nom: &nom });
     let bands = match (rec.bands, part.bands) {
         // a cohort with no lanes still has (empty) histograms
-        (true, None) => Some(CohortBands::new(grid)),
+        (true, None) => Some(CohortBands::new(band_grid(trial))),
         (_, b) => b,
     };
     CohortRun {
@@ -839,9 +838,9 @@ mod tests {
     fn check_box_flushes_the_flushed_parts_only() {
         type L = (Ivp, Cgm, QuantizedPump, Pid);
         const { assert!(Ivp::FLUSHED && Pid::FLUSHED && !Cgm::FLUSHED && !QuantizedPump::FLUSHED) };
-        let mut b = Box::new(Block { rows: [[1e-31f64; 32]; MAX_ROWS] });
-        b.rows[Rows::<L>::STATUS] = [-1.0; 32];
-        check_box::<f64, L, 32>(&mut b, 7.0);
+        let mut b = Box::new(Block { rows: [[1e-31f64; <f64 as CpuReal>::BLOCK_LANES]; MAX_ROWS] });
+        b.rows[Rows::<L>::STATUS] = [-1.0; <f64 as CpuReal>::BLOCK_LANES];
+        check_box::<f64, L, { <f64 as CpuReal>::BLOCK_LANES }>(&mut b, 7.0);
         for (r, row) in b.rows.iter().enumerate().take(Rows::<L>::U).skip(Rows::<L>::STATES) {
             let kept = (Rows::<L>::SS..Rows::<L>::CS).contains(&r);
             let want = if kept { 1e-31 } else { 0.0 };
