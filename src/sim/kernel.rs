@@ -292,7 +292,7 @@ pub fn accumulate_risk<T: Real>(a: &mut Acc<T>, g: T, f: T, shift: T, k: T, aliv
     a.risk_hi = add(a.risk_hi, rh);
     // the extremes the same way: a lane that is not alive meets ±ACC_EXTREME, which changes
     // neither (they start there and only move inwards)
-    // (the sample first: a NaN meets the extreme and leaves it, as WGSL's min and max do)
+    // (the sample first: `Real::min`'s bound is never NaN, so a NaN sample leaves the extreme)
     let big = T::c(ACC_EXTREME);
     a.min = select(alive, g, big).min(a.min);
     a.max = select(alive, g, -big).max(a.max);

@@ -44,8 +44,8 @@ pub trait Real:
     fn fma(self, a: Self, b: Self) -> Self;
     /// The smaller of `self` and `bound`, `self < bound ? self : bound`: one `minps`/`minpd` on
     /// x86, where Rust's NaN-aware `f64::min` takes three. A NaN `self` gives `bound`, as IEEE
-    /// minNum and WGSL's `min` do, so the twins agree; `bound` must not be NaN (a clamp's limit,
-    /// a nominal value: the operand that may be NaN goes first).
+    /// minNum does (the shader's twin `real_min` is the same compare-select); `bound` must not be
+    /// NaN (a clamp's limit, a nominal value: the operand that may be NaN goes first).
     fn min(self, bound: Self) -> Self;
     /// The larger of `self` and `bound`, `self > bound ? self : bound` (`maxps`/`maxpd`); a NaN
     /// `self` gives `bound`; `bound` must not be NaN (as [`Real::min`]).
