@@ -298,6 +298,24 @@ fn sensor_read_due(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx, step
     (*c).to_read = select((*c).to_read, dispatch.read_every, due) - steps;
 }
 
+// Twin: backend::cpu's read at a draw instant, in a node (src/backend/gpu/bodies.rs): the first
+// step of a body at a reading that draws; sensor_read_due's draw branch, unconditionally.
+fn sensor_read_draw(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx, steps: u32) {
+    let w = philox(vec4<u32>(x.lane, SENSOR_NOISE, (*c).kd, dispatch.rng_cohort), vec2<u32>(dispatch.key_lo, dispatch.key_hi));
+    (*l).s.s = sensor_read(x.nom.sensor, x.p.s, (*l).s.s, normal01(uniform01(w.x, w.y)), true);
+    (*c).kd++;
+    (*c).to_draw = dispatch.draw_every - 1u;
+    (*c).to_read = dispatch.read_every - steps;
+}
+
+// Twin: backend::cpu's read between draws, in a node: the first step of a body at a reading that
+// does not draw; sensor_read_due without its draw branch.
+fn sensor_read_plain(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx, steps: u32) {
+    (*l).s.s = sensor_read(x.nom.sensor, x.p.s, (*l).s.s, R(0.0), false);
+    (*c).to_draw--;
+    (*c).to_read = dispatch.read_every - steps;
+}
+
 // Twin: backend::cpu's metric_glucose: plasma glucose, or the sensor's measurement of it.
 fn metric_glucose(x: Ctx, s: State) -> R {
     let g = model_glucose(s.m);

@@ -212,6 +212,35 @@ fn chunking_is_invisible() {
 }
 
 #[test]
+fn cgm_nodes_are_invisible() {
+    // the CGM draws every third reading: the kernel runs written-out nodes of three bodies
+    // (bodies::node_readings), which dispatches of 7 and 13 steps cut anywhere in a node, and
+    // bodies of one step do not use
+    let Some(e) = gpu_engine(Precision::F32) else { return };
+    let t = trial_with(&shipped("compare/observer_feedback_cgm.toml"), Overrides { lanes: Some(300), seed: None });
+    let whole = on(&t, &e, Chunking { target_dispatch_ms: Some(1e6), ..Default::default() });
+    for split in [
+        Chunking { max_steps_per_dispatch: Some(7), ..Default::default() },
+        Chunking { max_steps_per_dispatch: Some(13), ..Default::default() },
+        Chunking { max_body_steps: Some(1), target_dispatch_ms: Some(1e6), ..Default::default() },
+    ] {
+        let r = on(&t, &e, split);
+        for (a, b) in whole.cohorts.iter().zip(&r.cohorts) {
+            // bit-identical in f32, the states too but for the quantized pump's running total
+            // (40e6 µU, ulp 4), whose 1440 roundings on lavapipe are not the same in every entry
+            // point a split runs (seen across shards too: tests/suite/shards.rs)
+            assert_eq!(a.outcomes, b.outcomes, "{split:?}");
+            let k = a.state_names.len();
+            for (i, (x, y)) in a.final_states.iter().zip(&b.final_states).enumerate() {
+                let name = &a.state_names[i % k];
+                let ulp = if name.ends_with("total_uu") { x.abs() * 1e-5 } else { 0.0 };
+                assert!((x - y).abs() <= ulp, "{split:?} lane {} {name}: {x} {y}", i / k);
+            }
+        }
+    }
+}
+
+#[test]
 fn bands_and_traces_match_the_cpu_across_chunks_and_dispatches() {
     let t = trial_with(&shipped("scenario2d.toml"), Overrides { lanes: Some(700), seed: None });
     let rec = Recording { bands: true, traces: 40 };

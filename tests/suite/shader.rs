@@ -52,6 +52,35 @@ fn both_precisions_validate() {
 }
 
 #[test]
+fn a_reading_sensors_kernel_validates_with_its_nodes() {
+    use aptrial::backend::gpu::bodies::{BODY_STEPS, NODE_READINGS, Variant, node_entry_point};
+    use aptrial::parts::controller::observer_feedback::ObserverFeedback;
+    use aptrial::parts::model::ivp::Ivp;
+    use aptrial::parts::pump::quantized::QuantizedPump;
+    use aptrial::parts::sensor::cgm::Cgm;
+    let lay = loop_layout::<(Ivp, Cgm, QuantizedPump, ObserverFeedback)>();
+    for p in [Precision::F32, Precision::F64] {
+        let src = layout::shader_source(p, &lay);
+        let module = match naga::front::wgsl::parse_str(&src) {
+            Ok(m) => m,
+            Err(e) => panic!("{p:?}: does not parse:\n{}", e.emit_to_string(&src)),
+        };
+        let caps = if p == Precision::F64 { Capabilities::FLOAT64 } else { Capabilities::empty() };
+        if let Err(e) = Validator::new(ValidationFlags::all(), caps).validate(&module) {
+            panic!("{p:?}: does not validate:\n{}", e.emit_to_string(&src));
+        }
+        for u in BODY_STEPS.into_iter().filter(|&u| u > 1) {
+            for v in Variant::ALL {
+                for n in NODE_READINGS {
+                    let name = node_entry_point(u, v, n);
+                    assert!(module.entry_points.iter().any(|e| e.name == name), "{name}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn shared_structs_have_the_hosts_layout() {
     for p in [Precision::F32, Precision::F64] {
         let (m, _) = module(p);

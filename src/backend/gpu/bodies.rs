@@ -88,6 +88,51 @@ pub fn entry_point(u: u32, v: Variant) -> String {
     format!("lanes_main_{u}{}", v.suffix())
 }
 
+/// The longest node an entry point writes out: at most this many readings between two draws.
+pub const NODE_READINGS: [u32; 3] = [2, 3, 4];
+
+/// The entry point that runs bodies of `u` steps in variant `v` in nodes of `n` bodies, each
+/// reading once and the first drawing ([`node_fn`]).
+pub fn node_entry_point(u: u32, v: Variant, n: u32) -> String {
+    format!("lanes_main_{u}{}_node{n}", v.suffix())
+}
+
+/// The readings per node a trial's bodies of `u` steps run as written-out nodes, when it does:
+/// bodies of more than one step, a sensor that reads at every body (`read_every` = u) and
+/// draws every `draw_every` readings, one of [`NODE_READINGS`].
+pub fn node_readings(u: u32, read_every: usize, draw_every: usize) -> Option<u32> {
+    let n = u32::try_from(draw_every).ok()?;
+    (u > 1 && read_every == u as usize && NODE_READINGS.contains(&n)).then_some(n)
+}
+
+/// What a body does at its first step with the sensor: the general reading (when one is due,
+/// with a draw when one is due: `sensor_read_due`, whose draw a software adapter runs in every
+/// body), or, in a node, a reading with its draw or a reading without one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reading {
+    Due,
+    Draw,
+    Plain,
+}
+
+impl Reading {
+    fn suffix(self) -> &'static str {
+        match self {
+            Reading::Due => "",
+            Reading::Draw => "_draw",
+            Reading::Plain => "_plain",
+        }
+    }
+
+    fn call(self, u: u32) -> String {
+        match self {
+            Reading::Due => format!("if SENSOR_READS {{\n        sensor_read_due(l, c, x, {u}u);\n    }}"),
+            Reading::Draw => format!("sensor_read_draw(l, c, x, {u}u);"),
+            Reading::Plain => format!("sensor_read_plain(l, c, x, {u}u);"),
+        }
+    }
+}
+
 /// The sample's work after the control law and the box check, in four stages (risk_ln,
 /// risk_ln_ln, risk_of, accumulate_risk): kernel::accumulate in the CPU's operation order.
 /// (lavapipe's compiler may move them back to the sample instant; tying each stage to the state
@@ -99,16 +144,16 @@ const STAGES: [&str; 4] = [
     "(*l).a = accumulate_risk((*l).a, g, f, x.nom.g_shift, x.nom.episode_samples, alive, new_day);",
 ];
 
-/// `body_u` with variant `v`'s suffix: steps c.n .. c.n + u, where c.n is a multiple of u.
-/// Twin: u iterations of backend::cpu's run_block_impl (control, sample, RK4 per step) between
-/// two meals.
-pub fn body_fn(u: u32, v: Variant) -> String {
+/// `body_u` with variant `v`'s suffix and reading `r`'s: steps c.n .. c.n + u, where c.n is a
+/// multiple of u. Twin: u iterations of backend::cpu's run_block_impl (control, sample, RK4 per
+/// step) between two meals.
+pub fn body_fn(u: u32, v: Variant, r: Reading) -> String {
     let mut o = String::new();
-    let sfx = v.suffix();
+    let sfx = format!("{}{}", v.suffix(), r.suffix());
     let control = v.control();
     let _ = writeln!(o, "fn body_{u}{sfx}(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {{");
     // a sample or reading instant can only be the first step (u divides both periods)
-    let _ = writeln!(o, "    if SENSOR_READS {{\n        sensor_read_due(l, c, x, {u}u);\n    }}");
+    let _ = writeln!(o, "    {}", r.call(u));
     let _ = writeln!(o, "    let due = (*c).to_sample == 0u;");
     let _ = writeln!(o, "    let new_day = due & ((*c).to_day == 0u);");
     let _ = writeln!(o, "    {control}");
@@ -143,15 +188,19 @@ pub fn body_fn(u: u32, v: Variant) -> String {
     o
 }
 
-/// `lanes_main_u`: lane `gid.x` of the chunk over the dispatch's steps, in segments that end at
-/// a shared meal, the lane's plan meal or the dispatch's end; in each, single steps up to a multiple of u, bodies of u
-/// steps, single steps to the end. Twin: backend::cpu's run_block_impl over
-/// [dispatch.step_begin, dispatch.step_end).
-pub fn entry_fn(u: u32, v: Variant) -> String {
+/// `lanes_main_u` (`node` None) or `lanes_main_u_nodeN`: lane `gid.x` of the chunk over the
+/// dispatch's steps, in segments that end at a shared meal, the lane's plan meal or the
+/// dispatch's end; in each, single steps up to a multiple of u, bodies of u steps, single steps
+/// to the end. With nodes of N readings, the bodies run as written-out nodes from the first
+/// draw instant of the segment on (N bodies, the first drawing: no draw in the others, where a
+/// software adapter would run `sensor_read_due`'s draw in every body). Twin: backend::cpu's
+/// run_block_impl over [dispatch.step_begin, dispatch.step_end).
+pub fn entry_fn(u: u32, v: Variant, node: Option<u32>) -> String {
     let mut o = String::new();
     let sfx = v.suffix();
+    let name = node.map_or_else(|| entry_point(u, v), |n| node_entry_point(u, v, n));
     let _ = writeln!(o, "@compute @workgroup_size(WORKGROUP_SIZE)");
-    let _ = writeln!(o, "fn {}(@builtin(global_invocation_id) gid: vec3<u32>) {{", entry_point(u, v));
+    let _ = writeln!(o, "fn {name}(@builtin(global_invocation_id) gid: vec3<u32>) {{");
     let _ = writeln!(o, "    let i = gid.x;");
     let _ = writeln!(o, "    if i >= dispatch.lane_count {{\n        return;\n    }}");
     let _ = writeln!(o, "    let x = lane_ctx(i);");
@@ -164,6 +213,19 @@ pub fn entry_fn(u: u32, v: Variant) -> String {
             o,
             "        while c.n < end && c.n % {u}u != 0u {{\n            body_1{sfx}(&l, &c, x);\n        }}"
         );
+        if let Some(n) = node {
+            // bodies up to the node's draw instant, then whole nodes
+            let _ = writeln!(
+                o,
+                "        while c.n + {u}u <= end && c.to_draw != 0u {{\n            body_{u}{sfx}(&l, &c, x);\n        }}"
+            );
+            let _ = writeln!(o, "        while c.n + {}u <= end {{", u * n);
+            let _ = writeln!(o, "            body_{u}{sfx}_draw(&l, &c, x);");
+            for _ in 1..n {
+                let _ = writeln!(o, "            body_{u}{sfx}_plain(&l, &c, x);");
+            }
+            let _ = writeln!(o, "        }}");
+        }
         let _ = writeln!(o, "        while c.n + {u}u <= end {{\n            body_{u}{sfx}(&l, &c, x);\n        }}");
     }
     let _ = writeln!(o, "        while c.n < end {{\n            body_1{sfx}(&l, &c, x);\n        }}");
@@ -177,15 +239,26 @@ pub fn entry_fn(u: u32, v: Variant) -> String {
     o
 }
 
-/// Every body and entry point: each variant, in the order of [`BODY_STEPS`].
-pub fn generated() -> String {
+/// Every body and entry point: each variant, in the order of [`BODY_STEPS`]; for a sensor that
+/// `reads`, also the nodes' bodies and entry points (bodies of more than one step: a node of
+/// single steps would be a body of its own length).
+pub fn generated(reads: bool) -> String {
     let mut o = String::from("// Generated by src/backend/gpu/bodies.rs.\n");
     for v in Variant::ALL {
         for u in BODY_STEPS {
-            o += &body_fn(u, v);
+            o += &body_fn(u, v, Reading::Due);
+            if reads && u > 1 {
+                o += &body_fn(u, v, Reading::Draw);
+                o += &body_fn(u, v, Reading::Plain);
+            }
         }
         for u in BODY_STEPS {
-            o += &entry_fn(u, v);
+            o += &entry_fn(u, v, None);
+            if reads && u > 1 {
+                for n in NODE_READINGS {
+                    o += &entry_fn(u, v, Some(n));
+                }
+            }
         }
     }
     o
@@ -222,8 +295,10 @@ mod tests {
     #[test]
     fn every_stage_is_in_every_body_once() {
         for u in BODY_STEPS {
-            for v in Variant::ALL {
-                let b = body_fn(u, v);
+            for (v, r) in
+                Variant::ALL.into_iter().flat_map(|v| [Reading::Due, Reading::Draw, Reading::Plain].map(|r| (v, r)))
+            {
+                let b = body_fn(u, v, r);
                 for s in STAGES {
                     assert_eq!(b.matches(s).count(), 1, "body_{u}: {s}");
                 }
@@ -234,5 +309,29 @@ mod tests {
                 assert_eq!(b.matches("record_trace(").count(), usize::from(v.record == Record::Traces));
             }
         }
+    }
+
+    #[test]
+    fn nodes_read_once_per_body_and_draw_once() {
+        assert_eq!(node_readings(5, 5, 3), Some(3));
+        assert_eq!(node_readings(5, 5, 1), None);
+        assert_eq!(node_readings(5, 5, 5), None);
+        assert_eq!(node_readings(5, 10, 3), None);
+        assert_eq!(node_readings(1, 1, 3), None);
+        for u in BODY_STEPS.into_iter().filter(|&u| u > 1) {
+            for v in Variant::ALL {
+                for n in NODE_READINGS {
+                    let e = entry_fn(u, v, Some(n));
+                    let sfx = v.suffix();
+                    assert_eq!(e.matches(&format!("body_{u}{sfx}_draw(")).count(), 1, "{e}");
+                    assert_eq!(e.matches(&format!("body_{u}{sfx}_plain(")).count(), n as usize - 1, "{e}");
+                    assert!(e.contains(&format!("while c.n + {}u <= end {{", u * n)), "{e}");
+                    assert!(e.contains(&format!("fn {}(", node_entry_point(u, v, n))));
+                }
+                assert!(!entry_fn(u, v, None).contains("_draw("));
+            }
+        }
+        assert!(generated(true).contains("fn lanes_main_5_bands_node3("));
+        assert!(!generated(false).contains("_node"));
     }
 }

@@ -88,7 +88,7 @@ struct Sink {
 /// A pipeline's key: the loop (`LoopLayout::key`) and the entry point.
 type PipelineKey = (String, String);
 /// An entry point's dispatch timing model's key: the loop, the body length and the variant.
-type PaceKey = (String, u32, Variant);
+type PaceKey = (String, u32, Variant, Option<u32>);
 
 /// An open device for one precision; the kernel's module for each loop (combination of parts)
 /// and its entry points (one per body length and variant) are compiled when a run first needs
@@ -156,6 +156,7 @@ impl Context {
         if direct_map {
             features |= wgpu::Features::MAPPABLE_PRIMARY_BUFFERS;
         }
+
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("aptrial"),
@@ -756,8 +757,12 @@ impl Context {
             // every sample and reading instant is the first step of a body
             let body =
                 bodies::body_steps(sched.sample_every, lp.read_every, chunking.max_body_steps.unwrap_or(u32::MAX));
-            let pipeline = self.pipeline(&lp.lay, &bodies::entry_point(body, variant))?;
-            let key: PaceKey = (lp.lay.key.clone(), body, variant);
+            // with a sensor that draws every few readings, in written-out nodes
+            let node = bodies::node_readings(body, lp.read_every, lp.draw_every);
+            let entry =
+                node.map_or_else(|| bodies::entry_point(body, variant), |k| bodies::node_entry_point(body, variant, k));
+            let pipeline = self.pipeline(&lp.lay, &entry)?;
+            let key: PaceKey = (lp.lay.key.clone(), body, variant, node);
             let pi = match pacers.iter().position(|(k, _)| *k == key) {
                 Some(i) => i,
                 None => {

@@ -784,9 +784,8 @@ fn load_nominal_fn(lay: &LoopLayout) -> String {
 
 /// The complete WGSL module for precision `p` and loop layout `lay`: generated declarations,
 /// the exponent split for `p`, `real.wgsl`, `random.wgsl`, `plan.wgsl`, `circadian.wgsl`, the four
-/// parts' modules,
-/// `lanes.wgsl` (the loop
-/// skeleton), the generated bodies and entry points (`bodies`), `bands.wgsl` (the bin pass).
+/// parts' modules, `lanes.wgsl` (the loop skeleton), the generated bodies and entry points
+/// (`bodies`; a sensor that reads has its nodes too), `bands.wgsl` (the bin pass).
 pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
     let split = match p {
         Precision::F64 => SPLIT_F64_WGSL,
@@ -796,7 +795,7 @@ pub fn shader_source(p: Precision, lay: &LoopLayout) -> String {
     format!(
         "{}\n{split}\n{REAL_WGSL}\n{RANDOM_WGSL}\n{PLAN_WGSL}\n{CIRCADIAN_WGSL}\n{parts}\n{LANES_WGSL}\n{}\n{BANDS_WGSL}",
         prelude(p, lay),
-        super::bodies::generated()
+        super::bodies::generated(lay.reads)
     )
 }
 
