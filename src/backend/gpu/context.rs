@@ -87,7 +87,8 @@ struct Sink {
 
 /// A pipeline's key: the loop (`LoopLayout::key`) and the entry point.
 type PipelineKey = (String, String);
-/// An entry point's dispatch timing model's key: the loop, the body length and the variant.
+/// An entry point's dispatch timing model's key: the loop, the body length, the variant and the
+/// node's readings (`bodies::node_readings`).
 type PaceKey = (String, u32, Variant, Option<u32>);
 
 /// An open device for one precision; the kernel's module for each loop (combination of parts)
@@ -156,7 +157,6 @@ impl Context {
         if direct_map {
             features |= wgpu::Features::MAPPABLE_PRIMARY_BUFFERS;
         }
-
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("aptrial"),
