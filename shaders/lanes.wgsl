@@ -279,27 +279,22 @@ fn add_plan_meal(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx) {
 }
 
 // Twin: backend::cpu's read: at a reading instant (`due`, the first step of a body), the
-// sensor's reading, at a draw instant with the lane's normal deviate of draw c.kd of stream
-// SENSOR_NOISE; then the reading clock advances by the body's `steps`.
+// sensor's reading (sensor_read_draw at a draw instant, else sensor_read_plain); between readings
+// the reading clock advances by the body's `steps`.
 fn sensor_read_due(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx, steps: u32) {
-    let due = (*c).to_read == 0u;
-    if due {
-        let draw = (*c).to_draw == 0u;
-        var z = R(0.0);
-        if draw {
-            let w = philox(vec4<u32>(x.lane, SENSOR_NOISE, (*c).kd, dispatch.rng_cohort),
-                vec2<u32>(dispatch.key_lo, dispatch.key_hi));
-            z = normal01(uniform01(w.x, w.y));
+    if (*c).to_read == 0u {
+        if (*c).to_draw == 0u {
+            sensor_read_draw(l, c, x, steps);
+        } else {
+            sensor_read_plain(l, c, x, steps);
         }
-        (*l).s.s = sensor_read(x.nom.sensor, x.p.s, (*l).s.s, z, draw);
-        (*c).kd += select(0u, 1u, draw);
-        (*c).to_draw = select((*c).to_draw, dispatch.draw_every, draw) - 1u;
+    } else {
+        (*c).to_read -= steps;
     }
-    (*c).to_read = select((*c).to_read, dispatch.read_every, due) - steps;
 }
 
-// Twin: backend::cpu's read at a draw instant, in a node (src/backend/gpu/bodies.rs): the first
-// step of a body at a reading that draws; sensor_read_due's draw branch, unconditionally.
+// Twin: backend::cpu's read at a draw instant (in a node, src/backend/gpu/bodies.rs, or from
+// sensor_read_due): the reading with the lane's normal deviate of draw c.kd of stream SENSOR_NOISE.
 fn sensor_read_draw(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx, steps: u32) {
     let w = philox(vec4<u32>(x.lane, SENSOR_NOISE, (*c).kd, dispatch.rng_cohort), vec2<u32>(dispatch.key_lo, dispatch.key_hi));
     (*l).s.s = sensor_read(x.nom.sensor, x.p.s, (*l).s.s, normal01(uniform01(w.x, w.y)), true);
@@ -308,8 +303,8 @@ fn sensor_read_draw(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx, ste
     (*c).to_read = dispatch.read_every - steps;
 }
 
-// Twin: backend::cpu's read between draws, in a node: the first step of a body at a reading that
-// does not draw; sensor_read_due without its draw branch.
+// Twin: backend::cpu's read between draws (in a node or from sensor_read_due): the reading
+// without a draw.
 fn sensor_read_plain(l: ptr<function, Lane>, c: ptr<function, Clock>, x: Ctx, steps: u32) {
     (*l).s.s = sensor_read(x.nom.sensor, x.p.s, (*l).s.s, R(0.0), false);
     (*c).to_draw--;

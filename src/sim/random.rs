@@ -80,7 +80,7 @@ pub const MEAL_SIZE: u32 = 6;
 pub const CIRCADIAN: u32 = 7;
 
 /// Draw `n` of stream `stream` of lane `lane` of cohort `cohort` under `key`: Philox of the
-/// counter (lane, stream, n, cohort). WGSL twin: the counter `sensor_read_due` in
+/// counter (lane, stream, n, cohort). WGSL twin: the counter `sensor_read_draw` in
 /// shaders/lanes.wgsl builds.
 #[inline(always)]
 pub fn draw_at(key: [u32; 2], cohort: u32, lane: u32, stream: u32, n: u32) -> [u32; 4] {
