@@ -309,21 +309,41 @@ pub fn gather(
     Ok(out)
 }
 
+/// The files a study writes whatever its entries (its figures aside: `page::is_figure_file`).
+const STUDY_FILES: [&str; 2] = ["study.json", "study.html"];
+
 /// The study's files, written into its folder all or nothing: study.json, the CSV tables, the
-/// figures' SVGs and study.html.
+/// figures' SVGs and study.html. Files of an earlier study in the folder that this one does not
+/// write (the figures of an entry since renamed or removed) are removed in the same swap; the
+/// entries' run folders (`runs/`) and any other file are left alone.
 pub fn write(study: &Study, loaded: &[Loaded]) -> Result<tables::StudyDoc> {
     let doc = tables::StudyDoc::of(study, loaded)?;
     let figures = page::figures(study, loaded)?;
     let mut files: Vec<(String, FileWriter<'_>)> = Vec::new();
     let json = serde_json::to_string_pretty(&doc).map_err(|e| Error::Internal { what: format!("study.json: {e}") })?;
-    files.push(output::bytes_file("study.json", json.into_bytes()));
+    files.push(output::bytes_file(STUDY_FILES[0], json.into_bytes()));
     for (name, text) in doc.csv_files() {
         files.push(output::bytes_file(name, text.into_bytes()));
     }
     for f in &figures {
         files.push(output::bytes_file(&format!("{}.svg", f.name), f.svg.clone().into_bytes()));
     }
-    files.push(output::bytes_file("study.html", page::html(&doc, &figures).into_bytes()));
-    crate::report::files::write_set(&study.out, files, &[])?;
+    files.push(output::bytes_file(STUDY_FILES[1], page::html(&doc, &figures).into_bytes()));
+    let owned = owned_files(&study.out);
+    let owned: Vec<&str> = owned.iter().map(String::as_str).collect();
+    crate::report::files::write_set(&study.out, files, &owned)?;
     Ok(doc)
+}
+
+/// The files in `dir` that a study writes (an earlier study's among them): its fixed files, its
+/// CSV tables and its figures. None when `dir` does not exist yet.
+fn owned_files(dir: &Path) -> Vec<String> {
+    let Ok(list) = std::fs::read_dir(dir) else { return Vec::new() };
+    list.filter_map(|e| e.ok())
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .filter_map(|e| e.file_name().into_string().ok())
+        .filter(|n| {
+            STUDY_FILES.contains(&n.as_str()) || tables::CSV_FILES.contains(&n.as_str()) || page::is_figure_file(n)
+        })
+        .collect()
 }

@@ -19,6 +19,19 @@ pub struct StudyFigure {
     pub svg: String,
 }
 
+/// Whether `file` is a name [`figures`] may write (`<name>.svg`): a study owns such files in its
+/// folder, so one that this study's entries no longer give (a renamed or removed entry's) is
+/// removed when the study is written.
+pub fn is_figure_file(file: &str) -> bool {
+    let Some(stem) = file.strip_suffix(".svg") else { return false };
+    matches!(stem, "risk" | "cvga")
+        || [GLUCOSE, OBSERVER].iter().any(|p| stem.strip_prefix(p).is_some_and(|label| !label.is_empty()))
+}
+
+/// The prefixes of an entry's figures (then the entry's folder name).
+const GLUCOSE: &str = "glucose-";
+const OBSERVER: &str = "observer-";
+
 /// The figures: risk.svg, cvga.svg, glucose-<entry folder>.svg per entry, and
 /// observer-<entry folder>.svg per entry that traced an observer's lanes.
 pub fn figures(study: &Study, loaded: &[Loaded]) -> Result<Vec<StudyFigure>> {
@@ -50,12 +63,12 @@ pub fn figures(study: &Study, loaded: &[Loaded]) -> Result<Vec<StudyFigure>> {
         svg: plots::draw("cvga", &all, "cvga")?,
     });
     for (e, l) in study.entries.iter().zip(loaded) {
-        let name = format!("glucose-{}", super::folder_name(&e.label));
+        let name = format!("{GLUCOSE}{}", super::folder_name(&e.label));
         let data = PlotData { title: format!("{} ({})", e.label, l.plots.title), ..l.plots.clone() };
         let svg = plots::draw("glucose", &data, &name)?;
         out.push(StudyFigure { name, title: format!("Glucose over time: {}", e.label), svg });
         if !data.observer.is_empty() {
-            let name = format!("observer-{}", super::folder_name(&e.label));
+            let name = format!("{OBSERVER}{}", super::folder_name(&e.label));
             let svg = plots::draw("observer", &data, &name)?;
             out.push(StudyFigure { name, title: format!("Observer estimates: {}", e.label), svg });
         }

@@ -5,7 +5,7 @@
 
 use super::paired::{self, Test};
 use super::{Loaded, MAX_COMPARED_LANES, Study};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, num};
 use crate::metrics::METRIC_NAMES;
 use crate::report::output::{LANE_COLUMNS, LANES_CSV};
 use crate::report::summary::Summary;
@@ -78,6 +78,10 @@ pub struct ComparisonDoc {
     pub paired: bool,
     pub cohorts: Vec<CohortComparison>,
 }
+
+/// The CSV tables a study writes: time_in_ranges.csv (Table 4), statistics.csv (Table 5),
+/// cohorts.csv (every entry's cohort means), comparisons.csv.
+pub const CSV_FILES: [&str; 4] = ["time_in_ranges.csv", "statistics.csv", "cohorts.csv", "comparisons.csv"];
 
 /// study.json.
 #[derive(Clone, Debug, Serialize)]
@@ -300,8 +304,7 @@ impl StudyDoc {
         })
     }
 
-    /// (file name, text) of the CSV tables: time_in_ranges.csv (Table 4), statistics.csv
-    /// (Table 5), cohorts.csv (every entry's cohort means), comparisons.csv.
+    /// (file name, text) of the CSV tables, [`CSV_FILES`] in order.
     pub fn csv_files(&self) -> Vec<(&'static str, String)> {
         let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
         let paper_table = |columns: &[String], rows: &[Row]| {
@@ -346,23 +349,24 @@ impl StudyDoc {
                         csv_text(&co.cohort),
                         t.test,
                         t.n,
-                        t.mean_a,
-                        t.mean_b,
-                        t.difference,
-                        t.ci95[0],
-                        t.ci95[1],
-                        t.t,
-                        t.df,
-                        t.p
+                        num(t.mean_a),
+                        num(t.mean_b),
+                        num(t.difference),
+                        num(t.ci95[0]),
+                        num(t.ci95[1]),
+                        num(t.t),
+                        num(t.df),
+                        num(t.p)
                     );
                 }
             }
         }
+        let [t4, t5, co, cm] = CSV_FILES;
         vec![
-            ("time_in_ranges.csv", paper_table(&self.table4_columns, &self.table4)),
-            ("statistics.csv", paper_table(&self.table5_columns, &self.table5)),
-            ("cohorts.csv", cohorts),
-            ("comparisons.csv", cmp),
+            (t4, paper_table(&self.table4_columns, &self.table4)),
+            (t5, paper_table(&self.table5_columns, &self.table5)),
+            (co, cohorts),
+            (cm, cmp),
         ]
     }
 }

@@ -113,6 +113,16 @@ fn the_paper_study_tables_reuse_and_paired_comparison() {
     }
     let csv = std::fs::read_to_string(out.join("comparisons.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 3 * aptrial::study::DEFAULT_COMPARED.len());
+    // each p as study.json has it, tiny ones in exponent form (not hundreds of zeros)
+    let tests = cmp["cohorts"].as_array().unwrap().iter().flat_map(|co| co["tests"].as_array().unwrap().iter());
+    let mut tiny = 0;
+    for (line, t) in csv.lines().skip(1).zip(tests) {
+        let p = line.rsplit(',').next().unwrap();
+        assert_eq!(p.parse::<f64>().unwrap(), t[1]["p"].as_f64().unwrap(), "{line}");
+        assert!(p.len() <= 24, "{line}");
+        tiny += usize::from(p.contains('e'));
+    }
+    assert!(tiny > 0, "no p below 1e-6 in\n{csv}");
     // a second study reuses every result; a changed trial (here: its seed) is run again
     let o = aptrial(&["study", study.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     assert!(o.status.success());
@@ -123,9 +133,18 @@ fn the_paper_study_tables_reuse_and_paired_comparison() {
     std::fs::write(local.join("s.toml"), text).unwrap();
     std::fs::write(local.join("study.toml"), "name = \"x\"\n[[entries]]\nlabel = \"2A\"\ntrial = \"s.toml\"\n")
         .unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
     let o = aptrial(&["study", local.join("study.toml").to_str().unwrap(), "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(json(&out.join("study.json"))["entries"][0]["ran"], true);
+    // the earlier study's figures of entries this one lacks are gone; the runs and other files stay
+    for f in ["risk.svg", "cvga.svg", "glucose-2A.svg", "comparisons.csv", "study.html", "notes.txt"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    for f in ["glucose-2B.svg", "glucose-2C_tuned.svg", "observer-observer.svg"] {
+        assert!(!out.join(f).exists(), "{f} left from the earlier study");
+    }
+    assert!(out.join("runs/2C_tuned/summary.json").is_file());
     // a results folder as an entry, compared with a trial on the same patients
     std::fs::write(
         local.join("results.toml"),
