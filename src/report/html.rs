@@ -182,7 +182,10 @@ fn settings(h: &mut String, t: &Trial, results: &[CohortSummary]) {
         .filter(|(_, x)| *x != 0.0)
         .map(|(k, x)| format!("{} {}", esc(k), num(x)))
         .collect();
-    let meals: Vec<String> = t.meals.iter().map(|m| format!("{}: {}", num(m.time_min), num(m.carbs_g))).collect();
+    let mut meals: Vec<String> = t.meals.iter().map(|m| format!("{}: {}", num(m.time_min), num(m.carbs_g))).collect();
+    meals.extend(
+        t.meal_plan.iter().map(|m| format!("daily {} ± {}: {}", num(m.time_min), num(m.max_shift_min), num(m.carbs_g))),
+    );
     let _ = writeln!(
         h,
         "<h2>Settings</h2><table><tbody>\

@@ -10,7 +10,7 @@ use crate::metrics::stats::CohortStats;
 use crate::run::{Backend, RunResult};
 use crate::sim::Precision;
 use crate::trial::Trial;
-use crate::trial::limits::{MAX_CARBS_G, MAX_COHORTS, MAX_DT_MIN, MAX_MEALS, MAX_STEPS};
+use crate::trial::limits::{DAY_MIN, MAX_CARBS_G, MAX_COHORTS, MAX_DT_MIN, MAX_MEALS, MAX_PLAN_MEALS, MAX_STEPS};
 use serde::{Deserialize, Deserializer, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -194,6 +194,17 @@ impl Summary {
         for (i, m) in t.meals.iter().enumerate() {
             within(&format!("trial.meals[{i}].time_min"), m.time_min, 0.0, t.duration_min)?;
             within(&format!("trial.meals[{i}].carbs_g"), m.carbs_g, 0.0, MAX_CARBS_G)?;
+        }
+        if t.meal_plan.len() > MAX_PLAN_MEALS {
+            return Err(format!(
+                "trial.meal_plan: expected at most {MAX_PLAN_MEALS} meals, found {}",
+                t.meal_plan.len()
+            ));
+        }
+        for (i, m) in t.meal_plan.iter().enumerate() {
+            within(&format!("trial.meal_plan[{i}].time_min"), m.time_min, 0.0, DAY_MIN)?;
+            within(&format!("trial.meal_plan[{i}].max_shift_min"), m.max_shift_min, 0.0, DAY_MIN)?;
+            within(&format!("trial.meal_plan[{i}].carbs_g"), m.carbs_g, 0.0, MAX_CARBS_G)?;
         }
         if self.cohorts.len() > MAX_COHORTS || self.cohorts.len() != t.cohorts.len() {
             return Err(format!(

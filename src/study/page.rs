@@ -46,6 +46,7 @@ pub fn figures(study: &Study, loaded: &[Loaded]) -> Result<Vec<StudyFigure>> {
         title: study.name.clone(),
         duration_min: rows.iter().map(|(_, l)| l.plots.duration_min).fold(0.0, f64::max),
         meals: Vec::new(),
+        plan: Default::default(),
         observer: Vec::new(),
         cohorts: rows
             .iter()

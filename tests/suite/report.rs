@@ -6,7 +6,9 @@
 
 use crate::common;
 
-use aptrial::report::plots::{self, CVGA_DOT_LIMIT, FIGURES, PlotCohort, PlotData};
+use aptrial::report::plots::{
+    self, CVGA_DOT_LIMIT, FIGURES, MAX_PLAN_WINDOWS, PlanWindow, PlanWindows, PlotCohort, PlotData,
+};
 use aptrial::run::{Backend, RunOptions, run};
 use aptrial::sim::{Precision, Recording};
 use common::{shipped, trial_with};
@@ -61,6 +63,7 @@ fn synthetic(lanes: usize) -> PlotData {
         title: "synthetic".into(),
         duration_min: 1440.0,
         meals: vec![(60.0, 50.0)],
+        plan: PlanWindows::default(),
         cohorts: vec![PlotCohort {
             label: "cohort one".into(),
             extremes,
@@ -94,6 +97,64 @@ fn the_cvga_labels_zone_shares_and_stays_small_at_a_million_lanes() {
         assert_eq!(&png[1..4], b"PNG");
     }
     assert_eq!(big.len(), FIGURES.len());
+}
+
+/// The meal plan's windows: each day's time ± max_shift_min of each plan meal, within the trial
+/// (month/ivp.toml's plan, hand-computed); drawn behind the glucose and insulin bands, labelled on
+/// short trials, read back by `aptrial report`; counted and not drawn past the limit; an edited
+/// summary.json's plan is checked.
+#[test]
+fn the_meal_plan_windows_are_drawn_on_the_glucose_and_insulin_figures() {
+    let w = |start_min: f64, end_min: f64, carbs_g: f64| PlanWindow { start_min, end_min, carbs_g };
+    // breakfast 420 ± 90 (3 × its 30 min sd), lunch 750 ± 90, the snack 960 ± 60, dinner 1140 ± 60
+    let day0 = [w(330.0, 510.0, 50.0), w(660.0, 840.0, 70.0), w(900.0, 1020.0, 20.0), w(1080.0, 1200.0, 80.0)];
+    let month = PlanWindows::of(&trial_with(&shipped("month/ivp.toml"), Default::default()));
+    assert_eq!((month.count, month.windows.len()), (28 * 4, 28 * 4));
+    assert_eq!(month.windows[..4], day0);
+    assert_eq!(month.windows[4], w(1770.0, 1950.0, 50.0));
+    assert_eq!(month.windows[111], w(27.0 * 1440.0 + 1080.0, 27.0 * 1440.0 + 1200.0, 80.0));
+    // a day and a half: day 1's breakfast whole, its lunch cut at the end, the rest not eaten
+    let text = shipped("month/ivp.toml").replace("duration_min = 40320.0", "duration_min = 2160.0");
+    let short = PlanWindows::of(&trial_with(&text, Default::default()));
+    let mut want = day0.to_vec();
+    want.extend([w(1770.0, 1950.0, 50.0), w(2100.0, 2160.0, 70.0)]);
+    assert_eq!((short.count, &short.windows), (6, &want));
+    // drawn: a shaded window each, a line for one without width, the grams on a short trial
+    let dir = tempfile::tempdir().unwrap();
+    let (file, out) = (dir.path().join("plan.toml"), dir.path().join("r"));
+    std::fs::write(&file, &text).unwrap();
+    let o = aptrial(&["run", file.to_str().unwrap(), "--lanes", "4", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in ["glucose.svg", "insulin.svg"] {
+        let svg = std::fs::read_to_string(out.join(f)).unwrap();
+        assert!(svg.contains("shaded: the meal plan") && svg.contains("~70 g") && svg.contains("~80 g"), "{f}");
+    }
+    let read = PlotData::load(&out).unwrap();
+    assert_eq!(read.plan, short);
+    let mut data = synthetic(10);
+    let rects = |d: &PlotData| plots::draw("glucose", d, "glucose").unwrap().matches("<rect").count();
+    let (none, bands) = (rects(&data), read.cohorts[0].bands.clone());
+    data.cohorts[0].bands = bands;
+    let with_bands = rects(&data);
+    data.plan = PlanWindows { windows: vec![w(100.0, 200.0, 30.0), w(300.0, 300.0, 40.0)], count: 2 };
+    let svg = plots::draw("glucose", &data, "glucose").unwrap();
+    assert_eq!(svg.matches("<rect").count(), with_bands + 1, "one shaded window (none drawn without bands: {none})");
+    assert!(svg.contains("~30 g") && svg.contains("~40 g"));
+    data.plan = PlanWindows { windows: Vec::new(), count: MAX_PLAN_WINDOWS + 1 };
+    let svg = plots::draw("glucose", &data, "glucose").unwrap();
+    assert!(svg.contains(&format!("meal plan: {} windows", MAX_PLAN_WINDOWS + 1)));
+    // an edited plan in summary.json: bad input naming the field
+    let path = out.join("summary.json");
+    let json = std::fs::read_to_string(&path).unwrap();
+    assert!(json.contains("\"time_min\": 420.0"));
+    std::fs::write(&path, json.replacen("\"time_min\": 420.0", "\"time_min\": 1e300", 1)).unwrap();
+    let r = aptrial(&["report", out.to_str().unwrap()]);
+    assert_eq!(r.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&r.stderr).contains("trial.meal_plan[0].time_min"),
+        "{}",
+        String::from_utf8_lossy(&r.stderr)
+    );
 }
 
 #[test]

@@ -13,7 +13,7 @@ use crate::report::plots::observer::{self, ObserverTrace};
 use crate::report::summary::{self, within};
 use crate::run::RunResult;
 use crate::trial::Trial;
-use crate::trial::limits::MAX_PUMP_U_PER_H;
+use crate::trial::limits::{DAY_MIN, MAX_PUMP_U_PER_H};
 use std::path::Path;
 
 /// Everything the figures show.
@@ -23,6 +23,8 @@ pub struct PlotData {
     pub duration_min: f64,
     /// (time, carbohydrate grams) of each meal.
     pub meals: Vec<(f64, f64)>,
+    /// The daily meal plan's windows, each day's of each plan meal ([`PlanWindows::of`]).
+    pub plan: PlanWindows,
     pub cohorts: Vec<PlotCohort>,
     /// The first traced lane of each observer's cohort (empty without traces).
     pub observer: Vec<ObserverTrace>,
@@ -166,6 +168,7 @@ impl PlotData {
     /// From a result's summary and, per cohort, the (min, max) glucose of every lane with
     /// metrics and the band rows (`aptrial report`, `aptrial merge`).
     pub fn of(summary: summary::Summary, extremes: Vec<Vec<(f64, f64)>>, bands: Vec<Vec<BandRow>>) -> PlotData {
+        let plan = PlanWindows::of(&summary.trial);
         let cohorts = summary
             .cohorts
             .into_iter()
@@ -188,9 +191,60 @@ impl PlotData {
             title: summary.trial.name,
             duration_min: summary.trial.duration_min,
             meals: summary.trial.meals.iter().map(|m| (m.time_min, m.carbs_g)).collect(),
+            plan,
             cohorts,
             observer: Vec::new(),
         }
+    }
+}
+
+/// A plan meal's window on one day: a lane eats it (or skips it) at a time in [start, end] min,
+/// about `carbs_g` grams (`crate::sim::plan`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlanWindow {
+    pub start_min: f64,
+    pub end_min: f64,
+    pub carbs_g: f64,
+}
+
+/// The most plan windows the figures draw (a year of four meals a day); a longer plan's are
+/// counted, not drawn, and the figures say so.
+pub const MAX_PLAN_WINDOWS: usize = 1500;
+
+/// The windows of a trial's daily meal plan over its days.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlanWindows {
+    /// In time order; empty when there are more than [`MAX_PLAN_WINDOWS`].
+    pub windows: Vec<PlanWindow>,
+    /// How many there are (drawn or not).
+    pub count: usize,
+}
+
+impl PlanWindows {
+    /// Day d's window of each plan meal: its time d × 1440 + time_min ± max_shift_min (the
+    /// shifts a lane's draw is clamped to), within the trial; a window that starts at or after
+    /// the trial's end is not eaten and not counted.
+    pub fn of(t: &Trial) -> PlanWindows {
+        let days = (t.duration_min / DAY_MIN).ceil().max(0.0) as usize;
+        let window = |d: usize, m: &crate::trial::PlanMeal| {
+            let at = d as f64 * DAY_MIN + m.time_min;
+            let (start, end) = ((at - m.max_shift_min).max(0.0), (at + m.max_shift_min).min(t.duration_min));
+            (start < t.duration_min).then_some(PlanWindow { start_min: start, end_min: end, carbs_g: m.carbs_g })
+        };
+        // a window lies inside its day (trial::resolve), so only the last day's may start at or
+        // after the end: counted without going through the days
+        let count = match days.checked_sub(1) {
+            Some(last) => {
+                last.saturating_mul(t.meal_plan.len())
+                    + t.meal_plan.iter().filter(|m| window(last, m).is_some()).count()
+            }
+            None => 0,
+        };
+        if count > MAX_PLAN_WINDOWS {
+            return PlanWindows { windows: Vec::new(), count };
+        }
+        let windows = (0..days).flat_map(|d| t.meal_plan.iter().filter_map(move |m| window(d, m))).collect();
+        PlanWindows { windows, count }
     }
 }
 

@@ -1,8 +1,11 @@
 //! Glucose and insulin over time, one panel per cohort: the median, the 25–75 % and 5–95 % bands
-//! from the run's histograms (`crate::metrics::bands`), the 70 and 180 mg/dL lines, the meals.
+//! from the run's histograms (`crate::metrics::bands`), the 70 and 180 mg/dL lines, the meals and
+//! the meal plan's windows.
 
-use super::{DrawResult, PlotData, cohort_color};
+use super::{DrawResult, MAX_PLAN_WINDOWS, PlanWindows, PlotData, cohort_color};
 use crate::metrics::bands::BandRow;
+use crate::trial::limits::DAY_MIN;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -31,8 +34,9 @@ pub fn draw(data: &PlotData, q: Quantity, svg: &mut String) -> DrawResult {
         Quantity::Glucose => ("Glucose", "mg/dL"),
         Quantity::Insulin => ("Insulin infusion", "U/h"),
     };
-    let root =
-        root.titled(&format!("{what} — {}: median, 25–75 % and 5–95 % of lanes", data.title), ("sans-serif", 20))?;
+    let shaded = if data.plan.count > 0 { "; shaded: the meal plan's windows" } else { "" };
+    let root = root
+        .titled(&format!("{what} — {}: median, 25–75 % and 5–95 % of lanes{shaded}", data.title), ("sans-serif", 20))?;
     let hours = data.duration_min / 60.0;
     for (i, (panel, c)) in root.split_evenly((n, 1)).iter().zip(&data.cohorts).enumerate() {
         let color = cohort_color(i);
@@ -71,6 +75,7 @@ pub fn draw(data: &PlotData, q: Quantity, svg: &mut String) -> DrawResult {
             )))?;
             continue;
         }
+        plan_windows(&mut chart, &data.plan, hours, y_max)?;
         let t = |r: &BandRow| r.t_min / 60.0;
         for (lo, hi, alpha) in [(0, 4, 0.18), (1, 3, 0.35)] {
             let mut pts: Vec<(f64, f64)> = c.bands.iter().map(|r| (t(r), q.values(r)[hi])).collect();
@@ -95,5 +100,41 @@ pub fn draw(data: &PlotData, q: Quantity, svg: &mut String) -> DrawResult {
         }
     }
     root.present()?;
+    Ok(())
+}
+
+/// Longest trial (min) whose plan windows are labelled with their grams.
+const LABEL_PLAN_MIN: f64 = 3.0 * DAY_MIN;
+
+/// The meal plan's windows behind the bands (a line where a window has no width), labelled
+/// with their grams on trials of up to three days; a note when there are too many to draw.
+fn plan_windows(
+    chart: &mut ChartContext<'_, SVGBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    plan: &PlanWindows,
+    hours: f64,
+    y_max: f64,
+) -> DrawResult {
+    if plan.count > plan.windows.len() {
+        chart.draw_series(std::iter::once(Text::new(
+            format!("meal plan: {} windows, more than {MAX_PLAN_WINDOWS} to draw", plan.count),
+            (hours * 0.01, y_max * 0.97),
+            ("sans-serif", 12),
+        )))?;
+    }
+    for w in &plan.windows {
+        let (a, b) = (w.start_min / 60.0, w.end_min / 60.0);
+        if b > a {
+            chart.draw_series(std::iter::once(Rectangle::new([(a, 0.0), (b, y_max)], BLACK.mix(0.07).filled())))?;
+        } else {
+            chart.draw_series(DashedLineSeries::new([(a, 0.0), (a, y_max)], 2, 4, BLACK.mix(0.4).stroke_width(1)))?;
+        }
+        if hours * 60.0 <= LABEL_PLAN_MIN {
+            chart.draw_series(std::iter::once(Text::new(
+                format!("~{:.0} g", w.carbs_g),
+                (a + hours * 0.005, y_max * 0.92),
+                ("sans-serif", 12),
+            )))?;
+        }
+    }
     Ok(())
 }

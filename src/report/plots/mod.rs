@@ -9,7 +9,7 @@ mod envelope;
 pub mod observer;
 mod risk;
 
-pub use data::{PlotCohort, PlotData, letter, read_json, read_observer};
+pub use data::{MAX_PLAN_WINDOWS, PlanWindow, PlanWindows, PlotCohort, PlotData, letter, read_json, read_observer};
 
 use crate::error::{Error, Result};
 use plotters::style::RGBColor;
