@@ -173,6 +173,13 @@ enum Command {
         /// Worker threads [default: one per core].
         #[arg(long)]
         threads: Option<usize>,
+        /// Lanes per cohort, overriding every trial entry's cohorts' `lanes` (a results entry is
+        /// as it was run); the trials' hashes change with it, so their results are run again.
+        #[arg(long)]
+        lanes: Option<usize>,
+        /// Random seed, overriding every trial entry's `seed` (all of them get this one).
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// Resolve and check a trial file and print the resolved trial (JSON).
     Validate { trial: PathBuf },
@@ -455,8 +462,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Identify { trial, out, cohort, lane, days, json } => {
             cmd_identify(trial, out, cohort, lane, days, json)
         }
-        Command::Study { study, out, backend, precision, threads } => {
-            cmd_study(study, out, backend, precision, threads)
+        Command::Study { study, out, backend, precision, threads, lanes, seed } => {
+            cmd_study(study, out, backend, precision, threads, &Overrides { lanes, seed })
         }
         Command::Validate { trial } => cmd_validate(trial),
         Command::Subjects => cmd_subjects(),
@@ -1009,9 +1016,10 @@ fn cmd_study(
     backend: Backend,
     precision: Precision,
     threads: Option<usize>,
+    ov: &Overrides,
 ) -> anyhow::Result<()> {
     use aptrial::study::{self, Study};
-    let s = Study::load(&path, out.as_deref())?;
+    let s = Study::load(&path, out.as_deref(), ov)?;
     if s.out.exists() && !s.out.is_dir() {
         return Err(Error::NotAFolder { path: s.out }.into());
     }

@@ -129,8 +129,9 @@ fn check_label(path: &Path, field: String, s: &str) -> Result<()> {
 impl Study {
     /// Reads and checks the study file at `path`; entries' folders under `out` (trials; default
     /// `results/<name>/`) or as given (results). Every trial file is loaded and resolved here,
-    /// before anything runs.
-    pub fn load(path: &Path, out: Option<&Path>) -> Result<Study> {
+    /// with `ov` (lanes, seed) over each, before anything runs; results entries are as they were
+    /// run.
+    pub fn load(path: &Path, out: Option<&Path>, ov: &Overrides) -> Result<Study> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| bad(path, "(file)".into(), format!("can't read the study file: {e}")))?;
         let file: StudyFile = toml::from_str(&text).map_err(|e| {
@@ -170,7 +171,7 @@ impl Study {
                     if !file.is_file() {
                         return Err(bad(path, field("trial"), format!("{}: no such trial file", file.display())));
                     }
-                    let trial = Trial::load(&file, &Overrides::default())?;
+                    let trial = Trial::load(&file, ov)?;
                     (out.join("runs").join(folder_name(&e.label)), Source::Trial(Box::new(trial)))
                 }
                 (None, Some(r)) => {

@@ -145,6 +145,24 @@ fn the_paper_study_tables_reuse_and_paired_comparison() {
         assert!(!out.join(f).exists(), "{f} left from the earlier study");
     }
     assert!(out.join("runs/2C_tuned/summary.json").is_file());
+    // --lanes and --seed over every trial entry: the entry runs that trial; bad values name them
+    let (study_file, small) = (local.join("study.toml"), dir.path().join("small"));
+    let args = |extra: &[&'static str]| {
+        let mut a = vec!["study", study_file.to_str().unwrap(), "--out", small.to_str().unwrap()];
+        a.extend_from_slice(extra);
+        aptrial(&a)
+    };
+    let o = args(&["--lanes", "7", "--seed", "5"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let run = json(&small.join("runs/2A/summary.json"));
+    assert_eq!(run["trial"]["seed"], 5);
+    let cohorts = run["trial"]["cohorts"].as_array().unwrap();
+    assert!(!cohorts.is_empty() && cohorts.iter().all(|c| c["lanes"] == 7));
+    assert!(run["cohorts"].as_array().unwrap().iter().all(|c| c["lanes"] == 7));
+    let o = args(&["--lanes", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("s.toml") && err.contains("--lanes"), "{err}");
     // a results folder as an entry, compared with a trial on the same patients
     std::fs::write(
         local.join("results.toml"),
