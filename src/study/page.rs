@@ -24,10 +24,13 @@ pub struct StudyFigure {
 /// removed when the study is written.
 pub fn is_figure_file(file: &str) -> bool {
     let Some(stem) = file.strip_suffix(".svg") else { return false };
-    matches!(stem, "risk" | "cvga")
+    [RISK, CVGA].contains(&stem)
         || [GLUCOSE, OBSERVER].iter().any(|p| stem.strip_prefix(p).is_some_and(|label| !label.is_empty()))
 }
 
+/// The study-wide figures' names.
+const RISK: &str = "risk";
+const CVGA: &str = "cvga";
 /// The prefixes of an entry's figures (then the entry's folder name).
 const GLUCOSE: &str = "glucose-";
 const OBSERVER: &str = "observer-";
@@ -40,7 +43,7 @@ pub fn figures(study: &Study, loaded: &[Loaded]) -> Result<Vec<StudyFigure>> {
     // the scenarios: the entries that are rows of the paper's tables
     let rows: Vec<(&Entry, &Loaded)> = study.entries.iter().zip(loaded).filter(|(e, _)| e.tables).collect();
     risk(&study.name, &rows, &mut svg).map_err(|e| Error::Plot { plot: "risk.svg".into(), message: e.to_string() })?;
-    out.push(StudyFigure { name: "risk".into(), title: "LBGI and HBGI by subject and entry".into(), svg });
+    out.push(StudyFigure { name: RISK.into(), title: "LBGI and HBGI by subject and entry".into(), svg });
     // one grid, every entry's cohorts as series
     let all = PlotData {
         title: study.name.clone(),
@@ -59,7 +62,7 @@ pub fn figures(study: &Study, loaded: &[Loaded]) -> Result<Vec<StudyFigure>> {
             .collect(),
     };
     out.push(StudyFigure {
-        name: "cvga".into(),
+        name: CVGA.into(),
         title: "Control-variability grid, every entry".into(),
         svg: plots::draw("cvga", &all, "cvga")?,
     });

@@ -225,7 +225,7 @@ impl PlanWindows {
     /// shifts a lane's draw is clamped to), within the trial; a window that starts at or after
     /// the trial's end is not eaten and not counted.
     pub fn of(t: &Trial) -> PlanWindows {
-        let days = (t.duration_min / DAY_MIN).ceil().max(0.0) as usize;
+        let days = (t.duration_min / DAY_MIN).ceil() as usize;
         let window = |d: usize, m: &crate::trial::PlanMeal| {
             let at = d as f64 * DAY_MIN + m.time_min;
             let (start, end) = ((at - m.max_shift_min).max(0.0), (at + m.max_shift_min).min(t.duration_min));

@@ -90,7 +90,7 @@ pub fn draw(data: &PlotData, q: Quantity, svg: &mut String) -> DrawResult {
         }
         for &(tm, grams) in &data.meals {
             let x = tm / 60.0;
-            chart.draw_series(DashedLineSeries::new([(x, 0.0), (x, y_max)], 2, 4, BLACK.mix(0.4).stroke_width(1)))?;
+            meal_line(&mut chart, x, y_max)?;
             chart.draw_series(std::iter::once(TriangleMarker::new((x, y_max * 0.03), 6, BLACK.filled())))?;
             chart.draw_series(std::iter::once(Text::new(
                 format!("{grams:.0} g"),
@@ -103,17 +103,21 @@ pub fn draw(data: &PlotData, q: Quantity, svg: &mut String) -> DrawResult {
     Ok(())
 }
 
+/// The panel's chart: hours by the quantity.
+type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A meal's dashed line at `x` h (a shared meal; a plan window without width).
+fn meal_line(chart: &mut Chart<'_, '_>, x: f64, y_max: f64) -> DrawResult {
+    chart.draw_series(DashedLineSeries::new([(x, 0.0), (x, y_max)], 2, 4, BLACK.mix(0.4).stroke_width(1)))?;
+    Ok(())
+}
+
 /// Longest trial (min) whose plan windows are labelled with their grams.
 const LABEL_PLAN_MIN: f64 = 3.0 * DAY_MIN;
 
 /// The meal plan's windows behind the bands (a line where a window has no width), labelled
 /// with their grams on trials of up to three days; a note when there are too many to draw.
-fn plan_windows(
-    chart: &mut ChartContext<'_, SVGBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
-    plan: &PlanWindows,
-    hours: f64,
-    y_max: f64,
-) -> DrawResult {
+fn plan_windows(chart: &mut Chart<'_, '_>, plan: &PlanWindows, hours: f64, y_max: f64) -> DrawResult {
     if plan.count > plan.windows.len() {
         chart.draw_series(std::iter::once(Text::new(
             format!("meal plan: {} windows, more than {MAX_PLAN_WINDOWS} to draw", plan.count),
@@ -126,7 +130,7 @@ fn plan_windows(
         if b > a {
             chart.draw_series(std::iter::once(Rectangle::new([(a, 0.0), (b, y_max)], BLACK.mix(0.07).filled())))?;
         } else {
-            chart.draw_series(DashedLineSeries::new([(a, 0.0), (a, y_max)], 2, 4, BLACK.mix(0.4).stroke_width(1)))?;
+            meal_line(chart, a, y_max)?;
         }
         if hours * 60.0 <= LABEL_PLAN_MIN {
             chart.draw_series(std::iter::once(Text::new(
