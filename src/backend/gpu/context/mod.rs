@@ -6,30 +6,27 @@
 use super::adapter::AdapterSummary;
 use super::binning::{self, Binning};
 use super::bodies::{self, Record, Variant};
-use super::layout::{
-    self, ACC_AT, Access, BINDINGS, Dispatch, LaneBuffer, LoopLayout, MEAL_FIELDS, STATUS_AT, WORKGROUP_SIZE, block_at,
-};
+use super::layout::{self, Access, BINDINGS, Dispatch, LaneBuffer, LoopLayout, WORKGROUP_SIZE};
 use super::pacing::{self, Pacer};
+use super::run_plan::{DispatchPlan, Tables, TraceSlots};
 use crate::error::GpuError;
 use crate::metrics::bands::{BAND_BUCKETS, CohortBands};
 use crate::metrics::days::{self, DAY_TIR_BINS};
-use crate::parts::fields;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Pump, Sensor};
-use crate::sim::circadian::CircadianTable;
-use crate::sim::kernel::{ACC_FIELDS, Acc, day_samples};
-use crate::sim::plan::Plan;
+use crate::sim::kernel::day_samples;
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
-use crate::sim::{
-    CohortRun, EngineNominal, LaneOutcome, LaneTrace, Precision, Progress, Recording, Schedule, band_grid,
-};
+use crate::sim::{CohortRun, EngineNominal, Precision, Progress, Recording, Schedule, band_grid};
 use crate::trial::limits::DAY_MIN;
 use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
 use std::marker::PhantomData;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
+
+mod readback;
+use readback::{ChunkLanes, Recorded};
 
 /// How lanes and steps are split. `None` = chosen from the adapter's limits and measured
 /// dispatch times; the tests force small values to show that splitting changes nothing.
@@ -462,90 +459,33 @@ impl Context {
         Ok(b)
     }
 
-    /// Copies the first `bytes` of each buffer to the host: copy → map → poll → read.
-    fn read_back<T: bytemuck::Pod + Send + Sync>(
+    /// Uploads a chunk's lanes (`specs`) into the `plant` and `lane_state` buffers (`blocks`
+    /// vec4s a lane of each, `cap` lanes, `layout::block_at`) and the loop's nominal values into
+    /// the `nominal` uniform; the kernel starts the rest of each lane (`start_lane`). The copies
+    /// go now, not with the first dispatch, whose time the pacer models.
+    fn upload<T: Real + bytemuck::Pod>(
         &self,
-        what: &str,
-        bufs: &[(&wgpu::Buffer, usize)],
-    ) -> Result<Vec<Vec<T>>, GpuError> {
-        self.read_back_with(what, bufs, |views| views.iter().map(|v| v.to_vec()).collect())
-    }
-
-    /// Copies the first `bytes` of each buffer to the host (copy → map → poll) and hands `f`
-    /// the mapped values, one slice per buffer, without copying them out first.
-    fn read_back_with<T: bytemuck::Pod, R>(
-        &self,
-        what: &str,
-        bufs: &[(&wgpu::Buffer, usize)],
-        f: impl FnOnce(&[&[T]]) -> R,
-    ) -> Result<R, GpuError> {
-        use wgpu::BufferUsages as U;
-        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(what) });
-        let labels: Vec<String> = (0..bufs.len()).map(|i| format!("{what} staging {i}")).collect();
-        let staging: Vec<wgpu::Buffer> = bufs
-            .iter()
-            .zip(&labels)
-            .map(|(&(b, bytes), label)| {
-                let s = self.buffer(label, bytes, U::MAP_READ | U::COPY_DST);
-                enc.copy_buffer_to_buffer(b, 0, &s, 0, bytes as u64);
-                s
-            })
-            .collect();
-        self.queue.submit([enc.finish()]);
-        let mapped: Vec<(&wgpu::Buffer, usize)> = staging.iter().zip(bufs).map(|(s, &(_, bytes))| (s, bytes)).collect();
-        let r = self.mapped(what, &mapped, f);
-        self.recycle(labels.into_iter().zip(staging));
-        r
-    }
-
-    /// Maps the first `bytes` of each (MAP_READ) buffer once the queue is idle and hands `f` the
-    /// values, one slice per buffer; unmaps them after.
-    fn mapped<T: bytemuck::Pod, R>(
-        &self,
-        what: &str,
-        bufs: &[(&wgpu::Buffer, usize)],
-        f: impl FnOnce(&[&[T]]) -> R,
-    ) -> Result<R, GpuError> {
-        let (tx, rx) = std::sync::mpsc::channel();
-        for &(s, bytes) in bufs {
-            let tx = tx.clone();
-            s.slice(..bytes as u64).map_async(wgpu::MapMode::Read, move |r| {
-                let _ = tx.send(r);
-            });
-        }
-        self.wait(what)?;
-        let failed = bufs.iter().find_map(|_| match rx.try_recv() {
-            Ok(Ok(())) => None,
-            Ok(Err(e)) => Some(e.to_string()),
-            Err(e) => Some(e.to_string()),
-        });
-        let r = match failed {
-            None => self.view(what, bufs, f),
-            Some(m) => Err(self.internal(what, m)),
-        };
-        for &(s, _) in bufs {
-            s.unmap();
-        }
-        r
-    }
-
-    /// `f` over the mapped ranges of `bufs`, typed.
-    fn view<T: bytemuck::Pod, R>(
-        &self,
-        what: &str,
-        bufs: &[(&wgpu::Buffer, usize)],
-        f: impl FnOnce(&[&[T]]) -> R,
-    ) -> Result<R, GpuError> {
-        let mut views = Vec::with_capacity(bufs.len());
-        for &(s, bytes) in bufs {
-            views.push(s.slice(..bytes as u64).get_mapped_range().map_err(|e| self.internal(what, e.to_string()))?);
-        }
-        // mapped ranges are aligned to wgpu::MAP_ALIGNMENT (8 bytes): the casts hold
-        let typed: Vec<&[T]> = views
-            .iter()
-            .map(|v| bytemuck::try_cast_slice::<u8, T>(v).map_err(|e| self.internal(what, e.to_string())))
-            .collect::<Result<_, _>>()?;
-        Ok(f(&typed))
+        lp: &GpuLoop<'_, T>,
+        specs: &[LaneSpec],
+        (plant_blocks, state_blocks): (usize, usize),
+        cap: usize,
+        [b_plant, b_state, b_nominal]: [&wgpu::Buffer; 3],
+    ) -> Result<(), GpuError> {
+        let (n, np, ns) = (specs.len(), lp.lay.plant.len(), lp.states);
+        let mut plant_v = vec![T::ZERO; n * np];
+        let mut state_v = vec![T::ZERO; n * ns];
+        plant_v
+            .par_chunks_mut(np.max(1))
+            .zip(state_v.par_chunks_mut(ns.max(1)))
+            .zip(specs)
+            .for_each(|((p, s), spec)| (lp.lane)(spec, p, s));
+        let plant = pack_blocks(plant_blocks, cap, n, |i| &plant_v[i * np..(i + 1) * np]);
+        let state = pack_blocks(state_blocks, cap, n, |i| &state_v[i * ns..(i + 1) * ns]);
+        self.queue.write_buffer(b_plant, 0, bytemuck::cast_slice(&plant));
+        self.queue.write_buffer(b_state, 0, bytemuck::cast_slice(&state));
+        self.queue.write_buffer(b_nominal, 0, bytemuck::cast_slice(&lp.nominal));
+        self.queue.submit([]);
+        self.wait("uploading lanes")
     }
 
     fn run_typed<T: Real + bytemuck::Pod>(
@@ -607,32 +547,11 @@ impl Context {
 
         // trial-wide inputs and outputs
         let sched = Schedule::new(trial);
-        let seed_key = crate::sim::random::key(trial.seed);
-        let mut meals: Vec<T> = sched.meals.iter().flat_map(|&(s, g, a)| [T::c(s as f64), T::c(g), T::c(a)]).collect();
-        // a binding may not be empty; the kernel never reads past meal_end
-        meals.extend([T::ZERO; MEAL_FIELDS]);
-        // the daily meal plan's entries after them (`load_plan_entry`)
-        let plan = Plan::new(trial);
-        let plan_at = meals.len() as u32;
-        if let Some(p) = &plan {
-            meals.extend(p.entries.iter().flat_map(|e| fields::to_vec(e).into_iter().map(T::c)));
-        }
-        // then the circadian table (`circadian_lane_scale`, `advance`): the cv, the deviations
-        let circadian = CircadianTable::new(trial);
-        let circ_at = meals.len() as u32;
-        if let Some(c) = &circadian {
-            meals.push(T::c(c.amplitude_cv));
-            meals.extend(c.dev.iter().map(|&d| T::c(d)));
-        }
-        let steps_per_day = plan.as_ref().map(|p| p.steps_per_day).or(circadian.as_ref().map(|c| c.steps_per_day));
-        // each cohort's lanes are a run of consecutive lanes (a shard's slice): its first lane's
-        // index counts the draws; trace slots: the cohort's first rec.traces lanes, in trial order
-        let lane0: Vec<usize> = cohorts.iter().map(|(_, s)| s.first().map_or(0, |l| l.index)).collect();
-        let traced: Vec<usize> =
-            cohorts.iter().zip(&lane0).map(|((_, s), &l0)| rec.traces.saturating_sub(l0).min(s.len())).collect();
-        let slot_base: Vec<usize> = traced.iter().scan(0, |acc, &n| Some(std::mem::replace(acc, *acc + n))).collect();
-        let slots: usize = traced.iter().sum();
+        let tables = Tables::<T>::new(trial, &sched);
+        let meals = &tables.meals;
         let trace_stride = loops.iter().map(|lp| lp.lay.trace_fields()).max().unwrap_or(2);
+        let tr = TraceSlots::new(cohorts, rec, trace_stride);
+        let slots = tr.slots;
         // the histograms, and the samples of a dispatch for the bin pass (binning)
         let max_groups = self.limits.max_compute_workgroups_per_dimension;
         let dispatch_samples = binning::max_dispatch_samples(cap, self.binding_limit(), max_groups, grid.samples);
@@ -651,7 +570,8 @@ impl Context {
             return Err(GpuError::TooSmall {
                 adapter: self.adapter.label(),
                 message: format!(
-                    "the daily-TIR histogram's 32-bit counters can't hold {most} lane-days of one cohort: run it in shards                      (--shard) or on the CPU"
+                    "the daily-TIR histogram's 32-bit counters can't hold {most} lane-days of one cohort: run it in shards \
+                     (--shard) or on the CPU"
                 ),
             });
         }
@@ -693,7 +613,7 @@ impl Context {
         let map = if self.direct_map && binning == Binning::Host { U::MAP_READ } else { U::empty() };
         let b_samples = self.buffer("band_samples", samples_bytes, U::STORAGE | U::COPY_SRC | map);
         self.check("allocating buffers")?;
-        self.queue.write_buffer(&b_meals, 0, bytemuck::cast_slice(&meals));
+        self.queue.write_buffer(&b_meals, 0, bytemuck::cast_slice(meals));
         let buffers = [
             ("dispatch", &b_dispatch),
             ("nominal", &b_nominal),
@@ -745,6 +665,19 @@ impl Context {
             (false, false) => Record::Nothing,
         };
         let variant = Variant { record, held: sched.control_every > 1 };
+        let dplan = DispatchPlan {
+            sched: &sched,
+            grid,
+            bands: rec.bands,
+            cap,
+            bin_lanes,
+            key: crate::sim::random::key(trial.seed),
+            tables: &tables,
+            traces: &tr,
+            day_samples: day,
+            day_tir_samples: day_tir,
+            day_tir_at: (band_bytes / 4) as u32,
+        };
         // one pacer per loop: its entry point's timing model
         let mut pacers: Vec<(PaceKey, Pacer)> = Vec::new();
         let mut stats = GpuStats { lanes_per_chunk: cap, ..GpuStats::default() };
@@ -772,25 +705,9 @@ impl Context {
                 }
             };
             let pacer = &mut pacers[pi].1;
-            // upload (layout::block_at): the plant and the initial states; the kernel starts the
-            // rest (`start_lane`)
-            let (np, ns) = (lp.lay.plant.len(), lp.states);
-            let mut plant_v = vec![T::ZERO; n * np];
-            let mut state_v = vec![T::ZERO; n * ns];
-            plant_v
-                .par_chunks_mut(np.max(1))
-                .zip(state_v.par_chunks_mut(ns.max(1)))
-                .zip(&specs[first..end])
-                .for_each(|((p, s), spec)| (lp.lane)(spec, p, s));
-            let plant = pack_blocks(blocks(LaneBuffer::Plant), cap, n, |i| &plant_v[i * np..(i + 1) * np]);
-            let state = pack_blocks(blocks(LaneBuffer::State), cap, n, |i| &state_v[i * ns..(i + 1) * ns]);
-            self.queue.write_buffer(&b_plant, 0, bytemuck::cast_slice(&plant));
-            self.queue.write_buffer(&b_state, 0, bytemuck::cast_slice(&state));
-            self.queue.write_buffer(&b_nominal, 0, bytemuck::cast_slice(&lp.nominal));
-            drop((plant_v, state_v, plant, state));
-            // the copies go now, not with the first dispatch, whose time the pacer models
-            self.queue.submit([]);
-            self.wait("uploading lanes")?;
+            let ns = lp.states;
+            let lane_blocks = (blocks(LaneBuffer::Plant), blocks(LaneBuffer::State));
+            self.upload(lp, &specs[first..end], lane_blocks, cap, [&b_plant, &b_state, &b_nominal])?;
             stats.upload_s += t_upload.elapsed().as_secs_f64();
 
             // the time grid, in dispatches of about target_ms
@@ -798,45 +715,7 @@ impl Context {
             while step < sched.steps {
                 // a dispatch's time scales with its lanes: the pacer's model is per lane
                 let end = (step + pacer.next(n, sched.steps - step)).min(sched.steps);
-                let meal_at = |s: usize| sched.meals.partition_point(|&(m, _, _)| m < s) as u32;
-                let mut d = Dispatch {
-                    lane_count: n as u32,
-                    stride: cap as u32,
-                    step_begin: step as u32,
-                    step_end: end as u32,
-                    meal_begin: meal_at(step),
-                    meal_end: meal_at(end),
-                    control_every: sched.control_every as u32,
-                    sample_every: sched.sample_every as u32,
-                    samples: grid.samples as u32,
-                    band_every: if rec.bands { grid.band_every as u32 } else { 0 },
-                    band_times: grid.times as u32,
-                    cohort: ci as u32,
-                    bin_lanes,
-                    final_check: u32::from(end == sched.steps),
-                    trace_lanes: traced[ci].saturating_sub(first).min(n) as u32,
-                    trace_slot: (slot_base[ci] + first) as u32,
-                    trace_stride: trace_stride as u32,
-                    lane_begin: (lane0[ci] + first) as u32,
-                    key_lo: seed_key[0],
-                    key_hi: seed_key[1],
-                    rng_cohort: cohorts[ci].0.index as u32,
-                    rng_patients: cohorts[ci].0.patient_count().max(1) as u32,
-                    read_every: lp.read_every as u32,
-                    draw_every: lp.draw_every as u32,
-                    metrics_on_sensor: u32::from(cohorts[ci].0.metrics_on == crate::trial::MetricsOn::Sensor),
-                    plan_at,
-                    plan_meals: plan.as_ref().map_or(0, |p| p.entries.len() as u32),
-                    plan_slots: plan.as_ref().map_or(0, |p| p.slots),
-                    plan_first: plan.as_ref().map_or(0, |p| p.first_slot(step)),
-                    steps_per_day: steps_per_day.unwrap_or(0),
-                    circ_at,
-                    day_samples: day,
-                    day_tir_at: (band_bytes / 4) as u32,
-                    day_tir_samples: day_tir,
-                    ..Dispatch::default()
-                };
-                d.set_clock();
+                let d = dplan.dispatch(ci, cohorts[ci].0, (lp.read_every, lp.draw_every), first, n, step, end);
                 let recorded =
                     if rec.bands { binning::samples_between(step, end, sched.sample_every, grid.samples) } else { 0 };
                 let t0 = Instant::now();
@@ -886,22 +765,8 @@ impl Context {
 
             // download
             let t_read = Instant::now();
-            let run = &mut out[ci];
-            let what = "reading results back";
-            let read = self.read_back_with::<T, _>(what, &[(&b_state, state_bytes), (&b_acc, acc_bytes)], |v| {
-                let &[state, acc] = v else { return false };
-                run.outcomes.par_extend((0..n).into_par_iter().map(|i| {
-                    let a =
-                        Acc::from_array(std::array::from_fn::<T, ACC_FIELDS, _>(|j| acc[block_at(ACC_AT + j, i, cap)]));
-                    LaneOutcome::from_lane(&a, acc[block_at(STATUS_AT, i, cap)], trial.dt_min)
-                }));
-                run.final_states
-                    .par_extend((0..n * ns).into_par_iter().map(|k| state[block_at(k % ns, k / ns, cap)].to_f64()));
-                true
-            })?;
-            if !read {
-                return Err(self.internal(what, "wrong buffer count".into()));
-            }
+            let lanes = ChunkLanes { n, states: ns, cap };
+            self.read_outcomes::<T>(&mut out[ci], lanes, (&b_state, state_bytes), (&b_acc, acc_bytes), trial.dt_min)?;
             stats.chunks += 1;
             stats.readback_s += t_read.elapsed().as_secs_f64();
         }
@@ -916,41 +781,9 @@ impl Context {
         }
 
         // the whole run's histograms and traces
-        // (the host's counts, when it counted, are in `out` already)
-        let counts = self.read_back::<u32>("reading the histograms", &[(&b_bands, bands_total)])?;
-        let (bands, day_counts) = counts[0].split_at(band_bytes / 4);
-        if rec.bands && binning != Binning::Host {
-            let per = grid.times * BAND_BUCKETS;
-            for (r, part) in out.iter_mut().zip(bands.chunks_exact(per)) {
-                let mut h = CohortBands::new(grid);
-                h.counts.copy_from_slice(part);
-                r.bands = Some(h);
-            }
-        }
-        for (r, part) in out.iter_mut().zip(day_counts.chunks_exact(DAY_TIR_BINS)) {
-            r.day_tir = part.iter().map(|&c| u64::from(c)).collect();
-        }
-        if slots > 0 {
-            let values = self.read_back::<T>("reading the traces", &[(&b_traces, trace_len * size)])?;
-            let per = grid.samples * trace_stride;
-            for (ci, r) in out.iter_mut().enumerate() {
-                let fields = loops[ci].lay.trace_fields();
-                r.traces = (0..traced[ci])
-                    .map(|k| {
-                        let at = (slot_base[ci] + k) * per;
-                        let v = &values[0][at..at + per];
-                        LaneTrace {
-                            lane: lane0[ci] + k,
-                            fields,
-                            values: v
-                                .chunks_exact(trace_stride)
-                                .flat_map(|s| s[..fields].iter().map(|x| x.to_f64()))
-                                .collect(),
-                        }
-                    })
-                    .collect();
-            }
-        }
+        let recorded =
+            Recorded { bands: (&b_bands, band_bytes, bands_total), grid, traces: (&b_traces, trace_len), on_device };
+        self.read_recorded::<T>(&mut out, &loops, &tr, recorded)?;
         self.recycle(buffers.iter().map(|(label, b)| (label.to_string(), (*b).clone())));
         Ok((out, stats))
     }
