@@ -1036,7 +1036,8 @@ fn cmd_study(
         }
     }
     println!(
-        "wrote study.json, time_in_ranges.csv, statistics.csv, cohorts.csv, comparisons.csv, the figures and study.html into {}",
+        "wrote study.json, {}, the figures and study.html into {}",
+        study::tables::CSV_FILES.join(", "),
         s.out.display()
     );
     Ok(())
