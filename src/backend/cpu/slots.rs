@@ -1,0 +1,190 @@
+//! A cohort's four parts as the CPU engine sees them: each slot's passes (compiled for that part
+//! alone, so what is compiled grows with the parts, not with their combinations), its values per
+//! cohort and its lanes' values and start states, found through the registry one slot at a time.
+
+use super::CpuReal;
+use super::block::At;
+use super::passes::{self as p, Isa, PassFn};
+use crate::parts::registry::{VisitController, VisitModel, VisitPump, VisitSensor};
+use crate::parts::{Controller, Fields, Model, Part, Pump, Sensor, fields};
+use crate::sim::sampling::LaneSpec;
+use crate::trial::{Cohort, Trial};
+
+/// A lane's values and start state as f64 (a part's `lane` and `initial`), and the glucose the
+/// later slots start from (the model's at t = 0).
+pub struct Filled {
+    pub lane: Vec<f64>,
+    pub state: Vec<f64>,
+    pub glucose: f64,
+}
+
+/// A lane's values and start state, from its spec and the model's glucose at t = 0.
+pub type Fill<'a> = Box<dyn Fn(&LaneSpec, f64) -> Filled + Send + Sync + 'a>;
+
+/// What every slot has.
+pub struct Slot<'a, T> {
+    /// Its per-cohort values in precision T, flat.
+    pub nom: Vec<T>,
+    pub at: At,
+    pub fill: Fill<'a>,
+    pub state_names: Vec<String>,
+    pub flushed: bool,
+}
+
+impl<'a, T: CpuReal> Slot<'a, T> {
+    fn of<X: Part>(nom: &X::Nominal<f64>, fill: Fill<'a>) -> Self {
+        let mut flat = Vec::with_capacity(<X::Nominal<f64> as Fields>::LEN);
+        nom.for_each(|_, v| flat.push(T::c(v)));
+        Slot {
+            nom: flat,
+            at: At { lane: 0, lanes: <X::Lane<f64> as Fields>::LEN, state: 0, states: <X::State<f64> as Fields>::LEN },
+            fill,
+            state_names: fields::element_names::<X::State<f64>>(),
+            flushed: X::FLUSHED,
+        }
+    }
+}
+
+/// What the slots are built from.
+#[derive(Clone, Copy)]
+pub struct From<'a> {
+    pub trial: &'a Trial,
+    pub c: &'a Cohort,
+    pub isa: Isa,
+    /// The trial has a circadian profile: the model's step scales its sensitivity.
+    pub circadian: bool,
+}
+
+pub struct ModelSlot<'a, T, const N: usize> {
+    pub slot: Slot<'a, T>,
+    pub trace: &'static [&'static str],
+    pub glucose: PassFn<T, N>,
+    pub step: PassFn<T, N>,
+    pub meal: PassFn<T, N>,
+    pub bolus: PassFn<T, N>,
+    pub in_box: PassFn<T, N>,
+}
+
+pub struct SensorSlot<'a, T, const N: usize> {
+    pub slot: Slot<'a, T>,
+    /// Its reading pass, for a sensor that reads (`Sensor::READS`) every `read_every` steps (> 0).
+    pub read: Option<PassFn<T, N>>,
+    pub read_every: usize,
+    pub draw_every: u32,
+    pub measure: PassFn<T, N>,
+    pub step: PassFn<T, N>,
+    pub in_box: PassFn<T, N>,
+}
+
+pub struct PumpSlot<'a, T, const N: usize> {
+    pub slot: Slot<'a, T>,
+    pub deliver: PassFn<T, N>,
+    pub bolus: PassFn<T, N>,
+    pub step: PassFn<T, N>,
+    pub in_box: PassFn<T, N>,
+}
+
+pub struct ControllerSlot<'a, T, const N: usize> {
+    pub slot: Slot<'a, T>,
+    pub trace: &'static [&'static str],
+    /// Its bolus pass, for a controller that doses for announced meals (`Controller::BOLUS`).
+    pub bolus: Option<PassFn<T, N>>,
+    pub command: PassFn<T, N>,
+    pub step: PassFn<T, N>,
+    pub in_box: PassFn<T, N>,
+}
+
+/// Builds a slot's passes in the visitor of its registry slot.
+pub struct Build<'a, T, const N: usize>(pub From<'a>, std::marker::PhantomData<T>);
+
+impl<'a, T, const N: usize> Build<'a, T, N> {
+    pub fn new(from: From<'a>) -> Self {
+        Build(from, std::marker::PhantomData)
+    }
+}
+
+impl<'a, T: CpuReal, const N: usize> VisitModel<'a> for Build<'a, T, N> {
+    type Out = ModelSlot<'a, T, N>;
+    fn visit<M: Model>(self, cfg: &'a M::Config) -> Self::Out {
+        let From { trial, c, isa, circadian } = self.0;
+        let fill = Box::new(move |spec: &LaneSpec, _: f64| {
+            let state = M::initial(trial, c, cfg, spec);
+            let glucose = M::glucose(&state);
+            Filled { lane: fields::to_vec(&M::lane(trial, c, cfg, spec)), state: fields::to_vec(&state), glucose }
+        });
+        ModelSlot {
+            slot: Slot::of::<M>(&M::nominal(trial, c, cfg), fill),
+            trace: M::TRACE,
+            glucose: PassFn::new::<p::ModelGlucose<M>>(isa),
+            step: if circadian {
+                PassFn::new::<p::ModelStep<M, true>>(isa)
+            } else {
+                PassFn::new::<p::ModelStep<M, false>>(isa)
+            },
+            meal: PassFn::new::<p::ModelMeal<M>>(isa),
+            bolus: PassFn::new::<p::ModelBolus<M>>(isa),
+            in_box: PassFn::new::<p::ModelBox<M>>(isa),
+        }
+    }
+}
+
+impl<'a, T: CpuReal, const N: usize> VisitSensor<'a> for Build<'a, T, N> {
+    type Out = SensorSlot<'a, T, N>;
+    fn visit<S: Sensor>(self, cfg: &'a S::Config) -> Self::Out {
+        let From { trial, c, isa, .. } = self.0;
+        let fill = Box::new(move |spec: &LaneSpec, g0: f64| Filled {
+            lane: fields::to_vec(&S::lane(trial, c, cfg, spec)),
+            state: fields::to_vec(&S::initial(trial, c, cfg, spec, g0)),
+            glucose: g0,
+        });
+        let read_every = S::read_every(trial, cfg);
+        SensorSlot {
+            slot: Slot::of::<S>(&S::nominal(trial, c, cfg), fill),
+            read: (S::READS && read_every > 0).then(|| PassFn::new::<p::SensorRead<S>>(isa)),
+            read_every,
+            draw_every: S::draw_every(trial, cfg).max(1) as u32,
+            measure: PassFn::new::<p::SensorMeasure<S>>(isa),
+            step: PassFn::new::<p::SensorStep<S>>(isa),
+            in_box: PassFn::new::<p::SensorBox<S>>(isa),
+        }
+    }
+}
+
+impl<'a, T: CpuReal, const N: usize> VisitPump<'a> for Build<'a, T, N> {
+    type Out = PumpSlot<'a, T, N>;
+    fn visit<P: Pump>(self, cfg: &'a P::Config) -> Self::Out {
+        let From { trial, c, isa, .. } = self.0;
+        let fill = Box::new(move |spec: &LaneSpec, g0: f64| Filled {
+            lane: fields::to_vec(&P::lane(trial, c, spec)),
+            state: fields::to_vec(&P::initial(c, spec)),
+            glucose: g0,
+        });
+        PumpSlot {
+            slot: Slot::of::<P>(&P::nominal(trial, c, cfg), fill),
+            deliver: PassFn::new::<p::PumpDeliver<P>>(isa),
+            bolus: PassFn::new::<p::PumpBolus<P>>(isa),
+            step: PassFn::new::<p::PumpStep<P>>(isa),
+            in_box: PassFn::new::<p::PumpBox<P>>(isa),
+        }
+    }
+}
+
+impl<'a, T: CpuReal, const N: usize> VisitController<'a> for Build<'a, T, N> {
+    type Out = ControllerSlot<'a, T, N>;
+    fn visit<C: Controller>(self, cfg: &'a C::Config) -> Self::Out {
+        let From { trial, c, isa, .. } = self.0;
+        let fill = Box::new(move |spec: &LaneSpec, g0: f64| Filled {
+            lane: fields::to_vec(&C::lane(trial, c, cfg, spec)),
+            state: fields::to_vec(&C::initial(c, cfg, spec, g0)),
+            glucose: g0,
+        });
+        ControllerSlot {
+            slot: Slot::of::<C>(&C::nominal(trial, c, cfg), fill),
+            trace: C::TRACE,
+            bolus: C::BOLUS.then(|| PassFn::new::<p::ControllerBolus<C>>(isa)),
+            command: PassFn::new::<p::ControllerCommand<C>>(isa),
+            step: PassFn::new::<p::ControllerStep<C>>(isa),
+            in_box: PassFn::new::<p::ControllerBox<C>>(isa),
+        }
+    }
+}
