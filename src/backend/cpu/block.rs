@@ -1,6 +1,8 @@
-//! A block of lanes in struct-of-arrays form: the parts' rows in one slab whose places are known
-//! at run time ([`At`]), the engine's rows (held infusion and measurement, status,
-//! accumulators) and the scratch rows through which one step's passes hand values to the next.
+//! A block of lanes in struct-of-arrays form, in one allocation: each slot's per-lane values and
+//! state at fixed rows of its own ([`Place`]), the engine's rows (held infusion and measurement,
+//! status, accumulators) and the scratch rows through which one step's passes hand values to
+//! the next. Every row a pass touches is at a constant offset from the block, so the compiler
+//! sees that no two overlap and vectorizes each lane loop without run-time checks.
 
 use crate::parts::Fields;
 use crate::sim::kernel::{ACC_FIELDS, Acc};
@@ -12,36 +14,42 @@ use crate::sim::real::Real;
 #[repr(C, align(64))]
 pub struct Row<T, const N: usize>(pub [T; N]);
 
-impl<T: Real, const N: usize> Row<T, N> {
-    pub const ZERO: Self = Row([T::ZERO; N]);
-}
-
-/// Where one part's values are: its per-lane values at `lane..lane + lanes` of the slab's lane
-/// rows, its state at `state..state + states` of its state rows.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct At {
+/// Where one slot's values are in the slab: its per-lane values from `lane`, at most `lanes` of
+/// them, its state from `state`, at most `states`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Place {
     pub lane: usize,
     pub lanes: usize,
     pub state: usize,
     pub states: usize,
 }
 
+/// The slots' places (room for the largest part of each slot: a part that needs more fails to
+/// compile, in its passes' capacity checks).
+pub const MODEL: Place = Place { lane: 0, lanes: 48, state: 48, states: 16 };
+pub const SENSOR: Place = Place { lane: 64, lanes: 8, state: 72, states: 8 };
+pub const PUMP: Place = Place { lane: 80, lanes: 8, state: 88, states: 8 };
+pub const CONTROLLER: Place = Place { lane: 96, lanes: 16, state: 112, states: 16 };
+pub const SLAB_ROWS: usize = 128;
+
+/// The slab: every slot's rows.
+pub type Slab<T, const N: usize> = [Row<T, N>; SLAB_ROWS];
+
 /// The rows of one block of N lanes. Lanes past the real count are copies of the first one and
-/// are dropped on output.
+/// are dropped on output. Only the rows a loop's parts use are ever touched after the reset.
+#[repr(C)]
 pub struct Block<T, const N: usize> {
-    /// Every part's per-lane values (model, sensor, pump, controller), then every part's state
-    /// in the same order, from `lanes_end` on.
-    pub slab: Vec<Row<T, N>>,
-    pub lanes_end: usize,
+    pub slab: Slab<T, N>,
     /// Infusion (µU/min) and measurement (mg/dL) held since the last control instant.
     pub u: Row<T, N>,
     pub y: Row<T, N>,
     /// Negative while the lane is alive; else the step at which it was found outside the box.
     pub status: Row<T, N>,
     pub acc: [Row<T, N>; ACC_FIELDS],
-    /// Scratch of one step: the model's glucose, the glucose the metrics count, the sensor's
-    /// measurement, the controller's command or bolus, the pump's bolus, a meal's grams and
-    /// announced grams, the reading's normal deviate, the circadian amplitude scale.
+    /// Scratch of one step: the model's glucose (kept up to date by every pass that changes the
+    /// model's state), the glucose the metrics count, the sensor's measurement, the controller's
+    /// command or bolus, the pump's bolus, a meal's grams and announced grams, the reading's
+    /// normal deviate, the circadian amplitude scale.
     pub g: Row<T, N>,
     pub mg: Row<T, N>,
     pub ym: Row<T, N>,
@@ -50,7 +58,7 @@ pub struct Block<T, const N: usize> {
     pub grams: Row<T, N>,
     pub announced: Row<T, N>,
     pub z: Row<T, N>,
-    pub scale: [T; N],
+    pub scale: Row<T, N>,
     /// The lanes a meal or bolus pass applies to; the lanes inside every part's box.
     pub mask: [bool; N],
     pub ok: [bool; N],
@@ -67,49 +75,38 @@ pub struct Block<T, const N: usize> {
 }
 
 impl<T: Real, const N: usize> Block<T, N> {
-    /// A block with `rows` slab rows of which the first `lanes_end` are per-lane values.
-    pub fn new(rows: usize, lanes_end: usize) -> Box<Self> {
+    /// A block on the heap (some hundred kB: never built on the stack), reset.
+    pub fn new() -> Box<Self> {
+        // SAFETY: every field is an array of f32/f64 (`CpuReal`), bool or u32, or one of them,
+        // for which all-zero bytes are a valid value (0.0, false, 0).
+        let mut b = unsafe { Box::<Self>::new_zeroed().assume_init() };
+        b.reset();
+        b
+    }
+
+    /// Every row zero, then every lane alive with empty accumulators, no meal or bolus pending,
+    /// inside the box, at circadian scale 1.
+    pub fn reset(&mut self) {
         let empty = Acc::<T>::empty().to_array();
-        Box::new(Block {
-            slab: vec![Row::ZERO; rows],
-            lanes_end,
-            u: Row::ZERO,
-            y: Row::ZERO,
-            status: Row([T::c(crate::sim::ALIVE); N]),
-            acc: std::array::from_fn(|j| Row([empty[j]; N])),
-            g: Row::ZERO,
-            mg: Row::ZERO,
-            ym: Row::ZERO,
-            cmd: Row::ZERO,
-            given: Row::ZERO,
-            grams: Row::ZERO,
-            announced: Row::ZERO,
-            z: Row::ZERO,
-            scale: [T::ONE; N],
-            mask: [false; N],
-            ok: [true; N],
-            patient: [0; N],
-            dev: T::ZERO,
-            draw: false,
-            draw_index: 0,
-            new_day: false,
-            now: T::ZERO,
-        })
-    }
-
-    /// The part at `at`: its per-lane rows and its state rows (exactly `at.lanes`, `at.states`
-    /// long, so a constant index into them needs no check in the lane loop).
-    #[inline(always)]
-    pub fn part(&mut self, at: At) -> (&[Row<T, N>], &mut [Row<T, N>]) {
-        let (lanes, states) = self.slab.split_at_mut(self.lanes_end);
-        let lane = lanes.get(at.lane..at.lane + at.lanes).unwrap_or(&[]);
-        let state = states.get_mut(at.state..at.state + at.states).unwrap_or(&mut []);
-        (lane, state)
-    }
-
-    /// The state rows (every part's), read only.
-    pub fn states(&self) -> &[Row<T, N>] {
-        self.slab.get(self.lanes_end..).unwrap_or(&[])
+        for row in self.slab.iter_mut().chain([&mut self.u, &mut self.y]) {
+            row.0 = [T::ZERO; N];
+        }
+        for row in [&mut self.g, &mut self.mg, &mut self.ym, &mut self.cmd, &mut self.given] {
+            row.0 = [T::ZERO; N];
+        }
+        for row in [&mut self.grams, &mut self.announced, &mut self.z] {
+            row.0 = [T::ZERO; N];
+        }
+        self.status.0 = [T::c(crate::sim::ALIVE); N];
+        for (row, &e) in self.acc.iter_mut().zip(&empty) {
+            row.0 = [e; N];
+        }
+        self.scale.0 = [T::ONE; N];
+        self.mask = [false; N];
+        self.ok = [true; N];
+        self.patient = [0; N];
+        self.dev = T::ZERO;
+        (self.draw, self.draw_index, self.new_day, self.now) = (false, 0, false, T::ZERO);
     }
 
     #[inline(always)]
@@ -122,13 +119,6 @@ impl<T: Real, const N: usize> Block<T, N> {
         Acc::from_array(std::array::from_fn(|j| self.acc[j].0[i]))
     }
 
-    #[inline(always)]
-    pub fn set_acc(&mut self, i: usize, a: &Acc<T>) {
-        for (j, v) in a.to_array().into_iter().enumerate() {
-            self.acc[j].0[i] = v;
-        }
-    }
-
     /// Lane i's values as f64 at slab rows `at..at + v.len()`.
     pub fn write(&mut self, at: usize, i: usize, v: &[f64]) {
         for (row, &x) in self.slab.iter_mut().skip(at).zip(v) {
@@ -137,14 +127,14 @@ impl<T: Real, const N: usize> Block<T, N> {
     }
 }
 
-/// Lane i's values of `rows` as `F` (`rows` is `F::LEN` long: [`Block::part`]).
+/// Lane i's values at slab rows `AT..AT + F::LEN` as `F` (constant rows: no check in the loop).
 #[inline(always)]
-pub fn get<T: Real, F: Fields<Elem = T>, const N: usize>(rows: &[Row<T, N>], i: usize) -> F {
-    F::from_fn(|k| rows[k].0[i])
+pub fn get<T: Real, F: Fields<Elem = T>, const N: usize, const AT: usize>(slab: &Slab<T, N>, i: usize) -> F {
+    F::from_fn(|k| slab[AT + k].0[i])
 }
 
-/// Stores `v` as lane i's values of `rows`.
+/// Stores `v` as lane i's values at slab rows `AT..`.
 #[inline(always)]
-pub fn put<T: Real, F: Fields<Elem = T>, const N: usize>(rows: &mut [Row<T, N>], i: usize, v: &F) {
-    v.for_each(|k, e| rows[k].0[i] = e);
+pub fn put<T: Real, F: Fields<Elem = T>, const N: usize, const AT: usize>(slab: &mut Slab<T, N>, i: usize, v: &F) {
+    v.for_each(|k, e| slab[AT + k].0[i] = e);
 }

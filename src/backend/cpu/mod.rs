@@ -48,29 +48,21 @@ struct Engine<'a, T: CpuReal, const N: usize> {
     circadian: Option<CircadianTable<T>>,
     /// Samples of a day of the metrics over days (`kernel::day_samples`).
     day_samples: usize,
-    /// Rows of a block's slab, and where its state rows begin.
-    rows: usize,
-    lanes_end: usize,
 }
 
 impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
     fn new(trial: &'a Trial, c: &'a Cohort) -> Self {
         let isa = Isa::detect();
         let from = slots::From { trial, c, isa, circadian: trial.circadian.is_some() };
-        let mut m = c.parts.model.visit(Build::<T, N>::new(from));
-        let mut s = c.parts.sensor.visit(Build::<T, N>::new(from));
-        let mut p = c.parts.pump.visit(Build::<T, N>::new(from));
-        let mut ctl = c.parts.controller.visit(Build::<T, N>::new(from));
-        let (mut lane, mut state, mut flushed) = (0, 0, Vec::new());
-        for slot in [&mut m.slot, &mut s.slot, &mut p.slot, &mut ctl.slot] {
-            slot.at.lane = lane;
-            slot.at.state = state;
-            if slot.flushed {
-                flushed.push(state..state + slot.at.states);
-            }
-            lane += slot.at.lanes;
-            state += slot.at.states;
-        }
+        let m = c.parts.model.visit(Build::<T, N>::new(from));
+        let s = c.parts.sensor.visit(Build::<T, N>::new(from));
+        let p = c.parts.pump.visit(Build::<T, N>::new(from));
+        let ctl = c.parts.controller.visit(Build::<T, N>::new(from));
+        let flushed = [&m.slot, &s.slot, &p.slot, &ctl.slot]
+            .iter()
+            .filter(|slot| slot.flushed)
+            .map(|slot| slot.place.state..slot.place.state + slot.states)
+            .collect();
         let engine = EngineNominal::new(trial, c).cast::<T>();
         let shared =
             Shared { grid: engine.grid, engine, key: random::key(trial.seed), cohort: c.index as u32, flushed };
@@ -88,13 +80,11 @@ impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
             plan: Plan::new(trial).map(|p| p.cast()),
             circadian: CircadianTable::new(trial).map(|c| c.cast()),
             day_samples: day_samples(trial.sample_period_min) as usize,
-            rows: lane + state,
-            lanes_end: lane,
         }
     }
 
     fn cx<'s>(&'s self, slot: &'s Slot<'a, T>) -> Cx<'s, T> {
-        Cx { nom: &slot.nom, at: slot.at, shared: &self.shared }
+        Cx { nom: &slot.nom, shared: &self.shared }
     }
 
     /// Runs `f` of `slot` over the block.
@@ -106,21 +96,21 @@ impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
     /// Runs the engine's own pass `f` over the block.
     #[inline(always)]
     fn run_engine(&self, f: PassFn<T, N>, b: &mut Block<T, N>) {
-        f.call(&Cx { nom: &[], at: block::At::default(), shared: &self.shared }, b)
+        f.call(&Cx { nom: &[], shared: &self.shared }, b)
     }
 
-    /// A block of the lanes of `specs` (at most N; the rest copies of the first), each part's
+    /// `b` reset to the lanes of `specs` (at most N; the rest copies of the first), each part's
     /// values and start state written by its slot, every lane alive with empty accumulators.
-    fn block(&self, specs: &[LaneSpec], first: u32) -> Box<Block<T, N>> {
-        let mut b = Block::new(self.rows, self.lanes_end);
+    fn fill(&self, b: &mut Block<T, N>, specs: &[LaneSpec], first: u32) {
+        b.reset();
         for i in 0..N {
             let Some(spec) = specs.get(i).or(specs.first()) else { break };
             let mut g0 = 0.0;
             for slot in [&self.m.slot, &self.s.slot, &self.p.slot, &self.c.slot] {
                 let f = (slot.fill)(spec, g0);
                 g0 = f.glucose;
-                b.write(slot.at.lane, i, &f.lane);
-                b.write(self.lanes_end + slot.at.state, i, &f.state);
+                b.write(slot.place.lane, i, &f.lane);
+                b.write(slot.place.state, i, &f.state);
             }
             // each lane's virtual patient, the index of its draws (computed once: a vector loop
             // cannot divide)
@@ -128,10 +118,17 @@ impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
         }
         if let Some(c) = &self.circadian {
             for i in 0..N {
-                b.scale[i] = c.lane_scale(self.shared.key, self.shared.cohort, b.patient[i]);
+                b.scale.0[i] = c.lane_scale(self.shared.key, self.shared.cohort, b.patient[i]);
             }
         }
-        b
+    }
+
+    /// Lane i's states, every slot's in slot order, widened to f64.
+    fn final_states(&self, b: &Block<T, N>, i: usize, out: &mut Vec<f64>) {
+        for slot in [&self.m.slot, &self.s.slot, &self.p.slot, &self.c.slot] {
+            let rows = b.slab.get(slot.place.state..slot.place.state + slot.states).unwrap_or(&[]);
+            out.extend(rows.iter().map(|row| row.0[i].to_f64()));
+        }
     }
 
     /// The meal in each masked lane (`grams`, `announced` per lane); when the controller gives
@@ -147,7 +144,6 @@ impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
         if !b.mask.iter().any(|&m| m) {
             return;
         }
-        self.run(self.m.glucose, &self.m.slot, b);
         self.run(self.s.measure, &self.s.slot, b);
         self.run(bolus, &self.c.slot, b);
         self.run(self.p.bolus, &self.p.slot, b);
@@ -182,18 +178,24 @@ impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
     /// that flush taken to 0. WGSL twin: `check_box` in shaders/lanes.wgsl.
     fn check_box(&self, b: &mut Block<T, N>, now: usize) {
         b.now = T::c(now as f64);
-        self.run(self.m.in_box, &self.m.slot, b);
-        self.run(self.s.in_box, &self.s.slot, b);
-        self.run(self.p.in_box, &self.p.slot, b);
-        self.run(self.c.in_box, &self.c.slot, b);
+        for (f, slot) in [
+            (self.m.in_box, &self.m.slot),
+            (self.s.in_box, &self.s.slot),
+            (self.p.in_box, &self.p.slot),
+            (self.c.in_box, &self.c.slot),
+        ] {
+            if let Some(f) = f {
+                self.run(f, slot, b);
+            }
+        }
         self.run_engine(self.check, b);
+        self.run(self.m.glucose, &self.m.slot, b);
     }
 
-    /// `g` = the model's glucose and `mg` = the glucose the metrics count: plasma glucose, or the
-    /// sensor's measurement of it (`metrics_on = "sensor"`, which leaves that measurement in `ym`).
-    /// WGSL twin: `metric_glucose`.
+    /// `mg` = the glucose the metrics count: plasma glucose `g`, or the sensor's measurement of it
+    /// (`metrics_on = "sensor"`, which leaves that measurement in `ym`). WGSL twin:
+    /// `metric_glucose`.
     fn metric_glucose(&self, b: &mut Block<T, N>) {
-        self.run(self.m.glucose, &self.m.slot, b);
         if self.shared.engine.on_sensor {
             self.run(self.s.measure, &self.s.slot, b);
             b.mg = b.ym;
@@ -210,8 +212,6 @@ impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
         if sample {
             self.metric_glucose(b);
             self.run_engine(self.accumulate, b);
-        } else {
-            self.run(self.m.glucose, &self.m.slot, b);
         }
         if control {
             if !(sample && self.shared.engine.on_sensor) {
@@ -222,11 +222,18 @@ impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
             b.y = b.ym;
         }
         // A lane that left the box keeps being computed in its vector lane (no branch, no
-        // blend); its accumulators no longer change and its results are discarded.
+        // blend); its accumulators no longer change and its results are discarded. The parts'
+        // steps depend only on the held values and the glucose at the step's start, which the
+        // model's step replaces with its glucose after the step: the sensor steps first.
+        if let Some(f) = self.s.step {
+            self.run(f, &self.s.slot, b);
+        }
         self.run(self.m.step, &self.m.slot, b);
-        self.run(self.s.step, &self.s.slot, b);
-        self.run(self.p.step, &self.p.slot, b);
-        self.run(self.c.step, &self.c.slot, b);
+        for (f, slot) in [(self.p.step, &self.p.slot), (self.c.step, &self.c.slot)] {
+            if let Some(f) = f {
+                self.run(f, slot, b);
+            }
+        }
     }
 
     /// The whole time grid for one block (docs/MODEL.md order: meals, sample, control, RK4; the
@@ -244,6 +251,7 @@ impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
         let (mut to_read, mut to_sample, mut to_control) = (0usize, 0usize, 0usize);
         let (mut reading, mut k) = (0u32, 0usize);
         let mut day_step = 0usize;
+        self.run(self.m.glucose, &self.m.slot, b);
         for n in 0..sched.steps {
             if let Some(&&(step_at, grams, announced)) = meals.peek()
                 && step_at == n
@@ -397,14 +405,14 @@ pub trait CpuReal: Real + Uniform {
 }
 
 impl CpuReal for f32 {
-    const BLOCK_LANES: usize = 64;
+    const BLOCK_LANES: usize = 256;
     fn fold_blocks(x: &Blocks<'_>) -> CohortRun {
         fold_blocks::<f32, { <f32 as CpuReal>::BLOCK_LANES }>(x)
     }
 }
 
 impl CpuReal for f64 {
-    const BLOCK_LANES: usize = 32;
+    const BLOCK_LANES: usize = 128;
     fn fold_blocks(x: &Blocks<'_>) -> CohortRun {
         fold_blocks::<f64, { <f64 as CpuReal>::BLOCK_LANES }>(x)
     }
@@ -428,34 +436,41 @@ fn fold_blocks<T: CpuReal, const N: usize>(x: &Blocks<'_>) -> CohortRun {
     // the cohort's first rec.traces lanes are traced
     let lane0 = specs.first().map_or(0, |s| s.index);
     let traced = rec.traces.saturating_sub(lane0).min(specs.len());
-    let per_trace = TRACE_ENGINE + en.m.slot.at.states + en.c.slot.at.states;
+    let per_trace = TRACE_ENGINE + en.m.slot.states + en.c.slot.states;
+    // one block per fold, reset for each of its chunks (a fresh one would page-fault its rows in
+    // again every time)
     let part = specs
         .par_chunks(N)
         .enumerate()
-        .fold(Folded::default, |mut part, (bi, chunk)| {
-            let first = bi * N;
-            if rec.bands && part.bands.is_none() {
-                part.bands = Some(CohortBands::new(grid));
-            }
-            if part.day_tir.is_empty() {
-                part.day_tir = vec![0; DAY_TIR_BINS];
-            }
-            let mut b = en.block(chunk, (lane0 + first) as u32);
-            let traced = traced.saturating_sub(first).min(chunk.len());
-            let mut r = BlockRecorder::new(&en, part.bands.as_mut(), &mut part.day_tir, chunk.len(), traced);
-            en.run_block(&mut b, &mut r);
-            part.traces.extend(r.traces.into_iter().enumerate().map(|(i, t)| LaneTrace {
-                lane: lane0 + first + i,
-                fields: per_trace,
-                values: t.into_iter().map(T::to_f64).collect(),
-            }));
-            for i in 0..chunk.len() {
-                part.outcomes.push(LaneOutcome::from_lane(&b.lane_acc(i), b.status.0[i], trial.dt_min));
-                part.final_states.extend(b.states().iter().map(|row| row.0[i].to_f64()));
-            }
-            progress((chunk.len() * en.sched.steps) as u64);
-            part
-        })
+        .fold(
+            || (Folded::default(), None::<Box<Block<T, N>>>),
+            |(mut part, mut block), (bi, chunk)| {
+                let first = bi * N;
+                if rec.bands && part.bands.is_none() {
+                    part.bands = Some(CohortBands::new(grid));
+                }
+                if part.day_tir.is_empty() {
+                    part.day_tir = vec![0; DAY_TIR_BINS];
+                }
+                let b = block.get_or_insert_with(Block::new);
+                en.fill(b, chunk, (lane0 + first) as u32);
+                let traced = traced.saturating_sub(first).min(chunk.len());
+                let mut r = BlockRecorder::new(&en, part.bands.as_mut(), &mut part.day_tir, chunk.len(), traced);
+                en.run_block(b, &mut r);
+                part.traces.extend(r.traces.into_iter().enumerate().map(|(i, t)| LaneTrace {
+                    lane: lane0 + first + i,
+                    fields: per_trace,
+                    values: t.into_iter().map(T::to_f64).collect(),
+                }));
+                for i in 0..chunk.len() {
+                    part.outcomes.push(LaneOutcome::from_lane(&b.lane_acc(i), b.status.0[i], trial.dt_min));
+                    en.final_states(b, i, &mut part.final_states);
+                }
+                progress((chunk.len() * en.sched.steps) as u64);
+                (part, block)
+            },
+        )
+        .map(|(part, _)| part)
         .reduce(Folded::default, Folded::then);
     let bands = match (rec.bands, part.bands) {
         // a cohort with no lanes still has (empty) histograms
@@ -498,17 +513,19 @@ mod tests {
         let trial = Trial::load(std::path::Path::new(path), &crate::trial::Overrides::default()).unwrap();
         const N: usize = <f64 as CpuReal>::BLOCK_LANES;
         let en = Engine::<f64, N>::new(&trial, &trial.cohorts[0]);
-        let mut b = Block::<f64, N>::new(en.rows, en.lanes_end);
+        let mut b = Block::<f64, N>::new();
         for row in b.slab.iter_mut() {
             row.0 = [1e-31; N];
         }
         en.check_box(&mut b, 7);
-        let states = en.lanes_end;
-        let kept = states + en.s.slot.at.state..states + en.c.slot.at.state;
-        for (r, row) in b.slab.iter().enumerate().skip(states) {
-            let want = if kept.contains(&r) { 1e-31 } else { 0.0 };
-            assert!(row.0.iter().all(|&v| v == want), "row {r}: {:e}", row.0[0]);
+        for slot in [&en.m.slot, &en.s.slot, &en.p.slot, &en.c.slot] {
+            let want = if slot.flushed { 0.0 } else { 1e-31 };
+            for r in slot.place.state..slot.place.state + slot.states {
+                assert!(b.slab[r].0.iter().all(|&v| v == want), "row {r}: {:e}", b.slab[r].0[0]);
+            }
         }
-        assert_eq!(kept.len(), 5 + 3);
+        // the lane values are not states: never flushed
+        assert!(b.slab[en.m.slot.place.lane].0.iter().all(|&v| v == 1e-31));
+        assert_eq!((en.s.slot.states, en.p.slot.states), (5, 3));
     }
 }

@@ -3,7 +3,7 @@
 //! a new part is its own passes, whatever it is combined with. Each pass of a lane does what the
 //! fused step did for it, in the same order, so the results are the same bits.
 
-use super::block::{At, Block, get, put};
+use super::block::{Block, CONTROLLER, MODEL, PUMP, Place, Row, SENSOR, get, put};
 use crate::parts::{Controller, Fields, Grid, Model, Part, Pump, Sensor};
 use crate::sim::EngineNominal;
 use crate::sim::circadian::circadian_factor;
@@ -13,11 +13,10 @@ use crate::sim::real::{Real, select};
 use std::marker::PhantomData;
 use std::ops::Range;
 
-/// What a pass sees besides the block: its part's per-cohort values (flat, in precision T), its
-/// place in the block, and what the whole cohort shares.
+/// What a pass sees besides the block: its part's per-cohort values (flat, in precision T) and
+/// what the whole cohort shares.
 pub struct Cx<'a, T> {
     pub nom: &'a [T],
-    pub at: At,
     pub shared: &'a Shared<T>,
 }
 
@@ -28,7 +27,7 @@ pub struct Shared<T> {
     /// The random draws' key (the trial's seed) and the cohort's index.
     pub key: [u32; 2],
     pub cohort: u32,
-    /// The state rows of the parts that flush (`Part::FLUSHED`), relative to the first state.
+    /// The slab rows of the states of the parts that flush (`Part::FLUSHED`).
     pub flushed: Vec<Range<usize>>,
 }
 
@@ -122,16 +121,9 @@ where
     F::from_fn(|k| cx.nom.get(k).copied().unwrap_or_default())
 }
 
-/// The part's rows of the block, each exactly its values' length (or `None`, never for a block
-/// built from the same layout).
-macro_rules! part_rows {
-    ($b:expr, $cx:expr, $lane:ty, $state:ty) => {{
-        let (lane, state) = $b.part($cx.at);
-        match (lane.get(..<$lane as Fields>::LEN), state.get_mut(..<$state as Fields>::LEN)) {
-            (Some(l), Some(s)) => Some((l, s)),
-            _ => None,
-        }
-    }};
+/// Whether part `P`'s values fit `place` (checked when its passes are compiled).
+const fn fits<P: Part>(place: Place) -> bool {
+    <P::Lane<f64> as Fields>::LEN <= place.lanes && <P::State<f64> as Fields>::LEN <= place.states
 }
 
 macro_rules! pass_type {
@@ -145,25 +137,33 @@ type Ln<P, T> = <P as Part>::Lane<T>;
 type St<P, T> = <P as Part>::State<T>;
 type Nm<P, T> = <P as Part>::Nominal<T>;
 
+const ML: usize = MODEL.lane;
+const MS: usize = MODEL.state;
+const SL: usize = SENSOR.lane;
+const SS: usize = SENSOR.state;
+const PL: usize = PUMP.lane;
+const PS: usize = PUMP.state;
+const CL: usize = CONTROLLER.lane;
+const CS: usize = CONTROLLER.state;
+
 pass_type!(
-    /// `g` = the model's glucose.
+    /// `g` = the model's glucose (at a block's start and after the flush; the passes that change
+    /// the model's state keep it up to date otherwise).
     ModelGlucose<M: Model>
 );
 impl<T: Real, const N: usize, M: Model> Pass<T, N> for ModelGlucose<M> {
     #[inline(always)]
-    fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
-        let Some((_, s)) = part_rows!(b, cx, Ln<M, T>, St<M, T>) else { return };
-        let mut g = [T::ZERO; N];
-        for (i, g) in g.iter_mut().enumerate() {
-            *g = M::glucose::<T>(&get(s, i));
+    fn run(_: &Cx<'_, T>, b: &mut Block<T, N>) {
+        for i in 0..N {
+            b.g.0[i] = M::glucose::<T>(&get::<T, St<M, T>, N, MS>(&b.slab, i));
         }
-        b.g.0 = g;
     }
 }
 
 pass_type!(
     /// One RK4 step with the held infusion, the sensitivity scaled by each lane's circadian factor
-    /// when `CIRC`.
+    /// when `CIRC`; `g` = the glucose after it (every pass that changes the model's state keeps
+    /// `g` its glucose, so the next step needs no pass of its own for it).
     ModelStep<M: Model, const CIRC: bool>
 );
 impl<T: Real, const N: usize, M: Model, const CIRC: bool> Pass<T, N> for ModelStep<M, CIRC> {
@@ -171,13 +171,13 @@ impl<T: Real, const N: usize, M: Model, const CIRC: bool> Pass<T, N> for ModelSt
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<M, T> = nominal(cx);
         let gr = &cx.shared.grid;
-        let (u, scale, dev) = (b.u.0, b.scale, b.dev);
-        let Some((l, s)) = part_rows!(b, cx, Ln<M, T>, St<M, T>) else { return };
         for i in 0..N {
-            let ml: Ln<M, T> = get(l, i);
-            let ml = if CIRC { M::sensitize(&ml, circadian_factor(scale[i], dev)) } else { ml };
-            let ms: St<M, T> = get(s, i);
-            put(s, i, &M::step(&n, gr, &ml, &ms, u[i]));
+            let ml: Ln<M, T> = get::<T, _, N, ML>(&b.slab, i);
+            let ml = if CIRC { M::sensitize(&ml, circadian_factor(b.scale.0[i], b.dev)) } else { ml };
+            let ms: St<M, T> = get::<T, _, N, MS>(&b.slab, i);
+            let next = M::step(&n, gr, &ml, &ms, b.u.0[i]);
+            b.g.0[i] = M::glucose(&next);
+            put::<T, _, N, MS>(&mut b.slab, i, &next);
         }
     }
 }
@@ -188,14 +188,13 @@ pass_type!(
 );
 impl<T: Real, const N: usize, M: Model> Pass<T, N> for ModelMeal<M> {
     #[inline(always)]
-    fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
-        let (mask, grams) = (b.mask, b.grams.0);
-        let alive: [bool; N] = std::array::from_fn(|i| b.alive(i));
-        let Some((l, s)) = part_rows!(b, cx, Ln<M, T>, St<M, T>) else { return };
-        for i in (0..N).filter(|&i| mask[i]) {
-            let mut ms: St<M, T> = get(s, i);
-            M::add_meal(&get(l, i), &mut ms, grams[i], alive[i]);
-            put(s, i, &ms);
+    fn run(_: &Cx<'_, T>, b: &mut Block<T, N>) {
+        for i in (0..N).filter(|&i| b.mask[i]) {
+            let mut ms: St<M, T> = get::<T, _, N, MS>(&b.slab, i);
+            let alive = b.alive(i);
+            M::add_meal(&get::<T, Ln<M, T>, N, ML>(&b.slab, i), &mut ms, b.grams.0[i], alive);
+            b.g.0[i] = M::glucose(&ms);
+            put::<T, _, N, MS>(&mut b.slab, i, &ms);
         }
     }
 }
@@ -206,39 +205,37 @@ pass_type!(
 );
 impl<T: Real, const N: usize, M: Model> Pass<T, N> for ModelBolus<M> {
     #[inline(always)]
-    fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
-        let (mask, given) = (b.mask, b.given.0);
-        let alive: [bool; N] = std::array::from_fn(|i| b.alive(i));
-        let Some((l, s)) = part_rows!(b, cx, Ln<M, T>, St<M, T>) else { return };
-        for i in (0..N).filter(|&i| mask[i]) {
-            let mut ms: St<M, T> = get(s, i);
-            M::add_bolus(&get(l, i), &mut ms, given[i], alive[i]);
-            put(s, i, &ms);
+    fn run(_: &Cx<'_, T>, b: &mut Block<T, N>) {
+        for i in (0..N).filter(|&i| b.mask[i]) {
+            let mut ms: St<M, T> = get::<T, _, N, MS>(&b.slab, i);
+            let alive = b.alive(i);
+            M::add_bolus(&get::<T, Ln<M, T>, N, ML>(&b.slab, i), &mut ms, b.given.0[i], alive);
+            b.g.0[i] = M::glucose(&ms);
+            put::<T, _, N, MS>(&mut b.slab, i, &ms);
         }
     }
 }
 
 macro_rules! in_box_pass {
-    ($name:ident, $t:ident) => {
+    ($name:ident, $t:ident, $place:ident, $at:ident) => {
         #[doc = concat!("`ok` &= the ", stringify!($t), "'s state is inside its box.")]
         pub struct $name<P>(PhantomData<P>);
         impl<T: Real, const N: usize, P: $t> Pass<T, N> for $name<P> {
             #[inline(always)]
-            fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
-                let mut ok = b.ok;
-                let Some((_, s)) = part_rows!(b, cx, Ln<P, T>, St<P, T>) else { return };
-                for (i, ok) in ok.iter_mut().enumerate() {
-                    *ok &= P::in_box::<T>(&get(s, i));
+            fn run(_: &Cx<'_, T>, b: &mut Block<T, N>) {
+                const { assert!(fits::<P>($place), "a part's values must fit its slot's place in backend::cpu::block") };
+                for i in 0..N {
+                    b.ok[i] &= P::in_box::<T>(&get::<T, St<P, T>, N, $at>(&b.slab, i));
                 }
-                b.ok = ok;
             }
         }
     };
 }
-in_box_pass!(ModelBox, Model);
-in_box_pass!(SensorBox, Sensor);
-in_box_pass!(PumpBox, Pump);
-in_box_pass!(ControllerBox, Controller);
+
+in_box_pass!(ModelBox, Model, MODEL, MS);
+in_box_pass!(SensorBox, Sensor, SENSOR, SS);
+in_box_pass!(PumpBox, Pump, PUMP, PS);
+in_box_pass!(ControllerBox, Controller, CONTROLLER, CS);
 
 pass_type!(
     /// A reading, with the deviate `z` at a draw instant.
@@ -248,11 +245,10 @@ impl<T: Real, const N: usize, S: Sensor> Pass<T, N> for SensorRead<S> {
     #[inline(always)]
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<S, T> = nominal(cx);
-        let (z, draw) = (b.z.0, b.draw);
-        let Some((l, s)) = part_rows!(b, cx, Ln<S, T>, St<S, T>) else { return };
-        for (i, &z) in z.iter().enumerate() {
-            let ss: St<S, T> = get(s, i);
-            put(s, i, &S::read(&n, &get(l, i), &ss, z, draw));
+        for i in 0..N {
+            let ss: St<S, T> = get::<T, _, N, SS>(&b.slab, i);
+            let next = S::read(&n, &get::<T, _, N, SL>(&b.slab, i), &ss, b.z.0[i], b.draw);
+            put::<T, _, N, SS>(&mut b.slab, i, &next);
         }
     }
 }
@@ -265,13 +261,10 @@ impl<T: Real, const N: usize, S: Sensor> Pass<T, N> for SensorMeasure<S> {
     #[inline(always)]
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<S, T> = nominal(cx);
-        let g = b.g.0;
-        let mut y = [T::ZERO; N];
-        let Some((l, s)) = part_rows!(b, cx, Ln<S, T>, St<S, T>) else { return };
-        for (i, y) in y.iter_mut().enumerate() {
-            *y = S::measure(&n, &get(l, i), &get(s, i), g[i]);
+        for i in 0..N {
+            let (sl, ss) = (get::<T, _, N, SL>(&b.slab, i), get::<T, _, N, SS>(&b.slab, i));
+            b.ym.0[i] = S::measure(&n, &sl, &ss, b.g.0[i]);
         }
-        b.ym.0 = y;
     }
 }
 
@@ -284,11 +277,10 @@ impl<T: Real, const N: usize, S: Sensor> Pass<T, N> for SensorStep<S> {
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<S, T> = nominal(cx);
         let gr = &cx.shared.grid;
-        let g = b.g.0;
-        let Some((l, s)) = part_rows!(b, cx, Ln<S, T>, St<S, T>) else { return };
-        for (i, &g) in g.iter().enumerate() {
-            let ss: St<S, T> = get(s, i);
-            put(s, i, &S::step(&n, gr, &get(l, i), &ss, g));
+        for i in 0..N {
+            let ss: St<S, T> = get::<T, _, N, SS>(&b.slab, i);
+            let next = S::step(&n, gr, &get::<T, _, N, SL>(&b.slab, i), &ss, b.g.0[i]);
+            put::<T, _, N, SS>(&mut b.slab, i, &next);
         }
     }
 }
@@ -301,15 +293,13 @@ impl<T: Real, const N: usize, P: Pump> Pass<T, N> for PumpDeliver<P> {
     #[inline(always)]
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<P, T> = nominal(cx);
-        let cmd = b.cmd.0;
-        let mut u = [T::ZERO; N];
-        let Some((l, s)) = part_rows!(b, cx, Ln<P, T>, St<P, T>) else { return };
-        for (i, u) in u.iter_mut().enumerate() {
-            let ps: St<P, T> = get(s, i);
-            *u = P::deliver(&n, &get(l, i), &ps, cmd[i]);
-            put(s, i, &P::account(&n, &ps, cmd[i], *u));
+        for i in 0..N {
+            let ps: St<P, T> = get::<T, _, N, PS>(&b.slab, i);
+            let cmd = b.cmd.0[i];
+            let u = P::deliver(&n, &get::<T, _, N, PL>(&b.slab, i), &ps, cmd);
+            b.u.0[i] = u;
+            put::<T, _, N, PS>(&mut b.slab, i, &P::account(&n, &ps, cmd, u));
         }
-        b.u.0 = u;
     }
 }
 
@@ -321,15 +311,11 @@ impl<T: Real, const N: usize, P: Pump> Pass<T, N> for PumpBolus<P> {
     #[inline(always)]
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<P, T> = nominal(cx);
-        let (mask, ask) = (b.mask, b.cmd.0);
-        let mut given = b.given.0;
-        let Some((_, s)) = part_rows!(b, cx, Ln<P, T>, St<P, T>) else { return };
-        for i in (0..N).filter(|&i| mask[i]) {
-            let (g, ps) = P::bolus(&n, &get(s, i), ask[i]);
-            given[i] = g;
-            put(s, i, &ps);
+        for i in (0..N).filter(|&i| b.mask[i]) {
+            let (given, ps) = P::bolus(&n, &get::<T, St<P, T>, N, PS>(&b.slab, i), b.cmd.0[i]);
+            b.given.0[i] = given;
+            put::<T, _, N, PS>(&mut b.slab, i, &ps);
         }
-        b.given.0 = given;
     }
 }
 
@@ -342,11 +328,10 @@ impl<T: Real, const N: usize, P: Pump> Pass<T, N> for PumpStep<P> {
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<P, T> = nominal(cx);
         let gr = &cx.shared.grid;
-        let u = b.u.0;
-        let Some((l, s)) = part_rows!(b, cx, Ln<P, T>, St<P, T>) else { return };
-        for (i, &u) in u.iter().enumerate() {
-            let ps: St<P, T> = get(s, i);
-            put(s, i, &P::step(&n, gr, &get(l, i), &ps, u));
+        for i in 0..N {
+            let ps: St<P, T> = get::<T, _, N, PS>(&b.slab, i);
+            let next = P::step(&n, gr, &get::<T, _, N, PL>(&b.slab, i), &ps, b.u.0[i]);
+            put::<T, _, N, PS>(&mut b.slab, i, &next);
         }
     }
 }
@@ -359,13 +344,10 @@ impl<T: Real, const N: usize, C: Controller> Pass<T, N> for ControllerCommand<C>
     #[inline(always)]
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<C, T> = nominal(cx);
-        let y = b.ym.0;
-        let mut cmd = [T::ZERO; N];
-        let Some((l, s)) = part_rows!(b, cx, Ln<C, T>, St<C, T>) else { return };
-        for (i, c) in cmd.iter_mut().enumerate() {
-            *c = C::command(&n, &get(l, i), &get(s, i), y[i]);
+        for i in 0..N {
+            let (cl, cs) = (get::<T, _, N, CL>(&b.slab, i), get::<T, _, N, CS>(&b.slab, i));
+            b.cmd.0[i] = C::command(&n, &cl, &cs, b.ym.0[i]);
         }
-        b.cmd.0 = cmd;
     }
 }
 
@@ -377,13 +359,10 @@ impl<T: Real, const N: usize, C: Controller> Pass<T, N> for ControllerBolus<C> {
     #[inline(always)]
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<C, T> = nominal(cx);
-        let (mask, y, grams) = (b.mask, b.ym.0, b.announced.0);
-        let mut ask = b.cmd.0;
-        let Some((l, s)) = part_rows!(b, cx, Ln<C, T>, St<C, T>) else { return };
-        for i in (0..N).filter(|&i| mask[i]) {
-            ask[i] = C::bolus(&n, &get(l, i), &get(s, i), y[i], grams[i]);
+        for i in (0..N).filter(|&i| b.mask[i]) {
+            let (cl, cs) = (get::<T, _, N, CL>(&b.slab, i), get::<T, _, N, CS>(&b.slab, i));
+            b.cmd.0[i] = C::bolus(&n, &cl, &cs, b.ym.0[i], b.announced.0[i]);
         }
-        b.cmd.0 = ask;
     }
 }
 
@@ -396,11 +375,10 @@ impl<T: Real, const N: usize, C: Controller> Pass<T, N> for ControllerStep<C> {
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let n: Nm<C, T> = nominal(cx);
         let gr = &cx.shared.grid;
-        let (u, y) = (b.u.0, b.y.0);
-        let Some((l, s)) = part_rows!(b, cx, Ln<C, T>, St<C, T>) else { return };
         for i in 0..N {
-            let cs: St<C, T> = get(s, i);
-            put(s, i, &C::step(&n, gr, &get(l, i), &cs, u[i], y[i]));
+            let cs: St<C, T> = get::<T, _, N, CS>(&b.slab, i);
+            let next = C::step(&n, gr, &get::<T, _, N, CL>(&b.slab, i), &cs, b.u.0[i], b.y.0[i]);
+            put::<T, _, N, CS>(&mut b.slab, i, &next);
         }
     }
 }
@@ -411,11 +389,12 @@ impl<T: Real, const N: usize> Pass<T, N> for Accumulate {
     #[inline(always)]
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let e = &cx.shared.engine;
-        let new_day = b.new_day;
         for i in 0..N {
             let mut a = b.lane_acc(i);
-            accumulate(&mut a, b.mg.0[i], e.g_shift, e.episode_samples, b.alive(i), new_day);
-            b.set_acc(i, &a);
+            accumulate(&mut a, b.mg.0[i], e.g_shift, e.episode_samples, b.alive(i), b.new_day);
+            for (j, v) in a.to_array().into_iter().enumerate() {
+                b.acc[j].0[i] = v;
+            }
         }
     }
 }
@@ -433,14 +412,18 @@ impl<T: Real, const N: usize> Pass<T, N> for CheckBox {
             b.status.0[i] = select(out, now, b.status.0[i]);
         }
         b.ok = [true; N];
-        let lanes_end = b.lanes_end;
         for rows in &cx.shared.flushed {
-            let Some(rows) = b.slab.get_mut(lanes_end + rows.start..lanes_end + rows.end) else { continue };
-            for row in rows.iter_mut() {
-                for v in row.0.iter_mut() {
-                    *v = flush_value(*v, true);
-                }
-            }
+            flush(b.slab.get_mut(rows.clone()).unwrap_or(&mut []));
+        }
+    }
+}
+
+/// Every value of `rows` below `kernel::FLUSH_BELOW` in magnitude taken to 0.
+#[inline(always)]
+fn flush<T: Real, const N: usize>(rows: &mut [Row<T, N>]) {
+    for row in rows.iter_mut() {
+        for v in row.0.iter_mut() {
+            *v = flush_value(*v, true);
         }
     }
 }
@@ -453,10 +436,8 @@ impl<T: Real + Uniform, const N: usize> Pass<T, N> for DrawNoise {
     fn run(cx: &Cx<'_, T>, b: &mut Block<T, N>) {
         let sh = cx.shared;
         let n = b.draw_index;
-        let mut z = [T::ZERO; N];
-        for (i, z) in z.iter_mut().enumerate() {
+        for (i, z) in b.z.0.iter_mut().enumerate() {
             *z = random::normal_at(sh.key, sh.cohort, b.patient[i], random::SENSOR_NOISE, n);
         }
-        b.z.0 = z;
     }
 }

@@ -24,7 +24,7 @@ pub struct BlockRecorder<'a, T, const N: usize> {
     g: [T; N],
     y: [T; N],
     alive: [bool; N],
-    /// The model's and the controller's state rows (of the block's states), and their values at
+    /// The model's and the controller's state rows (of the block's slab), and their values at
     /// the instant.
     m_rows: Range<usize>,
     c_rows: Range<usize>,
@@ -40,7 +40,7 @@ impl<'a, T: CpuReal, const N: usize> BlockRecorder<'a, T, N> {
         lanes: usize,
         traced: usize,
     ) -> Self {
-        let (m, c) = (en.m.slot.at, en.c.slot.at);
+        let (m, c) = (&en.m.slot, &en.c.slot);
         let per = TRACE_ENGINE + m.states + c.states;
         let samples = en.sched.steps.div_ceil(en.sched.sample_every.max(1));
         BlockRecorder {
@@ -51,8 +51,8 @@ impl<'a, T: CpuReal, const N: usize> BlockRecorder<'a, T, N> {
             g: [T::ZERO; N],
             y: [T::ZERO; N],
             alive: [false; N],
-            m_rows: m.state..m.state + m.states,
-            c_rows: c.state..c.state + c.states,
+            m_rows: m.place.state..m.place.state + m.states,
+            c_rows: c.place.state..c.place.state + c.states,
             m: Vec::new(),
             c: Vec::new(),
         }
@@ -85,7 +85,7 @@ impl<'a, T: CpuReal, const N: usize> BlockRecorder<'a, T, N> {
         self.y = b.ym.0;
         self.alive = std::array::from_fn(|i| b.alive(i));
         if !self.traces.is_empty() {
-            let states = b.states();
+            let states = &b.slab;
             self.m.clear();
             self.m.extend_from_slice(states.get(self.m_rows.clone()).unwrap_or(&[]));
             self.c.clear();

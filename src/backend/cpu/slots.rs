@@ -3,7 +3,7 @@
 //! cohort and its lanes' values and start states, found through the registry one slot at a time.
 
 use super::CpuReal;
-use super::block::At;
+use super::block::{CONTROLLER, MODEL, PUMP, Place, SENSOR};
 use super::passes::{self as p, Isa, PassFn};
 use crate::parts::registry::{VisitController, VisitModel, VisitPump, VisitSensor};
 use crate::parts::{Controller, Fields, Model, Part, Pump, Sensor, fields};
@@ -25,19 +25,22 @@ pub type Fill<'a> = Box<dyn Fn(&LaneSpec, f64) -> Filled + Send + Sync + 'a>;
 pub struct Slot<'a, T> {
     /// Its per-cohort values in precision T, flat.
     pub nom: Vec<T>,
-    pub at: At,
+    /// Its rows in a block, and how many of them its state fills.
+    pub place: Place,
+    pub states: usize,
     pub fill: Fill<'a>,
     pub state_names: Vec<String>,
     pub flushed: bool,
 }
 
 impl<'a, T: CpuReal> Slot<'a, T> {
-    fn of<X: Part>(nom: &X::Nominal<f64>, fill: Fill<'a>) -> Self {
+    fn of<X: Part>(place: Place, nom: &X::Nominal<f64>, fill: Fill<'a>) -> Self {
         let mut flat = Vec::with_capacity(<X::Nominal<f64> as Fields>::LEN);
         nom.for_each(|_, v| flat.push(T::c(v)));
         Slot {
             nom: flat,
-            at: At { lane: 0, lanes: <X::Lane<f64> as Fields>::LEN, state: 0, states: <X::State<f64> as Fields>::LEN },
+            place,
+            states: <X::State<f64> as Fields>::LEN,
             fill,
             state_names: fields::element_names::<X::State<f64>>(),
             flushed: X::FLUSHED,
@@ -62,7 +65,7 @@ pub struct ModelSlot<'a, T, const N: usize> {
     pub step: PassFn<T, N>,
     pub meal: PassFn<T, N>,
     pub bolus: PassFn<T, N>,
-    pub in_box: PassFn<T, N>,
+    pub in_box: Option<PassFn<T, N>>,
 }
 
 pub struct SensorSlot<'a, T, const N: usize> {
@@ -72,16 +75,16 @@ pub struct SensorSlot<'a, T, const N: usize> {
     pub read_every: usize,
     pub draw_every: u32,
     pub measure: PassFn<T, N>,
-    pub step: PassFn<T, N>,
-    pub in_box: PassFn<T, N>,
+    pub step: Option<PassFn<T, N>>,
+    pub in_box: Option<PassFn<T, N>>,
 }
 
 pub struct PumpSlot<'a, T, const N: usize> {
     pub slot: Slot<'a, T>,
     pub deliver: PassFn<T, N>,
     pub bolus: PassFn<T, N>,
-    pub step: PassFn<T, N>,
-    pub in_box: PassFn<T, N>,
+    pub step: Option<PassFn<T, N>>,
+    pub in_box: Option<PassFn<T, N>>,
 }
 
 pub struct ControllerSlot<'a, T, const N: usize> {
@@ -90,8 +93,8 @@ pub struct ControllerSlot<'a, T, const N: usize> {
     /// Its bolus pass, for a controller that doses for announced meals (`Controller::BOLUS`).
     pub bolus: Option<PassFn<T, N>>,
     pub command: PassFn<T, N>,
-    pub step: PassFn<T, N>,
-    pub in_box: PassFn<T, N>,
+    pub step: Option<PassFn<T, N>>,
+    pub in_box: Option<PassFn<T, N>>,
 }
 
 /// Builds a slot's passes in the visitor of its registry slot.
@@ -113,7 +116,7 @@ impl<'a, T: CpuReal, const N: usize> VisitModel<'a> for Build<'a, T, N> {
             Filled { lane: fields::to_vec(&M::lane(trial, c, cfg, spec)), state: fields::to_vec(&state), glucose }
         });
         ModelSlot {
-            slot: Slot::of::<M>(&M::nominal(trial, c, cfg), fill),
+            slot: Slot::of::<M>(MODEL, &M::nominal(trial, c, cfg), fill),
             trace: M::TRACE,
             glucose: PassFn::new::<p::ModelGlucose<M>>(isa),
             step: if circadian {
@@ -123,7 +126,7 @@ impl<'a, T: CpuReal, const N: usize> VisitModel<'a> for Build<'a, T, N> {
             },
             meal: PassFn::new::<p::ModelMeal<M>>(isa),
             bolus: PassFn::new::<p::ModelBolus<M>>(isa),
-            in_box: PassFn::new::<p::ModelBox<M>>(isa),
+            in_box: boxed::<M>(|s| M::in_box(s)).then(|| PassFn::new::<p::ModelBox<M>>(isa)),
         }
     }
 }
@@ -139,13 +142,13 @@ impl<'a, T: CpuReal, const N: usize> VisitSensor<'a> for Build<'a, T, N> {
         });
         let read_every = S::read_every(trial, cfg);
         SensorSlot {
-            slot: Slot::of::<S>(&S::nominal(trial, c, cfg), fill),
+            slot: Slot::of::<S>(SENSOR, &S::nominal(trial, c, cfg), fill),
             read: (S::READS && read_every > 0).then(|| PassFn::new::<p::SensorRead<S>>(isa)),
             read_every,
             draw_every: S::draw_every(trial, cfg).max(1) as u32,
             measure: PassFn::new::<p::SensorMeasure<S>>(isa),
-            step: PassFn::new::<p::SensorStep<S>>(isa),
-            in_box: PassFn::new::<p::SensorBox<S>>(isa),
+            step: stateful::<S>().then(|| PassFn::new::<p::SensorStep<S>>(isa)),
+            in_box: boxed::<S>(|s| S::in_box(s)).then(|| PassFn::new::<p::SensorBox<S>>(isa)),
         }
     }
 }
@@ -160,11 +163,11 @@ impl<'a, T: CpuReal, const N: usize> VisitPump<'a> for Build<'a, T, N> {
             glucose: g0,
         });
         PumpSlot {
-            slot: Slot::of::<P>(&P::nominal(trial, c, cfg), fill),
+            slot: Slot::of::<P>(PUMP, &P::nominal(trial, c, cfg), fill),
             deliver: PassFn::new::<p::PumpDeliver<P>>(isa),
             bolus: PassFn::new::<p::PumpBolus<P>>(isa),
-            step: PassFn::new::<p::PumpStep<P>>(isa),
-            in_box: PassFn::new::<p::PumpBox<P>>(isa),
+            step: stateful::<P>().then(|| PassFn::new::<p::PumpStep<P>>(isa)),
+            in_box: boxed::<P>(|s| P::in_box(s)).then(|| PassFn::new::<p::PumpBox<P>>(isa)),
         }
     }
 }
@@ -179,12 +182,24 @@ impl<'a, T: CpuReal, const N: usize> VisitController<'a> for Build<'a, T, N> {
             glucose: g0,
         });
         ControllerSlot {
-            slot: Slot::of::<C>(&C::nominal(trial, c, cfg), fill),
+            slot: Slot::of::<C>(CONTROLLER, &C::nominal(trial, c, cfg), fill),
             trace: C::TRACE,
             bolus: C::BOLUS.then(|| PassFn::new::<p::ControllerBolus<C>>(isa)),
             command: PassFn::new::<p::ControllerCommand<C>>(isa),
-            step: PassFn::new::<p::ControllerStep<C>>(isa),
-            in_box: PassFn::new::<p::ControllerBox<C>>(isa),
+            step: stateful::<C>().then(|| PassFn::new::<p::ControllerStep<C>>(isa)),
+            in_box: boxed::<C>(|s| C::in_box(s)).then(|| PassFn::new::<p::ControllerBox<C>>(isa)),
         }
     }
+}
+
+/// Whether part `X` has a state: a part without one has nothing to step (its step's result is
+/// empty), so the engine skips that pass.
+fn stateful<X: Part>() -> bool {
+    <X::State<f64> as Fields>::LEN > 0
+}
+
+/// Whether part `X`'s box check (`inside`) can fail: one without a state can only say the same
+/// for every lane, so its check runs only when that answer is "outside".
+fn boxed<X: Part>(inside: impl Fn(&X::State<f64>) -> bool) -> bool {
+    stateful::<X>() || !inside(&<X::State<f64> as Fields>::from_fn(|_| 0.0))
 }
