@@ -9,6 +9,9 @@
 //!
 //! `cargo bench --bench bare`
 
+// No function over clippy.toml's `too-many-lines-threshold` (120 lines).
+#![warn(clippy::too_many_lines)]
+
 use aptrial::backend::gpu::{self, Chunking};
 use aptrial::parts::model::ivp::Ivp;
 use aptrial::parts::{Controller, Model};
@@ -134,69 +137,9 @@ impl Bare {
             Ok(d) => d,
             Err(e) => panic!("{e}"),
         };
-        let c = &trial.cohorts[0];
-        let Some(of) = c.parts.observer_feedback() else { panic!("scenario 2C runs the paper's controller") };
-        let Some(n) = aptrial::analysis::stability::paper_nominals(trial, c) else { unreachable!() };
-        let n = n.cast::<f32>();
-        let e = EngineNominal::new(trial, c).cast::<f32>();
-        let (m, k, u_max) = (&n.model, &n.controller, n.pump.u_max);
-        let nom: [f32; 36] = [
-            k.p1,
-            k.p2,
-            k.p3,
-            k.p4,
-            k.p5,
-            k.egp,
-            k.p6,
-            m.inv_tmax,
-            k.l[0],
-            k.l[1],
-            k.l[2],
-            k.l[3],
-            k.k[0],
-            k.k[1],
-            k.k[2],
-            k.k[3],
-            k.xs[0],
-            k.xs[1],
-            k.xs[2],
-            k.xs[3],
-            k.u_b,
-            u_max,
-            e.grid.half_dt,
-            e.grid.dt,
-            m.gut_ra[2],
-            m.gut_ra[3],
-            m.gut_ra[4],
-            m.gut_ra[5],
-            m.gut_ra[6],
-            m.gut_ra[7],
-            e.grid.dt_6,
-            0.0,
-            m.gut_d1,
-            m.gut_d2[0],
-            m.gut_d2[1],
-            0.0,
-        ];
-        let specs = sampling::cohort(trial, c);
-        let n = specs.len();
+        let nom = nominal_uniform(trial);
+        let (plant, state, n, cap) = lanes(trial);
         let wg = 64;
-        let cap = n.div_ceil(wg) * wg;
-        let mut plant = vec![0f32; 7 * cap];
-        let mut state = vec![0f32; 10 * cap];
-        for (i, s) in specs.iter().enumerate() {
-            let p = Ivp::lane(trial, c, &aptrial::parts::NoParams {}, s);
-            for (j, v) in [p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6].iter().enumerate() {
-                plant[j * cap + i] = *v as f32;
-            }
-            let x = Ivp::initial(trial, c, &aptrial::parts::NoParams {}, s);
-            let h = <aptrial::parts::controller::observer_feedback::ObserverFeedback as Controller>::initial(
-                c, of, s, x.x1,
-            );
-            for (j, v) in [x.x1, x.x2, x.x3, x.x4, x.d1, x.d2, h.h1, h.h2, h.h3, h.h4].iter().enumerate() {
-                state[j * cap + i] = *v as f32;
-            }
-        }
         use wgpu::BufferUsages as U;
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("bare_rk4.wgsl"),
@@ -281,4 +224,78 @@ impl Bare {
         // lane 0's glucose after the day: finite, physiological (the shader ran)
         assert!(check.is_finite() && check > 20.0 && check < 600.0, "bare shader glucose {check}");
     }
+}
+
+/// The bare shader's uniform: the paper's loop's nominal values in its order.
+fn nominal_uniform(trial: &Trial) -> [f32; 36] {
+    let c = &trial.cohorts[0];
+    let Some(n) = aptrial::analysis::stability::paper_nominals(trial, c) else { unreachable!() };
+    let n = n.cast::<f32>();
+    let e = EngineNominal::new(trial, c).cast::<f32>();
+    let (m, k, u_max) = (&n.model, &n.controller, n.pump.u_max);
+    let nom: [f32; 36] = [
+        k.p1,
+        k.p2,
+        k.p3,
+        k.p4,
+        k.p5,
+        k.egp,
+        k.p6,
+        m.inv_tmax,
+        k.l[0],
+        k.l[1],
+        k.l[2],
+        k.l[3],
+        k.k[0],
+        k.k[1],
+        k.k[2],
+        k.k[3],
+        k.xs[0],
+        k.xs[1],
+        k.xs[2],
+        k.xs[3],
+        k.u_b,
+        u_max,
+        e.grid.half_dt,
+        e.grid.dt,
+        m.gut_ra[2],
+        m.gut_ra[3],
+        m.gut_ra[4],
+        m.gut_ra[5],
+        m.gut_ra[6],
+        m.gut_ra[7],
+        e.grid.dt_6,
+        0.0,
+        m.gut_d1,
+        m.gut_d2[0],
+        m.gut_d2[1],
+        0.0,
+    ];
+    nom
+}
+
+/// Every lane's plant and state values, lane-minor in 64-lane workgroups: (plant, state, lanes,
+/// lanes rounded up to a workgroup).
+fn lanes(trial: &Trial) -> (Vec<f32>, Vec<f32>, usize, usize) {
+    let c = &trial.cohorts[0];
+    let Some(of) = c.parts.observer_feedback() else { panic!("scenario 2C runs the paper's controller") };
+    let specs = sampling::cohort(trial, c);
+    let n = specs.len();
+    let wg = 64;
+    let cap = n.div_ceil(wg) * wg;
+    let mut plant = vec![0f32; 7 * cap];
+    let mut state = vec![0f32; 10 * cap];
+    for (i, s) in specs.iter().enumerate() {
+        let p = Ivp::lane(trial, c, &aptrial::parts::NoParams {}, s);
+        for (j, v) in [p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6].iter().enumerate() {
+            plant[j * cap + i] = *v as f32;
+        }
+        let x = Ivp::initial(trial, c, &aptrial::parts::NoParams {}, s);
+        let h =
+            <aptrial::parts::controller::observer_feedback::ObserverFeedback as Controller>::initial(c, of, s, x.x1);
+        for (j, v) in [x.x1, x.x2, x.x3, x.x4, x.d1, x.d2, h.h1, h.h2, h.h3, h.h4].iter().enumerate() {
+            state[j * cap + i] = *v as f32;
+        }
+    }
+    (plant, state, n, cap)
 }

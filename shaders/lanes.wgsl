@@ -1,5 +1,5 @@
-// The loop skeleton, one lane per invocation: the twin of the CPU time loop in src/backend/cpu.rs
-// (run_block_impl, check_box, step, eat, add_meal, PlanLanes) and of src/sim/kernel.rs (risk_f and its stages,
+// The loop skeleton, one lane per invocation: the twin of the CPU time loop in src/backend/cpu/
+// (`Engine::run_block`, `check_box`, `step`, `eat`, `add_meal`, `PlanLanes`) and of src/sim/kernel.rs (risk_f and its stages,
 // accumulate_risk, band_buckets), with the same operation order. The parts (model, sensor, pump,
 // controller: shaders/parts/) are called through fixed names (`model_step`, `sensor_measure`,
 // `pump_deliver`, `controller_command`, …). The lane's states stay in registers across the steps

@@ -9,9 +9,13 @@
 //! certifies a loop, [`design`] designs the paper's gains; [`run`] drives a run end to end.
 //! ARCHITECTURE.md has the whole picture.
 
+// No function over clippy.toml's `too-many-lines-threshold` (120 lines).
+#![warn(clippy::too_many_lines)]
+
 pub mod analysis;
 pub mod backend;
 pub mod bench;
+pub mod cli;
 pub mod design;
 pub mod error;
 pub mod identify;

@@ -22,13 +22,13 @@ use crate::run::{
 };
 use crate::sim::sampling::LaneSpec;
 use crate::sim::{LaneOutcome, Progress, sampling};
-use crate::trial::Trial;
+use crate::trial::{Cohort, Trial};
 use std::fs::File;
 use std::io::BufWriter;
 use std::io::Write;
 use std::path::Path;
+use std::sync::Arc;
 use std::sync::mpsc::{SyncSender, sync_channel};
-use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
@@ -50,9 +50,8 @@ pub struct Streamed {
 /// Runs the trial's slice into `dir` chunk by chunk (`chunk_lanes` lanes of a cohort at a time;
 /// [`CHUNK_LANES`] by default): the lane files `lanes_format` asks for are written under their
 /// temporary names as the chunks finish (returned, with their names, to be staged in the result
-/// set's swap), the metric columns go
-/// to scratch files removed at the end. Nothing is created before the options are checked; the
-/// folder is created if missing.
+/// set's swap), the metric columns go to scratch files removed at the end. Nothing is created
+/// before the options are checked; the folder is created if missing.
 pub fn run_into(
     trial: &Trial,
     engine: &Engine,
@@ -63,146 +62,41 @@ pub fn run_into(
     progress: &Progress<'_>,
 ) -> Result<(Streamed, Vec<(String, Temporary)>)> {
     let Prepared { pool, checks, slice, precision } = prepare(trial, engine, opts)?;
-    let pool = Arc::new(pool);
     ensure_folder(dir)?;
     // a killed run's temporaries (its lane files, its columns) go before this one adds its own
     remove_stale(dir);
     let start = Instant::now();
-    let threads = pool.current_num_threads();
     let lane_files = lanes_format.files(trial.cohorts.iter().map(|c| c.lanes).sum());
-    let mut csv = LaneFile::create(dir, &lane_files, LANES_CSV)?;
-    if let Some(f) = &mut csv {
-        let written = f.tmp.writer().and_then(|w| crate::report::text::write_header(w, &output::lanes_header()));
-        written.map_err(|e| f.error(e))?;
-    }
-    // on the CPU the writer encodes on its own thread only; with a GPU integrating, the run's
-    // threads are free to encode a row group's columns in parallel
-    let helpers = matches!(engine, Engine::Gpu(_)).then(|| Arc::clone(&pool));
-    let mut parquet =
-        LaneFile::create(dir, &lane_files, LANES_PARQUET)?.map(|f| ParquetSink::start(f, helpers)).transpose()?;
-    let mut cohorts = Vec::with_capacity(trial.cohorts.len());
-    let mut extremes = Vec::with_capacity(trial.cohorts.len());
-    let mut bands = Vec::with_capacity(trial.cohorts.len());
-    let mut traced = Vec::with_capacity(trial.cohorts.len());
-    let mut gpu: Option<GpuStats> = None;
-    // time spent writing the lane files and the columns: not the run's (`wall_time_s` is sampling,
-    // integration and statistics, as for an in-memory run)
-    let writing = Mutex::new(0.0f64);
-    let timed = |t: Instant| {
-        if let Ok(mut w) = writing.lock() {
-            *w += t.elapsed().as_secs_f64();
-        }
-    };
+    let pool = Arc::new(pool);
+    let (csv, parquet) = lane_sinks(dir, &lane_files, engine, &pool)?;
     let chunk = chunk_lanes.max(1);
+    let mut run =
+        Stream { trial, engine, opts, precision, pool, dir, progress, chunk, csv, parquet, gpu: None, writing: 0.0 };
+    let mut out = Vec::with_capacity(trial.cohorts.len());
     for (j, (c, range)) in trial.cohorts.iter().zip(slice.ranges(trial)).enumerate() {
-        let mut cols = Columns::new(dir, j)?;
-        let mut ext: Vec<(f64, f64)> = Vec::new();
-        let mut diverged: Vec<(usize, f64)> = Vec::new();
-        let mut band: Option<CohortBands> = None;
-        let mut days = vec![0u64; DAY_TIR_BINS];
-        let mut first: Option<CohortResult> = None;
-        let mut at = range.start;
-        // a cohort with no lanes in the slice still runs once (its empty histograms)
-        while at < range.end || (at == range.start && range.is_empty()) {
-            let end = (at + chunk).min(range.end);
-            let part = pool.install(|| -> Result<(CohortResult, Option<GpuStats>)> {
-                let specs = sampling::lanes(trial, c, at..end);
-                let (mut runs, st) = integrate(trial, engine, precision, &[(c, &specs)], opts, progress)?;
-                let mut run =
-                    runs.pop().ok_or_else(|| Error::Internal { what: "the engine returned no cohort".into() })?;
-                let counts = day_counts(trial, std::mem::take(&mut run.day_tir), &run.outcomes);
-                for (a, b) in days.iter_mut().zip(counts) {
-                    *a += b;
-                }
-                let metrics = lane_metrics(trial, c, &run.outcomes);
-                let r = CohortResult {
-                    first_lane: at,
-                    specs,
-                    outcomes: run.outcomes,
-                    metrics,
-                    stats: CohortStats::of(&[]),
-                    bands: run.bands,
-                    traces: run.traces,
-                    trace_names: run.trace_names,
-                    final_states: Vec::new(),
-                    state_names: run.state_names,
-                    certificate: None,
-                };
-                let t = Instant::now();
-                if let Some(f) = &mut csv {
-                    let written = f.tmp.writer().and_then(|w| output::write_lane_rows(trial, &[(j, &r)], threads, w));
-                    written.map_err(|e| f.error(e))?;
-                }
-                timed(t);
-                Ok((r, st))
-            })?;
-            let (mut r, st) = part;
-            if let Some(st) = st {
-                gpu.get_or_insert_with(GpuStats::default).add(&st);
-            }
-            let t = Instant::now();
-            cols.push(&r.metrics)?;
-            timed(t);
-            ext.extend(r.metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])));
-            diverged.extend(r.diverged_lanes());
-            match (&mut band, r.bands.take()) {
-                (Some(b), Some(more)) => b.add(&more),
-                (b @ None, more) => *b = more,
-                (Some(_), None) => {}
-            }
-            // the traced lanes are the cohort's first: keep their outcomes only
-            let n = r.traces.len();
-            if let Some(p) = &mut parquet {
-                // the writer's thread takes the chunk's lanes and makes their rows
-                let t = Instant::now();
-                let outcomes = std::mem::take(&mut r.outcomes);
-                r.outcomes = outcomes[..n.min(outcomes.len())].to_vec();
-                let (specs, metrics) = (std::mem::take(&mut r.specs), std::mem::take(&mut r.metrics));
-                p.send(Lanes { cohort: c.index, subject: output::subject_name(c), specs, outcomes, metrics })?;
-                timed(t);
-            }
-            if first.is_none() || !r.traces.is_empty() {
-                r.outcomes.truncate(n);
-                let keep = CohortResult { specs: Vec::new(), metrics: Vec::new(), ..r };
-                match &mut first {
-                    None => first = Some(keep),
-                    Some(f) => {
-                        f.outcomes.extend(keep.outcomes);
-                        f.traces.extend(keep.traces);
-                    }
-                }
-            }
-            if end == range.end {
-                break;
-            }
-            at = end;
-        }
-        if band.as_ref().is_some_and(|b| b.inconsistent) {
-            return Err(Error::Internal { what: format!("cohort {j}'s histogram counts overflowed or do not add up") });
-        }
-        let mut stats = cols.stats()?;
-        stats.daily_tir = DailyTir::of(&days);
-        cohorts.push(CohortSummary::new(trial, c, stats, diverged, checks[j].clone()));
-        extremes.push(ext);
-        bands.push(band);
-        traced.push(first.ok_or_else(|| Error::Internal { what: format!("cohort {j} ran no chunk") })?);
+        let mut cohort = run.cohort(j, c, range)?;
+        cohort.stats.daily_tir = DailyTir::of(&cohort.days);
+        let stats = std::mem::replace(&mut cohort.stats, CohortStats::of(&[]));
+        out.push((
+            CohortSummary::new(trial, c, stats, std::mem::take(&mut cohort.diverged), checks[j].clone()),
+            cohort,
+        ));
     }
-    let t = Instant::now();
-    // in `lane_files`' order: lanes.csv, lanes.parquet
-    let mut staged: Vec<(String, Temporary)> = csv.into_iter().map(|f| (f.name.to_string(), f.tmp)).collect();
-    if let Some(p) = parquet {
-        let f = p.finish()?;
-        staged.push((f.name.to_string(), f.tmp));
-    }
-    for (_, t) in &mut staged {
-        t.finish()?;
-    }
-    timed(t);
-    let wall_time_s = start.elapsed().as_secs_f64() - writing.lock().map_or(0.0, |w| *w);
+    let threads = run.pool.current_num_threads();
+    let staged = run.finish()?;
+    let wall_time_s = start.elapsed().as_secs_f64() - run.writing;
+    let gpu = run.gpu.take();
     let (backend, adapter) = match engine {
         Engine::Cpu => (Backend::Cpu, None),
         Engine::Gpu(ctx) => (Backend::Gpu, Some(ctx.adapter.clone())),
     };
+    let (mut cohorts, mut extremes, mut bands, mut traced) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (j, (summary, c)) in out.into_iter().enumerate() {
+        cohorts.push(summary);
+        extremes.push(c.extremes);
+        bands.push(c.band);
+        traced.push(c.traced.ok_or_else(|| Error::Internal { what: format!("cohort {j} ran no chunk") })?);
+    }
     let traced = RunResult {
         cohorts: traced,
         backend,
@@ -221,6 +115,186 @@ pub fn run_into(
     let mut summary = Summary::with_cohorts(trial, &traced, cohorts);
     summary.lane_files = lane_files.iter().map(|n| n.to_string()).collect();
     Ok((Streamed { summary, extremes, bands, traced }, staged))
+}
+
+/// A streamed run in progress: the lane files being written, the GPU's counts, the time spent
+/// writing (not the run's: `wall_time_s` is sampling, integration and statistics, as for an
+/// in-memory run).
+struct Stream<'a> {
+    trial: &'a Trial,
+    engine: &'a Engine,
+    opts: &'a RunOptions,
+    precision: crate::sim::Precision,
+    pool: Arc<rayon::ThreadPool>,
+    dir: &'a Path,
+    progress: &'a Progress<'a>,
+    chunk: usize,
+    csv: Option<LaneFile>,
+    parquet: Option<ParquetSink>,
+    gpu: Option<GpuStats>,
+    writing: f64,
+}
+
+/// One cohort's streamed results.
+struct CohortOut {
+    stats: CohortStats,
+    days: Vec<u64>,
+    diverged: Vec<(usize, f64)>,
+    /// The (min, max) glucose of every lane with metrics, for the CVGA.
+    extremes: Vec<(f64, f64)>,
+    band: Option<CohortBands>,
+    /// The traced lanes (the cohort's first), with their outcomes only.
+    traced: Option<CohortResult>,
+}
+
+impl<'a> Stream<'a> {
+    /// Cohort `j`'s lanes `range`, a chunk at a time (a cohort with no lanes in the slice still
+    /// runs once: its empty histograms).
+    fn cohort(&mut self, j: usize, c: &Cohort, range: std::ops::Range<usize>) -> Result<CohortOut> {
+        let mut cols = Columns::new(self.dir, j)?;
+        let mut out = CohortOut {
+            stats: CohortStats::of(&[]),
+            days: vec![0u64; DAY_TIR_BINS],
+            diverged: Vec::new(),
+            extremes: Vec::new(),
+            band: None,
+            traced: None,
+        };
+        let mut at = range.start;
+        loop {
+            let end = (at + self.chunk).min(range.end);
+            let r = self.chunk(j, c, at..end, &mut out.days)?;
+            let t = Instant::now();
+            cols.push(&r.metrics)?;
+            self.writing += t.elapsed().as_secs_f64();
+            self.absorb(c, r, &mut out)?;
+            if end >= range.end {
+                break;
+            }
+            at = end;
+        }
+        if out.band.as_ref().is_some_and(|b| b.inconsistent) {
+            return Err(Error::Internal { what: format!("cohort {j}'s histogram counts overflowed or do not add up") });
+        }
+        out.stats = cols.stats()?;
+        Ok(out)
+    }
+
+    /// Lanes `lanes` of cohort `j` sampled, integrated and summarized, their rows appended to
+    /// lanes.csv, their days' counts added to `days`.
+    fn chunk(&mut self, j: usize, c: &Cohort, lanes: std::ops::Range<usize>, days: &mut [u64]) -> Result<CohortResult> {
+        let (trial, engine, precision, opts, progress) =
+            (self.trial, self.engine, self.precision, self.opts, self.progress);
+        let threads = self.pool.current_num_threads();
+        let csv = &mut self.csv;
+        let at = lanes.start;
+        let (r, st, writing) = self.pool.install(|| -> Result<(CohortResult, Option<GpuStats>, f64)> {
+            let specs = sampling::lanes(trial, c, lanes);
+            let (mut runs, st) = integrate(trial, engine, precision, &[(c, &specs)], opts, progress)?;
+            let mut run = runs.pop().ok_or_else(|| Error::Internal { what: "the engine returned no cohort".into() })?;
+            let counts = day_counts(trial, std::mem::take(&mut run.day_tir), &run.outcomes);
+            for (a, b) in days.iter_mut().zip(counts) {
+                *a += b;
+            }
+            let metrics = lane_metrics(trial, c, &run.outcomes);
+            let r = CohortResult {
+                first_lane: at,
+                specs,
+                outcomes: run.outcomes,
+                metrics,
+                stats: CohortStats::of(&[]),
+                bands: run.bands,
+                traces: run.traces,
+                trace_names: run.trace_names,
+                final_states: Vec::new(),
+                state_names: run.state_names,
+                certificate: None,
+            };
+            let t = Instant::now();
+            if let Some(f) = csv {
+                let written = f.tmp.writer().and_then(|w| output::write_lane_rows(trial, &[(j, &r)], threads, w));
+                written.map_err(|e| f.error(e))?;
+            }
+            Ok((r, st, t.elapsed().as_secs_f64()))
+        })?;
+        self.writing += writing;
+        if let Some(st) = st {
+            self.gpu.get_or_insert_with(GpuStats::default).add(&st);
+        }
+        Ok(r)
+    }
+
+    /// A chunk's results into its cohort's: extremes, divergences, histograms; its lanes to
+    /// lanes.parquet's writer; the traced lanes' outcomes and traces kept.
+    fn absorb(&mut self, c: &Cohort, mut r: CohortResult, out: &mut CohortOut) -> Result<()> {
+        out.extremes.extend(r.metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])));
+        out.diverged.extend(r.diverged_lanes());
+        match (&mut out.band, r.bands.take()) {
+            (Some(b), Some(more)) => b.add(&more),
+            (b @ None, more) => *b = more,
+            (Some(_), None) => {}
+        }
+        // the traced lanes are the cohort's first: keep their outcomes only
+        let n = r.traces.len();
+        if let Some(p) = &mut self.parquet {
+            // the writer's thread takes the chunk's lanes and makes their rows
+            let t = Instant::now();
+            let outcomes = std::mem::take(&mut r.outcomes);
+            r.outcomes = outcomes[..n.min(outcomes.len())].to_vec();
+            let (specs, metrics) = (std::mem::take(&mut r.specs), std::mem::take(&mut r.metrics));
+            p.send(Lanes { cohort: c.index, subject: output::subject_name(c), specs, outcomes, metrics })?;
+            self.writing += t.elapsed().as_secs_f64();
+        }
+        if out.traced.is_none() || !r.traces.is_empty() {
+            r.outcomes.truncate(n);
+            let keep = CohortResult { specs: Vec::new(), metrics: Vec::new(), ..r };
+            match &mut out.traced {
+                None => out.traced = Some(keep),
+                Some(f) => {
+                    f.outcomes.extend(keep.outcomes);
+                    f.traces.extend(keep.traces);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The lane files finished, in `lane_files`' order (lanes.csv, lanes.parquet).
+    fn finish(&mut self) -> Result<Vec<(String, Temporary)>> {
+        let t = Instant::now();
+        let mut staged: Vec<(String, Temporary)> =
+            self.csv.take().into_iter().map(|f| (f.name.to_string(), f.tmp)).collect();
+        if let Some(p) = self.parquet.take() {
+            let f = p.finish()?;
+            staged.push((f.name.to_string(), f.tmp));
+        }
+        for (_, t) in &mut staged {
+            t.finish()?;
+        }
+        self.writing += t.elapsed().as_secs_f64();
+        Ok(staged)
+    }
+}
+
+/// The lane files `lane_files` names, created: lanes.csv with its header, lanes.parquet's writer
+/// on its own thread.
+fn lane_sinks(
+    dir: &Path,
+    lane_files: &[&'static str],
+    engine: &Engine,
+    pool: &Arc<rayon::ThreadPool>,
+) -> Result<(Option<LaneFile>, Option<ParquetSink>)> {
+    let mut csv = LaneFile::create(dir, lane_files, LANES_CSV)?;
+    if let Some(f) = &mut csv {
+        let written = f.tmp.writer().and_then(|w| crate::report::text::write_header(w, &output::lanes_header()));
+        written.map_err(|e| f.error(e))?;
+    }
+    // on the CPU the writer encodes on its own thread only; with a GPU integrating, the run's
+    // threads are free to encode a row group's columns in parallel
+    let helpers = matches!(engine, Engine::Gpu(_)).then(|| Arc::clone(pool));
+    let parquet =
+        LaneFile::create(dir, lane_files, LANES_PARQUET)?.map(|f| ParquetSink::start(f, helpers)).transpose()?;
+    Ok((csv, parquet))
 }
 
 /// A chunk's lanes handed to the lanes.parquet writer.

@@ -5,7 +5,7 @@
 //! measurement and its state into a command, the pump turns the command into the infusion; at
 //! control instants only, the measurement and infusion are then held. Then model, sensor, pump
 //! and controller each advance one RK4 step over [t, t + dt] with the held values.
-//! `registry` names the kinds a trial file may choose and dispatches to the monomorphized engine.
+//! `registry` names the kinds a trial file may choose and reaches the code generic over them.
 
 pub mod controller;
 pub mod fields;

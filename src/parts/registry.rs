@@ -1,6 +1,8 @@
 //! The kinds a cohort may choose for each part, in one list ([`registry!`] below: adding a part
-//! is one line there), and the dispatch from a cohort's choice to code monomorphized for it
-//! ([`dispatch`]): the CPU engine, the GPU kernel's source, the linearization.
+//! is one line there), and the way from a cohort's choice to code generic over its parts: one
+//! slot at a time (`ModelSpec::visit` and the like: the CPU engine's passes, compiled per part)
+//! or the whole loop ([`dispatch`], monomorphized per combination: the GPU kernel's source and
+//! host values, the linearization).
 
 use super::controller::observer_feedback::{ObserverFeedback, ObserverFeedbackConfig};
 use super::model::ivp::Ivp;

@@ -98,7 +98,7 @@ pub fn episode_samples(sample_min: f64) -> f64 {
 /// `acc + inc` where `m`, else `acc`, as `acc + select(m, inc, 0)`: the accumulators change by
 /// increments added unconditionally, so that the CPU engine stores each row back with a plain
 /// store, not a masked one (on AVX2 a `vmaskmovpd` for each `select(m, new, old)` written back to
-/// its row: a fifth of a run's time there; README, "The consensus metrics' cost"). The same value
+/// its row, which cost a fifth of a run's time there). The same value
 /// wherever acc is not −0, which no accumulator ever is. WGSL twin: `add_if` in shaders/lanes.wgsl.
 #[inline(always)]
 pub fn add_if<T: Real>(m: bool, acc: T, inc: T) -> T {

@@ -3,8 +3,8 @@
 //! counted by (lane, stream, step, 0), so a lane's k-th draw is the same whatever the lane
 //! count, chunking, thread count or backend. Integer operations only (the 32 × 32 → 64-bit
 //! products in 16-bit halves, as WGSL has no 64-bit integers). WGSL twin: shaders/random.wgsl.
-//! [`normal`] turns a uniform into a normal deviate. For the parts that need noise (issue 13's
-//! CGM); the lane draws of `sampling` stay ChaCha8.
+//! [`normal`] turns a uniform into a normal deviate. For the parts that need noise (the
+//! CGM's); the lane draws of `sampling` stay ChaCha8.
 
 use crate::sim::real::Real;
 

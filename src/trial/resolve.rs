@@ -13,7 +13,7 @@ use crate::analysis::stability;
 use crate::error::{TrialError, num};
 use crate::metrics::METRIC_NAMES;
 use crate::model::{DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN, GLUCOSE_MAX_MG_DL, Params, UU_PER_MIN_PER_U_PER_H};
-use crate::parts::controller::observer_feedback::ObserverFeedback;
+use crate::parts::controller::observer_feedback::{ObserverFeedback, ObserverFeedbackConfig};
 use crate::parts::registry::{ControllerSpec, ModelSpec, Parts, PumpSpec, SensorSpec};
 use crate::parts::{Part, PartCx, PartEnv};
 use crate::trial::subjects;
@@ -29,6 +29,86 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     let cx = Ctx { path };
     check_name(&cx, &raw.name)?;
     cx.text("description", &raw.description, MAX_TEXT_CHARS, true)?;
+    let g = time_grid(&cx, &raw)?;
+    let meal_model = meal_model(&cx, &raw.meal_model)?;
+    let meals = meals(&cx, &raw.meals, g.duration, g.dt)?;
+    let meal_plan = meal_plan(&cx, &raw.meal_plan, g.dt)?;
+    let circadian = super::circadian::resolve(&cx, raw.circadian, g.dt)?;
+    let var = variability(&cx, &raw.variability)?;
+    let initial_raw = initial(&cx, &raw.initial)?;
+    if raw.cohorts.is_empty() || raw.cohorts.len() > MAX_COHORTS {
+        return Err(
+            cx.err("cohorts", format!("expected 1 to {MAX_COHORTS} [[cohorts]] tables, found {}", raw.cohorts.len()))
+        );
+    }
+    let mut cohorts = Vec::with_capacity(raw.cohorts.len());
+    for (index, c) in raw.cohorts.iter().enumerate() {
+        cohorts.push(resolve_cohort(&cx, index, c, &initial_raw, (g.dt, g.control), &meal_model, ov)?);
+    }
+    check_plant_variability(&cx, &cohorts, &var)?;
+    let total: usize = cohorts.iter().map(|c| c.lanes).sum();
+    if total > MAX_TOTAL_LANES {
+        let field = if ov.lanes.is_some() { "--lanes".to_string() } else { "cohorts[*].lanes".to_string() };
+        return Err(cx.err(
+            field,
+            format!("expected at most {MAX_TOTAL_LANES} lanes in all, found {total} in {} cohorts", cohorts.len()),
+        ));
+    }
+    let certified = cohorts.iter().all(|c| c.certificate().is_some());
+    let reference = raw.reference.map(|r| resolve_reference(&cx, r, cohorts.len(), certified)).transpose()?;
+    let traced_lanes = match raw.traced_lanes {
+        None => 0,
+        Some(n) if n <= MAX_TRACED_LANES => n,
+        Some(n) => return Err(cx.err("traced_lanes", format!("expected 0 to {} lanes, found {n}", MAX_TRACED_LANES))),
+    };
+    let mut trial = Trial {
+        source: path.display().to_string(),
+        name: raw.name,
+        description: raw.description,
+        seed: check_seed(&cx, ov.seed, raw.seed)?,
+        duration_min: g.duration,
+        dt_min: g.dt,
+        control_period_min: g.control,
+        sample_period_min: g.sample,
+        steps: g.steps,
+        control_every: g.control_every,
+        sample_every: g.sample_every,
+        samples_per_lane: g.samples_per_lane,
+        meal_model,
+        meals,
+        meal_plan,
+        circadian,
+        variability: var,
+        cohorts,
+        reference,
+        warnings: Vec::new(),
+        traced_lanes,
+    };
+    let announced = trial.meals.iter().any(|m| m.announced) || trial.meal_plan.iter().any(|m| m.announced);
+    if announced && !trial.cohorts.iter().any(|c| c.parts.controller.uses_announcements()) {
+        trial.warnings.push(format!(
+            "{}: meals are `announced = true` but no cohort's controller uses announcements (basal_bolus does)",
+            path.display()
+        ));
+    }
+    check_rk4(&cx, &mut trial)?;
+    Ok(trial)
+}
+
+/// The trial's time grid: the step, the duration and the control and sample periods, each a
+/// whole number of steps.
+struct TimeGrid {
+    dt: f64,
+    duration: f64,
+    steps: usize,
+    control: f64,
+    sample: f64,
+    control_every: usize,
+    sample_every: usize,
+    samples_per_lane: usize,
+}
+
+fn time_grid(cx: &Ctx, raw: &TrialFile) -> Result<TimeGrid, TrialError> {
     let dt = cx.within("dt_min", raw.dt_min.unwrap_or(DEFAULT_DT_MIN), (MIN_DT_MIN, MAX_DT_MIN), " min")?;
     let duration = cx.positive("duration_min", raw.duration_min.unwrap_or(DEFAULT_DURATION_MIN))?;
     let steps = cx.on_grid("duration_min", duration, dt)?;
@@ -54,27 +134,33 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
             ),
         ));
     }
+    Ok(TimeGrid { dt, duration, steps, control, sample, control_every, sample_every, samples_per_lane })
+}
 
-    let meal_model = MealModel {
+fn meal_model(cx: &Ctx, raw: &super::file::MealModelFile) -> Result<MealModel, TrialError> {
+    Ok(MealModel {
         bioavailability: cx.positive_max(
             "meal_model.bioavailability",
-            raw.meal_model.bioavailability.unwrap_or(DEFAULT_BIOAVAILABILITY),
+            raw.bioavailability.unwrap_or(DEFAULT_BIOAVAILABILITY),
             1.0,
             "",
         )?,
         tmax_min: cx.positive_max(
             "meal_model.tmax_min",
-            raw.meal_model.tmax_min.unwrap_or(DEFAULT_TMAX_MIN),
+            raw.tmax_min.unwrap_or(DEFAULT_TMAX_MIN),
             MAX_TMAX_MIN,
             " min",
         )?,
-    };
+    })
+}
 
-    if raw.meals.len() > MAX_MEALS {
-        return Err(cx.err("meals", format!("expected at most {MAX_MEALS} meals, found {}", raw.meals.len())));
+/// `[[meals]]`, each on the grid inside the trial, sorted by step.
+fn meals(cx: &Ctx, raw: &[super::file::MealFile], duration: f64, dt: f64) -> Result<Vec<Meal>, TrialError> {
+    if raw.len() > MAX_MEALS {
+        return Err(cx.err("meals", format!("expected at most {MAX_MEALS} meals, found {}", raw.len())));
     }
-    let mut meals = Vec::with_capacity(raw.meals.len());
-    for (i, m) in raw.meals.iter().enumerate() {
+    let mut meals = Vec::with_capacity(raw.len());
+    for (i, m) in raw.iter().enumerate() {
         let f = |k: &str| format!("meals[{i}].{k}");
         let t = m.time_min;
         if !(t.is_finite() && (0.0..duration).contains(&t)) {
@@ -87,23 +173,27 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         meals.push(Meal { time_min: t, carbs_g: carbs, step, announced: m.announced });
     }
     meals.sort_by_key(|m| m.step);
-    let meal_plan = meal_plan(&cx, &raw.meal_plan, dt)?;
-    let circadian = super::circadian::resolve(&cx, raw.circadian, dt)?;
+    Ok(meals)
+}
 
-    let v = &raw.variability;
-    let var = Variability {
-        p1: half_width(&cx, "p1", v.p1)?,
-        p2: half_width(&cx, "p2", v.p2)?,
-        p3: half_width(&cx, "p3", v.p3)?,
-        p4: half_width(&cx, "p4", v.p4)?,
-        p5: half_width(&cx, "p5", v.p5)?,
-        egp: half_width(&cx, "egp", v.egp)?,
-        p6: half_width(&cx, "p6", v.p6)?,
-        vg: half_width(&cx, "vg", v.vg)?,
-        carb_count: carb_count(&cx, v.carb_count_error, v.carb_count_distribution.as_deref())?,
-    };
+fn variability(cx: &Ctx, v: &super::file::VariabilityFile) -> Result<Variability, TrialError> {
+    Ok(Variability {
+        p1: half_width(cx, "p1", v.p1)?,
+        p2: half_width(cx, "p2", v.p2)?,
+        p3: half_width(cx, "p3", v.p3)?,
+        p4: half_width(cx, "p4", v.p4)?,
+        p5: half_width(cx, "p5", v.p5)?,
+        egp: half_width(cx, "egp", v.egp)?,
+        p6: half_width(cx, "p6", v.p6)?,
+        vg: half_width(cx, "vg", v.vg)?,
+        carb_count: carb_count(cx, v.carb_count_error, v.carb_count_distribution.as_deref())?,
+    })
+}
 
-    let init = &raw.initial;
+/// `[initial]` as written: (field, value, default) per state, each given value checked.
+type InitialRaw = [(&'static str, Option<InitialValue>, f64); 4];
+
+fn initial(cx: &Ctx, init: &super::file::InitialFile) -> Result<InitialRaw, TrialError> {
     let initial_raw = [
         ("initial.x1_mg_dl", init.x1_mg_dl, DEFAULT_INITIAL[0]),
         ("initial.x2_per_min", init.x2_per_min, DEFAULT_INITIAL[1]),
@@ -112,86 +202,30 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     ];
     for (field, value, _) in &initial_raw {
         if let Some(v) = value {
-            check_initial(&cx, field, *v)?;
+            check_initial(cx, field, *v)?;
         }
     }
+    Ok(initial_raw)
+}
 
-    if raw.cohorts.is_empty() || raw.cohorts.len() > MAX_COHORTS {
-        return Err(
-            cx.err("cohorts", format!("expected 1 to {MAX_COHORTS} [[cohorts]] tables, found {}", raw.cohorts.len()))
-        );
+/// The variability's factors perturb the ivp plant; a hovorka plant's lanes differ by its
+/// population instead, and a factor that would do nothing is refused rather than ignored.
+fn check_plant_variability(cx: &Ctx, cohorts: &[Cohort], var: &Variability) -> Result<(), TrialError> {
+    let Some(c) = cohorts.iter().find(|c| !matches!(c.parts.model, ModelSpec::Ivp(_))) else { return Ok(()) };
+    let names = crate::model::PARAM_NAMES;
+    match names.iter().zip(var.to_array()).find(|(_, h)| *h != 0.0) {
+        Some((name, _)) => Err(cx.err(
+            format!("variability.{name}"),
+            format!(
+                "expected no parameter variability with cohort {} ({}): its plant is `{}`, whose lanes vary by \
+                 its own `parameters = \"population\"`; [variability] perturbs the ivp plant's parameters",
+                c.index,
+                c.label,
+                c.parts.model.kind()
+            ),
+        )),
+        None => Ok(()),
     }
-    let mut cohorts = Vec::with_capacity(raw.cohorts.len());
-    for (index, c) in raw.cohorts.iter().enumerate() {
-        cohorts.push(resolve_cohort(&cx, index, c, &initial_raw, (dt, control), &meal_model, ov)?);
-    }
-
-    // the variability's factors perturb the ivp plant; a hovorka plant's lanes differ by its
-    // population instead, and a factor that would do nothing is refused rather than ignored
-    if let Some(c) = cohorts.iter().find(|c| !matches!(c.parts.model, ModelSpec::Ivp(_))) {
-        let names = crate::model::PARAM_NAMES;
-        if let Some((name, _)) = names.iter().zip(var.to_array()).find(|(_, h)| *h != 0.0) {
-            return Err(cx.err(
-                format!("variability.{name}"),
-                format!(
-                    "expected no parameter variability with cohort {} ({}): its plant is `{}`, whose lanes vary by \
-                     its own `parameters = \"population\"`; [variability] perturbs the ivp plant's parameters",
-                    c.index,
-                    c.label,
-                    c.parts.model.kind()
-                ),
-            ));
-        }
-    }
-    let total: usize = cohorts.iter().map(|c| c.lanes).sum();
-    if total > MAX_TOTAL_LANES {
-        let field = if ov.lanes.is_some() { "--lanes".to_string() } else { "cohorts[*].lanes".to_string() };
-        return Err(cx.err(
-            field,
-            format!("expected at most {MAX_TOTAL_LANES} lanes in all, found {total} in {} cohorts", cohorts.len()),
-        ));
-    }
-    let certified = cohorts.iter().all(|c| c.certificate().is_some());
-    let reference = raw.reference.map(|r| resolve_reference(&cx, r, cohorts.len(), certified)).transpose()?;
-
-    let mut trial = Trial {
-        source: path.display().to_string(),
-        name: raw.name,
-        description: raw.description,
-        seed: check_seed(&cx, ov.seed, raw.seed)?,
-        duration_min: duration,
-        dt_min: dt,
-        control_period_min: control,
-        sample_period_min: sample,
-        steps,
-        control_every,
-        sample_every,
-        samples_per_lane,
-        meal_model,
-        meals,
-        meal_plan,
-        circadian,
-        variability: var,
-        cohorts,
-        reference,
-        warnings: Vec::new(),
-        traced_lanes: match raw.traced_lanes {
-            None => 0,
-            Some(n) if n <= MAX_TRACED_LANES => n,
-            Some(n) => {
-                return Err(cx.err("traced_lanes", format!("expected 0 to {} lanes, found {n}", MAX_TRACED_LANES)));
-            }
-        },
-    };
-    let announced = trial.meals.iter().any(|m| m.announced) || trial.meal_plan.iter().any(|m| m.announced);
-    if announced && !trial.cohorts.iter().any(|c| c.parts.controller.uses_announcements()) {
-        trial.warnings.push(format!(
-            "{}: meals are `announced = true` but no cohort's controller uses announcements (basal_bolus does)",
-            path.display()
-        ));
-    }
-    check_rk4(&cx, &mut trial)?;
-    Ok(trial)
 }
 
 /// `[[meal_plan]]`: each meal's time of day, size and randomness checked, sorted by time; each
@@ -407,42 +441,14 @@ fn resolve_cohort(
     cx: &Ctx,
     index: usize,
     c: &CohortFile,
-    initial_raw: &[(&str, Option<InitialValue>, f64); 4],
+    initial_raw: &InitialRaw,
     // (dt_min, control_period_min)
     dt: (f64, f64),
     meal_model: &MealModel,
     ov: &Overrides,
 ) -> Result<Cohort, TrialError> {
     let f = |k: &str| format!("cohorts[{index}].{k}");
-    let (subject, nominal) = match (c.subject, &c.params) {
-        (Some(_), Some(_)) => {
-            return Err(cx.err(f("subject"), "expected either `subject` or `params`, not both"));
-        }
-        (None, None) => {
-            return Err(cx.err(f("subject"), "expected `subject = <built-in id>` or `params = { p1 = …, … }`"));
-        }
-        (Some(id), None) => {
-            let known: Vec<String> = subjects::all().iter().map(|s| s.id.to_string()).collect();
-            let s = u32::try_from(id).ok().and_then(subjects::get).ok_or_else(|| {
-                cx.err(f("subject"), format!("expected a built-in subject id ({}), found {id}", known.join(", ")))
-            })?;
-            (Some(s.id), s.params)
-        }
-        (None, Some(p)) => {
-            let g = |k: &str, v: f64, max: f64, unit: &str| cx.positive_max(&f(&format!("params.{k}")), v, max, unit);
-            let params = Params {
-                p1: g("p1", p.p1, MAX_RATE_PER_MIN, " /min")?,
-                p2: g("p2", p.p2, MAX_RATE_PER_MIN, " /min")?,
-                p3: g("p3", p.p3, MAX_P3, "")?,
-                p4: g("p4", p.p4, MAX_RATE_PER_MIN, " /min")?,
-                p5: g("p5", p.p5, MAX_RATE_PER_MIN, " /min")?,
-                egp: g("egp_mg_dl_per_min", p.egp_mg_dl_per_min, MAX_EGP_MG_DL_PER_MIN, " mg/dL/min")?,
-                p6: g("p6", p.p6, MAX_P6, "")?,
-                vg_dl: cx.within(&f("params.vg_dl"), p.vg_dl, VG_RANGE_DL, " dL")?,
-            };
-            (None, params)
-        }
-    };
+    let (subject, nominal) = cohort_params(cx, index, c)?;
     let label = match (&c.label, subject) {
         (Some(l), _) => {
             cx.text(&f("label"), l, MAX_NAME_CHARS, false)?;
@@ -454,20 +460,7 @@ fn resolve_cohort(
         (None, Some(id)) => format!("subject {id}"),
         (None, None) => format!("cohort {index}"),
     };
-
-    let lanes = match ov.lanes {
-        Some(n) if (1..=MAX_TOTAL_LANES).contains(&n) => n,
-        Some(n) => {
-            return Err(cx.err("--lanes", format!("expected a lane count in [1, {MAX_TOTAL_LANES}], found {n}")));
-        }
-        None if c.lanes > 0 && c.lanes as u64 <= MAX_TOTAL_LANES as u64 => c.lanes as usize,
-        None => {
-            return Err(
-                cx.err(f("lanes"), format!("expected a lane count in [1, {MAX_TOTAL_LANES}], found {}", c.lanes))
-            );
-        }
-    };
-
+    let lanes = cohort_lanes(cx, index, c, ov)?;
     let target = cx.within(&f("target_mg_dl"), c.target_mg_dl, TARGET_RANGE_MG_DL, " mg/dL")?;
     let g_eq = nominal.zero_insulin_equilibrium();
     if target >= g_eq {
@@ -499,7 +492,6 @@ fn resolve_cohort(
         }
     };
     let parts = resolve_parts(cx, index, c, PartEnv { dt_min: dt.0, control_period_min: dt.1, u_max_u_per_h })?;
-
     let mut initial = [Dist::Fixed(0.0); 4];
     for (j, (_, value, default)) in initial_raw.iter().enumerate() {
         initial[j] = match value.unwrap_or(InitialValue::Fixed(*default)) {
@@ -508,46 +500,8 @@ fn resolve_cohort(
             InitialValue::Steady => Dist::Fixed(op.x[j]),
         };
     }
-    // the paper's controller on the paper's plant: its linearization names the gain that sets the
-    // limit; any other loop is checked by `check_rk4` once the trial is built
-    let mut patients = None;
-    let paper_plant = matches!(parts.model, ModelSpec::Ivp(_));
-    let rk4 = match (parts.observer_feedback(), parts.observer_sets()) {
-        (Some(_), _) | (None, Some(_)) if !paper_plant => {
-            if let Some(sets) = parts.observer_sets() {
-                patients = Some(sets_patients(cx, ov, &f, lanes, sets.sets.len())?);
-            }
-            stability::Rk4Limit::unchecked()
-        }
-        (Some(of), _) => paper_rk4(cx, index, &label, nominal, op, dt.0, meal_model, of)?,
-        (None, Some(sets)) => {
-            // lanes = sets × patients, and every set within RK4's limit (the tightest is kept)
-            patients = Some(sets_patients(cx, ov, &f, lanes, sets.sets.len())?);
-            let mut tightest: Option<stability::Rk4Limit> = None;
-            for (s, set) in sets.sets.iter().enumerate() {
-                let rk4 =
-                    paper_rk4(cx, index, &label, nominal, op, dt.0, meal_model, &set.config()).map_err(
-                        |e| match e {
-                            TrialError::Invalid { path, field, message } => TrialError::Invalid {
-                                path,
-                                field: if field == "dt_min" {
-                                    field
-                                } else {
-                                    f(&format!("controller.controller_gains[{s}]"))
-                                },
-                                message: format!("gain set {s}: {message}"),
-                            },
-                            other => other,
-                        },
-                    )?;
-                if tightest.as_ref().is_none_or(|t| rk4.max_dt_min < t.max_dt_min) {
-                    tightest = Some(rk4);
-                }
-            }
-            tightest.unwrap_or_else(stability::Rk4Limit::unchecked)
-        }
-        (None, None) => stability::Rk4Limit::unchecked(),
-    };
+    let paper = PaperLoop { index, label: &label, nominal, op, dt_min: dt.0, meal_model };
+    let (rk4, patients) = cohort_rk4(cx, ov, &paper, &parts, lanes)?;
     Ok(Cohort {
         index,
         label,
@@ -564,6 +518,104 @@ fn resolve_cohort(
         initial,
         rk4,
     })
+}
+
+/// The cohort's IVP model: a built-in subject's, or its `params` checked.
+fn cohort_params(cx: &Ctx, index: usize, c: &CohortFile) -> Result<(Option<u32>, Params), TrialError> {
+    let f = |k: &str| format!("cohorts[{index}].{k}");
+    match (c.subject, &c.params) {
+        (Some(_), Some(_)) => Err(cx.err(f("subject"), "expected either `subject` or `params`, not both")),
+        (None, None) => Err(cx.err(f("subject"), "expected `subject = <built-in id>` or `params = { p1 = …, … }`")),
+        (Some(id), None) => {
+            let known: Vec<String> = subjects::all().iter().map(|s| s.id.to_string()).collect();
+            let s = u32::try_from(id).ok().and_then(subjects::get).ok_or_else(|| {
+                cx.err(f("subject"), format!("expected a built-in subject id ({}), found {id}", known.join(", ")))
+            })?;
+            Ok((Some(s.id), s.params))
+        }
+        (None, Some(p)) => {
+            let g = |k: &str, v: f64, max: f64, unit: &str| cx.positive_max(&f(&format!("params.{k}")), v, max, unit);
+            let params = Params {
+                p1: g("p1", p.p1, MAX_RATE_PER_MIN, " /min")?,
+                p2: g("p2", p.p2, MAX_RATE_PER_MIN, " /min")?,
+                p3: g("p3", p.p3, MAX_P3, "")?,
+                p4: g("p4", p.p4, MAX_RATE_PER_MIN, " /min")?,
+                p5: g("p5", p.p5, MAX_RATE_PER_MIN, " /min")?,
+                egp: g("egp_mg_dl_per_min", p.egp_mg_dl_per_min, MAX_EGP_MG_DL_PER_MIN, " mg/dL/min")?,
+                p6: g("p6", p.p6, MAX_P6, "")?,
+                vg_dl: cx.within(&f("params.vg_dl"), p.vg_dl, VG_RANGE_DL, " dL")?,
+            };
+            Ok((None, params))
+        }
+    }
+}
+
+/// The cohort's lanes: `--lanes` over the file's.
+fn cohort_lanes(cx: &Ctx, index: usize, c: &CohortFile, ov: &Overrides) -> Result<usize, TrialError> {
+    match ov.lanes {
+        Some(n) if (1..=MAX_TOTAL_LANES).contains(&n) => Ok(n),
+        Some(n) => Err(cx.err("--lanes", format!("expected a lane count in [1, {MAX_TOTAL_LANES}], found {n}"))),
+        None if c.lanes > 0 && c.lanes as u64 <= MAX_TOTAL_LANES as u64 => Ok(c.lanes as usize),
+        None => Err(cx.err(
+            format!("cohorts[{index}].lanes"),
+            format!("expected a lane count in [1, {MAX_TOTAL_LANES}], found {}", c.lanes),
+        )),
+    }
+}
+
+/// What the paper's loop's RK4 check of a cohort needs.
+struct PaperLoop<'a> {
+    index: usize,
+    label: &'a str,
+    nominal: Params,
+    op: crate::trial::OperatingPoint,
+    dt_min: f64,
+    meal_model: &'a MealModel,
+}
+
+/// The paper's controller on the paper's plant: its linearization names the gain that sets the
+/// limit (with gain sets, every set's, the tightest kept); any other loop is checked by
+/// `check_rk4` once the trial is built. Also the patients of a cohort of gain sets.
+fn cohort_rk4(
+    cx: &Ctx,
+    ov: &Overrides,
+    pl: &PaperLoop,
+    parts: &Parts,
+    lanes: usize,
+) -> Result<(stability::Rk4Limit, Option<usize>), TrialError> {
+    let f = |k: &str| format!("cohorts[{}].{k}", pl.index);
+    let check = |of: &ObserverFeedbackConfig| {
+        paper_rk4(cx, pl.index, pl.label, pl.nominal, pl.op, pl.dt_min, pl.meal_model, of)
+    };
+    let patients = match parts.observer_sets() {
+        Some(sets) => Some(sets_patients(cx, ov, &f, lanes, sets.sets.len())?),
+        None => None,
+    };
+    if !matches!(parts.model, ModelSpec::Ivp(_)) {
+        return Ok((stability::Rk4Limit::unchecked(), patients));
+    }
+    let rk4 = match (parts.observer_feedback(), parts.observer_sets()) {
+        (Some(of), _) => check(of)?,
+        (None, Some(sets)) => {
+            let mut tightest: Option<stability::Rk4Limit> = None;
+            for (s, set) in sets.sets.iter().enumerate() {
+                let rk4 = check(&set.config()).map_err(|e| match e {
+                    TrialError::Invalid { path, field, message } => TrialError::Invalid {
+                        path,
+                        field: if field == "dt_min" { field } else { f(&format!("controller.controller_gains[{s}]")) },
+                        message: format!("gain set {s}: {message}"),
+                    },
+                    other => other,
+                })?;
+                if tightest.as_ref().is_none_or(|t| rk4.max_dt_min < t.max_dt_min) {
+                    tightest = Some(rk4);
+                }
+            }
+            tightest.unwrap_or_else(stability::Rk4Limit::unchecked)
+        }
+        (None, None) => stability::Rk4Limit::unchecked(),
+    };
+    Ok((rk4, patients))
 }
 
 /// The patients of a cohort of `lanes` lanes whose controller runs `n` gain sets on the same

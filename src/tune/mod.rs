@@ -403,30 +403,13 @@ fn search(
     let t0 = Instant::now();
     let c = &trial.cohorts[ci];
     let Start { l, observer_rate, scale, mut cert, start_rate } = start;
-    let k0 = scale.k0;
     let tuning_seed = free_seed(TUNING_SEED, trial, &[]);
     let holdout_seed = free_seed(HOLDOUT_SEED, trial, &[tuning_seed]);
-    let run_candidates = |cands: &mut Vec<Candidate>| -> Result<()> {
-        let idx: Vec<usize> = (0..cands.len()).filter(|&j| cands[j].rk4_max_dt_min >= trial.dt_min).collect();
-        let sets: Vec<GainSet> =
-            idx.iter().map(|&j| GainSet { observer_gains: l, controller_gains: cands[j].controller_gains }).collect();
-        let outs = evaluate(trial, c, &sets, o.tuning_lanes, tuning_seed, engine, o)?;
-        for (j, out) in idx.into_iter().zip(outs) {
-            cands[j].outcome = Some(out);
-        }
-        Ok(())
-    };
-    let new_candidate = |k: [f64; 4], rate: Option<f64>| Candidate {
-        controller_gains: k,
-        rk4_max_dt_min: rk4_max_dt(trial, c, l, k),
-        certified_rate_per_min: rate,
-        outcome: None,
-        feasible: false,
-        fitness: f64::INFINITY,
-    };
-    let mut start = vec![new_candidate(k0, start_rate)];
-    run_candidates(&mut start)?;
-    let mut start = start.remove(0);
+    let s = Search { trial, c, engine, o, l, tuning_seed };
+    let k0 = scale.k0;
+    let mut first = vec![s.candidate(k0, start_rate)];
+    s.run(&mut first)?;
+    let mut start = first.remove(0);
     (start.feasible, start.fitness) =
         fitness(o, start.certified_rate_per_min, start.rk4_max_dt_min >= trial.dt_min, start.outcome.as_ref());
     let mut best: Option<Candidate> = start.feasible.then(|| start.clone());
@@ -435,6 +418,95 @@ fn search(
     let mut last = Vec::new();
     let mut evaluated = Vec::new();
     for g in 0..o.generations {
+        let (summary, cands) = s.generation(g, &mut es, &scale, &mut cert, &mut best)?;
+        evaluated.extend(cands.iter().filter_map(|c| c.outcome.map(|r| (r.tbr70_pct, r.tir_pct, c.feasible))));
+        progress(&summary);
+        generations.push(summary);
+        last = cands;
+    }
+    let Some(mut best) = best else {
+        return Err(Error::Tune {
+            cohort: format!("{} (cohort {})", c.label, c.index),
+            message: format!(
+                "no certified candidate met the constraints (no glucose below {} mg/dL, under {} % below 70, no divergence) in {} generations of {}; nothing written",
+                o.min_glucose_mg_dl, o.max_tbr70_pct, o.generations, o.population
+            ),
+        });
+    };
+    let controller_rate = s.final_rate(&best)?;
+    best.certified_rate_per_min = (controller_rate > 0.0).then_some(controller_rate);
+    let validation = s.validate(k0, best.controller_gains, holdout_seed)?;
+    Ok(CohortTune {
+        index: c.index,
+        label: c.label.clone(),
+        tuning_seed,
+        holdout_seed,
+        tuning_lanes: o.tuning_lanes,
+        holdout_lanes: o.holdout_lanes,
+        start_controller_gains: k0,
+        observer_gains: l,
+        start,
+        generations,
+        last,
+        evaluated,
+        best: Some(best),
+        observer_rate_per_min: observer_rate,
+        controller_rate_per_min: controller_rate,
+        validation,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// What every step of one cohort's search shares.
+struct Search<'a> {
+    trial: &'a Trial,
+    c: &'a Cohort,
+    engine: &'a Engine,
+    o: &'a Options,
+    /// The observer gains (fixed) and the tuning cohort's seed.
+    l: [f64; 4],
+    tuning_seed: u64,
+}
+
+impl Search<'_> {
+    /// A candidate with controller gains `k` and the rate a cheap certificate gave, not yet run.
+    fn candidate(&self, k: [f64; 4], rate: Option<f64>) -> Candidate {
+        Candidate {
+            controller_gains: k,
+            rk4_max_dt_min: rk4_max_dt(self.trial, self.c, self.l, k),
+            certified_rate_per_min: rate,
+            outcome: None,
+            feasible: false,
+            fitness: f64::INFINITY,
+        }
+    }
+
+    /// The candidates RK4 allows at the trial's step, run as one batch on the tuning cohort.
+    fn run(&self, cands: &mut [Candidate]) -> Result<()> {
+        let dt = self.trial.dt_min;
+        let idx: Vec<usize> = (0..cands.len()).filter(|&j| cands[j].rk4_max_dt_min >= dt).collect();
+        let sets: Vec<GainSet> = idx
+            .iter()
+            .map(|&j| GainSet { observer_gains: self.l, controller_gains: cands[j].controller_gains })
+            .collect();
+        let outs = evaluate(self.trial, self.c, &sets, self.o.tuning_lanes, self.tuning_seed, self.engine, self.o)?;
+        for (j, out) in idx.into_iter().zip(outs) {
+            cands[j].outcome = Some(out);
+        }
+        Ok(())
+    }
+
+    /// Generation `g`: the candidates asked, run and certified (the semidefinite program for
+    /// the best uncertified ones that meet the constraints), ranked and told back; `best` kept.
+    fn generation(
+        &self,
+        g: usize,
+        es: &mut cmaes::Cmaes,
+        scale: &Scale,
+        cert: &mut Certifier<'_>,
+        best: &mut Option<Candidate>,
+    ) -> Result<(Generation, Vec<Candidate>)> {
+        let (o, dt) = (self.o, self.trial.dt_min);
         let tg = Instant::now();
         let thetas = es.ask();
         let clipped: Vec<([f64; 4], f64)> = thetas.iter().map(|th| scale.clip(th)).collect();
@@ -442,15 +514,14 @@ fn search(
             .iter()
             .map(|(th, _)| {
                 let k = scale.gains(th);
-                new_candidate(k, cert.cheap(&k))
+                self.candidate(k, cert.cheap(&k))
             })
             .collect();
-        run_candidates(&mut cands)?;
-        // the semidefinite program for the best uncertified candidates that meet the constraints
+        self.run(&mut cands)?;
         let mut order: Vec<usize> = (0..cands.len())
             .filter(|&j| {
                 cands[j].certified_rate_per_min.is_none()
-                    && fitness(o, Some(1.0), cands[j].rk4_max_dt_min >= trial.dt_min, cands[j].outcome.as_ref()).0
+                    && fitness(o, Some(1.0), cands[j].rk4_max_dt_min >= dt, cands[j].outcome.as_ref()).0
             })
             .collect();
         order.sort_by(|&a, &b| {
@@ -464,13 +535,13 @@ fn search(
         let mut fits = Vec::with_capacity(cands.len());
         for (cand, (_, d2)) in cands.iter_mut().zip(&clipped) {
             let (feasible, f) =
-                fitness(o, cand.certified_rate_per_min, cand.rk4_max_dt_min >= trial.dt_min, cand.outcome.as_ref());
+                fitness(o, cand.certified_rate_per_min, cand.rk4_max_dt_min >= dt, cand.outcome.as_ref());
             cand.feasible = feasible;
             cand.fitness = f + 1e3 * d2;
             fits.push(cand.fitness);
             // the best by its own rank (it was run at its clipped gains)
             if feasible && best.as_ref().is_none_or(|b| f < b.fitness) {
-                best = Some(Candidate { fitness: f, ..cand.clone() });
+                *best = Some(Candidate { fitness: f, ..cand.clone() });
             }
         }
         es.tell(&fits);
@@ -491,63 +562,41 @@ fn search(
             sigma: es.sigma,
             seconds: tg.elapsed().as_secs_f64(),
         };
-        evaluated.extend(cands.iter().filter_map(|c| c.outcome.map(|r| (r.tbr70_pct, r.tir_pct, c.feasible))));
-        progress(&summary);
-        generations.push(summary);
-        last = cands;
+        Ok((summary, cands))
     }
-    let Some(mut best) = best else {
-        return Err(Error::Tune {
-            cohort: format!("{} (cohort {})", c.label, c.index),
-            message: format!(
-                "no certified candidate met the constraints (no glucose below {} mg/dL, under {} % below 70, no divergence) in {} generations of {}; nothing written",
-                o.min_glucose_mg_dl, o.max_tbr70_pct, o.generations, o.population
-            ),
-        });
-    };
-    // the final certificate by the metric SDP, as `aptrial certify` computes it
-    let sdp = controller_metric(&c.nominal, c.u_max_u_per_h, o.glucose, &best.controller_gains).map(|(_, r)| r);
-    let controller_rate = if o.require_certificate {
-        sdp.filter(|r| *r > 0.0)
-            .or(best.certified_rate_per_min)
-            .ok_or_else(|| Error::Internal { what: "the tuned gains lost their certificate".into() })?
-    } else {
-        sdp.unwrap_or(f64::NEG_INFINITY).max(best.certified_rate_per_min.unwrap_or(f64::NEG_INFINITY))
-    };
-    best.certified_rate_per_min = (controller_rate > 0.0).then_some(controller_rate);
-    // validation: start and tuned gains on the tuning, the trial's and the held-out cohorts
-    let pair = [
-        GainSet { observer_gains: l, controller_gains: k0 },
-        GainSet { observer_gains: l, controller_gains: best.controller_gains },
-    ];
-    let mut validation = Vec::new();
-    for (name, seed, lanes) in [
-        ("tuning", tuning_seed, o.tuning_lanes),
-        ("trial", trial.seed, c.lanes),
-        ("held-out", holdout_seed, o.holdout_lanes),
-    ] {
-        let r = evaluate(trial, c, &pair, lanes, seed, engine, o)?;
-        validation.push(Validation { cohort: name.into(), seed, lanes, start: r[0], tuned: r[1] });
+
+    /// The winner's certified controller rate by the metric SDP, as `aptrial certify` computes it.
+    fn final_rate(&self, best: &Candidate) -> Result<f64> {
+        let c = self.c;
+        let sdp =
+            controller_metric(&c.nominal, c.u_max_u_per_h, self.o.glucose, &best.controller_gains).map(|(_, r)| r);
+        if self.o.require_certificate {
+            sdp.filter(|r| *r > 0.0)
+                .or(best.certified_rate_per_min)
+                .ok_or_else(|| Error::Internal { what: "the tuned gains lost their certificate".into() })
+        } else {
+            Ok(sdp.unwrap_or(f64::NEG_INFINITY).max(best.certified_rate_per_min.unwrap_or(f64::NEG_INFINITY)))
+        }
     }
-    Ok(CohortTune {
-        index: c.index,
-        label: c.label.clone(),
-        tuning_seed,
-        holdout_seed,
-        tuning_lanes: o.tuning_lanes,
-        holdout_lanes: o.holdout_lanes,
-        start_controller_gains: k0,
-        observer_gains: l,
-        start,
-        generations,
-        last,
-        evaluated,
-        best: Some(best),
-        observer_rate_per_min: observer_rate,
-        controller_rate_per_min: controller_rate,
-        validation,
-        seconds: t0.elapsed().as_secs_f64(),
-    })
+
+    /// Start and tuned gains on the tuning, the trial's and the held-out cohorts.
+    fn validate(&self, k0: [f64; 4], tuned: [f64; 4], holdout_seed: u64) -> Result<Vec<Validation>> {
+        let (trial, o) = (self.trial, self.o);
+        let pair = [
+            GainSet { observer_gains: self.l, controller_gains: k0 },
+            GainSet { observer_gains: self.l, controller_gains: tuned },
+        ];
+        let mut validation = Vec::new();
+        for (name, seed, lanes) in [
+            ("tuning", self.tuning_seed, o.tuning_lanes),
+            ("trial", trial.seed, self.c.lanes),
+            ("held-out", holdout_seed, o.holdout_lanes),
+        ] {
+            let r = evaluate(trial, self.c, &pair, lanes, seed, self.engine, o)?;
+            validation.push(Validation { cohort: name.into(), seed, lanes, start: r[0], tuned: r[1] });
+        }
+        Ok(validation)
+    }
 }
 
 /// Checks the options alone (exit 2 naming the flag): no semidefinite program.

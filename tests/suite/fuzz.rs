@@ -151,7 +151,7 @@ fn mutated_trial_files_never_panic_hang_or_give_non_finite_results() {
         + legacy
         + "\ncertificate = { glucose_range_mg_dl = [40.0, 400.0], observer_rate_per_min = 0.01, \
            controller_rate_per_min = 0.003, designed_by = \"me\" }\n";
-    // issue 13's parts, every parameter written, an announced meal and a carb-count error
+    // the CGM, quantized pump and PID, every parameter written, an announced meal and a carb-count error
     let devices = common::BASE
         .replace(legacy, "metrics_on = \"sensor\"")
         .replace("carbs_g = 75.0", "carbs_g = 75.0\nannounced = true")

@@ -2,6 +2,9 @@
 //! first `cargo test --release` after `cargo run --release` compiles little more than this crate).
 //! Each module is one area: see its own first line.
 
+// No function over clippy.toml's `too-many-lines-threshold` (120 lines).
+#![warn(clippy::too_many_lines)]
+
 mod common;
 
 mod bands;

@@ -18,10 +18,10 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
 }
 
-/// (trial file, precision, FNV-1a of lanes.csv's columns before the consensus metrics (issue 16:
-/// they kept their bytes), of bands.csv, of the consensus metrics' columns, of the metrics over days' columns: issue 14's
-/// ADRR, pinned when it was added). month/hovorka_circadian.toml was pinned when issue 14's
-/// circadian sensitivity was added.
+/// (trial file, precision, FNV-1a of lanes.csv's columns before the consensus metrics (which
+/// kept their bytes when those were added), of bands.csv, of the consensus metrics' columns, of
+/// the metrics over days' columns (the ADRR, pinned when it was added).
+/// month/hovorka_circadian.toml was pinned when the circadian sensitivity was added.
 const PINS: [(&str, &str, u64, u64, u64, u64); 44] = [
     ("observer.toml", "f64", 0x9e21c735bfbf0d6e, 0x63f6e63613b94b2b, 0x5b4dcde7bae4ddf2, 0x5617c142b2964e94),
     ("observer.toml", "f32", 0xc2898e0c8020aee0, 0x63f6e63613b94b2b, 0xe78e29367f2985c1, 0x8fe165904ec31145),
@@ -267,8 +267,8 @@ const GPU_PINS: [(&str, &str, u64, u64, u64, u64); 38] = [
     ("hovorka/pid.toml", "f32", 0xc8210e7afa882697, 0xe5f03f8f46db86a2, 0x9681a54011844f31, 0x6f76e5785873a5b8),
 ];
 
-/// The metrics lanes.csv had before the consensus metrics (issue 16), which come after them, and
-/// before the metrics over days (issue 14: ADRR), which come after those.
+/// The metrics lanes.csv had before the consensus metrics, which come after them, and before the
+/// metrics over days (the ADRR), which come after those.
 const METRICS_BEFORE_CONSENSUS: usize = 15;
 const METRICS_BEFORE_DAYS: usize = 34;
 

@@ -49,80 +49,10 @@ fn the_paper_study_tables_reuse_and_paired_comparison() {
     let entries = doc["entries"].as_array().unwrap();
     assert_eq!(entries.len(), 7);
     assert!(entries.iter().all(|e| e["ran"] == true));
-    // every Table 4 and Table 5 cell: the trial run here on its own, and its [reference]
-    let labels = ["1", "2A", "2B", "2C", "2D", "2C tuned"];
-    let files = [
-        "scenario1.toml",
-        "scenario2a.toml",
-        "scenario2b.toml",
-        "scenario2c.toml",
-        "scenario2d.toml",
-        "tuned/scenario2c.toml",
-    ];
-    let mut cells = 0;
-    for (label, file) in labels.iter().zip(files) {
-        let t = Trial::load(&trials().join(file), &Overrides::default()).unwrap();
-        let r = run(&t, &RunOptions::new(Backend::Cpu, Precision::F64)).unwrap();
-        for (table, cols) in
-            [("table4", ["tir_pct", "tar180_pct", "tbr70_pct"]), ("table5", ["mean_mg_dl", "cv_pct", "ea1c_pct"])]
-        {
-            for (j, c) in t.cohorts.iter().enumerate() {
-                let row = doc[table]
-                    .as_array()
-                    .unwrap()
-                    .iter()
-                    .find(|row| row["entry"] == *label && row["subject"] == c.label.as_str())
-                    .unwrap_or_else(|| panic!("{table}: no row {label} {}", c.label));
-                for (k, m) in cols.iter().enumerate() {
-                    let cell = &row["cells"][k];
-                    let want = r.cohorts[j].stats.metric(m).unwrap().mean;
-                    assert_eq!(cell["aptrial"].as_f64().unwrap(), want, "{table} {label} {} {m}", c.label);
-                    match t.reference.as_ref().and_then(|x| x.value(j, m)) {
-                        Some(p) => {
-                            assert_eq!(cell["paper"].as_f64().unwrap(), p);
-                            assert!((cell["difference"].as_f64().unwrap() - (want - p)).abs() < 1e-12);
-                        }
-                        None => assert!(cell["paper"].is_null()),
-                    }
-                    cells += 1;
-                }
-            }
-        }
-    }
-    assert_eq!(cells, 6 * 3 * 6);
-    // the observer test is an entry for its figure, not a row of the tables
-    assert!(doc["table4"].as_array().unwrap().iter().all(|r| r["entry"] != "observer"));
-    // the paired comparison: the t statistic of the lanes' differences, computed from the two
-    // entries' lanes.csv here
+    table_cells(&doc);
+    paired_comparison(&doc, &out);
     let cmp = &doc["comparisons"][0];
-    assert_eq!(cmp["paired"], true);
-    let (a, b) = (out.join("runs/2C"), out.join("runs/2C_tuned"));
-    for (j, co) in cmp["cohorts"].as_array().unwrap().iter().enumerate() {
-        let tir = co["tests"].as_array().unwrap().iter().find(|t| t[0] == "tir_pct").unwrap();
-        let (x, y) = (lane_column(&a, j, "tir_pct"), lane_column(&b, j, "tir_pct"));
-        let d: Vec<f64> = x.iter().zip(&y).map(|(p, q)| q - p).collect();
-        let n = d.len() as f64;
-        let m = d.iter().sum::<f64>() / n;
-        let sd = (d.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
-        let t = m / (sd / n.sqrt());
-        assert_eq!(tir[1]["n"].as_u64().unwrap() as usize, d.len());
-        assert!((tir[1]["difference"].as_f64().unwrap() - m).abs() < 1e-12);
-        assert!((tir[1]["t"].as_f64().unwrap() - t).abs() < 1e-9 * t.abs(), "{} vs {t}", tir[1]["t"]);
-        // the tuned gains raise every subject's TIR (README): significantly on 100 patients
-        assert!(m > 0.0 && tir[1]["p"].as_f64().unwrap() < 1e-3);
-    }
-    let csv = std::fs::read_to_string(out.join("comparisons.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 1 + 3 * aptrial::study::DEFAULT_COMPARED.len());
-    // each p as study.json has it, tiny ones in exponent form (not hundreds of zeros)
-    let tests = cmp["cohorts"].as_array().unwrap().iter().flat_map(|co| co["tests"].as_array().unwrap().iter());
-    let mut tiny = 0;
-    for (line, t) in csv.lines().skip(1).zip(tests) {
-        let p = line.rsplit(',').next().unwrap();
-        assert_eq!(p.parse::<f64>().unwrap(), t[1]["p"].as_f64().unwrap(), "{line}");
-        assert!(p.len() <= 24, "{line}");
-        tiny += usize::from(p.contains('e'));
-    }
-    assert!(tiny > 0, "no p below 1e-6 in\n{csv}");
+    let a = out.join("runs/2C");
     // a second study reuses every result; a changed trial (here: its seed) is run again
     let o = aptrial(&["study", study.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     assert!(o.status.success());
@@ -199,6 +129,87 @@ fn the_paper_study_tables_reuse_and_paired_comparison() {
         &dom[..dom.len().min(400)]
     );
     assert!(dom.contains("Table 4") && dom.contains("Table 5") && dom.contains("paired t-test"));
+}
+
+/// Every Table 4 and Table 5 cell of the paper study: the trial run here on its own, and its
+/// [reference].
+fn table_cells(doc: &serde_json::Value) {
+    let labels = ["1", "2A", "2B", "2C", "2D", "2C tuned"];
+    let files = [
+        "scenario1.toml",
+        "scenario2a.toml",
+        "scenario2b.toml",
+        "scenario2c.toml",
+        "scenario2d.toml",
+        "tuned/scenario2c.toml",
+    ];
+    let mut cells = 0;
+    for (label, file) in labels.iter().zip(files) {
+        let t = Trial::load(&trials().join(file), &Overrides::default()).unwrap();
+        let r = run(&t, &RunOptions::new(Backend::Cpu, Precision::F64)).unwrap();
+        for (table, cols) in
+            [("table4", ["tir_pct", "tar180_pct", "tbr70_pct"]), ("table5", ["mean_mg_dl", "cv_pct", "ea1c_pct"])]
+        {
+            for (j, c) in t.cohorts.iter().enumerate() {
+                let row = doc[table]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .find(|row| row["entry"] == *label && row["subject"] == c.label.as_str())
+                    .unwrap_or_else(|| panic!("{table}: no row {label} {}", c.label));
+                for (k, m) in cols.iter().enumerate() {
+                    let cell = &row["cells"][k];
+                    let want = r.cohorts[j].stats.metric(m).unwrap().mean;
+                    assert_eq!(cell["aptrial"].as_f64().unwrap(), want, "{table} {label} {} {m}", c.label);
+                    match t.reference.as_ref().and_then(|x| x.value(j, m)) {
+                        Some(p) => {
+                            assert_eq!(cell["paper"].as_f64().unwrap(), p);
+                            assert!((cell["difference"].as_f64().unwrap() - (want - p)).abs() < 1e-12);
+                        }
+                        None => assert!(cell["paper"].is_null()),
+                    }
+                    cells += 1;
+                }
+            }
+        }
+    }
+    assert_eq!(cells, 6 * 3 * 6);
+    // the observer test is an entry for its figure, not a row of the tables
+    assert!(doc["table4"].as_array().unwrap().iter().all(|r| r["entry"] != "observer"));
+}
+
+/// The paper study's paired comparison: the t statistic of the lanes' differences, computed from
+/// the two entries' lanes.csv here; comparisons.csv's p values as study.json has them.
+fn paired_comparison(doc: &serde_json::Value, out: &std::path::Path) {
+    let cmp = &doc["comparisons"][0];
+    assert_eq!(cmp["paired"], true);
+    let (a, b) = (out.join("runs/2C"), out.join("runs/2C_tuned"));
+    for (j, co) in cmp["cohorts"].as_array().unwrap().iter().enumerate() {
+        let tir = co["tests"].as_array().unwrap().iter().find(|t| t[0] == "tir_pct").unwrap();
+        let (x, y) = (lane_column(&a, j, "tir_pct"), lane_column(&b, j, "tir_pct"));
+        let d: Vec<f64> = x.iter().zip(&y).map(|(p, q)| q - p).collect();
+        let n = d.len() as f64;
+        let m = d.iter().sum::<f64>() / n;
+        let sd = (d.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        let t = m / (sd / n.sqrt());
+        assert_eq!(tir[1]["n"].as_u64().unwrap() as usize, d.len());
+        assert!((tir[1]["difference"].as_f64().unwrap() - m).abs() < 1e-12);
+        assert!((tir[1]["t"].as_f64().unwrap() - t).abs() < 1e-9 * t.abs(), "{} vs {t}", tir[1]["t"]);
+        // the tuned gains raise every subject's TIR (README): significantly on 100 patients
+        assert!(m > 0.0 && tir[1]["p"].as_f64().unwrap() < 1e-3);
+    }
+    let csv = std::fs::read_to_string(out.join("comparisons.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 3 * aptrial::study::DEFAULT_COMPARED.len());
+    // each p as study.json has it, tiny ones in exponent form (not hundreds of zeros)
+    let tests = cmp["cohorts"].as_array().unwrap().iter().flat_map(|co| co["tests"].as_array().unwrap().iter());
+    let mut tiny = 0;
+    for (line, t) in csv.lines().skip(1).zip(tests) {
+        let p = line.rsplit(',').next().unwrap();
+        assert_eq!(p.parse::<f64>().unwrap(), t[1]["p"].as_f64().unwrap(), "{line}");
+        assert!(p.len() <= 24, "{line}");
+        tiny += usize::from(p.contains('e'));
+    }
+    assert!(tiny > 0, "no p below 1e-6 in\n{csv}");
 }
 
 /// A study file's mistakes: exit 2, the file, the field, what was expected; nothing written.

@@ -160,21 +160,20 @@ fn b<T: Real>(v: bool) -> T {
 
 type Twin<T> = Box<dyn Fn(&[T]) -> Vec<T>>;
 
-/// Every probe with its Rust twin, computed in `T` (the precision, with the adapter's `fma`).
+/// Every probe with its Rust twin, computed in `T` (the precision, with the adapter's `fma`), in
+/// the order their seeds were drawn in.
 fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
+    let mut all = engine_twins();
+    all.extend(ivp_twins());
+    all.extend(observer_twins());
+    all.extend(later_twins());
+    all
+}
+
+/// The engine's and the real numbers' functions.
+fn engine_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
     let r = Ty::R;
-    let mn = st::<IvpNominal<T>>("ModelNominal");
-    let ml = st::<IvpLane<T>>("ModelLane");
-    let ms = st::<IvpState<T>>("ModelState");
-    let core = st::<Core<T>>("IvpCore");
-    let cn = st::<ObserverNominal<T>>("ControllerNominal");
-    let cs = st::<ObserverState<T>>("ControllerState");
-    let ocore = st::<ObserverNominal<T>>("ObserverCore");
-    let ocl = st::<Empty<T>>("ControllerLane");
     let acc = Ty::Struct("Acc", &ACC_LAYOUT);
-    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
-    let (nm, nl, ns, nc) = (IvpNominal::<T>::LEN, IvpLane::<T>::LEN, IvpState::<T>::LEN, Core::<T>::LEN);
-    let (ncn, ncs) = (ObserverNominal::<T>::LEN, ObserverState::<T>::LEN);
     vec![
         (Probe::new("real_ln", &[r], r), Box::new(|x: &[T]| vec![x[0].ln()])),
         (Probe::new("real_exp", &[r], r), Box::new(|x: &[T]| vec![x[0].exp()])),
@@ -207,6 +206,19 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
                 vec![e.state, e.count, e.inside]
             }),
         ),
+    ]
+}
+
+/// The IVP model's functions.
+fn ivp_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
+    let r = Ty::R;
+    let mn = st::<IvpNominal<T>>("ModelNominal");
+    let ml = st::<IvpLane<T>>("ModelLane");
+    let ms = st::<IvpState<T>>("ModelState");
+    let core = st::<Core<T>>("IvpCore");
+    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
+    let (nm, nl, ns, nc) = (IvpNominal::<T>::LEN, IvpLane::<T>::LEN, IvpState::<T>::LEN, Core::<T>::LEN);
+    vec![
         (
             Probe::new("ivp_core_rhs", &[ml, core, r, r], core),
             Box::new(move |x: &[T]| {
@@ -239,6 +251,19 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
             Box::new(|x: &[T]| vec![b(Ivp::in_box(&get::<T, IvpState<T>>(x, 0)))]),
         ),
         (Probe::new("ModelState_flush", &[ms, Ty::Bool], ms), Box::new(move |x: &[T]| flush_twin(x, ns, Ivp::FLUSHED))),
+    ]
+}
+
+/// The paper's controller's and the ideal pump's functions.
+fn observer_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
+    let r = Ty::R;
+    let cn = st::<ObserverNominal<T>>("ControllerNominal");
+    let cs = st::<ObserverState<T>>("ControllerState");
+    let ocore = st::<ObserverNominal<T>>("ObserverCore");
+    let ocl = st::<Empty<T>>("ControllerLane");
+    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
+    let (ncn, ncs) = (ObserverNominal::<T>::LEN, ObserverState::<T>::LEN);
+    vec![
         (
             Probe::new("observer_rhs", &[ocore, cs, r, r], cs),
             Box::new(move |x: &[T]| {
@@ -278,6 +303,17 @@ fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
                 vec![IdealPump::deliver(&n, &Empty::new(), &Empty::new(), x[1])]
             }),
         ),
+    ]
+}
+
+/// The probes added after the first ones, whose seeds (their positions) the allowances were
+/// measured with.
+fn later_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
+    let r = Ty::R;
+    let ml = st::<IvpLane<T>>("ModelLane");
+    let ms = st::<IvpState<T>>("ModelState");
+    let (_, nl, ns, _) = (IvpNominal::<T>::LEN, IvpLane::<T>::LEN, IvpState::<T>::LEN, Core::<T>::LEN);
+    vec![
         // after the first probes, whose seeds (their positions) the allowances were measured with
         (
             Probe::new("model_add_bolus", &[ml, ms, r, Ty::Bool], ms),

@@ -6,8 +6,8 @@
 //! Why: on a software adapter (lavapipe) every loop entry and exit costs about one step, and the
 //! risk function is a long chain of dependent operations that stalls the steps after it. A body
 //! of U steps that starts at a sample instant runs the sample's work once, spread over its steps,
-//! inside one loop: the kernel went from 0.35 to 0.64 of a bare RK4 loop (README, "GPU
-//! backend"). Every U gives the same bits: only the grouping of the steps differs.
+//! inside one loop, which nearly halved the kernel's time there (benches/results/). Every U
+//! gives the same bits: only the grouping of the steps differs.
 
 use std::fmt::Write;
 

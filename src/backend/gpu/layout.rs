@@ -577,12 +577,39 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     for (name, v) in consts {
         let _ = writeln!(o, "const {name}: R = {};", lit(v));
     }
-    let (ln_poly, exp_poly, ln2_hi, ln2_lo, (exp_lo, exp_hi)) = real_consts(p);
-    // the value `T::c(x)` has in Rust
-    let round = |x: f64| match p {
+    o += &real_decls(p);
+    o += &struct_decls(lay);
+    o += &binding_decls();
+    o += &lane_buffer_fns(lay);
+    o += &record_trace_fn(lay);
+    // plan entry j from the `meals` buffer (layout: PLAN_FIELDS values each from dispatch.plan_at)
+    let _ = writeln!(
+        o,
+        "fn load_plan_entry(j: u32) -> PlanEntry {{\n    let b = dispatch.plan_at + j * PLAN_FIELDS;\n    return {};\n}}",
+        wgsl_construct::<PlanEntry<f64>>("PlanEntry", &mut |k| format!("meals[b + {k}u]"))
+    );
+    // a lane's values before its first step (twin: backend::cpu's Block::new)
+    let _ = writeln!(o, "const ALIVE: R = {};", lit(ALIVE));
+    let empty = Acc::<f64>::empty().to_array().map(|x| rounded(p, x));
+    let _ = writeln!(o, "fn empty_acc() -> Acc {{ return Acc({}); }}", empty.map(lit).join(", "));
+    let _ = writeln!(o, "{}", load_nominal_fn(lay));
+    o
+}
+
+/// `x` as `T::c(x)` rounds it in precision `p`.
+fn rounded(p: Precision, x: f64) -> f64 {
+    match p {
         Precision::F64 => x,
         Precision::F32 => x as f32 as f64,
-    };
+    }
+}
+
+/// `real.rs`'s and `random.rs`'s constants and polynomials in precision `p`, as `T::c` rounds
+/// them, and the uniform of two words (twin: `random::Uniform`).
+fn real_decls(p: Precision) -> String {
+    let mut o = String::new();
+    let round = |x: f64| rounded(p, x);
+    let (ln_poly, exp_poly, ln2_hi, ln2_lo, (exp_lo, exp_hi)) = real_consts(p);
     for (name, v) in [
         ("LN2_HI", ln2_hi),
         ("LN2_LO", ln2_lo),
@@ -620,6 +647,13 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     horner_fn(&mut o, "ln_poly", &ln_poly);
     horner_fn(&mut o, "exp_poly", &exp_poly);
 
+    o
+}
+
+/// The structs shared with the host: the dispatch uniform, the grid, the parts', the plan's,
+/// the nominal uniform, the lanes' values and states, the accumulators.
+fn struct_decls(lay: &LoopLayout) -> String {
+    let mut o = String::new();
     let _ = writeln!(o, "struct Dispatch {{");
     for name in Dispatch::FIELDS {
         let _ = writeln!(o, "    {name}: u32,");
@@ -649,6 +683,12 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     let names = |n: &[&str]| n.iter().map(|s| format!("    {s}: R,\n")).collect::<String>();
     let _ = writeln!(o, "struct Acc {{\n{}}}", names(&ACC_NAMES));
     let _ = writeln!(o, "struct Episode {{\n{}}}", names(&kernel::EPISODE_NAMES));
+    o
+}
+
+/// The bindings and the integer constants the kernel and the bin pass share with the host.
+fn binding_decls() -> String {
+    let mut o = String::new();
     for (i, (name, access, ty)) in BINDINGS.iter().enumerate() {
         let space = match access {
             Access::Uniform => "uniform",
@@ -681,19 +721,6 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
     ] {
         let _ = writeln!(o, "const {name}: u32 = {v}u;");
     }
-    o += &lane_buffer_fns(lay);
-    o += &record_trace_fn(lay);
-    // plan entry j from the `meals` buffer (layout: PLAN_FIELDS values each from dispatch.plan_at)
-    let _ = writeln!(
-        o,
-        "fn load_plan_entry(j: u32) -> PlanEntry {{\n    let b = dispatch.plan_at + j * PLAN_FIELDS;\n    return {};\n}}",
-        wgsl_construct::<PlanEntry<f64>>("PlanEntry", &mut |k| format!("meals[b + {k}u]"))
-    );
-    // a lane's values before its first step (twin: backend::cpu's Block::new)
-    let _ = writeln!(o, "const ALIVE: R = {};", lit(ALIVE));
-    let empty = Acc::<f64>::empty().to_array().map(round);
-    let _ = writeln!(o, "fn empty_acc() -> Acc {{ return Acc({}); }}", empty.map(lit).join(", "));
-    let _ = writeln!(o, "{}", load_nominal_fn(lay));
     o
 }
 

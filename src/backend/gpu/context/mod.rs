@@ -5,20 +5,18 @@
 
 use super::adapter::AdapterSummary;
 use super::binning::{self, Binning};
-use super::bodies::{self, Record, Variant};
-use super::layout::{self, Access, BINDINGS, Dispatch, LaneBuffer, LoopLayout, WORKGROUP_SIZE};
+use super::bodies::{self, Variant};
+use super::layout::{self, Access, BINDINGS, Dispatch, LoopLayout, WORKGROUP_SIZE};
 use super::pacing::{self, Pacer};
 use super::run_plan::{DispatchPlan, Tables, TraceSlots};
 use crate::error::GpuError;
-use crate::metrics::bands::{BAND_BUCKETS, CohortBands};
-use crate::metrics::days::{self, DAY_TIR_BINS};
+use crate::metrics::bands::CohortBands;
+use crate::metrics::days::DAY_TIR_BINS;
 use crate::parts::registry::{self, WithLoop};
 use crate::parts::{Configs, Controller, Fields, Loop, Model, Nominals, Pump, Sensor};
-use crate::sim::kernel::day_samples;
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
 use crate::sim::{CohortRun, EngineNominal, Precision, Progress, Recording, Schedule, band_grid};
-use crate::trial::limits::DAY_MIN;
 use crate::trial::{Cohort, Trial};
 use rayon::prelude::*;
 use std::marker::PhantomData;
@@ -26,7 +24,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 mod readback;
+mod sizing;
 use readback::{ChunkLanes, Recorded};
+use sizing::{AdapterFacts, RunPlan};
 
 /// How lanes and steps are split. `None` = chosen from the adapter's limits and measured
 /// dispatch times; the tests force small values to show that splitting changes nothing.
@@ -313,19 +313,6 @@ impl Context {
         self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
     }
 
-    /// The most lanes one chunk may hold when a lane's largest per-lane buffer has `blocks`
-    /// vec4s: every per-lane buffer within the binding and buffer size limits, one dispatch
-    /// within the workgroup-count limit; a multiple of the workgroup size.
-    pub fn max_chunk_lanes(&self, blocks: usize) -> usize {
-        let bytes = self.binding_limit();
-        let blocks = blocks.max(1);
-        let per_lane = (blocks * 4 * layout::real_size(self.precision)) as u64;
-        let by_memory = (bytes / per_lane) as usize;
-        let by_groups = self.limits.max_compute_workgroups_per_dimension as usize * WORKGROUP_SIZE as usize;
-        let wg = WORKGROUP_SIZE as usize;
-        by_memory.min(by_groups) / wg * wg
-    }
-
     /// Runs probe `pr` of module `source` (`probe::source`) over `input`, records of
     /// `pr.inputs()` values each, and returns `pr.out.len()` values per record: one kernel
     /// function on the device, for the twin tests.
@@ -496,9 +483,6 @@ impl Context {
         rec: &Recording,
         progress: &Progress<'_>,
     ) -> Result<(Vec<CohortRun>, GpuStats), GpuError> {
-        use wgpu::BufferUsages as U;
-        let size = std::mem::size_of::<T>();
-        let total: usize = cohorts.iter().map(|(_, s)| s.len()).sum();
         let grid = band_grid(trial);
         // each cohort's loop: its layout, nominal values and lane values
         let loops: Vec<GpuLoop<'_, T>> = cohorts
@@ -518,122 +502,119 @@ impl Context {
                 day_tir: vec![0; DAY_TIR_BINS],
             })
             .collect();
-        if total == 0 {
+        if cohorts.iter().all(|(_, s)| s.is_empty()) {
             return Ok((out, GpuStats::default()));
         }
-        let wg = WORKGROUP_SIZE as usize;
-        // the per-lane buffers hold the run's largest loop
-        let blocks = |b: LaneBuffer| loops.iter().map(|lp| b.blocks(&lp.lay)).max().unwrap_or(1);
-        let widest = LaneBuffer::ALL.iter().map(|&b| blocks(b)).max().unwrap_or(1);
-        let mut cap = self.max_chunk_lanes(widest);
-        if let Some(m) = chunking.max_lanes_per_chunk {
-            cap = cap.min(m.max(wg) / wg * wg);
-        }
-        if rec.bands && !self.adapter.is_hardware() {
-            // a software adapter pays for every extra dispatch (about 35 steps of its lanes'
-            // work): chunks small enough that one dispatch can record the whole trial's samples
-            cap = cap.min(binning::software_chunk_lanes(grid.samples, self.binding_limit(), wg));
-        }
-        cap = cap.min(total.div_ceil(wg) * wg);
-        if cap == 0 {
-            return Err(GpuError::TooSmall {
-                adapter: self.adapter.label(),
-                message: format!(
-                    "a storage binding of {} bytes can't hold one workgroup of lanes",
-                    self.limits.max_storage_buffer_binding_size
-                ),
-            });
-        }
-
-        // trial-wide inputs and outputs
+        let lays: Vec<&LoopLayout> = loops.iter().map(|lp| &lp.lay).collect();
+        let lanes: Vec<usize> = cohorts.iter().map(|(_, s)| s.len()).collect();
+        let tr = TraceSlots::new(cohorts, rec, sizing::trace_stride(&lays));
+        let plan = RunPlan::new(trial, &lays, &lanes, tr.slots, chunking, rec, &self.facts())?;
         let sched = Schedule::new(trial);
         let tables = Tables::<T>::new(trial, &sched);
-        let meals = &tables.meals;
-        let trace_stride = loops.iter().map(|lp| lp.lay.trace_fields()).max().unwrap_or(2);
-        let tr = TraceSlots::new(cohorts, rec, trace_stride);
-        let slots = tr.slots;
-        // the histograms, and the samples of a dispatch for the bin pass (binning)
-        let max_groups = self.limits.max_compute_workgroups_per_dimension;
-        let dispatch_samples = binning::max_dispatch_samples(cap, self.binding_limit(), max_groups, grid.samples);
-        let samples_bytes = if rec.bands { dispatch_samples * cap * 4 } else { 0 };
-        let binning = chunking.binning.unwrap_or_else(|| Binning::for_adapter(self.adapter.is_hardware()));
-        let bin_lanes = binning::bin_lanes(chunking.bin_lanes, cap, max_groups);
-        let on_device = rec.bands && binning != Binning::Host;
-        let band_bytes = if on_device { cohorts.len() * grid.times * BAND_BUCKETS * 4 } else { 0 };
-        // the daily-TIR histograms after them, whether or not the bands are on
-        let day = day_samples(trial.sample_period_min) as u32;
-        let day_tir = if days::records(day) { day } else { 0 };
-        // a bin's 32-bit counter holds at most every lane-day of a cohort
-        let most = cohorts.iter().map(|(_, s)| s.len()).max().unwrap_or(0) as u64
-            * ((trial.duration_min / DAY_MIN) as u64 + 1);
-        if day_tir > 0 && most >= 1 << 32 {
-            return Err(GpuError::TooSmall {
-                adapter: self.adapter.label(),
-                message: format!(
-                    "the daily-TIR histogram's 32-bit counters can't hold {most} lane-days of one cohort: run it in shards \
-                     (--shard) or on the CPU"
-                ),
-            });
-        }
-        let day_bytes = cohorts.len() * DAY_TIR_BINS * 4;
-        let bands_total = band_bytes + day_bytes;
-        let wg_bytes = self.limits.max_compute_workgroup_storage_size;
-        if rec.bands && binning.workgroup_bytes() > wg_bytes {
-            return Err(GpuError::TooSmall {
-                adapter: self.adapter.label(),
-                message: format!(
-                    "the bin pass's {} needs {} bytes of workgroup memory; the adapter has {wg_bytes} \
-                     (--gpu-binning shared needs {})",
-                    binning.entry_point().unwrap_or("host"),
-                    binning.workgroup_bytes(),
-                    Binning::Shared.workgroup_bytes()
-                ),
-            });
-        }
-        let trace_len = slots * grid.samples * trace_stride;
-        let nominal_vec4 = loops.iter().map(|lp| lp.lay.nominal_vec4()).max().unwrap_or(1);
-
-        let b_dispatch = self.buffer("dispatch", std::mem::size_of::<Dispatch>(), U::UNIFORM | U::COPY_DST);
-        let b_nominal = self.buffer("nominal", nominal_vec4 * 4 * size, U::UNIFORM | U::COPY_DST);
-        let b_meals = self.buffer("meals", meals.len() * size, U::STORAGE | U::COPY_DST);
-        let lane_bytes = |b: LaneBuffer| blocks(b) * 4 * cap * size;
-        let b_plant = self.buffer("plant", lane_bytes(LaneBuffer::Plant), U::STORAGE | U::COPY_DST);
-        let state_bytes = lane_bytes(LaneBuffer::State);
-        let acc_bytes = lane_bytes(LaneBuffer::Acc);
-        let b_state = self.buffer("lane_state", state_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
-        let b_acc = self.buffer("acc", acc_bytes, U::STORAGE | U::COPY_DST | U::COPY_SRC);
-        // run_buffer's buffers are zeroed: the histograms start empty
-        let b_bands = self.run_buffer(
-            "bands",
-            bands_total,
-            "the glucose and insulin histograms (turn them off with --no-plots)",
-        )?;
-        let b_traces = self.run_buffer("traces", trace_len * size, "the traces (--traces)")?;
-        // every slot the bin pass reads, the dispatch before it wrote: not zeroed
-        let map = if self.direct_map && binning == Binning::Host { U::MAP_READ } else { U::empty() };
-        let b_samples = self.buffer("band_samples", samples_bytes, U::STORAGE | U::COPY_SRC | map);
-        self.check("allocating buffers")?;
-        self.queue.write_buffer(&b_meals, 0, bytemuck::cast_slice(meals));
-        let buffers = [
-            ("dispatch", &b_dispatch),
-            ("nominal", &b_nominal),
-            ("meals", &b_meals),
-            ("plant", &b_plant),
-            ("lane_state", &b_state),
-            ("acc", &b_acc),
-            ("bands", &b_bands),
-            ("traces", &b_traces),
-            ("band_samples", &b_samples),
-        ];
-        let entries: Vec<wgpu::BindGroupEntry> = buffers
+        let (bufs, bind_group) = self.buffers::<T>(&plan, &tables.meals)?;
+        let bin_pipelines: Vec<Option<wgpu::ComputePipeline>> = loops
             .iter()
-            .map(|(name, b)| {
+            .map(|lp| plan.binning.entry_point().filter(|_| rec.bands).map(|e| self.pipeline(&lp.lay, e)).transpose())
+            .collect::<Result<_, _>>()?;
+        let dplan = DispatchPlan {
+            sched: &sched,
+            grid,
+            bands: rec.bands,
+            cap: plan.cap,
+            bin_lanes: plan.bin_lanes,
+            key: crate::sim::random::key(trial.seed),
+            tables: &tables,
+            traces: &tr,
+            day_samples: plan.day_samples,
+            day_tir_samples: plan.day_tir_samples,
+            day_tir_at: (plan.band_bytes / 4) as u32,
+        };
+        let mut ex = Executor {
+            plan: &plan,
+            dplan: &dplan,
+            bufs: &bufs,
+            bind_group: &bind_group,
+            pacers: Vec::new(),
+            stats: GpuStats { lanes_per_chunk: plan.cap, ..GpuStats::default() },
+            progress,
+        };
+        for &(ci, first, end) in &plan.chunks {
+            let chunk = Chunk { ci, cohort: cohorts[ci].0, specs: &cohorts[ci].1[first..end], first };
+            self.run_chunk(&mut ex, &loops[ci], &chunk, chunking, bin_pipelines[ci].as_ref(), &mut out[ci])?;
+            let t_read = Instant::now();
+            let lanes = ChunkLanes { n: end - first, states: loops[ci].states, cap: plan.cap };
+            let (sb, ab) =
+                (plan.lane_bytes(plan.state_blocks, size_of::<T>()), plan.lane_bytes(plan.acc_blocks, size_of::<T>()));
+            self.read_outcomes::<T>(&mut out[ci], lanes, (&bufs.state, sb), (&bufs.acc, ab), trial.dt_min)?;
+            ex.stats.chunks += 1;
+            ex.stats.readback_s += t_read.elapsed().as_secs_f64();
+        }
+        self.keep_paces(&ex.pacers);
+        // the whole run's histograms and traces
+        let recorded = Recorded {
+            bands: (&bufs.bands, plan.band_bytes, plan.bands_total),
+            grid,
+            traces: (&bufs.traces, plan.trace_len),
+            on_device: plan.on_device,
+        };
+        self.read_recorded::<T>(&mut out, &loops, &tr, recorded)?;
+        self.recycle(bufs.labelled().map(|(label, b)| (label.to_string(), b.clone())));
+        Ok((out, ex.stats))
+    }
+
+    /// What the run's sizes need of the adapter.
+    fn facts(&self) -> AdapterFacts {
+        AdapterFacts {
+            label: self.adapter.label(),
+            hardware: self.adapter.is_hardware(),
+            precision: self.precision,
+            binding_limit: self.binding_limit(),
+            max_groups: self.limits.max_compute_workgroups_per_dimension,
+            workgroup_bytes: self.limits.max_compute_workgroup_storage_size,
+        }
+    }
+
+    /// The run's buffers, sized by its plan, the meals table written, bound to the kernel's
+    /// bindings.
+    fn buffers<T: Real + bytemuck::Pod>(
+        &self,
+        plan: &RunPlan,
+        meals: &[T],
+    ) -> Result<(RunBuffers, wgpu::BindGroup), GpuError> {
+        use wgpu::BufferUsages as U;
+        let size = size_of::<T>();
+        let lane = |blocks: usize, usage: U, label: &str| self.buffer(label, plan.lane_bytes(blocks, size), usage);
+        let rw = U::STORAGE | U::COPY_DST | U::COPY_SRC;
+        // every slot the bin pass reads, the dispatch before it wrote: not zeroed
+        let map = if self.direct_map && plan.binning == Binning::Host { U::MAP_READ } else { U::empty() };
+        let b = RunBuffers {
+            dispatch: self.buffer("dispatch", size_of::<Dispatch>(), U::UNIFORM | U::COPY_DST),
+            nominal: self.buffer("nominal", plan.nominal_vec4 * 4 * size, U::UNIFORM | U::COPY_DST),
+            meals: self.buffer("meals", size_of_val(meals), U::STORAGE | U::COPY_DST),
+            plant: lane(plan.plant_blocks, U::STORAGE | U::COPY_DST, "plant"),
+            state: lane(plan.state_blocks, rw, "lane_state"),
+            acc: lane(plan.acc_blocks, rw, "acc"),
+            // run_buffer's buffers are zeroed: the histograms start empty
+            bands: self.run_buffer(
+                "bands",
+                plan.bands_total,
+                "the glucose and insulin histograms (turn them off with --no-plots)",
+            )?,
+            traces: self.run_buffer("traces", plan.trace_len * size, "the traces (--traces)")?,
+            samples: self.buffer("band_samples", plan.samples_bytes, U::STORAGE | U::COPY_SRC | map),
+        };
+        self.check("allocating buffers")?;
+        self.queue.write_buffer(&b.meals, 0, bytemuck::cast_slice(meals));
+        let entries: Vec<wgpu::BindGroupEntry> = b
+            .labelled()
+            .map(|(name, buf)| {
                 layout::binding(name)
-                    .map(|binding| wgpu::BindGroupEntry { binding, resource: b.as_entire_binding() })
-                    .ok_or_else(|| GpuError::Internal {
-                        adapter: self.adapter.label(),
-                        what: "binding the buffers".into(),
-                        message: format!("no binding named `{name}` in gpu::layout::BINDINGS"),
+                    .map(|binding| wgpu::BindGroupEntry { binding, resource: buf.as_entire_binding() })
+                    .ok_or_else(|| {
+                        self.internal(
+                            "binding the buffers",
+                            format!("no binding named `{name}` in gpu::layout::BINDINGS"),
+                        )
                     })
             })
             .collect::<Result<_, _>>()?;
@@ -643,150 +624,179 @@ impl Context {
             entries: &entries,
         });
         self.check("binding buffers")?;
+        Ok((b, bind_group))
+    }
 
-        // chunks of one cohort each (its nominal values go in the `nominal` uniform), in trial
-        // order: (cohort position, first lane, end)
-        let chunks: Vec<(usize, usize, usize)> = cohorts
-            .iter()
-            .enumerate()
-            .flat_map(|(ci, (_, s))| (0..s.len()).step_by(cap).map(move |a| (ci, a, (a + cap).min(s.len()))))
-            .collect();
-        let target_ms = chunking.target_dispatch_ms.unwrap_or(if self.adapter.is_hardware() { 100.0 } else { 4000.0 });
-        // a dispatch records at most dispatch_samples samples: at most that many sample periods
-        let band_steps = if rec.bands { dispatch_samples * sched.sample_every.max(1) } else { usize::MAX };
-        let max_steps = chunking.max_steps_per_dispatch.unwrap_or(usize::MAX).min(band_steps).max(1);
-        let bin_pipelines: Vec<Option<wgpu::ComputePipeline>> = loops
-            .iter()
-            .map(|lp| binning.entry_point().filter(|_| rec.bands).map(|e| self.pipeline(&lp.lay, e)).transpose())
-            .collect::<Result<_, _>>()?;
-        let record = match (slots > 0, rec.bands) {
-            (true, _) => Record::Traces,
-            (false, true) => Record::Bands,
-            (false, false) => Record::Nothing,
-        };
-        let variant = Variant { record, held: sched.control_every > 1 };
-        let dplan = DispatchPlan {
-            sched: &sched,
-            grid,
-            bands: rec.bands,
-            cap,
-            bin_lanes,
-            key: crate::sim::random::key(trial.seed),
-            tables: &tables,
-            traces: &tr,
-            day_samples: day,
-            day_tir_samples: day_tir,
-            day_tir_at: (band_bytes / 4) as u32,
-        };
-        // one pacer per loop: its entry point's timing model
-        let mut pacers: Vec<(PaceKey, Pacer)> = Vec::new();
-        let mut stats = GpuStats { lanes_per_chunk: cap, ..GpuStats::default() };
-
-        for &(ci, first, end) in &chunks {
-            let t_upload = Instant::now();
-            let n = end - first;
-            let specs = cohorts[ci].1;
-            let lp = &loops[ci];
-            // every sample and reading instant is the first step of a body
-            let body =
-                bodies::body_steps(sched.sample_every, lp.read_every, chunking.max_body_steps.unwrap_or(u32::MAX));
-            // with a sensor that draws every few readings, in written-out nodes
-            let node = bodies::node_readings(body, lp.read_every, lp.draw_every);
-            let entry =
-                node.map_or_else(|| bodies::entry_point(body, variant), |k| bodies::node_entry_point(body, variant, k));
-            let pipeline = self.pipeline(&lp.lay, &entry)?;
-            let key: PaceKey = (lp.lay.key.clone(), body, variant, node);
-            let pi = match pacers.iter().position(|(k, _)| *k == key) {
-                Some(i) => i,
-                None => {
-                    let prior = self.paces.lock().ok().and_then(|p| p.iter().find(|(k, _)| *k == key).map(|(_, m)| *m));
-                    pacers.push((key, Pacer::new(target_ms, max_steps, self.adapter.is_hardware(), prior)));
-                    pacers.len() - 1
-                }
-            };
-            let pacer = &mut pacers[pi].1;
-            let ns = lp.states;
-            let lane_blocks = (blocks(LaneBuffer::Plant), blocks(LaneBuffer::State));
-            self.upload(lp, &specs[first..end], lane_blocks, cap, [&b_plant, &b_state, &b_nominal])?;
-            stats.upload_s += t_upload.elapsed().as_secs_f64();
-
-            // the time grid, in dispatches of about target_ms
-            let mut step = 0usize;
-            while step < sched.steps {
-                // a dispatch's time scales with its lanes: the pacer's model is per lane
-                let end = (step + pacer.next(n, sched.steps - step)).min(sched.steps);
-                let d = dplan.dispatch(ci, cohorts[ci].0, (lp.read_every, lp.draw_every), first, n, step, end);
-                let recorded =
-                    if rec.bands { binning::samples_between(step, end, sched.sample_every, grid.samples) } else { 0 };
-                let t0 = Instant::now();
-                self.queue.write_buffer(&b_dispatch, 0, bytemuck::bytes_of(&d));
-                let mut enc =
-                    self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("lanes steps") });
-                {
-                    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                        label: Some("lanes pass"),
-                        timestamp_writes: None,
-                    });
-                    pass.set_pipeline(&pipeline);
-                    pass.set_bind_group(0, &bind_group, &[]);
-                    pass.dispatch_workgroups(n.div_ceil(wg) as u32, 1, 1);
-                    // the bin pass over the samples the dispatch wrote (a barrier between them)
-                    if let (Some(bin), true) = (&bin_pipelines[ci], recorded > 0) {
-                        pass.set_pipeline(bin);
-                        pass.dispatch_workgroups(n.div_ceil(bin_lanes as usize) as u32, recorded as u32, 1);
-                    }
-                }
-                self.queue.submit([enc.finish()]);
-                self.wait("running the kernel")?;
-                if binning == Binning::Host && recorded > 0 {
-                    let what = "counting the histograms";
-                    let h = out[ci].bands.as_mut().ok_or_else(|| self.internal(what, "no histograms".into()))?;
-                    let first = d.next_sample as usize;
-                    let bufs = [(&b_samples, recorded * cap * 4)];
-                    let count = |v: &[&[u32]]| {
-                        v.first().map_or(Err("no buffer read back".into()), |s| binning::count(h, s, cap, n, first))
-                    };
-                    // mapped where it lives when the adapter's memory is the host's, else copied
-                    let counted = if self.direct_map {
-                        self.mapped(what, &bufs, count)?
-                    } else {
-                        self.read_back_with(what, &bufs, count)?
-                    };
-                    counted.map_err(|e| self.internal(what, e))?;
-                }
-                stats.dispatches += 1;
-                let ms = t0.elapsed().as_secs_f64() * 1e3;
-                stats.kernel_s += ms / 1e3;
-                let done = end - step;
-                step = end;
-                progress((done * n) as u64);
-                pacer.record(done, n, ms);
+    /// One chunk: its lanes uploaded, then its time grid in dispatches of about the target
+    /// duration, each followed by the bin pass (or the host's count) of the samples it wrote.
+    fn run_chunk<T: Real + bytemuck::Pod>(
+        &self,
+        ex: &mut Executor<'_, T>,
+        lp: &GpuLoop<'_, T>,
+        chunk: &Chunk<'_>,
+        chunking: &Chunking,
+        bin: Option<&wgpu::ComputePipeline>,
+        out: &mut CohortRun,
+    ) -> Result<(), GpuError> {
+        let t_upload = Instant::now();
+        let sched = ex.dplan.sched;
+        // every sample and reading instant is the first step of a body
+        let body = bodies::body_steps(sched.sample_every, lp.read_every, chunking.max_body_steps.unwrap_or(u32::MAX));
+        // with a sensor that draws every few readings, in written-out nodes
+        let node = bodies::node_readings(body, lp.read_every, lp.draw_every);
+        let variant = ex.plan.variant;
+        let entry =
+            node.map_or_else(|| bodies::entry_point(body, variant), |k| bodies::node_entry_point(body, variant, k));
+        let pipeline = self.pipeline(&lp.lay, &entry)?;
+        let key: PaceKey = (lp.lay.key.clone(), body, variant, node);
+        let pi = match ex.pacers.iter().position(|(k, _)| *k == key) {
+            Some(i) => i,
+            None => {
+                let prior = self.paces.lock().ok().and_then(|p| p.iter().find(|(k, _)| *k == key).map(|(_, m)| *m));
+                ex.pacers
+                    .push((key, Pacer::new(ex.plan.target_ms, ex.plan.max_steps, self.adapter.is_hardware(), prior)));
+                ex.pacers.len() - 1
             }
-
-            // download
-            let t_read = Instant::now();
-            let lanes = ChunkLanes { n, states: ns, cap };
-            self.read_outcomes::<T>(&mut out[ci], lanes, (&b_state, state_bytes), (&b_acc, acc_bytes), trial.dt_min)?;
-            stats.chunks += 1;
-            stats.readback_s += t_read.elapsed().as_secs_f64();
+        };
+        let (plan, bufs) = (ex.plan, ex.bufs);
+        self.upload(
+            lp,
+            chunk.specs,
+            (plan.plant_blocks, plan.state_blocks),
+            plan.cap,
+            [&bufs.plant, &bufs.state, &bufs.nominal],
+        )?;
+        ex.stats.upload_s += t_upload.elapsed().as_secs_f64();
+        let n = chunk.specs.len();
+        let mut step = 0usize;
+        while step < sched.steps {
+            // a dispatch's time scales with its lanes: the pacer's model is per lane
+            let end = (step + ex.pacers[pi].1.next(n, sched.steps - step)).min(sched.steps);
+            let t0 = Instant::now();
+            self.dispatch(ex, lp, chunk, (&pipeline, bin), (step, end), out)?;
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            ex.stats.dispatches += 1;
+            ex.stats.kernel_s += ms / 1e3;
+            (ex.progress)(((end - step) * n) as u64);
+            ex.pacers[pi].1.record(end - step, n, ms);
+            step = end;
         }
+        Ok(())
+    }
 
+    /// Steps `steps` of a chunk: the kernel, the bin pass over the samples it wrote (a barrier
+    /// between them), or the host's count of them.
+    fn dispatch<T: Real + bytemuck::Pod>(
+        &self,
+        ex: &Executor<'_, T>,
+        lp: &GpuLoop<'_, T>,
+        chunk: &Chunk<'_>,
+        (pipeline, bin): (&wgpu::ComputePipeline, Option<&wgpu::ComputePipeline>),
+        (step, end): (usize, usize),
+        out: &mut CohortRun,
+    ) -> Result<(), GpuError> {
+        let (plan, dplan, bufs) = (ex.plan, ex.dplan, ex.bufs);
+        let n = chunk.specs.len();
+        let d = dplan.dispatch(chunk.ci, chunk.cohort, (lp.read_every, lp.draw_every), chunk.first, n, step, end);
+        let (every, samples) = (dplan.sched.sample_every, dplan.grid.samples);
+        let recorded = if dplan.bands { binning::samples_between(step, end, every, samples) } else { 0 };
+        self.queue.write_buffer(&bufs.dispatch, 0, bytemuck::bytes_of(&d));
+        let mut enc =
+            self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("lanes steps") });
+        {
+            let mut pass = enc
+                .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("lanes pass"), timestamp_writes: None });
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, ex.bind_group, &[]);
+            pass.dispatch_workgroups(n.div_ceil(WORKGROUP_SIZE as usize) as u32, 1, 1);
+            if let (Some(bin), true) = (bin, recorded > 0) {
+                pass.set_pipeline(bin);
+                pass.dispatch_workgroups(n.div_ceil(plan.bin_lanes as usize) as u32, recorded as u32, 1);
+            }
+        }
+        self.queue.submit([enc.finish()]);
+        self.wait("running the kernel")?;
+        if plan.binning != Binning::Host || recorded == 0 {
+            return Ok(());
+        }
+        let what = "counting the histograms";
+        let h = out.bands.as_mut().ok_or_else(|| self.internal(what, "no histograms".into()))?;
+        let first = d.next_sample as usize;
+        let cap = plan.cap;
+        let sample_bufs = [(&bufs.samples, recorded * cap * 4)];
+        let count =
+            |v: &[&[u32]]| v.first().map_or(Err("no buffer read back".into()), |s| binning::count(h, s, cap, n, first));
+        // mapped where it lives when the adapter's memory is the host's, else copied
+        let counted = if self.direct_map {
+            self.mapped(what, &sample_bufs, count)?
+        } else {
+            self.read_back_with(what, &sample_bufs, count)?
+        };
+        counted.map_err(|e| self.internal(what, e))
+    }
+
+    /// The run's fitted dispatch models, for the next run on this context.
+    fn keep_paces(&self, pacers: &[(PaceKey, Pacer)]) {
         if let Ok(mut paces) = self.paces.lock() {
-            for (key, pacer) in &pacers {
+            for (key, pacer) in pacers {
                 if let Some(m) = pacer.model() {
                     paces.retain(|(k, _)| k != key);
                     paces.push((key.clone(), m));
                 }
             }
         }
-
-        // the whole run's histograms and traces
-        let recorded =
-            Recorded { bands: (&b_bands, band_bytes, bands_total), grid, traces: (&b_traces, trace_len), on_device };
-        self.read_recorded::<T>(&mut out, &loops, &tr, recorded)?;
-        self.recycle(buffers.iter().map(|(label, b)| (label.to_string(), (*b).clone())));
-        Ok((out, stats))
     }
+}
+
+/// One run's buffers.
+struct RunBuffers {
+    dispatch: wgpu::Buffer,
+    nominal: wgpu::Buffer,
+    meals: wgpu::Buffer,
+    plant: wgpu::Buffer,
+    state: wgpu::Buffer,
+    acc: wgpu::Buffer,
+    bands: wgpu::Buffer,
+    traces: wgpu::Buffer,
+    samples: wgpu::Buffer,
+}
+
+impl RunBuffers {
+    /// Each buffer with its binding's name.
+    fn labelled(&self) -> impl Iterator<Item = (&'static str, &wgpu::Buffer)> {
+        [
+            ("dispatch", &self.dispatch),
+            ("nominal", &self.nominal),
+            ("meals", &self.meals),
+            ("plant", &self.plant),
+            ("lane_state", &self.state),
+            ("acc", &self.acc),
+            ("bands", &self.bands),
+            ("traces", &self.traces),
+            ("band_samples", &self.samples),
+        ]
+        .into_iter()
+    }
+}
+
+/// What the chunks of one run share while they run: the plan, the buffers, each entry point's
+/// pacer, the counts.
+struct Executor<'a, T> {
+    plan: &'a RunPlan,
+    dplan: &'a DispatchPlan<'a, T>,
+    bufs: &'a RunBuffers,
+    bind_group: &'a wgpu::BindGroup,
+    pacers: Vec<(PaceKey, Pacer)>,
+    stats: GpuStats,
+    progress: &'a Progress<'a>,
+}
+
+/// One chunk: cohort position `ci`'s lanes `specs`, the first of which is its lane `first`.
+struct Chunk<'a> {
+    ci: usize,
+    cohort: &'a Cohort,
+    specs: &'a [LaneSpec],
+    first: usize,
 }
 
 /// Writes one lane's per-lane values and initial states into the two slices.
