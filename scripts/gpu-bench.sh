@@ -16,7 +16,8 @@ if [ -z "$bin" ]; then
     cargo build --release --quiet
     bin=target/release/aptrial
     # equivalence on this adapter (fails, not skips, without one)
-    APTRIAL_REQUIRE_GPU=1 cargo test --release --quiet --test gpu --test shader
+    # (the integration tests are one binary, tests/suite: its gpu, shader, twins and pinned areas)
+    APTRIAL_REQUIRE_GPU=1 cargo test --release --quiet --test suite -- gpu:: shader:: twins:: pinned::
 fi
 "$bin" adapters
 
