@@ -8,39 +8,37 @@ use crate::metrics::bands::{GLUCOSE_BUCKETS, INSULIN_BUCKETS};
 use crate::sim::real::{Real, select};
 use crate::trial::limits::DAY_MIN;
 
-/// Fixed-size per-lane metric accumulators: counts of samples, shifted sums, risk sums, extremes.
-/// `metrics::LaneMetrics::from_acc` turns them into the clinical metrics.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Acc<T> {
-    /// Samples taken.
-    pub n: T,
-    /// Samples below 70, below 54, below 50, above 140, above 180, above 250 mg/dL.
-    pub below70: T,
-    pub below54: T,
-    pub below50: T,
-    pub above140: T,
-    pub above180: T,
-    pub above250: T,
-    /// Sum of (g − shift) and of (g − shift)².
-    pub s1: T,
-    pub s2: T,
-    /// Sums of the Kovatchev low and high risk r(g).
-    pub risk_lo: T,
-    pub risk_hi: T,
-    pub min: T,
-    pub max: T,
-    /// The consensus episodes ([`EPISODES`] order: below 54, below 70, above 250, above 180).
-    pub ep: [Episode<T>; EPISODES],
-    /// Over days of [`day_samples`] samples (the first from sample 0): Kovatchev's ADRR (the
-    /// current day's largest low and high risk r(g), the sum of the completed days' LR + HR and
-    /// their number), the current day's samples in 70-180 mg/dL and its samples (the daily TIR,
-    /// `metrics::days`).
-    pub day_lr: T,
-    pub day_hr: T,
-    pub adrr_sum: T,
-    pub days: T,
-    pub day_in: T,
-    pub day_n: T,
+crate::accumulators! {
+    /// Fixed-size per-lane metric accumulators: counts of samples, shifted sums, risk sums,
+    /// extremes, episode trackers, the day's values. `metrics::LaneMetrics::from_acc` turns them
+    /// into the clinical metrics. Declared once: the struct, [`ACC_NAMES`] (the GPU's accumulator
+    /// buffer and WGSL struct), the flat form ([`Acc::to_array`]) and the episode kinds follow.
+    scalars {
+        /// Samples taken.
+        n,
+        /// Samples below 70, below 54, below 50, above 140, above 180, above 250 mg/dL.
+        below70, below54, below50, above140, above180, above250,
+        /// Sum of (g − shift) and of (g − shift)².
+        s1, s2,
+        /// Sums of the Kovatchev low and high risk r(g).
+        risk_lo, risk_hi,
+        min, max,
+    }
+    /// The consensus episodes, in this order: (name in the metrics, threshold mg/dL, a sample
+    /// below the threshold is beyond it).
+    episodes ep {
+        0: "hypo54" (BELOW_54_MG_DL, true),
+        1: "hypo70" (BELOW_70_MG_DL, true),
+        2: "hyper250" (ABOVE_250_MG_DL, false),
+        3: "hyper180" (ABOVE_180_MG_DL, false),
+    }
+    days {
+        /// Over days of [`day_samples`] samples (the first from sample 0): Kovatchev's ADRR (the
+        /// current day's largest low and high risk r(g), the sum of the completed days' LR + HR
+        /// and their number), the current day's samples in 70-180 mg/dL and its samples (the
+        /// daily TIR, `metrics::days`).
+        day_lr, day_hr, adrr_sum, days, day_in, day_n,
+    }
 }
 
 /// One kind of glycaemic episode, tracked at each sample (the international consensus, Battelino
@@ -73,15 +71,6 @@ impl Episode<f64> {
     }
 }
 
-/// The episode kinds, in `Acc::ep` order: (name in the metrics, threshold mg/dL, a sample below the
-/// threshold is beyond it).
-pub const EPISODES: usize = 4;
-pub const EPISODE_KINDS: [(&str, f64, bool); EPISODES] = [
-    ("hypo54", BELOW_54_MG_DL, true),
-    ("hypo70", BELOW_70_MG_DL, true),
-    ("hyper250", ABOVE_250_MG_DL, false),
-    ("hyper180", ABOVE_180_MG_DL, false),
-];
 /// The fields of [`Episode`], in order.
 pub const EPISODE_NAMES: [&str; EPISODE_FIELDS] = ["state", "count", "inside"];
 /// Number of fields of [`Episode`].
@@ -137,47 +126,6 @@ pub const ACC_LAYOUT: [(&str, usize); ACC_FIELDS] = {
     a
 };
 
-/// Number of fields of [`Acc`], in declaration order (the engine stores them in that order).
-pub const ACC_FIELDS: usize = ACC_SCALARS + EPISODES * EPISODE_FIELDS + DAY_FIELDS;
-/// The fields of the metrics over days, after the episodes.
-pub const DAY_FIELDS: usize = 6;
-/// The scalar fields of [`Acc`] before its episodes.
-pub const ACC_SCALARS: usize = 13;
-/// The fields of [`Acc`] in declaration order, each episode's as `<kind>_<field>`: the order of
-/// `Acc::to_array` and of the GPU's accumulator buffer.
-pub const ACC_NAMES: [&str; ACC_FIELDS] = [
-    "n",
-    "below70",
-    "below54",
-    "below50",
-    "above140",
-    "above180",
-    "above250",
-    "s1",
-    "s2",
-    "risk_lo",
-    "risk_hi",
-    "min",
-    "max",
-    "hypo54_state",
-    "hypo54_count",
-    "hypo54_inside",
-    "hypo70_state",
-    "hypo70_count",
-    "hypo70_inside",
-    "hyper250_state",
-    "hyper250_count",
-    "hyper250_inside",
-    "hyper180_state",
-    "hyper180_count",
-    "hyper180_inside",
-    "day_lr",
-    "day_hr",
-    "adrr_sum",
-    "days",
-    "day_in",
-    "day_n",
-];
 /// States smaller than this in magnitude are set to 0 at each sample instant, on both backends:
 /// a gut emptying after the last meal would otherwise decay into subnormal numbers, which the CPU
 /// computes some hundred times slower (and a GPU flushes to zero on its own). Far below anything
@@ -324,109 +272,6 @@ pub fn band_buckets<T: Real>(u_bucket_scale: T, g: T, u: T) -> (u32, u32) {
 }
 
 impl<T: Copy> Acc<T> {
-    /// The accumulators in [`ACC_NAMES`] order.
-    #[inline(always)]
-    pub fn to_array(&self) -> [T; ACC_FIELDS] {
-        // written out (no index arithmetic), so the engine's per-lane loads and stores stay
-        // register moves in its vectorized loop
-        let [e0, e1, e2, e3] = self.ep;
-        [
-            self.n,
-            self.below70,
-            self.below54,
-            self.below50,
-            self.above140,
-            self.above180,
-            self.above250,
-            self.s1,
-            self.s2,
-            self.risk_lo,
-            self.risk_hi,
-            self.min,
-            self.max,
-            e0.state,
-            e0.count,
-            e0.inside,
-            e1.state,
-            e1.count,
-            e1.inside,
-            e2.state,
-            e2.count,
-            e2.inside,
-            e3.state,
-            e3.count,
-            e3.inside,
-            self.day_lr,
-            self.day_hr,
-            self.adrr_sum,
-            self.days,
-            self.day_in,
-            self.day_n,
-        ]
-    }
-
-    /// The inverse of [`Acc::to_array`].
-    #[inline(always)]
-    pub fn from_array(v: [T; ACC_FIELDS]) -> Self {
-        let [
-            n,
-            below70,
-            below54,
-            below50,
-            above140,
-            above180,
-            above250,
-            s1,
-            s2,
-            risk_lo,
-            risk_hi,
-            min,
-            max,
-            t0,
-            c0,
-            m0,
-            t1,
-            c1,
-            m1,
-            t2,
-            c2,
-            m2,
-            t3,
-            c3,
-            m3,
-            day_lr,
-            day_hr,
-            adrr_sum,
-            days,
-            day_in,
-            day_n,
-        ] = v;
-        let e = |state, count, inside| Episode { state, count, inside };
-        let ep = [e(t0, c0, m0), e(t1, c1, m1), e(t2, c2, m2), e(t3, c3, m3)];
-        Acc {
-            n,
-            below70,
-            below54,
-            below50,
-            above140,
-            above180,
-            above250,
-            s1,
-            s2,
-            risk_lo,
-            risk_hi,
-            min,
-            max,
-            ep,
-            day_lr,
-            day_hr,
-            adrr_sum,
-            days,
-            day_in,
-            day_n,
-        }
-    }
-
     /// Applies `f` to every accumulator (precision conversions).
     pub fn map<U: Copy>(&self, f: impl Fn(T) -> U) -> Acc<U> {
         Acc::from_array(self.to_array().map(f))

@@ -3,6 +3,7 @@
 //! GPU backend (`crate::backend::gpu`) consumes the same `Schedule`, `nominal`, `plant_values` and
 //! `initial_state`.
 
+mod acc_decl;
 pub mod circadian;
 pub mod dual;
 pub mod kernel;
