@@ -93,6 +93,9 @@ pub trait Part: 'static + Send + Sync {
     const FIELDS: &'static [&'static str];
     /// The WGSL module (`shaders/parts/<slot>/<kind>.wgsl`).
     const WGSL: &'static str;
+    /// Constants its WGSL uses, declared in its loop's module as `const NAME: R` with the
+    /// value `T::c` gives in the precision.
+    const WGSL_CONSTS: &'static [(&'static str, f64)] = &[];
     /// Whether its states are flushed to 0 below `kernel::FLUSH_BELOW` at each box check
     /// (`kernel::flush_value`; WGSL: the generated `<Slot>State_flush`): true for states that can
     /// decay towards 0 (an emptying gut, clearing insulin, an observer's error). A part whose

@@ -399,6 +399,9 @@ pub fn loop_layout<L: Loop>() -> LoopLayout {
             structs += &wgsl_struct::<St<$p>>(concat!($name, "State"));
             structs += &helpers::<St<$p>>(concat!($name, "State"), <$p as Part>::FLUSHED);
             structs += &<$p as Part>::wgsl_types();
+            for (name, v) in <$p as Part>::WGSL_CONSTS {
+                let _ = writeln!(structs, "const {name}: R = {};", lit(*v));
+            }
         }};
     }
     slot!(L::M, "Model");
@@ -571,7 +574,6 @@ pub fn prelude(p: Precision, lay: &LoopLayout) -> String {
         ("ABOVE_140_MG_DL", kernel::ABOVE_140_MG_DL),
         ("ABOVE_250_MG_DL", kernel::ABOVE_250_MG_DL),
         ("ACC_EXTREME", kernel::ACC_EXTREME),
-        ("MU_PER_UU", crate::parts::model::hovorka::MU_PER_UU),
         ("NO_MEAL_STEP", NO_MEAL_STEP),
     ];
     for (name, v) in consts {

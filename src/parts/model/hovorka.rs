@@ -372,6 +372,7 @@ impl Part for Hovorka {
     const ABOUT: &'static str = "Hovorka et al. 2004's glucose-insulin model (mean subject or a log-normal population)";
     const FIELDS: &'static [&'static str] = &["parameters", "weight_kg"];
     const WGSL: &'static str = include_str!("../../../shaders/parts/model/hovorka.wgsl");
+    const WGSL_CONSTS: &'static [(&'static str, f64)] = &[("MU_PER_UU", MU_PER_UU)];
     type File = HovorkaFile;
     type Config = HovorkaConfig;
     type Nominal<T: Elem> = HovorkaNominal<T>;
