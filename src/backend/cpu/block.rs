@@ -74,16 +74,18 @@ pub struct Block<T, const N: usize> {
     pub now: T,
 }
 
-impl<T: Real, const N: usize> Block<T, N> {
+impl<T: super::CpuReal, const N: usize> Block<T, N> {
     /// A block on the heap (some hundred kB: never built on the stack), reset.
     pub fn new() -> Box<Self> {
-        // SAFETY: every field is an array of f32/f64 (`CpuReal`), bool or u32, or one of them,
-        // for which all-zero bytes are a valid value (0.0, false, 0).
+        // SAFETY: every field is an array of T (f32 or f64: the only `CpuReal`s), bool or u32, or
+        // one of them, for which all-zero bytes are a valid value (0.0, false, 0).
         let mut b = unsafe { Box::<Self>::new_zeroed().assume_init() };
         b.reset();
         b
     }
+}
 
+impl<T: Real, const N: usize> Block<T, N> {
     /// Every row zero, then every lane alive with empty accumulators, no meal or bolus pending,
     /// inside the box, at circadian scale 1.
     pub fn reset(&mut self) {

@@ -395,7 +395,7 @@ impl Folded {
 }
 
 /// A precision the CPU backend runs, with the lanes of its blocks.
-pub trait CpuReal: Real + Uniform {
+pub trait CpuReal: Real + Uniform + sealed::Sealed {
     /// Lanes advanced together by one pass (a block): a multiple of every vector width (16 f32
     /// lanes in an AVX-512 register), 64 in f32 and 32 in f64, so that a row is 256 bytes and a
     /// block's rows stay in a 32 KiB L1 cache.
@@ -416,6 +416,13 @@ impl CpuReal for f64 {
     fn fold_blocks(x: &Blocks<'_>) -> CohortRun {
         fold_blocks::<f64, { <f64 as CpuReal>::BLOCK_LANES }>(x)
     }
+}
+
+mod sealed {
+    /// f32 and f64 only: a block is allocated zeroed (`Block::new`), valid for them.
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for f64 {}
 }
 
 /// What running a cohort's blocks needs.
