@@ -517,7 +517,11 @@ mod tests {
     #[test]
     fn check_box_flushes_the_flushed_parts_only() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/trials/compare/pid_cgm.toml");
-        let trial = Trial::load(std::path::Path::new(path), &crate::trial::Overrides::default()).unwrap();
+        let loaded = Trial::load(std::path::Path::new(path), &crate::trial::Overrides::default());
+        let trial = match loaded {
+            Ok(t) => t,
+            Err(e) => panic!("{e}"),
+        };
         const N: usize = <f64 as CpuReal>::BLOCK_LANES;
         let en = Engine::<f64, N>::new(&trial, &trial.cohorts[0]);
         let mut b = Block::<f64, N>::new();

@@ -228,7 +228,8 @@ mod tests {
         let grid = BandGrid::new(288);
         let rec = Recording { bands: false, traces: 0 };
         let c = Chunking::default();
-        assert_eq!(chunk_lanes(grid, &[100], &c, &rec, &f, Some(10)).unwrap(), 100usize.div_ceil(wg) * wg);
+        let cap = chunk_lanes(grid, &[100], &c, &rec, &f, Some(10));
+        assert!(matches!(cap, Ok(n) if n == 100usize.div_ceil(wg) * wg), "{cap:?}");
         let tiny = facts(8, true);
         assert!(matches!(chunk_lanes(grid, &[100], &c, &rec, &tiny, Some(10)), Err(GpuError::TooSmall { .. })));
     }
