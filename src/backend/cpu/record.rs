@@ -79,9 +79,12 @@ impl<'a, T: CpuReal, const N: usize> BlockRecorder<'a, T, N> {
 
     /// Before the sample's step: the state at the instant.
     pub fn before(&mut self, en: &Engine<'_, T, N>, b: &mut Block<T, N>) {
+        // with metrics on the sensor, metric_glucose has left the measurement in `ym` already
         en.metric_glucose(b);
         self.g = b.mg.0;
-        en.run(en.s.measure, &en.s.slot, b);
+        if !en.shared.engine.on_sensor {
+            en.run(en.s.measure, &en.s.slot, b);
+        }
         self.y = b.ym.0;
         self.alive = std::array::from_fn(|i| b.alive(i));
         if !self.traces.is_empty() {
