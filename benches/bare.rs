@@ -279,6 +279,8 @@ fn nominal_uniform(trial: &Trial) -> [f32; 36] {
 fn lanes(trial: &Trial) -> (Vec<f32>, Vec<f32>, usize, usize) {
     let c = &trial.cohorts[0];
     let Some(of) = c.parts.observer_feedback() else { panic!("scenario 2C runs the paper's controller") };
+    let aptrial::parts::registry::ModelSpec::Ivp(ivp) = &c.parts.model else { panic!("scenario 2C's plant is ivp") };
+    let env = trial.env(c);
     let specs = sampling::cohort(trial, c);
     let n = specs.len();
     let wg = 64;
@@ -286,13 +288,13 @@ fn lanes(trial: &Trial) -> (Vec<f32>, Vec<f32>, usize, usize) {
     let mut plant = vec![0f32; 7 * cap];
     let mut state = vec![0f32; 10 * cap];
     for (i, s) in specs.iter().enumerate() {
-        let p = Ivp::lane(trial, c, &aptrial::parts::NoParams {}, s);
+        let p = Ivp::lane(&env, ivp, s);
         for (j, v) in [p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6].iter().enumerate() {
             plant[j * cap + i] = *v as f32;
         }
-        let x = Ivp::initial(trial, c, &aptrial::parts::NoParams {}, s);
+        let x = Ivp::initial(&env, ivp, s);
         let h =
-            <aptrial::parts::controller::observer_feedback::ObserverFeedback as Controller>::initial(c, of, s, x.x1);
+            <aptrial::parts::controller::observer_feedback::ObserverFeedback as Controller>::initial(&env, of, s, x.x1);
         for (j, v) in [x.x1, x.x2, x.x3, x.x4, x.d1, x.d2, h.h1, h.h2, h.h3, h.h4].iter().enumerate() {
             state[j * cap + i] = *v as f32;
         }

@@ -37,13 +37,13 @@ HEAD = re.sub(r"^# .*\n", "", HEAD, flags=re.M)
 
 
 def cohort_base(c):
-    """The cohort table up to its controller's keys."""
-    return "[[cohorts]]" + c.split("observer_gains")[0].rstrip() + "\n"
+    """The cohort table up to its controller's table."""
+    return "[[cohorts]]" + c.split("[cohorts.controller]")[0].rstrip() + "\n"
 
 
 def basal_uu_per_min():
     out = subprocess.run([BIN, "validate", os.path.join(ROOT, "trials", "scenario2c.toml")], capture_output=True, check=True)
-    return [c["operating_point"]["u_b"] for c in json.loads(out.stdout)["cohorts"]]
+    return [c["parts"]["controller"]["model"]["operating_point"]["u_b"] for c in json.loads(out.stdout)["cohorts"]]
 
 
 def pid_table(kp, ki, kd):
@@ -96,6 +96,7 @@ def main():
                 f"# variability, meals), the {ctl} controller, the {dev} sensor and pump. README, \"Comparing controllers\".\n"
                 + head + "\n" + body
             )
+            text = re.sub(r"\n{3,}", "\n\n", text)
             open(os.path.join(ROOT, "trials", "compare", name + ".toml"), "w").write(text)
             print("wrote", name)
 

@@ -22,7 +22,6 @@ pub mod identify;
 pub mod interrupt;
 pub mod merge;
 pub mod metrics;
-pub mod model;
 pub mod parts;
 pub mod report;
 pub mod run;

@@ -2,8 +2,8 @@
 //! nominal parameters) and the largest dt for which classical RK4 keeps every decaying mode
 //! decaying.
 
-use crate::model::{OperatingPoint, Params};
 use crate::parts::controller::observer_feedback::{ObserverFeedback, ObserverNominal};
+use crate::parts::model::ivp::params::{OperatingPoint, Params};
 use crate::parts::model::ivp::{Ivp, IvpLane, IvpNominal};
 use crate::parts::pump::ideal::{IdealPump, IdealPumpNominal};
 use crate::parts::registry::{self, WithLoop};
@@ -153,20 +153,22 @@ struct CohortRk4<'a> {
 impl WithLoop for CohortRk4<'_> {
     type Out = Option<Rk4Limit>;
     fn call<L: Loop>(self, cfg: Configs<'_, L>) -> Option<Rk4Limit> {
-        let (trial, c) = (self.trial, self.c);
-        let spec = LaneSpec { index: 0, patient: 0, params: c.nominal, x0: c.operating_point.x };
-        let ml = L::M::lane(trial, c, cfg.model, &spec);
-        let ms = L::M::operating_state(c, cfg.model, &ml);
-        let ss = L::S::initial(trial, c, cfg.sensor, &spec, L::M::glucose(&ms));
+        let env = self.trial.env(self.c);
+        let d = self.c.parts.draws();
+        let params = d.nominal.unwrap_or_else(|| Params::from_array([0.0; 8]));
+        let spec = LaneSpec { index: 0, patient: 0, params, x0: d.initial.map(|x| x.nominal()) };
+        let ml = L::M::lane(&env, cfg.model, &spec);
+        let ms = L::M::operating_state(&env, cfg.model, &ml);
+        let ss = L::S::initial(&env, cfg.sensor, &spec, L::M::glucose(&ms));
         let mut z0 = fields::to_vec(&ms);
-        z0.extend(fields::to_vec(&L::C::operating_state(c, cfg.controller)));
-        let n = Nominals::<f64, L>::new(trial, c, cfg);
+        z0.extend(fields::to_vec(&L::C::operating_state(&env, cfg.controller)));
+        let n = Nominals::<f64, L>::new(&env, cfg);
         let j = loop_jacobian::<L>(
             &n,
             &ml,
-            &L::S::lane(trial, c, cfg.sensor, &spec),
+            &L::S::lane(&env, cfg.sensor, &spec),
             &ss,
-            &L::C::lane(trial, c, cfg.controller, &spec),
+            &L::C::lane(&env, cfg.controller, &spec),
             &z0,
         );
         let scale: Vec<f64> = z0.iter().map(|v| if v.abs() > 0.0 { v.abs() } else { 1.0 }).collect();
@@ -179,9 +181,10 @@ pub type PaperLoop = (Ivp, IdealSensor, IdealPump, ObserverFeedback);
 
 /// Cohort `c`'s nominal values as the paper's loop (None when its controller is another).
 pub fn paper_nominals(trial: &Trial, c: &Cohort) -> Option<Nominals<f64, PaperLoop>> {
+    let crate::parts::registry::ModelSpec::Ivp(plant) = &c.parts.model else { return None };
     let (none, of) = (crate::parts::NoParams {}, c.parts.observer_feedback()?);
-    let cfg = Configs::<PaperLoop> { model: &none, sensor: &none, pump: &none, controller: of };
-    Some(Nominals::new(trial, c, cfg))
+    let cfg = Configs::<PaperLoop> { model: plant, sensor: &none, pump: &none, controller: of };
+    Some(Nominals::new(&trial.env(c), cfg))
 }
 
 /// The continuous closed loop's Jacobian at `z0` (the model's states, then the controller's),

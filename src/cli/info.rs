@@ -2,7 +2,7 @@
 
 use crate::Error;
 use crate::error::Result;
-use crate::trial::subjects;
+use crate::parts::model::ivp::subjects;
 use crate::trial::{Overrides, Trial};
 use std::path::PathBuf;
 
@@ -37,13 +37,16 @@ pub(super) fn cmd_study(path: PathBuf, out: Option<PathBuf>, engine: &super::Eng
 pub(super) fn cmd_validate(trial: PathBuf) -> Result<()> {
     let t = Trial::load(&trial, &Overrides::default()).map_err(Error::from)?;
     println!("{}", super::json(&t)?);
+    for w in &t.warnings {
+        eprintln!("warning: {w}");
+    }
     for c in &t.cohorts {
         eprintln!(
-            "{}: cohort {} ({}): basal {:.3} U/h at {} mg/dL; RK4 needs dt <= {:.4} min (mode {} /min){}",
+            "{}: cohort {} ({}): basal {} U/h at {} mg/dL; RK4 needs dt <= {:.4} min (mode {} /min){}",
             trial.display(),
             c.index,
             c.label,
-            c.operating_point.basal_u_per_h(),
+            c.basal_text(),
             c.target_mg_dl,
             c.rk4.max_dt_min,
             c.rk4.fastest,

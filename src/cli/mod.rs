@@ -342,7 +342,7 @@ pub fn parse_range(s: &str) -> Result<(f64, f64), String> {
     let (a, b) = s.split_once(',').ok_or_else(|| format!("expected LO,HI in mg/dL, found `{s}`"))?;
     let lo: f64 = a.trim().parse().map_err(|_| format!("`{a}` is not a number"))?;
     let hi: f64 = b.trim().parse().map_err(|_| format!("`{b}` is not a number"))?;
-    let max = crate::model::GLUCOSE_MAX_MG_DL;
+    let max = crate::parts::units::GLUCOSE_MAX_MG_DL;
     if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi && hi <= max) {
         return Err(format!(
             "expected 0 < LO < HI <= {max}, found {},{}",

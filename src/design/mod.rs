@@ -13,8 +13,8 @@ use crate::analysis::contraction::{
 };
 use crate::analysis::stability;
 use crate::error::Result;
-use crate::model::Params;
 use crate::parts::controller::observer_feedback::ObserverFeedbackConfig;
+use crate::parts::model::ivp::params::Params;
 use crate::parts::registry::ControllerSpec;
 use crate::run::{self, Backend, Engine, RunOptions};
 use crate::sim::Precision;
@@ -182,17 +182,19 @@ fn simulate(
 ) -> Result<(f64, Option<Tuning>)> {
     let mut t = trial.clone();
     let mut c = t.cohorts[ci].clone();
-    let certificate = c.parts.observer_feedback().and_then(|of| of.certificate.clone());
-    c.parts.controller = ControllerSpec::ObserverFeedback(ObserverFeedbackConfig {
+    let of = crate::analysis::contraction::gains(trial, &c)?;
+    let (certificate, model) = (of.certificate.clone(), of.model);
+    c.parts.controller = ControllerSpec::ObserverFeedback(Box::new(ObserverFeedbackConfig {
         observer_gains: l,
         controller_gains: k,
         certificate,
-    });
+        model,
+    }));
     c.lanes = lanes;
     c.index = 0;
     let lin = stability::Linearization {
-        nominal: c.nominal,
-        op: c.operating_point,
+        nominal: model.nominal,
+        op: model.operating_point,
         inv_tmax: 1.0 / t.meal_model.tmax_min,
         l,
         k,
@@ -237,8 +239,7 @@ pub fn trial(
     let seed = if trial.seed == TUNING_SEED { TUNING_SEED + 1 } else { TUNING_SEED };
     let mut out = Vec::new();
     for (ci, c) in trial.cohorts.iter().enumerate() {
-        crate::analysis::contraction::gains(trial, c)?;
-        let p = &c.nominal;
+        let p = &crate::analysis::contraction::gains(trial, c)?.model.nominal;
         let observers: Vec<(f64, Designed)> =
             OBSERVER_GAIN_BOUNDS.iter().filter_map(|&rho| observer(p, g, rho).map(|d| (rho, d))).collect();
         let max_rate = controller_max_rate(p, c.u_max_u_per_h, g).unwrap_or(0.0);
@@ -348,7 +349,9 @@ pub fn rewrite(text: &str, designs: &[CohortDesign]) -> String {
 pub fn rewrite_gains(text: &str, gains: &[Option<NewGains>]) -> String {
     let fmt = |v: &[f64; 4]| format!("[{}]", v.iter().map(|x| format!("{x:e}")).collect::<Vec<_>>().join(", "));
     let mut out = String::with_capacity(text.len() + 512);
-    let mut cohort: Option<usize> = None;
+    // the last [[cohorts]] table's index, and whether the line is in its gains' table (the
+    // cohort's own, or its [cohorts.controller])
+    let (mut cohort, mut in_gains): (Option<usize>, bool) = (None, false);
     let mut pending: Option<String> = None;
     let flush = |out: &mut String, pending: &mut Option<String>| {
         if let Some(line) = pending.take() {
@@ -359,9 +362,15 @@ pub fn rewrite_gains(text: &str, gains: &[Option<NewGains>]) -> String {
         let t = line.trim_start();
         if t.starts_with('[') {
             flush(&mut out, &mut pending);
-            cohort = if t.starts_with("[[cohorts]]") { Some(cohort.map_or(0, |c| c + 1)) } else { None };
+            let header = t.split('#').next().unwrap_or(t).trim();
+            if header == "[[cohorts]]" {
+                cohort = Some(cohort.map_or(0, |c| c + 1));
+            } else if !header.starts_with("[cohorts.") {
+                cohort = None;
+            }
+            in_gains = header == "[[cohorts]]" || header == "[cohorts.controller]";
         }
-        if let Some(c) = cohort.and_then(|ci| gains.get(ci)).and_then(Option::as_ref) {
+        if let Some(c) = cohort.filter(|_| in_gains).and_then(|ci| gains.get(ci)).and_then(Option::as_ref) {
             if t.starts_with("observer_gains") {
                 out.push_str(&format!("observer_gains = {}\n", fmt(&c.observer_gains)));
                 continue;

@@ -12,13 +12,15 @@
 
 pub mod cohorts;
 
-use crate::model::{MG_PER_G, Params, UU_PER_MIN_PER_U_PER_H};
+use crate::parts::units::{MG_PER_G, UU_PER_MIN_PER_U_PER_H};
+
+use crate::parts::env::MealModel;
 use crate::parts::model::hovorka::{self, Hovorka, HovorkaParams};
+use crate::parts::model::ivp::params::Params;
 use crate::parts::model::ivp::{Ivp, IvpLane, IvpNominal, IvpState};
 use crate::parts::{Grid, Model};
 use crate::sim::dual::{self, Dual};
 use crate::sim::real::Real;
-use crate::trial::MealModel;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 

@@ -8,19 +8,21 @@
 //! `registry` names the kinds a trial file may choose and reaches the code generic over them.
 
 pub mod controller;
+pub mod env;
 pub mod fields;
 pub mod model;
 pub mod pump;
 pub mod registry;
 pub mod sensor;
+pub mod units;
 
+pub use env::Env;
 pub use fields::{Empty, Fields};
 
 use crate::error::TrialError;
 use crate::parts::fields::Elem;
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
-use crate::trial::{Cohort, Trial};
 
 /// The step constants every part's RK4 uses.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -47,13 +49,19 @@ pub struct PartCx<'a> {
     /// controller keys trial files wrote before parts).
     pub table: String,
     pub env: PartEnv,
+    /// The controller's own model, for a controller's `resolve` (`controller::model`): the one
+    /// its table names, or the plant's when the plant is the IVP model.
+    pub design: Option<&'a controller::model::ControllerModel>,
 }
 
 /// What a part's checks may need of the trial and cohort around it.
 #[derive(Clone, Copy, Debug)]
 pub struct PartEnv {
+    /// The cohort's index (its fields are `cohorts[<index>].…`).
+    pub cohort: usize,
     pub dt_min: f64,
     pub control_period_min: f64,
+    pub target_mg_dl: f64,
     /// The cohort's pump maximum.
     pub u_max_u_per_h: f64,
 }
@@ -65,6 +73,38 @@ impl PartCx<'_> {
 
     pub fn err(&self, field: &str, message: impl Into<String>) -> TrialError {
         self.check.err(self.field(field), message)
+    }
+
+    /// An error of a field of the cohort's own table (`cohorts[0].target_mg_dl`).
+    pub fn cohort_err(&self, field: &str, message: impl Into<String>) -> TrialError {
+        self.check.err(format!("cohorts[{}].{field}", self.env.cohort), message)
+    }
+
+    /// The controller's own model, which it needs (`controller::model`).
+    pub fn controller_model(&self) -> Result<controller::model::ControllerModel, TrialError> {
+        self.design.copied().ok_or_else(|| {
+            self.err(
+                "model",
+                "expected `model = { subject = … }` or `model = { params = { … } }`: this controller runs an IVP \
+                 model of the patient (the plant's when the plant is `ivp`)",
+            )
+        })
+    }
+
+    /// The controller's basal infusion (µU/min): `rate_u_per_h` (field `field`) when given,
+    /// else its model's basal at the target.
+    pub fn basal_uu_per_min(&self, field: &str, rate_u_per_h: Option<f64>) -> Result<f64, TrialError> {
+        match (rate_u_per_h, self.design) {
+            (Some(r), _) => Ok(r * units::UU_PER_MIN_PER_U_PER_H),
+            (None, Some(m)) => Ok(m.operating_point.u_b),
+            (None, None) => Err(self.err(
+                field,
+                format!(
+                    "expected `{field}`, or a model for the controller to take its basal rate from \
+                     (`model = {{ subject = … }}` in this table; the plant's when the plant is `ivp`)"
+                ),
+            )),
+        }
     }
 
     pub fn finite_abs(&self, field: &str, v: f64, max: f64) -> Result<f64, TrialError> {
@@ -123,12 +163,15 @@ pub trait Model: Part {
     /// The trace columns of its state's values, in their order (traces.csv, after the sensor's
     /// reading): every state is traced, so the true states stand beside a controller's estimates.
     const TRACE: &'static [&'static str];
-    fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
-    fn lane(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec) -> Self::Lane<f64>;
-    fn initial(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec) -> Self::State<f64>;
+    fn nominal(env: &Env, cfg: &Self::Config) -> Self::Nominal<f64>;
+    fn lane(env: &Env, cfg: &Self::Config, spec: &LaneSpec) -> Self::Lane<f64>;
+    fn initial(env: &Env, cfg: &Self::Config, spec: &LaneSpec) -> Self::State<f64>;
     /// The state at the cohort's operating point (no meal) of a lane with values `lane`: where
     /// the loop is linearized.
-    fn operating_state(c: &Cohort, cfg: &Self::Config, lane: &Self::Lane<f64>) -> Self::State<f64>;
+    fn operating_state(env: &Env, cfg: &Self::Config, lane: &Self::Lane<f64>) -> Self::State<f64>;
+    /// What a lane's description in the IVP model's terms (lanes.csv's input columns, the
+    /// stream `sim::sampling` draws) is drawn from.
+    fn draws(cfg: &Self::Config) -> model::Draws;
     /// Plasma glucose, mg/dL.
     fn glucose<T: Real>(s: &Self::State<T>) -> T;
     /// Adds `grams` of carbohydrate where `alive`.
@@ -154,16 +197,16 @@ pub trait Sensor: Part {
     /// Whether it takes readings at instants of its own ([`Sensor::read`]); the engines compile
     /// the reading pass only for sensors that do.
     const READS: bool = false;
-    fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
-    fn lane(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec) -> Self::Lane<f64>;
-    fn initial(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec, glucose: f64) -> Self::State<f64>;
+    fn nominal(env: &Env, cfg: &Self::Config) -> Self::Nominal<f64>;
+    fn lane(env: &Env, cfg: &Self::Config, spec: &LaneSpec) -> Self::Lane<f64>;
+    fn initial(env: &Env, cfg: &Self::Config, spec: &LaneSpec, glucose: f64) -> Self::State<f64>;
     /// Steps between two readings (a reading at every multiple), 0 for a sensor that does not
     /// read. `resolve` has checked that it is a whole number of steps.
-    fn read_every(_trial: &Trial, _cfg: &Self::Config) -> usize {
+    fn read_every(_env: &Env, _cfg: &Self::Config) -> usize {
         0
     }
     /// Readings between two random draws (a draw at reading 0, `draw_every`, …).
-    fn draw_every(_trial: &Trial, _cfg: &Self::Config) -> usize {
+    fn draw_every(_env: &Env, _cfg: &Self::Config) -> usize {
         1
     }
     /// A reading, at a reading instant (before that step's sample and control). At a draw instant
@@ -189,9 +232,9 @@ pub trait Sensor: Part {
 
 /// An insulin pump: the infusion delivered for a command.
 pub trait Pump: Part {
-    fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
-    fn lane(trial: &Trial, c: &Cohort, spec: &LaneSpec) -> Self::Lane<f64>;
-    fn initial(c: &Cohort, spec: &LaneSpec) -> Self::State<f64>;
+    fn nominal(env: &Env, cfg: &Self::Config) -> Self::Nominal<f64>;
+    fn lane(env: &Env, spec: &LaneSpec) -> Self::Lane<f64>;
+    fn initial(env: &Env, spec: &LaneSpec) -> Self::State<f64>;
     /// The infusion (µU/min) delivered over the control period for `command` (µU/min).
     fn deliver<T: Real>(n: &Self::Nominal<T>, p: &Self::Lane<T>, s: &Self::State<T>, command: T) -> T;
     /// The state after a control instant at which `command` was given and `u` delivered (a pump
@@ -211,12 +254,16 @@ pub trait Pump: Part {
 pub trait Controller: Part {
     /// The traces.csv column of each of its states (name and unit), in `State` order.
     const TRACE: &'static [&'static str];
-    fn nominal(trial: &Trial, c: &Cohort, cfg: &Self::Config) -> Self::Nominal<f64>;
-    fn lane(trial: &Trial, c: &Cohort, cfg: &Self::Config, spec: &LaneSpec) -> Self::Lane<f64>;
+    fn nominal(env: &Env, cfg: &Self::Config) -> Self::Nominal<f64>;
+    fn lane(env: &Env, cfg: &Self::Config, spec: &LaneSpec) -> Self::Lane<f64>;
     /// The state at t = 0 given the first measurement `y0`.
-    fn initial(c: &Cohort, cfg: &Self::Config, spec: &LaneSpec, y0: f64) -> Self::State<f64>;
+    fn initial(env: &Env, cfg: &Self::Config, spec: &LaneSpec, y0: f64) -> Self::State<f64>;
     /// Its steady state with the model at the operating point: where the loop is linearized.
-    fn operating_state(c: &Cohort, cfg: &Self::Config) -> Self::State<f64>;
+    fn operating_state(env: &Env, cfg: &Self::Config) -> Self::State<f64>;
+    /// The IVP model it was designed on, if it carries one (`controller::model`).
+    fn model(_cfg: &Self::Config) -> Option<&controller::model::ControllerModel> {
+        None
+    }
     /// Whether it gives boluses at announced meals ([`Controller::bolus`]).
     const BOLUS: bool = false;
     /// The command (µU/min) at a control instant with measurement `y` (mg/dL).
@@ -280,12 +327,12 @@ pub struct Nominals<T: Elem, L: Loop> {
 }
 
 impl<L: Loop> Nominals<f64, L> {
-    pub fn new(trial: &Trial, c: &Cohort, cfg: Configs<'_, L>) -> Self {
+    pub fn new(env: &Env, cfg: Configs<'_, L>) -> Self {
         Nominals {
-            model: L::M::nominal(trial, c, cfg.model),
-            sensor: L::S::nominal(trial, c, cfg.sensor),
-            pump: L::P::nominal(trial, c, cfg.pump),
-            controller: L::C::nominal(trial, c, cfg.controller),
+            model: L::M::nominal(env, cfg.model),
+            sensor: L::S::nominal(env, cfg.sensor),
+            pump: L::P::nominal(env, cfg.pump),
+            controller: L::C::nominal(env, cfg.controller),
         }
     }
 

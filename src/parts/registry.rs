@@ -33,6 +33,33 @@ impl Parts {
         format!("{}/{}/{}/{}", self.model.kind(), self.sensor.kind(), self.pump.kind(), self.controller.kind())
     }
 
+    /// The built-in subject of the plant when it is the IVP model, else of the controller's model.
+    pub fn subject(&self) -> Option<u32> {
+        match &self.model {
+            ModelSpec::Ivp(cfg) => cfg.subject,
+            _ => self.controller.model().and_then(|m| m.subject),
+        }
+    }
+
+    /// What the lanes' descriptions in the IVP model's terms are drawn from (`Model::draws`);
+    /// a plant that is not the IVP model is described by the controller's model (zeros without
+    /// one).
+    pub fn draws(&self) -> super::model::Draws {
+        struct Of;
+        impl VisitModel<'_> for Of {
+            type Out = super::model::Draws;
+            fn visit<X: Model>(self, cfg: &X::Config) -> Self::Out {
+                X::draws(cfg)
+            }
+        }
+        let mut d = self.model.visit(Of);
+        if d.nominal.is_none() {
+            let zero = super::model::ivp::params::Params::from_array([0.0; 8]);
+            d.nominal = Some(self.controller.model().map_or(zero, |m| m.nominal));
+        }
+        d
+    }
+
     /// The paper's controller with a gain set per group of lanes, when the cohort uses it.
     pub fn observer_sets(&self) -> Option<&super::controller::observer_feedback_sets::SetsConfig> {
         match &self.controller {
@@ -69,6 +96,10 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
     let before = text.get(..offset.min(text.len()))?;
     let line_start = before.rfind('\n').map_or(0, |i| i + 1);
     let line = text[line_start..].lines().next().unwrap_or("");
+    // an error in a sub-table's value may point at its `[a.b]` header: that is the key
+    if let Some(h) = line.trim().strip_prefix('[').and_then(|r| r.strip_suffix(']')) {
+        return Some(h.trim().to_string());
+    }
     let key = line.split_once('=').map(|(k, _)| k.trim().to_string()).filter(|k| !k.is_empty())?;
     let header = before[..line_start]
         .lines()
@@ -147,10 +178,11 @@ macro_rules! registry {
                 fn visit<X: $trait>(self, cfg: &'a <X as Part>::Config) -> Self::Out;
             }
 
+            /// Boxed: the kinds' parameters differ in size by hundreds of bytes.
             #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
             #[serde(tag = "kind", rename_all = "snake_case")]
             pub enum $spec {
-                $($v(<$t as Part>::Config),)+
+                $($v(Box<<$t as Part>::Config>),)+
             }
 
             impl $spec {
@@ -178,7 +210,7 @@ macro_rules! registry {
                     check_keys(cx, $name, &kind, &table, Self::FIELDS)?;
                     $(
                         if kind == <$t as Part>::KIND {
-                            return Ok(Self::$v(parse::<$t>(cx, table)?));
+                            return Ok(Self::$v(Box::new(parse::<$t>(cx, table)?)));
                         }
                     )+
                     Err(cx.err("kind", format!("no {} kind `{kind}`", $name)))
@@ -209,6 +241,18 @@ registry! {
 }
 
 impl ControllerSpec {
+    /// The IVP model the controller carries (`Controller::model`).
+    pub fn model(&self) -> Option<&super::controller::model::ControllerModel> {
+        struct Of;
+        impl<'a> VisitController<'a> for Of {
+            type Out = Option<&'a super::controller::model::ControllerModel>;
+            fn visit<X: Controller>(self, cfg: &'a X::Config) -> Self::Out {
+                X::model(cfg)
+            }
+        }
+        self.visit(Of)
+    }
+
     /// Whether the controller doses for announced meals (`Controller::BOLUS`).
     pub fn uses_announcements(&self) -> bool {
         struct Bolus;

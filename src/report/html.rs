@@ -4,7 +4,7 @@
 //! drawn figures, so `aptrial report DIR` and `aptrial run --report` write the same page.
 
 use crate::metrics::{CvgaZone, METRIC_NAMES, idx};
-use crate::model::PARAM_NAMES;
+use crate::parts::model::ivp::params::PARAM_NAMES;
 use crate::report::plots::Figure;
 use crate::report::summary::{CohortSummary, Summary};
 use crate::report::terminal::ROWS;
@@ -176,12 +176,19 @@ fn part_kinds(t: &Trial) -> String {
 
 /// The resolved settings; `results` holds each cohort's certificate check.
 fn settings(h: &mut String, t: &Trial, results: &[CohortSummary]) {
-    let variability: Vec<String> = PARAM_NAMES
-        .iter()
-        .zip(t.variability.to_array())
-        .filter(|(_, x)| *x != 0.0)
-        .map(|(k, x)| format!("{} {}", esc(k), num(x)))
-        .collect();
+    let mut variability: Vec<String> = Vec::new();
+    for c in &t.cohorts {
+        let d = c.parts.draws();
+        let of: Vec<String> = PARAM_NAMES
+            .iter()
+            .zip(d.half)
+            .filter(|(_, x)| *x != 0.0)
+            .map(|(k, x)| format!("{} {}", esc(k), num(x)))
+            .collect();
+        if !of.is_empty() {
+            variability.push(format!("{}: {}", esc(&c.label), of.join(", ")));
+        }
+    }
     let mut meals: Vec<String> = t.meals.iter().map(|m| format!("{}: {}", num(m.time_min), num(m.carbs_g))).collect();
     meals.extend(
         t.meal_plan.iter().map(|m| format!("daily {} ± {}: {}", num(m.time_min), num(m.max_shift_min), num(m.carbs_g))),
@@ -202,7 +209,7 @@ fn settings(h: &mut String, t: &Trial, results: &[CohortSummary]) {
         num(t.meal_model.bioavailability),
         num(t.meal_model.tmax_min),
         meals.join("; "),
-        variability.join(", "),
+        variability.join("; "),
         esc(&part_kinds(t)),
     );
     h.push_str(
@@ -219,11 +226,11 @@ fn settings(h: &mut String, t: &Trial, results: &[CohortSummary]) {
         let gains = |g: Option<&[f64; 4]>| g.map_or_else(|| "–".to_string(), |g| list(g));
         let _ = writeln!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{:.3}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             esc(&c.label),
             c.lanes,
             num(c.target_mg_dl),
-            c.operating_point.basal_u_per_h(),
+            c.basal_text(),
             num(c.u_max_u_per_h),
             gains(of.map(|o| &o.observer_gains)),
             gains(of.map(|o| &o.controller_gains)),

@@ -7,7 +7,7 @@
 use crate::error::Result;
 use crate::metrics::bands::{BAND_PERCENTILES, CohortBands, insulin_bucket_u_per_h};
 use crate::metrics::{LaneMetrics, METRIC_NAMES};
-use crate::model::UU_PER_MIN_PER_U_PER_H;
+use crate::parts::units::UU_PER_MIN_PER_U_PER_H;
 use crate::report::text;
 use crate::run::{CohortResult, RunResult};
 use crate::sim::LaneOutcome;
@@ -243,7 +243,7 @@ pub fn write_traces_csv<W: Write>(trial: &Trial, res: &RunResult, mut w: W) -> s
 }
 
 pub fn subject_name(c: &crate::trial::Cohort) -> String {
-    c.subject.map_or_else(|| "inline".to_string(), |s| s.to_string())
+    c.subject().map_or_else(|| "inline".to_string(), |s| s.to_string())
 }
 
 pub use crate::report::files::FileWriter;

@@ -96,7 +96,7 @@ impl CohortSummary {
         CohortSummary {
             index: c.index,
             label: c.label.clone(),
-            subject: c.subject,
+            subject: c.subject(),
             reference: comparisons(trial, c.index, &stats),
             stats,
             diverged_lanes,

@@ -124,13 +124,13 @@ pub fn tables_of(doc: &crate::report::summary::Summary) -> String {
         let st = &r.stats;
         let _ = writeln!(
             s,
-            "\n{} (cohort {}): {} lanes, {} diverged; target {} mg/dL, basal {:.3} U/h, pump max {} U/h",
+            "\n{} (cohort {}): {} lanes, {} diverged; target {} mg/dL, basal {} U/h, pump max {} U/h",
             c.label,
             c.index,
             st.lanes,
             st.diverged,
             c.target_mg_dl,
-            c.operating_point.basal_u_per_h(),
+            c.basal_text(),
             c.u_max_u_per_h
         );
         if let Some(line) = certificate_line(c, r.certificate_check.as_ref()) {

@@ -2,7 +2,8 @@
 //! (seed, cohort index, lane index): lane k is the same whatever the lane or thread count. (The
 //! lane index is its patient's, `Cohort::patient`, where a cohort's lanes repeat its patients.)
 
-use crate::model::Params;
+use crate::parts::model::Draws;
+use crate::parts::model::ivp::params::Params;
 use crate::trial::{Cohort, Trial};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -39,14 +40,18 @@ fn uniform01(rng: &mut ChaCha8Rng) -> f64 {
     (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
-/// Lane `lane` of cohort `c`. Always draws 8 parameter factors then 4 initial values, in
-/// `model::PARAM_NAMES` and x1..x4 order, whether or not they vary, so adding variability to one
-/// parameter does not reshuffle the others.
+/// Lane `lane` of cohort `c`, from what its model draws (`Parts::draws`). Always draws 8
+/// parameter factors then 4 initial values, in `PARAM_NAMES` and x1..x4 order, whether or not
+/// they vary, so adding variability to one parameter does not reshuffle the others.
 pub fn lane(trial: &Trial, c: &Cohort, lane: usize) -> LaneSpec {
+    lane_of(trial.seed, c, &c.parts.draws(), lane)
+}
+
+fn lane_of(seed: u64, c: &Cohort, d: &Draws, lane: usize) -> LaneSpec {
     let patient = c.patient(lane);
-    let mut rng = stream(trial.seed, c.index, patient);
-    let nominal = c.nominal.to_array();
-    let half = trial.variability.to_array();
+    let mut rng = stream(seed, c.index, patient);
+    let nominal = d.nominal.map_or([0.0; 8], |p| p.to_array());
+    let half = d.half;
     let mut p = [0.0; 8];
     for j in 0..8 {
         let u = uniform01(&mut rng);
@@ -54,7 +59,7 @@ pub fn lane(trial: &Trial, c: &Cohort, lane: usize) -> LaneSpec {
     }
     let mut x0 = [0.0; 4];
     for (j, x) in x0.iter_mut().enumerate() {
-        *x = c.initial[j].at(uniform01(&mut rng));
+        *x = d.initial[j].at(uniform01(&mut rng));
     }
     LaneSpec { index: lane, patient, params: Params::from_array(p), x0 }
 }
@@ -67,5 +72,6 @@ pub fn cohort(trial: &Trial, c: &Cohort) -> Vec<LaneSpec> {
 /// Lanes `range` of cohort `c` (a shard's slice), in lane order (in parallel). The engines take
 /// such a run of consecutive lanes: its first spec's index is the slice's first lane.
 pub fn lanes(trial: &Trial, c: &Cohort, range: std::ops::Range<usize>) -> Vec<LaneSpec> {
-    range.into_par_iter().map(|k| lane(trial, c, k)).collect()
+    let d = c.parts.draws();
+    range.into_par_iter().map(|k| lane_of(trial.seed, c, &d, k)).collect()
 }

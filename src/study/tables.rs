@@ -191,7 +191,12 @@ fn unpaired_because(sa: &Summary, sb: &Summary, la: &[Lanes], lb: &[Lanes]) -> O
         }
         let (ma, mb) = (&sa.trial.cohorts[j].parts.model, &sb.trial.cohorts[j].parts.model);
         if ma != mb {
-            return Some(format!("cohort {j}'s plants differ ({} and {}, or their parameters)", ma.kind(), mb.kind()));
+            let how = if ma.kind() == mb.kind() {
+                format!("both {}, with different parameters, variability or initial states", ma.kind())
+            } else {
+                format!("{} and {}", ma.kind(), mb.kind())
+            };
+            return Some(format!("cohort {j}'s plants differ ({how})"));
         }
         if x.lane != y.lane {
             return Some(format!("cohort {j} has {} and {} lanes", x.lane.len(), y.lane.len()));

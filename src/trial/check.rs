@@ -6,6 +6,7 @@ use crate::error::{TrialError, num};
 use std::path::Path;
 
 /// The checks every trial field goes through, each naming the file and the field it rejects.
+#[derive(Clone, Copy)]
 pub struct Ctx<'a> {
     pub path: &'a Path,
 }

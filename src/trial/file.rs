@@ -2,9 +2,8 @@
 //! rejected. `resolve` turns them into a validated [`super::Trial`]; `trials/README.md` documents
 //! every field.
 
-use serde::de::{self, MapAccess, Visitor};
+use serde::de;
 use serde::{Deserialize, Deserializer};
-use std::fmt;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -26,10 +25,10 @@ pub struct TrialFile {
     pub meal_plan: Vec<PlanMealFile>,
     /// The daily profile of insulin sensitivity (`trial::circadian`).
     pub circadian: Option<super::circadian::CircadianFile>,
-    #[serde(default)]
-    pub initial: InitialFile,
-    #[serde(default)]
-    pub variability: VariabilityFile,
+    /// The layout before each model owned its table: `[initial]` and `[variability]` for every
+    /// cohort. Read only by `upgrade`, which moves them into the cohorts' tables.
+    pub initial: Option<toml::Table>,
+    pub variability: Option<toml::Table>,
     pub cohorts: Vec<CohortFile>,
     pub reference: Option<ReferenceFile>,
     /// Lanes of each cohort whose every sample traces.csv records, unless `--traces` says
@@ -51,6 +50,10 @@ pub struct ReferenceFile {
 pub struct MealModelFile {
     pub bioavailability: Option<f64>,
     pub tmax_min: Option<f64>,
+    /// The per-lane relative error of counting an announced meal's carbohydrate: a uniform
+    /// half-width or a normal standard deviation (`carb_count_distribution`).
+    pub carb_count_error: Option<f64>,
+    pub carb_count_distribution: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -83,95 +86,10 @@ pub struct PlanMealFile {
     pub skip_probability: Option<f64>,
 }
 
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-#[allow(non_snake_case)]
-pub struct InitialFile {
-    pub x1_mg_dl: Option<InitialValue>,
-    pub x2_per_min: Option<InitialValue>,
-    pub x3_uU_ml: Option<InitialValue>,
-    pub x4_uU_ml: Option<InitialValue>,
-}
-
-/// One initial value: a number, `{ uniform = [lo, hi] }`, or `"steady"` (the cohort's operating
-/// point for that state).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum InitialValue {
-    Fixed(f64),
-    Uniform(f64, f64),
-    Steady,
-}
-
-impl<'de> Deserialize<'de> for InitialValue {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl<'de> Visitor<'de> for V {
-            type Value = InitialValue;
-            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-                f.write_str("a number, { uniform = [lo, hi] } or \"steady\"")
-            }
-            fn visit_f64<E: de::Error>(self, v: f64) -> Result<Self::Value, E> {
-                Ok(InitialValue::Fixed(v))
-            }
-            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Self::Value, E> {
-                Ok(InitialValue::Fixed(v as f64))
-            }
-            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Self::Value, E> {
-                Ok(InitialValue::Fixed(v as f64))
-            }
-            fn visit_str<E: de::Error>(self, v: &str) -> Result<Self::Value, E> {
-                match v {
-                    "steady" => Ok(InitialValue::Steady),
-                    _ => Err(E::invalid_value(de::Unexpected::Str(v), &self)),
-                }
-            }
-            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
-                let mut range: Option<[f64; 2]> = None;
-                while let Some(key) = map.next_key::<String>()? {
-                    match key.as_str() {
-                        "uniform" if range.is_none() => {
-                            let v: Vec<f64> = map.next_value()?;
-                            let n = v.len();
-                            range = Some(
-                                v.try_into()
-                                    .map_err(|_| de::Error::invalid_length(n, &"[lo, hi]: exactly 2 numbers"))?,
-                            );
-                        }
-                        "uniform" => return Err(de::Error::duplicate_field("uniform")),
-                        other => return Err(de::Error::unknown_field(other, &["uniform"])),
-                    }
-                }
-                let [lo, hi] = range.ok_or_else(|| de::Error::missing_field("uniform"))?;
-                Ok(InitialValue::Uniform(lo, hi))
-            }
-        }
-        d.deserialize_any(V)
-    }
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct VariabilityFile {
-    pub p1: Option<f64>,
-    pub p2: Option<f64>,
-    pub p3: Option<f64>,
-    pub p4: Option<f64>,
-    pub p5: Option<f64>,
-    pub egp: Option<f64>,
-    pub p6: Option<f64>,
-    pub vg: Option<f64>,
-    /// The per-lane relative error of counting an announced meal's carbohydrate: a uniform
-    /// half-width or a normal standard deviation (`carb_count_distribution`).
-    pub carb_count_error: Option<f64>,
-    pub carb_count_distribution: Option<String>,
-}
-
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CohortFile {
     pub label: Option<String>,
-    pub subject: Option<i64>,
-    pub params: Option<ParamsFile>,
     pub lanes: i64,
     pub target_mg_dl: f64,
     pub u_max_u_per_h: f64,
@@ -185,8 +103,11 @@ pub struct CohortFile {
     pub sensor: Option<toml::Table>,
     pub pump: Option<toml::Table>,
     pub controller: Option<toml::Table>,
-    /// The `observer_feedback` controller's parameters, as trial files before parts wrote them
-    /// in the cohort table itself (the same as a `[cohorts.controller]` of that kind).
+    /// The layout before parts and before each model owned its table: the patient (`subject`,
+    /// `params`) and the `observer_feedback` controller's parameters in the cohort table itself.
+    /// Read only by `upgrade`, which moves them into the model's and controller's tables.
+    pub subject: Option<toml::Value>,
+    pub params: Option<toml::Value>,
     pub observer_gains: Option<toml::Value>,
     pub controller_gains: Option<toml::Value>,
     pub certificate: Option<toml::Value>,
@@ -201,20 +122,6 @@ pub struct CertificateFile {
     pub observer_rate_per_min: f64,
     pub controller_rate_per_min: f64,
     pub designed_by: String,
-}
-
-/// Inline subject parameters (units as in `model::Params`).
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ParamsFile {
-    pub p1: f64,
-    pub p2: f64,
-    pub p3: f64,
-    pub p4: f64,
-    pub p5: f64,
-    pub p6: f64,
-    pub egp_mg_dl_per_min: f64,
-    pub vg_dl: f64,
 }
 
 /// An array of exactly `N` numbers: serde's fixed-size arrays would ignore extra elements.

@@ -7,15 +7,16 @@ pub mod circadian;
 mod file;
 pub mod limits;
 mod resolve;
-pub mod subjects;
+pub mod upgrade;
 
-pub use file::{CertificateFile, InitialValue, TrialFile};
+pub use crate::parts::env::{CarbCount, Dist, Env, InitialValue, MealModel};
+pub use file::{CertificateFile, TrialFile};
 pub(crate) use file::{exact, exact_opt};
 pub use limits::MAX_STEPS;
 
 use crate::analysis::stability::Rk4Limit;
 use crate::error::TrialError;
-use crate::model::{OperatingPoint, Params};
+use crate::parts::controller::model::ControllerModel;
 use serde::Serialize;
 use std::path::Path;
 
@@ -55,7 +56,6 @@ pub struct Trial {
     /// of a trial without one is what it was before the field existed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub circadian: Option<circadian::Circadian>,
-    pub variability: Variability,
     pub cohorts: Vec<Cohort>,
     /// Published numbers to compare with, when the file gives them.
     pub reference: Option<Reference>,
@@ -74,12 +74,13 @@ fn is_zero(v: &usize) -> bool {
 
 impl Trial {
     /// The resolved trial's identity: SHA-256 of its JSON without `source` (where the file was
-    /// read from), as `sha256:<hex>`. Two runs with the same hash ran the same lanes with the
+    /// read from) and the warnings (which name it), as `sha256:<hex>`. Two runs with the same hash ran the same lanes with the
     /// same parts, seed and grid; `aptrial merge` takes only shards whose hashes agree.
     pub fn hash(&self) -> String {
         use sha2::{Digest, Sha256};
         let mut t = self.clone();
         t.source.clear();
+        t.warnings.clear();
         // serializing a Trial (plain data) does not fail; an empty text would still hash
         let text = serde_json::to_vec(&t).unwrap_or_default();
         let digest = Sha256::digest(&text);
@@ -126,12 +127,6 @@ pub fn default_reference_note(certified: bool) -> String {
 }
 
 #[derive(Clone, Copy, Debug, Serialize, serde::Deserialize)]
-pub struct MealModel {
-    pub bioavailability: f64,
-    pub tmax_min: f64,
-}
-
-#[derive(Clone, Copy, Debug, Serialize, serde::Deserialize)]
 pub struct Meal {
     pub time_min: f64,
     pub carbs_g: f64,
@@ -159,52 +154,6 @@ pub struct PlanMeal {
     pub max_shift_steps: usize,
 }
 
-/// Relative half-widths of the uniform parameter factors, in `model::PARAM_NAMES` order.
-#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
-pub struct Variability {
-    pub p1: f64,
-    pub p2: f64,
-    pub p3: f64,
-    pub p4: f64,
-    pub p5: f64,
-    pub egp: f64,
-    pub p6: f64,
-    pub vg: f64,
-    /// The per-lane carbohydrate-counting error of announced meals.
-    #[serde(default)]
-    pub carb_count: CarbCount,
-}
-
-/// The per-lane relative error of counting an announced meal's carbohydrate: each lane
-/// announces `(1 + e) × carbs` for every meal, e drawn once per lane (stream
-/// `random::CARB_COUNT`), and never below 0.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CarbCount {
-    /// Counted exactly.
-    #[default]
-    Exact,
-    /// e uniform in [−half_width, half_width].
-    Uniform { half_width: f64 },
-    /// e normal with mean 0 and this standard deviation.
-    Normal { sd: f64 },
-}
-
-impl CarbCount {
-    /// Lane `lane`'s factor 1 + e (at least 0) in cohort `cohort` of a trial seeded `seed`.
-    pub fn factor(&self, seed: u64, cohort: usize, lane: usize) -> f64 {
-        use crate::sim::random::{CARB_COUNT, normal_f64, uniform_f64};
-        let e = match *self {
-            CarbCount::Exact => 0.0,
-            CarbCount::Uniform { half_width } => {
-                half_width * (2.0 * uniform_f64(seed, cohort, lane, CARB_COUNT, 0) - 1.0)
-            }
-            CarbCount::Normal { sd } => sd * normal_f64(seed, cohort, lane, CARB_COUNT, 0),
-        };
-        (1.0 + e).max(0.0)
-    }
-}
-
 /// The glucose a cohort's metrics count.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -216,42 +165,10 @@ pub enum MetricsOn {
     Sensor,
 }
 
-impl Variability {
-    pub fn to_array(&self) -> [f64; 8] {
-        [self.p1, self.p2, self.p3, self.p4, self.p5, self.egp, self.p6, self.vg]
-    }
-}
-
-/// A resolved initial value of one plant state.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Dist {
-    Fixed(f64),
-    Uniform { lo: f64, hi: f64 },
-}
-
-impl Dist {
-    /// The value at u in [0, 1).
-    pub fn at(&self, u: f64) -> f64 {
-        match *self {
-            Dist::Fixed(v) => v,
-            Dist::Uniform { lo, hi } => lo + (hi - lo) * u,
-        }
-    }
-    /// The nominal value: the number, or the midpoint of the range.
-    pub fn nominal(&self) -> f64 {
-        self.at(0.5)
-    }
-}
-
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Cohort {
     pub index: usize,
     pub label: String,
-    /// Built-in subject id, or None for inline parameters.
-    pub subject: Option<u32>,
-    /// The subject's nominal parameters (the observer's and controller's model).
-    pub nominal: Params,
     pub lanes: usize,
     /// Lanes repeat the first `patients` virtual patients (lane k is patient k mod patients, the
     /// same parameters and random draws): a cohort whose controller runs several gain sets on
@@ -266,9 +183,6 @@ pub struct Cohort {
     pub metrics_on: MetricsOn,
     /// The patient model, sensor, pump and controller, with their parameters.
     pub parts: crate::parts::registry::Parts,
-    pub operating_point: OperatingPoint,
-    /// Initial x1..x4 of the plant (d1 = d2 = 0).
-    pub initial: [Dist; 4],
     /// The RK4 stability check of the linearized closed loop at the operating point.
     pub rk4: Rk4Limit,
 }
@@ -287,6 +201,23 @@ impl Cohort {
     /// The certified rates recorded with the gains (`aptrial design`), if any.
     pub fn certificate(&self) -> Option<&CertificateFile> {
         self.parts.observer_feedback()?.certificate.as_ref()
+    }
+
+    /// The built-in subject the cohort's patient is: the plant's when it is the IVP model, else
+    /// the controller's model's (None: inline parameters, or neither).
+    pub fn subject(&self) -> Option<u32> {
+        self.parts.subject()
+    }
+
+    /// The basal rate (U/h) that holds the target in the controller's IVP model, with three
+    /// decimals ("–" for a controller without one).
+    pub fn basal_text(&self) -> String {
+        self.controller_model().map_or_else(|| "–".to_string(), |m| format!("{:.3}", m.operating_point.basal_u_per_h()))
+    }
+
+    /// The IVP model the controller runs or takes its basal rate from, if it has one.
+    pub fn controller_model(&self) -> Option<&ControllerModel> {
+        self.parts.controller.model()
     }
 }
 
@@ -315,6 +246,22 @@ impl Trial {
             }
         })?;
         resolve::resolve(path, raw, ov)
+    }
+
+    /// What the parts of cohort `c` may know of it and of the trial.
+    pub fn env(&self, c: &Cohort) -> Env {
+        Env {
+            seed: self.seed,
+            cohort: c.index,
+            lanes: c.lanes,
+            patients: c.patients,
+            dt_min: self.dt_min,
+            control_period_min: self.control_period_min,
+            target_mg_dl: c.target_mg_dl,
+            u_max_u_per_h: c.u_max_u_per_h,
+            u_max_uu_per_min: c.u_max_uu_per_min,
+            meal_model: self.meal_model,
+        }
     }
 
     pub fn total_lanes(&self) -> usize {

@@ -3,30 +3,37 @@
 
 use super::check::Ctx;
 use super::file::ReferenceFile;
-use super::file::{CohortFile, InitialValue, TrialFile};
+use super::file::{CohortFile, TrialFile};
 use super::limits::*;
 use super::{
-    CarbCount, Cohort, Dist, Meal, MealModel, MetricsOn, Overrides, PlanMeal, Reference, Trial, Variability,
-    default_reference_note,
+    CarbCount, Cohort, Meal, MealModel, MetricsOn, Overrides, PlanMeal, Reference, Trial, default_reference_note,
 };
 use crate::analysis::stability;
 use crate::error::{TrialError, num};
 use crate::metrics::METRIC_NAMES;
-use crate::model::{DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN, GLUCOSE_MAX_MG_DL, Params, UU_PER_MIN_PER_U_PER_H};
-use crate::parts::controller::observer_feedback::{ObserverFeedback, ObserverFeedbackConfig};
+use crate::parts::PartCx;
+use crate::parts::PartEnv;
+use crate::parts::controller::model::{self as controller_model, ControllerModel};
+use crate::parts::controller::observer_feedback::ObserverFeedbackConfig;
+use crate::parts::env::{DEFAULT_BIOAVAILABILITY, DEFAULT_TMAX_MIN};
 use crate::parts::registry::{ControllerSpec, ModelSpec, Parts, PumpSpec, SensorSpec};
-use crate::parts::{Part, PartCx, PartEnv};
-use crate::trial::subjects;
+use crate::parts::units::UU_PER_MIN_PER_U_PER_H;
 use std::path::Path;
 
-/// The paper's initial state [x1, x2, x3, x4] (Scenario 1), used where `[initial]` is silent.
-pub const DEFAULT_INITIAL: [f64; 4] = [120.0, 0.01, 1.0, 1.0];
 pub const DEFAULT_DURATION_MIN: f64 = 1440.0;
 pub const DEFAULT_DT_MIN: f64 = 1.0;
 pub const DEFAULT_SAMPLE_PERIOD_MIN: f64 = 5.0;
 
-pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, TrialError> {
+pub fn resolve(path: &Path, mut raw: TrialFile, ov: &Overrides) -> Result<Trial, TrialError> {
     let cx = Ctx { path };
+    let up = super::upgrade::upgrade(&cx, &mut raw)?;
+    let mut trial = resolve_file(&cx, raw, ov).map_err(|e| up.rename(e))?;
+    trial.warnings.splice(0..0, up.notes);
+    Ok(trial)
+}
+
+fn resolve_file(cx: &Ctx, raw: TrialFile, ov: &Overrides) -> Result<Trial, TrialError> {
+    let (cx, path) = (*cx, cx.path);
     check_name(&cx, &raw.name)?;
     cx.text("description", &raw.description, MAX_TEXT_CHARS, true)?;
     let g = time_grid(&cx, &raw)?;
@@ -34,8 +41,6 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     let meals = meals(&cx, &raw.meals, g.duration, g.dt)?;
     let meal_plan = meal_plan(&cx, &raw.meal_plan, g.dt)?;
     let circadian = super::circadian::resolve(&cx, raw.circadian, g.dt)?;
-    let var = variability(&cx, &raw.variability)?;
-    let initial_raw = initial(&cx, &raw.initial)?;
     if raw.cohorts.is_empty() || raw.cohorts.len() > MAX_COHORTS {
         return Err(
             cx.err("cohorts", format!("expected 1 to {MAX_COHORTS} [[cohorts]] tables, found {}", raw.cohorts.len()))
@@ -43,9 +48,8 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
     }
     let mut cohorts = Vec::with_capacity(raw.cohorts.len());
     for (index, c) in raw.cohorts.iter().enumerate() {
-        cohorts.push(resolve_cohort(&cx, index, c, &initial_raw, (g.dt, g.control), &meal_model, ov)?);
+        cohorts.push(resolve_cohort(&cx, index, c, (g.dt, g.control), &meal_model, ov)?);
     }
-    check_plant_variability(&cx, &cohorts, &var)?;
     let total: usize = cohorts.iter().map(|c| c.lanes).sum();
     if total > MAX_TOTAL_LANES {
         let field = if ov.lanes.is_some() { "--lanes".to_string() } else { "cohorts[*].lanes".to_string() };
@@ -78,7 +82,6 @@ pub fn resolve(path: &Path, raw: TrialFile, ov: &Overrides) -> Result<Trial, Tri
         meals,
         meal_plan,
         circadian,
-        variability: var,
         cohorts,
         reference,
         warnings: Vec::new(),
@@ -151,6 +154,7 @@ fn meal_model(cx: &Ctx, raw: &super::file::MealModelFile) -> Result<MealModel, T
             MAX_TMAX_MIN,
             " min",
         )?,
+        carb_count: carb_count(cx, raw.carb_count_error, raw.carb_count_distribution.as_deref())?,
     })
 }
 
@@ -174,58 +178,6 @@ fn meals(cx: &Ctx, raw: &[super::file::MealFile], duration: f64, dt: f64) -> Res
     }
     meals.sort_by_key(|m| m.step);
     Ok(meals)
-}
-
-fn variability(cx: &Ctx, v: &super::file::VariabilityFile) -> Result<Variability, TrialError> {
-    Ok(Variability {
-        p1: half_width(cx, "p1", v.p1)?,
-        p2: half_width(cx, "p2", v.p2)?,
-        p3: half_width(cx, "p3", v.p3)?,
-        p4: half_width(cx, "p4", v.p4)?,
-        p5: half_width(cx, "p5", v.p5)?,
-        egp: half_width(cx, "egp", v.egp)?,
-        p6: half_width(cx, "p6", v.p6)?,
-        vg: half_width(cx, "vg", v.vg)?,
-        carb_count: carb_count(cx, v.carb_count_error, v.carb_count_distribution.as_deref())?,
-    })
-}
-
-/// `[initial]` as written: (field, value, default) per state, each given value checked.
-type InitialRaw = [(&'static str, Option<InitialValue>, f64); 4];
-
-fn initial(cx: &Ctx, init: &super::file::InitialFile) -> Result<InitialRaw, TrialError> {
-    let initial_raw = [
-        ("initial.x1_mg_dl", init.x1_mg_dl, DEFAULT_INITIAL[0]),
-        ("initial.x2_per_min", init.x2_per_min, DEFAULT_INITIAL[1]),
-        ("initial.x3_uU_ml", init.x3_uU_ml, DEFAULT_INITIAL[2]),
-        ("initial.x4_uU_ml", init.x4_uU_ml, DEFAULT_INITIAL[3]),
-    ];
-    for (field, value, _) in &initial_raw {
-        if let Some(v) = value {
-            check_initial(cx, field, *v)?;
-        }
-    }
-    Ok(initial_raw)
-}
-
-/// The variability's factors perturb the ivp plant; a hovorka plant's lanes differ by its
-/// population instead, and a factor that would do nothing is refused rather than ignored.
-fn check_plant_variability(cx: &Ctx, cohorts: &[Cohort], var: &Variability) -> Result<(), TrialError> {
-    let Some(c) = cohorts.iter().find(|c| !matches!(c.parts.model, ModelSpec::Ivp(_))) else { return Ok(()) };
-    let names = crate::model::PARAM_NAMES;
-    match names.iter().zip(var.to_array()).find(|(_, h)| *h != 0.0) {
-        Some((name, _)) => Err(cx.err(
-            format!("variability.{name}"),
-            format!(
-                "expected no parameter variability with cohort {} ({}): its plant is `{}`, whose lanes vary by \
-                 its own `parameters = \"population\"`; [variability] perturbs the ivp plant's parameters",
-                c.index,
-                c.label,
-                c.parts.model.kind()
-            ),
-        )),
-        None => Ok(()),
-    }
 }
 
 /// `[[meal_plan]]`: each meal's time of day, size and randomness checked, sorted by time; each
@@ -315,8 +267,7 @@ fn meal_plan(cx: &Ctx, raw: &[super::file::PlanMealFile], dt: f64) -> Result<Vec
 fn check_rk4(cx: &Ctx, trial: &mut Trial) -> Result<(), TrialError> {
     for i in 0..trial.cohorts.len() {
         let c = &trial.cohorts[i];
-        let paper = c.parts.observer_feedback().is_some() || c.parts.observer_sets().is_some();
-        if paper && matches!(c.parts.model, ModelSpec::Ivp(_)) {
+        if paper_loop(&c.parts) {
             continue;
         }
         let rk4 = stability::cohort_rk4(trial, c).ok_or_else(|| {
@@ -383,57 +334,27 @@ fn carb_count(cx: &Ctx, error: Option<f64>, dist: Option<&str>) -> Result<CarbCo
     let Some(e) = error else {
         return match dist {
             Some(_) => Err(
-                cx.err("variability.carb_count_distribution", "expected `carb_count_error` with it (the error's size)")
+                cx.err("meal_model.carb_count_distribution", "expected `carb_count_error` with it (the error's size)")
             ),
             None => Ok(CarbCount::Exact),
         };
     };
-    let e = half_width(cx, "carb_count_error", Some(e))?;
+    let e = carb_half_width(cx, e)?;
     match dist.unwrap_or("uniform") {
         _ if e == 0.0 => Ok(CarbCount::Exact),
         "uniform" => Ok(CarbCount::Uniform { half_width: e }),
         "normal" => Ok(CarbCount::Normal { sd: e }),
-        other => Err(cx.err(
-            "variability.carb_count_distribution",
-            format!("expected \"uniform\" or \"normal\", found {other:?}"),
-        )),
+        other => Err(cx
+            .err("meal_model.carb_count_distribution", format!("expected \"uniform\" or \"normal\", found {other:?}"))),
     }
 }
 
-fn half_width(cx: &Ctx, name: &str, v: Option<f64>) -> Result<f64, TrialError> {
-    let v = v.unwrap_or(0.0);
+fn carb_half_width(cx: &Ctx, v: f64) -> Result<f64, TrialError> {
     if v.is_finite() && (0.0..1.0).contains(&v) {
         Ok(v)
     } else {
         Err(cx
-            .err(format!("variability.{name}"), format!("expected a relative half-width in [0, 1), found {}", num(v))))
-    }
-}
-
-/// Range checks of one `[initial]` value: glucose in (0, 10 000] mg/dL, x2 in [0, 10] /min, x3
-/// and x4 in [0, 10 000] µU/mL.
-fn check_initial(cx: &Ctx, field: &str, v: InitialValue) -> Result<(), TrialError> {
-    let glucose = field.ends_with("x1_mg_dl");
-    let max = if glucose {
-        GLUCOSE_MAX_MG_DL
-    } else if field.ends_with("x2_per_min") {
-        MAX_X2_PER_MIN
-    } else {
-        MAX_INSULIN_UU_ML
-    };
-    let ok = |x: f64| x.is_finite() && x <= max && if glucose { x > 0.0 } else { x >= 0.0 };
-    let expected = if glucose { format!("in (0, {}]", num(max)) } else { format!("in [0, {}]", num(max)) };
-    match v {
-        InitialValue::Steady => Ok(()),
-        InitialValue::Fixed(x) if ok(x) => Ok(()),
-        InitialValue::Fixed(x) => Err(cx.err(field, format!("expected a value {expected}, found {}", num(x)))),
-        InitialValue::Uniform(lo, hi) if !(ok(lo) && ok(hi)) => {
-            Err(cx.err(field, format!("expected uniform bounds {expected}, found [{}, {}]", num(lo), num(hi))))
-        }
-        InitialValue::Uniform(lo, hi) if lo > hi => {
-            Err(cx.err(field, format!("expected uniform = [lo, hi] with lo <= hi, found [{}, {}]", num(lo), num(hi))))
-        }
-        InitialValue::Uniform(..) => Ok(()),
+            .err("meal_model.carb_count_error", format!("expected a relative half-width in [0, 1), found {}", num(v))))
     }
 }
 
@@ -441,15 +362,25 @@ fn resolve_cohort(
     cx: &Ctx,
     index: usize,
     c: &CohortFile,
-    initial_raw: &InitialRaw,
     // (dt_min, control_period_min)
     dt: (f64, f64),
     meal_model: &MealModel,
     ov: &Overrides,
 ) -> Result<Cohort, TrialError> {
     let f = |k: &str| format!("cohorts[{index}].{k}");
-    let (subject, nominal) = cohort_params(cx, index, c)?;
-    let label = match (&c.label, subject) {
+    let lanes = cohort_lanes(cx, index, c, ov)?;
+    let target = cx.within(&f("target_mg_dl"), c.target_mg_dl, TARGET_RANGE_MG_DL, " mg/dL")?;
+    let u_max_u_per_h = cx.positive_max(&f("u_max_u_per_h"), c.u_max_u_per_h, MAX_PUMP_U_PER_H, " U/h")?;
+    let metrics_on = match c.metrics_on.as_deref() {
+        None | Some("plasma") => MetricsOn::Plasma,
+        Some("sensor") => MetricsOn::Sensor,
+        Some(other) => {
+            return Err(cx.err(f("metrics_on"), format!("expected \"plasma\" or \"sensor\", found {other:?}")));
+        }
+    };
+    let env = PartEnv { cohort: index, dt_min: dt.0, control_period_min: dt.1, target_mg_dl: target, u_max_u_per_h };
+    let parts = resolve_parts(cx, index, c, env)?;
+    let label = match (&c.label, parts.subject()) {
         (Some(l), _) => {
             cx.text(&f("label"), l, MAX_NAME_CHARS, false)?;
             if l.trim().is_empty() {
@@ -460,93 +391,28 @@ fn resolve_cohort(
         (None, Some(id)) => format!("subject {id}"),
         (None, None) => format!("cohort {index}"),
     };
-    let lanes = cohort_lanes(cx, index, c, ov)?;
-    let target = cx.within(&f("target_mg_dl"), c.target_mg_dl, TARGET_RANGE_MG_DL, " mg/dL")?;
-    let g_eq = nominal.zero_insulin_equilibrium();
-    if target >= g_eq {
-        return Err(cx.err(
-            f("target_mg_dl"),
-            format!(
-                "expected a target below the subject's zero-insulin equilibrium EGP/p1 = {g_eq:.1} mg/dL \
-                 (at or above it the basal infusion would be <= 0), found {target}"
-            ),
-        ));
-    }
-    let u_max_u_per_h = cx.positive_max(&f("u_max_u_per_h"), c.u_max_u_per_h, MAX_PUMP_U_PER_H, " U/h")?;
-    let u_max = u_max_u_per_h * UU_PER_MIN_PER_U_PER_H;
-    let op = nominal.operating_point(target);
-    if op.u_b > u_max {
-        return Err(cx.err(
-            f("u_max_u_per_h"),
-            format!(
-                "expected a pump maximum at or above the basal rate {:.3} U/h needed to hold {target} mg/dL, found {u_max_u_per_h}",
-                op.basal_u_per_h()
-            ),
-        ));
-    }
-    let metrics_on = match c.metrics_on.as_deref() {
-        None | Some("plasma") => MetricsOn::Plasma,
-        Some("sensor") => MetricsOn::Sensor,
-        Some(other) => {
-            return Err(cx.err(f("metrics_on"), format!("expected \"plasma\" or \"sensor\", found {other:?}")));
-        }
-    };
-    let parts = resolve_parts(cx, index, c, PartEnv { dt_min: dt.0, control_period_min: dt.1, u_max_u_per_h })?;
-    let mut initial = [Dist::Fixed(0.0); 4];
-    for (j, (_, value, default)) in initial_raw.iter().enumerate() {
-        initial[j] = match value.unwrap_or(InitialValue::Fixed(*default)) {
-            InitialValue::Fixed(x) => Dist::Fixed(x),
-            InitialValue::Uniform(lo, hi) => Dist::Uniform { lo, hi },
-            InitialValue::Steady => Dist::Fixed(op.x[j]),
-        };
-    }
-    let paper = PaperLoop { index, label: &label, nominal, op, dt_min: dt.0, meal_model };
-    let (rk4, patients) = cohort_rk4(cx, ov, &paper, &parts, lanes)?;
+    let (rk4, patients) = cohort_rk4(cx, ov, (index, &label), dt.0, meal_model, &parts, lanes)?;
     Ok(Cohort {
         index,
         label,
-        subject,
-        nominal,
         lanes,
         patients,
         target_mg_dl: target,
         u_max_u_per_h,
-        u_max_uu_per_min: u_max,
+        u_max_uu_per_min: u_max_u_per_h * UU_PER_MIN_PER_U_PER_H,
         metrics_on,
         parts,
-        operating_point: op,
-        initial,
         rk4,
     })
 }
 
-/// The cohort's IVP model: a built-in subject's, or its `params` checked.
-fn cohort_params(cx: &Ctx, index: usize, c: &CohortFile) -> Result<(Option<u32>, Params), TrialError> {
-    let f = |k: &str| format!("cohorts[{index}].{k}");
-    match (c.subject, &c.params) {
-        (Some(_), Some(_)) => Err(cx.err(f("subject"), "expected either `subject` or `params`, not both")),
-        (None, None) => Err(cx.err(f("subject"), "expected `subject = <built-in id>` or `params = { p1 = …, … }`")),
-        (Some(id), None) => {
-            let known: Vec<String> = subjects::all().iter().map(|s| s.id.to_string()).collect();
-            let s = u32::try_from(id).ok().and_then(subjects::get).ok_or_else(|| {
-                cx.err(f("subject"), format!("expected a built-in subject id ({}), found {id}", known.join(", ")))
-            })?;
-            Ok((Some(s.id), s.params))
-        }
-        (None, Some(p)) => {
-            let g = |k: &str, v: f64, max: f64, unit: &str| cx.positive_max(&f(&format!("params.{k}")), v, max, unit);
-            let params = Params {
-                p1: g("p1", p.p1, MAX_RATE_PER_MIN, " /min")?,
-                p2: g("p2", p.p2, MAX_RATE_PER_MIN, " /min")?,
-                p3: g("p3", p.p3, MAX_P3, "")?,
-                p4: g("p4", p.p4, MAX_RATE_PER_MIN, " /min")?,
-                p5: g("p5", p.p5, MAX_RATE_PER_MIN, " /min")?,
-                egp: g("egp_mg_dl_per_min", p.egp_mg_dl_per_min, MAX_EGP_MG_DL_PER_MIN, " mg/dL/min")?,
-                p6: g("p6", p.p6, MAX_P6, "")?,
-                vg_dl: cx.within(&f("params.vg_dl"), p.vg_dl, VG_RANGE_DL, " dL")?,
-            };
-            Ok((None, params))
-        }
+/// Whether the cohort is the paper's loop: its observer controller on the IVP plant that is its
+/// own model, whose linearization names the gain that sets the RK4 limit (`paper_rk4`).
+fn paper_loop(parts: &Parts) -> bool {
+    let observer = parts.observer_feedback().is_some() || parts.observer_sets().is_some();
+    match (&parts.model, parts.controller.model()) {
+        (ModelSpec::Ivp(plant), Some(m)) => observer && plant.nominal == m.nominal,
+        _ => false,
     }
 }
 
@@ -563,43 +429,33 @@ fn cohort_lanes(cx: &Ctx, index: usize, c: &CohortFile, ov: &Overrides) -> Resul
     }
 }
 
-/// What the paper's loop's RK4 check of a cohort needs.
-struct PaperLoop<'a> {
-    index: usize,
-    label: &'a str,
-    nominal: Params,
-    op: crate::trial::OperatingPoint,
-    dt_min: f64,
-    meal_model: &'a MealModel,
-}
-
 /// The paper's controller on the paper's plant: its linearization names the gain that sets the
 /// limit (with gain sets, every set's, the tightest kept); any other loop is checked by
 /// `check_rk4` once the trial is built. Also the patients of a cohort of gain sets.
 fn cohort_rk4(
     cx: &Ctx,
     ov: &Overrides,
-    pl: &PaperLoop,
+    (index, label): (usize, &str),
+    dt_min: f64,
+    meal_model: &MealModel,
     parts: &Parts,
     lanes: usize,
 ) -> Result<(stability::Rk4Limit, Option<usize>), TrialError> {
-    let f = |k: &str| format!("cohorts[{}].{k}", pl.index);
-    let check = |of: &ObserverFeedbackConfig| {
-        paper_rk4(cx, pl.index, pl.label, pl.nominal, pl.op, pl.dt_min, pl.meal_model, of)
-    };
+    let f = |k: &str| format!("cohorts[{index}].{k}");
     let patients = match parts.observer_sets() {
         Some(sets) => Some(sets_patients(cx, ov, &f, lanes, sets.sets.len())?),
         None => None,
     };
-    if !matches!(parts.model, ModelSpec::Ivp(_)) {
+    let Some(model) = parts.controller.model().filter(|_| paper_loop(parts)) else {
         return Ok((stability::Rk4Limit::unchecked(), patients));
-    }
+    };
+    let check = |of: &ObserverFeedbackConfig| paper_rk4(cx, (index, label), model, dt_min, meal_model, of);
     let rk4 = match (parts.observer_feedback(), parts.observer_sets()) {
         (Some(of), _) => check(of)?,
         (None, Some(sets)) => {
             let mut tightest: Option<stability::Rk4Limit> = None;
             for (s, set) in sets.sets.iter().enumerate() {
-                let rk4 = check(&set.config()).map_err(|e| match e {
+                let rk4 = check(&set.config(sets.model)).map_err(|e| match e {
                     TrialError::Invalid { path, field, message } => TrialError::Invalid {
                         path,
                         field: if field == "dt_min" { field } else { f(&format!("controller.controller_gains[{s}]")) },
@@ -642,21 +498,19 @@ fn sets_patients(
 
 /// The RK4 limit of the paper's loop at the operating point, and dt against it (the error names
 /// the gain that sets the limit).
-#[allow(clippy::too_many_arguments)]
 fn paper_rk4(
     cx: &Ctx,
-    index: usize,
-    label: &str,
-    nominal: Params,
-    op: crate::model::OperatingPoint,
+    (index, label): (usize, &str),
+    model: &ControllerModel,
     dt: f64,
     meal_model: &MealModel,
-    of: &crate::parts::controller::observer_feedback::ObserverFeedbackConfig,
+    of: &ObserverFeedbackConfig,
 ) -> Result<stability::Rk4Limit, TrialError> {
     let f = |k: &str| format!("cohorts[{index}].{k}");
+    let op = model.operating_point;
     let target = op.x[0];
     let lin = stability::Linearization {
-        nominal,
+        nominal: model.nominal,
         op,
         inv_tmax: 1.0 / meal_model.tmax_min,
         l: of.observer_gains,
@@ -687,11 +541,11 @@ fn paper_rk4(
 }
 
 /// The cohort's parts: `model = "…"`, `[cohorts.sensor]`, `[cohorts.pump]`, `[cohorts.controller]`
-/// (each absent: the slot's default kind); the controller keys of the cohort table itself, as
-/// trial files wrote them before parts, are an `observer_feedback` controller's table.
+/// (each absent: the slot's default kind). The controller's own model (`controller::model`) is
+/// its table's `model`, or the plant's patient when the plant is the IVP model.
 fn resolve_parts(cx: &Ctx, index: usize, c: &CohortFile, env: PartEnv) -> Result<Parts, TrialError> {
     let table = |name: &str| format!("cohorts[{index}].{name}");
-    let pcx = |t: String| PartCx { check: cx, table: t, env };
+    let pcx = |t: String| PartCx { check: cx, table: t, env, design: None };
     let model = match &c.model {
         None => ModelSpec::resolve(&pcx(table("model")), None)?,
         Some(toml::Value::String(k)) => {
@@ -712,28 +566,14 @@ fn resolve_parts(cx: &Ctx, index: usize, c: &CohortFile, env: PartEnv) -> Result
     };
     let sensor = SensorSpec::resolve(&pcx(table("sensor")), c.sensor.clone())?;
     let pump = PumpSpec::resolve(&pcx(table("pump")), c.pump.clone())?;
-    let legacy: Vec<(&str, &toml::Value)> = [
-        ("observer_gains", &c.observer_gains),
-        ("controller_gains", &c.controller_gains),
-        ("certificate", &c.certificate),
-    ]
-    .into_iter()
-    .filter_map(|(k, v)| v.as_ref().map(|v| (k, v)))
-    .collect();
-    let controller = match (&c.controller, legacy.first()) {
-        (Some(_), Some((key, _))) => {
-            return Err(cx.err(
-                table(key),
-                format!("expected the controller's parameters in one place: `{key}` is in the cohort table and [cohorts.controller] is given too"),
-            ));
-        }
-        (Some(t), None) => ControllerSpec::resolve(&pcx(table("controller")), Some(t.clone()))?,
-        (None, _) => {
-            let mut t: toml::Table = legacy.iter().map(|(k, v)| (k.to_string(), (*v).clone())).collect();
-            t.insert("kind".into(), toml::Value::String(ObserverFeedback::KIND.into()));
-            ControllerSpec::resolve(&pcx(format!("cohorts[{index}]")), Some(t))?
-        }
+    let mut controller_table = c.controller.clone();
+    let design = match (controller_table.as_mut().and_then(|t| t.remove("model")), &model) {
+        (Some(v), _) => Some(controller_model::resolve(&pcx(table("controller.model")), v)?),
+        (None, ModelSpec::Ivp(plant)) => Some(controller_model::of_plant(&pcx(table("model")), plant)?),
+        (None, _) => None,
     };
+    let ccx = PartCx { check: cx, table: table("controller"), env, design: design.as_ref() };
+    let controller = ControllerSpec::resolve(&ccx, controller_table)?;
     Ok(Parts { model, sensor, pump, controller })
 }
 

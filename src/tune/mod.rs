@@ -12,6 +12,7 @@ use crate::analysis::contraction::{DEFAULT_GLUCOSE_RANGE, M4, STATE_SCALE, j_obs
 use crate::analysis::stability;
 use crate::error::{Error, Result, TrialError};
 use crate::metrics::idx;
+use crate::parts::controller::model::ControllerModel;
 use crate::parts::controller::observer_feedback_sets::{GainSet, SetsConfig};
 use crate::parts::registry::ControllerSpec;
 use crate::run::{self, CohortResult, Engine, RunOptions};
@@ -119,9 +120,16 @@ pub fn evaluate(
     if sets.is_empty() {
         return Ok(Vec::new());
     }
+    let Some(&model) = c.controller_model() else {
+        return Err(Error::Trial(TrialError::Invalid {
+            path: trial.source.clone().into(),
+            field: format!("cohorts[{}].controller", c.index),
+            message: "expected a controller with an IVP model (the paper's observer runs one)".into(),
+        }));
+    };
     let mut t = trial.clone();
     let mut c = c.clone();
-    c.parts.controller = ControllerSpec::ObserverFeedbackSets(SetsConfig { sets: sets.to_vec() });
+    c.parts.controller = ControllerSpec::ObserverFeedbackSets(Box::new(SetsConfig { sets: sets.to_vec(), model }));
     c.lanes = sets.len() * per_set;
     c.patients = Some(per_set);
     t.cohorts = vec![c];
@@ -250,6 +258,8 @@ impl Scale {
 /// What a cohort's search knows about certificates: metrics found so far (model units).
 struct Certifier<'a> {
     c: &'a Cohort,
+    /// The observer's model.
+    model: &'a ControllerModel,
     glucose: (f64, f64),
     metrics: Vec<M4>,
 }
@@ -257,14 +267,14 @@ struct Certifier<'a> {
 impl Certifier<'_> {
     /// The best rate a known metric certifies for k.
     fn cheap(&self, k: &[f64; 4]) -> Option<f64> {
-        controller_rate_under(&self.c.nominal, self.c.u_max_u_per_h, self.glucose, k, &self.metrics)
+        controller_rate_under(&self.model.nominal, self.c.u_max_u_per_h, self.glucose, k, &self.metrics)
             .map(|(r, _)| r)
             .filter(|r| *r > 0.0)
     }
 
     /// The metric SDP for k; a metric with a positive rate is kept for the cheap checks.
     fn full(&mut self, k: &[f64; 4]) -> Option<f64> {
-        let (m, rate) = controller_metric(&self.c.nominal, self.c.u_max_u_per_h, self.glucose, k)?;
+        let (m, rate) = controller_metric(&self.model.nominal, self.c.u_max_u_per_h, self.glucose, k)?;
         if rate <= 0.0 {
             return None;
         }
@@ -277,8 +287,8 @@ impl Certifier<'_> {
 }
 
 /// The observer's best constant-metric rate over `glucose` (1/min) for observer gains `l`.
-fn observer_rate(c: &Cohort, l: &[f64; 4], glucose: (f64, f64)) -> f64 {
-    let jo: Vec<M4> = [glucose.0, glucose.1].iter().map(|&x1| j_observer(&c.nominal, l, x1)).collect();
+fn observer_rate(m: &ControllerModel, l: &[f64; 4], glucose: (f64, f64)) -> f64 {
+    let jo: Vec<M4> = [glucose.0, glucose.1].iter().map(|&x1| j_observer(&m.nominal, l, x1)).collect();
     certify::best_metric(&jo).map_or(f64::NEG_INFINITY, |(_, rate)| rate)
 }
 
@@ -311,10 +321,10 @@ fn start_certificate(
 }
 
 /// RK4's largest stable dt for the cohort's loop with observer gains l and controller gains k.
-fn rk4_max_dt(trial: &Trial, c: &Cohort, l: [f64; 4], k: [f64; 4]) -> f64 {
+fn rk4_max_dt(trial: &Trial, m: &ControllerModel, l: [f64; 4], k: [f64; 4]) -> f64 {
     let lin = stability::Linearization {
-        nominal: c.nominal,
-        op: c.operating_point,
+        nominal: m.nominal,
+        op: m.operating_point,
         inv_tmax: 1.0 / trial.meal_model.tmax_min,
         l,
         k,
@@ -363,7 +373,7 @@ fn prepare<'a>(trial: &'a Trial, ci: usize, o: &Options) -> Result<Start<'a>> {
         );
     };
     // the observer is kept: it must be certified itself
-    let observer_rate = observer_rate(c, &of.observer_gains, o.glucose);
+    let observer_rate = observer_rate(&of.model, &of.observer_gains, o.glucose);
     if observer_rate <= 0.0 {
         return invalid(
             format!("cohorts[{ci}].observer_gains"),
@@ -374,7 +384,7 @@ fn prepare<'a>(trial: &'a Trial, ci: usize, o: &Options) -> Result<Start<'a>> {
         );
     }
     let scale = Scale::new(of.controller_gains, o.bound);
-    let mut cert = Certifier { c, glucose: o.glucose, metrics: Vec::new() };
+    let mut cert = Certifier { c, model: &of.model, glucose: o.glucose, metrics: Vec::new() };
     let start_rate = start_certificate(trial, ci, &scale, o, &mut cert)?;
     Ok(Start { l: of.observer_gains, observer_rate, scale, cert, start_rate })
 }
@@ -405,7 +415,8 @@ fn search(
     let Start { l, observer_rate, scale, mut cert, start_rate } = start;
     let tuning_seed = free_seed(TUNING_SEED, trial, &[]);
     let holdout_seed = free_seed(HOLDOUT_SEED, trial, &[tuning_seed]);
-    let s = Search { trial, c, engine, o, l, tuning_seed };
+    let model = cert.model;
+    let s = Search { trial, c, model, engine, o, l, tuning_seed };
     let k0 = scale.k0;
     let mut first = vec![s.candidate(k0, start_rate)];
     s.run(&mut first)?;
@@ -461,6 +472,8 @@ fn search(
 struct Search<'a> {
     trial: &'a Trial,
     c: &'a Cohort,
+    /// The observer's model.
+    model: &'a ControllerModel,
     engine: &'a Engine,
     o: &'a Options,
     /// The observer gains (fixed) and the tuning cohort's seed.
@@ -473,7 +486,7 @@ impl Search<'_> {
     fn candidate(&self, k: [f64; 4], rate: Option<f64>) -> Candidate {
         Candidate {
             controller_gains: k,
-            rk4_max_dt_min: rk4_max_dt(self.trial, self.c, self.l, k),
+            rk4_max_dt_min: rk4_max_dt(self.trial, self.model, self.l, k),
             certified_rate_per_min: rate,
             outcome: None,
             feasible: false,
@@ -567,9 +580,8 @@ impl Search<'_> {
 
     /// The winner's certified controller rate by the metric SDP, as `aptrial certify` computes it.
     fn final_rate(&self, best: &Candidate) -> Result<f64> {
-        let c = self.c;
-        let sdp =
-            controller_metric(&c.nominal, c.u_max_u_per_h, self.o.glucose, &best.controller_gains).map(|(_, r)| r);
+        let sdp = controller_metric(&self.model.nominal, self.c.u_max_u_per_h, self.o.glucose, &best.controller_gains)
+            .map(|(_, r)| r);
         if self.o.require_certificate {
             sdp.filter(|r| *r > 0.0)
                 .or(best.certified_rate_per_min)

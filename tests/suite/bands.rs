@@ -8,7 +8,7 @@ use aptrial::metrics::bands::{
     BAND_PERCENTILES, BandGrid, GLUCOSE_BUCKET_MG_DL, GLUCOSE_BUCKETS, hist_percentile, insulin_bucket_u_per_h,
 };
 use aptrial::metrics::stats::percentile;
-use aptrial::model::UU_PER_MIN_PER_U_PER_H;
+use aptrial::parts::units::UU_PER_MIN_PER_U_PER_H;
 use aptrial::run::{Backend, CohortResult, RunOptions, RunResult, run};
 use aptrial::sim::{Precision, Recording};
 use aptrial::trial::{Overrides, Trial};

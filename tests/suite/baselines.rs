@@ -57,7 +57,7 @@ fn cgm_errors(sensor: &str, lanes: usize) -> (Vec<Vec<f64>>, CgmConfig) {
         assert!(y.fract() == 0.0 && (40.0..=400.0).contains(y), "a reading {y}");
     }
     let cfg = match &t.cohorts[0].parts.sensor {
-        aptrial::parts::registry::SensorSpec::Cgm(c) => c.clone(),
+        aptrial::parts::registry::SensorSpec::Cgm(c) => (**c).clone(),
         other => panic!("{other:?}"),
     };
     (readings.iter().map(|l| l.iter().map(|y| y - target).collect()).collect(), cfg)
@@ -208,7 +208,7 @@ fn the_quantized_pump_delivers_what_was_commanded_to_within_one_increment() {
 fn a_day_of_basal_through_the_quantized_pump_loses_no_insulin() {
     let t = trial(&steady("[cohorts.pump]\nkind = \"quantized\"\n[cohorts.controller]\nkind = \"basal\"\n", 4));
     let c = &t.cohorts[0];
-    let u_b = c.operating_point.u_b;
+    let u_b = crate::common::model(c).operating_point.u_b;
     let inc = 0.05 * 1e6 / 60.0;
     assert!((u_b / inc).fract() > 0.01, "the basal rate is not a whole number of increments");
     let want = u_b * t.duration_min;
@@ -241,7 +241,7 @@ fn pids_anti_windup_holds_the_integrator_at_the_pumps_limit() {
     let t = trial(&text);
     let r = on(&t, Backend::Cpu, Precision::F64, 4);
     let c = &t.cohorts[0];
-    let (u_b, u_max, target) = (c.operating_point.u_b, c.u_max_uu_per_min, c.target_mg_dl);
+    let (u_b, u_max, target) = (crate::common::model(c).operating_point.u_b, c.u_max_uu_per_min, c.target_mg_dl);
     let (ys, is, fs) =
         (column(&r, 0, "sensor_mg_dl"), column(&r, 0, "pid_integral_mg_dl_min"), column(&r, 0, "pid_filtered_mg_dl"));
     let us = column(&r, 0, "u_uU_per_min");
@@ -286,13 +286,15 @@ fn basal_bolus_gives_the_hand_computed_bolus_at_the_announced_meal() {
         )
     };
     let (ta, tb) = (trial(&text(true)), trial(&text(false)));
-    assert!(ta.warnings.is_empty() && tb.warnings.is_empty());
+    // the meal's announcement is used: no warning says otherwise (BASE's old layout is noted)
+    let unused = |t: &aptrial::trial::Trial| t.warnings.iter().any(|w| w.contains("uses announcements"));
+    assert!(!unused(&ta) && !unused(&tb), "{:?}", ta.warnings);
     let (a, b) = (on(&ta, Backend::Cpu, Precision::F64, 6), on(&tb, Backend::Cpu, Precision::F64, 6));
     let (ga, gb) = (column(&a, 0, "glucose_mg_dl"), column(&b, 0, "glucose_mg_dl"));
     for lane in 0..6 {
         let y = column(&a, 0, "sensor_mg_dl")[lane][6];
         assert_eq!(y, ga[lane][6], "the ideal sensor reads x1 at t = 30");
-        let factor = ta.variability.carb_count.factor(ta.seed, 0, lane);
+        let factor = ta.meal_model.carb_count.factor(ta.seed, 0, lane);
         assert!(factor != 1.0 && (0.8..=1.2).contains(&factor));
         let correction = if y > 100.0 { (y - 120.0) / 40.0 } else { 0.0 };
         let units = 60.0 * factor / 10.0 + correction;
@@ -310,8 +312,9 @@ fn basal_bolus_gives_the_hand_computed_bolus_at_the_announced_meal() {
             .replace("kind = \"basal_bolus\"", "kind = \"basal\"")
             .replace("cr_g_per_u = 10.0\ncf_mg_dl_per_u = 40.0\ncorrection_above_mg_dl = 100.0", ""),
     );
-    assert_eq!(t.warnings.len(), 1, "{:?}", t.warnings);
-    assert!(t.warnings[0].contains("announced") && t.warnings[0].contains("test.toml"));
+    let unused: Vec<&String> = t.warnings.iter().filter(|w| w.contains("uses announcements")).collect();
+    assert_eq!(unused.len(), 1, "{:?}", t.warnings);
+    assert!(unused[0].contains("announced") && unused[0].contains("test.toml"));
 }
 
 /// `metrics_on = "sensor"`: the metrics count the readings (about 0.7 mg/dL above plasma with

@@ -8,7 +8,7 @@
 
 use crate::common::{rejected, trial};
 use aptrial::backend::gpu::Chunking;
-use aptrial::model::UU_PER_MIN_PER_U_PER_H;
+use aptrial::parts::units::UU_PER_MIN_PER_U_PER_H;
 use aptrial::run::{Backend, RunOptions, RunResult, run};
 use aptrial::sim::circadian::CircadianTable;
 use aptrial::sim::{Precision, Recording, random};
@@ -121,7 +121,7 @@ fn the_profiles_closed_forms() {
 
 /// Subject 1's parameters written inline, with p3 (SI = p3/p2) times `k`.
 fn inline_params(k: f64) -> String {
-    let p = aptrial::trial::subjects::get(1).unwrap().params;
+    let p = aptrial::parts::model::ivp::subjects::get(1).unwrap().params;
     format!(
         "[cohorts.params]\np1 = {:?}\np2 = {:?}\np3 = {:?}\np4 = {:?}\np5 = {:?}\np6 = {:?}\negp_mg_dl_per_min = {:?}\n\
          vg_dl = {:?}\n",
@@ -159,7 +159,7 @@ fn a_constant_profile_is_the_models_sensitivity_scaled() {
 }
 
 /// docs/MODEL.md's IVP right-hand side, with SI(t) as p3 · factor.
-fn ivp_rhs(p: &aptrial::model::Params, tmax: f64, f: f64, x: &[f64; 6], u: f64) -> [f64; 6] {
+fn ivp_rhs(p: &aptrial::parts::model::ivp::params::Params, tmax: f64, f: f64, x: &[f64; 6], u: f64) -> [f64; 6] {
     let [x1, x2, x3, x4, d1, d2] = *x;
     [
         -(p.p1 + x2) * x1 + p.egp + d2 / tmax,
@@ -187,7 +187,7 @@ fn a_lanes_run_is_an_independent_rk4_with_its_circadian_sensitivity() {
     let r = cpu(&t, lanes);
     let c = &r.cohorts[0];
     let j = c.trace_names.iter().position(|n| n == "x1_mg_dl").unwrap();
-    let p = aptrial::trial::subjects::get(1).unwrap().params;
+    let p = aptrial::parts::model::ivp::subjects::get(1).unwrap().params;
     let (tmax, gain) = (t.meal_model.tmax_min, p.meal_gain(t.meal_model.bioavailability));
     let u = UU_PER_MIN_PER_U_PER_H;
     let mut spread = (f64::MAX, 0.0f64);

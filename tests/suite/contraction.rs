@@ -89,11 +89,18 @@ fn certificates_hold_at_every_vertex_and_the_paper_inequalities_are_evaluated() 
     let t = common::trial(&shipped("scenario2c.toml"));
     let cert = certify::trial(&t, None).unwrap();
     for (c, cc) in t.cohorts.iter().zip(&cert.cohorts) {
-        let x2 = x2_range(&c.nominal, c.u_max_u_per_h);
+        let x2 = x2_range(&crate::common::model(c).nominal, c.u_max_u_per_h);
         assert_eq!(cc.vertices, vertices((40.0, 400.0), x2));
         let of = c.parts.observer_feedback().unwrap();
-        let jo: Vec<M4> = [40.0, 400.0].iter().map(|&x1| j_observer(&c.nominal, &of.observer_gains, x1)).collect();
-        let jc: Vec<M4> = cc.vertices.iter().map(|v| j_controller(&c.nominal, &of.controller_gains, v, 1.0)).collect();
+        let jo: Vec<M4> = [40.0, 400.0]
+            .iter()
+            .map(|&x1| j_observer(&crate::common::model(c).nominal, &of.observer_gains, x1))
+            .collect();
+        let jc: Vec<M4> = cc
+            .vertices
+            .iter()
+            .map(|v| j_controller(&crate::common::model(c).nominal, &of.controller_gains, v, 1.0))
+            .collect();
         for (a, js) in [(&cc.observer, &jo), (&cc.controller, &jc)] {
             let m = a.metric.as_ref().unwrap();
             assert_metric_holds(&m.metric, js, m.rate_per_min - 1e-9);
@@ -107,9 +114,17 @@ fn certificates_hold_at_every_vertex_and_the_paper_inequalities_are_evaluated() 
         // fail -p5 + p4 < 0 outright
         let col2: Vec<_> = cc.paper.iter().filter(|q| q.printed == "-p2 + x1 < 0").collect();
         assert_eq!(col2.len(), 2);
-        assert!(col2.iter().all(|q| !q.holds && close(q.value, q.x1_mg_dl.unwrap() - c.nominal.p2, 1e-15)));
+        assert!(
+            col2.iter()
+                .all(|q| !q.holds && close(q.value, q.x1_mg_dl.unwrap() - crate::common::model(c).nominal.p2, 1e-15))
+        );
         let p45 = cc.paper.iter().find(|q| q.printed == "-p5 + p4 < 0").unwrap();
-        assert_eq!(p45.holds, c.subject == Some(5) && c.nominal.p4 < c.nominal.p5, "subject {:?}", c.subject);
+        assert_eq!(
+            p45.holds,
+            c.subject() == Some(5) && crate::common::model(c).nominal.p4 < crate::common::model(c).nominal.p5,
+            "subject {:?}",
+            c.subject()
+        );
     }
 }
 
@@ -160,7 +175,7 @@ fn two_observer_trajectories_approach_each_other_at_the_certified_rate() {
     let t = common::trial(&shipped("scenario2c.toml"));
     let c = &t.cohorts[1];
     let of = c.parts.observer_feedback().unwrap();
-    let (p, l) = (c.nominal, of.observer_gains);
+    let (p, l) = (crate::common::model(c).nominal, of.observer_gains);
     let cert = certify::cohort(c, of, (40.0, 400.0));
     let m = cert.observer.metric.as_ref().unwrap();
     let mm = M4::from_fn(|i, j| m.metric[i][j]);
@@ -190,7 +205,7 @@ fn two_closed_loop_trajectories_approach_each_other_at_the_certified_rate() {
     let t = common::trial(&shipped("scenario2c.toml"));
     let c = &t.cohorts[0];
     let of = c.parts.observer_feedback().unwrap();
-    let (p, k, op) = (c.nominal, of.controller_gains, c.operating_point);
+    let (p, k, op) = (crate::common::model(c).nominal, of.controller_gains, crate::common::model(c).operating_point);
     let cert = certify::cohort(c, of, (40.0, 400.0));
     let m = cert.controller.metric.as_ref().unwrap();
     let mm = M4::from_fn(|i, j| m.metric[i][j]);
@@ -223,7 +238,7 @@ fn two_closed_loop_trajectories_approach_each_other_at_the_certified_rate() {
 #[test]
 fn designed_gains_are_confirmed_by_certify_on_subjects_1_3_5() {
     let t = common::trial(&shipped("scenario2c.toml"));
-    assert_eq!(t.cohorts.iter().map(|c| c.subject).collect::<Vec<_>>(), [Some(1), Some(3), Some(5)]);
+    assert_eq!(t.cohorts.iter().map(|c| c.subject()).collect::<Vec<_>>(), [Some(1), Some(3), Some(5)]);
     let designs = design::trial(&t, None, 60, None).unwrap();
     let text = design::rewrite(&shipped("scenario2c.toml"), &designs);
     let designed = common::trial(&text);
@@ -252,6 +267,7 @@ fn certify_of_huge_gains_ends_and_certifies_nothing() {
             observer_gains: [gain, gain, gain, gain],
             controller_gains: [gain, -gain, -gain, -gain],
             certificate: None,
+            model: common::model(&c),
         };
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {

@@ -29,7 +29,7 @@ fn nominal_lane_at_the_operating_point_stays_at_target() {
         )
         .replace("subject = 1", &format!("subject = {subject}"));
         let t = trial(&text);
-        assert!(t.meals.is_empty() && t.variability.p1 == 0.0);
+        assert!(t.meals.is_empty() && t.cohorts[0].parts.draws().half[0] == 0.0);
         let r = go(&t, Precision::F64, 1);
         let target = t.cohorts[0].target_mg_dl;
         for (i, o) in r.cohorts[0].outcomes.iter().enumerate() {
@@ -137,7 +137,7 @@ fn csv_reference(t: &Trial, r: &RunResult) -> String {
     for (c, cr) in t.cohorts.iter().zip(&r.cohorts) {
         for (k, spec) in cr.specs.iter().enumerate() {
             let mut row =
-                vec![c.index.to_string(), c.subject.map_or("inline".into(), |s| s.to_string()), k.to_string()];
+                vec![c.index.to_string(), c.subject().map_or("inline".into(), |s| s.to_string()), k.to_string()];
             row.extend(spec.params.to_array().iter().chain(spec.x0.iter()).map(|v| v.to_string()));
             match (&cr.metrics[k], cr.outcomes[k].diverged_at_min) {
                 (Some(m), None) => {
@@ -186,7 +186,7 @@ fn traces_reference(t: &Trial, r: &RunResult) -> String {
                     break;
                 }
                 let mut rec = vec![c.index.to_string(), tr.lane.to_string(), tm.to_string(), v[0].to_string()];
-                rec.push((v[1] / aptrial::model::UU_PER_MIN_PER_U_PER_H).to_string());
+                rec.push((v[1] / aptrial::parts::units::UU_PER_MIN_PER_U_PER_H).to_string());
                 rec.extend(v[2..].iter().map(|x| x.to_string()));
                 out.write_record(rec).unwrap();
             }

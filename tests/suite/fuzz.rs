@@ -128,12 +128,15 @@ fn check_resolved(t: &Trial, text: &str) {
     }
     assert!(t.total_lanes() <= aptrial::trial::limits::MAX_TOTAL_LANES, "{text}");
     for c in &t.cohorts {
-        assert!(c.nominal.to_array().iter().all(|v| ok(*v) && *v > 0.0), "{text}");
+        assert!(crate::common::model(c).nominal.to_array().iter().all(|v| ok(*v) && *v > 0.0), "{text}");
         if let Some(of) = c.parts.observer_feedback() {
             assert!(of.observer_gains.iter().chain(&of.controller_gains).all(|v| ok(*v)), "{text}");
         }
-        assert!(ok(c.u_max_uu_per_min) && c.u_max_uu_per_min > 0.0 && ok(c.operating_point.u_b), "{text}");
-        assert!(c.operating_point.x.iter().all(|v| ok(*v)), "{text}");
+        assert!(
+            ok(c.u_max_uu_per_min) && c.u_max_uu_per_min > 0.0 && ok(crate::common::model(c).operating_point.u_b),
+            "{text}"
+        );
+        assert!(crate::common::model(c).operating_point.x.iter().all(|v| ok(*v)), "{text}");
         assert!(c.label.chars().all(|ch| !ch.is_control()) && !t.name.contains('/'), "{text}");
     }
 }

@@ -14,6 +14,7 @@ use aptrial::parts::registry::ModelSpec;
 use aptrial::run::{Backend, RunOptions, RunResult, run};
 use aptrial::sim::{Precision, Recording};
 use aptrial::trial::{Overrides, Trial};
+use std::path::Path;
 
 /// Hovorka 2004's equations in its units: states [Q1, Q2 (mmol), S1, S2 (mU), I (mU/L), x1, x2
 /// (/min), x3, D1, D2 (mmol)], infusion u in mU/min.
@@ -270,7 +271,7 @@ fn population(lanes: usize) -> (Trial, HovorkaConfig) {
         .replace("weight_kg = 82.0", "parameters = \"population\"");
     let t = trial(&text);
     let ModelSpec::Hovorka(cfg) = &t.cohorts[0].parts.model else { panic!("not hovorka") };
-    let cfg = cfg.clone();
+    let cfg = (**cfg).clone();
     (t, cfg)
 }
 
@@ -279,7 +280,7 @@ fn the_population_has_its_tables_distribution_and_lane_k_is_one_patient() {
     let (t, cfg) = population(4000);
     let c = &t.cohorts[0];
     let specs = aptrial::sim::sampling::cohort(&t, c);
-    let params: Vec<[f64; 16]> = specs.iter().map(|s| cfg.params(&t, c, s).to_array()).collect();
+    let params: Vec<[f64; 16]> = specs.iter().map(|s| cfg.params(&t.env(c), s).to_array()).collect();
     let pop = &cfg.population;
     for j in 0..16 {
         let logs: Vec<f64> = params.iter().map(|p| (p[j] / pop.median[j]).ln()).collect();
@@ -294,17 +295,17 @@ fn the_population_has_its_tables_distribution_and_lane_k_is_one_patient() {
     }
     // every lane a patient the cohort can hold at its start and target
     for s in &specs {
-        let p = cfg.params(&t, c, s).lane();
+        let p = cfg.params(&t.env(c), s).lane();
         assert!(steady_state(&p, 140.0).is_some());
     }
     // lane 5 is the same patient in a trial of 10 lanes
     let (t10, cfg10) = population(10);
     let s10 = aptrial::sim::sampling::cohort(&t10, &t10.cohorts[0]);
-    assert_eq!(cfg10.params(&t10, &t10.cohorts[0], &s10[5]), cfg.params(&t, c, &specs[5]));
+    assert_eq!(cfg10.params(&t10.env(&t10.cohorts[0]), &s10[5]), cfg.params(&t.env(c), &specs[5]));
     assert_ne!(params[5], params[6]);
     // and its initial state is that patient's steady state at x1(0)
-    let ms = Hovorka::initial(&t, c, &cfg, &specs[5]);
-    let (want, _) = steady_state(&cfg.params(&t, c, &specs[5]).lane(), 140.0).unwrap();
+    let ms = Hovorka::initial(&t.env(c), &cfg, &specs[5]);
+    let (want, _) = steady_state(&cfg.params(&t.env(c), &specs[5]).lane(), 140.0).unwrap();
     assert_eq!(ms, want);
 }
 
@@ -386,8 +387,8 @@ fn bad_hovorka_input_is_named() {
 #[test]
 fn identifying_an_ivp_patient_recovers_its_parameters() {
     use aptrial::identify::{Patient, fit, patient_data, theta_of};
-    let meal = aptrial::trial::MealModel { bioavailability: 0.8, tmax_min: 43.0 };
-    let subjects = aptrial::trial::subjects::all();
+    let meal = aptrial::trial::MealModel { bioavailability: 0.8, tmax_min: 43.0, carb_count: Default::default() };
+    let subjects = aptrial::parts::model::ivp::subjects::all();
     // subject 2 (tau1 = 41, tau2 = 10 min: the two insulin lags apart) from subject 1's values
     let truth = subjects[1].params;
     for days in [1, 2] {
@@ -413,9 +414,9 @@ fn identifying_an_ivp_patient_recovers_its_parameters() {
 #[test]
 fn identifying_the_median_hovorka_patient_gives_the_reported_fit() {
     use aptrial::identify::{Patient, fit, patient_data};
-    let meal = aptrial::trial::MealModel { bioavailability: 0.8, tmax_min: 43.0 };
+    let meal = aptrial::trial::MealModel { bioavailability: 0.8, tmax_min: 43.0, carb_count: Default::default() };
     let (e, data) = patient_data(&Patient::Hovorka(mean_subject()), 120.0, 2, &meal).unwrap();
-    let start = aptrial::trial::subjects::all()[0].params;
+    let start = aptrial::parts::model::ivp::subjects::all()[0].params;
     let f = fit(&e, &data, &meal, &start).unwrap();
     eprintln!("{f:?}");
     assert!((f.rmse_glucose_mg_dl - 12.18).abs() < 0.01, "{}", f.rmse_glucose_mg_dl);
@@ -440,7 +441,11 @@ fn identify_writes_a_trial_that_loads_with_the_identified_parameters() {
     let t = Trial::from_toml(&out, &text, &Overrides::default()).unwrap();
     let c = &t.cohorts[0];
     assert_eq!(c.label, "subject 1");
-    assert!((c.nominal.vg_dl - 162.19).abs() < 0.01 && c.subject.is_none(), "{:?}", c.nominal);
+    assert!(
+        (crate::common::model(c).nominal.vg_dl - 162.19).abs() < 0.01 && c.subject().is_none(),
+        "{:?}",
+        crate::common::model(c).nominal
+    );
     // bad input: exit 2, nothing written
     let missing = dir.path().join("nothing.toml");
     for (args, says) in
@@ -523,4 +528,34 @@ fn identify_fits_a_lane_and_refuses_an_experiment_that_cannot_identify() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("cohorts[0]") && err.contains("tau1_min") && err.contains("tau2_min"), "{err}");
     assert!(!out.exists());
+}
+
+/// In today's layout identify writes the fit as the controller's `model` in [cohorts.controller]
+/// (replacing the one there), and leaves the plant's table as it was.
+#[test]
+fn identify_writes_the_controllers_model_in_todays_layout() {
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials/hovorka/pid.toml");
+    let text = std::fs::read_to_string(&shipped).unwrap();
+    let src = dir.path().join("pid.toml");
+    // a start other than the shipped fit: the IVP fit of subject 1
+    let start = text.lines().find(|l| l.starts_with("model = { params")).unwrap().to_string();
+    std::fs::write(&src, text.replace(&start, "model = { subject = 1 }")).unwrap();
+    let out = dir.path().join("identified.toml");
+    let o = crate::common::aptrial(&["identify", src.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let written = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(written.matches("model = { params = {").count(), 1, "{written}");
+    assert!(
+        !written.contains("model = { subject = 1 }") && written.contains("parameters = \"population\""),
+        "{written}"
+    );
+    let t = Trial::from_toml(&out, &written, &Overrides::default()).unwrap();
+    let c = &t.cohorts[0];
+    assert!(matches!(c.parts.model, ModelSpec::Hovorka(_)));
+    // the median patient's fit, as shipped (trials/hovorka/README.md: glucose RMSE 12.18 mg/dL)
+    let shipped = Trial::load(&shipped, &Overrides::default()).unwrap();
+    let (got, want) = (crate::common::model(c).nominal, crate::common::model(&shipped.cohorts[0]).nominal);
+    assert!((got.vg_dl - want.vg_dl).abs() < 1e-6 * want.vg_dl, "{got:?} vs {want:?}");
+    assert!(written.contains("glucose RMSE 12.18 mg/dL"), "{written}");
 }

@@ -17,6 +17,7 @@ mod engine;
 mod fuzz;
 mod gpu;
 mod hovorka;
+mod layout;
 mod meal_plan;
 mod metrics;
 mod model;

@@ -2,9 +2,9 @@
 
 use crate::common;
 
+use aptrial::parts::model::ivp::subjects;
 use aptrial::parts::{Controller, Empty};
 use aptrial::sim::sampling;
-use aptrial::trial::subjects;
 use common::{BASE, trial};
 
 #[test]
@@ -52,7 +52,7 @@ fn lanes_sample_within_their_ranges() {
     let t = trial(&text).clone();
     let c = &t.cohorts[0];
     let lanes = sampling::cohort(&t, c);
-    let nominal = c.nominal.to_array();
+    let nominal = crate::common::model(c).nominal.to_array();
     let (mut lo, mut hi) = (f64::MAX, f64::MIN);
     for l in &lanes {
         let p = l.params.to_array();
@@ -69,7 +69,7 @@ fn lanes_sample_within_their_ranges() {
     assert!(lo < 0.8 && hi > 1.2, "the factors should spread over the range: {lo}..{hi}");
     // the observer starts at the nominal initial state: midpoints of the ranges
     let of = aptrial::parts::controller::observer_feedback::ObserverFeedback::initial(
-        c,
+        &t.env(c),
         c.parts.observer_feedback().unwrap(),
         &lanes[0],
         123.0,
@@ -91,7 +91,7 @@ fn linearization_matches_finite_differences_of_the_kernel() {
     let c = &t.cohorts[0];
     let of = c.parts.observer_feedback().unwrap();
     let nom = aptrial::analysis::stability::paper_nominals(&t, c).unwrap();
-    let p = &c.nominal;
+    let p = &crate::common::model(c).nominal;
     let lane = IvpLane::of(p, 0.0);
     let gut = IvpNominal { inv_tmax: 1.0 / t.meal_model.tmax_min, ..nom.model };
     // the continuous closed loop in f64: z = [x1..x4, d1, d2, h1..h4], y = x1, u = the command
@@ -104,11 +104,11 @@ fn linearization_matches_finite_differences_of_the_kernel() {
         let dh = ObserverFeedback::rhs(&nom.controller, &Empty::new(), &h, u, z[0]);
         [dx.x1, dx.x2, dx.x3, dx.x4, dx.d1, dx.d2, dh.h1, dh.h2, dh.h3, dh.h4]
     };
-    let x = c.operating_point.x;
+    let x = crate::common::model(c).operating_point.x;
     let z0 = [x[0], x[1], x[2], x[3], 0.0, 0.0, x[0], x[1], x[2], x[3]];
     let lin = Linearization {
         nominal: *p,
-        op: c.operating_point,
+        op: crate::common::model(c).operating_point,
         inv_tmax: 1.0 / t.meal_model.tmax_min,
         l: of.observer_gains,
         k: of.controller_gains,
@@ -139,16 +139,16 @@ fn linearization_matches_finite_differences_of_the_kernel() {
 
 #[test]
 fn the_shipped_subjects_csv_parses_whole_and_a_bad_row_is_named() {
-    let all = aptrial::trial::subjects::parse(aptrial::trial::subjects::SHIPPED_CSV).unwrap();
+    let all = aptrial::parts::model::ivp::subjects::parse(aptrial::parts::model::ivp::subjects::SHIPPED_CSV).unwrap();
     assert_eq!(all.iter().map(|s| s.id).collect::<Vec<_>>(), (1..=10).collect::<Vec<u32>>());
-    assert_eq!(aptrial::trial::subjects::all().len(), 10);
-    let mut lines: Vec<String> = aptrial::trial::subjects::SHIPPED_CSV.lines().map(String::from).collect();
+    assert_eq!(aptrial::parts::model::ivp::subjects::all().len(), 10);
+    let mut lines: Vec<String> = aptrial::parts::model::ivp::subjects::SHIPPED_CSV.lines().map(String::from).collect();
     lines[3] = lines[3].replacen(',', ",x", 2);
-    let err = aptrial::trial::subjects::parse(&lines.join("\n")).unwrap_err();
+    let err = aptrial::parts::model::ivp::subjects::parse(&lines.join("\n")).unwrap_err();
     assert!(err.starts_with("row 3"), "{err}");
-    let mut lines: Vec<String> = aptrial::trial::subjects::SHIPPED_CSV.lines().map(String::from).collect();
+    let mut lines: Vec<String> = aptrial::parts::model::ivp::subjects::SHIPPED_CSV.lines().map(String::from).collect();
     lines[2] = lines[2].rsplitn(2, ',').last().unwrap().to_string();
-    assert!(aptrial::trial::subjects::parse(&lines.join("\n")).unwrap_err().starts_with("row 2"));
+    assert!(aptrial::parts::model::ivp::subjects::parse(&lines.join("\n")).unwrap_err().starts_with("row 2"));
 }
 
 /// Gains the eigenvalue iteration can't handle give no RK4 limit at all (None), never an empty
@@ -159,8 +159,8 @@ fn an_rk4_limit_that_cant_be_computed_is_none() {
     let c = &t.cohorts[0];
     let of = c.parts.observer_feedback().unwrap();
     let lin = |k: [f64; 4]| aptrial::analysis::stability::Linearization {
-        nominal: c.nominal,
-        op: c.operating_point,
+        nominal: crate::common::model(c).nominal,
+        op: crate::common::model(c).operating_point,
         inv_tmax: 1.0 / t.meal_model.tmax_min,
         l: of.observer_gains,
         k,

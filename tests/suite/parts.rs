@@ -111,7 +111,13 @@ fn the_loop_jacobian_by_dual_numbers_is_the_hand_derived_one() {
             for (l, k) in
                 [(of.observer_gains, of.controller_gains), ([-0.05, 1e-4, 3e-3, -2e-3], [900.0, -2e6, 5.0, -7e3])]
             {
-                let lin = Linearization { nominal: c.nominal, op: c.operating_point, inv_tmax: 1.0 / 43.0, l, k };
+                let lin = Linearization {
+                    nominal: crate::common::model(c).nominal,
+                    op: crate::common::model(c).operating_point,
+                    inv_tmax: 1.0 / 43.0,
+                    l,
+                    k,
+                };
                 let (a, b) = (lin.jacobian(), hand_jacobian(&lin));
                 for r in 0..10 {
                     for col in 0..10 {
@@ -133,7 +139,7 @@ fn the_loop_jacobian_by_dual_numbers_is_the_hand_derived_one() {
 fn contraction_jacobians_by_dual_numbers_match_the_papers_and_finite_differences() {
     let t = trial(&shipped("scenario2c.toml"));
     let c = &t.cohorts[0];
-    let p = &c.nominal;
+    let p = &crate::common::model(c).nominal;
     let of = c.parts.observer_feedback().unwrap();
     let (l, k) = (of.observer_gains, of.controller_gains);
     for x1 in [40.0, 123.0, 400.0] {
@@ -351,7 +357,7 @@ fn the_basal_loop_matches_an_independent_simulation() {
     let c = &t.cohorts[0];
     let r = run(&t, &RunOptions { threads: Some(1), ..RunOptions::new(Backend::Cpu, Precision::F64) }).unwrap();
     let specs = aptrial::sim::sampling::cohort(&t, c);
-    let (u, dt, tmax) = (c.operating_point.u_b, t.dt_min, t.meal_model.tmax_min);
+    let (u, dt, tmax) = (crate::common::model(c).operating_point.u_b, t.dt_min, t.meal_model.tmax_min);
     for (k, spec) in specs.iter().enumerate() {
         let p = &spec.params;
         let f = |x: [f64; 6]| -> [f64; 6] {

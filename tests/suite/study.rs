@@ -292,7 +292,7 @@ fn bad_study_files_are_rejected_by_name() {
                 "name = \"x\"\n[[entries]]\nlabel = \"a\"\ntrial = \"{t}\"\n[[entries]]\nlabel = \"b\"\ntrial = \"b.toml\"\n\
                  [[comparisons]]\na = \"a\"\nb = \"b\"\n"
             ),
-            "cohort 0 lane 0: its parameters or initial state differ",
+            "cohort 0's plants differ (both ivp, with different parameters, variability or initial states)",
         ),
         ("a bad trial", "name = \"x\"\n[[entries]]\nlabel = \"a\"\ntrial = \"bad.toml\"\n".into(), "bad.toml"),
     ];

@@ -229,7 +229,7 @@ pub fn check(c: &Cohort) -> Option<CertificateCheck> {
     let of = c.parts.observer_feedback()?;
     let cert = of.certificate.as_ref()?;
     let g = (cert.glucose_range_mg_dl[0], cert.glucose_range_mg_dl[1]);
-    let p = &c.nominal;
+    let p = &of.model.nominal;
     let jo: Vec<M4> = [g.0, g.1].iter().map(|&x1| j_observer(p, &of.observer_gains, x1)).collect();
     let verts = vertices(g, x2_range(p, c.u_max_u_per_h));
     let jc: Vec<M4> = verts.iter().map(|v| j_controller(p, &of.controller_gains, v, 1.0)).collect();
@@ -304,7 +304,7 @@ pub fn analyse(js: &[M4]) -> Analysis {
 
 /// The certificate of cohort `c` with gains `of` over `glucose` (mg/dL).
 pub fn cohort(c: &Cohort, of: &ObserverFeedbackConfig, glucose: (f64, f64)) -> CohortCertificate {
-    let p = &c.nominal;
+    let p = &of.model.nominal;
     let x2 = x2_range(p, c.u_max_u_per_h);
     let verts = vertices(glucose, x2);
     let l = of.observer_gains;
@@ -424,7 +424,7 @@ pub fn text(t: &TrialCertificate) -> String {
 
 /// J_c of the controller gains `k` at the vertices of the glucose × x2 box (model units).
 pub fn controller_jacobians(
-    p: &crate::model::Params,
+    p: &crate::parts::model::ivp::params::Params,
     u_max_u_per_h: f64,
     glucose: (f64, f64),
     k: &[f64; 4],
@@ -442,7 +442,7 @@ pub fn best_metric(js: &[M4]) -> Option<(M4, f64)> {
 
 /// [`best_metric`] for the controller gains `k` over the box.
 pub fn controller_metric(
-    p: &crate::model::Params,
+    p: &crate::parts::model::ivp::params::Params,
     u_max_u_per_h: f64,
     glucose: (f64, f64),
     k: &[f64; 4],
@@ -454,7 +454,7 @@ pub fn controller_metric(
 /// box, with that metric's index: a certificate for k when positive (each check is one
 /// eigenvalue problem per vertex, no semidefinite program).
 pub fn controller_rate_under(
-    p: &crate::model::Params,
+    p: &crate::parts::model::ivp::params::Params,
     u_max_u_per_h: f64,
     glucose: (f64, f64),
     k: &[f64; 4],

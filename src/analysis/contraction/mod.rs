@@ -7,11 +7,12 @@ pub mod certify;
 pub mod lmi;
 
 use crate::error::TrialError;
-use crate::model::{Params, UU_PER_MIN_PER_U_PER_H};
 use crate::parts::controller::observer_feedback::{
     ObserverFeedback, ObserverFeedbackConfig, ObserverNominal, ObserverState,
 };
+use crate::parts::model::ivp::params::Params;
 use crate::parts::model::ivp::{Ivp, IvpLane, IvpNominal, IvpState};
+use crate::parts::units::UU_PER_MIN_PER_U_PER_H;
 use crate::parts::{Controller, Empty, Model, Part, fields};
 use crate::sim::dual::{self, Dual};
 use crate::sim::real::Real;
@@ -60,7 +61,7 @@ pub fn x2_range(p: &Params, u_max_u_per_h: f64) -> (f64, f64) {
 /// The observer's nominal values with gains `l` and `k` (the operating point and basal rate do
 /// not enter J_o or J_c).
 fn observer_nominal(p: &Params, l: &[f64; 4], k: &[f64; 4]) -> ObserverNominal<f64> {
-    ObserverNominal::of(p, *l, *k, &crate::model::OperatingPoint { x: [0.0; 4], u_b: 0.0 })
+    ObserverNominal::of(p, *l, *k, &crate::parts::model::ivp::params::OperatingPoint { x: [0.0; 4], u_b: 0.0 })
 }
 
 /// The observer's differential dynamics ∂ĥ'/∂ĥ at measured glucose x1 (docs/MODEL.md J_o): the

@@ -53,7 +53,7 @@ struct Engine<'a, T: CpuReal, const N: usize> {
 impl<'a, T: CpuReal, const N: usize> Engine<'a, T, N> {
     fn new(trial: &'a Trial, c: &'a Cohort) -> Self {
         let isa = Isa::detect();
-        let from = slots::From { trial, c, isa, circadian: trial.circadian.is_some() };
+        let from = slots::From { env: trial.env(c), isa, circadian: trial.circadian.is_some() };
         let m = c.parts.model.visit(Build::<T, N>::new(from));
         let s = c.parts.sensor.visit(Build::<T, N>::new(from));
         let p = c.parts.pump.visit(Build::<T, N>::new(from));

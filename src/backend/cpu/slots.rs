@@ -5,10 +5,10 @@
 use super::CpuReal;
 use super::block::{CONTROLLER, MODEL, PUMP, Place, SENSOR};
 use super::passes::{self as p, Isa, PassFn};
+use crate::parts::Env;
 use crate::parts::registry::{VisitController, VisitModel, VisitPump, VisitSensor};
 use crate::parts::{Controller, Fields, Model, Part, Pump, Sensor, fields};
 use crate::sim::sampling::LaneSpec;
-use crate::trial::{Cohort, Trial};
 
 /// A lane's values and start state as f64 (a part's `lane` and `initial`), and the glucose the
 /// later slots start from (the model's at t = 0).
@@ -50,9 +50,8 @@ impl<'a, T: CpuReal> Slot<'a, T> {
 
 /// What the slots are built from.
 #[derive(Clone, Copy)]
-pub struct From<'a> {
-    pub trial: &'a Trial,
-    pub c: &'a Cohort,
+pub struct From {
+    pub env: Env,
     pub isa: Isa,
     /// The trial has a circadian profile: the model's step scales its sensitivity.
     pub circadian: bool,
@@ -98,10 +97,10 @@ pub struct ControllerSlot<'a, T, const N: usize> {
 }
 
 /// Builds a slot's passes in the visitor of its registry slot.
-pub struct Build<'a, T, const N: usize>(pub From<'a>, std::marker::PhantomData<T>);
+pub struct Build<'a, T, const N: usize>(pub From, std::marker::PhantomData<(&'a (), T)>);
 
-impl<'a, T, const N: usize> Build<'a, T, N> {
-    pub fn new(from: From<'a>) -> Self {
+impl<T, const N: usize> Build<'_, T, N> {
+    pub fn new(from: From) -> Self {
         Build(from, std::marker::PhantomData)
     }
 }
@@ -109,14 +108,14 @@ impl<'a, T, const N: usize> Build<'a, T, N> {
 impl<'a, T: CpuReal, const N: usize> VisitModel<'a> for Build<'a, T, N> {
     type Out = ModelSlot<'a, T, N>;
     fn visit<M: Model>(self, cfg: &'a M::Config) -> Self::Out {
-        let From { trial, c, isa, circadian } = self.0;
+        let From { env, isa, circadian, .. } = self.0;
         let fill = Box::new(move |spec: &LaneSpec, _: f64| {
-            let state = M::initial(trial, c, cfg, spec);
+            let state = M::initial(&env, cfg, spec);
             let glucose = M::glucose(&state);
-            Filled { lane: fields::to_vec(&M::lane(trial, c, cfg, spec)), state: fields::to_vec(&state), glucose }
+            Filled { lane: fields::to_vec(&M::lane(&env, cfg, spec)), state: fields::to_vec(&state), glucose }
         });
         ModelSlot {
-            slot: Slot::of::<M>(MODEL, &M::nominal(trial, c, cfg), fill),
+            slot: Slot::of::<M>(MODEL, &M::nominal(&env, cfg), fill),
             trace: M::TRACE,
             glucose: PassFn::new::<p::ModelGlucose<M>>(isa),
             step: if circadian {
@@ -134,18 +133,18 @@ impl<'a, T: CpuReal, const N: usize> VisitModel<'a> for Build<'a, T, N> {
 impl<'a, T: CpuReal, const N: usize> VisitSensor<'a> for Build<'a, T, N> {
     type Out = SensorSlot<'a, T, N>;
     fn visit<S: Sensor>(self, cfg: &'a S::Config) -> Self::Out {
-        let From { trial, c, isa, .. } = self.0;
+        let From { env, isa, .. } = self.0;
         let fill = Box::new(move |spec: &LaneSpec, g0: f64| Filled {
-            lane: fields::to_vec(&S::lane(trial, c, cfg, spec)),
-            state: fields::to_vec(&S::initial(trial, c, cfg, spec, g0)),
+            lane: fields::to_vec(&S::lane(&env, cfg, spec)),
+            state: fields::to_vec(&S::initial(&env, cfg, spec, g0)),
             glucose: g0,
         });
-        let read_every = S::read_every(trial, cfg);
+        let read_every = S::read_every(&env, cfg);
         SensorSlot {
-            slot: Slot::of::<S>(SENSOR, &S::nominal(trial, c, cfg), fill),
+            slot: Slot::of::<S>(SENSOR, &S::nominal(&env, cfg), fill),
             read: (S::READS && read_every > 0).then(|| PassFn::new::<p::SensorRead<S>>(isa)),
             read_every,
-            draw_every: S::draw_every(trial, cfg).max(1) as u32,
+            draw_every: S::draw_every(&env, cfg).max(1) as u32,
             measure: PassFn::new::<p::SensorMeasure<S>>(isa),
             step: stateful::<S>().then(|| PassFn::new::<p::SensorStep<S>>(isa)),
             in_box: boxed::<S>(|s| S::in_box(s)).then(|| PassFn::new::<p::SensorBox<S>>(isa)),
@@ -156,14 +155,14 @@ impl<'a, T: CpuReal, const N: usize> VisitSensor<'a> for Build<'a, T, N> {
 impl<'a, T: CpuReal, const N: usize> VisitPump<'a> for Build<'a, T, N> {
     type Out = PumpSlot<'a, T, N>;
     fn visit<P: Pump>(self, cfg: &'a P::Config) -> Self::Out {
-        let From { trial, c, isa, .. } = self.0;
+        let From { env, isa, .. } = self.0;
         let fill = Box::new(move |spec: &LaneSpec, g0: f64| Filled {
-            lane: fields::to_vec(&P::lane(trial, c, spec)),
-            state: fields::to_vec(&P::initial(c, spec)),
+            lane: fields::to_vec(&P::lane(&env, spec)),
+            state: fields::to_vec(&P::initial(&env, spec)),
             glucose: g0,
         });
         PumpSlot {
-            slot: Slot::of::<P>(PUMP, &P::nominal(trial, c, cfg), fill),
+            slot: Slot::of::<P>(PUMP, &P::nominal(&env, cfg), fill),
             deliver: PassFn::new::<p::PumpDeliver<P>>(isa),
             bolus: PassFn::new::<p::PumpBolus<P>>(isa),
             step: stateful::<P>().then(|| PassFn::new::<p::PumpStep<P>>(isa)),
@@ -175,14 +174,14 @@ impl<'a, T: CpuReal, const N: usize> VisitPump<'a> for Build<'a, T, N> {
 impl<'a, T: CpuReal, const N: usize> VisitController<'a> for Build<'a, T, N> {
     type Out = ControllerSlot<'a, T, N>;
     fn visit<C: Controller>(self, cfg: &'a C::Config) -> Self::Out {
-        let From { trial, c, isa, .. } = self.0;
+        let From { env, isa, .. } = self.0;
         let fill = Box::new(move |spec: &LaneSpec, g0: f64| Filled {
-            lane: fields::to_vec(&C::lane(trial, c, cfg, spec)),
-            state: fields::to_vec(&C::initial(c, cfg, spec, g0)),
+            lane: fields::to_vec(&C::lane(&env, cfg, spec)),
+            state: fields::to_vec(&C::initial(&env, cfg, spec, g0)),
             glucose: g0,
         });
         ControllerSlot {
-            slot: Slot::of::<C>(CONTROLLER, &C::nominal(trial, c, cfg), fill),
+            slot: Slot::of::<C>(CONTROLLER, &C::nominal(&env, cfg), fill),
             trace: C::TRACE,
             bolus: C::BOLUS.then(|| PassFn::new::<p::ControllerBolus<C>>(isa)),
             command: PassFn::new::<p::ControllerCommand<C>>(isa),

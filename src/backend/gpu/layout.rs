@@ -5,8 +5,8 @@
 //! every size and offset against naga's reflection of the assembled shader.
 
 use crate::metrics::bands::{BAND_BUCKETS, GLUCOSE_BUCKETS, INSULIN_BUCKETS};
-use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
 use crate::parts::fields::{self, Fields, wgsl_construct, wgsl_struct};
+use crate::parts::units::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
 use crate::parts::{Loop, Nominals, Part};
 use crate::sim::kernel::{self, ACC_NAMES, Acc, FLUSH_BELOW, RISK_FLOOR_MG_DL, STATE_BOUND};
 use crate::sim::plan::{NO_MEAL_STEP, PlanDraw, PlanEntry};

@@ -3,13 +3,12 @@
 //! closed loop is compared against. WGSL twin: shaders/parts/controller/basal.wgsl.
 
 use crate::error::TrialError;
-use crate::model::UU_PER_MIN_PER_U_PER_H;
+use crate::parts::controller::model::ControllerModel;
 use crate::parts::fields::Elem;
-use crate::parts::{Controller, Empty, Grid, Part, PartCx};
+use crate::parts::{Controller, Empty, Env, Grid, Part, PartCx};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
 use crate::trial::limits::MAX_PUMP_U_PER_H;
-use crate::trial::{Cohort, Trial};
 use serde::{Deserialize, Serialize};
 
 pub struct Basal;
@@ -27,10 +26,14 @@ pub struct BasalFile {
     pub rate_u_per_h: Option<f64>,
 }
 
-/// The checked rate (None: the operating point's).
+/// The checked rate as written (None: the controller's model's at the target) and the rate
+/// run, µU/min.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BasalConfig {
     pub rate_u_per_h: Option<f64>,
+    pub rate_uu_per_min: f64,
+    /// The controller's model, when it has one.
+    pub model: Option<ControllerModel>,
 }
 
 impl Part for Basal {
@@ -48,27 +51,32 @@ impl Part for Basal {
         if let Some(r) = f.rate_u_per_h {
             cx.within("rate_u_per_h", r, (0.0, MAX_PUMP_U_PER_H), " U/h")?;
         }
-        Ok(BasalConfig { rate_u_per_h: f.rate_u_per_h })
+        let rate_uu_per_min = cx.basal_uu_per_min("rate_u_per_h", f.rate_u_per_h)?;
+        Ok(BasalConfig { rate_u_per_h: f.rate_u_per_h, rate_uu_per_min, model: cx.design.copied() })
     }
 }
 
 impl Controller for Basal {
     const TRACE: &'static [&'static str] = &[];
 
-    fn nominal(_: &Trial, c: &Cohort, cfg: &BasalConfig) -> BasalNominal<f64> {
-        BasalNominal { u: cfg.rate_u_per_h.map_or(c.operating_point.u_b, |r| r * UU_PER_MIN_PER_U_PER_H) }
+    fn nominal(_: &Env, cfg: &BasalConfig) -> BasalNominal<f64> {
+        BasalNominal { u: cfg.rate_uu_per_min }
     }
 
-    fn lane(_: &Trial, _: &Cohort, _: &Self::Config, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Env, _: &Self::Config, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
 
-    fn initial(_: &Cohort, _: &BasalConfig, _: &LaneSpec, _: f64) -> Empty<f64> {
+    fn initial(_: &Env, _: &BasalConfig, _: &LaneSpec, _: f64) -> Empty<f64> {
         Empty::new()
     }
 
-    fn operating_state(_: &Cohort, _: &BasalConfig) -> Empty<f64> {
+    fn operating_state(_: &Env, _: &BasalConfig) -> Empty<f64> {
         Empty::new()
+    }
+
+    fn model(cfg: &Self::Config) -> Option<&ControllerModel> {
+        cfg.model.as_ref()
     }
 
     /// The rate, whatever the reading. WGSL twin: `controller_command`.

@@ -10,13 +10,13 @@
 //! shaders/parts/controller/basal_bolus.wgsl.
 
 use crate::error::TrialError;
-use crate::model::UU_PER_MIN_PER_U_PER_H;
+use crate::parts::controller::model::ControllerModel;
 use crate::parts::fields::Elem;
-use crate::parts::{Controller, Empty, Grid, Part, PartCx};
+use crate::parts::units::UU_PER_MIN_PER_U_PER_H;
+use crate::parts::{Controller, Empty, Env, Grid, Part, PartCx};
 use crate::sim::real::{Real, select};
 use crate::sim::sampling::LaneSpec;
 use crate::trial::limits::{MAX_BOLUS_U, MAX_PUMP_U_PER_H};
-use crate::trial::{Cohort, Trial};
 use serde::{Deserialize, Serialize};
 
 pub struct BasalBolus;
@@ -62,12 +62,16 @@ pub struct BasalBolusConfig {
     pub tdd_u: Option<f64>,
     pub correction_above_mg_dl: f64,
     pub max_bolus_u: f64,
+    /// The basal run, µU/min: `rate_u_per_h`, or the controller's model's basal.
+    pub rate_uu_per_min: f64,
+    /// The controller's model, when it has one.
+    pub model: Option<ControllerModel>,
 }
 
 impl BasalBolusConfig {
-    /// (basal µU/min, CR g/U, CF mg/dL/U) for cohort `c`.
-    pub fn therapy(&self, c: &Cohort) -> (f64, f64, f64) {
-        let u = self.rate_u_per_h.map_or(c.operating_point.u_b, |r| r * UU_PER_MIN_PER_U_PER_H);
+    /// (basal µU/min, CR g/U, CF mg/dL/U).
+    pub fn therapy(&self) -> (f64, f64, f64) {
+        let u = self.rate_uu_per_min;
         let tdd = self.tdd_u.unwrap_or(2.0 * 24.0 * u / UU_PER_MIN_PER_U_PER_H);
         let cr = self.cr_g_per_u.unwrap_or(RULE_500_G / tdd);
         let cf = self.cf_mg_dl_per_u.unwrap_or(RULE_1800_MG_DL / tdd);
@@ -98,6 +102,8 @@ impl Part for BasalBolus {
             return Err(cx.err("tdd_u", "expected `tdd_u` only where `cr_g_per_u` or `cf_mg_dl_per_u` is left to it"));
         }
         Ok(BasalBolusConfig {
+            rate_uu_per_min: cx.basal_uu_per_min("rate_u_per_h", f.rate_u_per_h)?,
+            model: cx.design.copied(),
             rate_u_per_h: f.rate_u_per_h,
             cr_g_per_u: opt("cr_g_per_u", f.cr_g_per_u, 1000.0, " g/U")?,
             cf_mg_dl_per_u: opt("cf_mg_dl_per_u", f.cf_mg_dl_per_u, 1000.0, " mg/dL/U")?,
@@ -123,28 +129,32 @@ impl Controller for BasalBolus {
     const BOLUS: bool = true;
 
     /// The correction threshold is at least the target (a correction never removes insulin).
-    fn nominal(_: &Trial, c: &Cohort, cfg: &BasalBolusConfig) -> BasalBolusNominal<f64> {
-        let (u, cr, cf) = cfg.therapy(c);
+    fn nominal(env: &Env, cfg: &BasalBolusConfig) -> BasalBolusNominal<f64> {
+        let (u, cr, cf) = cfg.therapy();
         BasalBolusNominal {
             u,
             uu_per_g: UU_PER_U / cr,
             uu_per_mg_dl: UU_PER_U / cf,
-            above: cfg.correction_above_mg_dl.max(c.target_mg_dl),
-            setpoint: c.target_mg_dl,
+            above: cfg.correction_above_mg_dl.max(env.target_mg_dl),
+            setpoint: env.target_mg_dl,
             max_bolus: cfg.max_bolus_u * UU_PER_U,
         }
     }
 
-    fn lane(trial: &Trial, c: &Cohort, _: &Self::Config, spec: &LaneSpec) -> BasalBolusLane<f64> {
-        BasalBolusLane { carb_factor: trial.variability.carb_count.factor(trial.seed, c.index, spec.patient) }
+    fn lane(env: &Env, _: &Self::Config, spec: &LaneSpec) -> BasalBolusLane<f64> {
+        BasalBolusLane { carb_factor: env.meal_model.carb_count.factor(env.seed, env.cohort, spec.patient) }
     }
 
-    fn initial(_: &Cohort, _: &BasalBolusConfig, _: &LaneSpec, _: f64) -> Empty<f64> {
+    fn initial(_: &Env, _: &BasalBolusConfig, _: &LaneSpec, _: f64) -> Empty<f64> {
         Empty::new()
     }
 
-    fn operating_state(_: &Cohort, _: &BasalBolusConfig) -> Empty<f64> {
+    fn operating_state(_: &Env, _: &BasalBolusConfig) -> Empty<f64> {
         Empty::new()
+    }
+
+    fn model(cfg: &Self::Config) -> Option<&ControllerModel> {
+        cfg.model.as_ref()
     }
 
     /// The basal rate. WGSL twin: `controller_command`.

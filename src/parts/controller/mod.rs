@@ -3,6 +3,7 @@
 
 pub mod basal;
 pub mod basal_bolus;
+pub mod model;
 pub mod observer_feedback;
 pub mod observer_feedback_sets;
 pub mod pid;

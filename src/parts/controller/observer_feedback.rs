@@ -4,13 +4,15 @@
 //! WGSL twin: shaders/parts/controller/observer_core.wgsl (with observer_feedback.wgsl).
 
 use crate::error::TrialError;
-use crate::model::{GLUCOSE_MAX_MG_DL, OperatingPoint, Params};
+use crate::parts::controller::model::ControllerModel;
 use crate::parts::fields::Elem;
-use crate::parts::{Controller, Empty, Grid, Part, PartCx, bounded, rk4};
+use crate::parts::model::ivp::params::{OperatingPoint, Params};
+use crate::parts::units::GLUCOSE_MAX_MG_DL;
+use crate::parts::{Controller, Empty, Env, Grid, Part, PartCx, bounded, rk4};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
+use crate::trial::CertificateFile;
 use crate::trial::limits::{MAX_CONTROLLER_GAIN, MAX_OBSERVER_GAIN, MAX_RATE_ABS_PER_MIN, MAX_TEXT_CHARS};
-use crate::trial::{CertificateFile, Cohort, Trial};
 use serde::{Deserialize, Serialize};
 
 pub struct ObserverFeedback;
@@ -39,24 +41,25 @@ pub struct ObserverFeedbackFile {
     pub certificate: Option<CertificateFile>,
 }
 
-/// The checked gains and the recorded certificate.
+/// The checked gains, the recorded certificate and the observer's model.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ObserverFeedbackConfig {
     pub observer_gains: [f64; 4],
     pub controller_gains: [f64; 4],
     pub certificate: Option<CertificateFile>,
+    pub model: ControllerModel,
 }
 
 impl ObserverState<f64> {
-    /// The estimates at t = 0: h1 = y(0); h2..h4 the nominal initial x2..x4 (the midpoint of a
-    /// uniform range).
-    pub fn initial(c: &Cohort, y0: f64) -> Self {
-        ObserverState { h1: y0, h2: c.initial[1].nominal(), h3: c.initial[2].nominal(), h4: c.initial[3].nominal() }
+    /// The estimates at t = 0: h1 = y(0); h2..h4 the model's nominal initial x2..x4 (the
+    /// midpoint of a uniform range).
+    pub fn initial(m: &ControllerModel, y0: f64) -> Self {
+        ObserverState { h1: y0, h2: m.initial[1], h3: m.initial[2], h4: m.initial[3] }
     }
 
-    /// ĥ = x*: the estimates equal the plant at the operating point.
-    pub fn operating(c: &Cohort) -> Self {
-        let [h1, h2, h3, h4] = c.operating_point.x;
+    /// ĥ = x*: the estimates equal the model at the operating point.
+    pub fn operating(m: &ControllerModel) -> Self {
+        let [h1, h2, h3, h4] = m.operating_point.x;
         ObserverState { h1, h2, h3, h4 }
     }
 }
@@ -115,6 +118,7 @@ impl Part for ObserverFeedback {
             observer_gains: f.observer_gains,
             controller_gains: f.controller_gains,
             certificate: f.certificate,
+            model: cx.controller_model()?,
         })
     }
 }
@@ -122,20 +126,25 @@ impl Part for ObserverFeedback {
 impl Controller for ObserverFeedback {
     const TRACE: &'static [&'static str] = &["est_glucose_mg_dl", "est_x2_per_min", "est_x3_uU_ml", "est_x4_uU_ml"];
 
-    fn nominal(_: &Trial, c: &Cohort, cfg: &ObserverFeedbackConfig) -> ObserverNominal<f64> {
-        ObserverNominal::of(&c.nominal, cfg.observer_gains, cfg.controller_gains, &c.operating_point)
+    fn nominal(_: &Env, cfg: &ObserverFeedbackConfig) -> ObserverNominal<f64> {
+        let m = &cfg.model;
+        ObserverNominal::of(&m.nominal, cfg.observer_gains, cfg.controller_gains, &m.operating_point)
     }
 
-    fn lane(_: &Trial, _: &Cohort, _: &ObserverFeedbackConfig, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Env, _: &ObserverFeedbackConfig, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
 
-    fn initial(c: &Cohort, _: &ObserverFeedbackConfig, _: &LaneSpec, y0: f64) -> ObserverState<f64> {
-        ObserverState::initial(c, y0)
+    fn initial(_: &Env, cfg: &ObserverFeedbackConfig, _: &LaneSpec, y0: f64) -> ObserverState<f64> {
+        ObserverState::initial(&cfg.model, y0)
     }
 
-    fn operating_state(c: &Cohort, _: &ObserverFeedbackConfig) -> ObserverState<f64> {
-        ObserverState::operating(c)
+    fn operating_state(_: &Env, cfg: &ObserverFeedbackConfig) -> ObserverState<f64> {
+        ObserverState::operating(&cfg.model)
+    }
+
+    fn model(cfg: &ObserverFeedbackConfig) -> Option<&ControllerModel> {
+        Some(&cfg.model)
     }
 
     /// u_b + K (ĥ − x*), µU/min, the pump's clamp left to the pump. WGSL twin: `controller_command`.

@@ -9,12 +9,12 @@
 
 use super::observer_feedback::{ObserverFeedback, ObserverFeedbackConfig, ObserverNominal, ObserverState};
 use crate::error::TrialError;
+use crate::parts::controller::model::ControllerModel;
 use crate::parts::fields::Elem;
-use crate::parts::{Controller, Empty, Grid, Part, PartCx};
+use crate::parts::{Controller, Empty, Env, Grid, Part, PartCx};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
 use crate::trial::limits::{MAX_CONTROLLER_GAIN, MAX_GAIN_SETS, MAX_OBSERVER_GAIN};
-use crate::trial::{Cohort, Trial};
 use serde::{Deserialize, Serialize};
 
 pub struct ObserverFeedbackSets;
@@ -50,26 +50,28 @@ pub struct GainSet {
 }
 
 impl GainSet {
-    /// The set as the paper's controller's parameters (no certificate).
-    pub fn config(&self) -> ObserverFeedbackConfig {
+    /// The set as the paper's controller's parameters with model `model` (no certificate).
+    pub fn config(&self, model: ControllerModel) -> ObserverFeedbackConfig {
         ObserverFeedbackConfig {
             observer_gains: self.observer_gains,
             controller_gains: self.controller_gains,
             certificate: None,
+            model,
         }
     }
 }
 
-/// The checked gain sets, in lane-group order.
+/// The checked gain sets, in lane-group order, and the observer's model.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SetsConfig {
     pub sets: Vec<GainSet>,
+    pub model: ControllerModel,
 }
 
 impl SetsConfig {
-    /// The set lane `lane` of cohort `c` runs (`c.patients` lanes per set).
-    pub fn set_of(&self, c: &Cohort, lane: usize) -> &GainSet {
-        let per = c.patient_count().max(1);
+    /// The set lane `lane` of the cohort runs (`Env::patients` lanes per set).
+    pub fn set_of(&self, env: &Env, lane: usize) -> &GainSet {
+        let per = env.patient_count().max(1);
         &self.sets[(lane / per).min(self.sets.len() - 1)]
     }
 }
@@ -118,7 +120,7 @@ impl Part for ObserverFeedbackSets {
             }
             sets.push(GainSet { observer_gains: l.0, controller_gains: k.0 });
         }
-        Ok(SetsConfig { sets })
+        Ok(SetsConfig { sets, model: cx.controller_model()? })
     }
 }
 
@@ -144,24 +146,28 @@ fn core<T: Real>(n: &SetsNominal<T>, p: &SetsLane<T>) -> ObserverNominal<T> {
 impl Controller for ObserverFeedbackSets {
     const TRACE: &'static [&'static str] = ObserverFeedback::TRACE;
 
-    fn nominal(_: &Trial, c: &Cohort, _: &SetsConfig) -> SetsNominal<f64> {
-        let p = &c.nominal;
+    fn nominal(_: &Env, cfg: &SetsConfig) -> SetsNominal<f64> {
+        let (p, op) = (&cfg.model.nominal, &cfg.model.operating_point);
         let (p1, p2, p3, p4, p5, egp, p6) = (p.p1, p.p2, p.p3, p.p4, p.p5, p.egp, p.p6);
-        SetsNominal { p1, p2, p3, p4, p5, egp, p6, xs: c.operating_point.x, u_b: c.operating_point.u_b }
+        SetsNominal { p1, p2, p3, p4, p5, egp, p6, xs: op.x, u_b: op.u_b }
     }
 
-    fn lane(_: &Trial, c: &Cohort, cfg: &SetsConfig, spec: &LaneSpec) -> SetsLane<f64> {
-        let s = cfg.set_of(c, spec.index);
+    fn lane(env: &Env, cfg: &SetsConfig, spec: &LaneSpec) -> SetsLane<f64> {
+        let s = cfg.set_of(env, spec.index);
         let ([l1, l2, l3, l4], [k1, k2, k3, k4]) = (s.observer_gains, s.controller_gains);
         SetsLane { l1, l2, l3, l4, k1, k2, k3, k4 }
     }
 
-    fn initial(c: &Cohort, _: &SetsConfig, _: &LaneSpec, y0: f64) -> ObserverState<f64> {
-        ObserverState::initial(c, y0)
+    fn initial(_: &Env, cfg: &SetsConfig, _: &LaneSpec, y0: f64) -> ObserverState<f64> {
+        ObserverState::initial(&cfg.model, y0)
     }
 
-    fn operating_state(c: &Cohort, _: &SetsConfig) -> ObserverState<f64> {
-        ObserverState::operating(c)
+    fn operating_state(_: &Env, cfg: &SetsConfig) -> ObserverState<f64> {
+        ObserverState::operating(&cfg.model)
+    }
+
+    fn model(cfg: &SetsConfig) -> Option<&ControllerModel> {
+        Some(&cfg.model)
     }
 
     /// `ObserverFeedback::command` with the lane's gains. WGSL twin: `controller_command`.

@@ -8,13 +8,12 @@
 //! per mg/dL/min. WGSL twin: shaders/parts/controller/pid.wgsl.
 
 use crate::error::TrialError;
-use crate::model::UU_PER_MIN_PER_U_PER_H;
+use crate::parts::controller::model::ControllerModel;
 use crate::parts::fields::Elem;
-use crate::parts::{Controller, Empty, Grid, Part, PartCx, bounded, rk4};
+use crate::parts::{Controller, Empty, Env, Grid, Part, PartCx, bounded, rk4};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
 use crate::trial::limits::{MAX_CONTROLLER_GAIN, MAX_PUMP_U_PER_H};
-use crate::trial::{Cohort, Trial};
 use serde::{Deserialize, Serialize};
 
 pub struct Pid;
@@ -53,6 +52,10 @@ pub struct PidConfig {
     pub kd: f64,
     pub derivative_filter_min: f64,
     pub basal_u_per_h: Option<f64>,
+    /// The feed-forward run, µU/min: `basal_u_per_h`, or the controller's model's basal.
+    pub basal_uu_per_min: f64,
+    /// The controller's model, when it has one.
+    pub model: Option<ControllerModel>,
 }
 
 impl Part for Pid {
@@ -80,6 +83,8 @@ impl Part for Pid {
             kd: gain("kd", f.kd)?,
             derivative_filter_min: tf,
             basal_u_per_h: f.basal_u_per_h,
+            basal_uu_per_min: cx.basal_uu_per_min("basal_u_per_h", f.basal_u_per_h)?,
+            model: cx.design.copied(),
         })
     }
 }
@@ -87,29 +92,33 @@ impl Part for Pid {
 impl Controller for Pid {
     const TRACE: &'static [&'static str] = &["pid_integral_mg_dl_min", "pid_filtered_mg_dl"];
 
-    fn nominal(_: &Trial, c: &Cohort, cfg: &PidConfig) -> PidNominal<f64> {
+    fn nominal(env: &Env, cfg: &PidConfig) -> PidNominal<f64> {
         PidNominal {
             kp: cfg.kp,
             ki: cfg.ki,
             kd: cfg.kd,
             inv_tf: 1.0 / cfg.derivative_filter_min,
-            setpoint: c.target_mg_dl,
-            u_b: cfg.basal_u_per_h.map_or(c.operating_point.u_b, |r| r * UU_PER_MIN_PER_U_PER_H),
-            u_max: c.u_max_uu_per_min,
+            setpoint: env.target_mg_dl,
+            u_b: cfg.basal_uu_per_min,
+            u_max: env.u_max_uu_per_min,
         }
     }
 
-    fn lane(_: &Trial, _: &Cohort, _: &PidConfig, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Env, _: &PidConfig, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
 
     /// No integral; the filter at the first reading.
-    fn initial(_: &Cohort, _: &PidConfig, _: &LaneSpec, y0: f64) -> PidState<f64> {
+    fn initial(_: &Env, _: &PidConfig, _: &LaneSpec, y0: f64) -> PidState<f64> {
         PidState { integral: 0.0, filtered: y0 }
     }
 
-    fn operating_state(c: &Cohort, _: &PidConfig) -> PidState<f64> {
-        PidState { integral: 0.0, filtered: c.target_mg_dl }
+    fn operating_state(env: &Env, _: &PidConfig) -> PidState<f64> {
+        PidState { integral: 0.0, filtered: env.target_mg_dl }
+    }
+
+    fn model(cfg: &Self::Config) -> Option<&ControllerModel> {
+        cfg.model.as_ref()
     }
 
     /// u_b + kp e + ki I + kd (y − y_f)/T_f, unclamped. WGSL twin: `controller_command`.

@@ -11,13 +11,16 @@
 //! stream. WGSL twin: shaders/parts/model/hovorka.wgsl.
 
 use crate::error::TrialError;
-use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL, MG_PER_G, UU_PER_MIN_PER_U_PER_H};
+use crate::parts::env::{Dist, Env, InitialValue};
 use crate::parts::fields::Elem;
+use crate::parts::model::Draws;
+use crate::parts::model::ivp::config::{InitialLimits, check_initial};
+use crate::parts::model::ivp::params::DEFAULT_INITIAL;
+use crate::parts::units::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL, MG_PER_G, UU_PER_MIN_PER_U_PER_H};
 use crate::parts::{Grid, Model, Part, PartCx, bounded, rk4};
 use crate::sim::random::{PATIENT_MODEL, normal_f64};
 use crate::sim::real::{Real, select};
 use crate::sim::sampling::LaneSpec;
-use crate::trial::{Cohort, Trial};
 use serde::{Deserialize, Serialize};
 
 pub struct Hovorka;
@@ -329,6 +332,9 @@ pub struct HovorkaFile {
     /// Every lane's weight, kg (default: the table's median for `"mean"`, drawn for
     /// `"population"`).
     pub weight_kg: Option<f64>,
+    /// Each lane's glucose at t = 0 (a number, `{ uniform = [lo, hi] }`, or `"steady"`: the
+    /// target), every other state its steady state there [default 120 mg/dL].
+    pub initial_glucose_mg_dl: Option<InitialValue>,
 }
 
 /// The checked parameters, with the table they draw from (so a trial's hash and its resolved
@@ -337,17 +343,18 @@ pub struct HovorkaFile {
 pub struct HovorkaConfig {
     pub parameters: Patients,
     pub weight_kg: Option<f64>,
+    pub initial_glucose: Dist,
     /// Boxed: the table is large beside the other parts' parameters.
     pub population: Box<Population>,
 }
 
 impl HovorkaConfig {
-    /// The parameters of lane `spec` of cohort `c` (its weight as configured).
-    pub fn params(&self, trial: &Trial, c: &Cohort, spec: &LaneSpec) -> HovorkaParams {
+    /// The parameters of lane `spec` (its weight as configured).
+    pub fn params(&self, env: &Env, spec: &LaneSpec) -> HovorkaParams {
         let mut p = match self.parameters {
             Patients::Mean => self.population.median_params(),
             Patients::Population => {
-                HovorkaParams::draw(&self.population, trial.seed, c.index, spec.patient, hold_point(c))
+                HovorkaParams::draw(&self.population, env.seed, env.cohort, spec.patient, self.hold_point(env))
             }
         };
         if let Some(w) = self.weight_kg {
@@ -357,20 +364,22 @@ impl HovorkaConfig {
     }
 }
 
-/// The highest glucose cohort `c` starts or aims at (mg/dL), and its pump's maximum (µU/min): a
-/// population lane must have a steady state there within the pump.
-fn hold_point(c: &Cohort) -> (f64, f64) {
-    let start = match c.initial[0] {
-        crate::trial::Dist::Fixed(x) => x,
-        crate::trial::Dist::Uniform { hi, .. } => hi,
-    };
-    (start.max(c.target_mg_dl), c.u_max_uu_per_min)
+impl HovorkaConfig {
+    /// The highest glucose the cohort starts or aims at (mg/dL), and its pump's maximum
+    /// (µU/min): a population lane must have a steady state there within the pump.
+    fn hold_point(&self, env: &Env) -> (f64, f64) {
+        let start = match self.initial_glucose {
+            Dist::Fixed(x) => x,
+            Dist::Uniform { hi, .. } => hi,
+        };
+        (start.max(env.target_mg_dl), env.u_max_uu_per_min)
+    }
 }
 
 impl Part for Hovorka {
     const KIND: &'static str = "hovorka";
     const ABOUT: &'static str = "Hovorka et al. 2004's glucose-insulin model (mean subject or a log-normal population)";
-    const FIELDS: &'static [&'static str] = &["parameters", "weight_kg"];
+    const FIELDS: &'static [&'static str] = &["parameters", "weight_kg", "initial_glucose_mg_dl"];
     const WGSL: &'static str = include_str!("../../../shaders/parts/model/hovorka.wgsl");
     const WGSL_CONSTS: &'static [(&'static str, f64)] = &[("MU_PER_UU", MU_PER_UU)];
     type File = HovorkaFile;
@@ -391,7 +400,12 @@ impl Part for Hovorka {
         let population = Population::shipped()
             .map(Box::new)
             .map_err(|e| cx.err("kind", format!("the built-in table data/hovorka2004_population.csv: {e}")))?;
-        Ok(HovorkaConfig { parameters, weight_kg, population })
+        let g0 = f
+            .initial_glucose_mg_dl
+            .map(|v| check_initial(cx, "initial_glucose_mg_dl", v, InitialLimits::Glucose))
+            .transpose()?;
+        let initial_glucose = g0.unwrap_or(InitialValue::Fixed(DEFAULT_INITIAL[0])).resolve(cx.env.target_mg_dl);
+        Ok(HovorkaConfig { parameters, weight_kg, initial_glucose, population })
     }
 }
 
@@ -420,28 +434,35 @@ impl Model for Hovorka {
     const TRACE: &'static [&'static str] =
         &["g_mg_dl", "q2_mg_dl", "s1_mU", "s2_mU", "i_mU_l", "x1_per_min", "x2_per_min", "x3", "d1_mg_dl", "d2_mg_dl"];
 
-    fn nominal(_: &Trial, _: &Cohort, _: &HovorkaConfig) -> HovorkaNominal<f64> {
+    fn nominal(_: &Env, _: &HovorkaConfig) -> HovorkaNominal<f64> {
         nominal()
     }
 
-    fn lane(trial: &Trial, c: &Cohort, cfg: &HovorkaConfig, spec: &LaneSpec) -> HovorkaLane<f64> {
-        cfg.params(trial, c, spec).lane()
+    fn lane(env: &Env, cfg: &HovorkaConfig, spec: &LaneSpec) -> HovorkaLane<f64> {
+        cfg.params(env, spec).lane()
     }
 
     /// The lane's steady state at its initial glucose x1(0) (the basal that holds it infused
     /// since long before), the gut empty. A lane with none there (a mean patient asked to start
     /// above its zero-insulin equilibrium: population lanes are drawn to have one) starts at its
     /// zero-insulin state at that glucose, which `in_box` keeps and the run shows.
-    fn initial(trial: &Trial, c: &Cohort, cfg: &HovorkaConfig, spec: &LaneSpec) -> HovorkaState<f64> {
-        let p = Self::lane(trial, c, cfg, spec);
+    fn initial(env: &Env, cfg: &HovorkaConfig, spec: &LaneSpec) -> HovorkaState<f64> {
+        let p = Self::lane(env, cfg, spec);
         let g = spec.x0[0];
         steady_state(&p, g).map_or(HovorkaState { g, ..Default::default() }, |(s, _)| s)
     }
 
     /// The lane's steady state at the cohort's target.
-    fn operating_state(c: &Cohort, _: &HovorkaConfig, lane: &HovorkaLane<f64>) -> HovorkaState<f64> {
-        let g = c.target_mg_dl;
+    fn operating_state(env: &Env, _: &HovorkaConfig, lane: &HovorkaLane<f64>) -> HovorkaState<f64> {
+        let g = env.target_mg_dl;
         steady_state(lane, g).map_or(HovorkaState { g, ..Default::default() }, |(s, _)| s)
+    }
+
+    /// No IVP parameters of its own; its initial glucose is drawn as the IVP's x1 is (x2..x4
+    /// are the IVP defaults in lanes.csv, the lane's own insulin states follow from its glucose).
+    fn draws(cfg: &HovorkaConfig) -> Draws {
+        let [_, x2, x3, x4] = DEFAULT_INITIAL.map(Dist::Fixed);
+        Draws { nominal: None, half: [0.0; 8], initial: [cfg.initial_glucose, x2, x3, x4] }
     }
 
     #[inline(always)]

@@ -2,11 +2,11 @@
 //! `u_max_u_per_h`), continuously and at once. WGSL twin: shaders/parts/pump/ideal.wgsl.
 
 use crate::error::TrialError;
+use crate::parts::env::Env;
 use crate::parts::fields::Elem;
 use crate::parts::{Empty, Grid, NoParams, Part, PartCx, Pump};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
-use crate::trial::{Cohort, Trial};
 
 pub struct IdealPump;
 
@@ -32,13 +32,13 @@ impl Part for IdealPump {
 }
 
 impl Pump for IdealPump {
-    fn nominal(_: &Trial, c: &Cohort, _: &NoParams) -> IdealPumpNominal<f64> {
-        IdealPumpNominal { u_max: c.u_max_uu_per_min }
+    fn nominal(env: &Env, _: &NoParams) -> IdealPumpNominal<f64> {
+        IdealPumpNominal { u_max: env.u_max_uu_per_min }
     }
-    fn lane(_: &Trial, _: &Cohort, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Env, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
-    fn initial(_: &Cohort, _: &LaneSpec) -> Empty<f64> {
+    fn initial(_: &Env, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
     /// max then min, not clamp: the WGSL twin's order, and no panic path. WGSL twin:

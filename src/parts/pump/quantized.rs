@@ -7,13 +7,13 @@
 //! (`total_uu` counts what was delivered). WGSL twin: shaders/parts/pump/quantized.wgsl.
 
 use crate::error::TrialError;
-use crate::model::UU_PER_MIN_PER_U_PER_H;
+use crate::parts::env::Env;
 use crate::parts::fields::Elem;
+use crate::parts::units::UU_PER_MIN_PER_U_PER_H;
 use crate::parts::{Empty, Grid, Part, PartCx, Pump, bounded};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
 use crate::trial::limits::{MAX_BOLUS_U, MAX_PUMP_U_PER_H};
-use crate::trial::{Cohort, Trial};
 use serde::{Deserialize, Serialize};
 
 pub struct QuantizedPump;
@@ -117,7 +117,7 @@ impl Part for QuantizedPump {
 }
 
 impl Pump for QuantizedPump {
-    fn nominal(_: &Trial, _: &Cohort, cfg: &QuantizedConfig) -> QuantizedNominal<f64> {
+    fn nominal(_: &Env, cfg: &QuantizedConfig) -> QuantizedNominal<f64> {
         let r = UU_PER_MIN_PER_U_PER_H;
         let inc = cfg.increment_u_per_h * r;
         let bolus_inc = cfg.bolus_increment_u * UU_PER_U;
@@ -133,11 +133,11 @@ impl Pump for QuantizedPump {
         }
     }
 
-    fn lane(_: &Trial, _: &Cohort, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Env, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
 
-    fn initial(_: &Cohort, _: &LaneSpec) -> QuantizedState<f64> {
+    fn initial(_: &Env, _: &LaneSpec) -> QuantizedState<f64> {
         QuantizedState { owed: 0.0, bolus_owed: 0.0, total_uu: 0.0 }
     }
 

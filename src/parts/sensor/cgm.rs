@@ -14,12 +14,12 @@
 //! WGSL twin: shaders/parts/sensor/cgm.wgsl.
 
 use crate::error::TrialError;
+use crate::parts::env::Env;
 use crate::parts::fields::Elem;
 use crate::parts::{Grid, Part, PartCx, Sensor, bounded};
 use crate::sim::random::{SENSOR_LANE, normal_f64, uniform_f64};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
-use crate::trial::{Cohort, Trial};
 use serde::{Deserialize, Serialize};
 
 pub struct Cgm;
@@ -191,7 +191,7 @@ impl Part for Cgm {
 impl Sensor for Cgm {
     const READS: bool = true;
 
-    fn nominal(_: &Trial, _: &Cohort, cfg: &CgmConfig) -> CgmNominal<f64> {
+    fn nominal(_: &Env, cfg: &CgmConfig) -> CgmNominal<f64> {
         CgmNominal {
             pacf: cfg.pacf,
             xi: cfg.xi_mg_dl,
@@ -205,25 +205,25 @@ impl Sensor for Cgm {
     }
 
     /// τ = tau_min (1 + v (2u − 1)), u the lane's draw 1 of stream `random::SENSOR_LANE`.
-    fn lane(trial: &Trial, c: &Cohort, cfg: &CgmConfig, spec: &LaneSpec) -> CgmLane<f64> {
-        let u = uniform_f64(trial.seed, c.index, spec.patient, SENSOR_LANE, 1);
+    fn lane(env: &Env, cfg: &CgmConfig, spec: &LaneSpec) -> CgmLane<f64> {
+        let u = uniform_f64(env.seed, env.cohort, spec.patient, SENSOR_LANE, 1);
         let tau = cfg.tau_min * (1.0 + cfg.tau_variability * (2.0 * u - 1.0));
-        CgmLane { decay: (-trial.dt_min / tau).exp() }
+        CgmLane { decay: (-env.dt_min / tau).exp() }
     }
 
     /// IG = G; the error state at node 0 drawn from its stationary distribution (draw 0 of
     /// stream `random::SENSOR_LANE`), so every node's error has the stationary law.
-    fn initial(trial: &Trial, c: &Cohort, cfg: &CgmConfig, spec: &LaneSpec, g: f64) -> CgmState<f64> {
-        let z = normal_f64(trial.seed, c.index, spec.patient, SENSOR_LANE, 0);
+    fn initial(env: &Env, cfg: &CgmConfig, spec: &LaneSpec, g: f64) -> CgmState<f64> {
+        let z = normal_f64(env.seed, env.cohort, spec.patient, SENSOR_LANE, 0);
         let reading = (g + 0.5).floor().max(cfg.range_mg_dl[0]).min(cfg.range_mg_dl[1]);
         CgmState { ig: g, e: cfg.e_sd() * z, eps: 0.0, slope: 0.0, reading }
     }
 
-    fn read_every(trial: &Trial, cfg: &CgmConfig) -> usize {
-        (cfg.sample_period_min / trial.dt_min).round() as usize
+    fn read_every(env: &Env, cfg: &CgmConfig) -> usize {
+        (cfg.sample_period_min / env.dt_min).round() as usize
     }
 
-    fn draw_every(_: &Trial, cfg: &CgmConfig) -> usize {
+    fn draw_every(_: &Env, cfg: &CgmConfig) -> usize {
         cfg.readings_per_node()
     }
 

@@ -2,11 +2,11 @@
 //! WGSL twin: shaders/parts/sensor/ideal.wgsl.
 
 use crate::error::TrialError;
+use crate::parts::env::Env;
 use crate::parts::fields::Elem;
 use crate::parts::{Empty, Grid, NoParams, Part, PartCx, Sensor};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
-use crate::trial::{Cohort, Trial};
 
 pub struct IdealSensor;
 
@@ -27,13 +27,13 @@ impl Part for IdealSensor {
 }
 
 impl Sensor for IdealSensor {
-    fn nominal(_: &Trial, _: &Cohort, _: &NoParams) -> Empty<f64> {
+    fn nominal(_: &Env, _: &NoParams) -> Empty<f64> {
         Empty::new()
     }
-    fn lane(_: &Trial, _: &Cohort, _: &NoParams, _: &LaneSpec) -> Empty<f64> {
+    fn lane(_: &Env, _: &NoParams, _: &LaneSpec) -> Empty<f64> {
         Empty::new()
     }
-    fn initial(_: &Trial, _: &Cohort, _: &NoParams, _: &LaneSpec, _: f64) -> Empty<f64> {
+    fn initial(_: &Env, _: &NoParams, _: &LaneSpec, _: f64) -> Empty<f64> {
         Empty::new()
     }
     /// WGSL twin: `sensor_measure`.

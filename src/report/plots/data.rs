@@ -6,7 +6,7 @@ use crate::error::{Error, Result};
 use crate::metrics::bands::{BAND_PERCENTILES, BandRow, insulin_bucket_u_per_h};
 use crate::metrics::stats::Summary;
 use crate::metrics::{CvgaZone, idx};
-use crate::model::GLUCOSE_MAX_MG_DL;
+use crate::parts::units::GLUCOSE_MAX_MG_DL;
 use crate::report::lanes_parquet::LanesReader;
 use crate::report::output::{LANES_CSV, LANES_PARQUET, bands_header};
 use crate::report::plots::observer::{self, ObserverTrace};

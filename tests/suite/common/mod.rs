@@ -140,3 +140,8 @@ pub fn rk4_step<const N: usize>(f: impl Fn(&[f64; N]) -> [f64; N], x: &[f64; N],
     let k4 = f(&add(x, dt, &k3));
     std::array::from_fn(|m| x[m] + dt / 6.0 * (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m]))
 }
+
+/// The controller's IVP model of cohort `c` (the tests' cohorts all have one).
+pub fn model(c: &aptrial::trial::Cohort) -> aptrial::parts::controller::model::ControllerModel {
+    *c.controller_model().expect("the cohort's controller has an IVP model")
+}

@@ -838,26 +838,27 @@ impl<'a, T: Real> WithLoop for MakeGpuLoop<'a, T> {
     type Out = GpuLoop<'a, T>;
     fn call<L: Loop>(self, cfg: Configs<'_, L>) -> GpuLoop<'a, T> {
         let (trial, c) = (self.trial, self.c);
+        let env = trial.env(c);
         let lay = layout::loop_layout::<L>().with_circadian(trial.circadian.is_some());
-        let nominal = layout::pack_nominal::<T, L>(&Nominals::new(trial, c, cfg), &EngineNominal::new(trial, c), &lay);
+        let nominal = layout::pack_nominal::<T, L>(&Nominals::new(&env, cfg), &EngineNominal::new(trial, c), &lay);
         let controller = cfg.controller.clone();
         let model = cfg.model.clone();
         let sensor = cfg.sensor.clone();
-        let read_every = L::S::read_every(trial, cfg.sensor);
-        let draw_every = L::S::draw_every(trial, cfg.sensor).max(1);
+        let read_every = L::S::read_every(&env, cfg.sensor);
+        let draw_every = L::S::draw_every(&env, cfg.sensor).max(1);
         let lane = move |spec: &LaneSpec, plant: &mut [T], state: &mut [T]| {
             let mut at = 0;
-            fill(plant, &mut at, &L::M::lane(trial, c, &model, spec));
-            fill(plant, &mut at, &L::S::lane(trial, c, &sensor, spec));
-            fill(plant, &mut at, &L::P::lane(trial, c, spec));
-            fill(plant, &mut at, &L::C::lane(trial, c, &controller, spec));
-            let ms = L::M::initial(trial, c, &model, spec);
+            fill(plant, &mut at, &L::M::lane(&env, &model, spec));
+            fill(plant, &mut at, &L::S::lane(&env, &sensor, spec));
+            fill(plant, &mut at, &L::P::lane(&env, spec));
+            fill(plant, &mut at, &L::C::lane(&env, &controller, spec));
+            let ms = L::M::initial(&env, &model, spec);
             let g0 = L::M::glucose(&ms);
             let mut at = 0;
             fill(state, &mut at, &ms);
-            fill(state, &mut at, &L::S::initial(trial, c, &sensor, spec, g0));
-            fill(state, &mut at, &L::P::initial(c, spec));
-            fill(state, &mut at, &L::C::initial(c, &controller, spec, g0));
+            fill(state, &mut at, &L::S::initial(&env, &sensor, spec, g0));
+            fill(state, &mut at, &L::P::initial(&env, spec));
+            fill(state, &mut at, &L::C::initial(&env, &controller, spec, g0));
         };
         let states = lay.state.len() - 2;
         GpuLoop {

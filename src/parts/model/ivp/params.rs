@@ -1,23 +1,7 @@
-//! The model's constants, parameter sets and operating point (docs/MODEL.md): one place for each fact.
+//! The IVP model's parameters and operating point (docs/MODEL.md): one place for each fact.
 
+use crate::parts::units::{MG_PER_G, UU_PER_MIN_PER_U_PER_H};
 use serde::Serialize;
-
-/// µU/min per U/h: 1 U/h = 10^6 µU / 60 min.
-pub const UU_PER_MIN_PER_U_PER_H: f64 = 1.0e6 / 60.0;
-
-/// Default carbohydrate bioavailability A_G (Hovorka). The paper's literal "Bio = 71" (mg/dL/min
-/// per gram, about 10x too much glucose) is available by setting `bioavailability` and `vg_dl`
-/// accordingly; see docs/MODEL.md.
-pub const DEFAULT_BIOAVAILABILITY: f64 = 0.8;
-/// Default time-to-maximum of the gut absorption, min (the paper).
-pub const DEFAULT_TMAX_MIN: f64 = 43.0;
-/// mg per g.
-pub const MG_PER_G: f64 = 1000.0;
-
-/// Physiological box: a lane whose glucose leaves (0, GLUCOSE_MAX_MG_DL] is marked diverged.
-pub const GLUCOSE_MAX_MG_DL: f64 = 10_000.0;
-/// Insulin states (x2, x3, x4) below minus this (in each state's unit) are not rounding: diverged.
-pub const INSULIN_NEG_TOL: f64 = 1.0e-6;
 
 /// Plant parameters of one patient (nominal or perturbed). Units: p1, p2, p4, p5 in 1/min; p3 in
 /// 1/min² per µU/mL (= p2·SI); p6 in (µU/mL)/µU (= 1/(tau1·CI)); egp in mg/dL/min; vg_dl in dL.
@@ -77,5 +61,31 @@ pub struct OperatingPoint {
 impl OperatingPoint {
     pub fn basal_u_per_h(&self) -> f64 {
         self.u_b / UU_PER_MIN_PER_U_PER_H
+    }
+}
+
+/// The paper's initial state [x1, x2, x3, x4] (Scenario 1), where the model's `initial` is silent.
+pub const DEFAULT_INITIAL: [f64; 4] = [120.0, 0.01, 1.0, 1.0];
+
+/// Relative half-widths of the uniform parameter factors, in [`PARAM_NAMES`] order.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+pub struct Variability {
+    pub p1: f64,
+    pub p2: f64,
+    pub p3: f64,
+    pub p4: f64,
+    pub p5: f64,
+    pub egp: f64,
+    pub p6: f64,
+    pub vg: f64,
+}
+
+impl Variability {
+    pub fn to_array(&self) -> [f64; 8] {
+        [self.p1, self.p2, self.p3, self.p4, self.p5, self.egp, self.p6, self.vg]
+    }
+
+    pub fn from_array(a: [f64; 8]) -> Self {
+        Variability { p1: a[0], p2: a[1], p3: a[2], p4: a[3], p5: a[4], egp: a[5], p6: a[6], vg: a[7] }
     }
 }

@@ -1,10 +1,10 @@
 //! The built-in virtual patients: Kanderian 2009's ten identified subjects, parsed from the CSV
 //! shipped in `data/` (the same file as `shared/data/`).
 
-use crate::model::Params;
+use super::params::Params;
 use serde::Deserialize;
 
-const CSV: &str = include_str!("../../data/kanderian2009_ivp_subjects.csv");
+const CSV: &str = include_str!("../../../../data/kanderian2009_ivp_subjects.csv");
 
 /// One row of the CSV (units as in Kanderian 2009: ci mL/min, tau1/tau2 min, vg dL, p2 1/min,
 /// egp mg/dL/min, gezi 1/min, si mL/µU/min). `tausen` is not Kanderian's and is not used.

@@ -2,15 +2,23 @@
 //! and plasma insulin x3, x4) with the two-compartment gut (d1, d2) of docs/MODEL.md. The gut is
 //! linear with constant coefficients, so its RK4 stage values are fixed linear combinations of
 //! (d1, d2) ([`GutRk4`]): the same RK4 step as on all six states, a third of the work.
-//! WGSL twin: shaders/parts/model/ivp.wgsl.
+//! Its table (the patient, its variability and initial state) is `config`, its parameters
+//! `params`, Kanderian 2009's subjects `subjects`. WGSL twin: shaders/parts/model/ivp.wgsl.
+
+pub mod config;
+pub mod params;
+pub mod subjects;
 
 use crate::error::TrialError;
-use crate::model::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL, Params};
+use crate::parts::env::Env;
 use crate::parts::fields::Elem;
-use crate::parts::{Grid, Model, NoParams, Part, PartCx, axpy};
+use crate::parts::model::Draws;
+use crate::parts::units::{GLUCOSE_MAX_MG_DL, INSULIN_NEG_TOL};
+use crate::parts::{Grid, Model, Part, PartCx, axpy};
 use crate::sim::real::Real;
 use crate::sim::sampling::LaneSpec;
-use crate::trial::{Cohort, Trial};
+use config::{IvpConfig, IvpFile};
+use params::Params;
 
 pub struct Ivp;
 
@@ -39,16 +47,16 @@ crate::fields! {
 impl Part for Ivp {
     const KIND: &'static str = "ivp";
     const ABOUT: &'static str = "Kanderian's identifiable virtual patient with a two-compartment gut";
-    const FIELDS: &'static [&'static str] = &[];
-    const WGSL: &'static str = include_str!("../../../shaders/parts/model/ivp.wgsl");
-    type File = NoParams;
-    type Config = NoParams;
+    const FIELDS: &'static [&'static str] = &["subject", "params", "variability", "initial"];
+    const WGSL: &'static str = include_str!("../../../../shaders/parts/model/ivp.wgsl");
+    type File = IvpFile;
+    type Config = IvpConfig;
     type Nominal<T: Elem> = IvpNominal<T>;
     type Lane<T: Elem> = IvpLane<T>;
     type State<T: Elem> = IvpState<T>;
 
-    fn resolve(_: &PartCx, file: NoParams) -> Result<NoParams, TrialError> {
-        Ok(file)
+    fn resolve(cx: &PartCx, file: IvpFile) -> Result<IvpConfig, TrialError> {
+        config::resolve(cx, file)
     }
 
     fn wgsl_types() -> String {
@@ -135,24 +143,29 @@ pub fn core_rhs<T: Real>(p: &IvpLane<T>, s: &Core<T>, ra: T, u: T) -> Core<T> {
 impl Model for Ivp {
     const TRACE: &'static [&'static str] = &["x1_mg_dl", "x2_per_min", "x3_uU_ml", "x4_uU_ml", "d1_mg_dl", "d2_mg_dl"];
 
-    fn nominal(trial: &Trial, _: &Cohort, _: &NoParams) -> IvpNominal<f64> {
-        IvpNominal::new(trial.dt_min, trial.meal_model.tmax_min)
+    fn nominal(env: &Env, _: &IvpConfig) -> IvpNominal<f64> {
+        IvpNominal::new(env.dt_min, env.meal_model.tmax_min)
     }
 
-    fn lane(trial: &Trial, _: &Cohort, _: &NoParams, spec: &LaneSpec) -> IvpLane<f64> {
-        IvpLane::of(&spec.params, spec.params.meal_gain(trial.meal_model.bioavailability))
+    /// The lane's drawn parameters (`sim::sampling`).
+    fn lane(env: &Env, _: &IvpConfig, spec: &LaneSpec) -> IvpLane<f64> {
+        IvpLane::of(&spec.params, spec.params.meal_gain(env.meal_model.bioavailability))
     }
 
-    /// The plant at the lane's x0, the gut empty.
-    fn initial(_: &Trial, _: &Cohort, _: &NoParams, spec: &LaneSpec) -> IvpState<f64> {
+    /// The plant at the lane's drawn x0, the gut empty.
+    fn initial(_: &Env, _: &IvpConfig, spec: &LaneSpec) -> IvpState<f64> {
         let [x1, x2, x3, x4] = spec.x0;
         IvpState { x1, x2, x3, x4, d1: 0.0, d2: 0.0 }
     }
 
-    /// x = x*, the gut empty.
-    fn operating_state(c: &Cohort, _: &NoParams, _: &IvpLane<f64>) -> IvpState<f64> {
-        let [x1, x2, x3, x4] = c.operating_point.x;
+    /// x = x* of the nominal patient, the gut empty.
+    fn operating_state(_: &Env, cfg: &IvpConfig, _: &IvpLane<f64>) -> IvpState<f64> {
+        let [x1, x2, x3, x4] = cfg.operating_point.x;
         IvpState { x1, x2, x3, x4, d1: 0.0, d2: 0.0 }
+    }
+
+    fn draws(cfg: &IvpConfig) -> Draws {
+        Draws { nominal: Some(cfg.nominal), half: cfg.variability.to_array(), initial: cfg.initial }
     }
 
     #[inline(always)]
