@@ -9,9 +9,6 @@
 //!
 //! `cargo bench --bench bare`
 
-// No function over clippy.toml's `too-many-lines-threshold` (120 lines).
-#![warn(clippy::too_many_lines)]
-
 use aptrial::backend::gpu::{self, Chunking};
 use aptrial::parts::model::ivp::Ivp;
 use aptrial::parts::{Controller, Model};

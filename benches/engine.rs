@@ -26,9 +26,6 @@
 //! `cargo bench --bench engine`; `-- 'whole_run/gpu'` filters. `APTRIAL_BENCH_QUICK=1` runs only
 //! 10^4 and 10^5 lanes.
 
-// No function over clippy.toml's `too-many-lines-threshold` (120 lines).
-#![warn(clippy::too_many_lines)]
-
 use aptrial::backend::cpu::run_cohort;
 use aptrial::backend::gpu::{self, Chunking};
 use aptrial::run::{Backend, Engine, RunOptions, run_on};

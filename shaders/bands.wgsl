@@ -6,7 +6,7 @@
 // met to `bands` once: one global atomic add per bucket and workgroup, not one or two per lane
 // and sample. Twin: the histogram half of backend::cpu's BlockRecorder::after (the same counts:
 // integers, in any order). Two ways to count in workgroup memory, one entry point each
-// (src/backend/gpu/binning.rs picks one per adapter):
+// (crates/gpu/src/backend/gpu/binning.rs picks one per adapter):
 // - bands_private: each of BIN_ROWS invocations in a row of its own (16-bit counters, two
 //   buckets per word), no atomics: for a software adapter, which runs a workgroup on one thread
 //   and where every atomic, in workgroup memory too, is a locked instruction;

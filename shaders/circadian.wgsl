@@ -1,8 +1,8 @@
-// The circadian profile's per-lane values: the twin of src/sim/circadian.rs (circadian_scale,
+// The circadian profile's per-lane values: the twin of crates/core/src/sim/circadian.rs (circadian_scale,
 // circadian_factor, CircadianTable::lane_scale), with the same operation order. Its table (the
 // amplitude's cv, then p − 1 at each step's middle over a day) is in `meals` from
 // dispatch.circ_at; CIRCADIAN (whether the trial has a profile) and CIRCADIAN_STREAM come from
-// the prelude (src/backend/gpu/layout.rs).
+// the prelude (crates/gpu/src/backend/gpu/layout.rs).
 
 // Twin: circadian::circadian_scale. A lane's amplitude scale from its normal deviate z.
 fn circadian_scale(cv: R, z: R) -> R {

@@ -1,6 +1,6 @@
-// The daily meal plan's draws: the twin of src/sim/plan.rs (plan_meal, Plan::draw), with the
+// The daily meal plan's draws: the twin of crates/core/src/sim/plan.rs (plan_meal, Plan::draw), with the
 // same operation order. The structs (PlanEntry, PlanDraw), load_plan_entry and the constants
-// (MEAL_TIME, MEAL_SIZE, NO_MEAL_STEP) come from the prelude (src/backend/gpu/layout.rs).
+// (MEAL_TIME, MEAL_SIZE, NO_MEAL_STEP) come from the prelude (crates/gpu/src/backend/gpu/layout.rs).
 
 // Twin: plan::plan_meal. The lane's instance of plan meal e on the day that starts at step
 // day_step: the time shifted by the rounded normal deviate times sd, clamped to ±max_shift; the

@@ -1,4 +1,4 @@
-// Counter-based random numbers: the twin of src/sim/random.rs (Philox4x32-10, the uniforms),
+// Counter-based random numbers: the twin of crates/core/src/sim/random.rs (Philox4x32-10, the uniforms),
 // integer operations only. The constants come from the prelude (PHILOX_*).
 
 // Twin: random::mulhilo (high, low 32 bits of a * b).

@@ -1,6 +1,6 @@
-// ln and exp for R = f32 or f64: the twins of `Real::ln` and `Real::exp` in src/sim/real.rs (same
+// ln and exp for R = f32 or f64: the twins of `Real::ln` and `Real::exp` in crates/core/src/sim/real.rs (same
 // reduction, same polynomial, same constants: ln_poly, exp_poly, LN2_HI, LN2_LO, LOG2_E, SQRT_2,
-// EXP_MIN and EXP_MAX are generated from real.rs by src/backend/gpu/layout.rs). WGSL's own log/exp are
+// EXP_MIN and EXP_MAX are generated from real.rs by crates/gpu/src/backend/gpu/layout.rs). WGSL's own log/exp are
 // not available in f64 and are not correctly rounded in f32, so the kernel uses these on both.
 // 2^k is `pow2` (split_f32.wgsl or split_f64.wgsl).
 

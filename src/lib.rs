@@ -1,35 +1,25 @@
 //! aptrial: in-silico trials of artificial-pancreas controllers on virtual patients, simulated
 //! lane by lane in lockstep, on the CPU or a GPU.
 //!
-//! Data flow, one folder per stage: a trial file is resolved into a [`trial::Trial`]; each
-//! cohort's loop is made of [`parts`] (model, sensor, pump, controller); [`sim`] draws each
-//! lane and holds what the engines share (precision, schedule, outcomes, the per-lane kernel
-//! functions); a [`backend`] (cpu or gpu) integrates the lanes; [`metrics`] turns accumulators
-//! into clinical statistics; [`report`] writes and prints them. [`analysis`] linearizes and
-//! certifies a loop, [`design`] designs the paper's gains; [`run`] drives a run end to end.
-//! ARCHITECTURE.md has the whole picture.
+//! This crate is the command line (`cli`) and the facade over the layers, each its own crate so
+//! that no layer can import one above it (ARCHITECTURE.md, "Layers"):
+//! `aptrial-core` (a trial file is resolved into a [`trial::Trial`]; each cohort's loop is made
+//! of [`parts`]; [`sim`] draws each lane and holds the per-lane kernel; the CPU [`backend`];
+//! [`metrics`]; [`analysis`] linearizes and certifies a loop), `aptrial-gpu` (the GPU backend),
+//! `aptrial-run` ([`run`] and [`stream`] drive a run, [`report`] writes and prints it, shards,
+//! [`merge`], [`study`]) and `aptrial-design` ([`design`], [`tune`], [`identify`]).
 
-// No function over clippy.toml's `too-many-lines-threshold` (120 lines).
-#![warn(clippy::too_many_lines)]
+pub use aptrial_core::{analysis, error, files, interrupt, metrics, parts, sim, trial};
+pub use aptrial_design::{design, identify, tune};
+pub use aptrial_run::{merge, report, run, shard, stream, study};
 
-pub mod analysis;
-pub mod backend;
+/// Both engines: the CPU's (`aptrial-core`) and the GPU's (`aptrial-gpu`).
+pub mod backend {
+    pub use aptrial_core::backend::cpu;
+    pub use aptrial_gpu::backend::gpu;
+}
+
 pub mod bench;
 pub mod cli;
-pub mod design;
-pub mod error;
-pub mod identify;
-pub mod interrupt;
-pub mod merge;
-pub mod metrics;
-pub mod parts;
-pub mod report;
-pub mod run;
-pub mod shard;
-pub mod sim;
-pub mod stream;
-pub mod study;
-pub mod trial;
-pub mod tune;
 
 pub use error::{Error, GpuError, Result, TrialError};

@@ -2,9 +2,6 @@
 //! its typed error to the process status (2 bad input, 1 run-time failure), printing each cause
 //! once.
 
-// No function over clippy.toml's `too-many-lines-threshold` (120 lines).
-#![warn(clippy::too_many_lines)]
-
 use aptrial::cli::{self, Cli};
 use clap::Parser;
 use std::process::ExitCode;

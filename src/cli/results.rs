@@ -108,10 +108,7 @@ pub(super) fn cmd_run(args: RunArgs) -> Result<()> {
 
 /// The names of a result set's files for the "wrote …" line: the first of `files` (summary.json),
 /// the staged lane files, the rest.
-fn written(
-    files: &[(String, output::FileWriter<'_>)],
-    staged: &[(String, crate::report::files::Temporary)],
-) -> Vec<String> {
+fn written(files: &[(String, output::FileWriter<'_>)], staged: &[(String, crate::files::Temporary)]) -> Vec<String> {
     let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
     for (k, (n, _)) in staged.iter().enumerate() {
         names.insert((1 + k).min(names.len()), n.clone());
@@ -156,7 +153,7 @@ pub(super) fn cmd_merge(out: PathBuf, shards: Vec<PathBuf>, report: bool, json: 
     // the merge's scratch files (the metric columns) go into OUT; a folder made for them and
     // left empty by a failure goes too
     let created = !out.exists();
-    crate::report::files::ensure_folder(&out)?;
+    crate::files::ensure_folder(&out)?;
     let done = merge_into(&out, &shards, report, json);
     if done.is_err() && created {
         let _ = std::fs::remove_dir(&out);

@@ -2,9 +2,6 @@
 //! first `cargo test --release` after `cargo run --release` compiles little more than this crate).
 //! Each module is one area: see its own first line.
 
-// No function over clippy.toml's `too-many-lines-threshold` (120 lines).
-#![warn(clippy::too_many_lines)]
-
 mod common;
 
 mod bands;
@@ -17,6 +14,7 @@ mod engine;
 mod fuzz;
 mod gpu;
 mod hovorka;
+mod layers;
 mod layout;
 mod meal_plan;
 mod metrics;

@@ -13,7 +13,7 @@ use aptrial::stream;
 use aptrial::trial::{Overrides, Trial};
 use std::io::Write;
 
-fn bytes(f: aptrial::report::files::FileWriter<'_>) -> Vec<u8> {
+fn bytes(f: aptrial::files::FileWriter<'_>) -> Vec<u8> {
     let mut v = Vec::new();
     f(&mut v as &mut dyn Write).unwrap();
     v

@@ -1,4 +1,4 @@
-// The `basal` controller: the twin of src/parts/controller/basal.rs.
+// The `basal` controller: the twin of crates/core/src/parts/controller/basal.rs.
 
 // Twin: Basal::command.
 fn controller_command(n: ControllerNominal, p: ControllerLane, s: ControllerState, y: R) -> R {

@@ -1,4 +1,4 @@
-// The `basal_bolus` controller: the twin of src/parts/controller/basal_bolus.rs (command, bolus),
+// The `basal_bolus` controller: the twin of crates/core/src/parts/controller/basal_bolus.rs (command, bolus),
 // the same operation order.
 
 // Twin: BasalBolus::command.

@@ -2,7 +2,7 @@
 // model, L, K, x*, u_b; declared from `ObserverNominal`): shared by `observer_feedback` (gains in
 // the nominal uniform) and `observer_feedback_sets` (gains per lane), each of which builds its
 // `ObserverCore` with `observer_core`. Twin: ObserverFeedback's command, rhs and step in
-// src/parts/controller/observer_feedback.rs, the same operation order.
+// crates/core/src/parts/controller/observer_feedback.rs, the same operation order.
 
 // Twin: ObserverFeedback::command.
 fn observer_command(n: ObserverCore, s: ControllerState) -> R {

@@ -1,4 +1,4 @@
-// The `observer_feedback` controller: the twin of src/parts/controller/observer_feedback.rs. Its
+// The `observer_feedback` controller: the twin of crates/core/src/parts/controller/observer_feedback.rs. Its
 // functions are observer_core.wgsl's (prepended to this file); the gains are in the nominal
 // uniform.
 

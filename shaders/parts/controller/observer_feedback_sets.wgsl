@@ -1,5 +1,5 @@
 // The `observer_feedback_sets` controller: the twin of
-// src/parts/controller/observer_feedback_sets.rs. Its functions are observer_core.wgsl's
+// crates/core/src/parts/controller/observer_feedback_sets.rs. Its functions are observer_core.wgsl's
 // (prepended to this file); the gains are the lane's.
 
 // Twin: `core` in observer_feedback_sets.rs: the cohort's model and operating point, the lane's gains.

@@ -1,4 +1,4 @@
-// The `pid` controller: the twin of src/parts/controller/pid.rs (command, rhs, step, in_box), the
+// The `pid` controller: the twin of crates/core/src/parts/controller/pid.rs (command, rhs, step, in_box), the
 // same operation order.
 
 // Twin: Pid::command.

@@ -1,7 +1,7 @@
-// The `hovorka` patient model: the twin of src/parts/model/hovorka.rs (rhs, step, add_meal,
+// The `hovorka` patient model: the twin of crates/core/src/parts/model/hovorka.rs (rhs, step, add_meal,
 // add_bolus, in_box), the same operation order, every fused multiply-add explicit. ModelLane,
 // ModelState, ModelNominal, Grid and the generated helpers (ModelState_axpy, ModelState_bounded)
-// come from the prelude (src/backend/gpu/layout.rs, from the Rust declarations).
+// come from the prelude (crates/gpu/src/backend/gpu/layout.rs, from the Rust declarations).
 
 // Twin: Model::glucose.
 fn model_glucose(s: ModelState) -> R {

@@ -1,7 +1,7 @@
-// The `ivp` patient model: the twin of src/parts/model/ivp.rs (core_rhs, step, add_meal,
+// The `ivp` patient model: the twin of crates/core/src/parts/model/ivp.rs (core_rhs, step, add_meal,
 // in_box), the same operation order, every fused multiply-add explicit. ModelLane, ModelState,
 // ModelNominal, Grid and the generated helpers (IvpCore_axpy) come from the prelude
-// (src/backend/gpu/layout.rs, from the Rust declarations).
+// (crates/gpu/src/backend/gpu/layout.rs, from the Rust declarations).
 
 // Twin: Model::glucose.
 fn model_glucose(s: ModelState) -> R {

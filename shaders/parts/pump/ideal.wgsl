@@ -1,4 +1,4 @@
-// The `ideal` pump: the twin of src/parts/pump/ideal.rs.
+// The `ideal` pump: the twin of crates/core/src/parts/pump/ideal.rs.
 
 // Twin: IdealPump::deliver (max then min).
 fn pump_deliver(n: PumpNominal, p: PumpLane, s: PumpState, command: R) -> R {

@@ -1,4 +1,4 @@
-// The `quantized` pump: the twin of src/parts/pump/quantized.rs (deliver, account, bolus, step,
+// The `quantized` pump: the twin of crates/core/src/parts/pump/quantized.rs (deliver, account, bolus, step,
 // in_box), the same operation order.
 
 // Twin: QuantizedPump::deliver.

@@ -1,4 +1,4 @@
-// The `cgm` sensor: the twin of src/parts/sensor/cgm.rs (read, measure, step, in_box), the same
+// The `cgm` sensor: the twin of crates/core/src/parts/sensor/cgm.rs (read, measure, step, in_box), the same
 // operation order.
 
 // Twin: cgm::johnson_su (sinh through one exp).

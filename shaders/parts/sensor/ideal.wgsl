@@ -1,4 +1,4 @@
-// The `ideal` sensor: the twin of src/parts/sensor/ideal.rs.
+// The `ideal` sensor: the twin of crates/core/src/parts/sensor/ideal.rs.
 
 // Twin: IdealSensor::measure.
 fn sensor_measure(n: SensorNominal, p: SensorLane, s: SensorState, g: R) -> R {

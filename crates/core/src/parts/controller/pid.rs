@@ -1,0 +1,152 @@
+//! `pid`: proportional-integral-derivative control of the sensor's reading y about the cohort's
+//! target, with the basal rate as feed-forward: u = u_b + kp e + ki I + kd D, e = y − target,
+//! I' = e (conditional integration: I is held while the command is beyond the pump's range
+//! [0, u_max] and e would drive it further: anti-windup), D the derivative of the measurement
+//! through a first-order filter, D = (y − y_f)/T_f with y_f' = (y − y_f)/T_f (so a step in the
+//! reading gives no derivative kick beyond 1/T_f, and a held CGM reading does not look flat then
+//! vertical). The pump clamps u. Units: kp µU/min per mg/dL, ki µU/min per mg/dL·min, kd µU/min
+//! per mg/dL/min. WGSL twin: shaders/parts/controller/pid.wgsl.
+
+use crate::error::TrialError;
+use crate::parts::controller::model::ControllerModel;
+use crate::parts::fields::Elem;
+use crate::parts::{Controller, Empty, Env, Grid, Part, PartCx, bounded, rk4};
+use crate::sim::real::Real;
+use crate::sim::sampling::LaneSpec;
+use crate::trial::limits::{MAX_CONTROLLER_GAIN, MAX_PUMP_U_PER_H};
+use serde::{Deserialize, Serialize};
+
+pub struct Pid;
+
+crate::fields! {
+    /// The gains, 1/T_f (/min), the target (mg/dL), the feed-forward rate and the pump's maximum
+    /// (µU/min).
+    pub struct PidNominal { kp, ki, kd, inv_tf, setpoint, u_b, u_max }
+}
+
+crate::fields! {
+    /// The integral of the error (mg/dL·min) and the filtered measurement (mg/dL).
+    pub struct PidState { integral, filtered }
+}
+
+/// The derivative filter's default time constant, min.
+pub const DERIVATIVE_FILTER_MIN: f64 = 10.0;
+
+/// `[cohorts.controller]` with `kind = "pid"`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PidFile {
+    pub kp: f64,
+    pub ki: f64,
+    pub kd: f64,
+    pub derivative_filter_min: Option<f64>,
+    /// The feed-forward rate [default: the basal rate at the target].
+    pub basal_u_per_h: Option<f64>,
+}
+
+/// The checked parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PidConfig {
+    pub kp: f64,
+    pub ki: f64,
+    pub kd: f64,
+    pub derivative_filter_min: f64,
+    pub basal_u_per_h: Option<f64>,
+    /// The feed-forward run, µU/min: `basal_u_per_h`, or the controller's model's basal.
+    pub basal_uu_per_min: f64,
+    /// The controller's model, when it has one.
+    pub model: Option<ControllerModel>,
+}
+
+impl Part for Pid {
+    const KIND: &'static str = "pid";
+    const ABOUT: &'static str =
+        "PID on the reading about the target, basal feed-forward, anti-windup, filtered derivative";
+    const FIELDS: &'static [&'static str] = &["kp", "ki", "kd", "derivative_filter_min", "basal_u_per_h"];
+    const WGSL: &'static str = include_str!("../../../../../shaders/parts/controller/pid.wgsl");
+    type File = PidFile;
+    type Config = PidConfig;
+    type Nominal<T: Elem> = PidNominal<T>;
+    type Lane<T: Elem> = Empty<T>;
+    type State<T: Elem> = PidState<T>;
+
+    fn resolve(cx: &PartCx, f: PidFile) -> Result<PidConfig, TrialError> {
+        let gain = |k: &str, v: f64| cx.within(k, v, (0.0, MAX_CONTROLLER_GAIN), "");
+        let tf = f.derivative_filter_min.unwrap_or(DERIVATIVE_FILTER_MIN);
+        let tf = cx.within("derivative_filter_min", tf, (cx.env.dt_min, 1000.0), " min")?;
+        if let Some(b) = f.basal_u_per_h {
+            cx.within("basal_u_per_h", b, (0.0, MAX_PUMP_U_PER_H), " U/h")?;
+        }
+        Ok(PidConfig {
+            kp: gain("kp", f.kp)?,
+            ki: gain("ki", f.ki)?,
+            kd: gain("kd", f.kd)?,
+            derivative_filter_min: tf,
+            basal_u_per_h: f.basal_u_per_h,
+            basal_uu_per_min: cx.basal_uu_per_min("basal_u_per_h", f.basal_u_per_h)?,
+            model: cx.design.copied(),
+        })
+    }
+}
+
+impl Controller for Pid {
+    const TRACE: &'static [&'static str] = &["pid_integral_mg_dl_min", "pid_filtered_mg_dl"];
+
+    fn nominal(env: &Env, cfg: &PidConfig) -> PidNominal<f64> {
+        PidNominal {
+            kp: cfg.kp,
+            ki: cfg.ki,
+            kd: cfg.kd,
+            inv_tf: 1.0 / cfg.derivative_filter_min,
+            setpoint: env.target_mg_dl,
+            u_b: cfg.basal_uu_per_min,
+            u_max: env.u_max_uu_per_min,
+        }
+    }
+
+    fn lane(_: &Env, _: &PidConfig, _: &LaneSpec) -> Empty<f64> {
+        Empty::new()
+    }
+
+    /// No integral; the filter at the first reading.
+    fn initial(_: &Env, _: &PidConfig, _: &LaneSpec, y0: f64) -> PidState<f64> {
+        PidState { integral: 0.0, filtered: y0 }
+    }
+
+    fn operating_state(env: &Env, _: &PidConfig) -> PidState<f64> {
+        PidState { integral: 0.0, filtered: env.target_mg_dl }
+    }
+
+    fn model(cfg: &Self::Config) -> Option<&ControllerModel> {
+        cfg.model.as_ref()
+    }
+
+    /// u_b + kp e + ki I + kd (y − y_f)/T_f, unclamped. WGSL twin: `controller_command`.
+    #[inline(always)]
+    fn command<T: Real>(n: &PidNominal<T>, _: &Empty<T>, s: &PidState<T>, y: T) -> T {
+        let e = y - n.setpoint;
+        let d = (y - s.filtered) * n.inv_tf;
+        n.kd.fma(d, n.ki.fma(s.integral, n.kp.fma(e, n.u_b)))
+    }
+
+    /// I' = e but 0 while the command is beyond [0, u_max] in e's direction; y_f' = (y − y_f)/T_f.
+    /// WGSL twin: `pid_rhs`.
+    #[inline(always)]
+    fn rhs<T: Real>(n: &PidNominal<T>, p: &Empty<T>, s: &PidState<T>, _: T, y: T) -> PidState<T> {
+        let e = y - n.setpoint;
+        let c = Self::command(n, p, s, y);
+        let wound = ((c >= n.u_max) & (e > T::ZERO)) | ((c <= T::ZERO) & (e < T::ZERO));
+        PidState { integral: crate::sim::real::select(wound, T::ZERO, e), filtered: (y - s.filtered) * n.inv_tf }
+    }
+
+    /// WGSL twin: `controller_step`.
+    #[inline(always)]
+    fn step<T: Real>(n: &PidNominal<T>, g: &Grid<T>, p: &Empty<T>, s: &PidState<T>, u: T, y: T) -> PidState<T> {
+        rk4(g, s, |h| Self::rhs(n, p, h, u, y))
+    }
+
+    #[inline(always)]
+    fn in_box<T: Real>(s: &PidState<T>) -> bool {
+        bounded(s)
+    }
+}

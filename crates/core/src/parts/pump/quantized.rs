@@ -1,0 +1,186 @@
+//! `quantized`: a pump that delivers its rate in whole increments (0.05 U/h by default) between a
+//! minimum and a maximum rate, and boluses in whole increments (0.05 U). What it could not deliver
+//! is carried, not lost: at each control instant the rate is the largest multiple of the increment
+//! not above the command (clamped to [min, max]) plus the carried insulin spread over the control
+//! period, and the carry is what remains; a bolus's remainder is carried to the next bolus. Over a
+//! trial the insulin delivered equals the insulin commanded to within one increment of each kind
+//! (`total_uu` counts what was delivered). WGSL twin: shaders/parts/pump/quantized.wgsl.
+
+use crate::error::TrialError;
+use crate::parts::env::Env;
+use crate::parts::fields::Elem;
+use crate::parts::units::UU_PER_MIN_PER_U_PER_H;
+use crate::parts::{Empty, Grid, Part, PartCx, Pump, bounded};
+use crate::sim::real::Real;
+use crate::sim::sampling::LaneSpec;
+use crate::trial::limits::{MAX_BOLUS_U, MAX_PUMP_U_PER_H};
+use serde::{Deserialize, Serialize};
+
+pub struct QuantizedPump;
+
+/// µU per U.
+const UU_PER_U: f64 = 1.0e6;
+
+crate::fields! {
+    /// The rate increment and its inverse (µU/min), the bolus increment and its inverse (µU),
+    /// the minimum and maximum rate (µU/min), the control period and its inverse (min).
+    pub struct QuantizedNominal { inc, inv_inc, bolus_inc, inv_bolus_inc, min, max, period, inv_period }
+}
+
+crate::fields! {
+    /// Insulin commanded but not yet delivered by the rate (µU) and by boluses (µU), and the
+    /// insulin delivered since t = 0 (µU).
+    pub struct QuantizedState { owed, bolus_owed, total_uu }
+}
+
+/// `[cohorts.pump]` with `kind = "quantized"`.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QuantizedFile {
+    pub increment_u_per_h: Option<f64>,
+    pub bolus_increment_u: Option<f64>,
+    pub min_u_per_h: Option<f64>,
+    /// [default: the cohort's `u_max_u_per_h`]
+    pub max_u_per_h: Option<f64>,
+}
+
+/// The checked parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct QuantizedConfig {
+    pub increment_u_per_h: f64,
+    pub bolus_increment_u: f64,
+    pub min_u_per_h: f64,
+    pub max_u_per_h: f64,
+    /// The trial's control period (the rate is held over it).
+    pub period_min: f64,
+}
+
+/// Whether `v` is a whole number of `inc` (to 1e-9 relative).
+fn whole(v: f64, inc: f64) -> bool {
+    let k = (v / inc).round();
+    (v / inc - k).abs() <= 1e-9 * k.max(1.0)
+}
+
+impl Part for QuantizedPump {
+    const KIND: &'static str = "quantized";
+    const ABOUT: &'static str = "delivers rates and boluses in whole increments, carrying the remainder";
+    const FIELDS: &'static [&'static str] = &["increment_u_per_h", "bolus_increment_u", "min_u_per_h", "max_u_per_h"];
+    const WGSL: &'static str = include_str!("../../../../../shaders/parts/pump/quantized.wgsl");
+    // remainders of whole increments (0, or many orders above FLUSH_BELOW) and a growing total
+    const FLUSHED: bool = false;
+    type File = QuantizedFile;
+    type Config = QuantizedConfig;
+    type Nominal<T: Elem> = QuantizedNominal<T>;
+    type Lane<T: Elem> = Empty<T>;
+    type State<T: Elem> = QuantizedState<T>;
+
+    fn resolve(cx: &PartCx, f: QuantizedFile) -> Result<QuantizedConfig, TrialError> {
+        let max = match f.max_u_per_h {
+            Some(m) => cx.check.positive_max(&cx.field("max_u_per_h"), m, MAX_PUMP_U_PER_H, " U/h")?,
+            None => cx.env.u_max_u_per_h,
+        };
+        let inc =
+            cx.check.positive_max(&cx.field("increment_u_per_h"), f.increment_u_per_h.unwrap_or(0.05), 10.0, " U/h")?;
+        if inc > max {
+            return Err(cx.err(
+                "increment_u_per_h",
+                format!("expected an increment no larger than the maximum rate {max} U/h, found {inc}"),
+            ));
+        }
+        let max_field = if f.max_u_per_h.is_some() { "max_u_per_h" } else { "increment_u_per_h" };
+        if !whole(max, inc) {
+            return Err(cx.err(
+                max_field,
+                format!("expected the maximum rate {max} U/h to be a whole number of increments of {inc} U/h"),
+            ));
+        }
+        let min = cx.within("min_u_per_h", f.min_u_per_h.unwrap_or(0.0), (0.0, max), " U/h")?;
+        if !whole(min, inc) {
+            return Err(
+                cx.err("min_u_per_h", format!("expected a whole number of increments of {inc} U/h, found {min}"))
+            );
+        }
+        let bolus = cx.check.positive_max(
+            &cx.field("bolus_increment_u"),
+            f.bolus_increment_u.unwrap_or(0.05),
+            MAX_BOLUS_U,
+            " U",
+        )?;
+        Ok(QuantizedConfig {
+            increment_u_per_h: inc,
+            bolus_increment_u: bolus,
+            min_u_per_h: min,
+            max_u_per_h: max,
+            period_min: cx.env.control_period_min,
+        })
+    }
+}
+
+impl Pump for QuantizedPump {
+    fn nominal(_: &Env, cfg: &QuantizedConfig) -> QuantizedNominal<f64> {
+        let r = UU_PER_MIN_PER_U_PER_H;
+        let inc = cfg.increment_u_per_h * r;
+        let bolus_inc = cfg.bolus_increment_u * UU_PER_U;
+        QuantizedNominal {
+            inc,
+            inv_inc: 1.0 / inc,
+            bolus_inc,
+            inv_bolus_inc: 1.0 / bolus_inc,
+            min: cfg.min_u_per_h * r,
+            max: cfg.max_u_per_h * r,
+            period: cfg.period_min,
+            inv_period: 1.0 / cfg.period_min,
+        }
+    }
+
+    fn lane(_: &Env, _: &LaneSpec) -> Empty<f64> {
+        Empty::new()
+    }
+
+    fn initial(_: &Env, _: &LaneSpec) -> QuantizedState<f64> {
+        QuantizedState { owed: 0.0, bolus_owed: 0.0, total_uu: 0.0 }
+    }
+
+    /// The largest multiple of the increment not above the clamped command plus the carry per
+    /// minute of the period, within [min, max]. WGSL twin: `pump_deliver`.
+    #[inline(always)]
+    fn deliver<T: Real>(n: &QuantizedNominal<T>, _: &Empty<T>, s: &QuantizedState<T>, command: T) -> T {
+        let want = s.owed.fma(n.inv_period, command.max(n.min).min(n.max));
+        ((want * n.inv_inc).floor() * n.inc).max(n.min).min(n.max)
+    }
+
+    /// The carry after delivering `u` for `command` over the period, and the total with the
+    /// period's delivery u × period (u is held over it). WGSL twin: `pump_account`.
+    #[inline(always)]
+    fn account<T: Real>(n: &QuantizedNominal<T>, s: &QuantizedState<T>, command: T, u: T) -> QuantizedState<T> {
+        let owed = (command.max(n.min).min(n.max) - u).fma(n.period, s.owed);
+        QuantizedState { owed, bolus_owed: s.bolus_owed, total_uu: u.fma(n.period, s.total_uu) }
+    }
+
+    /// Whole bolus increments of the request (if positive) plus the carried remainder. WGSL
+    /// twin: `pump_bolus`.
+    #[inline(always)]
+    fn bolus<T: Real>(n: &QuantizedNominal<T>, s: &QuantizedState<T>, uu: T) -> (T, QuantizedState<T>) {
+        let want = uu.max(T::ZERO) + s.bolus_owed;
+        let given = (want * n.inv_bolus_inc).floor() * n.bolus_inc;
+        (given, QuantizedState { owed: s.owed, bolus_owed: want - given, total_uu: s.total_uu + given })
+    }
+
+    /// Nothing changes between control instants (the total counts each period's delivery at its
+    /// start, `account`). WGSL twin: `pump_step`.
+    #[inline(always)]
+    fn step<T: Real>(
+        _: &QuantizedNominal<T>,
+        _: &Grid<T>,
+        _: &Empty<T>,
+        s: &QuantizedState<T>,
+        _: T,
+    ) -> QuantizedState<T> {
+        *s
+    }
+
+    #[inline(always)]
+    fn in_box<T: Real>(s: &QuantizedState<T>) -> bool {
+        bounded(s)
+    }
+}

@@ -1,0 +1,18 @@
+//! Running trials and their results: the run drivers (`run`, the memory one; `stream`, chunks
+//! to files), the outputs (`report`), shards and their merge, and studies. Above the engines
+//! (`aptrial-core`'s CPU, `aptrial-gpu`), below the analyses and the command line.
+
+use aptrial_core::{analysis, error, files, metrics, parts, sim, trial};
+
+/// Both engines, under the paths the drivers use.
+mod backend {
+    pub use aptrial_core::backend::cpu;
+    pub use aptrial_gpu::backend::gpu;
+}
+
+pub mod merge;
+pub mod report;
+pub mod run;
+pub mod shard;
+pub mod stream;
+pub mod study;
