@@ -10,6 +10,7 @@ mod backend {
     pub use aptrial_gpu::backend::gpu;
 }
 
+pub mod driver;
 pub mod merge;
 pub mod report;
 pub mod run;

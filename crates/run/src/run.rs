@@ -2,21 +2,18 @@
 //! integrate them on the CPU or the GPU in the chosen precision, turn accumulators into lane
 //! metrics and cohort statistics.
 
-use crate::analysis::contraction::certify::{self, CertificateCheck};
-use crate::backend::cpu;
+use crate::analysis::contraction::certify::CertificateCheck;
 use crate::backend::gpu::{self, AdapterSummary, AutoChoice, Chunking, GpuStats};
+use crate::driver::{Chunks, Driver, Ran, Sink};
 use crate::error::{Error, Result};
 use crate::metrics::LaneMetrics;
 use crate::metrics::bands::CohortBands;
-use crate::metrics::days::{DAY_TIR_BINS, DailyTir, add_last_days};
+use crate::metrics::days::DailyTir;
 use crate::metrics::stats::CohortStats;
 use crate::shard::Shard;
-use crate::sim::kernel::day_samples;
-use crate::sim::sampling::{self, LaneSpec};
-use crate::sim::{CohortRun, LaneOutcome, LaneTrace, Precision, Progress, Recording};
-use crate::trial::limits::{MAX_RUN_LANES, MAX_THREADS, MAX_TRACED_SAMPLES};
+use crate::sim::sampling::LaneSpec;
+use crate::sim::{LaneOutcome, LaneTrace, Precision, Progress, Recording};
 use crate::trial::{Cohort, Trial};
-use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
 
@@ -200,193 +197,75 @@ pub fn run_on(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<RunRe
     run_on_with_progress(trial, engine, opts, &|_| {})
 }
 
-/// What a run sets up before it samples a lane: the options checked against the trial, the
-/// worker pool, each cohort's certificate check, the slice and the precision that run.
-pub(crate) struct Prepared {
-    pub pool: rayon::ThreadPool,
-    pub checks: Vec<Option<CertificateCheck>>,
-    pub slice: Shard,
-    pub precision: Precision,
-}
-
-/// Checks `opts` against `trial` (nothing is sampled or written before) and sets up the run.
-pub(crate) fn prepare(trial: &Trial, engine: &Engine, opts: &RunOptions) -> Result<Prepared> {
-    let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = opts.threads {
-        if !(1..=MAX_THREADS).contains(&n) {
-            return Err(Error::Usage {
-                option: "--threads".into(),
-                message: format!("expected 1 to {MAX_THREADS} threads, found {n}"),
-            });
-        }
-        builder = builder.num_threads(n);
-    }
-    let slice = opts.shard.unwrap_or(Shard::WHOLE);
-    let held: usize = slice.ranges(trial).iter().map(|r| r.len()).sum();
-    if held > MAX_RUN_LANES {
-        let at_least = trial.total_lanes().div_ceil(MAX_RUN_LANES);
-        return Err(Error::Usage {
-            option: "--shard".into(),
-            message: format!(
-                "this run would hold {held} lanes ({} in the trial, from the cohorts' lanes or --lanes); one run holds at most {MAX_RUN_LANES}: run the trial as shards, --shard I/N with N >= {}, and join them with `aptrial merge`",
-                trial.total_lanes(),
-                at_least.max(slice.count + 1)
-            ),
-        });
-    }
-    let traced = opts.recording.traces.min(trial.cohorts.iter().map(|c| c.lanes).max().unwrap_or(0));
-    if traced.saturating_mul(trial.cohorts.len()).saturating_mul(trial.samples_per_lane) > MAX_TRACED_SAMPLES {
-        return Err(Error::Usage {
-            option: "--traces".into(),
-            message: format!(
-                "expected at most {MAX_TRACED_SAMPLES} traced samples in all ({} per lane, {} cohorts), found --traces {}",
-                trial.samples_per_lane,
-                trial.cohorts.len(),
-                opts.recording.traces
-            ),
-        });
-    }
-    let pool =
-        builder.build().map_err(|e| Error::Threads { threads: opts.threads.unwrap_or(0), message: e.to_string() })?;
-    if opts.recording.bands {
-        let grid = crate::sim::band_grid(trial);
-        if let Some(c) = trial.cohorts.iter().find(|c| !CohortBands::fits(grid, c.lanes)) {
-            return Err(Error::Usage {
-                option: "--lanes".into(),
-                message: format!(
-                    "cohort {} ({} lanes) would overflow the plots' 32-bit histogram counters with {} samples per time bin; use fewer lanes, a shorter trial or --no-plots",
-                    c.index, c.lanes, grid.band_every
-                ),
-            });
-        }
-    }
-    let mut checks: Vec<Option<CertificateCheck>> = vec![None; trial.cohorts.len()];
-    if opts.check_certificates {
-        checks = pool.install(|| trial.cohorts.par_iter().map(certify::check).collect());
-    }
-    let precision = match engine {
-        Engine::Cpu => opts.precision,
-        Engine::Gpu(ctx) => ctx.precision,
-    };
-    Ok(Prepared { pool, checks, slice, precision })
-}
-
-/// Each lane's metrics from its accumulators (None for a diverged lane, or one with too few
-/// samples), in parallel.
-pub(crate) fn lane_metrics(trial: &Trial, c: &Cohort, outcomes: &[LaneOutcome]) -> Vec<Option<LaneMetrics>> {
-    outcomes
-        .par_iter()
-        .map(|o| match o.diverged_at_min {
-            Some(_) => None,
-            None => LaneMetrics::from_acc(&o.acc, c.target_mg_dl, trial.sample_period_min),
-        })
-        .collect()
-}
-
-/// Integrates each (cohort, a run of its consecutive lanes) on the engine, in the pool of the
-/// caller; the GPU's statistics when it ran.
-pub(crate) fn integrate(
-    trial: &Trial,
-    engine: &Engine,
-    precision: Precision,
-    input: &[(&Cohort, &[LaneSpec])],
-    opts: &RunOptions,
-    progress: &Progress<'_>,
-) -> Result<(Vec<CohortRun>, Option<GpuStats>)> {
-    match engine {
-        Engine::Cpu => {
-            let o = input
-                .iter()
-                .map(|&(c, s)| match precision {
-                    Precision::F64 => cpu::run_cohort::<f64>(trial, c, s, &opts.recording, progress),
-                    Precision::F32 => cpu::run_cohort::<f32>(trial, c, s, &opts.recording, progress),
-                })
-                .collect::<Vec<_>>();
-            Ok((o, None))
-        }
-        Engine::Gpu(ctx) => {
-            let (o, st) = ctx.run(trial, input, &opts.chunking, &opts.recording, progress)?;
-            Ok((o, Some(st)))
-        }
-    }
-}
-
-/// A cohort's daily-TIR histogram: the engine's (the days that ended during the run) and its
-/// lanes' last days.
-pub fn day_counts(trial: &Trial, mut counts: Vec<u64>, outcomes: &[LaneOutcome]) -> Vec<u64> {
-    counts.resize(DAY_TIR_BINS, 0);
-    add_last_days(&mut counts, outcomes, day_samples(trial.sample_period_min) as u32);
-    counts
-}
-
-/// [`run_on`] with progress reports.
+/// [`run_on`] with progress reports: the driver with the memory sink.
 pub fn run_on_with_progress(
     trial: &Trial,
     engine: &Engine,
     opts: &RunOptions,
     progress: &Progress<'_>,
 ) -> Result<RunResult> {
-    let Prepared { pool, checks, slice, precision } = prepare(trial, engine, opts)?;
-    let start = Instant::now();
-    let (cohorts, gpu_stats, sampling_time_s, aggregation_time_s) = pool.install(|| -> Result<_> {
-        let t_sample = Instant::now();
-        let ranges = slice.ranges(trial);
-        let specs: Vec<Vec<LaneSpec>> =
-            trial.cohorts.iter().zip(&ranges).map(|(c, r)| sampling::lanes(trial, c, r.clone())).collect();
-        let sampling_s = t_sample.elapsed().as_secs_f64();
-        let input: Vec<_> = trial.cohorts.iter().zip(&specs).map(|(c, s)| (c, s.as_slice())).collect();
-        let (outcomes, gpu_stats) = integrate(trial, engine, precision, &input, opts, progress)?;
-        let t_aggregate = Instant::now();
-        let cohorts: Vec<CohortResult> = trial
-            .cohorts
-            .iter()
-            .zip(specs)
-            .zip(outcomes)
-            .zip(checks)
-            .zip(&ranges)
-            .map(|((((c, specs), run), certificate), range)| {
-                let metrics = lane_metrics(trial, c, &run.outcomes);
-                let mut stats = CohortStats::of(&metrics);
-                stats.daily_tir = DailyTir::of(&day_counts(trial, run.day_tir, &run.outcomes));
-                CohortResult {
-                    first_lane: range.start,
-                    specs,
-                    outcomes: run.outcomes,
-                    metrics,
-                    stats,
-                    bands: run.bands,
-                    traces: run.traces,
-                    trace_names: run.trace_names,
-                    final_states: run.final_states,
-                    state_names: run.state_names,
-                    certificate,
-                }
-            })
-            .collect();
-        if let Some(i) = cohorts.iter().position(|c| c.bands.as_ref().is_some_and(|b| b.inconsistent)) {
-            return Err(Error::Internal { what: format!("cohort {i}'s histogram counts overflowed or do not add up") });
+    let driver = Driver::new(trial, engine, opts)?;
+    let mut memory = Memory { cohorts: Vec::new(), open: None };
+    let ran = driver.execute(Chunks::Whole, &mut memory, progress)?;
+    Ok(RunResult::of(ran, memory.cohorts, opts))
+}
+
+impl RunResult {
+    /// The result of a run `ran` whose sink kept `cohorts`.
+    pub fn of(ran: Ran, cohorts: Vec<CohortResult>, opts: &RunOptions) -> RunResult {
+        RunResult {
+            cohorts,
+            backend: ran.backend,
+            precision: ran.precision,
+            shard: opts.shard,
+            recording: opts.recording,
+            backend_note: None,
+            adapter: ran.adapter,
+            gpu: ran.gpu,
+            threads: ran.threads,
+            setup_time_s: 0.0,
+            wall_time_s: ran.wall_time_s,
+            sampling_time_s: ran.sampling_time_s,
+            aggregation_time_s: ran.aggregation_time_s,
         }
-        Ok((cohorts, gpu_stats, sampling_s, t_aggregate.elapsed().as_secs_f64()))
-    })?;
-    Ok(RunResult {
-        cohorts,
-        backend: match engine {
-            Engine::Cpu => Backend::Cpu,
-            Engine::Gpu(_) => Backend::Gpu,
-        },
-        precision,
-        shard: opts.shard,
-        recording: opts.recording,
-        backend_note: None,
-        adapter: match engine {
-            Engine::Cpu => None,
-            Engine::Gpu(ctx) => Some(ctx.adapter.clone()),
-        },
-        gpu: gpu_stats,
-        threads: pool.current_num_threads(),
-        setup_time_s: 0.0,
-        wall_time_s: start.elapsed().as_secs_f64(),
-        sampling_time_s,
-        aggregation_time_s,
-    })
+    }
+}
+
+/// The sink that keeps everything: each cohort's chunks joined, its statistics at its end.
+struct Memory {
+    cohorts: Vec<CohortResult>,
+    /// The cohort being received and its daily-TIR counts.
+    open: Option<(CohortResult, Vec<u64>)>,
+}
+
+impl Sink for Memory {
+    fn chunk(&mut self, _: &Cohort, chunk: CohortResult, days: Vec<u64>) -> Result<()> {
+        match &mut self.open {
+            None => self.open = Some((chunk, days)),
+            Some((r, d)) => {
+                r.specs.extend(chunk.specs);
+                r.outcomes.extend(chunk.outcomes);
+                r.metrics.extend(chunk.metrics);
+                r.traces.extend(chunk.traces);
+                r.final_states.extend(chunk.final_states);
+                if let (Some(b), Some(more)) = (&mut r.bands, &chunk.bands) {
+                    b.add(more);
+                }
+                for (a, b) in d.iter_mut().zip(days) {
+                    *a += b;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn cohort_done(&mut self, c: &Cohort, certificate: Option<CertificateCheck>) -> Result<()> {
+        let (mut r, days) =
+            self.open.take().ok_or_else(|| Error::Internal { what: format!("cohort {} ran no chunk", c.index) })?;
+        r.stats = CohortStats::of(&r.metrics);
+        r.stats.daily_tir = DailyTir::of(&days);
+        r.certificate = certificate;
+        self.cohorts.push(r);
+        Ok(())
+    }
 }

@@ -4,7 +4,8 @@
 //! does not grow with its lanes (the (min, max) per lane for the CVGA aside: 16 bytes). The files
 //! and statistics are those of [`crate::run::run_on`] on the same trial, bit for bit.
 
-use crate::backend::gpu::GpuStats;
+use crate::analysis::contraction::certify::CertificateCheck;
+use crate::driver::{Chunks, Driver, Ran, Sink};
 use crate::error::{Error, Result};
 use crate::files::{FileWriter, Temporary, ensure_folder, remove_stale};
 use crate::metrics::LaneMetrics;
@@ -12,16 +13,13 @@ use crate::metrics::bands::CohortBands;
 use crate::metrics::columns::Columns;
 use crate::metrics::days::{DAY_TIR_BINS, DailyTir};
 use crate::metrics::idx;
-use crate::metrics::stats::CohortStats;
 use crate::report::lanes_parquet::{LaneRows, LanesWriter};
 use crate::report::output::{self, LANES_CSV, LANES_PARQUET, LanesFormat};
 use crate::report::plots::PlotData;
 use crate::report::summary::{CohortSummary, Summary};
-use crate::run::{
-    Backend, CohortResult, Engine, Prepared, RunOptions, RunResult, day_counts, integrate, lane_metrics, prepare,
-};
+use crate::run::{CohortResult, Engine, RunOptions, RunResult};
 use crate::sim::sampling::LaneSpec;
-use crate::sim::{LaneOutcome, Progress, sampling};
+use crate::sim::{LaneOutcome, Progress};
 use crate::trial::{Cohort, Trial};
 use std::fs::File;
 use std::io::BufWriter;
@@ -48,10 +46,11 @@ pub struct Streamed {
 }
 
 /// Runs the trial's slice into `dir` chunk by chunk (`chunk_lanes` lanes of a cohort at a time;
-/// [`CHUNK_LANES`] by default): the lane files `lanes_format` asks for are written under their
-/// temporary names as the chunks finish (returned, with their names, to be staged in the result
-/// set's swap), the metric columns go to scratch files removed at the end. Nothing is created
-/// before the options are checked; the folder is created if missing.
+/// [`CHUNK_LANES`] by default): the driver with the file sink. The lane files `lanes_format`
+/// asks for are written under their temporary names as the chunks finish (returned, with their
+/// names, to be staged in the result set's swap), the metric columns go to scratch files removed
+/// at the end. Nothing is created before the options are checked; the folder is created if
+/// missing.
 pub fn run_into(
     trial: &Trial,
     engine: &Engine,
@@ -61,83 +60,49 @@ pub fn run_into(
     lanes_format: LanesFormat,
     progress: &Progress<'_>,
 ) -> Result<(Streamed, Vec<(String, Temporary)>)> {
-    let Prepared { pool, checks, slice, precision } = prepare(trial, engine, opts)?;
+    let driver = Driver::new(trial, engine, opts)?;
     ensure_folder(dir)?;
     // a killed run's temporaries (its lane files, its columns) go before this one adds its own
     remove_stale(dir);
-    let start = Instant::now();
     let lane_files = lanes_format.files(trial.cohorts.iter().map(|c| c.lanes).sum());
-    let pool = Arc::new(pool);
-    let (csv, parquet) = lane_sinks(dir, &lane_files, engine, &pool)?;
-    let chunk = chunk_lanes.max(1);
-    let mut run =
-        Stream { trial, engine, opts, precision, pool, dir, progress, chunk, csv, parquet, gpu: None, writing: 0.0 };
-    let mut out = Vec::with_capacity(trial.cohorts.len());
-    for (j, (c, range)) in trial.cohorts.iter().zip(slice.ranges(trial)).enumerate() {
-        let mut cohort = run.cohort(j, c, range)?;
-        cohort.stats.daily_tir = DailyTir::of(&cohort.days);
-        let stats = std::mem::replace(&mut cohort.stats, CohortStats::of(&[]));
-        out.push((
-            CohortSummary::new(trial, c, stats, std::mem::take(&mut cohort.diverged), checks[j].clone()),
-            cohort,
-        ));
-    }
-    let threads = run.pool.current_num_threads();
-    let staged = run.finish()?;
-    let wall_time_s = start.elapsed().as_secs_f64() - run.writing;
-    let gpu = run.gpu.take();
-    let (backend, adapter) = match engine {
-        Engine::Cpu => (Backend::Cpu, None),
-        Engine::Gpu(ctx) => (Backend::Gpu, Some(ctx.adapter.clone())),
-    };
+    let (csv, parquet) = lane_sinks(dir, &lane_files, engine, driver.pool())?;
+    let threads = driver.pool().current_num_threads();
+    let mut sink = Files { trial, dir, threads, csv, parquet, open: None, done: Vec::new(), writing: 0.0, after: 0.0 };
+    let ran = driver.execute(Chunks::Lanes(chunk_lanes), &mut sink, progress)?;
+    let staged = sink.finish()?;
+    let ran = Ran { wall_time_s: ran.wall_time_s - sink.writing_after(), ..ran };
     let (mut cohorts, mut extremes, mut bands, mut traced) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for (j, (summary, c)) in out.into_iter().enumerate() {
+    for (j, (summary, c)) in sink.done.into_iter().enumerate() {
         cohorts.push(summary);
         extremes.push(c.extremes);
         bands.push(c.band);
         traced.push(c.traced.ok_or_else(|| Error::Internal { what: format!("cohort {j} ran no chunk") })?);
     }
-    let traced = RunResult {
-        cohorts: traced,
-        backend,
-        precision,
-        shard: opts.shard,
-        recording: opts.recording,
-        backend_note: None,
-        adapter,
-        gpu,
-        threads,
-        setup_time_s: 0.0,
-        wall_time_s,
-        sampling_time_s: 0.0,
-        aggregation_time_s: 0.0,
-    };
+    let traced = RunResult::of(ran, traced, opts);
     let mut summary = Summary::with_cohorts(trial, &traced, cohorts);
     summary.lane_files = lane_files.iter().map(|n| n.to_string()).collect();
     Ok((Streamed { summary, extremes, bands, traced }, staged))
 }
 
-/// A streamed run in progress: the lane files being written, the GPU's counts, the time spent
-/// writing (not the run's: `wall_time_s` is sampling, integration and statistics, as for an
-/// in-memory run).
-struct Stream<'a> {
+/// The file sink: each chunk's rows appended to the lane files, its metrics to the cohort's
+/// scratch columns; the time spent writing kept apart from the run's.
+struct Files<'a> {
     trial: &'a Trial,
-    engine: &'a Engine,
-    opts: &'a RunOptions,
-    precision: crate::sim::Precision,
-    pool: Arc<rayon::ThreadPool>,
     dir: &'a Path,
-    progress: &'a Progress<'a>,
-    chunk: usize,
+    threads: usize,
     csv: Option<LaneFile>,
     parquet: Option<ParquetSink>,
-    gpu: Option<GpuStats>,
+    /// The cohort being received.
+    open: Option<(Columns, CohortOut)>,
+    /// Each finished cohort's summary and what the other files are made from.
+    done: Vec<(CohortSummary, CohortOut)>,
     writing: f64,
+    /// The writing done after the last chunk.
+    after: f64,
 }
 
 /// One cohort's streamed results.
 struct CohortOut {
-    stats: CohortStats,
     days: Vec<u64>,
     diverged: Vec<(usize, f64)>,
     /// The (min, max) glucose of every lane with metrics, for the CVGA.
@@ -147,118 +112,92 @@ struct CohortOut {
     traced: Option<CohortResult>,
 }
 
-impl<'a> Stream<'a> {
-    /// Cohort `j`'s lanes `range`, a chunk at a time (a cohort with no lanes in the slice still
-    /// runs once: its empty histograms).
-    fn cohort(&mut self, j: usize, c: &Cohort, range: std::ops::Range<usize>) -> Result<CohortOut> {
-        let mut cols = Columns::new(self.dir, j)?;
-        let mut out = CohortOut {
-            stats: CohortStats::of(&[]),
-            days: vec![0u64; DAY_TIR_BINS],
-            diverged: Vec::new(),
-            extremes: Vec::new(),
-            band: None,
-            traced: None,
-        };
-        let mut at = range.start;
-        loop {
-            let end = (at + self.chunk).min(range.end);
-            let r = self.chunk(j, c, at..end, &mut out.days)?;
-            let t = Instant::now();
-            cols.push(&r.metrics)?;
-            self.writing += t.elapsed().as_secs_f64();
-            self.absorb(c, r, &mut out)?;
-            if end >= range.end {
-                break;
-            }
-            at = end;
-        }
-        if out.band.as_ref().is_some_and(|b| b.inconsistent) {
-            return Err(Error::Internal { what: format!("cohort {j}'s histogram counts overflowed or do not add up") });
-        }
-        out.stats = cols.stats()?;
-        Ok(out)
-    }
-
-    /// Lanes `lanes` of cohort `j` sampled, integrated and summarized, their rows appended to
-    /// lanes.csv, their days' counts added to `days`.
-    fn chunk(&mut self, j: usize, c: &Cohort, lanes: std::ops::Range<usize>, days: &mut [u64]) -> Result<CohortResult> {
-        let (trial, engine, precision, opts, progress) =
-            (self.trial, self.engine, self.precision, self.opts, self.progress);
-        let threads = self.pool.current_num_threads();
-        let csv = &mut self.csv;
-        let at = lanes.start;
-        let (r, st, writing) = self.pool.install(|| -> Result<(CohortResult, Option<GpuStats>, f64)> {
-            let specs = sampling::lanes(trial, c, lanes);
-            let (mut runs, st) = integrate(trial, engine, precision, &[(c, &specs)], opts, progress)?;
-            let mut run = runs.pop().ok_or_else(|| Error::Internal { what: "the engine returned no cohort".into() })?;
-            let counts = day_counts(trial, std::mem::take(&mut run.day_tir), &run.outcomes);
-            for (a, b) in days.iter_mut().zip(counts) {
-                *a += b;
-            }
-            let metrics = lane_metrics(trial, c, &run.outcomes);
-            let r = CohortResult {
-                first_lane: at,
-                specs,
-                outcomes: run.outcomes,
-                metrics,
-                stats: CohortStats::of(&[]),
-                bands: run.bands,
-                traces: run.traces,
-                trace_names: run.trace_names,
-                final_states: Vec::new(),
-                state_names: run.state_names,
-                certificate: None,
+impl Sink for Files<'_> {
+    fn chunk(&mut self, c: &Cohort, r: CohortResult, days: Vec<u64>) -> Result<()> {
+        let t = Instant::now();
+        if self.open.is_none() {
+            let out = CohortOut {
+                days: vec![0u64; DAY_TIR_BINS],
+                diverged: Vec::new(),
+                extremes: Vec::new(),
+                band: None,
+                traced: None,
             };
-            let t = Instant::now();
-            if let Some(f) = csv {
-                let written = f.tmp.writer().and_then(|w| output::write_lane_rows(trial, &[(j, &r)], threads, w));
-                written.map_err(|e| f.error(e))?;
-            }
-            Ok((r, st, t.elapsed().as_secs_f64()))
-        })?;
-        self.writing += writing;
-        if let Some(st) = st {
-            self.gpu.get_or_insert_with(GpuStats::default).add(&st);
+            self.open = Some((Columns::new(self.dir, c.index)?, out));
         }
-        Ok(r)
+        if let Some(f) = &mut self.csv {
+            let written =
+                f.tmp.writer().and_then(|w| output::write_lane_rows(self.trial, &[(c.index, &r)], self.threads, w));
+            written.map_err(|e| f.error(e))?;
+        }
+        let Some((cols, out)) = &mut self.open else { return Ok(()) };
+        cols.push(&r.metrics)?;
+        for (a, b) in out.days.iter_mut().zip(days) {
+            *a += b;
+        }
+        self.writing += t.elapsed().as_secs_f64();
+        let (parquet, writing) = (&mut self.parquet, &mut self.writing);
+        absorb(c, r, out, parquet, writing)
     }
 
-    /// A chunk's results into its cohort's: extremes, divergences, histograms; its lanes to
-    /// lanes.parquet's writer; the traced lanes' outcomes and traces kept.
-    fn absorb(&mut self, c: &Cohort, mut r: CohortResult, out: &mut CohortOut) -> Result<()> {
-        out.extremes.extend(r.metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])));
-        out.diverged.extend(r.diverged_lanes());
-        match (&mut out.band, r.bands.take()) {
-            (Some(b), Some(more)) => b.add(&more),
-            (b @ None, more) => *b = more,
-            (Some(_), None) => {}
-        }
-        // the traced lanes are the cohort's first: keep their outcomes only
-        let n = r.traces.len();
-        if let Some(p) = &mut self.parquet {
-            // the writer's thread takes the chunk's lanes and makes their rows
-            let t = Instant::now();
-            let outcomes = std::mem::take(&mut r.outcomes);
-            r.outcomes = outcomes[..n.min(outcomes.len())].to_vec();
-            let (specs, metrics) = (std::mem::take(&mut r.specs), std::mem::take(&mut r.metrics));
-            p.send(Lanes { cohort: c.index, subject: output::subject_name(c), specs, outcomes, metrics })?;
-            self.writing += t.elapsed().as_secs_f64();
-        }
-        if out.traced.is_none() || !r.traces.is_empty() {
-            r.outcomes.truncate(n);
-            let keep = CohortResult { specs: Vec::new(), metrics: Vec::new(), ..r };
-            match &mut out.traced {
-                None => out.traced = Some(keep),
-                Some(f) => {
-                    f.outcomes.extend(keep.outcomes);
-                    f.traces.extend(keep.traces);
-                }
-            }
-        }
+    fn cohort_done(&mut self, c: &Cohort, certificate: Option<CertificateCheck>) -> Result<()> {
+        let (cols, mut out) =
+            self.open.take().ok_or_else(|| Error::Internal { what: format!("cohort {} ran no chunk", c.index) })?;
+        let mut stats = cols.stats()?;
+        stats.daily_tir = DailyTir::of(&out.days);
+        let diverged = std::mem::take(&mut out.diverged);
+        self.done.push((CohortSummary::new(self.trial, c, stats, diverged, certificate), out));
         Ok(())
     }
 
+    fn writing_s(&self) -> f64 {
+        self.writing
+    }
+}
+
+/// A chunk's results into its cohort's: extremes, divergences, histograms; its lanes to
+/// lanes.parquet's writer; the traced lanes' outcomes and traces kept.
+fn absorb(
+    c: &Cohort,
+    mut r: CohortResult,
+    out: &mut CohortOut,
+    parquet: &mut Option<ParquetSink>,
+    writing: &mut f64,
+) -> Result<()> {
+    out.extremes.extend(r.metrics.iter().flatten().map(|m| (m.values[idx::MIN], m.values[idx::MAX])));
+    out.diverged.extend(r.diverged_lanes());
+    match (&mut out.band, r.bands.take()) {
+        (Some(b), Some(more)) => b.add(&more),
+        (b @ None, more) => *b = more,
+        (Some(_), None) => {}
+    }
+    // the traced lanes are the cohort's first: keep their outcomes only
+    let n = r.traces.len();
+    r.final_states = Vec::new();
+    if let Some(p) = parquet {
+        // the writer's thread takes the chunk's lanes and makes their rows
+        let t = Instant::now();
+        let outcomes = std::mem::take(&mut r.outcomes);
+        r.outcomes = outcomes[..n.min(outcomes.len())].to_vec();
+        let (specs, metrics) = (std::mem::take(&mut r.specs), std::mem::take(&mut r.metrics));
+        p.send(Lanes { cohort: c.index, subject: output::subject_name(c), specs, outcomes, metrics })?;
+        *writing += t.elapsed().as_secs_f64();
+    }
+    if out.traced.is_none() || !r.traces.is_empty() {
+        r.outcomes.truncate(n);
+        let keep = CohortResult { specs: Vec::new(), metrics: Vec::new(), ..r };
+        match &mut out.traced {
+            None => out.traced = Some(keep),
+            Some(f) => {
+                f.outcomes.extend(keep.outcomes);
+                f.traces.extend(keep.traces);
+            }
+        }
+    }
+    Ok(())
+}
+
+impl Files<'_> {
     /// The lane files finished, in `lane_files`' order (lanes.csv, lanes.parquet).
     fn finish(&mut self) -> Result<Vec<(String, Temporary)>> {
         let t = Instant::now();
@@ -271,8 +210,13 @@ impl<'a> Stream<'a> {
         for (_, t) in &mut staged {
             t.finish()?;
         }
-        self.writing += t.elapsed().as_secs_f64();
+        self.after = t.elapsed().as_secs_f64();
         Ok(staged)
+    }
+
+    /// The writing done after the run's last chunk (finishing the lane files).
+    fn writing_after(&self) -> f64 {
+        self.after
     }
 }
 
