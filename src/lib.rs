@@ -6,12 +6,12 @@
 //! `aptrial-core` (a trial file is resolved into a [`trial::Trial`]; each cohort's loop is made
 //! of [`parts`]; [`sim`] draws each lane and holds the per-lane kernel; the CPU [`backend`];
 //! [`metrics`]; [`analysis`] linearizes and certifies a loop), `aptrial-gpu` (the GPU backend),
-//! `aptrial-run` ([`run`] and [`stream`] drive a run, [`report`] writes and prints it, shards,
-//! [`merge`], [`study`]) and `aptrial-design` ([`design`], [`tune`], [`identify`]).
+//! `aptrial-run` ([`driver`] runs a trial into a sink: [`run`] keeps it in memory, [`stream`]
+//! writes it; [`report`] writes and prints it, shards, [`merge`], [`study`]) and `aptrial-design` ([`design`], [`tune`], [`identify`]).
 
 pub use aptrial_core::{analysis, error, files, interrupt, metrics, parts, sim, trial};
 pub use aptrial_design::{design, identify, tune};
-pub use aptrial_run::{merge, report, run, shard, stream, study};
+pub use aptrial_run::{driver, merge, report, run, shard, stream, study};
 
 /// Both engines: the CPU's (`aptrial-core`) and the GPU's (`aptrial-gpu`).
 pub mod backend {

@@ -1,5 +1,6 @@
-//! Running trials and their results: the run drivers (`run`, the memory one; `stream`, chunks
-//! to files), the outputs (`report`), shards and their merge, and studies. Above the engines
+//! Running trials and their results: the one run driver (`driver`) and its sinks (`run`, in
+//! memory; `stream`, to files as it goes), the outputs (`report`), shards and their merge, and
+//! studies. Above the engines
 //! (`aptrial-core`'s CPU, `aptrial-gpu`), below the analyses and the command line.
 
 use aptrial_core::{analysis, error, files, metrics, parts, sim, trial};
