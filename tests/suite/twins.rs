@@ -1,29 +1,33 @@
-//! The kernel's functions one by one on the GPU against their Rust twins (`gpu::probe`): each
-//! WGSL function of the loop's module runs over adversarial arguments (zero, the smallest normal
-//! numbers, the flush threshold, the box edges, huge gains, typical physiology) and every result
-//! is compared with the Rust twin's on the same arguments, within the units in the last place
-//! [`allowed`] states per function: 0 (bit for bit) for every function of straight-line
-//! arithmetic. The twin runs with the adapter's `fma`: lavapipe rounds WGSL's `fma` twice (WGSL
-//! allows it), so there the twin runs in `real::unfused::Unfused`. Its compiler also contracts
-//! some multiply-adds of long chains back into fused ones, which is what the few ulp allowed for
-//! the RK4 steps and the logarithms cover. Values below the smallest normal number count as 0 on
-//! both sides (a GPU may flush them); NaN matches NaN. Needs an adapter, like tests/suite/gpu.rs.
+//! The kernel's functions one by one on the GPU against their Rust twins (`gpu::probe`). The
+//! probes of every slot function (`model_step`, `sensor_measure`, `pump_deliver`,
+//! `controller_command`, …) are generated from the slot traits for every kind in the registry
+//! (`each_kind`), each in a loop with the other slots' defaults, so a new part is probed by
+//! being registered; a part's own helpers (`ivp_core_rhs`, `observer_rhs`, …) and the engine's
+//! functions are listed by hand. A probe's records come from a seed of its loop's and its
+//! function's names, so the order of the probes carries no meaning. Each runs over adversarial
+//! arguments (zero, the smallest normal numbers, the flush threshold, the box edges, huge gains,
+//! typical physiology) and every result is compared with the Rust twin's on the same arguments,
+//! within the units in the last place [`allowed`] states per function: 0 (bit for bit) for every
+//! function of straight-line arithmetic. The twin runs with the adapter's `fma`: lavapipe rounds
+//! WGSL's `fma` twice (WGSL allows it), so there the twin runs in `real::unfused::Unfused`. Its
+//! compiler also contracts some multiply-adds of long chains back into fused ones, which is what
+//! the few ulp allowed for the RK4 steps and the logarithms cover. Values below the smallest
+//! normal number count as 0 on both sides (a GPU may flush them); NaN matches NaN. Needs an
+//! adapter, like tests/suite/gpu.rs.
 
 use aptrial::analysis::stability::PaperLoop;
 use aptrial::backend::gpu::layout::loop_layout;
 use aptrial::backend::gpu::probe::{self, Probe, Ty};
-use aptrial::parts::controller::basal::Basal;
-use aptrial::parts::controller::basal_bolus::{BasalBolus, BasalBolusLane, BasalBolusNominal};
 use aptrial::parts::controller::observer_feedback::{ObserverFeedback, ObserverNominal, ObserverState};
-use aptrial::parts::controller::observer_feedback_sets::{ObserverFeedbackSets, SetsLane, SetsNominal};
 use aptrial::parts::controller::pid::{Pid, PidNominal, PidState};
 use aptrial::parts::model::hovorka::{Hovorka, HovorkaLane, HovorkaNominal, HovorkaState};
-use aptrial::parts::model::ivp::{Core, Ivp, IvpLane, IvpNominal, IvpState, core_rhs};
-use aptrial::parts::pump::ideal::{IdealPump, IdealPumpNominal};
-use aptrial::parts::pump::quantized::{QuantizedNominal, QuantizedPump, QuantizedState};
-use aptrial::parts::sensor::cgm::{Cgm, CgmLane, CgmNominal, CgmState};
+use aptrial::parts::model::ivp::{Core, Ivp, IvpLane, core_rhs};
+use aptrial::parts::pump::ideal::IdealPump;
+use aptrial::parts::registry::{
+    ControllerSpec, EachController, EachModel, EachPump, EachSensor, ModelSpec, PumpSpec, SensorSpec,
+};
 use aptrial::parts::sensor::ideal::IdealSensor;
-use aptrial::parts::{Controller, Empty, Fields, Grid, Model, Part, Pump, Sensor};
+use aptrial::parts::{Controller, Empty, Fields, Grid, Loop, Model, Part, Pump, Sensor};
 use aptrial::run::Engine;
 use aptrial::sim::Precision;
 use aptrial::sim::circadian::{circadian_factor, circadian_scale};
@@ -35,28 +39,32 @@ use aptrial::sim::plan::{PlanDraw, PlanEntry, plan_meal};
 use aptrial::sim::real::Real;
 use aptrial::sim::real::unfused::Unfused;
 use rand::{RngExt, SeedableRng};
+use std::marker::PhantomData;
 
-/// The most a function's results may differ from its Rust twin's, in units in the last place
-/// (measured on lavapipe, Mesa 22.3, LLVM 15: the allowances are twice the worst seen).
+/// The most a function's results may differ from its Rust twin's, in units in the last place:
+/// twice the worst seen on lavapipe (Mesa 22.3, LLVM 15) over the records of the probes' name
+/// seeds, where its compiler contracts multiply-adds the twin keeps apart.
 fn allowed(p: Precision, key: &str, call: &str) -> u64 {
     let f64 = p == Precision::F64;
     match call {
-        // ten coupled states: 11 seen in f64, 21 in f32 (lavapipe, LLVM 15)
-        "model_step" if key.starts_with("hovorka/") && f64 => 24,
+        // ten coupled states: 87 seen in f64, 15 in f32
+        "model_step" if key.starts_with("hovorka/") && f64 => 174,
         "model_step" if key.starts_with("hovorka/") => 48,
-        // a chain of ln's reduction and polynomial, then exp's
-        "risk_f" => 12,
+        // a chain of ln's reduction and polynomial, then exp's; near its zero (112.5 mg/dL) the
+        // result cancels to a tenth of its terms: 6 ulp seen in f64, 48 in f32
+        "risk_f" if f64 => 12,
+        "risk_f" => 96,
         "real_ln" | "risk_ln" | "risk_ln_ln" => 2,
         // 0 seen; its normal deviates take real_ln's allowance (a rounding that moved a floor
         // would be a whole step and fail)
         "plan_meal" => 2,
-        // four right-hand sides and their combination
-        "model_step" if f64 => 8,
-        "model_step" => 24,
-        // 5 seen once the module held the consensus episodes (lavapipe contracts differently)
-        "controller_step" if f64 => 10,
-        // observer_feedback_sets' records (seeds 300 on) reached 7 in f32 where the stages cancel
-        "controller_step" => 16,
+        // four right-hand sides and their combination: 41 seen in f64 (a record at 4.6e7 mg/dL),
+        // 18 in f32
+        "model_step" if f64 => 82,
+        "model_step" => 36,
+        // the observer's four states: 12 seen in f64, 15 in f32
+        "controller_step" if f64 => 24,
+        "controller_step" => 30,
         _ => 0,
     }
 }
@@ -160,20 +168,19 @@ fn b<T: Real>(v: bool) -> T {
 
 type Twin<T> = Box<dyn Fn(&[T]) -> Vec<T>>;
 
-/// Every probe with its Rust twin, computed in `T` (the precision, with the adapter's `fma`), in
-/// the order their seeds were drawn in.
-fn twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
-    let mut all = engine_twins();
-    all.extend(ivp_twins());
-    all.extend(observer_twins());
-    all.extend(later_twins());
-    all
+/// A probe's seed, from its loop and function: a probe's records do not depend on the order
+/// the probes are listed in, or on which others there are.
+fn seed_of(key: &str, call: &str) -> u64 {
+    format!("{key}/{call}")
+        .bytes()
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
 }
 
-/// The engine's and the real numbers' functions.
+/// The engine's and the real numbers' functions (in the paper's loop's module).
 fn engine_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
     let r = Ty::R;
     let acc = Ty::Struct("Acc", &ACC_LAYOUT);
+    let (pe, npe) = (st::<PlanEntry<T>>("PlanEntry"), PlanEntry::<T>::LEN);
     vec![
         (Probe::new("real_ln", &[r], r), Box::new(|x: &[T]| vec![x[0].ln()])),
         (Probe::new("real_exp", &[r], r), Box::new(|x: &[T]| vec![x[0].exp()])),
@@ -206,231 +213,9 @@ fn engine_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
                 vec![e.state, e.count, e.inside]
             }),
         ),
-    ]
-}
-
-/// The IVP model's functions.
-fn ivp_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
-    let r = Ty::R;
-    let mn = st::<IvpNominal<T>>("ModelNominal");
-    let ml = st::<IvpLane<T>>("ModelLane");
-    let ms = st::<IvpState<T>>("ModelState");
-    let core = st::<Core<T>>("IvpCore");
-    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
-    let (nm, nl, ns, nc) = (IvpNominal::<T>::LEN, IvpLane::<T>::LEN, IvpState::<T>::LEN, Core::<T>::LEN);
-    vec![
-        (
-            Probe::new("ivp_core_rhs", &[ml, core, r, r], core),
-            Box::new(move |x: &[T]| {
-                let p: IvpLane<T> = get(x, 0);
-                let s: Core<T> = get(x, nl);
-                flat(&core_rhs(&p, &s, x[nl + nc], x[nl + nc + 1]))
-            }),
-        ),
-        (
-            Probe::new("model_step", &[mn, GRID, ml, ms, r], ms),
-            Box::new(move |x: &[T]| {
-                let n: IvpNominal<T> = get(x, 0);
-                let g = grid(x, nm);
-                let p: IvpLane<T> = get(x, nm + 3);
-                let s: IvpState<T> = get(x, nm + 3 + nl);
-                flat(&Ivp::step(&n, &g, &p, &s, x[nm + 3 + nl + ns]))
-            }),
-        ),
-        (
-            Probe::new("model_add_meal", &[ml, ms, r, Ty::Bool], ms),
-            Box::new(move |x: &[T]| {
-                let p: IvpLane<T> = get(x, 0);
-                let mut s: IvpState<T> = get(x, nl);
-                Ivp::add_meal(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
-                flat(&s)
-            }),
-        ),
-        (
-            Probe::new("model_in_box", &[ms], Ty::Bool),
-            Box::new(|x: &[T]| vec![b(Ivp::in_box(&get::<T, IvpState<T>>(x, 0)))]),
-        ),
-        (Probe::new("ModelState_flush", &[ms, Ty::Bool], ms), Box::new(move |x: &[T]| flush_twin(x, ns, Ivp::FLUSHED))),
-    ]
-}
-
-/// The paper's controller's and the ideal pump's functions.
-fn observer_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
-    let r = Ty::R;
-    let cn = st::<ObserverNominal<T>>("ControllerNominal");
-    let cs = st::<ObserverState<T>>("ControllerState");
-    let ocore = st::<ObserverNominal<T>>("ObserverCore");
-    let ocl = st::<Empty<T>>("ControllerLane");
-    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
-    let (ncn, ncs) = (ObserverNominal::<T>::LEN, ObserverState::<T>::LEN);
-    vec![
-        (
-            Probe::new("observer_rhs", &[ocore, cs, r, r], cs),
-            Box::new(move |x: &[T]| {
-                let n: ObserverNominal<T> = get(x, 0);
-                let s: ObserverState<T> = get(x, ncn);
-                flat(&ObserverFeedback::rhs(&n, &Empty::new(), &s, x[ncn + ncs], x[ncn + ncs + 1]))
-            }),
-        ),
-        (
-            Probe::new("controller_step", &[cn, GRID, ocl, cs, r, r], cs),
-            Box::new(move |x: &[T]| {
-                let n: ObserverNominal<T> = get(x, 0);
-                let g = grid(x, ncn);
-                let s: ObserverState<T> = get(x, ncn + 3);
-                flat(&ObserverFeedback::step(&n, &g, &Empty::new(), &s, x[ncn + 3 + ncs], x[ncn + 4 + ncs]))
-            }),
-        ),
-        (
-            Probe::new("controller_command", &[cn, ocl, cs, r], r),
-            Box::new(move |x: &[T]| {
-                let n: ObserverNominal<T> = get(x, 0);
-                vec![ObserverFeedback::command(&n, &Empty::new(), &get(x, ncn), x[ncn + ncs])]
-            }),
-        ),
-        (
-            Probe::new("controller_in_box", &[cs], Ty::Bool),
-            Box::new(|x: &[T]| vec![b(ObserverFeedback::in_box(&get::<T, ObserverState<T>>(x, 0)))]),
-        ),
-        (
-            Probe::new(
-                "pump_deliver",
-                &[st::<IdealPumpNominal<T>>("PumpNominal"), st::<Empty<T>>("PumpLane"), st::<Empty<T>>("PumpState"), r],
-                r,
-            ),
-            Box::new(|x: &[T]| {
-                let n = IdealPumpNominal { u_max: x[0] };
-                vec![IdealPump::deliver(&n, &Empty::new(), &Empty::new(), x[1])]
-            }),
-        ),
-    ]
-}
-
-/// The probes added after the first ones, whose seeds (their positions) the allowances were
-/// measured with.
-fn later_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
-    let r = Ty::R;
-    let ml = st::<IvpLane<T>>("ModelLane");
-    let ms = st::<IvpState<T>>("ModelState");
-    let (_, nl, ns, _) = (IvpNominal::<T>::LEN, IvpLane::<T>::LEN, IvpState::<T>::LEN, Core::<T>::LEN);
-    vec![
-        // after the first probes, whose seeds (their positions) the allowances were measured with
-        (
-            Probe::new("model_add_bolus", &[ml, ms, r, Ty::Bool], ms),
-            Box::new(move |x: &[T]| {
-                let p: IvpLane<T> = get(x, 0);
-                let mut s: IvpState<T> = get(x, nl);
-                Ivp::add_bolus(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
-                flat(&s)
-            }),
-        ),
-        (
-            Probe::new("model_sensitize", &[ml, r], ml),
-            Box::new(move |x: &[T]| flat(&Ivp::sensitize(&get::<T, IvpLane<T>>(x, 0), x[nl]))),
-        ),
         (Probe::new("circadian_scale", &[r, r], r), Box::new(|x: &[T]| vec![circadian_scale(x[0], x[1])])),
         (Probe::new("circadian_factor", &[r, r], r), Box::new(|x: &[T]| vec![circadian_factor(x[0], x[1])])),
-        // last, so that every probe above keeps its records (a probe's seed is its position)
         (Probe::new("add_if", &[Ty::Bool, r, r], r), Box::new(|x: &[T]| vec![add_if(bool_of(x[0]), x[1], x[2])])),
-    ]
-}
-
-/// Whether the adapter's `fma` rounds once: (1 + e)(1 − e) − 1 is −e² fused and 0 unfused.
-pub(crate) fn fused<T: Float>(ctx: &aptrial::backend::gpu::Context, p: Precision) -> bool {
-    let pr = Probe::new("fma", &[Ty::R, Ty::R, Ty::R], Ty::R);
-    let src = probe::source(p, &loop_layout::<PaperLoop>(), std::slice::from_ref(&pr));
-    let e = if p == Precision::F64 { 2f64.powi(-30) } else { 2f64.powi(-13) };
-    let got = ctx.probe(&src, &pr, &[T::c(1.0 + e), T::c(1.0 - e), T::c(-1.0)]).unwrap();
-    got[0].to_f64() != 0.0
-}
-
-/// The CGM sensor's, the quantized pump's and the PID controller's functions (one loop of them).
-fn cgm_quantized_pid_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
-    let r = Ty::R;
-    let (pe, npe) = (st::<PlanEntry<T>>("PlanEntry"), PlanEntry::<T>::LEN);
-    let sn = st::<CgmNominal<T>>("SensorNominal");
-    let sl = st::<CgmLane<T>>("SensorLane");
-    let ss = st::<CgmState<T>>("SensorState");
-    let pn = st::<QuantizedNominal<T>>("PumpNominal");
-    let ps = st::<QuantizedState<T>>("PumpState");
-    let cn = st::<PidNominal<T>>("ControllerNominal");
-    let cs = st::<PidState<T>>("ControllerState");
-    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
-    let (nsn, nsl, nss) = (CgmNominal::<T>::LEN, CgmLane::<T>::LEN, CgmState::<T>::LEN);
-    let (npn, nps) = (QuantizedNominal::<T>::LEN, QuantizedState::<T>::LEN);
-    let (ncn, ncs) = (PidNominal::<T>::LEN, PidState::<T>::LEN);
-    vec![
-        (
-            Probe::new("sensor_read", &[sn, sl, ss, r, Ty::Bool], ss),
-            Box::new(move |x: &[T]| {
-                let (n, p, s) = (get(x, 0), get(x, nsn), get(x, nsn + nsl));
-                flat(&Cgm::read(&n, &p, &s, x[nsn + nsl + nss], bool_of(x[nsn + nsl + nss + 1])))
-            }),
-        ),
-        (
-            Probe::new("sensor_step", &[sn, GRID, sl, ss, r], ss),
-            Box::new(move |x: &[T]| {
-                let (n, g) = (get(x, 0), grid(x, nsn));
-                let (p, s) = (get(x, nsn + 3), get(x, nsn + 3 + nsl));
-                flat(&Cgm::step(&n, &g, &p, &s, x[nsn + 3 + nsl + nss]))
-            }),
-        ),
-        (
-            Probe::new("sensor_measure", &[sn, sl, ss, r], r),
-            Box::new(move |x: &[T]| {
-                let (n, p, s) = (get(x, 0), get(x, nsn), get(x, nsn + nsl));
-                vec![Cgm::measure(&n, &p, &s, x[nsn + nsl + nss])]
-            }),
-        ),
-        (
-            Probe::new("sensor_in_box", &[ss], Ty::Bool),
-            Box::new(|x: &[T]| vec![b(Cgm::in_box(&get::<T, CgmState<T>>(x, 0)))]),
-        ),
-        (
-            Probe::new("pump_deliver", &[pn, st::<Empty<T>>("PumpLane"), ps, r], r),
-            Box::new(move |x: &[T]| {
-                vec![QuantizedPump::deliver(&get(x, 0), &Empty::new(), &get(x, npn), x[npn + nps])]
-            }),
-        ),
-        (
-            Probe::new("pump_account", &[pn, ps, r, r], ps),
-            Box::new(move |x: &[T]| {
-                flat(&QuantizedPump::account(&get(x, 0), &get(x, npn), x[npn + nps], x[npn + nps + 1]))
-            }),
-        ),
-        (
-            Probe::new("bolus_flat", &[pn, ps, r], BOLUS_FLAT),
-            Box::new(move |x: &[T]| {
-                let (given, s) = QuantizedPump::bolus(&get(x, 0), &get(x, npn), x[npn + nps]);
-                vec![given, s.owed, s.bolus_owed, s.total_uu]
-            }),
-        ),
-        (
-            Probe::new("pump_step", &[pn, GRID, st::<Empty<T>>("PumpLane"), ps, r], ps),
-            Box::new(move |x: &[T]| {
-                let (n, g) = (get(x, 0), grid(x, npn));
-                flat(&QuantizedPump::step(&n, &g, &Empty::new(), &get(x, npn + 3), x[npn + 3 + nps]))
-            }),
-        ),
-        (
-            Probe::new("controller_command", &[cn, st::<Empty<T>>("ControllerLane"), cs, r], r),
-            Box::new(move |x: &[T]| vec![Pid::command(&get(x, 0), &Empty::new(), &get(x, ncn), x[ncn + ncs])]),
-        ),
-        (
-            Probe::new("pid_rhs", &[cn, st::<Empty<T>>("ControllerLane"), cs, r], cs),
-            Box::new(move |x: &[T]| flat(&Pid::rhs(&get(x, 0), &Empty::new(), &get(x, ncn), T::ZERO, x[ncn + ncs]))),
-        ),
-        (
-            Probe::new("controller_step", &[cn, GRID, st::<Empty<T>>("ControllerLane"), cs, r, r], cs),
-            Box::new(move |x: &[T]| {
-                let (n, g) = (get(x, 0), grid(x, ncn));
-                flat(&Pid::step(&n, &g, &Empty::new(), &get(x, ncn + 3), x[ncn + 3 + ncs], x[ncn + 4 + ncs]))
-            }),
-        ),
-        (
-            Probe::new("controller_in_box", &[cs], Ty::Bool),
-            Box::new(|x: &[T]| vec![b(Pid::in_box(&get::<T, PidState<T>>(x, 0)))]),
-        ),
         (
             Probe::new("plan_meal", &[pe, r, r, r, r], st::<PlanDraw<T>>("PlanDraw")),
             Box::new(move |x: &[T]| {
@@ -438,19 +223,172 @@ fn cgm_quantized_pid_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
                 flat(&plan_meal(&e, x[npe], x[npe + 1], x[npe + 2], x[npe + 3]))
             }),
         ),
-        // last, so that every probe above keeps its records (a probe's seed is its position):
-        // the flush of each part's states, none for the parts that say FLUSHED = false
+    ]
+}
+
+fn grid<T: Real>(x: &[T], at: usize) -> Grid<T> {
+    Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] }
+}
+
+/// Every slot function of loop L's four parts, from their slot traits: the same probes for every
+/// kind, so a new part is probed by being in the registry.
+fn slot_twins<T: Real, L: Loop>() -> Vec<(Probe, Twin<T>)> {
+    let mut all = model_twins::<T, L::M>();
+    all.extend(sensor_twins::<T, L::S>());
+    all.extend(pump_twins::<T, L::P>());
+    all.extend(controller_twins::<T, L::C>());
+    all
+}
+
+fn model_twins<T: Real, M: Model>() -> Vec<(Probe, Twin<T>)> {
+    type N<M, T> = <M as Part>::Nominal<T>;
+    type La<M, T> = <M as Part>::Lane<T>;
+    type S<M, T> = <M as Part>::State<T>;
+    let r = Ty::R;
+    let (mn, ml, ms) = (st::<N<M, T>>("ModelNominal"), st::<La<M, T>>("ModelLane"), st::<S<M, T>>("ModelState"));
+    let (nn, nl, ns) = (N::<M, T>::LEN, La::<M, T>::LEN, S::<M, T>::LEN);
+    vec![
         (
-            Probe::new("SensorState_flush", &[ss, Ty::Bool], ss),
-            Box::new(move |x: &[T]| flush_twin(x, nss, Cgm::FLUSHED)),
+            Probe::new("model_step", &[mn, GRID, ml, ms, r], ms),
+            Box::new(move |x: &[T]| {
+                let (n, g, p, s) = (get(x, 0), grid(x, nn), get(x, nn + 3), get(x, nn + 3 + nl));
+                flat(&M::step(&n, &g, &p, &s, x[nn + 3 + nl + ns]))
+            }),
         ),
         (
-            Probe::new("PumpState_flush", &[ps, Ty::Bool], ps),
-            Box::new(move |x: &[T]| flush_twin(x, nps, QuantizedPump::FLUSHED)),
+            Probe::new("model_add_meal", &[ml, ms, r, Ty::Bool], ms),
+            Box::new(move |x: &[T]| {
+                let (p, mut s): (La<M, T>, S<M, T>) = (get(x, 0), get(x, nl));
+                M::add_meal(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
+                flat(&s)
+            }),
+        ),
+        (
+            Probe::new("model_add_bolus", &[ml, ms, r, Ty::Bool], ms),
+            Box::new(move |x: &[T]| {
+                let (p, mut s): (La<M, T>, S<M, T>) = (get(x, 0), get(x, nl));
+                M::add_bolus(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
+                flat(&s)
+            }),
+        ),
+        (Probe::new("model_in_box", &[ms], Ty::Bool), Box::new(|x: &[T]| vec![b(M::in_box(&get::<T, S<M, T>>(x, 0)))])),
+        (Probe::new("model_glucose", &[ms], r), Box::new(|x: &[T]| vec![M::glucose(&get::<T, S<M, T>>(x, 0))])),
+        (
+            Probe::new("model_sensitize", &[ml, r], ml),
+            Box::new(move |x: &[T]| flat(&M::sensitize(&get::<T, La<M, T>>(x, 0), x[nl]))),
+        ),
+        (Probe::new("ModelState_flush", &[ms, Ty::Bool], ms), Box::new(move |x: &[T]| flush_twin(x, ns, M::FLUSHED))),
+    ]
+}
+
+fn sensor_twins<T: Real, S: Sensor>() -> Vec<(Probe, Twin<T>)> {
+    type N<S, T> = <S as Part>::Nominal<T>;
+    type La<S, T> = <S as Part>::Lane<T>;
+    type St<S, T> = <S as Part>::State<T>;
+    let r = Ty::R;
+    let (sn, sl, ss) = (st::<N<S, T>>("SensorNominal"), st::<La<S, T>>("SensorLane"), st::<St<S, T>>("SensorState"));
+    let (nn, nl, ns) = (N::<S, T>::LEN, La::<S, T>::LEN, St::<S, T>::LEN);
+    vec![
+        (
+            Probe::new("sensor_read", &[sn, sl, ss, r, Ty::Bool], ss),
+            Box::new(move |x: &[T]| {
+                let (n, p, s) = (get(x, 0), get(x, nn), get(x, nn + nl));
+                flat(&S::read(&n, &p, &s, x[nn + nl + ns], bool_of(x[nn + nl + ns + 1])))
+            }),
+        ),
+        (
+            Probe::new("sensor_step", &[sn, GRID, sl, ss, r], ss),
+            Box::new(move |x: &[T]| {
+                let (n, g, p, s) = (get(x, 0), grid(x, nn), get(x, nn + 3), get(x, nn + 3 + nl));
+                flat(&S::step(&n, &g, &p, &s, x[nn + 3 + nl + ns]))
+            }),
+        ),
+        (
+            Probe::new("sensor_measure", &[sn, sl, ss, r], r),
+            Box::new(move |x: &[T]| {
+                let (n, p, s) = (get(x, 0), get(x, nn), get(x, nn + nl));
+                vec![S::measure(&n, &p, &s, x[nn + nl + ns])]
+            }),
+        ),
+        (
+            Probe::new("sensor_in_box", &[ss], Ty::Bool),
+            Box::new(|x: &[T]| vec![b(S::in_box(&get::<T, St<S, T>>(x, 0)))]),
+        ),
+        (Probe::new("SensorState_flush", &[ss, Ty::Bool], ss), Box::new(move |x: &[T]| flush_twin(x, ns, S::FLUSHED))),
+    ]
+}
+
+fn pump_twins<T: Real, P: Pump>() -> Vec<(Probe, Twin<T>)> {
+    type N<P, T> = <P as Part>::Nominal<T>;
+    type La<P, T> = <P as Part>::Lane<T>;
+    type St<P, T> = <P as Part>::State<T>;
+    let r = Ty::R;
+    let (pn, pl, ps) = (st::<N<P, T>>("PumpNominal"), st::<La<P, T>>("PumpLane"), st::<St<P, T>>("PumpState"));
+    let (nn, nl, ns) = (N::<P, T>::LEN, La::<P, T>::LEN, St::<P, T>::LEN);
+    vec![
+        (
+            Probe::new("pump_deliver", &[pn, pl, ps, r], r),
+            Box::new(move |x: &[T]| vec![P::deliver(&get(x, 0), &get(x, nn), &get(x, nn + nl), x[nn + nl + ns])]),
+        ),
+        (
+            Probe::new("pump_account", &[pn, ps, r, r], ps),
+            Box::new(move |x: &[T]| flat(&P::account(&get(x, 0), &get(x, nn), x[nn + ns], x[nn + ns + 1]))),
+        ),
+        (
+            Probe::new("pump_bolus_given", &[pn, ps, r], r),
+            Box::new(move |x: &[T]| vec![P::bolus(&get(x, 0), &get(x, nn), x[nn + ns]).0]),
+        ),
+        (
+            Probe::new("pump_bolus_state", &[pn, ps, r], ps),
+            Box::new(move |x: &[T]| flat(&P::bolus(&get(x, 0), &get(x, nn), x[nn + ns]).1)),
+        ),
+        (
+            Probe::new("pump_step", &[pn, GRID, pl, ps, r], ps),
+            Box::new(move |x: &[T]| {
+                let (n, g, p, s) = (get(x, 0), grid(x, nn), get(x, nn + 3), get(x, nn + 3 + nl));
+                flat(&P::step(&n, &g, &p, &s, x[nn + 3 + nl + ns]))
+            }),
+        ),
+        (Probe::new("pump_in_box", &[ps], Ty::Bool), Box::new(|x: &[T]| vec![b(P::in_box(&get::<T, St<P, T>>(x, 0)))])),
+        (Probe::new("PumpState_flush", &[ps, Ty::Bool], ps), Box::new(move |x: &[T]| flush_twin(x, ns, P::FLUSHED))),
+    ]
+}
+
+fn controller_twins<T: Real, C: Controller>() -> Vec<(Probe, Twin<T>)> {
+    type N<C, T> = <C as Part>::Nominal<T>;
+    type La<C, T> = <C as Part>::Lane<T>;
+    type St<C, T> = <C as Part>::State<T>;
+    let r = Ty::R;
+    let (cn, cl, cs) =
+        (st::<N<C, T>>("ControllerNominal"), st::<La<C, T>>("ControllerLane"), st::<St<C, T>>("ControllerState"));
+    let (nn, nl, ns) = (N::<C, T>::LEN, La::<C, T>::LEN, St::<C, T>::LEN);
+    vec![
+        (
+            Probe::new("controller_command", &[cn, cl, cs, r], r),
+            Box::new(move |x: &[T]| vec![C::command(&get(x, 0), &get(x, nn), &get(x, nn + nl), x[nn + nl + ns])]),
+        ),
+        (
+            Probe::new("controller_bolus", &[cn, cl, cs, r, r], r),
+            Box::new(move |x: &[T]| {
+                let at = nn + nl + ns;
+                vec![C::bolus(&get(x, 0), &get(x, nn), &get(x, nn + nl), x[at], x[at + 1])]
+            }),
+        ),
+        (
+            Probe::new("controller_step", &[cn, GRID, cl, cs, r, r], cs),
+            Box::new(move |x: &[T]| {
+                let (n, g, p, s) = (get(x, 0), grid(x, nn), get(x, nn + 3), get(x, nn + 3 + nl));
+                let at = nn + 3 + nl + ns;
+                flat(&C::step(&n, &g, &p, &s, x[at], x[at + 1]))
+            }),
+        ),
+        (
+            Probe::new("controller_in_box", &[cs], Ty::Bool),
+            Box::new(|x: &[T]| vec![b(C::in_box(&get::<T, St<C, T>>(x, 0)))]),
         ),
         (
             Probe::new("ControllerState_flush", &[cs, Ty::Bool], cs),
-            Box::new(move |x: &[T]| flush_twin(x, ncs, Pid::FLUSHED)),
+            Box::new(move |x: &[T]| flush_twin(x, ns, C::FLUSHED)),
         ),
     ]
 }
@@ -462,119 +400,72 @@ fn flush_twin<T: Real>(x: &[T], n: usize, flushed: bool) -> Vec<T> {
     (0..n).map(|k| if flushed { flush_value(x[k], due) } else { x[k] }).collect()
 }
 
-/// `basal_bolus`'s functions.
-fn basal_bolus_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
+/// A part's own helpers beside its slot functions, by kind (those of the parts in loop `key`).
+fn helper_twins<T: Real>(key: &str) -> Vec<(Probe, Twin<T>)> {
     let r = Ty::R;
-    let cn = st::<BasalBolusNominal<T>>("ControllerNominal");
-    let cl = st::<BasalBolusLane<T>>("ControllerLane");
-    let cs = st::<Empty<T>>("ControllerState");
-    let (ncn, ncl) = (BasalBolusNominal::<T>::LEN, BasalBolusLane::<T>::LEN);
-    vec![
-        (
-            Probe::new("controller_command", &[cn, cl, cs, r], r),
-            Box::new(move |x: &[T]| vec![BasalBolus::command(&get(x, 0), &get(x, ncn), &Empty::new(), x[ncn + ncl])]),
-        ),
-        (
-            Probe::new("controller_bolus", &[cn, cl, cs, r, r], r),
+    let kinds: Vec<&str> = key.split('/').collect();
+    let mut all: Vec<(Probe, Twin<T>)> = Vec::new();
+    if kinds[0] == Ivp::KIND {
+        let (ml, core) = (st::<IvpLane<T>>("ModelLane"), st::<Core<T>>("IvpCore"));
+        let (nl, nc) = (IvpLane::<T>::LEN, Core::<T>::LEN);
+        all.push((
+            Probe::new("ivp_core_rhs", &[ml, core, r, r], core),
             Box::new(move |x: &[T]| {
-                vec![BasalBolus::bolus(&get(x, 0), &get(x, ncn), &Empty::new(), x[ncn + ncl], x[ncn + ncl + 1])]
+                let (p, s): (IvpLane<T>, Core<T>) = (get(x, 0), get(x, nl));
+                flat(&core_rhs(&p, &s, x[nl + nc], x[nl + nc + 1]))
             }),
-        ),
-    ]
-}
-
-/// `observer_feedback_sets`'s functions: the paper's controller with the lane's gains.
-fn sets_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
-    let r = Ty::R;
-    let cn = st::<SetsNominal<T>>("ControllerNominal");
-    let cl = st::<SetsLane<T>>("ControllerLane");
-    let cs = st::<ObserverState<T>>("ControllerState");
-    let (ncn, ncl, ncs) = (SetsNominal::<T>::LEN, SetsLane::<T>::LEN, ObserverState::<T>::LEN);
-    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
-    vec![
-        (
-            Probe::new("controller_command", &[cn, cl, cs, r], r),
-            Box::new(move |x: &[T]| {
-                vec![ObserverFeedbackSets::command(&get(x, 0), &get(x, ncn), &get(x, ncn + ncl), x[ncn + ncl + ncs])]
-            }),
-        ),
-        (
-            Probe::new("controller_step", &[cn, GRID, cl, cs, r, r], cs),
-            Box::new(move |x: &[T]| {
-                let (n, g, l): (SetsNominal<T>, _, SetsLane<T>) = (get(x, 0), grid(x, ncn), get(x, ncn + 3));
-                let s: ObserverState<T> = get(x, ncn + 3 + ncl);
-                let at = ncn + 3 + ncl + ncs;
-                flat(&ObserverFeedbackSets::step(&n, &g, &l, &s, x[at], x[at + 1]))
-            }),
-        ),
-    ]
-}
-
-/// The `hovorka` model's functions.
-fn hovorka_twins<T: Real>() -> Vec<(Probe, Twin<T>)> {
-    let r = Ty::R;
-    let mn = st::<HovorkaNominal<T>>("ModelNominal");
-    let ml = st::<HovorkaLane<T>>("ModelLane");
-    let ms = st::<HovorkaState<T>>("ModelState");
-    let (nm, nl, ns) = (HovorkaNominal::<T>::LEN, HovorkaLane::<T>::LEN, HovorkaState::<T>::LEN);
-    let grid = |x: &[T], at: usize| Grid { dt: x[at], half_dt: x[at + 1], dt_6: x[at + 2] };
-    vec![
-        (
+        ));
+    }
+    if kinds[0] == Hovorka::KIND {
+        let (mn, ml, ms) = (
+            st::<HovorkaNominal<T>>("ModelNominal"),
+            st::<HovorkaLane<T>>("ModelLane"),
+            st::<HovorkaState<T>>("ModelState"),
+        );
+        let (nm, nl, ns) = (HovorkaNominal::<T>::LEN, HovorkaLane::<T>::LEN, HovorkaState::<T>::LEN);
+        all.push((
             Probe::new("hovorka_rhs", &[mn, ml, ms, r], ms),
             Box::new(move |x: &[T]| {
                 let (n, p, s): (HovorkaNominal<T>, HovorkaLane<T>, HovorkaState<T>) =
                     (get(x, 0), get(x, nm), get(x, nm + nl));
                 flat(&Hovorka::rhs(&n, &p, &s, x[nm + nl + ns]))
             }),
-        ),
-        (
-            Probe::new("model_step", &[mn, GRID, ml, ms, r], ms),
+        ));
+    }
+    if kinds[3] == ObserverFeedback::KIND {
+        let (ocore, cs) = (st::<ObserverNominal<T>>("ObserverCore"), st::<ObserverState<T>>("ControllerState"));
+        let (ncn, ncs) = (ObserverNominal::<T>::LEN, ObserverState::<T>::LEN);
+        all.push((
+            Probe::new("observer_rhs", &[ocore, cs, r, r], cs),
             Box::new(move |x: &[T]| {
-                let n: HovorkaNominal<T> = get(x, 0);
-                let g = grid(x, nm);
-                let p: HovorkaLane<T> = get(x, nm + 3);
-                let s: HovorkaState<T> = get(x, nm + 3 + nl);
-                flat(&Hovorka::step(&n, &g, &p, &s, x[nm + 3 + nl + ns]))
+                let (n, s): (ObserverNominal<T>, ObserverState<T>) = (get(x, 0), get(x, ncn));
+                flat(&ObserverFeedback::rhs(&n, &Empty::new(), &s, x[ncn + ncs], x[ncn + ncs + 1]))
             }),
-        ),
-        (
-            Probe::new("model_add_meal", &[ml, ms, r, Ty::Bool], ms),
-            Box::new(move |x: &[T]| {
-                let p: HovorkaLane<T> = get(x, 0);
-                let mut s: HovorkaState<T> = get(x, nl);
-                Hovorka::add_meal(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
-                flat(&s)
-            }),
-        ),
-        (
-            Probe::new("model_add_bolus", &[ml, ms, r, Ty::Bool], ms),
-            Box::new(move |x: &[T]| {
-                let p: HovorkaLane<T> = get(x, 0);
-                let mut s: HovorkaState<T> = get(x, nl);
-                Hovorka::add_bolus(&p, &mut s, x[nl + ns], bool_of(x[nl + ns + 1]));
-                flat(&s)
-            }),
-        ),
-        (
-            Probe::new("model_in_box", &[ms], Ty::Bool),
-            Box::new(|x: &[T]| vec![b(Hovorka::in_box(&get::<T, HovorkaState<T>>(x, 0)))]),
-        ),
-        (
-            Probe::new("model_glucose", &[ms], r),
-            Box::new(|x: &[T]| vec![Hovorka::glucose(&get::<T, HovorkaState<T>>(x, 0))]),
-        ),
-        (
-            Probe::new("model_sensitize", &[ml, r], ml),
-            Box::new(move |x: &[T]| flat(&Hovorka::sensitize(&get::<T, HovorkaLane<T>>(x, 0), x[nl]))),
-        ),
-    ]
+        ));
+    }
+    if kinds[3] == Pid::KIND {
+        let (cn, cs) = (st::<PidNominal<T>>("ControllerNominal"), st::<PidState<T>>("ControllerState"));
+        let (ncn, ncs) = (PidNominal::<T>::LEN, PidState::<T>::LEN);
+        all.push((
+            Probe::new("pid_rhs", &[cn, st::<Empty<T>>("ControllerLane"), cs, r], cs),
+            Box::new(move |x: &[T]| flat(&Pid::rhs(&get(x, 0), &Empty::new(), &get(x, ncn), T::ZERO, x[ncn + ncs]))),
+        ));
+    }
+    all
 }
 
-/// The quantized pump's bolus and state, flattened (`pump_bolus` returns a nested struct).
-const BOLUS_FLAT: Ty = Ty::Struct("BolusFlat", &[("given", 0), ("owed", 0), ("bolus_owed", 0), ("total_uu", 0)]);
-const BOLUS_FLAT_WGSL: &str = "struct BolusFlat {\n    given: R,\n    owed: R,\n    bolus_owed: R,\n    total_uu: R,\n}\n\
-    fn bolus_flat(n: PumpNominal, s: PumpState, uu: R) -> BolusFlat {\n    let b = pump_bolus(n, s, uu);\n    \
-    return BolusFlat(b.given, b.s.owed, b.s.bolus_owed, b.s.total_uu);\n}\n";
+/// `pump_bolus` returns a nested struct: its two halves, for the probes.
+const SLOT_WGSL: &str = "fn pump_bolus_given(n: PumpNominal, s: PumpState, uu: R) -> R {\n    return pump_bolus(n, s, uu).given;\n}\n\
+    fn pump_bolus_state(n: PumpNominal, s: PumpState, uu: R) -> PumpState {\n    return pump_bolus(n, s, uu).s;\n}\n";
+
+/// Whether the adapter's `fma` rounds once: (1 + e)(1 − e) − 1 is −e² fused and 0 unfused.
+pub(crate) fn fused<T: Float>(ctx: &aptrial::backend::gpu::Context, p: Precision) -> bool {
+    let pr = Probe::new("fma", &[Ty::R, Ty::R, Ty::R], Ty::R);
+    let src = probe::source(p, &loop_layout::<PaperLoop>(), std::slice::from_ref(&pr));
+    let e = if p == Precision::F64 { 2f64.powi(-30) } else { 2f64.powi(-13) };
+    let got = ctx.probe(&src, &pr, &[T::c(1.0 + e), T::c(1.0 - e), T::c(-1.0)]).unwrap();
+    got[0].to_f64() != 0.0
+}
 
 fn check<T: Float>(p: Precision) {
     let Some(engine) = crate::gpu::gpu_engine(p) else { return };
@@ -588,39 +479,88 @@ fn check<T: Float>(p: Precision) {
     }
 }
 
-/// Every loop's probes against their twins computed in U.
+/// Every part's probes, each kind of each slot in a loop with the other slots' defaults (every
+/// kind in the registry: `each_kind`), and the engine's, against their twins computed in U.
 fn compare_all<T: Float, U: Real>(ctx: &aptrial::backend::gpu::Context, p: Precision) {
-    let mut report = String::new();
-    let mut failed = false;
-    compare::<T, U>(ctx, p, &loop_layout::<PaperLoop>(), twins::<U>(), "", 0, &mut report, &mut failed);
-    let lay = loop_layout::<(Ivp, Cgm, QuantizedPump, Pid)>();
-    compare::<T, U>(ctx, p, &lay, cgm_quantized_pid_twins::<U>(), BOLUS_FLAT_WGSL, 100, &mut report, &mut failed);
-    let lay = loop_layout::<(Ivp, Cgm, QuantizedPump, BasalBolus)>();
-    compare::<T, U>(ctx, p, &lay, basal_bolus_twins::<U>(), "", 200, &mut report, &mut failed);
-    let lay = loop_layout::<(Ivp, IdealSensor, IdealPump, ObserverFeedbackSets)>();
-    compare::<T, U>(ctx, p, &lay, sets_twins::<U>(), "", 300, &mut report, &mut failed);
-    let lay = loop_layout::<(Hovorka, IdealSensor, IdealPump, Basal)>();
-    compare::<T, U>(ctx, p, &lay, hovorka_twins::<U>(), "", 400, &mut report, &mut failed);
-    eprintln!("{report}");
-    assert!(!failed, "{report}");
+    let mut run = Loops::<T, U> { ctx, p, report: String::new(), failed: false, seen: Vec::new(), t: PhantomData };
+    let mut engine = engine_twins::<U>();
+    engine.extend(slot_twins::<U, PaperLoop>());
+    engine.extend(helper_twins::<U>(&loop_layout::<PaperLoop>().key));
+    compare::<T, U>(ctx, p, &loop_layout::<PaperLoop>(), engine, SLOT_WGSL, &mut run.report, &mut run.failed);
+    run.seen.push(loop_layout::<PaperLoop>().key);
+    ModelSpec::each_kind(&mut run);
+    SensorSpec::each_kind(&mut run);
+    PumpSpec::each_kind(&mut run);
+    ControllerSpec::each_kind(&mut run);
+    eprintln!("{}", run.report);
+    assert!(run.seen.len() >= 7, "every kind's loop ran: {:?}", run.seen);
+    assert!(!run.failed, "{}", run.report);
+}
+
+/// The loops the probes run in, each once.
+struct Loops<'a, T, U> {
+    ctx: &'a aptrial::backend::gpu::Context,
+    p: Precision,
+    report: String,
+    failed: bool,
+    seen: Vec<String>,
+    t: PhantomData<(T, U)>,
+}
+
+impl<T: Float, U: Real> Loops<'_, T, U> {
+    fn run<L: Loop>(&mut self) {
+        let lay = loop_layout::<L>();
+        if self.seen.contains(&lay.key) {
+            return;
+        }
+        let mut all = slot_twins::<U, L>();
+        all.extend(helper_twins::<U>(&lay.key));
+        compare::<T, U>(self.ctx, self.p, &lay, all, SLOT_WGSL, &mut self.report, &mut self.failed);
+        self.seen.push(lay.key);
+    }
+}
+
+impl<T: Float, U: Real> EachModel for Loops<'_, T, U> {
+    fn kind<X: Model>(&mut self) {
+        self.run::<(X, IdealSensor, IdealPump, ObserverFeedback)>();
+    }
+}
+
+impl<T: Float, U: Real> EachSensor for Loops<'_, T, U> {
+    fn kind<X: Sensor>(&mut self) {
+        self.run::<(Ivp, X, IdealPump, ObserverFeedback)>();
+    }
+}
+
+impl<T: Float, U: Real> EachPump for Loops<'_, T, U> {
+    fn kind<X: Pump>(&mut self) {
+        self.run::<(Ivp, IdealSensor, X, ObserverFeedback)>();
+    }
+}
+
+impl<T: Float, U: Real> EachController for Loops<'_, T, U> {
+    fn kind<X: Controller>(&mut self) {
+        self.run::<(Ivp, IdealSensor, IdealPump, X)>();
+    }
 }
 
 /// Loop `lay`'s probes (its module with `extra` WGSL appended) against their twins computed in U.
-#[allow(clippy::too_many_arguments)]
 fn compare<T: Float, U: Real>(
     ctx: &aptrial::backend::gpu::Context,
     p: Precision,
     lay: &aptrial::backend::gpu::layout::LoopLayout,
     all: Vec<(Probe, Twin<U>)>,
     extra: &str,
-    seed0: u64,
     report: &mut String,
     failed: &mut bool,
 ) {
+    // a function of no values (an empty state's flush or box, a lane of none) has nothing to
+    // compare: the probe needs an element in and out
+    let all: Vec<(Probe, Twin<U>)> = all.into_iter().filter(|(p, _)| p.inputs() > 0 && !p.out.is_empty()).collect();
     let probes: Vec<Probe> = all.iter().map(|(p, _)| p.clone()).collect();
     let src = probe::source(p, lay, &probes) + extra;
-    for (seed, (pr, twin)) in all.iter().enumerate() {
-        let seed = seed as u64 + seed0;
+    for (pr, twin) in &all {
+        let seed = seed_of(&lay.key, &pr.call);
         let n_in = pr.inputs();
         let mut input = records::<T>(n_in, RECORDS, seed);
         if pr.call == "real_ln" {
@@ -645,11 +585,17 @@ fn compare<T: Float, U: Real>(
             let args: Vec<U> = rec.iter().map(|x| U::c(x.to_f64())).collect();
             let want: Vec<T> = twin(&args).into_iter().map(|u| T::c(u.to_f64())).collect();
             for (j, (&g, &w)) in got[k * want.len()..(k + 1) * want.len()].iter().zip(&want).enumerate() {
-                // an RK4 step that overflows may give ±inf on one side and NaN on the other (a
-                // compiler that contracts multiply-adds meets inf − inf where the other does
-                // not, whichever side that is: it depends on the driver's CPU): both leave the box
-                let overflow = pr.call.ends_with("_step") && !w.to_f64().is_finite() && !g.to_f64().is_finite();
-                let d = if overflow { 0 } else { ulps(g, w) };
+                // a step whose result leaves the box (beyond ±STATE_BOUND, or not finite) is a
+                // diverged lane on both engines, its values discarded: there both sides must
+                // leave it, their values may differ (a compiler that contracts multiply-adds
+                // cancels differently at 1e32, or meets inf − inf where the other does not)
+                let out = |v: f64| v.is_nan() || v.abs() > aptrial::sim::kernel::STATE_BOUND;
+                let (go, wo) = (out(g.to_f64()), out(w.to_f64()));
+                let d = match (pr.call.ends_with("_step"), go, wo) {
+                    (true, true, true) => 0,
+                    (true, true, false) | (true, false, true) => u64::MAX,
+                    _ => ulps(g, w),
+                };
                 if d > worst.0 {
                     worst = (d, format!("record {k} output {j}: shader {g:e}, Rust {w:e}, arguments {rec:?}"));
                 }
@@ -669,34 +615,6 @@ fn f64_shader_functions_equal_their_rust_twins() {
 #[test]
 fn f32_shader_functions_equal_their_rust_twins() {
     check::<f32>(Precision::F32);
-}
-
-/// A second loop's kernel: `basal`'s function against its twin (every loop gets its own module).
-#[test]
-fn the_basal_controllers_shader_function_equals_its_twin() {
-    use aptrial::parts::controller::basal::BasalNominal;
-    use aptrial::parts::pump::ideal::IdealPump;
-    let Some(engine) = crate::gpu::gpu_engine(Precision::F64) else { return };
-    let Engine::Gpu(ctx) = &engine else { unreachable!() };
-    let lay = loop_layout::<(Ivp, IdealSensor, IdealPump, Basal)>();
-    assert_eq!(lay.key, "ivp/ideal/ideal/basal");
-    let pr = Probe::new(
-        "controller_command",
-        &[
-            st::<BasalNominal<f64>>("ControllerNominal"),
-            st::<Empty<f64>>("ControllerLane"),
-            st::<Empty<f64>>("ControllerState"),
-            Ty::R,
-        ],
-        Ty::R,
-    );
-    let src = probe::source(Precision::F64, &lay, std::slice::from_ref(&pr));
-    let input = records::<f64>(pr.inputs(), RECORDS, 99);
-    let got = ctx.probe(&src, &pr, &input).unwrap();
-    for (rec, g) in input.chunks_exact(2).zip(&got) {
-        let want = Basal::command(&BasalNominal { u: rec[0] }, &Empty::new(), &Empty::new(), rec[1]);
-        assert_eq!(ulps(*g, want), 0, "{rec:?}: {g} vs {want}");
-    }
 }
 
 /// `real_min` and `real_max` against `Real::min` and `Real::max` on NaN, infinities, signed

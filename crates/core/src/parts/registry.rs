@@ -170,12 +170,17 @@ fn take_kind(cx: &PartCx, slot: &str, table: &mut toml::Table, kinds: &[(&str, &
 /// The registry: per slot, its enum of kinds (each variant holding that part's checked
 /// parameters) and the part types. The first kind of each slot is its default.
 macro_rules! registry {
-    ($($spec:ident, $visit:ident, $trait:ident, $name:literal, [$($v:ident => $t:ty),+ $(,)?];)+) => {
+    ($($spec:ident, $visit:ident, $each:ident, $trait:ident, $name:literal, [$($v:ident => $t:ty),+ $(,)?];)+) => {
         $(
             /// Code generic over this slot's part, called with the cohort's kind.
             pub trait $visit<'a> {
                 type Out;
                 fn visit<X: $trait>(self, cfg: &'a <X as Part>::Config) -> Self::Out;
+            }
+
+            /// Code generic over this slot's part, called once per kind (`each_kind`).
+            pub trait $each {
+                fn kind<X: $trait>(&mut self);
             }
 
             /// Boxed: the kinds' parameters differ in size by hundreds of bytes.
@@ -222,16 +227,22 @@ macro_rules! registry {
                         $(Self::$v(c) => v.visit::<$t>(c),)+
                     }
                 }
+
+                /// Calls `v` with every kind's part, in [`Self::KINDS`] order (the tests of each
+                /// part's functions run over the registry this way).
+                pub fn each_kind<V: $each>(v: &mut V) {
+                    $(v.kind::<$t>();)+
+                }
             }
         )+
     };
 }
 
 registry! {
-    ModelSpec, VisitModel, Model, "model", [Ivp => Ivp, Hovorka => super::model::hovorka::Hovorka];
-    SensorSpec, VisitSensor, Sensor, "sensor", [Ideal => IdealSensor, Cgm => super::sensor::cgm::Cgm];
-    PumpSpec, VisitPump, Pump, "pump", [Ideal => IdealPump, Quantized => super::pump::quantized::QuantizedPump];
-    ControllerSpec, VisitController, Controller, "controller", [
+    ModelSpec, VisitModel, EachModel, Model, "model", [Ivp => Ivp, Hovorka => super::model::hovorka::Hovorka];
+    SensorSpec, VisitSensor, EachSensor, Sensor, "sensor", [Ideal => IdealSensor, Cgm => super::sensor::cgm::Cgm];
+    PumpSpec, VisitPump, EachPump, Pump, "pump", [Ideal => IdealPump, Quantized => super::pump::quantized::QuantizedPump];
+    ControllerSpec, VisitController, EachController, Controller, "controller", [
         ObserverFeedback => ObserverFeedback,
         Basal => super::controller::basal::Basal,
         Pid => super::controller::pid::Pid,
