@@ -4,7 +4,7 @@
 
 use crate::common::{BASE, aptrial, trial};
 use aptrial::parts::Pump;
-use aptrial::parts::pump::quantized::{QuantizedNominal, QuantizedPump, QuantizedState};
+use aptrial::parts::pump::quantized::{QUANTIZE_UP, QuantizedNominal, QuantizedPump, QuantizedState};
 use aptrial::parts::sensor::cgm::CgmConfig;
 use aptrial::run::{Backend, RunOptions, RunResult, run};
 use aptrial::sim::{Precision, Recording};
@@ -164,9 +164,9 @@ fn the_quantized_pump_delivers_what_was_commanded_to_within_one_increment() {
     for period in [1.0f64, 5.0] {
         let n: QuantizedNominal<f64> = QuantizedNominal {
             inc: 0.05 * uu,
-            inv_inc: 1.0 / (0.05 * uu),
+            inv_inc: QUANTIZE_UP / (0.05 * uu),
             bolus_inc: 0.05e6,
-            inv_bolus_inc: 1.0 / 0.05e6,
+            inv_bolus_inc: QUANTIZE_UP / 0.05e6,
             min: 0.1 * uu,
             max: 5.0 * uu,
             period,
@@ -181,14 +181,18 @@ fn the_quantized_pump_delivers_what_was_commanded_to_within_one_increment() {
             let steps = (u / n.inc).round();
             assert!((u / n.inc - steps).abs() < 1e-9 && u >= n.min && u <= n.max, "rate {u}");
             s = QuantizedPump::account(&n, &s, c, u);
-            assert!(s.owed >= -1e-6 && s.owed < n.inc * period + 1e-6, "carry {} at {k}", s.owed);
+            // a command within QUANTIZE_UP's millionth below a multiple is delivered as it: the
+            // carry may go that far below 0
+            let slack = (QUANTIZE_UP - 1.0) * n.max * period + 1e-6;
+            assert!(s.owed >= -slack && s.owed < n.inc * period + 1e-6, "carry {} at {k}", s.owed);
             commanded += c.clamp(n.min, n.max) * period;
             delivered += u * period;
             if k % 97 == 0 {
                 let ask: f64 = rng.random_range(-1.0..12.0) * 1e6;
                 let (b, next) = QuantizedPump::bolus(&n, &s, ask);
                 assert!(((b / n.bolus_inc) - (b / n.bolus_inc).round()).abs() < 1e-9, "bolus {b}");
-                assert!(next.bolus_owed >= 0.0 && next.bolus_owed < n.bolus_inc, "{}", next.bolus_owed);
+                let slack = (QUANTIZE_UP - 1.0) * (ask.max(0.0) + s.bolus_owed);
+                assert!(next.bolus_owed >= -slack && next.bolus_owed < n.bolus_inc, "{}", next.bolus_owed);
                 asked += ask.max(0.0);
                 given += b;
                 s = next;
@@ -199,6 +203,61 @@ fn the_quantized_pump_delivers_what_was_commanded_to_within_one_increment() {
         assert!((asked - given - s.bolus_owed).abs() < 1e-3 && (asked - given) < n.bolus_inc);
         assert!((s.total_uu - given - delivered).abs() < 1e-9 * s.total_uu, "the total counts rates and boluses");
     }
+}
+
+/// A command that is a whole number of increments (1.00 U/h in 0.05 U/h steps, 0.05 U/h itself,
+/// a 2.00 U bolus in 0.05 U steps) is delivered whole, in f64 and f32, at every control instant
+/// of a long run: the carry never reaches an increment (it stays at rounding), and the total is
+/// the commanded insulin.
+#[test]
+fn exact_multiples_are_delivered_whole() {
+    fn run<T: aptrial::sim::real::Real>(sum_tol: f64, carry_tol: f64) {
+        let uu = 1e6 / 60.0;
+        let n64 = QuantizedNominal::<f64> {
+            inc: 0.05 * uu,
+            inv_inc: QUANTIZE_UP / (0.05 * uu),
+            bolus_inc: 0.05e6,
+            inv_bolus_inc: QUANTIZE_UP / 0.05e6,
+            min: 0.0,
+            max: 10.0 * uu,
+            period: 5.0,
+            inv_period: 0.2,
+        };
+        let n: QuantizedNominal<T> = aptrial::parts::fields::convert(&n64, T::c);
+        let lane = aptrial::parts::Empty::new();
+        for k in 1..=200u32 {
+            let c = T::c(f64::from(k) * 0.05 * uu);
+            let mut s = QuantizedState::<T> { owed: T::ZERO, bolus_owed: T::ZERO, total_uu: T::ZERO };
+            for step in 0..2000 {
+                let u = QuantizedPump::deliver(&n, &lane, &s, c);
+                assert_eq!(
+                    (u * n.inv_inc).to_f64().round(),
+                    f64::from(k),
+                    "{k} increments at step {step}: {}",
+                    u.to_f64()
+                );
+                s = QuantizedPump::account(&n, &s, c, u);
+                assert!(
+                    s.owed.to_f64().abs() < carry_tol * n64.inc * 5.0,
+                    "{k}: carry {} at step {step}",
+                    s.owed.to_f64()
+                );
+            }
+            let want = f64::from(k) * 0.05 * uu * 5.0 * 2000.0;
+            assert!((s.total_uu.to_f64() - want).abs() < sum_tol * want, "{k}: {} vs {want}", s.total_uu.to_f64());
+        }
+        // ties of the bolus: 2.00 U in 0.05 U steps, and 0.05 U
+        for (ask, whole) in [(2.0e6, 40.0), (0.05e6, 1.0), (0.1e6, 2.0)] {
+            let s = QuantizedState::<T> { owed: T::ZERO, bolus_owed: T::ZERO, total_uu: T::ZERO };
+            let (b, next) = QuantizedPump::bolus(&n, &s, T::c(ask));
+            assert_eq!((b.to_f64() / 0.05e6).round(), whole, "bolus of {ask}: {}", b.to_f64());
+            assert!(next.bolus_owed.to_f64().abs() < 1e-3 * 0.05e6, "{}", next.bolus_owed.to_f64());
+        }
+    }
+    // the total is a sum of 2000 deliveries in the precision, and the carry the sum of the
+    // commands' and deliveries' rounding (f32: about 1e-3 µU a step), far from an increment
+    run::<f64>(1e-12, 1e-6);
+    run::<f32>(1e-3, 0.05);
 }
 
 /// In a trial: the basal rate at the target (not a whole number of 0.05 U/h) through the

@@ -21,9 +21,19 @@ pub struct QuantizedPump;
 /// µU per U.
 const UU_PER_U: f64 = 1.0e6;
 
+/// What a count of increments is scaled by before it is rounded down (folded into the
+/// nominal's inverse increments, so both engines round the same product): a command within a
+/// millionth below a whole number of increments is that number. The increment and the command
+/// are binary fractions in µU/min (0.05 U/h is 833.33… µU/min), so "exactly 1 U/h" is a multiple
+/// only to rounding; without this the count of 1.00 U/h in 0.05 U/h steps rounds to 19.999… and
+/// loses an increment, which the carry then holds for the rest of the run. A millionth is above
+/// f32's rounding of the count (a few parts in 10^7) and below any increment a pump has.
+pub const QUANTIZE_UP: f64 = 1.0 + 1.0e-6;
+
 crate::fields! {
-    /// The rate increment and its inverse (µU/min), the bolus increment and its inverse (µU),
-    /// the minimum and maximum rate (µU/min), the control period and its inverse (min).
+    /// The rate increment and the scale of its count (µU/min: [`QUANTIZE_UP`] / increment), the
+    /// bolus increment and its count's scale (µU), the minimum and maximum rate (µU/min), the
+    /// control period and its inverse (min).
     pub struct QuantizedNominal { inc, inv_inc, bolus_inc, inv_bolus_inc, min, max, period, inv_period }
 }
 
@@ -123,9 +133,9 @@ impl Pump for QuantizedPump {
         let bolus_inc = cfg.bolus_increment_u * UU_PER_U;
         QuantizedNominal {
             inc,
-            inv_inc: 1.0 / inc,
+            inv_inc: QUANTIZE_UP / inc,
             bolus_inc,
-            inv_bolus_inc: 1.0 / bolus_inc,
+            inv_bolus_inc: QUANTIZE_UP / bolus_inc,
             min: cfg.min_u_per_h * r,
             max: cfg.max_u_per_h * r,
             period: cfg.period_min,
@@ -142,7 +152,7 @@ impl Pump for QuantizedPump {
     }
 
     /// The largest multiple of the increment not above the clamped command plus the carry per
-    /// minute of the period, within [min, max]. WGSL twin: `pump_deliver`.
+    /// minute of the period (to [`QUANTIZE_UP`]), within [min, max]. WGSL twin: `pump_deliver`.
     #[inline(always)]
     fn deliver<T: Real>(n: &QuantizedNominal<T>, _: &Empty<T>, s: &QuantizedState<T>, command: T) -> T {
         let want = s.owed.fma(n.inv_period, command.max(n.min).min(n.max));
