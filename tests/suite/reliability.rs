@@ -438,7 +438,7 @@ fn the_model_document_is_in_the_repository_and_every_reference_points_there() {
         assert!(doc.contains(must), "docs/MODEL.md lacks {must}");
     }
     let mut files = vec![root.join("README.md"), root.join("ARCHITECTURE.md"), root.join("trials/README.md")];
-    for dir in ["src", "trials"] {
+    for dir in ["src", "crates", "trials"] {
         let mut stack = vec![root.join(dir)];
         while let Some(d) = stack.pop() {
             for e in std::fs::read_dir(&d).unwrap() {
